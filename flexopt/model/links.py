@@ -1,0 +1,168 @@
+"""Link and arm data (paper Sec. 2, Table 1).
+
+A planar arm is a chain of ``n`` flexible links, each an Euler–Bernoulli beam
+clamped to its hub, carrying a rigid tip load (the next motor, or the payload
+for the last link).  All quantities are SI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+BoundaryLoads = Literal["own", "distal"]
+
+
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+@dataclass(frozen=True)
+class Link:
+    """One flexible link: a uniform Euler–Bernoulli beam with a rigid tip load.
+
+    Parameters
+    ----------
+    length : float
+        Beam length L (m), > 0.
+    rho : float
+        Mass per unit length (kg/m), > 0.
+    EI : float
+        Flexural rigidity (N m^2), > 0.
+    m_tip : float
+        Tip-load mass (kg), >= 0.
+    J_tip : float
+        Tip-load rotary inertia about the tip (kg m^2), >= 0.
+    J_hub : float
+        Hub (rotor) inertia at the joint driving this link (kg m^2), >= 0.
+    n_modes : int
+        Number m_i of assumed (clamped) modes, >= 1.
+    damping_ratio : float
+        Linear modal damping ratio zeta for every mode of this link (Remark 2);
+        0 means undamped.
+    """
+
+    length: float
+    rho: float
+    EI: float
+    m_tip: float = 0.0
+    J_tip: float = 0.0
+    J_hub: float = 0.0
+    n_modes: int = 2
+    damping_ratio: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("length", "rho", "EI"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v > 0, f"Link.{name} must be a positive number, got {v!r}")
+        for name in ("m_tip", "J_tip", "J_hub", "damping_ratio"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v >= 0, f"Link.{name} must be >= 0, got {v!r}")
+        _require(
+            isinstance(self.n_modes, (int, np.integer)) and self.n_modes >= 1,
+            f"Link.n_modes must be an integer >= 1, got {self.n_modes!r}",
+        )
+
+    @property
+    def mass(self) -> float:
+        """Beam mass rho*L (kg), tip load excluded."""
+        return self.rho * self.length
+
+
+@dataclass(frozen=True)
+class Arm:
+    """A planar arm of flexible links.
+
+    Parameters
+    ----------
+    links : tuple of Link
+        Links from the base outwards.
+    gravity : float
+        Gravitational acceleration along -y of the base frame (m/s^2).  The
+        paper's arm moves in a horizontal plane, so the default is 0.
+    boundary_loads : {"own", "distal"}
+        Which loads enter each link's clamped-mass boundary conditions when the
+        mode shapes are computed.  ``"own"``: the link's own tip mass and tip
+        inertia (Table 1 as given).  ``"distal"``: the tip mass plus every body
+        beyond it (the remaining links, hubs and tip loads), lumped at the tip,
+        with their rotary inertia about the tip for the fully stretched arm
+        (De Luca & Siciliano 1991).  The dynamics always carry every body in
+        full; this choice only changes the basis functions.
+    name : str
+        Label used in reports.
+    """
+
+    links: tuple[Link, ...]
+    gravity: float = 0.0
+    boundary_loads: BoundaryLoads = "own"
+    name: str = "arm"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "links", tuple(self.links))
+        _require(len(self.links) >= 1, "Arm needs at least one link")
+        _require(all(isinstance(l, Link) for l in self.links), "Arm.links must be Link objects")
+        _require(np.isfinite(self.gravity) and self.gravity >= 0, f"Arm.gravity must be >= 0, got {self.gravity!r}")
+        _require(self.boundary_loads in ("own", "distal"),
+                 f"Arm.boundary_loads must be 'own' or 'distal', got {self.boundary_loads!r}")
+
+    @property
+    def n(self) -> int:
+        """Number of links (joints)."""
+        return len(self.links)
+
+    @property
+    def modes(self) -> tuple[int, ...]:
+        """Modes per link (m_1, ..., m_n)."""
+        return tuple(int(l.n_modes) for l in self.links)
+
+    @property
+    def n_elastic(self) -> int:
+        """n_e = m_1 + ... + m_n."""
+        return sum(self.modes)
+
+    def with_modes(self, modes: int | tuple[int, ...]) -> "Arm":
+        """Same arm with another number of modes per link."""
+        if isinstance(modes, (int, np.integer)):
+            modes = (int(modes),) * self.n
+        _require(len(modes) == self.n, f"need {self.n} mode counts, got {len(modes)}")
+        return replace(self, links=tuple(replace(l, n_modes=int(m)) for l, m in zip(self.links, modes)))
+
+    def with_damping(self, ratio: float | tuple[float, ...]) -> "Arm":
+        """Same arm with linear modal damping ratios (Remark 2)."""
+        if np.isscalar(ratio):
+            ratio = (float(ratio),) * self.n
+        _require(len(ratio) == self.n, f"need {self.n} damping ratios, got {len(ratio)}")
+        return replace(self, links=tuple(replace(l, damping_ratio=float(z)) for l, z in zip(self.links, ratio)))
+
+    def perturbed(self, m_tip_scale: float = 1.0, EI_scale: float = 1.0) -> "Arm":
+        """The arm with every tip mass and every EI scaled (paper Sec. 4.2 disturbances)."""
+        return replace(
+            self,
+            links=tuple(replace(l, m_tip=l.m_tip * m_tip_scale, EI=l.EI * EI_scale) for l in self.links),
+        )
+
+
+def table1(modes: int | tuple[int, ...] = 2) -> Arm:
+    """The two-link testbed of the paper's Table 1."""
+    arm = Arm(
+        links=(
+            Link(length=1.005, rho=2.032, EI=47.25, m_tip=7.66, J_tip=171e-3, J_hub=1.8e-3),
+            Link(length=0.52, rho=0.706, EI=1.749, m_tip=0.51, J_tip=623e-7, J_hub=225e-6),
+        ),
+        name="table1",
+    )
+    return arm.with_modes(modes)
+
+
+PRESETS = {"table1": table1}
+
+
+def preset(name: str, modes: int | tuple[int, ...] = 2) -> Arm:
+    """Look up a built-in arm by name."""
+    try:
+        return PRESETS[name](modes)
+    except KeyError:
+        raise ValueError(f"unknown arm preset {name!r}; known presets: {sorted(PRESETS)}") from None

@@ -1,0 +1,245 @@
+"""Clamped shape functions of one flexible link (assumed-modes basis).
+
+Each link is a uniform Euler–Bernoulli beam ``EI w'''' + rho w_tt = 0`` on
+``[0, L]``, clamped to its hub at ``x = 0`` (``w = w' = 0``) and carrying a rigid
+tip body (mass ``M_t``, rotary inertia ``J_t`` about the tip) at ``x = L``.
+From the variational form (``T = 1/2 ∫rho w_t^2 + 1/2 M_t w_t(L)^2 +
+1/2 J_t w_t'(L)^2``, ``V = 1/2 ∫EI w''^2``) the natural boundary conditions are
+
+    EI w''(L)  = -J_t w_tt'(L)        (moment)
+    EI w'''(L) =  M_t w_tt(L)         (shear)
+
+With ``w = phi(x) sin(omega t)``, ``beta^4 = rho omega^2 / EI``, ``lambda = beta L``,
+``mu = M_t/(rho L)``, ``nu = J_t/(rho L^3)`` and
+``phi = A (cosh bx - cos bx) + B (sinh bx - sin bx)``, the 2×2 determinant gives
+(up to a factor 2) the characteristic equation
+
+    1 + cos λ cosh λ + μλ (cos λ sinh λ - sin λ cosh λ)
+      - νλ³ (sin λ cosh λ + cos λ sinh λ) + μνλ⁴ (1 - cos λ cosh λ) = 0,
+
+which :func:`characteristic` evaluates divided by ``cosh λ`` (no overflow).
+For ``μ = ν = 0`` it is ``1 + cosh λ cos λ = 0`` (1.8751, 4.6941, 7.8548, ...).
+Roots are bracketed on a fine grid (geometric near 0, where heavy tip loads push
+the tip-body modes, then linear with step 2e-3) and polished with ``brentq``.
+
+Numerical stability: for large λ the coefficients satisfy ``A + B = O(e^-λ)``;
+the shapes are therefore computed and evaluated in the scaled basis
+
+    u1(y) = e^(y-λ) - e^-λ (cos y + sin y),   u2(y) = e^-y - cos y + sin y,
+
+(``y = βx``), both O(1) on ``[0, λ]`` and both satisfying the clamped conditions,
+``phi = P u1 + Q u2``; equivalently ``A = Q + P e^-λ``, ``B = -Q + P e^-λ``
+(stored in ``coef``).  Shapes are accurate to machine precision for at least
+8 modes.
+
+Normalisation: unit generalized mass *including the tip load*,
+
+    ∫ rho phi_j^2 dx + M_t phi_j(L)^2 + J_t phi_j'(L)^2 = 1,
+
+with the sign fixed so that ``phi_j(L) > 0`` (or ``phi_j'(L) > 0`` if
+``phi_j(L) = 0``).  The modes are then orthonormal in the tip-inclusive inner
+product, ``mass + M_t tip tip^T + J_t tip_slope tip_slope^T = I``, and
+``EI ∫ phi_j'' phi_k'' dx = omega_j^2 δ_jk``.  Note that :attr:`ModeShapes.mass`
+is the beam-only part ``∫ rho phi_j phi_k dx``.  The modal integrals use
+200-point Gauss–Legendre quadrature (integrands are entire functions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.optimize import brentq
+
+if TYPE_CHECKING:  # pragma: no cover
+    from flexopt.model.links import Link
+
+__all__ = ["ModeShapes", "characteristic", "clamped_modes", "modes_for_link", "modal_damping"]
+
+_N_QUAD = 200
+
+
+def characteristic(lam, mu: float, nu: float):
+    """Dimensionless characteristic function of the clamped–tip-loaded beam, divided by cosh λ.
+
+    ``[1 + cos λ cosh λ + μλ(cos λ sinh λ - sin λ cosh λ) - νλ³(sin λ cosh λ + cos λ sinh λ)
+    + μνλ⁴(1 - cos λ cosh λ)] / cosh λ``.  Accepts scalars or arrays ``lam``.
+    """
+    lam = np.asarray(lam, dtype=float)
+    c, s = np.cos(lam), np.sin(lam)
+    t = np.tanh(lam)
+    sech = 1.0 / np.cosh(np.minimum(lam, 700.0))
+    out = (sech + c
+           + mu * lam * (c * t - s)
+           - nu * lam**3 * (s + c * t)
+           + mu * nu * lam**4 * (sech - c))
+    return float(out) if out.ndim == 0 else out
+
+
+def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
+    """First ``n`` positive roots of :func:`characteristic` (grid bracketing + brentq)."""
+    f = lambda x: characteristic(x, mu, nu)  # noqa: E731
+    # f(0+) = 2 > 0.  Heavy tip loads push up to two roots (tip-body modes)
+    # towards 0 like (mu or nu)^(-1/4): use a geometric grid there.
+    low = np.geomspace(1e-6, 1.0, 2001)
+    upper = (n + 1.0) * np.pi
+    start = 1.0
+    grid = low
+    roots: list[float] = []
+    while True:
+        vals = f(grid)
+        sgn = np.sign(vals)
+        for i in np.nonzero(sgn[:-1] * sgn[1:] <= 0)[0]:
+            a, b = grid[i], grid[i + 1]
+            if vals[i] == 0.0:
+                r = a
+            elif vals[i + 1] == 0.0:
+                continue  # picked up as the left end of the next interval
+            else:
+                r = brentq(f, a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
+            if not roots or r > roots[-1] * (1 + 1e-12):
+                roots.append(r)
+        if len(roots) >= n:
+            return np.array(roots[:n])
+        grid = np.arange(start, upper + 1e-12, 2e-3)
+        if grid[-1] < upper:
+            grid = np.append(grid, upper)
+        start, upper = upper, upper + (n + 1.0) * np.pi
+
+
+def _scaled_basis(y: np.ndarray, lam: float, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k-th y-derivatives of the O(1) basis u1, u2 (see module docstring)."""
+    c, s = np.cos(y), np.sin(y)
+    # d^k (cos + sin) and d^k (cos - sin), k mod 4
+    cps = [c + s, c - s, -c - s, s - c][k % 4]
+    cms = [c - s, -s - c, s - c, s + c][k % 4]
+    el = np.exp(-lam)
+    u1 = np.exp(y - lam) - el * cps
+    u2 = (-1.0) ** k * np.exp(-y) - cms
+    return u1, u2
+
+
+def _null_vector(lam: float, mu: float, nu: float) -> np.ndarray:
+    """(P, Q) spanning the null space of the tip boundary conditions at a root."""
+    d = [_scaled_basis(np.array(lam), lam, k) for k in range(4)]
+    row1 = np.array([d[2][0] - nu * lam**3 * d[1][0], d[2][1] - nu * lam**3 * d[1][1]])
+    row2 = np.array([d[3][0] + mu * lam * d[0][0], d[3][1] + mu * lam * d[0][1]])
+    r1, r2 = row1 / (np.linalg.norm(row1) or 1.0), row2 / (np.linalg.norm(row2) or 1.0)
+    _, _, vt = np.linalg.svd(np.vstack([r1, r2]))
+    return vt[-1]
+
+
+@dataclass(frozen=True, eq=False)
+class ModeShapes:
+    """Normalised clamped shape functions of one link and their modal integrals.
+
+    See the module docstring for the boundary-value problem and the normalisation.
+    """
+
+    length: float
+    rho: float
+    EI: float
+    m_tip: float
+    J_tip: float
+    lam: np.ndarray        #: dimensionless roots beta_j L, (m,)
+    beta: np.ndarray       #: beta_j (1/m), (m,)
+    omega: np.ndarray      #: clamped-mass beam natural frequencies (rad/s), (m,)
+    coef: np.ndarray       #: (m, 2) normalised A_j, B_j
+    tip: np.ndarray        #: phi_j(L), (m,)
+    tip_slope: np.ndarray  #: phi_j'(L), (m,)
+    int_phi: np.ndarray    #: ∫ rho phi_j dx, (m,)
+    int_x_phi: np.ndarray  #: ∫ rho x phi_j dx, (m,)
+    mass: np.ndarray       #: ∫ rho phi_j phi_k dx (beam only), (m, m)
+    stiffness: np.ndarray  #: EI ∫ phi_j'' phi_k'' dx, (m, m)
+    pq: np.ndarray = None  #: (m, 2) normalised coefficients in the scaled basis (u1, u2)
+
+    @property
+    def n_modes(self) -> int:
+        """Number of modes m."""
+        return int(self.lam.shape[0])
+
+    def shape(self, x, derivative: int = 0) -> np.ndarray:
+        """d^k phi_j / dx^k at the points ``x`` (m), shape ``(len(x), m)``, k = 0..4."""
+        if derivative not in (0, 1, 2, 3, 4):
+            raise ValueError(f"derivative must be 0..4, got {derivative!r}")
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        return _eval(x, self.lam, self.beta, self.pq, derivative)
+
+
+def _eval(x, lam, beta, pq, k) -> np.ndarray:
+    out = np.empty((x.shape[0], lam.shape[0]))
+    for j in range(lam.shape[0]):
+        u1, u2 = _scaled_basis(beta[j] * x, lam[j], k)
+        out[:, j] = beta[j] ** k * (pq[j, 0] * u1 + pq[j, 1] * u2)
+    return out
+
+
+def clamped_modes(length: float, rho: float, EI: float, m_tip: float = 0.0,
+                  J_tip: float = 0.0, n_modes: int = 2) -> ModeShapes:
+    """The first ``n_modes`` clamped–tip-loaded beam modes, normalised (module docstring)."""
+    for name, v in (("length", length), ("rho", rho), ("EI", EI)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    for name, v in (("m_tip", m_tip), ("J_tip", J_tip)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be >= 0, got {v!r}")
+    if not (isinstance(n_modes, (int, np.integer)) and n_modes >= 1):
+        raise ValueError(f"n_modes must be an integer >= 1, got {n_modes!r}")
+    L, rho, EI, Mt, Jt = float(length), float(rho), float(EI), float(m_tip), float(J_tip)
+    mu, nu = Mt / (rho * L), Jt / (rho * L**3)
+
+    lam = _find_roots(int(n_modes), mu, nu)
+    beta = lam / L
+    omega = beta**2 * np.sqrt(EI / rho)
+    pq = np.array([_null_vector(l, mu, nu) for l in lam])
+
+    xg, wg = np.polynomial.legendre.leggauss(_N_QUAD)
+    xq, wq = 0.5 * L * (xg + 1.0), 0.5 * L * wg
+    xL = np.array([L])
+
+    phi = _eval(xq, lam, beta, pq, 0)
+    tip, slope = _eval(xL, lam, beta, pq, 0)[0], _eval(xL, lam, beta, pq, 1)[0]
+    gmass = rho * np.einsum("q,qj,qj->j", wq, phi, phi) + Mt * tip**2 + Jt * slope**2
+    sign = np.where(np.abs(tip) > 1e-14 * np.abs(slope) * L, np.sign(tip), np.sign(slope))
+    pq = pq * (sign / np.sqrt(gmass))[:, None]
+
+    phi = _eval(xq, lam, beta, pq, 0)
+    d2 = _eval(xq, lam, beta, pq, 2)
+    tip, slope = _eval(xL, lam, beta, pq, 0)[0], _eval(xL, lam, beta, pq, 1)[0]
+    el = np.exp(-lam)
+    coef = np.column_stack([pq[:, 1] + pq[:, 0] * el, -pq[:, 1] + pq[:, 0] * el])
+
+    def ro(a):
+        a = np.ascontiguousarray(a)
+        a.setflags(write=False)
+        return a
+
+    return ModeShapes(
+        length=L, rho=rho, EI=EI, m_tip=Mt, J_tip=Jt,
+        lam=ro(lam), beta=ro(beta), omega=ro(omega), coef=ro(coef),
+        tip=ro(tip), tip_slope=ro(slope),
+        int_phi=ro(rho * wq @ phi),
+        int_x_phi=ro(rho * (wq * xq) @ phi),
+        mass=ro(rho * (phi * wq[:, None]).T @ phi),
+        stiffness=ro(EI * (d2 * wq[:, None]).T @ d2),
+        pq=ro(pq),
+    )
+
+
+def modes_for_link(link: "Link", m_tip: float | None = None, J_tip: float | None = None) -> ModeShapes:
+    """Modes of ``link`` with ``link.n_modes``; ``m_tip``/``J_tip`` override the link's tip load
+    (used for ``boundary_loads='distal'``)."""
+    return clamped_modes(
+        link.length, link.rho, link.EI,
+        link.m_tip if m_tip is None else m_tip,
+        link.J_tip if J_tip is None else J_tip,
+        int(link.n_modes),
+    )
+
+
+def modal_damping(ms: ModeShapes, zeta: float) -> np.ndarray:
+    """Remark 2: linear modal damping matrix diag(2 zeta omega_j), (m, m)."""
+    if not (np.isfinite(zeta) and zeta >= 0):
+        raise ValueError(f"zeta must be >= 0, got {zeta!r}")
+    return np.diag(2.0 * float(zeta) * ms.omega)

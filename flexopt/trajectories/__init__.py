@@ -1,0 +1,28 @@
+"""Joint trajectories on scipy PPoly: quintic (Sec. 3.2), Eq. (15) polynomial family, input shapers."""
+
+from .base import JointTrajectory, TrajectorySample, eval_ppoly
+from .polynomial import (
+    PolynomialFamily,
+    optimal_polynomial,
+    quintic,
+    quintic_coefficients,
+    quintic_correction,
+)
+from .shaping import Shaper, shape_trajectory, shaped, shaped_quintic, zv_shaper, zvd_shaper
+
+__all__ = [
+    "JointTrajectory",
+    "TrajectorySample",
+    "eval_ppoly",
+    "PolynomialFamily",
+    "optimal_polynomial",
+    "quintic",
+    "quintic_coefficients",
+    "quintic_correction",
+    "Shaper",
+    "shape_trajectory",
+    "shaped",
+    "shaped_quintic",
+    "zv_shaper",
+    "zvd_shaper",
+]

@@ -80,7 +80,7 @@ step_venv() {
   "$base_py" -c 'import sys; assert sys.version_info >= (3, 11), sys.version' \
     || die "$base_py is older than 3.11; set PYTHON=/path/to/python3.11+"
   "$base_py" -m venv "$VENV"
-  "$PY" -m pip install -q --upgrade pip
+  "$PY" -m pip install -q --upgrade pip || warn "could not upgrade pip; continuing"
   info "created with $("$PY" --version)"
 }
 
@@ -90,6 +90,7 @@ step_venv() {
 # entries derived at run time from this machine's apt sources; the system apt config
 # is not touched) and compile the two AMPL driver files against the packaged libraries.
 APTSRC="$CACHE/apt-src"
+APT_ETC="${FLEXOPT_APT_ETC:-/etc/apt}"   # where the machine's apt sources are read from
 APT_OPTS=(-o "Dir::Etc::SourceList=/dev/null" -o "Dir::Etc::SourceParts=$APTSRC/parts"
           -o "Dir::State::Lists=$APTSRC/lists" -o "APT::Sandbox::User=root")
 
@@ -97,13 +98,13 @@ derive_src_lists() {
   rm -rf "$APTSRC/parts"; mkdir -p "$APTSRC/parts" "$APTSRC/lists/partial"
   local f n=0
   shopt -s nullglob
-  for f in /etc/apt/sources.list.d/*.sources; do          # deb822 stanzas
+  for f in "$APT_ETC"/sources.list.d/*.sources; do          # deb822 stanzas
     awk 'BEGIN{IGNORECASE=1}
          /^[[:space:]]*Types:/ { print "Types: deb-src"; next } { print }' "$f" \
       > "$APTSRC/parts/$(basename "$f")"
     n=$((n + 1))
   done
-  for f in /etc/apt/sources.list /etc/apt/sources.list.d/*.list; do   # classic one-liners
+  for f in "$APT_ETC"/sources.list "$APT_ETC"/sources.list.d/*.list; do   # classic one-liners
     [[ -f "$f" ]] || continue
     if grep -Eq '^[[:space:]]*deb[[:space:]]' "$f"; then
       sed -nE 's/^[[:space:]]*deb[[:space:]]/deb-src /p' "$f" > "$APTSRC/parts/$(basename "$f" .list)-src.list"
@@ -111,7 +112,7 @@ derive_src_lists() {
     fi
   done
   shopt -u nullglob
-  [[ $n -gt 0 ]] || die "no apt sources found under /etc/apt to derive deb-src entries from"
+  [[ $n -gt 0 ]] || die "no apt sources found under $APT_ETC to derive deb-src entries from"
 }
 
 ipopt_stamp_value() {

@@ -1,0 +1,31 @@
+"""Generic compiled numerics (no physics): numba DOP853 integrator with dense output."""
+
+from flexopt.numerics.ode import (
+    STATUS_BLOW_UP,
+    STATUS_MAX_STEPS,
+    STATUS_NAMES,
+    STATUS_STEP_UNDERFLOW,
+    STATUS_SUCCESS,
+    OdeSolution,
+    OdeStats,
+    dense_eval,
+    dense_eval_many,
+    dop853_advance,
+    dop853_solve,
+    integrate,
+)
+
+__all__ = [
+    "STATUS_BLOW_UP",
+    "STATUS_MAX_STEPS",
+    "STATUS_NAMES",
+    "STATUS_STEP_UNDERFLOW",
+    "STATUS_SUCCESS",
+    "OdeSolution",
+    "OdeStats",
+    "dense_eval",
+    "dense_eval_many",
+    "dop853_advance",
+    "dop853_solve",
+    "integrate",
+]

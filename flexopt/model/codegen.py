@@ -154,8 +154,16 @@ def load_numeric(n: int, modes: tuple[int, ...], gravity: bool) -> SimpleNamespa
         return _NUMERIC[key]
 
 
+_ALGEBRAIC: dict[tuple, SimpleNamespace] = {}
+
+
 def load_algebraic(n: int, modes: tuple[int, ...], gravity: bool, sin, cos) -> SimpleNamespace:
     """The same generated functions, with ``sin``/``cos`` taken from the caller (e.g. Pyomo)."""
     path = source_path(n, modes, gravity)
-    mod = _load(path, f"flexopt_generated_alg_{path.stem}", {"sin": sin, "cos": cos})
-    return SimpleNamespace(**{f: getattr(mod, f) for f in _FUNCTIONS}, key=path.stem, path=path)
+    key = (path.stem, id(sin), id(cos))
+    with _LOCK:
+        if key not in _ALGEBRAIC:
+            mod = _load(path, f"flexopt_generated_alg_{path.stem}_{id(sin):x}", {"sin": sin, "cos": cos})
+            _ALGEBRAIC[key] = SimpleNamespace(**{f: getattr(mod, f) for f in _FUNCTIONS}, key=path.stem,
+                                              path=path, sin=sin, cos=cos)
+        return _ALGEBRAIC[key]

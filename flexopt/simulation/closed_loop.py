@@ -1,0 +1,493 @@
+"""Closed-loop simulation of the plant under Eq. (13), u = u_ff + K(t) e (paper Sec. 4.2).
+
+The controller is the testbed's: digital, sampling period 5 ms, zero-order
+hold.  At each sample instant t_k it measures the joint angles and velocities
+(plus optional uniform noise), computes
+
+    u_k = u_ff(t_k) + Kp(t_k) (theta_d(t_k) - theta_k) + Kd(t_k) (theta_d'(t_k) - theta_k'),
+
+optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
+(Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
+(:func:`flexopt.numerics.ode.dop853_advance`).  The whole sample loop runs in
+numba.  With ``sample_period=None`` the control is continuous in time and the
+plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
+callback (slow; for checks).
+
+Like the paper, the plant starts from REST at Theta_d(t0) (Q = 0, zero
+velocities), plus the perturbation's initial errors, while the desired
+elastic trajectory starts at Q_d(t0) != 0: the joint feedback has to absorb
+that initial elastic error.
+
+Desired sources: anything with ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``
+(the control layer's :class:`~flexopt.control.recursion.RecursionResult`, or
+the rigid sources of :mod:`flexopt.simulation.baselines`).  Optional
+attributes used when present: ``ok``/``status``/``message`` (a failed plan is
+reported, not simulated), ``e2``, ``peak_deflection_ratio``, ``model`` (the
+planning model, for the desired tip deflection in metres).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import pandas as pd
+
+from ..model.dynamics import ArmModel
+from ..numerics.ode import STATUS_NAMES, dop853_advance
+from .metrics import Metrics, compute_metrics
+from .perturbation import Perturbation
+
+__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate"]
+
+
+# ---------------------------------------------------------------------------- options
+def _positive(name: str, v, allow_none: bool = False):
+    if v is None and allow_none:
+        return None
+    v = float(v)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"SimulationOptions.{name} must be a finite number > 0, got {v!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Options of :func:`simulate` (validated on construction).
+
+    Parameters
+    ----------
+    sample_period : float or None
+        Controller sampling period Ts (s), zero-order hold; the testbed's 5 ms
+        by default.  None: continuous-time control (scipy solve_ivp).
+    t_after : float
+        Length (s, >= 0) of the residual window simulated after t_f.
+    rtol, atol : float
+        Plant integration tolerances.
+    output_period : float or None
+        Spacing (s) of the stored time series; None: the sample period (or
+        5 ms for continuous control).  With a sampled controller it must be
+        an integer multiple of the sample period.  Metrics are always
+        computed from every sample, whatever the output period.
+    validity_threshold : float
+        Largest tip deflection / link length for which the small-deflection
+        model is trusted (0.10 = 10 %).
+    u_limit : float, sequence of float or None
+        Symmetric torque saturation |u_i| <= u_limit_i (N m); None: none.
+    max_norm : float
+        The run stops with status "blow-up" when max|x| exceeds this.
+    """
+
+    sample_period: float | None = 0.005
+    t_after: float = 2.0
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    output_period: float | None = None
+    validity_threshold: float = 0.10
+    u_limit: float | tuple[float, ...] | None = None
+    max_norm: float = 1e4
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
+        t_after = float(self.t_after)
+        if not (np.isfinite(t_after) and t_after >= 0):
+            raise ValueError(f"SimulationOptions.t_after must be a finite number >= 0, got {self.t_after!r}")
+        object.__setattr__(self, "t_after", t_after)
+        for name in ("rtol", "atol", "validity_threshold", "max_norm"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        out = _positive("output_period", self.output_period, True)
+        if out is not None and self.sample_period is not None:
+            r = out / self.sample_period
+            if abs(r - round(r)) > 1e-9 * max(1.0, r) or round(r) < 1:
+                raise ValueError(f"SimulationOptions.output_period ({out!r}) must be an integer multiple "
+                                 f"of sample_period ({self.sample_period!r})")
+        object.__setattr__(self, "output_period", out)
+        if self.u_limit is not None:
+            lim = np.atleast_1d(np.asarray(self.u_limit, float))
+            if lim.ndim != 1 or not np.all(np.isfinite(lim) & (lim > 0)):
+                raise ValueError(f"SimulationOptions.u_limit must be positive finite torque(s) or None, "
+                                 f"got {self.u_limit!r}")
+            object.__setattr__(self, "u_limit", float(lim[0]) if np.ndim(self.u_limit) == 0
+                               else tuple(float(v) for v in lim))
+
+    @property
+    def effective_output_period(self) -> float:
+        """The output spacing actually used (s)."""
+        if self.output_period is not None:
+            return self.output_period
+        return self.sample_period if self.sample_period is not None else 0.005
+
+    def torque_limits(self, n: int) -> np.ndarray:
+        """Saturation levels (n,), +inf where unlimited."""
+        if self.u_limit is None:
+            return np.full(n, np.inf)
+        lim = np.atleast_1d(np.asarray(self.u_limit, float))
+        if lim.size == 1:
+            return np.full(n, float(lim[0]))
+        if lim.size != n:
+            raise ValueError(f"SimulationOptions.u_limit has {lim.size} entries, the arm has {n} joints")
+        return lim.copy()
+
+
+# ---------------------------------------------------------------------------- result
+@dataclass(frozen=True)
+class SimulationStats:
+    """Work of one simulation: samples, integrator steps, RHS evaluations, saturated samples, wall time."""
+
+    n_samples: int
+    n_steps: int
+    n_rhs: int
+    n_saturated: int
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Time series and metrics of one closed-loop run.
+
+    Arrays are on the output grid ``t`` (k,): ``theta``, ``dtheta``, ``theta_d``,
+    ``dtheta_d``, ``u`` (applied torque, N m) have shape (k, n); ``Q``, ``dQ``
+    (plant modal coordinates) (k, ne); ``tip`` and ``tip_d`` (simulated and
+    desired tip deflection w_i(L_i), m) (k, n); ``work`` (k,) is the work done
+    by the joint torques since t0 (J).  ``status`` is "success" or the reason
+    the run stopped ("blow-up at t = ...", "integrator ...", "skipped: ...").
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    Q: np.ndarray
+    dQ: np.ndarray
+    u: np.ndarray
+    theta_d: np.ndarray
+    dtheta_d: np.ndarray
+    tip: np.ndarray
+    tip_d: np.ndarray
+    work: np.ndarray
+    metrics: Metrics
+    status: str
+    stats: SimulationStats
+    t0: float
+    tf: float
+    theta_f: np.ndarray
+    options: SimulationOptions
+    perturbation: Perturbation | None = None
+    plant_name: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "success"
+
+    @property
+    def n(self) -> int:
+        return int(self.theta_f.size)
+
+    def state(self) -> np.ndarray:
+        """Plant state x = (Theta, Q, Theta', Q') on the output grid, (k, 2N)."""
+        return np.hstack([self.theta, self.Q, self.dtheta, self.dQ])
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tidy long-format frame: columns ``t`` (s), ``variable``, ``index`` (1-based joint,
+        link or mode number), ``value`` (SI).
+
+        Variables: ``theta``, ``theta_d``, ``dtheta``, ``dtheta_d``, ``u``, ``tip``,
+        ``tip_d`` (index = joint/link) and ``q``, ``dq`` (index = elastic coordinate).
+        """
+        parts = []
+        for name, arr in (("theta", self.theta), ("theta_d", self.theta_d), ("dtheta", self.dtheta),
+                          ("dtheta_d", self.dtheta_d), ("u", self.u), ("tip", self.tip),
+                          ("tip_d", self.tip_d), ("q", self.Q), ("dq", self.dQ)):
+            k, m = arr.shape
+            if m == 0 or k == 0:
+                continue
+            parts.append(pd.DataFrame({
+                "t": np.repeat(self.t, m),
+                "variable": name,
+                "index": np.tile(np.arange(1, m + 1), k),
+                "value": arr.reshape(-1),
+            }))
+        if not parts:
+            return pd.DataFrame({"t": [], "variable": [], "index": [], "value": []})
+        return pd.concat(parts, ignore_index=True)
+
+
+# ---------------------------------------------------------------------------- compiled loop
+_LOOP_LOCK = threading.Lock()
+_LOOPS: dict[str, object] = {}
+
+
+def _zoh_loop(model: ArmModel):
+    """The numba sample loop for one arm structure (compiled once per process, memoised)."""
+    kern = model.kernels
+    key = kern.key
+    with _LOOP_LOCK:
+        if key in _LOOPS:
+            return _LOOPS[key]
+        rhs = kern.plant_rhs
+        n, N = model.n, model.N
+
+        @numba.njit
+        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, p, K, D, rtol, atol, max_norm):
+            ns = thd.shape[0]
+            Y = np.zeros((ns, 2 * N))
+            U = np.zeros((ns, n))
+            u = np.zeros(n)
+            args = (u, p, K, D)
+            y = y0.copy()
+            h = 0.0
+            status = 0
+            k_last = ns - 1
+            n_rhs = 0
+            n_steps = 0
+            n_sat = 0
+            for k in range(ns):
+                for i in range(2 * N):
+                    Y[k, i] = y[i]
+                for j in range(n):
+                    e = thd[k, j] - (y[j] + nth[k, j])
+                    de = dthd[k, j] - (y[N + j] + ndth[k, j])
+                    v = uff[k, j] + Kp[k, j] * e + Kd[k, j] * de
+                    if abs(v) > ulim[j]:
+                        v = ulim[j] if v > 0 else -ulim[j]
+                        n_sat += 1
+                    u[j] = v
+                    U[k, j] = v
+                if k == ns - 1:
+                    break
+                st, y_new, h, nr, nst = dop853_advance(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args,
+                                                       rtol, atol, h)
+                n_rhs += nr
+                n_steps += nst
+                if st != 0:
+                    status = 10 + st
+                    k_last = k
+                    break
+                big = 0.0
+                for i in range(2 * N):
+                    a = abs(y_new[i])
+                    if not (a <= big):  # NaN-safe max
+                        big = a
+                if not (big <= max_norm):
+                    status = 2
+                    k_last = k
+                    break
+                y = y_new
+            return status, k_last, Y, U, n_rhs, n_steps, n_sat
+
+        _LOOPS[key] = loop
+        return loop
+
+
+# ---------------------------------------------------------------------------- helpers
+def _source_ok(source) -> tuple[bool, str]:
+    ok = getattr(source, "ok", True)
+    if ok:
+        return True, ""
+    status = getattr(source, "status", "failed")
+    msg = getattr(source, "message", "")
+    return False, f"skipped: desired source status {status!r}" + (f" ({msg})" if msg else "")
+
+
+def _sample_grid(t0: float, t_end: float, Ts: float) -> np.ndarray:
+    ns = int(math.ceil((t_end - t0) / Ts - 1e-9)) + 1
+    return t0 + Ts * np.arange(max(ns, 1))
+
+
+def _desired_tip(source, plant: ArmModel, Q_d: np.ndarray) -> np.ndarray:
+    model = getattr(source, "model", None)
+    model = model if isinstance(model, ArmModel) else plant
+    if Q_d.shape[1] != model.ne:
+        raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
+                         f"the planning model has {model.ne}")
+    return model.tip_deflection(Q_d)
+
+
+def _gain_samples(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    gs = gain.sample(t)
+    Kp = np.ascontiguousarray(np.broadcast_to(np.asarray(gs.Kp, float), (t.size, n)))
+    Kd = np.ascontiguousarray(np.broadcast_to(np.asarray(gs.Kd, float), (t.size, n)))
+    return Kp, Kd
+
+
+def _empty_result(plant, source, options, perturbation, status, theta_f, t0, tf) -> SimulationResult:
+    n, ne = plant.n, plant.ne
+    z = lambda m: np.zeros((0, m))  # noqa: E731
+    metrics = compute_metrics(np.zeros(0), z(n), z(n), z(n), z(n), theta_f,
+                              [l.length for l in plant.arm.links], tf=tf, t_after=options.t_after,
+                              e2=getattr(source, "e2", None), threshold=options.validity_threshold,
+                              ok=False, extra_warnings=(status,))
+    return SimulationResult(z(n)[:, 0], z(n), z(n), z(ne), z(ne), z(n), z(n), z(n), z(n), z(n),
+                            np.zeros(0), metrics, status, SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
+                            theta_f, options, perturbation, plant.arm.name)
+
+
+# ---------------------------------------------------------------------------- public API
+def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions = SimulationOptions(),
+             perturbation: Perturbation | None = None) -> SimulationResult:
+    """Simulate the plant under Eq. (13), u = u_ff + K(t) e, from rest at Theta_d(t0) to t_f + t_after.
+
+    Parameters
+    ----------
+    plant : ArmModel
+        The simulated arm.  The perturbation's parameter errors (tip mass, EI,
+        damping) are applied to it here, so pass the NOMINAL plant together
+        with e.g. ``Perturbation.paper()``.
+    desired_source
+        ``desired(t) -> DesiredMotion`` (theta, dtheta, u_ff on a time grid),
+        plus ``t0``, ``tf``: a RecursionResult or a baseline source.
+    gain
+        ``sample(t_grid)`` giving ``Kp``, ``Kd`` (len, n): ConstantGain or ScheduledGain.
+    options : SimulationOptions
+    perturbation : Perturbation or None
+        Parameter errors, initial-state errors and measurement noise.
+
+    Returns
+    -------
+    SimulationResult
+        Never raises on integrator failure or blow-up: see ``status``.
+    """
+    if not isinstance(options, SimulationOptions):
+        raise TypeError(f"options must be SimulationOptions, got {type(options).__name__}")
+    pert = perturbation if perturbation is not None else Perturbation()
+    plant_p = pert.plant(plant)
+    t0, tf = float(desired_source.t0), float(desired_source.tf)
+    end = desired_source.desired(np.array([tf]))
+    theta_f = np.asarray(end.theta, float).reshape(-1)
+    if theta_f.size != plant.n:
+        raise ValueError(f"desired motion has {theta_f.size} joints, the plant has {plant.n}")
+    ok, why = _source_ok(desired_source)
+    if not ok:
+        return _empty_result(plant_p, desired_source, options, perturbation, why, theta_f, t0, tf)
+    err = pert.initial_error(plant_p)
+    if options.sample_period is None:
+        if pert.has_noise:
+            raise ValueError("measurement noise needs a sampled controller: set SimulationOptions.sample_period")
+        return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
+    return _simulate_zoh(plant_p, desired_source, gain, options, pert, perturbation, err, t0, tf, theta_f)
+
+
+def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, status,
+            stats, t0, tf, theta_f, decim, peak_ratio_desired) -> SimulationResult:
+    n, N = plant.n, plant.N
+    theta, Q = Y[:, :n], Y[:, n:N]
+    dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
+    tip = plant.tip_deflection(Q)
+    tip_d = _desired_tip(source, plant, Q_d)
+    metrics = compute_metrics(
+        t, theta, U, tip, tip_d, theta_f, [l.length for l in plant.arm.links], tf=tf,
+        t_after=options.t_after, e2=getattr(source, "e2", None), peak_ratio_desired=peak_ratio_desired,
+        threshold=options.validity_threshold, ok=status == "success", n_steps=stats.n_steps,
+        n_rhs=stats.n_rhs, seconds=stats.seconds,
+        extra_warnings=() if status == "success" else (status,))
+    if stats.n_saturated:
+        metrics = _with_warning(metrics, f"torque saturated at {stats.n_saturated} joint samples")
+    sl = slice(None, None, decim)
+    return SimulationResult(
+        t=t[sl], theta=theta[sl], dtheta=dtheta[sl], Q=Q[sl], dQ=dQ[sl], u=U[sl], theta_d=theta_d[sl],
+        dtheta_d=dtheta_d[sl], tip=tip[sl], tip_d=tip_d[sl], work=work[sl], metrics=metrics, status=status,
+        stats=stats, t0=t0, tf=tf, theta_f=theta_f, options=options, perturbation=perturbation,
+        plant_name=plant.arm.name)
+
+
+def _with_warning(m: Metrics, text: str) -> Metrics:
+    from dataclasses import replace
+    return replace(m, warnings=m.warnings + (text,))
+
+
+def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf, theta_f):
+    n, N = plant.n, plant.N
+    Ts = options.sample_period
+    t = _sample_grid(t0, tf + options.t_after, Ts)
+    d = source.desired(t)
+    thd = np.ascontiguousarray(d.theta, float).reshape(t.size, n)
+    dthd = np.ascontiguousarray(d.dtheta, float).reshape(t.size, n)
+    uff = np.ascontiguousarray(d.u_ff, float).reshape(t.size, n)
+    Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
+    Kp, Kd = _gain_samples(gain, t, n)
+    noise = pert.noise(t.size, n)
+    y0 = np.zeros(2 * N)
+    y0[:n] = thd[0] + err.dtheta0
+    y0[n:N] = err.dq0
+    loop = _zoh_loop(plant)
+    t_start = time.perf_counter()
+    code, k_last, Y, U, n_rhs, n_steps, n_sat = loop(
+        t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.ascontiguousarray(noise.theta),
+        np.ascontiguousarray(noise.dtheta), options.torque_limits(n), plant.params, plant.K, plant.D,
+        options.rtol, options.atol, options.max_norm)
+    seconds = time.perf_counter() - t_start
+    if code == 0:
+        status = "success"
+    elif code == 2:
+        status = f"blow-up at t = {t[k_last + 1]:.4g} s (max|x| > {options.max_norm:g})"
+    else:
+        status = f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s"
+    m = k_last + 1
+    t, Y, U = t[:m], Y[:m], U[:m]
+    # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
+    dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
+    work = np.concatenate([[0.0], np.cumsum(dW)])
+    stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
+    decim = int(round(options.effective_output_period / Ts))
+    return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, status,
+                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None))
+
+
+def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf, theta_f):
+    from scipy.integrate import solve_ivp
+
+    n, N = plant.n, plant.N
+    lim = options.torque_limits(n)
+    t_end = tf + options.t_after
+    t_out = _sample_grid(t0, t_end, options.effective_output_period)
+    t_out = t_out[t_out <= t_end + 1e-12]
+    if t_out[-1] < t_end:
+        t_out = np.append(t_out, t_end)
+    counter = {"rhs": 0}
+
+    def control(t, y):
+        d = source.desired(np.array([t]))
+        Kp, Kd = gain.at(t)
+        u = (np.asarray(d.u_ff, float).reshape(-1) + np.asarray(Kp) * (np.asarray(d.theta).reshape(-1) - y[:n])
+             + np.asarray(Kd) * (np.asarray(d.dtheta).reshape(-1) - y[N:N + n]))
+        return np.clip(u, -lim, lim)
+
+    def fun(t, z):
+        counter["rhs"] += 1
+        y = z[:-1]
+        u = control(t, y)
+        dy = plant.rhs(t, y, u)
+        return np.append(dy, u @ y[N:N + n])
+
+    z0 = np.zeros(2 * N + 1)
+    z0[:n] = np.asarray(source.desired(np.array([t0])).theta).reshape(-1) + err.dtheta0
+    z0[n:N] = err.dq0
+
+    def blow(t, z):
+        return options.max_norm - np.max(np.abs(z[:-1]))
+
+    blow.terminal = True
+    t_start = time.perf_counter()
+    sol = solve_ivp(fun, (t0, t_end), z0, method="DOP853", t_eval=t_out, rtol=options.rtol,
+                    atol=options.atol, events=blow)
+    seconds = time.perf_counter() - t_start
+    if sol.status == 0:
+        status = "success"
+    elif sol.status == 1:
+        status = f"blow-up at t = {sol.t_events[0][0]:.4g} s (max|x| > {options.max_norm:g})"
+    else:
+        status = f"integrator failed: {sol.message}"
+    t = sol.t
+    Z = sol.y.T
+    Y, work = Z[:, :-1], Z[:, -1]
+    U = np.array([control(tk, yk) for tk, yk in zip(t, Y)]).reshape(t.size, n)
+    d = source.desired(t)
+    thd = np.asarray(d.theta, float).reshape(t.size, n)
+    dthd = np.asarray(d.dtheta, float).reshape(t.size, n)
+    Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
+    stats = SimulationStats(int(t.size), 0, int(sol.nfev), 0, float(seconds))  # solve_ivp does not count steps
+    return _finish(plant, source, options, perturbation, t, Y, U, thd, dthd, Q_d, work, status, stats,
+                   t0, tf, theta_f, 1, getattr(source, "peak_deflection_ratio", None))

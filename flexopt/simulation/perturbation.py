@@ -1,0 +1,189 @@
+"""Plant perturbations of the paper's robustness test (Sec. 4.2, "disturbed plant").
+
+A :class:`Perturbation` bundles what separates the simulated plant from the
+planning model:
+
+* parameter errors: every tip mass scaled by ``m_tip_scale``, every EI by
+  ``EI_scale`` (:meth:`flexopt.model.links.Arm.perturbed`), optionally a
+  modal damping ratio ``plant_damping`` (Remark 2: the plan ignores it);
+* initial-state errors: the plant starts at rest at ``Theta_d(t0) + dtheta0``
+  with elastic coordinates ``dq0`` instead of the planned rest state;
+* measurement noise: uniform on ``[-a, a]`` added to each sampled joint angle
+  (``noise_theta``) and joint velocity (``noise_dtheta``), drawn from
+  ``numpy.random.default_rng(seed)`` so runs are reproducible.
+
+The paper's case is :meth:`Perturbation.paper`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..model.dynamics import ArmModel
+from ..model.links import Arm
+
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise"]
+
+
+def _finite_nonneg(name: str, v: float) -> float:
+    v = float(v)
+    if not (np.isfinite(v) and v >= 0):
+        raise ValueError(f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
+    return v
+
+
+def _vector_or_scalar(name: str, v):
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float)
+    if a.ndim > 1:
+        raise ValueError(f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"Perturbation.{name} must be finite, got {v!r}")
+    if a.ndim == 0:
+        return float(a)
+    return tuple(float(x) for x in a)
+
+
+@dataclass(frozen=True)
+class InitialError:
+    """Initial-state error of the plant: joint angles (n,) (rad) and elastic coordinates (ne,)."""
+
+    dtheta0: np.ndarray
+    dq0: np.ndarray
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Noise added to the sampled joint angles (rad) and velocities (rad/s), each (n_samples, n)."""
+
+    theta: np.ndarray
+    dtheta: np.ndarray
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Differences between the simulated plant and the planning model (Sec. 4.2).
+
+    Parameters
+    ----------
+    m_tip_scale, EI_scale : float
+        Factors (> 0) applied to every link's tip mass and flexural rigidity.
+    dtheta0 : float or sequence of float
+        Initial joint-angle error (rad): a scalar applies to every joint, a
+        sequence gives one value per joint.
+    dq0 : float or sequence of float
+        Initial elastic-coordinate error: a scalar sets the FIRST mode of every
+        link (the paper's delta q_i1) and leaves the others at 0; a sequence
+        gives all ``ne`` coordinates (in the plant's own modal basis).
+    noise_theta, noise_dtheta : float
+        Half-width (rad, rad/s) of the uniform measurement noise on sampled
+        joint angles and velocities (0: noise-free).
+    seed : int
+        Seed of the noise generator (``numpy.random.default_rng``).
+    plant_damping : float or None
+        Modal damping ratio of the plant (every mode), or None to keep the
+        arm's own value.
+    """
+
+    m_tip_scale: float = 1.0
+    EI_scale: float = 1.0
+    dtheta0: float | tuple[float, ...] = 0.0
+    dq0: float | tuple[float, ...] = 0.0
+    noise_theta: float = 0.0
+    noise_dtheta: float = 0.0
+    seed: int = 0
+    plant_damping: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("m_tip_scale", "EI_scale"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"Perturbation.{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, v)
+        for name in ("noise_theta", "noise_dtheta"):
+            object.__setattr__(self, name, _finite_nonneg(name, getattr(self, name)))
+        for name in ("dtheta0", "dq0"):
+            object.__setattr__(self, name, _vector_or_scalar(name, getattr(self, name)))
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
+        if self.plant_damping is not None:
+            z = float(self.plant_damping)
+            if not (np.isfinite(z) and 0 <= z < 1):
+                raise ValueError(f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
+            object.__setattr__(self, "plant_damping", z)
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def paper(cls, model: ArmModel | Arm | None = None, seed: int = 0) -> "Perturbation":
+        """Sec. 4.2 disturbed plant: m_tip +10 %, EI -20 %, delta theta(t0) = 1e-2 rad per joint,
+        delta q_i1(t0) = 1e-3 (first mode of each link), uniform noise +-1.6e-5 on angles and velocities.
+
+        ``model`` is accepted for symmetry with other presets; the values do not depend on it.
+        """
+        del model
+        return cls(m_tip_scale=1.10, EI_scale=0.80, dtheta0=1e-2, dq0=1e-3,
+                   noise_theta=1.6e-5, noise_dtheta=1.6e-5, seed=seed)
+
+    @classmethod
+    def none(cls) -> "Perturbation":
+        """The nominal plant: no parameter, initial-state or measurement error."""
+        return cls()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def changes_parameters(self) -> bool:
+        """True when the plant's physical parameters differ from the model's."""
+        return self.m_tip_scale != 1.0 or self.EI_scale != 1.0 or self.plant_damping is not None
+
+    @property
+    def has_noise(self) -> bool:
+        return self.noise_theta > 0 or self.noise_dtheta > 0
+
+    def with_seed(self, seed: int) -> "Perturbation":
+        """Same perturbation with another noise seed."""
+        return replace(self, seed=seed)
+
+    # ------------------------------------------------------------------ application
+    def apply(self, arm: Arm) -> Arm:
+        """The perturbed arm: tip masses and EI scaled, plant damping set if given."""
+        out = arm.perturbed(m_tip_scale=self.m_tip_scale, EI_scale=self.EI_scale)
+        if self.plant_damping is not None:
+            out = out.with_damping(self.plant_damping)
+        if out != arm:
+            out = replace(out, name=f"{arm.name}*perturbed")
+        return out
+
+    def plant(self, model: ArmModel) -> ArmModel:
+        """ArmModel of the perturbed arm (``model`` itself when nothing changes)."""
+        if not self.changes_parameters:
+            return model
+        return ArmModel(self.apply(model.arm))
+
+    def initial_error(self, model: ArmModel) -> InitialError:
+        """Initial joint and elastic errors resolved for ``model``'s sizes (n,), (ne,)."""
+        n, ne = model.n, model.ne
+        if isinstance(self.dtheta0, tuple):
+            if len(self.dtheta0) != n:
+                raise ValueError(f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has {n} joints")
+            dth = np.array(self.dtheta0)
+        else:
+            dth = np.full(n, float(self.dtheta0))
+        if isinstance(self.dq0, tuple):
+            if len(self.dq0) != ne:
+                raise ValueError(f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic coordinates")
+            dq = np.array(self.dq0)
+        else:
+            dq = np.zeros(ne)
+            for sl in model.elastic_slices:
+                dq[sl.start - n] = float(self.dq0)
+        return InitialError(dth, dq)
+
+    def noise(self, n_samples: int, n: int) -> "MeasurementNoise":
+        """Pre-drawn uniform measurement noise for ``n_samples`` samples of ``n`` joints."""
+        rng = np.random.default_rng(int(self.seed))
+        a = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_theta
+        b = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_dtheta
+        return MeasurementNoise(a, b)

@@ -1,0 +1,793 @@
+"""Study files: a typed, validated TOML schema (pydantic v2, one model per section).
+
+A study names an arm, a rest-to-rest motion (Eq. 6), the joint-trajectory
+planners to compare (quintic of Sec. 3.2, the optimal Eq. (15)-(16) polynomial,
+collocation, two baselines), the Eq. (13) controller, the simulation options,
+perturbation scenarios (Sec. 4.2), a t_f sweep (Fig. 3) and the report.
+
+Every section forbids unknown keys.  :func:`load_study` reads a file and
+either returns a :class:`LoadedStudy` or raises
+:class:`~flexopt.studies.errors.StudyError` naming the file, the key path, the
+value and what was expected.  Checks that involve several sections (vector
+lengths against the number of links, planner names used by the sweep, ...)
+are in :func:`check_study`.
+
+Example
+-------
+>>> text = '''
+... [arm]
+... preset = "table1"
+... [motion]
+... theta0 = [0.0, 0.0]
+... thetaf = [1.5707963, 1.5707963]
+... tf = 5.0
+... [[planners]]
+... kind = "quintic"
+... '''
+>>> study = parse_study(text, "example.toml").study
+>>> study.planners[0].name
+'quintic'
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import tomllib
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
+
+__all__ = [
+    "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
+    "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController",
+    "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "Study", "LoadedStudy",
+    "PLANNER_KINDS", "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
+]
+
+PLANNER_KINDS = ("quintic", "optimal", "collocation", "rigid", "shaped")
+OPTIMIZERS = ("nelder-mead", "l-bfgs-b", "slsqp")
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
+MAX_MODES = 6
+MAX_GRID = 2000
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _float_list(v: Any, what: str, *, positive: bool = False, nonneg: bool = False,
+                allow_scalar: bool = False) -> list[float] | float:
+    """Validate a number or a list of numbers (used where TOML allows either)."""
+    if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
+        vals, scalar = [v], True
+    elif isinstance(v, list) and v:
+        vals, scalar = v, False
+    else:
+        raise ValueError(f"{what} must be {'a number or ' if allow_scalar else ''}a non-empty list of numbers")
+    for i, x in enumerate(vals):
+        where = "" if scalar else f" entry {i} ({x!r})"
+        if not _is_number(x):
+            raise ValueError(f"{what}{where} must be a finite number")
+        if positive and x <= 0:
+            raise ValueError(f"{what}{where} must be > 0")
+        if nonneg and x < 0:
+            raise ValueError(f"{what}{where} must be >= 0")
+    out = [float(x) for x in vals]
+    return out[0] if scalar else out
+
+
+def _weight(v: Any, what: str) -> str | list[float]:
+    if v == "identity":
+        return "identity"
+    if isinstance(v, str):
+        raise ValueError(f'{what} must be "identity" or a list of positive diagonal entries')
+    return _float_list(v, what, positive=True)
+
+
+def _tf_values(v: Any, what: str) -> list[float] | None:
+    if v is None:
+        return None
+    vals = _float_list(v, what, positive=True, allow_scalar=True)
+    return [vals] if isinstance(vals, float) else vals
+
+
+# ----------------------------------------------------------------------------- [arm]
+class LinkSpec(_Section):
+    """One ``[[arm.links]]`` entry (Table 1 columns, SI units)."""
+
+    length: Pos
+    rho: Pos
+    EI: Pos
+    m_tip: NonNeg = 0.0
+    J_tip: NonNeg = 0.0
+    J_hub: NonNeg = 0.0
+
+
+class ArmSpec(_Section):
+    """``[arm]``: a preset name or explicit links, the modes per link, damping (Remark 2), gravity."""
+
+    preset: str | None = None
+    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=4)
+    modes: Any = 2
+    damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    gravity: NonNeg = 0.0
+    boundary_loads: Literal["own", "distal"] = "own"
+    name: str | None = None
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v):
+        from ..model.links import PRESETS
+
+        if v is not None and v not in PRESETS:
+            hint = did_you_mean(v, PRESETS)
+            raise ValueError(f"unknown arm preset {v!r}; known presets: {', '.join(sorted(PRESETS))}"
+                             + (f"; did you mean {hint!r}?" if hint else ""))
+        return v
+
+    @field_validator("modes", mode="before")
+    @classmethod
+    def _modes(cls, v):
+        vals = v if isinstance(v, list) else [v]
+        if not vals:
+            raise ValueError("modes must be an integer >= 1 or a list of them, one per link")
+        for x in vals:
+            if isinstance(x, bool) or not isinstance(x, int):
+                raise ValueError(f"modes must be integers, got {x!r}")
+            if not 1 <= x <= MAX_MODES:
+                raise ValueError(f"modes per link must be between 1 and {MAX_MODES}, got {x}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.preset is None) == (self.links is None):
+            raise ValueError('give exactly one of arm.preset (e.g. "table1") or [[arm.links]]')
+        return self
+
+    @property
+    def n_links(self) -> int:
+        """Number of links n."""
+        if self.links is not None:
+            return len(self.links)
+        from ..model.links import preset
+
+        return preset(self.preset).n
+
+    def modes_tuple(self) -> tuple[int, ...]:
+        """Modes per link (m_1, ..., m_n)."""
+        return tuple(self.modes) if isinstance(self.modes, list) else (int(self.modes),) * self.n_links
+
+    def build(self):
+        """The :class:`~flexopt.model.links.Arm` of this section."""
+        from ..model.links import Arm, Link, preset
+
+        if self.links is not None:
+            arm = Arm(links=tuple(Link(**l.model_dump()) for l in self.links), name=self.name or "custom")
+        else:
+            arm = preset(self.preset)
+        modes = self.modes_tuple()
+        arm = arm.with_modes(modes)
+        if self.damping:
+            arm = arm.with_damping(self.damping)
+        from dataclasses import replace
+
+        return replace(arm, gravity=float(self.gravity), boundary_loads=self.boundary_loads,
+                       name=self.name or arm.name)
+
+
+# ----------------------------------------------------------------------------- [motion]
+class MotionSpec(_Section):
+    """``[motion]``: Eq. (6) end positions (rad) and the travelling time(s) t_f (s)."""
+
+    theta0: list[float] = Field(min_length=1)
+    thetaf: list[float] = Field(min_length=1)
+    tf: Any
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return _tf_values(v, "tf")
+
+    @property
+    def tf_list(self) -> list[float]:
+        return list(self.tf)
+
+
+# ----------------------------------------------------------------------------- [[planners]]
+class _PlannerBase(_Section):
+    name: str | None = None
+    tf: Any = None
+    """Travelling times for this planner (default: motion.tf)."""
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return _tf_values(v, "tf")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        if v is not None and not NAME_RE.match(v):
+            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
+                             "'_', '.', '+', '-' (at most 48 characters)")
+        return v
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind
+
+
+class _WeightedMixin(_Section):
+    K1: Any = "identity"
+    K2: Any = "identity"
+    torque_weight: NonNeg = 0.0
+    u_max: Any = None
+
+    @field_validator("K1", "K2", mode="before")
+    @classmethod
+    def _w(cls, v, info):
+        return _weight(v, info.field_name)
+
+    @field_validator("u_max", mode="before")
+    @classmethod
+    def _umax(cls, v):
+        return None if v is None else _float_list(v, "u_max", positive=True)
+
+
+class QuinticPlanner(_PlannerBase):
+    """The Sec. 3.2 quintic with the backward recursion (the method for slow motion)."""
+
+    kind: Literal["quintic"]
+
+
+class OptimalPlanner(_PlannerBase, _WeightedMixin):
+    """Eq. (15)-(16): polynomial with m free coefficients per joint minimising Eq. (14) (shooting)."""
+
+    kind: Literal["optimal"]
+    m: Annotated[int, Field(ge=1, le=12)] = 5
+    optimizer: Literal["nelder-mead", "l-bfgs-b", "slsqp"] = "nelder-mead"
+    maxiter: Annotated[int, Field(ge=1, le=100000)] | None = None
+    compare_m: list[Annotated[int, Field(ge=1, le=12)]] = Field(default_factory=list, max_length=8)
+    """Further m values planned (no simulation) for the Fig. 18 comparison."""
+
+
+class CollocationPlanner(_PlannerBase, _WeightedMixin):
+    """Eq. (16) by direct collocation (pyomo.dae + Ipopt); ``free = true``: free joint trajectory."""
+
+    kind: Literal["collocation"]
+    m: Annotated[int, Field(ge=1, le=12)] = 5
+    nfe: Annotated[int, Field(ge=2, le=400)] = 20
+    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    free: bool = False
+
+
+class RigidPlanner(_PlannerBase):
+    """Baseline 1: quintic with the rigid computed torque (Q_d = 0) plus the same PD."""
+
+    kind: Literal["rigid"]
+
+
+class ShapedPlanner(_PlannerBase):
+    """Baseline 2: ZV/ZVD input-shaped quintic tuned to the first locked mode at Theta_f."""
+
+    kind: Literal["shaped"]
+    shaper: Literal["zv", "zvd"] = "zvd"
+
+
+PlannerSpec = Annotated[
+    Union[QuinticPlanner, OptimalPlanner, CollocationPlanner, RigidPlanner, ShapedPlanner],
+    Field(discriminator="kind"),
+]
+
+
+# ----------------------------------------------------------------------------- [controller]
+class ConstantController(_Section):
+    """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
+
+    kind: Literal["constant"]
+    Kp: Any = None
+    Kd: Any = None
+
+    @field_validator("Kp", "Kd", mode="before")
+    @classmethod
+    def _gains(cls, v, info):
+        return None if v is None else _float_list(v, info.field_name, nonneg=True)
+
+
+class ScheduledController(_Section):
+    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Fig. 4, 25)."""
+
+    kind: Literal["scheduled"]
+    ratio: Pos = 0.5
+    margin: NonNeg | None = None
+
+
+ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field(discriminator="kind")]
+
+
+# ----------------------------------------------------------------------------- [simulation]
+class SimulationSpec(_Section):
+    """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
+
+    sample_period: Any = 0.005
+    t_after: NonNeg = 2.0
+    rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
+    atol: Pos = 1e-10
+    seed: Annotated[int, Field(ge=0)] = 0
+    output_period: Pos | None = None
+    validity_threshold: Pos = 0.10
+
+    @field_validator("sample_period", mode="before")
+    @classmethod
+    def _period(cls, v):
+        if v == "continuous":
+            return v
+        if not _is_number(v) or v <= 0:
+            raise ValueError('sample_period must be a positive number of seconds or "continuous"')
+        if v > 1.0:
+            raise ValueError("sample_period must be at most 1 s")
+        return float(v)
+
+
+# ----------------------------------------------------------------------------- [[scenarios]]
+class ScenarioSpec(_Section):
+    """A perturbation scenario (Sec. 4.2); ``preset = "paper"`` is the paper's disturbed plant.
+
+    Explicit keys override the preset's values.
+    """
+
+    name: str = "nominal"
+    preset: Literal["nominal", "paper"] = "nominal"
+    m_tip_scale: Pos | None = None
+    EI_scale: Pos | None = None
+    dtheta0: Any = None
+    dq0: Any = None
+    dq0_first_mode: float | None = None
+    noise: NonNeg | None = None
+    plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    seed: Annotated[int, Field(ge=0)] | None = None
+
+    @field_validator("dtheta0", mode="before")
+    @classmethod
+    def _dth(cls, v):
+        return None if v is None else _float_list(v, "dtheta0", allow_scalar=True)
+
+    @field_validator("dq0", mode="before")
+    @classmethod
+    def _dq(cls, v):
+        return None if v is None else _float_list(v, "dq0")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        if not NAME_RE.match(v):
+            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
+                             "'_', '.', '+', '-' (at most 48 characters)")
+        return v
+
+
+# ----------------------------------------------------------------------------- [sweep]
+class TfGrid(_Section):
+    """A t_f grid: ``{start, stop, step}`` (stop included) or explicit ``values``."""
+
+    start: Pos | None = None
+    stop: Pos | None = None
+    step: Pos | None = None
+    values: list[Pos] | None = None
+
+    @model_validator(mode="after")
+    def _shape(self):
+        if self.values is not None:
+            if any(x is not None for x in (self.start, self.stop, self.step)):
+                raise ValueError("give either a list of t_f values or {start, stop, step}, not both")
+            if len(self.values) > MAX_GRID:
+                raise ValueError(f"at most {MAX_GRID} t_f values")
+            return self
+        if None in (self.start, self.stop, self.step):
+            raise ValueError("a t_f range needs start, stop and step")
+        if self.stop < self.start:
+            raise ValueError(f"stop ({self.stop}) must be >= start ({self.start})")
+        if (self.stop - self.start) / self.step + 1 > MAX_GRID:
+            raise ValueError(f"this range has more than {MAX_GRID} points")
+        return self
+
+    def grid(self) -> list[float]:
+        """The t_f values (s), rounded to 1e-9 s so that points are stable cache keys."""
+        if self.values is not None:
+            vals = self.values
+        else:
+            k = int(math.floor((self.stop - self.start) / self.step + 1e-9))
+            vals = [self.start + i * self.step for i in range(k + 1)]
+        return sorted({round(float(v), 9) for v in vals})
+
+
+def _grid_input(v):
+    return {"values": v} if isinstance(v, list) else v
+
+
+class SweepSpec(_Section):
+    """``[sweep]``: Fig. 3 |e|^2(t_f) of the quintic and closed-loop planner comparison across t_f."""
+
+    tf: TfGrid
+    planners: list[str] = Field(default_factory=list)
+    planner_tf: TfGrid | None = None
+    """Grid for the closed-loop planner comparison (default: ``tf``)."""
+    scenario: str | None = None
+    e2_threshold: Pos | None = None
+    """|e|^2 level that names the critical t_f (default: the simulation layer's criterion)."""
+
+    @field_validator("tf", "planner_tf", mode="before")
+    @classmethod
+    def _grid(cls, v):
+        return _grid_input(v)
+
+
+# ----------------------------------------------------------------------------- [report]
+class ReportSpec(_Section):
+    """``[report]``: output formats and title."""
+
+    formats: list[Literal["html", "pdf"]] = Field(default_factory=lambda: ["html", "pdf"], min_length=1)
+    title: str | None = None
+
+
+# ----------------------------------------------------------------------------- root
+class Study(_Section):
+    """A whole study file."""
+
+    name: str | None = None
+    description: str = ""
+    arm: ArmSpec
+    motion: MotionSpec
+    planners: list[PlannerSpec] = Field(min_length=1, max_length=32)
+    controller: ControllerSpec = Field(default_factory=lambda: ConstantController(kind="constant"))
+    simulation: SimulationSpec = Field(default_factory=SimulationSpec)
+    scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
+    sweep: SweepSpec | None = None
+    report: ReportSpec = Field(default_factory=ReportSpec)
+
+    @field_validator("controller", mode="before")
+    @classmethod
+    def _default_kind(cls, v):
+        if isinstance(v, dict) and "kind" not in v:
+            return {"kind": "constant", **v}
+        return v
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        if v is not None and not NAME_RE.match(v):
+            raise ValueError("a study name must start with a letter or digit and use only letters, digits, "
+                             "'_', '.', '+', '-' (at most 48 characters)")
+        return v
+
+    def planner(self, name: str):
+        """The planner called ``name``."""
+        for p in self.planners:
+            if p.label == name:
+                return p
+        raise KeyError(name)
+
+    def planner_tfs(self, p) -> list[float]:
+        """Travelling times a planner runs at."""
+        return list(p.tf) if p.tf is not None else self.motion.tf_list
+
+
+@dataclass(frozen=True)
+class LoadedStudy:
+    """A validated study with where it came from."""
+
+    study: Study
+    path: str
+    sha256: str
+    text: str
+
+    @property
+    def name(self) -> str:
+        return self.study.name or "study"
+
+
+# ----------------------------------------------------------------------------- error translation
+def _unwrap(ann):
+    """Strip Annotated/Optional wrappers; return (origin-kind, payload)."""
+    while True:
+        origin = typing.get_origin(ann)
+        if origin is Annotated:
+            ann = typing.get_args(ann)[0]
+            continue
+        if origin is Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            models = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
+            if len(args) == 1:
+                ann = args[0]
+                continue
+            if models:
+                return "union", models
+            return "other", ann
+        if origin in (list, tuple):
+            return "list", typing.get_args(ann)[0]
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            return "model", ann
+        return "other", ann
+
+
+def _walk(loc, data) -> tuple[list, list]:
+    """Map a pydantic loc onto the user's key path; return (path parts, model class chain)."""
+    parts: list = []
+    models: list = [Study]
+    ann: Any = Study
+    node: Any = data
+    for comp in loc:
+        kind, payload = _unwrap(ann)
+        if kind == "union":
+            tags = {}
+            for mdl in payload:
+                f = mdl.model_fields.get("kind")
+                if f is not None:
+                    for t in typing.get_args(f.annotation):
+                        tags[t] = mdl
+            if comp in tags:  # pydantic's discriminator step: not in the user's file
+                ann = tags[comp]
+                models.append(ann)
+                continue
+            kind, payload = "model", payload[0]
+        if kind == "model" and isinstance(comp, str):
+            if comp == "values" and payload is TfGrid and isinstance(node, list):
+                ann = payload.model_fields["values"].annotation  # the list form of a t_f grid
+                continue
+            parts.append(comp)
+            fld = payload.model_fields.get(comp)
+            ann = fld.annotation if fld is not None else Any
+            node = node.get(comp) if isinstance(node, dict) else None
+            if fld is not None:
+                k2, p2 = _unwrap(ann)
+                if k2 == "model":
+                    models.append(p2)
+        elif kind == "list" and isinstance(comp, int):
+            parts.append(comp)
+            ann = payload
+            node = node[comp] if isinstance(node, list) and comp < len(node) else None
+            k2, p2 = _unwrap(ann)
+            if k2 == "model":
+                models.append(p2)
+        else:
+            parts.append(comp)
+            ann = Any
+    return parts, models
+
+
+_MESSAGES = {
+    "greater_than": "must be > {gt}",
+    "greater_than_equal": "must be >= {ge}",
+    "less_than": "must be < {lt}",
+    "less_than_equal": "must be <= {le}",
+    "finite_number": "must be a finite number",
+    "int_type": "must be an integer",
+    "int_from_float": "must be an integer",
+    "float_type": "must be a number",
+    "bool_type": "must be true or false",
+    "string_type": "must be a string",
+    "list_type": "must be a list",
+    "model_type": "must be a table",
+    "model_attributes_type": "must be a table",
+    "dict_type": "must be a table",
+    "too_short": "needs at least {min_length} entries",
+    "too_long": "allows at most {max_length} entries",
+}
+
+
+def _issue_from_pydantic(err: dict, data: dict) -> Issue:
+    loc = tuple(err.get("loc", ()))
+    typ = err.get("type", "")
+    ctx = err.get("ctx") or {}
+    value = err.get("input", MISSING)
+    if typ == "extra_forbidden":
+        parts, models = _walk(loc[:-1], data)
+        key = loc[-1]
+        allowed = sorted(models[-1].model_fields) if models else []
+        hint = did_you_mean(str(key), allowed)
+        msg = f"unknown key {key!r}" + (f"; did you mean {hint!r}?" if hint else "")
+        return Issue(format_path([*parts, key]), msg, value, "one of: " + ", ".join(allowed))
+    parts, models = _walk(loc, data)
+    path = format_path(parts)
+    if typ == "missing":
+        return Issue(path, "missing required key")
+    if typ == "union_tag_invalid":
+        tag = ctx.get("tag")
+        tags = [t.strip(" '") for t in str(ctx.get("expected_tags", "")).split(",")]
+        hint = did_you_mean(str(tag), tags)
+        return Issue(format_path([*parts, "kind"]), "unknown kind" + (f"; did you mean {hint!r}?" if hint else ""),
+                     tag, "one of: " + ", ".join(tags))
+    if typ == "union_tag_not_found":
+        return Issue(format_path([*parts, "kind"]), "missing required key 'kind'", MISSING,
+                     "one of: " + ", ".join(PLANNER_KINDS) if parts[:1] == ["planners"] else None)
+    if typ == "literal_error":
+        expected = str(ctx.get("expected", ""))
+        opts = re.findall(r"'([^']*)'", expected)
+        hint = did_you_mean(str(value), opts) if isinstance(value, str) else None
+        return Issue(path, "not an allowed value" + (f"; did you mean {hint!r}?" if hint else ""), value, expected)
+    msg = _MESSAGES[typ].format(**ctx) if typ in _MESSAGES else str(err.get("msg", "invalid value"))
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if isinstance(value, dict) and typ in ("value_error", "assertion_error"):
+        value = MISSING
+    return Issue(path, msg, value)
+
+
+# ----------------------------------------------------------------------------- cross-section checks
+def check_study(study: Study) -> list[Issue]:
+    """Checks across sections: vector lengths against n and n_e, unique names, references.
+
+    Returns the list of issues (empty when the study is consistent).
+    """
+    issues: list[Issue] = []
+    arm = study.arm
+    n = arm.n_links
+    if isinstance(arm.modes, list) and len(arm.modes) != n:
+        issues.append(Issue("arm.modes", f"has {len(arm.modes)} entries but the arm has {n} links", arm.modes,
+                            f"{n} integers (one per link) or one integer"))
+        return issues
+    ne = sum(arm.modes_tuple())
+    for key in ("theta0", "thetaf"):
+        v = getattr(study.motion, key)
+        if len(v) != n:
+            issues.append(Issue(f"motion.{key}", f"has {len(v)} entries but the arm has {n} links", v,
+                                f"{n} joint angles (rad)"))
+    seen: dict[str, int] = {}
+    for i, p in enumerate(study.planners):
+        if p.label in seen:
+            issues.append(Issue(f"planners[{i}].name", f"duplicate planner name (also planners[{seen[p.label]}])",
+                                p.label, "a unique name per planner"))
+        seen.setdefault(p.label, i)
+        if isinstance(p, (OptimalPlanner, CollocationPlanner)):
+            for key, size, what in (("K1", ne, "n_e"), ("K2", ne, "n_e"), ("u_max", n, "n")):
+                v = getattr(p, key)
+                if isinstance(v, list) and len(v) != size:
+                    issues.append(Issue(f"planners[{i}].{key}", f"has {len(v)} entries", v,
+                                        f"{size} entries ({what} = {size})"))
+            if p.torque_weight > 0 and p.u_max is None:
+                issues.append(Issue(f"planners[{i}].u_max", "required when torque_weight > 0", MISSING,
+                                    f"{n} positive torque limits (N m)"))
+    c = study.controller
+    if isinstance(c, ConstantController):
+        for key in ("Kp", "Kd"):
+            v = getattr(c, key)
+            if v is None and n != 2:
+                issues.append(Issue(f"controller.{key}", f"required: the paper's default gains are for 2 joints, "
+                                    f"this arm has {n}", MISSING, f"{n} gains"))
+            elif v is not None and len(v) != n:
+                issues.append(Issue(f"controller.{key}", f"has {len(v)} entries but the arm has {n} joints", v,
+                                    f"{n} gains"))
+    names: dict[str, int] = {}
+    for i, s in enumerate(study.scenarios):
+        if s.name in names:
+            issues.append(Issue(f"scenarios[{i}].name", f"duplicate scenario name (also scenarios[{names[s.name]}])",
+                                s.name, "a unique name per scenario"))
+        names.setdefault(s.name, i)
+        if isinstance(s.dtheta0, list) and len(s.dtheta0) != n:
+            issues.append(Issue(f"scenarios[{i}].dtheta0", f"has {len(s.dtheta0)} entries", s.dtheta0,
+                                f"{n} joint offsets (rad) or one number"))
+        if s.dq0 is not None and len(s.dq0) != ne:
+            issues.append(Issue(f"scenarios[{i}].dq0", f"has {len(s.dq0)} entries", s.dq0,
+                                f"{ne} elastic coordinates (n_e = {ne})"))
+        if s.dq0 is not None and s.dq0_first_mode is not None:
+            issues.append(Issue(f"scenarios[{i}].dq0_first_mode", "give dq0 or dq0_first_mode, not both",
+                                s.dq0_first_mode))
+    if study.sweep is not None:
+        sw = study.sweep
+        for j, name in enumerate(sw.planners):
+            if name not in seen:
+                hint = did_you_mean(name, seen)
+                issues.append(Issue(f"sweep.planners[{j}]", "no planner of this name"
+                                    + (f"; did you mean {hint!r}?" if hint else ""), name,
+                                    "one of: " + ", ".join(seen)))
+        if sw.scenario is not None and sw.scenario not in names:
+            hint = did_you_mean(sw.scenario, names)
+            issues.append(Issue("sweep.scenario", "no scenario of this name"
+                                + (f"; did you mean {hint!r}?" if hint else ""), sw.scenario,
+                                "one of: " + ", ".join(names)))
+    return issues
+
+
+# ----------------------------------------------------------------------------- loading
+_TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
+
+
+def parse_study(text: str, file: str = "<study>") -> LoadedStudy:
+    """Parse and validate study TOML text; raise :class:`StudyError` on any problem."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc)
+        m = _TOML_POS.search(msg)
+        line, col = (int(m.group(1)), int(m.group(2))) if m else (None, None)
+        clean = _TOML_POS.sub("", msg).strip()
+        lines = text.splitlines()
+        src = lines[line - 1] if line is not None and 0 < line <= len(lines) else None
+        raise StudyError(file, (Issue("<toml>", clean, line=line, column=col, source=src),),
+                         kind="TOML syntax error") from None
+    try:
+        study = Study.model_validate(data)
+    except ValidationError as exc:
+        issues = [_issue_from_pydantic(e, data) for e in exc.errors()]
+        raise StudyError(file, tuple(issues)) from None
+    issues = check_study(study)
+    if issues:
+        raise StudyError(file, tuple(issues))
+    if study.name is None:
+        stem = Path(file).stem
+        safe = re.sub(r"[^A-Za-z0-9_.+\-]", "_", stem)[:48] or "study"
+        study = study.model_copy(update={"name": safe})
+    return LoadedStudy(study=study, path=str(file), sha256=hashlib.sha256(text.encode()).hexdigest(), text=text)
+
+
+def load_study(path: str | Path) -> LoadedStudy:
+    """Read and validate a study file; raise :class:`StudyError` naming the file on any problem."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise StudyError(str(p), (Issue("<file>", exc.strerror or str(exc)),), kind="cannot read study") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(str(p), (Issue("<file>", f"not UTF-8 text ({exc.reason} at byte {exc.start})"),),
+                         kind="cannot read study") from None
+    return parse_study(text, str(p))
+
+
+def parse_tf_grid(text: str) -> TfGrid:
+    """``"1:8:0.25"`` (start:stop:step) or ``"2,3,5"`` -> :class:`TfGrid`; ValueError on bad input."""
+    s = text.strip()
+    try:
+        if ":" in s:
+            bits = s.split(":")
+            if len(bits) != 3:
+                raise ValueError
+            start, stop, step = (float(b) for b in bits)
+            data: dict = {"start": start, "stop": stop, "step": step}
+        else:
+            data = {"values": [float(b) for b in s.split(",") if b.strip()]}
+    except ValueError:
+        raise ValueError(f"--tf {text!r}: expected START:STOP:STEP (e.g. 1:8:0.25) or a list like 2,3,5") from None
+    try:
+        return TfGrid.model_validate(data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        msg = str(e.get("msg", "")).removeprefix("Value error, ")
+        where = ".".join(str(x) for x in e.get("loc", ()))
+        raise ValueError(f"--tf {text!r}: {where + ': ' if where else ''}{msg}") from None
+
+
+def spec_hash(obj: Any, n: int = 12) -> str:
+    """Stable short hash of plain data (pydantic models dumped to JSON first)."""
+    if isinstance(obj, BaseModel):
+        obj = obj.model_dump(mode="json")
+    blob = json.dumps(obj, sort_keys=True, default=_json_default, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def _json_default(o):
+    if isinstance(o, BaseModel):
+        return o.model_dump(mode="json")
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,31 @@
+"""Control layer (paper Sec. 3.2): backward recursion (Eq. 11-12), feedforward (Eq. 10), joint feedback (Eq. 13)."""
+
+from .feedback import (
+    ConstantGain,
+    GainAt,
+    GainSamples,
+    ScheduledGain,
+    closed_loop_matrix,
+    linearise,
+    schedule_gain,
+    spectral_abscissa,
+)
+from .feedforward import elastic_acceleration, feedforward, rigid_computed_torque
+from .recursion import DesiredMotion, RecursionResult, backward_recursion
+
+__all__ = [
+    "backward_recursion",
+    "RecursionResult",
+    "DesiredMotion",
+    "feedforward",
+    "elastic_acceleration",
+    "rigid_computed_torque",
+    "ConstantGain",
+    "ScheduledGain",
+    "GainAt",
+    "GainSamples",
+    "schedule_gain",
+    "linearise",
+    "closed_loop_matrix",
+    "spectral_abscissa",
+]

@@ -72,6 +72,14 @@ def test_desired_motion_satisfies_both_halves_of_the_model(arm, slow):
         assert np.allclose(acc[arm.n:], d.ddQ[i], atol=1e-10 * scale)
 
 
+def test_scalar_feedforward_matches_the_grid_evaluation(slow):
+    t = np.array([-1.0, 0.0, 0.37, 2.5, 4.99, 5.0, 6.0])
+    u = slow.desired(t).u_ff
+    for i, ti in enumerate(t):
+        assert np.allclose(slow.feedforward_at(ti), u[i], rtol=1e-13, atol=1e-13)
+        assert np.allclose(slow.desired(ti).u_ff, u[i], rtol=1e-13, atol=1e-13)
+
+
 def test_dense_output_is_a_solution_of_eq11(arm, slow):
     """Q_d' is the derivative of Q_d and Q_d'' (Eq. 11) the derivative of Q_d' along the dense output."""
     t = np.linspace(0.2, 4.8, 15)

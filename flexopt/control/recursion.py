@@ -77,7 +77,60 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
             for a in range(ne):
                 out[ne + a] = np.nan
 
-    return SimpleNamespace(elastic_rhs=elastic_rhs)
+    mass_matrix = kern.mass_matrix
+    bias = kern.bias
+    dense_eval = ode.dense_eval
+
+    @numba.njit
+    def feedforward_at(t, x, c, t_nodes, dense, t0, tf, p, K_ee, D_ee, out):
+        """Eq. (10) at one time from the dense recursion output (rest outside [t0, tf])."""
+        th = np.empty(n)
+        dth = np.empty(n)
+        ddth = np.empty(n)
+        eval_ppoly(x, c, t, th, dth, ddth)
+        y = np.zeros(2 * ne)
+        ddQ = np.zeros(ne)
+        q = np.empty(N)
+        qd = np.empty(N)
+        inside = t >= t0 and t <= tf
+        if inside:
+            dense_eval(t_nodes, dense, t, y)
+        for j in range(n):
+            q[j] = th[j]
+            qd[j] = dth[j]
+        for j in range(ne):
+            q[n + j] = y[j]
+            qd[n + j] = y[ne + j]
+        if inside:
+            M_e = np.empty((ne, N))
+            h_e = np.empty(ne)
+            A = np.empty((ne, ne))
+            r = np.empty(ne)
+            elastic_rows(q, qd, p, M_e, h_e)
+            for a in range(ne):
+                acc = -h_e[a]
+                for j in range(n):
+                    acc -= M_e[a, j] * ddth[j]
+                for b in range(ne):
+                    acc -= K_ee[a, b] * y[b] + D_ee[a, b] * y[ne + b]
+                    A[a, b] = M_e[a, n + b]
+                r[a] = acc
+            if not cholesky_solve(A, r, ddQ):
+                return False
+        M = np.empty((N, N))
+        h = np.empty(N)
+        mass_matrix(q, p, M)
+        bias(q, qd, p, h)
+        for a in range(n):
+            acc = h[a]
+            for j in range(n):
+                acc += M[a, j] * ddth[j]
+            for b in range(ne):
+                acc += M[a, n + b] * ddQ[b]
+            out[a] = acc
+        return True
+
+    return SimpleNamespace(elastic_rhs=elastic_rhs, feedforward_at=feedforward_at)
 
 
 # The integrator functions that take ``rhs`` as an argument are declared with
@@ -219,6 +272,7 @@ class RecursionResult:
     rtol: float
     atol: float
     model: object = field(repr=False)
+    _ff_data: tuple | None = field(default=None, init=False, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -271,8 +325,20 @@ class RecursionResult:
         return DesiredMotion(tt.copy(), th, dth, ddth, Q, dQ, ddQ, u)
 
     def feedforward_at(self, t: float) -> np.ndarray:
-        """u_ff(t) of Eq. (10) at one time, shape (n,) (convenience for ODE callbacks)."""
-        return self.desired(float(t)).u_ff
+        """u_ff(t) of Eq. (10) at one time, shape (n,): one compiled call, for ODE callbacks."""
+        self._require_ok()
+        model = self.model
+        n = model.n
+        if self._ff_data is None:
+            object.__setattr__(self, "_ff_data", (
+                _rhs_for(model).feedforward_at, self.trajectory.breakpoints, self.trajectory.coefficients,
+                self.solution.t_nodes, self.solution.dense_coeffs, model.params,
+                np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:])))
+        fn, x, c, tn, dc, p, K_ee, D_ee = self._ff_data
+        out = np.empty(n)
+        if not fn(float(t), x, c, tn, dc, self.t0, self.tf, p, K_ee, D_ee, out):
+            raise FloatingPointError(f"M_ee is not positive definite at t = {t}")
+        return out
 
     def _require_ok(self) -> None:
         if not self.ok:

@@ -1,0 +1,160 @@
+"""Execution backends: run independent study tasks serially or in worker processes.
+
+A task is a top-level (picklable) function of plain data returning plain data,
+so any executor can run it; a Dask or MPI backend only has to implement
+:class:`Backend`.  ``on_done(index, result)`` is called in the calling process
+as each task finishes (in completion order), which is where the runner
+stores per-point results atomically and advances progress bars.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Protocol, Sequence
+
+__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend"]
+
+OnDone = Callable[[int, Any], None]
+
+
+class Backend(Protocol):
+    """Maps a picklable function over items; results in input order."""
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], on_done: OnDone | None = None) -> list:
+        ...
+
+
+@dataclass(frozen=True)
+class SerialBackend:
+    """Run tasks one after the other in this process (debugging, tiny studies)."""
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+    def __enter__(self) -> "SerialBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        out = []
+        for i, item in enumerate(items):
+            r = fn(item)
+            out.append(r)
+            if on_done is not None:
+                on_done(i, r)
+        return out
+
+
+class ProcessBackend:
+    """Run tasks in a pool of worker processes (``concurrent.futures.ProcessPoolExecutor``).
+
+    Compiled numba code is the expensive part of a fresh worker (several
+    seconds per kernel, per process).  With the ``fork`` start method and
+    ``warmup=True`` (the default on Linux) the first task of every :meth:`map`
+    runs in the calling process, which compiles what the tasks need, and the
+    pool is forked afterwards so that the workers inherit the compiled code.
+    With ``spawn`` each worker compiles (or loads from numba's disk cache) once
+    and the pool is reused across calls until :meth:`close`.
+
+    Parameters
+    ----------
+    workers : int
+        Number of worker processes (>= 1).
+    start_method : {"fork", "spawn", "forkserver"}, optional
+        Default: ``fork`` where available, else ``spawn``.
+    warmup : bool
+        Run the first task of each map in this process before starting the pool.
+    """
+
+    def __init__(self, workers: int = 2, start_method: str | None = None, warmup: bool = True):
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"ProcessBackend.workers must be an integer >= 1, got {workers!r}")
+        methods = multiprocessing.get_all_start_methods()
+        if start_method is None:
+            start_method = "fork" if "fork" in methods else "spawn"
+        if start_method not in methods:
+            raise ValueError(f"ProcessBackend.start_method must be one of {methods}, got {start_method!r}")
+        self.workers = workers
+        self.start_method = start_method
+        self.warmup = bool(warmup)
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __repr__(self) -> str:
+        return f"ProcessBackend(workers={self.workers}, start_method={self.start_method!r}, warmup={self.warmup})"
+
+    @property
+    def _forking(self) -> bool:
+        return self.start_method == "fork"
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context(self.start_method)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        return self._pool
+
+    def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        items = list(items)
+        results: list = [None] * len(items)
+        first = 0
+        if items and self.warmup and self._forking:
+            results[0] = fn(items[0])  # compiles here; the forked workers inherit it
+            if on_done is not None:
+                on_done(0, results[0])
+            first = 1
+        rest = range(first, len(items))
+        if len(rest) == 0:
+            return results
+        if len(rest) == 1 or self.workers == 1:
+            for i in rest:
+                results[i] = fn(items[i])
+                if on_done is not None:
+                    on_done(i, results[i])
+            return results
+        pool = self._executor()
+        futures: dict[Future, int] = {pool.submit(fn, items[i]): i for i in rest}
+        pending = set(futures)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    i = futures[f]
+                    results[i] = f.result()
+                    if on_done is not None:
+                        on_done(i, results[i])
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            self.close(cancel=True)
+            raise
+        if self._forking:
+            self.close()  # fork afresh next time, after the next warm-up
+        return results
+
+    def close(self, cancel: bool = False) -> None:
+        """Shut the worker pool down (``cancel``: drop queued tasks)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=cancel)
+            self._pool = None
+
+    def __enter__(self) -> "ProcessBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close(cancel=exc[0] is not None)
+
+
+def make_backend(workers: int | None) -> Backend:
+    """``workers`` <= 1: :class:`SerialBackend`; otherwise a :class:`ProcessBackend`.
+
+    ``None`` means ``min(2, os.cpu_count())``.
+    """
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    if workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers}")
+    return SerialBackend() if workers <= 1 else ProcessBackend(workers=workers)

@@ -2,14 +2,51 @@
 
 :func:`simulate` runs the plant (possibly perturbed, :class:`Perturbation`)
 under feedforward plus joint PD with a zero-order-hold digital controller;
-:class:`Metrics` and :func:`metrics_table` summarise runs.
+:class:`Metrics` and :func:`metrics_table` summarise runs;
+:mod:`~flexopt.simulation.baselines` gives the desired sources compared
+(the method, rigid computed torque, input shaping) and
+:mod:`~flexopt.simulation.sweep` the t_f sweeps (Fig. 3).
 """
 
-from .closed_loop import SimulationOptions, SimulationResult, SimulationStats, simulate
+from .baselines import (
+    PLANNERS,
+    RigidDesired,
+    make_shaper,
+    method_desired,
+    method_planner,
+    rigid_desired,
+    rigid_planner,
+    shaped_desired,
+    shaped_planner,
+)
+from .closed_loop import (
+    SimulationOptions,
+    SimulationResult,
+    SimulationStats,
+    simulate,
+    zoh_velocity_gain_limit,
+)
 from .metrics import Metrics, compute_metrics, metrics_table
 from .perturbation import InitialError, MeasurementNoise, Perturbation
+from .sweep import (
+    DEFAULT_TF_GRID,
+    SweepPoint,
+    SweepResult,
+    closed_loop_point,
+    closed_loop_sweep,
+    critical_tf,
+    paper_gain,
+    scheduled_gain,
+    tf_sweep,
+    tf_sweep_point,
+    upper_envelope,
+)
 
 __all__ = [
-    "InitialError", "MeasurementNoise", "Metrics", "Perturbation", "SimulationOptions",
-    "SimulationResult", "SimulationStats", "compute_metrics", "metrics_table", "simulate",
+    "DEFAULT_TF_GRID", "InitialError", "MeasurementNoise", "Metrics", "PLANNERS", "Perturbation",
+    "RigidDesired", "SimulationOptions", "SimulationResult", "SimulationStats", "SweepPoint", "SweepResult",
+    "closed_loop_point", "closed_loop_sweep", "compute_metrics", "critical_tf", "make_shaper",
+    "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",
+    "scheduled_gain", "shaped_desired", "shaped_planner", "simulate", "tf_sweep", "tf_sweep_point",
+    "upper_envelope", "zoh_velocity_gain_limit",
 ]

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -42,7 +42,7 @@ from ..numerics.ode import STATUS_NAMES, dop853_advance
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate"]
+__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "zoh_velocity_gain_limit"]
 
 
 # ---------------------------------------------------------------------------- options
@@ -283,6 +283,33 @@ def _zoh_loop(model: ArmModel):
 
 
 # ---------------------------------------------------------------------------- helpers
+def zoh_velocity_gain_limit(plant: ArmModel, sample_period: float, theta) -> np.ndarray:
+    """Largest joint velocity gains (n,) a zero-order-hold loop of period Ts tolerates at Theta (N m s/rad).
+
+    At high frequency joint j behaves as a single inertia J_j = 1 / (M^-1)_jj
+    (the joint inertia with every other coordinate free, at Q = 0): sampled
+    velocity feedback on it, v_{k+1} = (1 - Kd Ts / J_j) v_k, is stable only
+    for ``Kd < 2 J_j / Ts``.  With the Table-1 arm J_2 is about 4.5e-4 kg m^2
+    (the hub plus what the clamped modes leave), so at the testbed's 5 ms the
+    bound on Kd_2 is about 0.18 N m s/rad.  A necessary condition (decoupled,
+    rigid-body high-frequency limit), not a sufficient one.
+    """
+    Ts = float(sample_period)
+    if not (np.isfinite(Ts) and Ts > 0):
+        raise ValueError(f"sample_period must be > 0, got {sample_period!r}")
+    q = np.concatenate([np.asarray(theta, float).reshape(plant.n), np.zeros(plant.ne)])
+    Minv = np.linalg.inv(plant.mass_matrix(q))
+    return 2.0 / (np.diag(Minv)[:plant.n] * Ts)
+
+
+def _zoh_gain_ratio(plant: ArmModel, Ts: float | None, Kd: np.ndarray, thetas) -> float | None:
+    """max_j max_t Kd_j(t) / (2 J_j / Ts) over the given joint configurations (None: continuous)."""
+    if Ts is None:
+        return None
+    lim = np.min([zoh_velocity_gain_limit(plant, Ts, th) for th in thetas], axis=0)
+    return float(np.max(np.max(np.abs(Kd), axis=0) / lim))
+
+
 def _source_ok(source) -> tuple[bool, str]:
     ok = getattr(source, "ok", True)
     if ok:
@@ -371,7 +398,7 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
 
 
 def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, status,
-            stats, t0, tf, theta_f, decim, peak_ratio_desired) -> SimulationResult:
+            stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None) -> SimulationResult:
     n, N = plant.n, plant.N
     theta, Q = Y[:, :n], Y[:, n:N]
     dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
@@ -385,6 +412,12 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
         extra_warnings=() if status == "success" else (status,))
     if stats.n_saturated:
         metrics = _with_warning(metrics, f"torque saturated at {stats.n_saturated} joint samples")
+    if zoh_ratio is not None:
+        metrics = replace(metrics, zoh_gain_ratio=zoh_ratio)
+        if zoh_ratio >= 1.0:
+            metrics = _with_warning(metrics, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
+                                             f"bound 2 J/Ts (Ts = {options.sample_period:g} s): the sampled "
+                                             "loop is expected to be unstable; shorten sample_period")
     sl = slice(None, None, decim)
     return SimulationResult(
         t=t[sl], theta=theta[sl], dtheta=dtheta[sl], Q=Q[sl], dQ=dQ[sl], u=U[sl], theta_d=theta_d[sl],
@@ -394,7 +427,6 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
 
 
 def _with_warning(m: Metrics, text: str) -> Metrics:
-    from dataclasses import replace
     return replace(m, warnings=m.warnings + (text,))
 
 
@@ -432,8 +464,9 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     work = np.concatenate([[0.0], np.cumsum(dW)])
     stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
     decim = int(round(options.effective_output_period / Ts))
+    zoh_ratio = _zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
     return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, status,
-                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None))
+                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio)
 
 
 def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf, theta_f):

@@ -50,6 +50,11 @@ class Metrics:
         Integrator work (accepted steps, right-hand-side evaluations).
     seconds : float
         Wall time of the simulation.
+    zoh_gain_ratio : float or None
+        Largest velocity gain over the zero-order-hold bound ``2 J / Ts``
+        (:func:`~flexopt.simulation.closed_loop.zoh_velocity_gain_limit`);
+        >= 1 means the sampled loop is expected to be unstable.  None for
+        continuous control.
     """
 
     tf: float
@@ -68,6 +73,7 @@ class Metrics:
     n_steps: int = 0
     n_rhs: int = 0
     seconds: float = 0.0
+    zoh_gain_ratio: float | None = None
 
     @property
     def residual_peak(self) -> float:
@@ -94,6 +100,7 @@ class Metrics:
         row["e2"] = self.e2
         row["peak_deflection_ratio_desired"] = self.peak_deflection_ratio_desired
         row["peak_deflection_ratio_sim"] = self.peak_deflection_ratio_sim
+        row["zoh_gain_ratio"] = self.zoh_gain_ratio
         row["valid"] = self.valid
         row["n_steps"] = self.n_steps
         row["n_rhs"] = self.n_rhs

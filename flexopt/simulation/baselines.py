@@ -1,0 +1,143 @@
+"""Desired sources for the closed loop: the paper's method and two baselines (Sec. 1, Sec. 4.2).
+
+A *desired source* has ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``
+(joint motion, elastic motion and feedforward on a time grid); the closed
+loop adds the same joint PD of Eq. (13) to each.
+
+* :func:`method_desired`: the paper's backward recursion (Eq. 11-12) and
+  the feedforward of Eq. (10) along it; returns the control layer's
+  :class:`~flexopt.control.recursion.RecursionResult`.
+* :func:`rigid_desired`: rigid computed torque, Eq. (10) with Q_d = 0
+  (the "rigid" feedforward of the input-shaping literature, ref. [15]).
+* :func:`shaped_desired`: a ZV/ZVD input-shaped quintic tuned to the first
+  locked mode at Theta_f, finishing at the same t_f, with the rigid computed
+  torque (refs. [4], [15]).
+
+The ``*_planner`` functions are the same with the signature
+``planner(model, theta0, thetaf, tf)`` used by
+:func:`flexopt.simulation.sweep.closed_loop_sweep` (module-level, so they
+pickle for process pools).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control.feedforward import rigid_computed_torque
+from ..control.recursion import DesiredMotion, RecursionResult, backward_recursion
+from ..model.dynamics import ArmModel
+from ..trajectories import JointTrajectory, quintic, shaped_quintic, zv_shaper, zvd_shaper
+from ..trajectories.shaping import Shaper
+
+__all__ = [
+    "RigidDesired",
+    "make_shaper",
+    "method_desired",
+    "rigid_desired",
+    "shaped_desired",
+    "method_planner",
+    "rigid_planner",
+    "shaped_planner",
+    "PLANNERS",
+]
+
+_SHAPERS = {"zv": zv_shaper, "zvd": zvd_shaper}
+
+
+@dataclass(frozen=True, eq=False)
+class RigidDesired:
+    """Desired source with Q_d = 0 and the rigid computed torque (Eq. 10 with Q_d = 0) as feedforward.
+
+    Attributes
+    ----------
+    model : ArmModel
+        Model used for the computed torque.
+    trajectory : JointTrajectory
+        Desired joint motion.
+    name : str
+        Label ("rigid", "ZVD-shaped", ...).
+    shaper : Shaper or None
+        The input shaper when the trajectory is shaped.
+    """
+
+    model: ArmModel = field(repr=False)
+    trajectory: JointTrajectory
+    name: str = "rigid"
+    shaper: Shaper | None = None
+
+    status = "success"
+    message = "rigid computed torque (no elastic plan)"
+    ok = True
+    e2 = None  # no desired elastic initial state
+    peak_deflection_ratio = 0.0
+
+    @property
+    def t0(self) -> float:
+        return self.trajectory.t0
+
+    @property
+    def tf(self) -> float:
+        return self.trajectory.tf
+
+    def desired(self, t) -> DesiredMotion:
+        """Theta_d, its derivatives and u_ff = M_rr(Theta_d) Theta_d'' + h_r(Theta_d, Theta_d'); Q_d = 0."""
+        t_arr = np.asarray(t, dtype=np.float64)
+        if t_arr.ndim > 1:
+            raise ValueError(f"t must be a scalar or 1-D, got shape {t_arr.shape}")
+        tt = np.atleast_1d(t_arr)
+        s = self.trajectory.evaluate(tt)
+        u = rigid_computed_torque(self.model, self.trajectory, tt)
+        z = np.zeros((tt.size, self.model.ne))
+        if t_arr.ndim == 0:
+            return DesiredMotion(t_arr.copy(), s.theta[0], s.dtheta[0], s.ddtheta[0], z[0], z[0], z[0], u[0])
+        return DesiredMotion(tt.copy(), s.theta, s.dtheta, s.ddtheta, z, z.copy(), z.copy(), u)
+
+
+def method_desired(model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,
+                   atol: float = 1e-10) -> RecursionResult:
+    """The paper's desired source: backward recursion (Eq. 11-12) along ``trajectory``."""
+    return backward_recursion(model, trajectory, rtol=rtol, atol=atol)
+
+
+def rigid_desired(model: ArmModel, trajectory: JointTrajectory) -> RigidDesired:
+    """Rigid computed-torque baseline along ``trajectory`` (Q_d = 0)."""
+    return RigidDesired(model, trajectory, name="rigid")
+
+
+def make_shaper(model: ArmModel, thetaf, kind: str = "zvd") -> Shaper:
+    """ZV or ZVD shaper tuned to the first locked linearised mode at Theta_f (undamped design)."""
+    key = str(kind).lower()
+    if key not in _SHAPERS:
+        raise ValueError(f"shaper kind must be one of {sorted(_SHAPERS)}, got {kind!r}")
+    omega = float(model.locked_frequencies(np.asarray(thetaf, float))[0])
+    return _SHAPERS[key](omega)
+
+
+def shaped_desired(model: ArmModel, theta0, thetaf, tf: float, kind: str = "zvd",
+                   t0: float = 0.0) -> RigidDesired:
+    """Input-shaped quintic (ZV/ZVD on the first locked mode at Theta_f) ending at ``tf``,
+    with rigid computed torque.  Raises ValueError when the shaper is longer than the motion."""
+    shaper = make_shaper(model, thetaf, kind)
+    traj = shaped_quintic(theta0, thetaf, tf, shaper, t0=t0)
+    return RigidDesired(model, traj, name=f"{shaper.name}-shaped", shaper=shaper)
+
+
+# ---------------------------------------------------------------------------- planners
+def method_planner(model: ArmModel, theta0, thetaf, tf: float):
+    """Quintic (Sec. 3.2) + backward recursion: the paper's method for slow motion."""
+    return method_desired(model, quintic(theta0, thetaf, tf))
+
+
+def rigid_planner(model: ArmModel, theta0, thetaf, tf: float):
+    """Quintic + rigid computed torque."""
+    return rigid_desired(model, quintic(theta0, thetaf, tf))
+
+
+def shaped_planner(model: ArmModel, theta0, thetaf, tf: float):
+    """ZVD-shaped quintic + rigid computed torque."""
+    return shaped_desired(model, theta0, thetaf, tf, kind="zvd")
+
+
+PLANNERS = {"method": method_planner, "rigid": rigid_planner, "zvd": shaped_planner}

@@ -296,3 +296,13 @@ def test_schedule_gain_flags_unreachable_margin(arm, slow):
     assert sg.abscissa[0] > -sg.sigma[0]
     with pytest.raises(ValueError, match="margin"):
         schedule_gain(arm, slow, margin=0.0)
+
+
+def test_public_api_is_documented():
+    import flexopt.control as control
+
+    for name in control.__all__:
+        doc = getattr(control, name).__doc__
+        assert doc and doc.strip(), f"{name} has no docstring"
+    for fn in (backward_recursion, feedforward, schedule_gain):
+        assert "Eq." in fn.__doc__ and "Returns" in fn.__doc__

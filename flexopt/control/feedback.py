@@ -230,7 +230,7 @@ def _desired_on(source, t_grid):
 
 def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: float = 0.5,
                   margin: float = 0.05, bisection_steps: int = 30) -> ScheduledGain:
-    """Sec. 3.2 gain schedule: at each time the smallest k that makes the frozen closed loop stable.
+    """Eq. (13), Sec. 3.2: at each time the smallest k = k(t) that makes the frozen closed loop stable.
 
     Criterion.  At each t on the grid, linearise the plant ``x' = f(x, u)`` at the
     desired state x_d(t) = (Theta_d, Q_d, Theta_d', Q_d') and u = u_ff(t)
@@ -263,6 +263,11 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
         Kd / Kp (the paper's 0.5).
     margin : float
         Relative stability margin (> 0) in units of the first locked frequency.
+        The default 0.05 asks the slowest closed-loop pole to decay with a time
+        constant of 20 / omega_1 (about 6 s on the Table-1 arm, omega_1 = 3.5
+        rad/s); it gives k(t) of 8-10 N m/rad along the paper's quintics,
+        the size of the experiment's constant gains (13 and 10).  Much larger
+        margins (above about 0.12 on that arm) are out of reach of joint PD.
     bisection_steps : int
         Bisection iterations in log k (0: grid values only).
 

@@ -13,6 +13,11 @@ The right-hand side (trajectory evaluation, generated ``elastic_rows`` kernel,
 Cholesky solve on M_ee) is compiled with numba once per arm structure and
 handed to the compiled DOP853 integrator of :mod:`flexopt.numerics.ode`.
 
+Gravity: the paper's arm moves in a horizontal plane.  With gravity on,
+Q_d(tf) = 0 is not an elastic equilibrium (the links sag), so the "rest" of
+Eq. (12) and the rest state used outside [t0, tf] (Q = 0) are only
+approximately at rest; the recursion is still well defined.
+
 Damping (Remark 2): modal damping D_ee makes the backward problem
 anti-damped.  Growth beyond ``max_norm`` (the integrator's blow-up status) is
 reported as ``status="diverged"``; nothing is raised and no NaN is returned.

@@ -306,3 +306,16 @@ def test_public_api_is_documented():
         assert doc and doc.strip(), f"{name} has no docstring"
     for fn in (backward_recursion, feedforward, schedule_gain):
         assert "Eq." in fn.__doc__ and "Returns" in fn.__doc__
+
+
+def test_sampled_schedule_tends_to_continuous_and_flags_slow_sampling(arm, slow):
+    """A fast zero-order hold reproduces the continuous schedule; at the testbed's 5 ms the joint-2 velocity
+    gain 0.5 k exceeds what its hub inertia tolerates (about 2 J_hub / Ts) and the margin is out of reach."""
+    t = [1.0, 2.5, 4.0]
+    cont = schedule_gain(arm, slow, t_grid=t)
+    fast = schedule_gain(arm, slow, t_grid=t, sample_period=1e-4)
+    assert fast.feasible.all() and fast.sample_period == 1e-4
+    assert np.allclose(fast.k, cont.k, rtol=0.02)
+    slow_zoh = schedule_gain(arm, slow, t_grid=t, sample_period=5e-3)
+    assert not slow_zoh.feasible.any()
+    assert np.all(slow_zoh.abscissa > -slow_zoh.sigma)

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.linalg
 
 __all__ = ["GainAt", "GainSamples", "ConstantGain", "ScheduledGain", "schedule_gain",
-           "closed_loop_matrix", "spectral_abscissa", "linearise", "Linearisation"]
+           "closed_loop_matrix", "spectral_abscissa", "linearise", "Linearisation", "zoh_discretise"]
 
 
 class GainAt(NamedTuple):
@@ -104,6 +105,8 @@ class ScheduledGain:
     abscissa, feasible, sigma : ndarray, optional
         Diagnostics filled by :func:`schedule_gain`: the spectral abscissa of the
         frozen closed loop at k(t_i), whether it meets ``-sigma``, and sigma.
+    sample_period : float, optional
+        The controller period the schedule was designed for (None: continuous).
     """
 
     t: np.ndarray
@@ -113,6 +116,7 @@ class ScheduledGain:
     abscissa: np.ndarray | None = None
     feasible: np.ndarray | None = None
     sigma: np.ndarray | None = None
+    sample_period: float | None = None
 
     def __post_init__(self) -> None:
         t = np.atleast_1d(np.asarray(self.t, dtype=float)).copy()
@@ -208,6 +212,25 @@ def spectral_abscissa(a: np.ndarray) -> float:
     return float(np.max(np.linalg.eigvals(a).real))
 
 
+def zoh_discretise(lin: Linearisation, sample_period: float) -> Linearisation:
+    """Zero-order-hold discretisation: x_{k+1} = Phi x_k + Gamma u_k (returned as A = Phi, B = Gamma)."""
+    twoN, n = lin.B.shape
+    aug = np.zeros((twoN + n, twoN + n))
+    aug[:twoN, :twoN] = lin.A
+    aug[:twoN, twoN:] = lin.B
+    E = scipy.linalg.expm(aug * sample_period)
+    return Linearisation(E[:twoN, :twoN], E[:twoN, twoN:])
+
+
+def _equivalent_abscissa(lin: Linearisation, k: float, ratio: float, sample_period: float | None) -> float:
+    """Continuous: max Re lambda(A_cl).  Sampled: max log|lambda(Phi - Gamma K)| / Ts (same units, 1/s)."""
+    a = closed_loop_matrix(lin, k, ratio)
+    if sample_period is None:
+        return spectral_abscissa(a)
+    rho = float(np.max(np.abs(np.linalg.eigvals(a))))
+    return float(np.log(max(rho, 1e-300)) / sample_period)
+
+
 def _desired_on(source, t_grid):
     if t_grid is None:
         if hasattr(source, "desired") and hasattr(source, "t0") and hasattr(source, "tf"):
@@ -229,7 +252,8 @@ def _desired_on(source, t_grid):
 
 
 def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: float = 0.5,
-                  margin: float = 0.05, bisection_steps: int = 30) -> ScheduledGain:
+                  margin: float = 0.05, bisection_steps: int = 30,
+                  sample_period: float | None = None) -> ScheduledGain:
     """Eq. (13), Sec. 3.2: at each time the smallest k = k(t) that makes the frozen closed loop stable.
 
     Criterion.  At each t on the grid, linearise the plant ``x' = f(x, u)`` at the
@@ -240,7 +264,10 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
 
         max Re lambda(A_cl(t, k)) <= -sigma(t),  sigma(t) = margin * omega_1(Theta_d(t)),
 
-    with omega_1 the smallest natural frequency of the arm with the joints
+    (for a sampled controller, ``sample_period`` = Ts: the zero-order-hold
+    discretisation Phi - Gamma k G of the same frozen loop, and the equivalent
+    abscissa max log|lambda| / Ts in place of max Re lambda), with omega_1 the
+    smallest natural frequency of the arm with the joints
     locked at Theta_d(t) (``model.locked_frequencies``).  The margin is relative
     because an undamped arm under collocated joint PD has lightly damped elastic
     poles: their damping vanishes both as k -> 0 (free joints) and as k -> inf
@@ -270,6 +297,13 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
         margins (above about 0.12 on that arm) are out of reach of joint PD.
     bisection_steps : int
         Bisection iterations in log k (0: grid values only).
+    sample_period : float, optional
+        Controller period Ts (s) for a zero-order-hold controller that measures
+        and applies u at the same instant; None (default) for continuous control.
+        The collocated inertia seen at high frequency by a joint is essentially its
+        hub rotor, so the sampled loop limits the velocity gain to about
+        2 J_hub / Ts: with ``ratio = 0.5`` the margin is often out of reach and the
+        result says so through ``feasible``.
 
     Returns
     -------
@@ -285,6 +319,8 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
         raise ValueError("k_grid must be finite, > 0 and strictly increasing")
     if int(bisection_steps) < 0:
         raise ValueError(f"bisection_steps must be >= 0, got {bisection_steps!r}")
+    if sample_period is not None and not (np.isfinite(sample_period) and sample_period > 0):
+        raise ValueError(f"sample_period must be > 0 or None, got {sample_period!r}")
     d = _desired_on(recursion_or_desired, t_grid)
     t = np.atleast_1d(np.asarray(d.t, dtype=float))
     x = np.atleast_2d(d.state)
@@ -298,7 +334,9 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
     for i in range(m):
         sigma[i] = margin * float(model.locked_frequencies(theta[i])[0])
         lin = linearise(model, x[i], u[i])
-        a_grid = np.array([spectral_abscissa(closed_loop_matrix(lin, k, ratio)) for k in k_grid])
+        if sample_period is not None:
+            lin = zoh_discretise(lin, sample_period)
+        a_grid = np.array([_equivalent_abscissa(lin, k, ratio, sample_period) for k in k_grid])
         ok = a_grid <= -sigma[i]
         if not ok.any():
             j = int(np.argmin(a_grid))
@@ -310,10 +348,11 @@ def schedule_gain(model, recursion_or_desired, t_grid=None, k_grid=None, ratio: 
             lo = k_grid[j - 1]
             for _ in range(int(bisection_steps)):
                 mid = np.sqrt(lo * hi)
-                a_mid = spectral_abscissa(closed_loop_matrix(lin, mid, ratio))
+                a_mid = _equivalent_abscissa(lin, mid, ratio, sample_period)
                 if a_mid <= -sigma[i]:
                     hi, a_hi = mid, a_mid
                 else:
                     lo = mid
         k_out[i], absc[i], feas[i] = hi, a_hi, True
-    return ScheduledGain(t=t, k=k_out, ratio=ratio, n=model.n, abscissa=absc, feasible=feas, sigma=sigma)
+    return ScheduledGain(t=t, k=k_out, ratio=ratio, n=model.n, abscissa=absc, feasible=feas, sigma=sigma,
+                         sample_period=sample_period)

@@ -74,7 +74,9 @@ def main() -> None:
           f"(min {1e3 * min(times):.3f}, max {1e3 * max(times):.3f}); "
           f"{rec.stats.n_steps} steps, {rec.stats.n_rhs} RHS evaluations, {rec.stats.n_rejected} rejected")
     print(f"scipy solve_ivp    : median {sp_ms:.1f} ms over {len(sp_times)} runs; "
-          f"{sol.nfev} RHS evaluations, status {sol.status}")
+          f"{sol.nfev} RHS evaluations, status {sol.status} "
+          f"(flexopt counts 3 more per step for the dense output: "
+          f"{rec.stats.n_rhs - 3 * rec.stats.n_steps} without them)")
     print(f"speed-up           : {sp_ms / rec_ms:.0f}x")
     print(f"tolerances         : rtol {RTOL:g}, atol {ATOL:g}")
     print(f"e2 = |Q_d(t0)|^2 + |Q_d'(t0)|^2 = {rec.e2:.6g}; peak deflection ratio {rec.peak_deflection_ratio:.4f}")

@@ -9,6 +9,7 @@ from .feedback import (
     linearise,
     schedule_gain,
     spectral_abscissa,
+    zoh_discretise,
 )
 from .feedforward import elastic_acceleration, feedforward, rigid_computed_torque
 from .recursion import DesiredMotion, RecursionResult, backward_recursion
@@ -28,4 +29,5 @@ __all__ = [
     "linearise",
     "closed_loop_matrix",
     "spectral_abscissa",
+    "zoh_discretise",
 ]

@@ -39,6 +39,7 @@ import pandas as pd
 
 from ..model.dynamics import ArmModel
 from ..numerics.ode import STATUS_NAMES, dop853_advance
+from ..trajectories.base import JointTrajectory, eval_ppoly
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
 
@@ -382,11 +383,16 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
     pert = perturbation if perturbation is not None else Perturbation()
     plant_p = pert.plant(plant)
     t0, tf = float(desired_source.t0), float(desired_source.tf)
-    end = desired_source.desired(np.array([tf]))
-    theta_f = np.asarray(end.theta, float).reshape(-1)
+    ok, why = _source_ok(desired_source)
+    traj = getattr(desired_source, "trajectory", None)
+    if isinstance(traj, JointTrajectory):
+        theta_f = np.asarray(traj(tf), float).reshape(-1)
+    elif ok:
+        theta_f = np.asarray(desired_source.desired(np.array([tf])).theta, float).reshape(-1)
+    else:
+        theta_f = np.full(plant.n, np.nan)
     if theta_f.size != plant.n:
         raise ValueError(f"desired motion has {theta_f.size} joints, the plant has {plant.n}")
-    ok, why = _source_ok(desired_source)
     if not ok:
         return _empty_result(plant_p, desired_source, options, perturbation, why, theta_f, t0, tf)
     err = pert.initial_error(plant_p)
@@ -469,6 +475,25 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
                    stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio)
 
 
+def _pointwise_reference(source, n: int):
+    """t -> (theta_d, theta_d', u_ff) at one time; compiled fast path for sources with ``feedforward_at``."""
+    traj = getattr(source, "trajectory", None)
+    if hasattr(source, "feedforward_at") and isinstance(traj, JointTrajectory):
+        x, c = traj.breakpoints, traj.coefficients
+
+        def reference(t):
+            th, dth, ddth = np.empty(n), np.empty(n), np.empty(n)
+            eval_ppoly(x, c, float(t), th, dth, ddth)
+            return th, dth, np.asarray(source.feedforward_at(float(t)), float)
+        return reference
+
+    def reference(t):
+        d = source.desired(np.array([t]))
+        return (np.asarray(d.theta, float).reshape(-1), np.asarray(d.dtheta, float).reshape(-1),
+                np.asarray(d.u_ff, float).reshape(-1))
+    return reference
+
+
 def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf, theta_f):
     from scipy.integrate import solve_ivp
 
@@ -480,12 +505,12 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
     if t_out[-1] < t_end:
         t_out = np.append(t_out, t_end)
     counter = {"rhs": 0}
+    reference = _pointwise_reference(source, n)
 
     def control(t, y):
-        d = source.desired(np.array([t]))
+        th_d, dth_d, u_ff = reference(t)
         Kp, Kd = gain.at(t)
-        u = (np.asarray(d.u_ff, float).reshape(-1) + np.asarray(Kp) * (np.asarray(d.theta).reshape(-1) - y[:n])
-             + np.asarray(Kd) * (np.asarray(d.dtheta).reshape(-1) - y[N:N + n]))
+        u = u_ff + np.asarray(Kp) * (th_d - y[:n]) + np.asarray(Kd) * (dth_d - y[N:N + n])
         return np.clip(u, -lim, lim)
 
     def fun(t, z):

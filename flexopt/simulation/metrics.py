@@ -122,9 +122,10 @@ def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e
     value "at t_f" is the first sample at or after ``tf``.  Quantities over a
     window that the run did not reach are NaN (and the run is flagged invalid).
     """
-    t = np.asarray(t, float)
-    theta = np.asarray(theta, float).reshape(t.size, -1)
-    n = theta.shape[1] if theta.size else np.asarray(theta_f).size
+    t = np.asarray(t, float).reshape(-1)
+    n = np.asarray(theta_f).size
+    theta = np.asarray(theta, float).reshape(t.size, n)
+    u = np.asarray(u, float).reshape(-1, n)
     tip = np.asarray(tip, float).reshape(t.size, n)
     tip_d = np.asarray(tip_d, float).reshape(-1, n)
     lengths = np.asarray(lengths, float)

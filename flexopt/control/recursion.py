@@ -19,8 +19,9 @@ Eq. (12) and the rest state used outside [t0, tf] (Q = 0) are only
 approximately at rest; the recursion is still well defined.
 
 Damping (Remark 2): modal damping D_ee makes the backward problem
-anti-damped.  Growth beyond ``max_norm`` (the integrator's blow-up status) is
-reported as ``status="diverged"``; nothing is raised and no NaN is returned.
+anti-damped.  Growth beyond ``max_norm`` (the integrator's blow-up status) or
+beyond ``max_deflection_ratio`` link lengths of tip deflection is reported as
+``status="diverged"``; nothing is raised and no NaN is returned.
 """
 
 from __future__ import annotations

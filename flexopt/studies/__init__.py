@@ -1,0 +1,20 @@
+"""Study files (TOML -> validated pydantic config), the runner, execution backends and result files.
+
+>>> from flexopt.studies import load_study, run_study          # doctest: +SKIP
+>>> run = run_study(load_study("studies/quick.toml"), "reports/quick")  # doctest: +SKIP
+>>> run.summary[["planner", "scenario", "residual_peak_m"]]       # doctest: +SKIP
+"""
+
+from .backend import Backend, ProcessBackend, SerialBackend, make_backend
+from .errors import Issue, StudyError
+from .results import ResultsError, ResultStore, StudyResults, load_results
+from .runner import NullProgress, Progress, StudyRun, execute_task, run_study
+from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
+
+__all__ = [
+    "Backend", "SerialBackend", "ProcessBackend", "make_backend",
+    "Issue", "StudyError",
+    "ResultsError", "ResultStore", "StudyResults", "load_results",
+    "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
+    "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
+]

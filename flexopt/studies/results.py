@@ -52,12 +52,22 @@ class ResultsError(Exception):
 
 
 # ----------------------------------------------------------------------------- atomic writes
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, os.replace)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -104,10 +114,10 @@ def atomic_write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
-def atomic_write_csv(path: str | Path, df: pd.DataFrame) -> Path:
-    """CSV via pandas (no index), atomically."""
+def atomic_write_csv(path: str | Path, df: pd.DataFrame, float_format: str | None = None) -> Path:
+    """CSV via pandas (no index), atomically; ``float_format`` e.g. ``"%.6g"`` for long time series."""
     buf = io.StringIO()
-    df.to_csv(buf, index=False)
+    df.to_csv(buf, index=False, float_format=float_format)
     return atomic_write_text(path, buf.getvalue())
 
 
@@ -157,8 +167,8 @@ class ResultStore:
         """Store a point atomically (the payload gets its ``key``)."""
         return atomic_write_json(self.point_file(group, name, key), {**payload, "key": key})
 
-    def write_csv(self, name: str, df: pd.DataFrame) -> Path:
-        return atomic_write_csv(self.path(name), df)
+    def write_csv(self, name: str, df: pd.DataFrame, float_format: str | None = None) -> Path:
+        return atomic_write_csv(self.path(name), df, float_format)
 
     def write_json(self, name: str, obj: Any) -> Path:
         return atomic_write_json(self.path(name), obj)

@@ -390,15 +390,16 @@ def sweep_task(task: dict) -> dict:
     start = time.perf_counter()
     try:
         if task["what"] == "e2":
-            from ..control import backward_recursion
-            from ..trajectories import quintic
+            from ..simulation.sweep import tf_sweep_point
 
-            model = _model(task["arm"])
-            traj = quintic(np.asarray(task["theta0"], float), np.asarray(task["thetaf"], float), float(task["tf"]))
-            rec = backward_recursion(model, traj, rtol=float(task["rtol"]), atol=float(task["atol"]))
-            return to_jsonable({"status": "success" if rec.ok else rec.status, "message": rec.message if not rec.ok else "",
-                                "e2": _f(rec.e2), "recursion_status": rec.status,
-                                "peak_deflection_ratio": _f(rec.peak_deflection_ratio),
+            pt = tf_sweep_point(_model(task["arm"]), np.asarray(task["theta0"], float),
+                                np.asarray(task["thetaf"], float), float(task["tf"]),
+                                rtol=float(task["rtol"]), atol=float(task["atol"]))
+            ok = pt.status == "success"
+            return to_jsonable({"status": "success" if ok else pt.status,
+                                "message": "" if ok else f"backward recursion {pt.status}",
+                                "e2": _f(pt.e2), "recursion_status": pt.status,
+                                "peak_deflection_ratio": _f(pt.peak_deflection_ratio),
                                 "seconds": time.perf_counter() - start})
         plan = plan_task(task)
         if plan["status"] != "success":
@@ -716,17 +717,31 @@ def _plans_table(plans: list[_Job]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def _critical_tf(tf: np.ndarray, e2: np.ndarray, threshold: float | None) -> dict:
-    """The simulation layer's critical-t_f criterion on the |e|^2 curve (Fig. 3)."""
-    from ..simulation import sweep as sim_sweep
+def _critical_tf(tf: np.ndarray, e2: np.ndarray, threshold: float | None, relative: bool) -> dict:
+    """The simulation layer's critical-t_f criterion on the |e|^2 curve (Fig. 3): upper envelope from the right."""
+    from ..simulation.sweep import critical_tf, upper_envelope
 
-    kw = {} if threshold is None else {"threshold": float(threshold)}
-    crit = sim_sweep.critical_tf(tf, e2, **kw)
-    return {"critical_tf": _f(crit.critical_tf), "envelope": np.asarray(crit.envelope, float).tolist(),
-            "threshold": _f(getattr(crit, "threshold", threshold)), "criterion": str(getattr(crit, "criterion", ""))}
+    kw = {"relative": bool(relative)}
+    if threshold is not None:
+        kw["threshold"] = float(threshold)
+    crit = critical_tf(tf, e2, **kw)
+    env = upper_envelope(e2)
+    thr = kw.get("threshold", inspect_default(critical_tf, "threshold"))
+    level = thr * env[-1] if relative and env.size else thr
+    how = (f"largest t_f whose upper envelope max_(s >= t_f) |e|^2(s) reaches "
+           + (f"{thr:g} x the slowest point's level" if relative else f"{thr:g}"))
+    return {"critical_tf": _f(crit), "envelope": env.tolist(), "threshold": _f(level), "criterion": how,
+            "relative": bool(relative), "factor": _f(thr)}
 
 
-def _sweep_table(jobs: list[_Job], threshold: float | None) -> tuple[pd.DataFrame, dict]:
+def inspect_default(fn, name: str):
+    """Default value of a keyword parameter of ``fn``."""
+    import inspect
+
+    return inspect.signature(fn).parameters[name].default
+
+
+def _sweep_table(jobs: list[_Job], threshold: float | None, relative: bool = True) -> tuple[pd.DataFrame, dict]:
     e2_jobs = sorted((j for j in jobs if j.meta["series"] == "e2"), key=lambda j: j.meta["tf"])
     rows = []
     info: dict = {"critical_tf": None}
@@ -736,7 +751,7 @@ def _sweep_table(jobs: list[_Job], threshold: float | None) -> tuple[pd.DataFram
     env = np.full(tf.size, np.nan)
     if tf.size:
         try:
-            info = _critical_tf(tf, e2, threshold)
+            info = _critical_tf(tf, e2, threshold, relative)
             env = np.asarray(info.get("envelope", env), float)
         except Exception as exc:  # noqa: BLE001 - the curve is still written
             info = {"critical_tf": None, "error": f"{type(exc).__name__}: {exc}"}
@@ -825,7 +840,7 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         timings["run_s"] = time.perf_counter() - t0
         summary = _summary_table(runs)
         store.write_csv(SUMMARY, summary)
-        store.write_csv(TIMESERIES, _timeseries_table(runs))
+        store.write_csv(TIMESERIES, _timeseries_table(runs), float_format="%.7g")
         store.write_csv(PLANS, _plans_table(plans))
         files += [SUMMARY, TIMESERIES, PLANS]
     if "sweep" in parts:
@@ -838,7 +853,8 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         _execute(sweeps, store, backend, progress, "sweep")
         tally("sweep", sweeps)
         timings["sweep_s"] = time.perf_counter() - t0
-        table, critical = _sweep_table(sweeps, study.sweep.e2_threshold if study.sweep else None)
+        sw = study.sweep
+        table, critical = _sweep_table(sweeps, sw.e2_threshold if sw else None, sw.e2_relative if sw else True)
         store.write_csv(SWEEP, table)
         files.append(SWEEP)
     seconds = time.perf_counter() - t_start

@@ -431,7 +431,9 @@ class SweepSpec(_Section):
     """Grid for the closed-loop planner comparison (default: ``tf``)."""
     scenario: str | None = None
     e2_threshold: Pos | None = None
-    """|e|^2 level that names the critical t_f (default: the simulation layer's criterion)."""
+    """Level naming the critical t_f: a factor on the slowest point's |e|^2 envelope
+    (``e2_relative = true``, default 100) or an absolute |e|^2 level."""
+    e2_relative: bool = True
 
     @field_validator("tf", "planner_tf", mode="before")
     @classmethod

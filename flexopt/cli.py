@@ -1,0 +1,406 @@
+"""The ``flexopt`` command line (typer): thin wrappers over flexopt.studies and flexopt.reports.
+
+Exit codes: 0 ok; 1 some task failed (the results were still written);
+2 bad input or usage (bad study file, bad option, missing results): a one-line
+message and detail lines on stderr, no traceback, nothing written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table as _RichTable
+from rich.text import Text
+
+__all__ = ["app", "main"]
+
+EXIT_OK, EXIT_FAILURES, EXIT_BAD_INPUT = 0, 1, 2
+
+app = typer.Typer(
+    name="flexopt",
+    help="Rest-to-rest motion of planar flexible manipulators through backward recursion: "
+         "run studies, sweep t_f, compare planners, render reports.",
+    epilog="Examples:\n\n"
+           "  flexopt validate studies/*.toml\n\n"
+           "  flexopt run studies/paper.toml\n\n"
+           "  flexopt sweep studies/sweep.toml --tf 1:8:0.25\n\n"
+           "  flexopt report reports/paper --format html,pdf\n\n"
+           "  flexopt arm table1 --theta 0,1.57 --modes 2",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+_out = Console(highlight=False, soft_wrap=True)
+_err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors.")]
+Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Print one line per finished task.")]
+OutDir = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results directory (default: reports/<study-name>).",
+                                                 file_okay=False)]
+Workers = Annotated[int, typer.Option("--workers", "-j", min=1, max=64,
+                                      help="Worker processes for independent tasks (1: serial).")]
+Formats = Annotated[Optional[str], typer.Option("--format", "-f",
+                                                help="Report formats, comma separated: html,pdf "
+                                                     "(default: the study's [report] formats).")]
+NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result files only.")]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _bad_input(summary: str, details: list[str] | tuple[str, ...] = ()) -> typer.Exit:
+    _err.print(f"error: {summary}", markup=False)
+    for line in details:
+        _err.print(line, markup=False)
+    return typer.Exit(EXIT_BAD_INPUT)
+
+
+def _load(path: Path):
+    from .studies import StudyError, load_study
+
+    try:
+        return load_study(path)
+    except StudyError as exc:
+        raise _bad_input(exc.summary, exc.detail_lines()) from None
+
+
+def _formats(text: str | None, default: list[str]) -> list[str]:
+    if text is None:
+        return list(default)
+    vals = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in vals if f not in ("html", "pdf")]
+    if not vals or bad:
+        raise _bad_input(f"--format {text!r}: expected a comma-separated subset of html,pdf")
+    return list(dict.fromkeys(vals))
+
+
+def _out_dir(out: Path | None, name: str) -> Path:
+    d = out if out is not None else Path("reports") / name
+    if d.exists() and not d.is_dir():
+        raise _bad_input(f"--out {d}: exists and is not a directory")
+    return d
+
+
+class Table(_RichTable):
+    """rich Table whose headers and cells are plain text (units like "[m]" are not markup)."""
+
+    def add_column(self, header="", *args, **kw):
+        return super().add_column(Text(str(header)), *args, **kw)
+
+    def add_row(self, *cells, **kw):
+        return super().add_row(*[Text(str(c)) for c in cells], **kw)
+
+
+class _RichProgress:
+    """rich progress bars for the runner's phases (plan, run, sweep)."""
+
+    def __init__(self, enabled: bool, verbose: bool):
+        self.verbose = verbose
+        self.enabled = enabled
+        self.bar = Progress(SpinnerColumn(), TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), console=_err, disable=not enabled, transient=False)
+        self.tasks: dict[str, int] = {}
+
+    def __enter__(self):
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.stop()
+
+    def phase(self, name: str, total: int, reused: int) -> None:
+        label = {"plan": "planning", "run": "closed-loop runs", "sweep": "t_f sweep"}.get(name, name)
+        if reused:
+            label += f" ({reused} cached)"
+        self.tasks[name] = self.bar.add_task(label, total=total, completed=reused)
+
+    def advance(self, name: str, label: str, status: str) -> None:
+        self.bar.advance(self.tasks[name])
+        if self.verbose and self.enabled:
+            self.bar.console.print(f"  {name:<5} {label}: {status}", markup=False)
+
+    def log(self, text: str) -> None:
+        if self.verbose and self.enabled:
+            self.bar.console.print(text, markup=False)
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _summary_table(df, title: str = "summary") -> Table:
+    cols = [("planner", "planner"), ("scenario", "scenario"), ("tf_s", "t_f [s]"), ("status", "status"),
+            ("residual_peak_m", "resid. tip [m]"), ("final_error_rad", "|e_θ(t_f)| [rad]"),
+            ("e2", "|e|²"), ("peak_u1_Nm", "peak u1 [Nm]"), ("peak_u2_Nm", "peak u2 [Nm]"), ("valid", "valid")]
+    cols = [(c, h) for c, h in cols if c in df.columns]
+    t = Table(title=title, show_lines=False)
+    for _, h in cols:
+        t.add_column(h, overflow="fold")
+    for _, row in df.iterrows():
+        t.add_row(*[_fmt(row[c]) if c not in ("planner", "scenario", "status") else str(row[c]) for c, _ in cols])
+    return t
+
+
+def _render(out_dir: Path, formats: list[str], quiet: bool) -> list[Path]:
+    from .reports import render_report
+
+    files = render_report(out_dir, formats=formats)
+    if not quiet:
+        for f in files.paths:
+            _out.print(f"report: {f}", markup=False)
+    return files.paths
+
+
+def _finish(run, quiet: bool) -> None:
+    if not quiet:
+        counts = ", ".join(f"{g} {c['computed']} computed/{c['reused']} cached" for g, c in run.counts.items())
+        _out.print(f"results: {run.out_dir}  ({counts}; {run.seconds:.1f} s)", markup=False)
+        if run.critical_tf is not None:
+            _out.print(f"critical t_f (|e|² criterion): {run.critical_tf:g} s", markup=False)
+    if run.failures:
+        _err.print(f"{len(run.failures)} task(s) failed (results were written):", markup=False)
+        for f in run.failures[:20]:
+            _err.print(f"  {f}", markup=False)
+        raise typer.Exit(EXIT_FAILURES)
+
+
+def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
+             command: str = "run"):
+    from .studies import make_backend, run_study
+
+    with make_backend(workers) as backend, _RichProgress(not quiet, verbose) as progress:
+        return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
+                         command=command)
+
+
+# ----------------------------------------------------------------------------- commands
+@app.command(epilog="Examples:\n\n  flexopt run studies/paper.toml\n\n"
+                    "  flexopt run studies/quick.toml --out /tmp/quick --format html -j 1\n\n"
+                    "Re-running recomputes only the points whose configuration changed or whose files are missing.")
+def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
+        out: OutDir = None, workers: Workers = 2, format: Formats = None, no_report: NoReport = False,
+        quiet: Quiet = False, verbose: Verbose = False) -> None:
+    """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
+    loaded = _load(study)
+    fmts = _formats(format, loaded.study.report.formats)
+    out_dir = _out_dir(out, loaded.name)
+    parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
+    result = _execute(loaded, out_dir, parts, workers, quiet, verbose)
+    if not quiet and not result.summary.empty:
+        _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
+    if not no_report:
+        _render(out_dir, fmts, quiet)
+    _finish(result, quiet)
+
+
+@app.command(epilog="Examples:\n\n  flexopt sweep studies/sweep.toml\n\n"
+                    "  flexopt sweep studies/paper.toml --tf 1:8:0.25\n\n"
+                    "  flexopt sweep studies/paper.toml --tf 2,3,5 --no-report")
+def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
+          tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
+                                                                 "or a list 2,3,5 (s); overrides [sweep].")] = None,
+          out: OutDir = None, workers: Workers = 2, format: Formats = None, no_report: NoReport = False,
+          quiet: Quiet = False, verbose: Verbose = False) -> None:
+    """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
+    from .studies import parse_tf_grid
+
+    loaded = _load(study)
+    grid = None
+    if tf is not None:
+        try:
+            grid = parse_tf_grid(tf)
+        except ValueError as exc:
+            raise _bad_input(str(exc)) from None
+    elif loaded.study.sweep is None:
+        raise _bad_input(f"{study}: no [sweep] section; give a grid with --tf START:STOP:STEP")
+    fmts = _formats(format, loaded.study.report.formats)
+    out_dir = _out_dir(out, loaded.name)
+    result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep")
+    if not no_report:
+        _render(out_dir, fmts, quiet)
+    _finish(result, quiet)
+
+
+@app.command(epilog="Examples:\n\n  flexopt compare studies/planners.toml\n\n"
+                    "  flexopt compare studies/paper.toml --scenario disturbed")
+def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
+            scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
+                                                            help="Only this scenario.")] = None,
+            out: OutDir = None, workers: Workers = 2, quiet: Quiet = False, verbose: Verbose = False) -> None:
+    """Run the study's planners (no sweep) and print them side by side: one column per planner."""
+    loaded = _load(study)
+    names = [s.name for s in loaded.study.scenarios]
+    if scenario is not None and scenario not in names:
+        from .studies.errors import did_you_mean
+
+        hint = did_you_mean(scenario, names)
+        raise _bad_input(f"--scenario {scenario!r}: no such scenario" + (f"; did you mean {hint!r}?" if hint else ""),
+                         [f"  expected one of: {', '.join(names)}"])
+    out_dir = _out_dir(out, loaded.name)
+    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare")
+    df = result.summary
+    if scenario is not None and not df.empty:
+        df = df[df["scenario"] == scenario]
+    if not df.empty:
+        _out.print(_comparison_table(df, loaded.name))
+    _finish(result, quiet)
+
+
+def _comparison_table(df, name: str) -> Table:
+    rows = [("status", "status"), ("J", "J (Eq. 14)"), ("e2", "|e|²"), ("residual_peak_m", "residual tip [m]"),
+            ("final_error_rad", "|e_θ(t_f)| [rad]"), ("peak_u1_Nm", "peak u1 [Nm]"), ("peak_u2_Nm", "peak u2 [Nm]"),
+            ("plan_seconds", "plan time [s]"), ("iterations", "iterations"), ("valid", "valid")]
+    rows = [(c, h) for c, h in rows if c in df.columns]
+    t = Table(title=f"{name}: planners side by side")
+    t.add_column("")
+    labels = [f"{r.planner}\n{r.scenario}, t_f={r.tf_s:g}" for r in df.itertuples()]
+    for lab in labels:
+        t.add_column(lab, overflow="fold")
+    for c, h in rows:
+        t.add_row(h, *[_fmt(v) if c != "status" else str(v) for v in df[c].tolist()])
+    return t
+
+
+@app.command(epilog="Examples:\n\n  flexopt report reports/paper\n\n  flexopt report reports/quick --format pdf")
+def report(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/sweep/compare.")],
+           format: Formats = None, quiet: Quiet = False) -> None:
+    """Render index.html / report.pdf from saved results (never recomputes anything)."""
+    from .studies import ResultsError, load_results
+
+    try:
+        res = load_results(results_dir)
+    except ResultsError as exc:
+        raise _bad_input(str(exc)) from None
+    fmts = _formats(format, res.formats)
+    _render(results_dir, fmts, quiet)
+
+
+@app.command(epilog="Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")
+def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TOML).")],
+             quiet: Quiet = False) -> None:
+    """Check study files without running anything (exit code 2 if any is invalid)."""
+    from .studies import StudyError, load_study
+
+    bad = 0
+    for path in studies:
+        try:
+            ld = load_study(path)
+        except StudyError as exc:
+            bad += 1
+            _err.print(f"error: {exc.summary}", markup=False)
+            for line in exc.detail_lines():
+                _err.print(line, markup=False)
+            continue
+        if not quiet:
+            s = ld.study
+            n_sweep = len(s.sweep.tf.grid()) if s.sweep is not None else 0
+            _out.print(f"ok: {path} ({ld.name}: {len(s.planners)} planner(s), {len(s.scenarios)} scenario(s), "
+                       f"t_f {', '.join(f'{v:g}' for v in s.motion.tf_list)} s"
+                       + (f", sweep of {n_sweep} points" if n_sweep else "") + ")", markup=False)
+    if bad:
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+
+@app.command(epilog="Examples:\n\n  flexopt doctor\n\n  flexopt doctor --json")
+def doctor(as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
+    """Report versions, the Ipopt solver (with a real test solve), chromium and pdftoppm."""
+    from .solvers import doctor as run_doctor
+    from .solvers import format_doctor
+
+    rep = run_doctor()
+    if as_json:
+        typer.echo(json.dumps(rep.to_dict(), default=str))
+    else:
+        typer.echo(format_doctor(rep))
+    if not rep.working_solvers:
+        raise typer.Exit(EXIT_FAILURES)
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise _bad_input(f"{what} {text!r}: expected comma-separated numbers, e.g. 0,1.57") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise _bad_input(f"{what} {text!r}: expected finite numbers")
+    return vals
+
+
+@app.command(epilog="Examples:\n\n  flexopt arm table1\n\n  flexopt arm table1 --theta 0,1.5708 --modes 3\n\n"
+                    "  flexopt arm table1 --modes 2,1 --json")
+def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm preset name, e.g. table1.")],
+        theta: Annotated[Optional[str], typer.Option("--theta", help="Joint angles (rad) for the locked "
+                                                                     "frequencies, comma separated.")] = None,
+        modes: Annotated[str, typer.Option("--modes", help="Modes per link: one integer or one per link.")] = "2",
+        as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
+    """Link data, clamped-mode roots and tip values, and the locked natural frequencies at a configuration."""
+    from .model.dynamics import ArmModel
+    from .model.links import PRESETS, preset
+    from .studies.errors import did_you_mean
+
+    if preset_name not in PRESETS:
+        hint = did_you_mean(preset_name, PRESETS)
+        raise _bad_input(f"unknown arm preset {preset_name!r}" + (f"; did you mean {hint!r}?" if hint else ""),
+                         [f"  known presets: {', '.join(sorted(PRESETS))}"])
+    try:
+        m = [int(v) for v in modes.split(",") if v.strip()]
+    except ValueError:
+        raise _bad_input(f"--modes {modes!r}: expected an integer or comma-separated integers") from None
+    n = preset(preset_name).n
+    if len(m) == 1:
+        m = m * n
+    if len(m) != n or any(not 1 <= v <= 6 for v in m):
+        raise _bad_input(f"--modes {modes!r}: expected 1 or {n} integers between 1 and 6")
+    th = [0.0] * n if theta is None else _floats(theta, "--theta")
+    if len(th) != n:
+        raise _bad_input(f"--theta {theta!r}: has {len(th)} angles but {preset_name} has {n} joints")
+    model = ArmModel(preset(preset_name, tuple(m)))
+    info = model.describe()
+    omega = [float(w) for w in model.locked_frequencies(th)]
+    data = {**info, "theta": th, "locked_frequencies_rad_s": omega,
+            "locked_frequencies_hz": [w / (2 * math.pi) for w in omega]}
+    if as_json:
+        typer.echo(json.dumps(data))
+        return
+    _out.print(f"arm {info['name']}: {info['n_links']} links, modes {info['modes']}, gravity {info['gravity']:g} m/s², "
+               f"boundary loads {info['boundary_loads']!r}", markup=False)
+    t = Table(title="links")
+    keys = ["length", "rho", "EI", "m_tip", "J_tip", "J_hub", "n_modes"]
+    heads = ["L [m]", "ρ [kg/m]", "EI [N m²]", "m_tip [kg]", "J_tip [kg m²]", "J_hub [kg m²]", "modes"]
+    t.add_column("link")
+    for h in heads:
+        t.add_column(h)
+    for i, link in enumerate(info["links"], 1):
+        t.add_row(str(i), *[_fmt(link[k], 4) for k in keys])
+    _out.print(t)
+    t = Table(title="clamped modes")
+    for h in ("link", "mode", "λ = βL", "ω clamped [rad/s]", "φ(L)", "φ'(L)"):
+        t.add_column(h)
+    for i, link in enumerate(info["links"], 1):
+        for j, (lam, w, ph, dph) in enumerate(zip(link["lambda"], link["omega_clamped"], link["phi_tip"],
+                                                  link["phi_tip_slope"]), 1):
+            t.add_row(str(i), str(j), _fmt(lam, 6), _fmt(w, 6), _fmt(ph, 5), _fmt(dph, 5))
+    _out.print(t)
+    t = Table(title=f"locked natural frequencies at θ = ({', '.join(f'{v:g}' for v in th)}) rad")
+    for h in ("mode", "ω [rad/s]", "f [Hz]"):
+        t.add_column(h)
+    for k, w in enumerate(omega, 1):
+        t.add_row(str(k), _fmt(w, 6), _fmt(w / (2 * math.pi), 5))
+    _out.print(t)
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,119 @@
+"""``report.pdf``: a title page with the summary table, then one page per figure (matplotlib PdfPages)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import textwrap
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
+
+from .. import __version__
+from ..studies.results import StudyResults
+from .figures import ReportFigure, build_figures, format_value, summary_columns
+
+__all__ = ["render_pdf"]
+
+_A4_LANDSCAPE = (11.69, 8.27)
+ROWS_PER_PAGE = 18
+_PDF_DROP = {"warnings", "kind"}  # too wide for a page; the warnings get their own list
+
+
+def _page() -> Figure:
+    fig = Figure(figsize=_A4_LANDSCAPE)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _title_page(res: StudyResults) -> Figure:
+    m = res.metadata
+    fig = _page()
+    fig.text(0.05, 0.93, res.title, fontsize=18, weight="bold")
+    st = m.get("study", {})
+    lines = [
+        f"study {res.name}" + (f" - {st.get('description')}" if st.get("description") else ""),
+        f"file {st.get('file', '')}",
+        f"sha256 {st.get('sha256', '')}",
+        f"flexopt {m.get('versions', {}).get('flexopt', __version__)}, Ipopt {m.get('ipopt_version') or 'not available'}, "
+        f"created {m.get('created', '')}",
+    ]
+    sweep = m.get("sweep") or {}
+    if sweep.get("critical_tf") is not None:
+        lines.append(f"critical t_f (|e|² criterion): {sweep['critical_tf']:g} s")
+    for i, line in enumerate(lines):
+        fig.text(0.05, 0.87 - 0.035 * i, line, fontsize=9, family="monospace")
+    fails = m.get("failures") or []
+    if fails:
+        fig.text(0.05, 0.87 - 0.035 * len(lines), f"{len(fails)} failed task(s): " + "; ".join(fails)[:300],
+                 fontsize=8, color="darkred")
+    return fig
+
+
+def _table_pages(res: StudyResults) -> list[Figure]:
+    df = res.summary
+    if df.empty:
+        return []
+    cols = [(c, h) for c, h in summary_columns(df) if c not in _PDF_DROP]
+    pages = []
+    recs = df.to_dict("records")
+    for start in range(0, len(recs), ROWS_PER_PAGE):
+        chunk = recs[start:start + ROWS_PER_PAGE]
+        fig = _page()
+        fig.text(0.03, 0.95, "Summary: every planner × scenario" +
+                 (f" (rows {start + 1}-{start + len(chunk)} of {len(recs)})" if len(recs) > ROWS_PER_PAGE else ""),
+                 fontsize=12, weight="bold")
+        ax = fig.add_axes((0.02, 0.25, 0.96, 0.66))
+        ax.axis("off")
+        cells = [[format_value(r.get(c)) for c, _ in cols] for r in chunk]
+        tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols],
+                       loc="upper center", cellLoc="right")
+        tab.auto_set_font_size(False)
+        tab.set_fontsize(6.5)
+        tab.scale(1.0, 1.5)
+        for (row, _), cell in tab.get_celld().items():
+            if row == 0:
+                cell.set_facecolor("#eeeeee")
+                cell.set_height(cell.get_height() * 1.8)
+        warn = [f"{r.get('run', r.get('planner'))}: {r.get('warnings')}" for r in chunk
+                if format_value(r.get("warnings")) != "-"]
+        if warn:
+            text = "\n".join(textwrap.shorten(w, 190) for w in warn[:10])
+            fig.text(0.03, 0.2, "Validity warnings:\n" + text, fontsize=6.5, va="top", family="monospace")
+        pages.append(fig)
+    return pages
+
+
+def _figure_page(f: ReportFigure) -> Figure:
+    fig = f.figure
+    fig.set_size_inches(_A4_LANDSCAPE[0] * 0.9, min(fig.get_size_inches()[1], _A4_LANDSCAPE[1]))
+    return fig
+
+
+def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[ReportFigure] | None = None) -> Path:
+    """Write ``report.pdf`` (default: in the results directory), atomically."""
+    path = Path(path) if path is not None else res.root / "report.pdf"
+    figures = build_figures(res) if figures is None else figures
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)
+    try:
+        with PdfPages(tmp, metadata={"Title": res.title, "Creator": f"flexopt {__version__}"}) as pdf:
+            pdf.savefig(_title_page(res))
+            for page in _table_pages(res):
+                pdf.savefig(page)
+            for f in figures:
+                pdf.savefig(_figure_page(f))
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path

@@ -1,0 +1,584 @@
+"""Direct collocation of the optimal polynomial plan (Eq. 14-16) with pyomo.dae: the cross-check.
+
+The shooting planner (:mod:`flexopt.planners.shooting`) evaluates J(B) by one
+backward recursion per trial B.  Here the same problem is transcribed whole:
+the elastic states along the motion are unknowns next to B, Eq. (11) holds at
+every collocation point, Eq. (12) at the end, and Ipopt minimises Eq. (14) (or
+Sec. 4.2's J~) on the states at the start.
+
+Transcription
+-------------
+Normalised time ``s = (t - t0)/T``, ``T = tf - t0``, a ``ContinuousSet``
+``m.s`` over [0, 1] discretised by ``dae.collocation`` (``nfe`` elements,
+``ncp`` points each, ``scheme``).  Time derivatives are ``d/dt = (1/T) d/ds``.
+
+Free vector, in this order:
+
+1. ``B[k, j]``, k < n, j < m: the Eq. (15) coefficients (a_6 = 0 resolution
+   of :class:`~flexopt.trajectories.PolynomialFamily`);
+2. for every point of ``m.s``: ``Q[i, s]`` and ``dQ[i, s]`` (i < ne; ``dQ`` is
+   dQ/dt in physical time), their s-derivatives ``dQds[i, s]``,
+   ``ddQds[i, s]`` (``DerivativeVar`` of Q and of dQ: chained first-order
+   derivatives, never ``wrt=(s, s)``);
+3. with a torque term: ``u[k, s]`` (Eq. 10) and the quadrature state ``z[s]``
+   with derivative ``dzds[s]``.
+
+Constraints, in this order (at the collocation points ``m.colloc``: every
+point of ``m.s`` where the discretisation defines the derivative, i.e. all but
+s = 0 for Radau, all but the element boundaries for Legendre):
+
+1. kinematics ``dQds[i, s] == T dQ[i, s]``;
+2. Eq. (11) ``M_e(q) [Theta''; Q''] + h_e(q, q') + D_ee Q' + K_ee Q == 0`` with
+   ``q = (theta(s, B), Q)``, ``Q'' = ddQds / T``, ``M_e`` and ``h_e`` from
+   :meth:`ArmModel.algebraic_elastic_rows` (the generated equations, Pyomo
+   sin/cos) and theta from :meth:`PolynomialFamily.theta_expr`;
+3. terminal rest, Eq. (12): ``Q[i, 1] == 0``, ``dQ[i, 1] == 0``;
+4. with a torque term: ``u[k, s] == (M(q) [Theta''; Q''] + h(q, q'))_k``
+   (Eq. 10, :meth:`ArmModel.algebraic_terms`), ``dzds[s] == sum_k (u_k / u_k,max)^2``
+   and ``z[0] == 0``, so ``z[1] = (1/T) int sum_k (u_k/u_k,max)^2 dt``;
+5. the pyomo.dae discretisation (and, for Legendre, continuity) equations.
+
+Objective: ``(J(Q[., 0], dQ[., 0]) + torque_weight * z[1]) / scale`` with
+``scale`` the value of the same cost for the quintic (B = 0), so that Ipopt
+sees an O(1) objective.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyomo.dae as dae
+import pyomo.environ as pyo
+from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, PositiveInt
+
+from ..control.recursion import backward_recursion
+from ..solvers import SolveOutcome, solve
+from ..trajectories import JointTrajectory, PolynomialFamily
+from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+
+__all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
+
+SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
+
+
+def collocation_options() -> ConfigDict:
+    """Declared options of the collocation planners (type, default, description), checked on assignment."""
+    c = ConfigDict("collocation")
+    c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
+    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))), description="collocation points per element"))
+    c.declare("scheme", ConfigValue(default="LAGRANGE-RADAU", domain=In(list(SCHEMES)), description="pyomo.dae scheme"))
+    c.declare("solver", ConfigValue(default=None, description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
+    c.declare("tol", ConfigValue(default=1e-10, domain=NonNegativeFloat, description="Ipopt tol"))
+    c.declare("max_iter", ConfigValue(default=500, domain=PositiveInt, description="Ipopt max_iter"))
+    c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
+    c.declare("retry", ConfigValue(default=True, domain=bool, description="retry once from another guess on failure"))
+    c.declare("rtol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="recursion rtol (guess, check)"))
+    c.declare("tee", ConfigValue(default=False, domain=bool, description="stream the Ipopt log"))
+    return c
+
+
+@dataclass(frozen=True)
+class CollocationResult:
+    """Outcome of a collocation solve (never raised: a failure is a status).
+
+    ``J``, ``J_tilde`` are the collocation's own values (Eq. 14 on its Q(t0),
+    Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
+    ``J_recursion``, ``J_tilde_recursion`` re-evaluate the returned B by one
+    backward recursion (what the shooting planner would report for that B):
+    their gap is the discretisation error.
+    """
+
+    status: str
+    message: str
+    J: float
+    J_tilde: float
+    B: np.ndarray
+    trajectory: JointTrajectory
+    iterations: int | None
+    build_seconds: float
+    solve_seconds: float
+    outcome: SolveOutcome
+    nfe: int
+    ncp: int
+    scheme: str
+    attempts: int
+    Q0: np.ndarray
+    dQ0: np.ndarray
+    torque_term: float
+    J_recursion: float
+    J_tilde_recursion: float
+    t: np.ndarray = field(repr=False)
+    Q: np.ndarray = field(repr=False)
+    dQ: np.ndarray = field(repr=False)
+    method: str = "collocation"
+
+    @property
+    def success(self) -> bool:
+        return self.status == "optimal"
+
+    @property
+    def ok(self) -> bool:
+        return self.success
+
+
+
+# ----------------------------------------------------------------------------- compact expressions
+class _Node:
+    """A traced operation of the generated equations (one node of their DAG).
+
+    The generated source shares subexpressions through local variables
+    (``c0 = ...``); Pyomo expression trees would copy every shared subtree at
+    each use (an h_e entry grows to ~6000 nodes).  Running the generated
+    functions on these nodes records the DAG instead; :class:`_PyomoEmitter`
+    turns every node used more than once into one named ``Expression`` (an
+    NL "defined variable"), so the NL file and Ipopt's derivative work stay
+    proportional to the generated source.
+    """
+
+    __slots__ = ("op", "args", "refs")
+
+    def __init__(self, op, args):
+        self.op = op
+        self.args = args
+        self.refs = 0
+        for a in args:
+            if type(a) is _Node:
+                a.refs += 1
+
+    def __add__(self, o):
+        return _Node("+", (self, o))
+
+    def __radd__(self, o):
+        return _Node("+", (o, self))
+
+    def __sub__(self, o):
+        return _Node("-", (self, o))
+
+    def __rsub__(self, o):
+        return _Node("-", (o, self))
+
+    def __mul__(self, o):
+        return _Node("*", (self, o))
+
+    def __rmul__(self, o):
+        return _Node("*", (o, self))
+
+    def __truediv__(self, o):
+        return _Node("/", (self, o))
+
+    def __rtruediv__(self, o):
+        return _Node("/", (o, self))
+
+    def __neg__(self):
+        return _Node("neg", (self,))
+
+    def __pos__(self):
+        return self
+
+    def __pow__(self, o):
+        return _Node("**", (self, o))
+
+
+def _trace_sin(x):
+    return _Node("sin", (x,))
+
+
+def _trace_cos(x):
+    return _Node("cos", (x,))
+
+
+class _PyomoEmitter:
+    """Converts traced nodes to Pyomo expressions; shared nodes become entries of ``block.cse``."""
+
+    _BIN = {"+": lambda a, b: a + b, "-": lambda a, b: a - b, "*": lambda a, b: a * b,
+            "/": lambda a, b: a / b, "**": lambda a, b: a ** b}
+
+    def __init__(self, block):
+        if not hasattr(block, "cse"):
+            block.cse = pyo.Expression(pyo.Any)
+            block._cse_count = 0
+        self.block = block
+        self.memo: dict[int, object] = {}
+
+    def __call__(self, x):
+        if type(x) is not _Node:
+            return x
+        key = id(x)
+        if key in self.memo:
+            return self.memo[key]
+        op, args = x.op, x.args
+        if op == "leaf":
+            e = args[0]
+        elif op == "sin":
+            e = pyo.sin(self(args[0]))
+        elif op == "cos":
+            e = pyo.cos(self(args[0]))
+        elif op == "neg":
+            e = -self(args[0])
+        else:
+            e = self._BIN[op](self(args[0]), self(args[1]))
+        if x.refs > 1 and not (op == "leaf" and _is_simple(e)):
+            b = self.block
+            k = b._cse_count
+            b.cse[k] = e
+            b._cse_count = k + 1
+            e = b.cse[k]
+        self.memo[key] = e
+        return e
+
+
+def _is_simple(e) -> bool:
+    return isinstance(e, (int, float)) or (hasattr(e, "is_variable_type") and e.is_variable_type())
+
+
+def generated_rows(model, block, q, qd, full: bool):
+    """Pyomo expressions of the generated equations at one point: (M_e, h_e) or, with ``full``, (M, h).
+
+    Same code as :meth:`ArmModel.algebraic_elastic_rows` /
+    :meth:`ArmModel.algebraic_terms` (they are called here), traced to keep
+    shared subexpressions shared (see :class:`_Node`).
+    """
+    em = _PyomoEmitter(block)
+    tq = [_Node("leaf", (v,)) for v in q]
+    tqd = [_Node("leaf", (v,)) for v in qd]
+    if full:
+        M, h = model.algebraic_terms(tq, tqd, _trace_sin, _trace_cos)
+    else:
+        M, h = model.algebraic_elastic_rows(tq, tqd, _trace_sin, _trace_cos)
+    Mp = np.empty(M.shape, dtype=object)
+    for idx in np.ndindex(M.shape):
+        Mp[idx] = em(M[idx])
+    hp = np.array([em(v) for v in h], dtype=object)
+    return Mp, hp
+
+
+# ----------------------------------------------------------------------------- shared transcription
+def add_elastic_states(m, ne: int) -> None:
+    """States Q, dQ on ``m.s`` with chained first-order derivatives dQds, ddQds."""
+    m.I = pyo.RangeSet(0, ne - 1)
+    m.Q = pyo.Var(m.I, m.s, initialize=0.0)
+    m.dQ = pyo.Var(m.I, m.s, initialize=0.0)
+    m.dQds = dae.DerivativeVar(m.Q, wrt=m.s, initialize=0.0)
+    m.ddQds = dae.DerivativeVar(m.dQ, wrt=m.s, initialize=0.0)
+
+
+def discretize(m, nfe: int, ncp: int, scheme: str) -> None:
+    """Apply ``dae.collocation`` and record ``m.colloc``, the points where derivatives are defined."""
+    pyo.TransformationFactory("dae.collocation").apply_to(m, wrt=m.s, nfe=nfe, ncp=ncp, scheme=scheme)
+    pts = sorted(m.s)
+    if scheme == "LAGRANGE-RADAU":
+        colloc = [s for s in pts if s > pts[0]]
+    else:
+        fe = set(m.s.get_finite_elements())
+        colloc = [s for s in pts if s not in fe]
+    m.colloc = pyo.Set(initialize=colloc, ordered=True)
+    m.s_first = pts[0]
+    m.s_last = pts[-1]
+
+
+def fix_unused_derivatives(m, *dvars) -> None:
+    """Fix derivative values at non-collocation points (the discretisation leaves them free and unused)."""
+    colloc = set(m.colloc)
+    for dv in dvars:
+        for idx in dv:
+            s = idx[-1] if isinstance(idx, tuple) else idx
+            if s not in colloc:
+                dv[idx].fix(0.0)
+
+
+def add_elastic_dynamics(m, model, T: float, theta_at, with_torque: bool) -> None:
+    """Eq. (11) at every collocation point (and Eq. (10) into ``m.u`` with a torque term).
+
+    ``theta_at(s)`` returns (theta, dtheta/dt, d2theta/dt2) as lists of n
+    Pyomo expressions.  The equations are the generated ones, through
+    :meth:`ArmModel.algebraic_elastic_rows` / :meth:`ArmModel.algebraic_terms`.
+    """
+    n, ne, N = model.n, model.ne, model.N
+    K = model.K[n:, n:]
+    D = model.D[n:, n:]
+    invT = 1.0 / T
+    m.kin = pyo.Constraint(m.I, m.colloc, rule=lambda m, i, s: m.dQds[i, s] == T * m.dQ[i, s])
+    m.dyn = pyo.ConstraintList()
+    if with_torque:
+        m.tq = pyo.ConstraintList()
+    for s in m.colloc:
+        th, dth, ddth = theta_at(s)
+        q = list(th) + [m.Q[i, s] for i in range(ne)]
+        qd = list(dth) + [m.dQ[i, s] for i in range(ne)]
+        acc = list(ddth) + [invT * m.ddQds[i, s] for i in range(ne)]
+        if with_torque:
+            M, h = generated_rows(model, m, q, qd, full=True)
+            Me, he = M[n:, :], h[n:]
+            for k in range(n):
+                m.tq.add(m.u[k, s] == sum(M[k, j] * acc[j] for j in range(N)) + h[k])
+        else:
+            Me, he = generated_rows(model, m, q, qd, full=False)
+        for i in range(ne):
+            e = sum(Me[i, j] * acc[j] for j in range(N)) + he[i]
+            e = e + sum(float(K[i, j]) * m.Q[j, s] for j in range(ne) if K[i, j] != 0.0)
+            e = e + sum(float(D[i, j]) * m.dQ[j, s] for j in range(ne) if D[i, j] != 0.0)
+            m.dyn.add(e == 0.0)
+
+
+def add_terminal_rest(m) -> None:
+    """Eq. (12): Q_d(tf) = 0, Q_d'(tf) = 0."""
+    m.rest = pyo.ConstraintList()
+    for i in m.I:
+        m.rest.add(m.Q[i, m.s_last] == 0.0)
+        m.rest.add(m.dQ[i, m.s_last] == 0.0)
+
+
+def add_torque_states(m, n: int) -> None:
+    """Joint torques u[k, s] and the quadrature state z with z' = sum (u/umax)^2 (declared before discretising)."""
+    m.Kj = pyo.RangeSet(0, n - 1)
+    m.u = pyo.Var(m.Kj, m.s, initialize=0.0)
+    m.z = pyo.Var(m.s, initialize=0.0)
+    m.dzds = dae.DerivativeVar(m.z, wrt=m.s, initialize=0.0)
+
+
+def add_torque_quadrature(m, umax: np.ndarray) -> None:
+    """dz/ds = sum_k (u_k/u_k,max)^2 at the collocation points, z(0) = 0: z(1) = (1/T) int sum (u/umax)^2 dt."""
+    inv = [1.0 / float(u) ** 2 for u in umax]
+    m.zdot = pyo.Constraint(m.colloc, rule=lambda m, s: m.dzds[s] == sum(inv[k] * m.u[k, s] ** 2 for k in m.Kj))
+    m.z[m.s_first].fix(0.0)
+
+
+def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray):
+    """Eq. (14) on the states at s = 0, as a Pyomo expression."""
+    s0 = m.s_first
+    ne = K1.shape[0]
+    e = 0.0
+    for i in range(ne):
+        for j in range(ne):
+            if K1[i, j] != 0.0:
+                e = e + 0.5 * float(K1[i, j]) * m.Q[i, s0] * m.Q[j, s0]
+            if K2[i, j] != 0.0:
+                e = e + 0.5 * float(K2[i, j]) * m.dQ[i, s0] * m.dQ[j, s0]
+    return e
+
+
+def initialise_elastic(m, recursion, t0: float, T: float, with_torque: bool) -> None:
+    """Q, dQ, their s-derivatives (and u, z) from a backward recursion's desired motion."""
+    pts = np.array(sorted(m.s))
+    des = recursion.desired(t0 + T * pts)
+    for r, s in enumerate(pts):
+        for i in m.I:
+            m.Q[i, s].set_value(float(des.Q[r, i]))
+            m.dQ[i, s].set_value(float(des.dQ[r, i]))
+            if not m.dQds[i, s].fixed:
+                m.dQds[i, s].set_value(float(T * des.dQ[r, i]))
+            if not m.ddQds[i, s].fixed:
+                m.ddQds[i, s].set_value(float(T * des.ddQ[r, i]))
+    if with_torque:
+        u = np.asarray(des.u_ff)
+        for r, s in enumerate(pts):
+            for k in m.Kj:
+                m.u[k, s].set_value(float(u[r, k]))
+        umax = m.umax
+        g = np.sum((u / umax[None, :]) ** 2, axis=1)
+        z = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(pts))])
+        for r, s in enumerate(pts):
+            if not m.z[s].fixed:
+                m.z[s].set_value(float(z[r]))
+            if not m.dzds[s].fixed:
+                m.dzds[s].set_value(float(g[r]))
+
+
+def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, Q (len, ne), dQ (len, ne)) at the points of the discretised set."""
+    pts = np.array(sorted(m.s))
+    Q = np.array([[pyo.value(m.Q[i, s]) for i in range(ne)] for s in pts])
+    dQ = np.array([[pyo.value(m.dQ[i, s]) for i in range(ne)] for s in pts])
+    return pts, Q, dQ
+
+
+# ----------------------------------------------------------------------------- the problem
+class CollocationPlanProblem:
+    """Eq. (14)-(16) transcribed by direct collocation (pyomo.dae); see the module docstring.
+
+    Parameters
+    ----------
+    model : ArmModel
+        The arm (Eq. 2-5).
+    theta0, thetaf : array_like (n,)
+        Rest positions, Eq. (6).
+    tf : float
+        Motion time (t0 = 0).
+    m : int
+        Number of b_j per joint in Eq. (15).
+    K1, K2 : None, scalar, (ne,) or (ne, ne)
+        Eq. (14) weights (identity by default).
+    torque_weight : float
+        Weight of the Sec. 4.2 torque term (0: plain J).
+    u_max : None, scalar or (n,)
+        Maximal torques of the torque term (required when torque_weight > 0).
+    **options
+        See :func:`collocation_options`: nfe, ncp, scheme, solver, tol,
+        max_iter, ipopt_options, retry, rtol, tee.
+    """
+
+    def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
+                 torque_weight: float = 0.0, u_max=None, **options):
+        self.model = model
+        self.family = PolynomialFamily(theta0, thetaf, tf, m)
+        if self.family.n != model.n:
+            raise ValueError(f"theta0 has {self.family.n} joints, the arm has {model.n}")
+        if self.family.m < 1:
+            raise ValueError("m must be >= 1")
+        self.K1 = elastic_weights(K1, model.ne, "K1")
+        self.K2 = elastic_weights(K2, model.ne, "K2")
+        self.torque_weight = float(torque_weight)
+        self.u_max = torque_scale(u_max, model.n, self.torque_weight)
+        self.options = collocation_options()(options)
+        self._quintic = None
+
+    # -- sizes --------------------------------------------------------------
+    @property
+    def with_torque(self) -> bool:
+        return self.torque_weight > 0
+
+    @property
+    def T(self) -> float:
+        return self.family.T
+
+    # -- costs of a trajectory by recursion --------------------------------
+    def recursion(self, B):
+        """Backward recursion (Eq. 11-12) along the Eq. (15) trajectory of B."""
+        return backward_recursion(self.model, self.family.trajectory(B), rtol=self.options.rtol,
+                                  atol=self.options.rtol * 1e-2)
+
+    def _costs(self, rec) -> tuple[float, float]:
+        if not rec.ok:
+            return float("inf"), float("inf")
+        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        if not self.with_torque:
+            return J, J
+        return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
+
+    def quintic_recursion(self):
+        """The recursion of the quintic (B = 0): initial guess, retry point and objective scale."""
+        if self._quintic is None:
+            self._quintic = self.recursion(np.zeros((self.family.n, self.family.m)))
+        return self._quintic
+
+    # -- initial guess ------------------------------------------------------
+    def _fit_B(self, trajectory) -> np.ndarray:
+        """Least-squares B of the family closest to a trajectory (exact when it belongs to the family)."""
+        fam = self.family
+        s = np.linspace(0.0, 1.0, 4 * (fam.m + 7))
+        psi = np.array([[sum(c * sv**p for p, c in enumerate(row)) for row in fam.null_basis()] for sv in s])
+        base = np.array([fam.theta0 + (fam.thetaf - fam.theta0) * (10 * sv**3 - 15 * sv**4 + 6 * sv**5) for sv in s])
+        rhs = trajectory(fam.t0 + fam.T * s) - base
+        B, *_ = np.linalg.lstsq(psi, rhs, rcond=None)
+        return B.T
+
+    def initial_guess(self, init=None):
+        """(B (n, m), recursion) of an initial guess: a PlanResult/CollocationResult (has ``B``),
+        a RecursionResult (B fitted to its trajectory), or None (the quintic)."""
+        shape = (self.family.n, self.family.m)
+        if init is None:
+            return np.zeros(shape), self.quintic_recursion()
+        B = getattr(init, "B", None)
+        if B is not None:
+            B = np.asarray(B, float).reshape(shape)
+            rec = getattr(init, "recursion", None)
+            if rec is None or not getattr(rec, "ok", False):
+                rec = self.recursion(B)
+            return B, rec
+        if hasattr(init, "desired") and hasattr(init, "trajectory"):
+            return self._fit_B(init.trajectory), init
+        raise ValueError("init must be None, a RecursionResult, or a result with a B attribute")
+
+    # -- model --------------------------------------------------------------
+    def build(self, init=None) -> pyo.ConcreteModel:
+        """The discretised Pyomo model (see the module docstring), initialised from ``init``."""
+        B0, rec = self.initial_guess(init)
+        opts = self.options
+        fam, model = self.family, self.model
+        n, ne = model.n, model.ne
+        m = pyo.ConcreteModel(name="flexopt_collocation_plan")
+        m.s = dae.ContinuousSet(bounds=(0.0, 1.0))
+        m.Kb = pyo.RangeSet(0, n - 1)
+        m.Jb = pyo.RangeSet(0, fam.m - 1)
+        m.B = pyo.Var(m.Kb, m.Jb, initialize=lambda m, k, j: float(B0[k, j]))
+        add_elastic_states(m, ne)
+        if self.with_torque:
+            add_torque_states(m, n)
+            m.umax = self.u_max
+        discretize(m, opts.nfe, opts.ncp, opts.scheme)
+        fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
+        add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_torque)
+        add_terminal_rest(m)
+        cost = elastic_cost_expr(m, self.K1, self.K2)
+        if self.with_torque:
+            add_torque_quadrature(m, self.u_max)
+            cost = cost + self.torque_weight * m.z[m.s_last]
+        initialise_elastic(m, rec, fam.t0, self.T, self.with_torque)
+        m.scale = self._scale()
+        m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
+        return m
+
+    def _scale(self) -> float:
+        J, Jt = self._costs(self.quintic_recursion())
+        v = Jt if np.isfinite(Jt) else 1.0
+        return float(max(v, 1e-12))
+
+    # -- solve --------------------------------------------------------------
+    def _ipopt_options(self) -> dict:
+        o = self.options
+        d = {"tol": o.tol, "max_iter": o.max_iter, "acceptable_tol": max(o.tol, 1e-12) * 1e2}
+        d.update(o.ipopt_options or {})
+        return d
+
+    def _attempt(self, init):
+        t0 = time.perf_counter()
+        m = self.build(init)
+        t1 = time.perf_counter()
+        out = solve(m, solver=self.options.solver, options=self._ipopt_options(), tee=self.options.tee)
+        return m, out, t1 - t0, time.perf_counter() - t1
+
+    def _retry_guess(self, init):
+        B0, _ = self.initial_guess(init)
+        if np.any(B0 != 0.0):
+            return None  # back to the quintic
+        rng = np.random.default_rng(0)
+        Bp = 1e-2 * rng.standard_normal(B0.shape)
+        return _Guess(Bp, self.recursion(Bp))
+
+    def solve(self, init=None) -> CollocationResult:
+        """Build and solve with Ipopt; on failure retry once from another guess (quintic or perturbed B)."""
+        m, out, tb, ts = self._attempt(init)
+        attempts = 1
+        if not out.ok and self.options.retry:
+            m2, out2, tb2, ts2 = self._attempt(self._retry_guess(init))
+            attempts, tb, ts = 2, tb + tb2, ts + ts2
+            if out2.ok or not out.ok:
+                m, out = m2, out2
+        return self._result(m, out, tb, ts, attempts)
+
+    def _result(self, m, out: SolveOutcome, tb: float, ts: float, attempts: int) -> CollocationResult:
+        fam, ne = self.family, self.model.ne
+        B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
+        s, Q, dQ = grid_values(m, ne)
+        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        tt = float(pyo.value(m.z[m.s_last])) if self.with_torque else 0.0
+        good = np.all(np.isfinite(B))
+        Jr, Jtr = self._costs(self.recursion(B)) if good else (float("inf"), float("inf"))
+        traj = fam.trajectory(B if good else None, name=f"collocation(m={fam.m})")
+        o = self.options
+        return CollocationResult(
+            status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, B=B,
+            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
+            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,
+        )
+
+
+@dataclass(frozen=True)
+class _Guess:
+    """An initial guess: B and its backward recursion."""
+
+    B: np.ndarray
+    recursion: object

@@ -1,0 +1,407 @@
+"""Optimal joint trajectories by shooting: the paper's formulation (Sec. 3.3, Eq. 14-16).
+
+Each trial coefficient vector B of Eq. (15) is turned into a joint trajectory,
+one backward recursion (Eq. 11-12) gives Q_d(t0), Q_d'(t0), and the cost is
+Eq. (14) (plus, with ``torque_weight > 0``, Sec. 4.2's torque term, giving J~).
+The minimiser only sees ``B -> J~(B)``.
+
+Search coordinates
+------------------
+The powers s^7, s^8, ... of Eq. (15) are nearly collinear on [0, 1], so the
+raw B is a badly scaled search space.  The optimisers work on ``beta`` with
+``B[k] = beta[k] @ C`` where the rows of ``C`` combine the basis functions
+psi_j of :meth:`PolynomialFamily.null_basis` into functions that are
+orthonormal for int_0^1 phi_i''(s) phi_j''(s) ds (the joint acceleration
+drives Eq. 11).  It is a linear change of variables: the optimum and J are
+those of B.  ``initial_step`` (default 0.1) is the Nelder-Mead simplex edge in
+units of the quintic's RMS normalised acceleration |Theta_f - Theta_0| sqrt(120/7).
+
+Methods
+-------
+``"nelder-mead"`` (the paper's, adaptive simplex of Gao & Han, derivative
+free); ``"l-bfgs-b"`` and ``"slsqp"`` (finite-difference gradients, ``n_free + 1``
+recursions each); ``"least-squares"`` (beyond the paper: J~ is half a sum of
+squares -- the weighted initial elastic state and the quadrature samples of
+the torque term -- so a Gauss-Newton trust region with a finite-difference
+Jacobian, :func:`scipy.optimize.least_squares`, applies).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import scipy.optimize as so
+
+from ..control.recursion import backward_recursion
+from ..trajectories import JointTrajectory, PolynomialFamily
+from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
+
+__all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m"]
+
+METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares")
+
+
+@dataclass(frozen=True)
+class IterationInfo:
+    """Passed to ``on_iteration`` after every optimiser iteration."""
+
+    iteration: int
+    B: np.ndarray
+    J_tilde: float
+    n_recursions: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Optimal Eq. (15) trajectory (modelled on scipy's OptimizeResult: ``success``, ``message``, ``x``).
+
+    ``J`` is Eq. (14) at the optimum, ``J_tilde`` = J + torque_weight x the
+    Sec. 4.2 term (= J without a torque term); ``J_quintic``/``J_tilde_quintic``
+    are the same costs for the quintic (B = 0).  ``status``: "converged"
+    (the optimiser's own test), "target_reached" (J~ <= target),
+    "max_iterations", or "failed".  ``history`` is (n_recursions, best J~) after
+    every recursion.
+    """
+
+    success: bool
+    status: str
+    message: str
+    B: np.ndarray
+    J: float
+    J_tilde: float
+    J_quintic: float
+    J_tilde_quintic: float
+    trajectory: JointTrajectory
+    recursion: object
+    iterations: int
+    n_recursions: int
+    seconds: float
+    method: str
+    m: int
+    torque_term: float
+    history: np.ndarray = field(repr=False)
+
+    @property
+    def x(self) -> np.ndarray:
+        """B flattened row-major (scipy's name for the solution)."""
+        return self.B.ravel()
+
+    @property
+    def fun(self) -> float:
+        """The minimised cost J~ (scipy's name)."""
+        return self.J_tilde
+
+    @property
+    def ratio(self) -> float:
+        """J / J_quintic."""
+        return self.J / self.J_quintic if self.J_quintic > 0 else float("nan")
+
+
+class _TargetReached(Exception):
+    pass
+
+
+class OptimalPlanProblem:
+    """Eq. (16): min over B of J~(B) = J (Eq. 14) [+ torque_weight x Sec. 4.2 torque term].
+
+    Parameters
+    ----------
+    model : ArmModel
+        Planning model (Eq. 2-5).
+    theta0, thetaf : array_like (n,)
+        Rest positions (Eq. 6).
+    tf : float
+        Motion time, t0 = 0.
+    m : int
+        Free coefficients b_1..b_m per joint (Eq. 15, a_6 = 0 resolution).
+    K1, K2 : None, scalar, (ne,) or (ne, ne)
+        Eq. (14) weights; identity by default.
+    torque_weight : float
+        Weight of (1/tf) int sum (u_i/u_i,max)^2 dt (0: off).
+    u_max : None, scalar or (n,)
+        Maximal torques (needed when torque_weight > 0).
+    rtol, atol : float
+        Backward recursion tolerances (atol default rtol * 1e-2).
+    n_torque_points : int
+        Gauss-Legendre nodes of the torque quadrature.
+    """
+
+    def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
+                 torque_weight: float = 0.0, u_max=None, rtol: float = 1e-8, atol: float | None = None,
+                 n_torque_points: int = 200):
+        self.model = model
+        self.family = PolynomialFamily(theta0, thetaf, tf, m)
+        if self.family.n != model.n:
+            raise ValueError(f"theta0 has {self.family.n} joints, the arm has {model.n}")
+        if self.family.m < 1:
+            raise ValueError("m must be >= 1")
+        if not (rtol > 0):
+            raise ValueError(f"rtol must be > 0, got {rtol}")
+        self.K1 = elastic_weights(K1, model.ne, "K1")
+        self.K2 = elastic_weights(K2, model.ne, "K2")
+        self.L1 = np.linalg.cholesky(self.K1)
+        self.L2 = np.linalg.cholesky(self.K2)
+        self.torque_weight = float(torque_weight)
+        self.u_max = torque_scale(u_max, model.n, self.torque_weight)
+        self.rtol = float(rtol)
+        self.atol = float(rtol * 1e-2 if atol is None else atol)
+        self._tq_t, w = torque_quadrature(self.family.t0, self.family.tf, n_torque_points)
+        self._tq_w = w / self.family.T
+        self.C = self._search_basis()
+        self.n_recursions = 0
+        q = self.evaluate(np.zeros((self.family.n, self.family.m)))
+        self.quintic = q
+        self.penalty = 1e6 * max(1.0, q.J_tilde if np.isfinite(q.J_tilde) else 1.0)
+
+    # -- evaluation ---------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.family.n, self.family.m)
+
+    def trajectory(self, B) -> JointTrajectory:
+        """Eq. (15) trajectory of B."""
+        return self.family.trajectory(np.asarray(B, float).reshape(self.shape))
+
+    def recursion(self, B):
+        """One backward recursion (Eq. 11-12) along the trajectory of B (counted in ``n_recursions``)."""
+        self.n_recursions += 1
+        return backward_recursion(self.model, self.trajectory(B), rtol=self.rtol, atol=self.atol)
+
+    def _torque_samples(self, rec) -> np.ndarray:
+        u = np.asarray(rec.desired(self._tq_t).u_ff, float)
+        return u / self.u_max[None, :]
+
+    def residuals(self, B) -> np.ndarray:
+        """r(B) with J~ = 1/2 |r|^2: (L1^T Q0, L2^T Q0', sqrt(2 w omega_k) u(t_k)/u_max); large finite on failure."""
+        rec = self.recursion(B)
+        return self._residuals(rec)
+
+    def _residuals(self, rec) -> np.ndarray:
+        n_tq = self._tq_t.size * self.model.n if self.torque_weight > 0 else 0
+        if not rec.ok:
+            r = np.full(2 * self.model.ne + n_tq, np.sqrt(2 * self.penalty / (2 * self.model.ne + n_tq)))
+            return r
+        r = [self.L1.T @ rec.Q0, self.L2.T @ rec.dQ0]
+        if n_tq:
+            v = self._torque_samples(rec) * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]
+            r.append(v.ravel())
+        return np.concatenate(r)
+
+    def evaluate(self, B) -> "_Evaluation":
+        """J, the torque term and J~ of B with their recursion (failed recursion: J~ = penalty)."""
+        rec = self.recursion(B)
+        if not rec.ok:
+            return _Evaluation(float("inf"), float("inf"), float("inf"), rec)
+        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        tt = 0.0
+        if self.torque_weight > 0:
+            tt = float(np.sum(self._tq_w[:, None] * self._torque_samples(rec) ** 2))
+        return _Evaluation(J, tt, J + self.torque_weight * tt, rec)
+
+    def cost(self, B) -> float:
+        """J~(B) by one backward recursion; a failed or diverged recursion gives a large finite penalty."""
+        e = self.evaluate(B)
+        return e.J_tilde if np.isfinite(e.J_tilde) else self.penalty
+
+    # -- search coordinates -------------------------------------------------
+    def _search_basis(self) -> np.ndarray:
+        """C (m, m): rows of B-space whose Eq. (15) functions are orthonormal in int phi'' phi'' ds."""
+        null = self.family.null_basis()  # (m, 7+m) power coefficients of psi_j
+        P = null.shape[1]
+        p = np.arange(P)
+        d2 = null[:, 2:] * (p[2:] * (p[2:] - 1))[None, :]  # coefficients of s^(p-2)
+        k = np.arange(P - 2)
+        H = 1.0 / (k[:, None] + k[None, :] + 1.0)  # int s^(a+b) ds
+        G = d2 @ H @ d2.T
+        L = np.linalg.cholesky(G)
+        return np.linalg.inv(L)  # phi = L^-1 psi  ->  B = beta @ L^-1
+
+    def to_B(self, beta) -> np.ndarray:
+        return np.asarray(beta, float).reshape(self.shape) @ self.C
+
+    def to_beta(self, B) -> np.ndarray:
+        return np.linalg.solve(self.C.T, np.asarray(B, float).reshape(self.shape).T).T
+
+    @property
+    def accel_scale(self) -> float:
+        """RMS normalised acceleration of the quintic per joint, max over joints."""
+        D = np.abs(self.family.thetaf - self.family.theta0)
+        return float(max(D.max(), 1e-3) * np.sqrt(120.0 / 7.0))
+
+    # -- solve ----------------------------------------------------------------
+    def solve(self, method: str = "nelder-mead", B0=None, maxiter: int | None = None,
+              fatol: float | None = None, xatol: float = 1e-10, target: float | None = None,
+              initial_step: float = 0.1, on_iteration: Callable[[IterationInfo], None] | None = None,
+              restarts: int = 0) -> PlanResult:
+        """Minimise J~ from B0 (default: the quintic, B = 0) with ``method`` (see :data:`METHODS`).
+
+        ``target``: stop as soon as J~ <= target.  ``fatol``: Nelder-Mead
+        function tolerance (default 1e-9 x J~ of the quintic).  ``restarts``:
+        Nelder-Mead restarts from the best vertex with a fresh simplex, a
+        classical cure of simplex collapse (Lagarias et al. 1998).
+        """
+        method = str(method).lower()
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if not (initial_step > 0):
+            raise ValueError(f"initial_step must be > 0, got {initial_step}")
+        if maxiter is not None and int(maxiter) < 1:
+            raise ValueError(f"maxiter must be >= 1, got {maxiter}")
+        if int(restarts) < 0:
+            raise ValueError(f"restarts must be >= 0, got {restarts}")
+        B0 = np.zeros(self.shape) if B0 is None else np.asarray(B0, float).reshape(self.shape)
+        start = time.perf_counter()
+        n0 = self.n_recursions
+        state = _State(best_x=self.to_beta(B0).ravel(), target=target)
+        fatol = 1e-9 * self.quintic.J_tilde if fatol is None else float(fatol)
+
+        def f(x):
+            v = self.cost(self.to_B(x))
+            state.record(x, v, self.n_recursions - n0)
+            if target is not None and v <= target:
+                raise _TargetReached
+            return v
+
+        def res(x):
+            r = self.residuals(self.to_B(x))
+            v = 0.5 * float(r @ r)
+            state.record(x, v, self.n_recursions - n0)
+            if target is not None and v <= target:
+                raise _TargetReached
+            return r
+
+        def callback(*args, **kw):
+            state.iterations += 1
+            if on_iteration is not None:
+                on_iteration(IterationInfo(state.iterations, self.to_B(state.best_x), state.best_f,
+                                           self.n_recursions - n0, time.perf_counter() - start))
+
+        x0 = state.best_x.copy()
+        status, message = "failed", ""
+        try:
+            if method == "nelder-mead":
+                status, message = self._nelder_mead(f, x0, maxiter, fatol, xatol, initial_step, callback,
+                                                    restarts, state)
+            elif method == "least-squares":
+                r = so.least_squares(res, x0, method="trf", diff_step=1e-6, x_scale=self.accel_scale,
+                                     xtol=1e-12, ftol=1e-15, gtol=1e-15,
+                                     max_nfev=None if maxiter is None else int(maxiter))
+                callback()
+                state.iterations = int(r.nfev)
+                status = "converged" if r.status > 0 else "max_iterations"
+                message = str(r.message)
+            else:
+                opts = {"maxiter": int(maxiter or 1000)}
+                if method == "l-bfgs-b":
+                    opts.update(ftol=1e-15, gtol=1e-14, eps=1e-6 * self.accel_scale)
+                else:
+                    opts.update(ftol=1e-14 * self.quintic.J_tilde, eps=1e-6 * self.accel_scale)
+                r = so.minimize(f, x0, method=method, options=opts, callback=callback)
+                status = "converged" if r.success else ("max_iterations" if r.nit >= opts["maxiter"] else "failed")
+                message = str(r.message)
+        except _TargetReached:
+            status, message = "target_reached", f"J~ <= target {target:g}"
+        return self._result(state, method, status, message, time.perf_counter() - start, self.n_recursions - n0)
+
+    def _nelder_mead(self, f, x0, maxiter, fatol, xatol, step, callback, restarts, state):
+        """Adaptive Nelder-Mead from the best point, restarted while a restart still improves J~."""
+        dim = x0.size
+        h = step * self.accel_scale
+        budget = int(maxiter) if maxiter is not None else 1000 * dim
+        used = 0
+        r = None
+        for attempt in range(int(restarts) + 1):
+            x = state.best_x.copy()
+            f_before = state.best_f
+            simplex = np.vstack([x] + [x + h * e for e in np.eye(dim)])
+            r = so.minimize(f, x, method="Nelder-Mead", callback=callback,
+                            options={"adaptive": True, "initial_simplex": simplex, "xatol": xatol,
+                                     "fatol": fatol, "maxiter": max(budget - used, 1), "maxfev": 10**9})
+            used += int(r.nit)
+            if used >= budget:
+                return "max_iterations", str(r.message)
+            if not r.success:
+                return "failed", str(r.message)
+            gain = f_before - state.best_f
+            if attempt > 0 and gain <= max(fatol, 1e-3 * state.best_f):
+                break
+            # the next simplex is sized by how far this run moved
+            h = max(float(np.max(np.abs(r.x - x))), 10 * xatol)
+        return "converged", f"{r.message} ({attempt + 1} simplex run(s))"
+
+    def _result(self, state, method, status, message, seconds, n_rec) -> PlanResult:
+        B = self.to_B(state.best_x)
+        e = self.evaluate(B)
+        self.n_recursions -= 1  # the final re-evaluation is bookkeeping, not search
+        q = self.quintic
+        if not e.recursion.ok:
+            status, message = "failed", f"recursion at the best B: {e.recursion.message}"
+        return PlanResult(
+            success=status in ("converged", "target_reached"), status=status, message=message, B=B,
+            J=e.J, J_tilde=e.J_tilde, J_quintic=q.J, J_tilde_quintic=q.J_tilde,
+            trajectory=e.recursion.trajectory, recursion=e.recursion, iterations=state.iterations,
+            n_recursions=n_rec, seconds=seconds, method=method, m=self.family.m, torque_term=e.torque_term,
+            history=np.array(state.history, dtype=float).reshape(-1, 2),
+        )
+
+
+@dataclass(frozen=True)
+class _Evaluation:
+    J: float
+    torque_term: float
+    J_tilde: float
+    recursion: object
+
+
+class _State:
+    """Best point seen so far and the cost history of one solve."""
+
+    def __init__(self, best_x, target):
+        self.best_x = np.asarray(best_x, float)
+        self.best_f = float("inf")
+        self.target = target
+        self.iterations = 0
+        self.history: list[tuple[int, float]] = []
+
+    def record(self, x, v, n_rec):
+        if v < self.best_f:
+            self.best_f = float(v)
+            self.best_x = np.array(x, float)
+        self.history.append((n_rec, self.best_f))
+
+
+def plan_optimal(model, theta0, thetaf, tf: float, m: int = 5, method: str = "nelder-mead",
+                 B0=None, target: float | None = None, **kw) -> PlanResult:
+    """One-line Eq. (16) solve: ``OptimalPlanProblem(model, ..., **kw).solve(method, B0, target=...)``.
+
+    Keywords of :class:`OptimalPlanProblem` (K1, K2, torque_weight, u_max,
+    rtol, atol, n_torque_points) go to the problem, the others to
+    :meth:`OptimalPlanProblem.solve`.
+    """
+    pkeys = {"K1", "K2", "torque_weight", "u_max", "rtol", "atol", "n_torque_points"}
+    prob = OptimalPlanProblem(model, theta0, thetaf, tf, m, **{k: v for k, v in kw.items() if k in pkeys})
+    return prob.solve(method=method, B0=B0, target=target, **{k: v for k, v in kw.items() if k not in pkeys})
+
+
+def compare_m(model, theta0, thetaf, tf: float, ms=(1, 3, 5, 7), warm_start: bool = True,
+              **kw) -> list[PlanResult]:
+    """Fig. 18: the optimal plan for each m in ``ms`` (ascending).
+
+    With ``warm_start`` each solve starts from the previous optimum padded with
+    zeros: the families are nested (b_j = 0 for j > m), so J*(m) is
+    non-increasing along the sweep.
+    """
+    ms = sorted(int(v) for v in ms)
+    out: list[PlanResult] = []
+    for m in ms:
+        B0 = None
+        if warm_start and out:
+            prev = out[-1].B
+            B0 = np.zeros((prev.shape[0], m))
+            B0[:, :prev.shape[1]] = prev
+        out.append(plan_optimal(model, theta0, thetaf, tf, m=m, B0=B0, **kw))
+    return out

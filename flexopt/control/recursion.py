@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import threading
 import time
-import types
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -139,29 +138,6 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
     return SimpleNamespace(elastic_rhs=elastic_rhs, feedforward_at=feedforward_at)
 
 
-# The integrator functions that take ``rhs`` as an argument are declared with
-# ``cache=True`` in numerics.ode.  Their on-disk index then records one entry per
-# process (a closure RHS is a new object each time) and pickles references to the
-# generated model modules; a later process that has not imported the same generated
-# module fails to unpickle the index (ModuleNotFoundError).  We use uncached clones of
-# exactly those functions (same code, same cached rhs-independent kernels), compiled
-# once per process, which is what the cache could not avoid anyway.
-_RHS_TAKING = ("_select_initial_step", "_rk_step", "_dense_coeffs_step", "dop853_solve")
-_SOLVER: list = []
-
-
-def _uncached_dop853():
-    """numerics.ode.dop853_solve, recompiled without the on-disk cache (see above)."""
-    with _LOCK:
-        if not _SOLVER:
-            glb = dict(vars(ode))
-            for name in _RHS_TAKING:
-                f = getattr(ode, name).py_func
-                glb[name] = numba.njit(types.FunctionType(f.__code__, glb, f.__name__, f.__defaults__, f.__closure__))
-            _SOLVER.append(glb["dop853_solve"])
-        return _SOLVER[0]
-
-
 _ODE_MESSAGES = (
     "The solver successfully reached the end of the integration interval.",
     "Maximum number of step attempts exceeded.",
@@ -171,8 +147,8 @@ _ODE_MESSAGES = (
 
 
 def _integrate(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm) -> OdeSolution:
-    """As numerics.ode.integrate, through the uncached solver."""
-    status, t_nodes, y_nodes, dense, n_steps, n_rhs, n_rej = _uncached_dop853()(
+    """As numerics.ode.integrate, without the wrapper's checks (hot path of the planners)."""
+    status, t_nodes, y_nodes, dense, n_steps, n_rhs, n_rej = ode.dop853_solve(
         rhs, float(t0), float(t1), y0, args, float(rtol), float(atol), int(max_steps), float(max_norm), 0.0)
     return OdeSolution(status=ode.STATUS_NAMES[status], message=_ODE_MESSAGES[status], t0=float(t0), t1=float(t1),
                        t_nodes=t_nodes, y_nodes=y_nodes, stats=OdeStats(int(n_steps), int(n_rhs), int(n_rej)),

@@ -30,6 +30,12 @@ Status codes: 0 success, 1 max_steps exceeded, 2 blow-up (``max|y| > max_norm``)
 
 Python API: ``integrate(...) -> OdeSolution``.
 
+Caching: the functions that take ``rhs`` as an argument are compiled per process
+and NOT cached on disk.  Right-hand sides are usually closures over generated
+model kernels; a disk cache index would record those per-process modules and a
+later process that never imported them fails to unpickle it.  The arithmetic
+helpers that do not take ``rhs`` are cached.
+
 The DOP853 coefficients below are copied from SciPy
 (``scipy/integrate/_ivp/dop853_coefficients.py``, BSD-3-Clause), which in turn takes
 them from Hairer's Fortran code.
@@ -280,7 +286,7 @@ def _rms_norm_scaled(x, scale):
     return np.sqrt(s / x.shape[0])
 
 
-@njit(cache=True)
+@njit  # not cached: rhs is a per-process closure (see module docstring)
 def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, ytmp, ftmp):
     """Initial |h| as scipy's select_initial_step (1 RHS evaluation)."""
     n = y0.shape[0]
@@ -379,7 +385,7 @@ def _dense_from_stages(y, y_new, h, K, out):
 # The functions below take ``rhs`` as an argument, so numba specialises them per RHS
 # and (as of numba 0.68) cannot reuse them from the on-disk cache in a new process:
 # keep them thin; the arithmetic lives in the cached rhs-independent kernels above.
-@njit(cache=True)
+@njit  # not cached: rhs is a per-process closure (see module docstring)
 def _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
     """One DOP853 attempt from (t, y) with step h; K[0] must hold f(t, y).
 
@@ -394,7 +400,7 @@ def _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
     return _error_norm(y, y_new, h, K, rtol, atol)
 
 
-@njit(cache=True)
+@njit  # not cached: rhs is a per-process closure (see module docstring)
 def _dense_coeffs_step(rhs, t, y, y_new, h, args, K, ytmp, out):
     """7th-order continuous extension for the accepted step (3 RHS evaluations)."""
     for s in range(_N_STAGES + 1, _N_STAGES_EXTENDED):
@@ -458,7 +464,7 @@ def _trim(t_nodes, y_nodes, dense, m):
     return t2, y2, d2
 
 
-@njit(cache=True)
+@njit  # not cached: rhs is a per-process closure (see module docstring)
 def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_step):
     """Integrate y' = rhs(t, y, args) from t0 to t1 (t1 < t0 allowed) with dense output.
 
@@ -629,7 +635,7 @@ def dense_eval_many(t_nodes, dense_coeffs, ts, out):
         _dense_eval_step(t_nodes, dense_coeffs, k, ts[j], out[j])
 
 
-@njit(cache=True)
+@njit  # not cached: rhs is a per-process closure (see module docstring)
 def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
     """Integrate from t to t_end without dense output (e.g. one zero-order-hold period).
 

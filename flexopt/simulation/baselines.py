@@ -75,10 +75,12 @@ class RigidDesired:
 
     @property
     def t0(self) -> float:
+        """Start of the motion (s)."""
         return self.trajectory.t0
 
     @property
     def tf(self) -> float:
+        """End of the motion (s)."""
         return self.trajectory.tf
 
     def desired(self, t) -> DesiredMotion:

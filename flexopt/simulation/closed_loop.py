@@ -181,10 +181,12 @@ class SimulationResult:
 
     @property
     def ok(self) -> bool:
+        """True when the run reached t_f + t_after without failure."""
         return self.status == "success"
 
     @property
     def n(self) -> int:
+        """Number of joints."""
         return int(self.theta_f.size)
 
     def state(self) -> np.ndarray:
@@ -279,6 +281,10 @@ def _zoh_loop(model: ArmModel):
                 y = y_new
             return status, k_last, Y, U, n_rhs, n_steps, n_sat
 
+        # compile now on a one-sample problem (same argument types), so timings exclude the JIT
+        one = np.zeros((1, n))
+        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
+             model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
         _LOOPS[key] = loop
         return loop
 
@@ -336,8 +342,9 @@ def _desired_tip(source, plant: ArmModel, Q_d: np.ndarray) -> np.ndarray:
 
 def _gain_samples(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     gs = gain.sample(t)
-    Kp = np.ascontiguousarray(np.broadcast_to(np.asarray(gs.Kp, float), (t.size, n)))
-    Kd = np.ascontiguousarray(np.broadcast_to(np.asarray(gs.Kd, float), (t.size, n)))
+    # fresh writable C arrays: one compiled signature whatever the gain object returns
+    Kp = np.array(np.broadcast_to(np.asarray(gs.Kp, float), (t.size, n)), dtype=float, order="C")
+    Kd = np.array(np.broadcast_to(np.asarray(gs.Kd, float), (t.size, n)), dtype=float, order="C")
     return Kp, Kd
 
 
@@ -441,9 +448,9 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     Ts = options.sample_period
     t = _sample_grid(t0, tf + options.t_after, Ts)
     d = source.desired(t)
-    thd = np.ascontiguousarray(d.theta, float).reshape(t.size, n)
-    dthd = np.ascontiguousarray(d.dtheta, float).reshape(t.size, n)
-    uff = np.ascontiguousarray(d.u_ff, float).reshape(t.size, n)
+    thd = np.array(d.theta, dtype=float, order="C").reshape(t.size, n)
+    dthd = np.array(d.dtheta, dtype=float, order="C").reshape(t.size, n)
+    uff = np.array(d.u_ff, dtype=float, order="C").reshape(t.size, n)
     Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
     Kp, Kd = _gain_samples(gain, t, n)
     noise = pert.noise(t.size, n)
@@ -453,9 +460,10 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     loop = _zoh_loop(plant)
     t_start = time.perf_counter()
     code, k_last, Y, U, n_rhs, n_steps, n_sat = loop(
-        t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.ascontiguousarray(noise.theta),
-        np.ascontiguousarray(noise.dtheta), options.torque_limits(n), plant.params, plant.K, plant.D,
-        options.rtol, options.atol, options.max_norm)
+        t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.array(noise.theta, dtype=float, order="C"),
+        np.array(noise.dtheta, dtype=float, order="C"), options.torque_limits(n),
+        np.array(plant.params, dtype=float, order="C"), np.array(plant.K, dtype=float, order="C"),
+        np.array(plant.D, dtype=float, order="C"), options.rtol, options.atol, options.max_norm)
     seconds = time.perf_counter() - t_start
     if code == 0:
         status = "success"

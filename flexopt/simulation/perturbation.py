@@ -140,6 +140,7 @@ class Perturbation:
 
     @property
     def has_noise(self) -> bool:
+        """True when the sampled measurements are noisy."""
         return self.noise_theta > 0 or self.noise_dtheta > 0
 
     def with_seed(self, seed: int) -> "Perturbation":

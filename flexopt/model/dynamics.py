@@ -86,7 +86,9 @@ def _compile_plant(kern: SimpleNamespace, n: int, N: int) -> SimpleNamespace:
         u, p, K, D = args
         for i in range(N):
             out[i] = y[N + i]
-        forward_dynamics(y[:N], y[N:], u, p, K, D, out[N:])
+        if not forward_dynamics(y[:N], y[N:], u, p, K, D, out[N:]):
+            for i in range(N, 2 * N):
+                out[i] = np.nan  # M not positive definite: let the integrator stop on non-finite values
 
     return SimpleNamespace(forward_dynamics=forward_dynamics, plant_rhs=plant_rhs)
 

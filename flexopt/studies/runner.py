@@ -17,8 +17,10 @@ Statuses
 ``failed``      the task could not produce its result (integrator failure, planner error);
 ``error``       an unexpected exception (message and traceback stored).
 
-``failed`` and ``error`` are *run failures*: results are still written and
-the CLI exits with code 1.
+``failed`` and ``error`` are *run failures*, and so is ``diverged`` for the
+planned runs (the requested run could not be simulated); in the t_f sweep a
+diverged recursion or an unstable loop is a data point.  After failures the
+results are still written and the CLI exits with code 1.
 
 Caching
 -------
@@ -55,6 +57,7 @@ __all__ = [
 
 RESULTS_VERSION = 1
 FAILURE_STATUSES = ("failed", "error")
+RUN_FAILURE_STATUSES = FAILURE_STATUSES + ("diverged",)  # for planned runs: no simulation was possible
 METHOD_KINDS = ("quintic", "optimal", "collocation")  # backward recursion + Eq. (10) feedforward
 BASELINE_KINDS = ("rigid", "shaped")  # rigid computed torque (Q_d = 0)
 TIMESERIES_PERIOD = 0.01  # s, spacing of the stored time series (metrics use every sample)
@@ -168,13 +171,15 @@ def _error(exc: BaseException) -> dict:
 # ============================================================================= task: plan
 def _plan_polynomial(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
     """Eq. (15)-(16) by shooting (Nelder-Mead / L-BFGS-B / SLSQP on the backward recursion)."""
-    from ..planners import OptimalPlanProblem
+    from ..planners.shooting import OptimalPlanProblem
 
     prob = OptimalPlanProblem(model, th0, thf, tf, m=int(p["m"]), K1=_weight(p["K1"]), K2=_weight(p["K2"]),
-                              torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"), rtol=rtol)
-    kw = {"method": p.get("optimizer", "nelder-mead")}
+                              torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"), rtol=rtol, atol=atol)
+    kw: dict[str, Any] = {"method": p.get("optimizer", "nelder-mead")}
     if p.get("maxiter"):
         kw["maxiter"] = int(p["maxiter"])
+    if p.get("target_ratio"):
+        kw["target"] = float(p["target_ratio"]) * float(prob.cost(np.zeros(prob.shape)))
     res = prob.solve(**kw)
     return {
         "trajectory": res.trajectory, "B": np.asarray(res.B).tolist(), "J": _f(res.J),
@@ -188,13 +193,13 @@ def _plan_polynomial(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
 def _plan_collocation(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
     """Eq. (16) by direct collocation (pyomo.dae + Ipopt), or the free joint trajectory."""
     if p.get("free"):
-        from ..planners import FreeTrajectoryProblem
+        from ..planners.free_trajectory import FreeTrajectoryProblem
 
         prob = FreeTrajectoryProblem(model, th0, thf, tf, K1=_weight(p["K1"]), K2=_weight(p["K2"]),
                                      torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"),
                                      nfe=int(p["nfe"]), ncp=int(p["ncp"]))
     else:
-        from ..planners import CollocationPlanProblem
+        from ..planners.collocation import CollocationPlanProblem
 
         prob = CollocationPlanProblem(model, th0, thf, tf, m=int(p["m"]), K1=_weight(p["K1"]), K2=_weight(p["K2"]),
                                       torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"),
@@ -825,7 +830,8 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         real = [j for j in jobs if j.key]
         counts[group] = {"computed": sum(not j.reused for j in real), "reused": sum(j.reused for j in real),
                          "total": len(jobs)}
-        failures.extend(_failure_line(j) for j in real if (j.result or {}).get("status") in FAILURE_STATUSES)
+        bad = FAILURE_STATUSES if group == "sweep" else RUN_FAILURE_STATUSES
+        failures.extend(_failure_line(j) for j in real if (j.result or {}).get("status") in bad)
 
     if "runs" in parts:
         t0 = time.perf_counter()

@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 PLANNER_KINDS = ("quintic", "optimal", "collocation", "rigid", "shaped")
-OPTIMIZERS = ("nelder-mead", "l-bfgs-b", "slsqp")
+OPTIMIZERS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
 MAX_MODES = 6
 MAX_GRID = 2000
@@ -262,8 +262,10 @@ class OptimalPlanner(_PlannerBase, _WeightedMixin):
 
     kind: Literal["optimal"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
-    optimizer: Literal["nelder-mead", "l-bfgs-b", "slsqp"] = "nelder-mead"
+    optimizer: Literal["nelder-mead", "l-bfgs-b", "slsqp", "least-squares"] = "nelder-mead"
     maxiter: Annotated[int, Field(ge=1, le=100000)] | None = None
+    target_ratio: Annotated[float, Field(gt=0, lt=1)] | None = None
+    """Stop as soon as J~ <= target_ratio x J~ of the quintic (e.g. 1e-6)."""
     compare_m: list[Annotated[int, Field(ge=1, le=12)]] = Field(default_factory=list, max_length=8)
     """Further m values planned (no simulation) for the Fig. 18 comparison."""
 
@@ -688,6 +690,12 @@ def check_study(study: Study) -> list[Issue]:
         if s.dq0 is not None and len(s.dq0) != ne:
             issues.append(Issue(f"scenarios[{i}].dq0", f"has {len(s.dq0)} entries", s.dq0,
                                 f"{ne} elastic coordinates (n_e = {ne})"))
+        noisy = (s.noise or 0) > 0 or (s.preset == "paper" and s.noise is None)
+        if study.simulation.sample_period == "continuous" and noisy:
+            issues.append(Issue(f"scenarios[{i}].noise", "measurement noise needs a sampled controller "
+                                "(simulation.sample_period is \"continuous\")",
+                                s.noise if s.noise is not None else MISSING,
+                                "noise = 0.0, or a numeric simulation.sample_period"))
         if s.dq0 is not None and s.dq0_first_mode is not None:
             issues.append(Issue(f"scenarios[{i}].dq0_first_mode", "give dq0 or dq0_first_mode, not both",
                                 s.dq0_first_mode))

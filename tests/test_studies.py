@@ -1,0 +1,246 @@
+"""Study layer: schema and error messages, result storage, backends, task functions.
+
+The end-to-end runs (CLI, cache reuse, reports) are in test_cli.py and test_reports.py.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from flexopt.studies import (ProcessBackend, SerialBackend, StudyError, execute_task, load_study, parse_study,
+                             parse_tf_grid)
+from flexopt.studies import backend as backend_mod
+from flexopt.studies import errors as errors_mod
+from flexopt.studies import results as results_mod
+from flexopt.studies import runner as runner_mod
+from flexopt.studies import schema as schema_mod
+from flexopt.studies.results import ResultStore, atomic_write_text, load_results, ResultsError
+from flexopt.studies.schema import spec_hash
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIES = sorted((ROOT / "studies").glob("*.toml"))
+
+BASE = """
+[arm]
+preset = "table1"
+
+[motion]
+theta0 = [0.0, 0.0]
+thetaf = [1.5707963, 1.5707963]
+tf = 5.0
+
+[[planners]]
+kind = "quintic"
+"""
+
+
+def _err(text: str) -> StudyError:
+    with pytest.raises(StudyError) as info:
+        parse_study(text, "bad.toml")
+    return info.value
+
+
+# ----------------------------------------------------------------------------- schema
+def test_minimal_study_gets_defaults():
+    ld = parse_study(BASE, "minimal.toml")
+    s = ld.study
+    assert s.name == "minimal"
+    assert s.planners[0].label == "quintic"
+    assert s.controller.kind == "constant" and s.controller.Kp is None  # the paper's gains in the runner
+    assert s.simulation.sample_period == 0.005 and s.scenarios[0].name == "nominal"
+    assert s.report.formats == ["html", "pdf"]
+    assert s.arm.n_links == 2 and s.arm.modes_tuple() == (2, 2)
+    assert len(ld.sha256) == 64
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.name for p in STUDIES])
+def test_shipped_studies_are_valid(path):
+    ld = load_study(path)
+    assert ld.study.planners
+    arm = ld.study.arm.build()
+    assert arm.n == len(ld.study.motion.theta0)
+
+
+def test_shipped_studies_exist():
+    names = {p.name for p in STUDIES}
+    assert {"paper.toml", "quick.toml", "sweep.toml", "planners.toml", "fast_motion.toml"} <= names
+
+
+def test_error_names_file_path_value_and_expected():
+    e = _err(BASE + "[[planners]]\nkind = 'optimal'\nm = 0\n")
+    assert e.file == "bad.toml"
+    (issue,) = e.issues
+    assert issue.path == "planners[1].m" and issue.value == 0
+    assert "bad.toml" in e.summary and "planners[1].m" in e.summary and ">= 1" in e.summary
+
+
+def test_unknown_key_suggests_the_close_one():
+    e = _err(BASE + "[simulation]\nsample_perod = 0.001\n")
+    assert e.issues[0].path == "simulation.sample_perod"
+    assert "did you mean 'sample_period'" in e.summary
+
+
+def test_unknown_planner_kind_lists_kinds_and_suggests():
+    e = _err(BASE + "[[planners]]\nkind = 'colocation'\n")
+    assert e.issues[0].path == "planners[1].kind"
+    assert "did you mean 'collocation'" in e.summary
+    assert "quintic" in e.issues[0].expected
+
+
+def test_toml_syntax_error_has_line_and_column():
+    text = BASE + "[[planners]\nkind = 'rigid'\n"
+    e = _err(text)
+    line = text.splitlines().index("[[planners]") + 1
+    assert e.issues[0].line == line and e.issues[0].column is not None
+    assert f"bad.toml:{line}:" in e.summary
+    assert any("^" in d for d in e.detail_lines())
+
+
+def test_several_problems_are_all_reported():
+    e = _err(BASE.replace("tf = 5.0", "tf = -1.0") + "[simulation]\nrtol = 2.0\nseed = -1\n")
+    paths = {i.path for i in e.issues}
+    assert {"motion.tf", "simulation.rtol", "simulation.seed"} <= paths
+    assert "3 problems" in e.summary and len(e.detail_lines()) == 3
+
+
+def test_vector_lengths_are_checked_against_the_arm():
+    e = _err(BASE + "[[planners]]\nkind = 'optimal'\nK1 = [1.0, 2.0]\n")
+    assert e.issues[0].path == "planners[1].K1" and "4 entries" in e.issues[0].expected  # n_e = 2 + 2
+    e = _err(BASE.replace('preset = "table1"', 'preset = "table1"\nmodes = [2, 1]') +
+             "[[scenarios]]\nname = 'x'\ndq0 = [0.0, 0.0, 0.0, 0.0]\n")
+    assert e.issues[0].path == "scenarios[0].dq0" and "n_e = 3" in e.issues[0].expected
+
+
+def test_sweep_planner_reference_is_checked():
+    e = _err(BASE + "[sweep]\ntf = [2.0, 3.0]\nplanners = ['quintik']\n")
+    assert e.issues[0].path == "sweep.planners[0]" and "did you mean 'quintic'" in e.summary
+
+
+def test_tf_grids():
+    g = parse_tf_grid("1:2:0.25")
+    assert g.grid() == [1.0, 1.25, 1.5, 1.75, 2.0]
+    assert parse_tf_grid("3,2,2").grid() == [2.0, 3.0]
+    for bad in ("1:2", "a:b:c", "2:1:0.1", "1:2:-1", "0,1"):
+        with pytest.raises(ValueError, match="--tf"):
+            parse_tf_grid(bad)
+    s = parse_study(BASE + "[sweep]\ntf = {start = 1.0, stop = 1.3, step = 0.1}\n").study
+    assert s.sweep.tf.grid() == [1.0, 1.1, 1.2, 1.3]  # stop included despite rounding
+
+
+def test_spec_hash_is_stable_and_sensitive():
+    a = parse_study(BASE).study
+    b = parse_study(BASE.replace("tf = 5.0", "tf = 5.0000001")).study
+    assert spec_hash(a) == spec_hash(parse_study(BASE).study)
+    assert spec_hash(a) != spec_hash(b)
+
+
+def test_arm_from_links_builds_the_model_arm():
+    text = BASE.replace('preset = "table1"', """modes = [1, 2]
+damping = 0.01
+[[arm.links]]
+length = 1.0
+rho = 2.0
+EI = 40.0
+m_tip = 1.0
+[[arm.links]]
+length = 0.5
+rho = 0.7
+EI = 2.0""")
+    arm = parse_study(text).study.arm.build()
+    assert arm.modes == (1, 2) and arm.links[0].EI == 40.0 and arm.links[1].damping_ratio == 0.01
+
+
+# ----------------------------------------------------------------------------- result storage
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "x.json"
+    atomic_write_text(target, "old")
+
+    class Boom:
+        def encode(self, *_):
+            raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError):
+        results_mod.atomic_write_bytes(target, Boom().encode())
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_atomic_write_interrupted_mid_write_keeps_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "summary.csv"
+    atomic_write_text(target, "a,b\n1,2\n")
+    real_replace = os.replace
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        results_mod.atomic_write_csv(target, pd.DataFrame({"a": [3], "b": [4]}))
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert target.read_text() == "a,b\n1,2\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.csv"]
+
+
+def test_point_store_roundtrip_and_nan_free_json(tmp_path):
+    store = ResultStore(tmp_path)
+    store.save_point("sweep/points", "tf1.0", "abc123", {"e2": float("nan"), "x": np.arange(3), "ok": np.bool_(True)})
+    p = store.load_point("sweep/points", "abc123")
+    assert p == {"e2": None, "x": [0, 1, 2], "ok": True, "key": "abc123"}
+    assert store.load_point("sweep/points", "missing") is None
+    f = next((tmp_path / "sweep/points").glob("*.json"))
+    f.write_text("{truncated")
+    assert store.load_point("sweep/points", "abc123") is None  # a corrupt point is recomputed
+
+
+def test_load_results_errors(tmp_path):
+    with pytest.raises(ResultsError, match="no such results directory"):
+        load_results(tmp_path / "nope")
+    with pytest.raises(ResultsError, match="metadata.json"):
+        load_results(tmp_path)
+
+
+# ----------------------------------------------------------------------------- backends
+def _square(x):
+    return x * x
+
+
+@pytest.mark.parametrize("backend", [SerialBackend(), ProcessBackend(workers=2)], ids=["serial", "process"])
+def test_backends_map_in_order_and_report_each_item(backend):
+    seen = []
+    with backend:
+        out = backend.map(_square, list(range(7)), on_done=lambda i, r: seen.append((i, r)))
+    assert out == [i * i for i in range(7)]
+    assert sorted(seen) == [(i, i * i) for i in range(7)]
+
+
+def test_process_backend_validates_options():
+    with pytest.raises(ValueError, match="workers"):
+        ProcessBackend(workers=0)
+    with pytest.raises(ValueError, match="start_method"):
+        ProcessBackend(start_method="teleport")
+    assert isinstance(backend_mod.make_backend(1), SerialBackend)
+
+
+def test_tasks_never_raise():
+    assert execute_task({"task": "nope"})["status"] == "error"
+    r = execute_task({"task": "plan", "arm": {"preset": "table1"}, "theta0": [0, 0], "thetaf": [1, 1], "tf": -1.0,
+                      "planner": {"kind": "quintic"}, "rtol": 1e-8, "atol": 1e-10})
+    assert r["status"] == "error" and "tf" in r["message"] and "Traceback" in r["traceback"]
+
+
+# ----------------------------------------------------------------------------- docs
+@pytest.mark.parametrize("mod", [schema_mod, errors_mod, results_mod, backend_mod, runner_mod],
+                         ids=lambda m: m.__name__)
+def test_public_api_is_documented(mod):
+    missing = [name for name in getattr(mod, "__all__", []) if inspect.isroutine(getattr(mod, name))
+               or inspect.isclass(getattr(mod, name))
+               if not (getattr(mod, name).__doc__ or "").strip()]
+    assert not missing, f"undocumented: {missing}"

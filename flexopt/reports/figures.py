@@ -248,7 +248,7 @@ def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
     for (planner, kind, m), gp in g.groupby(["planner", "kind", "m"], sort=False, dropna=False):
         J = gp["J"].iloc[0]
         if kind == "quintic":
-            lab = f"{planner} (quintic)"
+            lab = planner if planner == "quintic" else f"{planner} (quintic)"
         else:
             lab = f"{planner}, m = {int(m)}" if m == m else planner
         if J == J and J is not None:

@@ -72,6 +72,7 @@ def _table_pages(res: StudyResults) -> list[Figure]:
                        loc="upper center", cellLoc="right")
         tab.auto_set_font_size(False)
         tab.set_fontsize(6.5)
+        tab.auto_set_column_width(list(range(len(cols))))
         tab.scale(1.0, 1.5)
         for (row, _), cell in tab.get_celld().items():
             if row == 0:

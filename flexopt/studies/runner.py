@@ -64,66 +64,6 @@ TIMESERIES_PERIOD = 0.01  # s, spacing of the stored time series (metrics use ev
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
 
 
-# ============================================================================= numba cache guard
-class _GeneratedFinder:
-    """Import hook: ``flexopt_generated_<key>`` -> the generated source ``<cache>/<key>.py``.
-
-    Work-around (studies layer) for numba's on-disk cache of the integrators that
-    take a kernel as an argument (``flexopt.numerics.ode``): their index pickles
-    references to the generated modules of *every* structure compiled so far, so
-    a process that has not loaded one of them cannot read the index
-    (ModuleNotFoundError).  This hook makes those modules importable by name.
-    """
-
-    PREFIX = "flexopt_generated_"
-
-    def find_spec(self, fullname, path=None, target=None):
-        if not fullname.startswith(self.PREFIX):
-            return None
-        import importlib.machinery
-        import importlib.util
-        import math
-
-        from ..model import codegen
-
-        src = codegen.cache_dir() / f"{fullname[len(self.PREFIX):]}.py"
-        if not src.exists():
-            return None
-
-        class _Loader(importlib.machinery.SourceFileLoader):
-            def exec_module(self, module):
-                module.__dict__.update({"sin": math.sin, "cos": math.cos})
-                super().exec_module(module)
-
-        return importlib.util.spec_from_file_location(fullname, src, loader=_Loader(fullname, str(src)))
-
-
-_GUARDED = False
-
-
-def _numba_cache_guard() -> None:
-    """Install :class:`_GeneratedFinder` and keep every unpickled numba dispatcher alive.
-
-    numba keeps only the last ``FUNCTION_CACHE_SIZE`` (128) dispatchers rebuilt
-    from a cache index alive; a larger index then fails to re-save
-    ("underlying object has vanished").  Both are problems of the cached
-    integrator in lower layers; this guard only makes a study run robust to them.
-    """
-    global _GUARDED
-    if _GUARDED:
-        return
-    import collections
-    import sys
-
-    from numba.core.dispatcher import Dispatcher
-
-    if not any(isinstance(f, _GeneratedFinder) for f in sys.meta_path):
-        sys.meta_path.append(_GeneratedFinder())
-    if Dispatcher._recent.maxlen is not None and Dispatcher._recent.maxlen < 100_000:
-        Dispatcher._recent = collections.deque(Dispatcher._recent, maxlen=100_000)
-    _GUARDED = True
-
-
 # ============================================================================= plain-data helpers
 @lru_cache(maxsize=16)
 def _model_from_key(arm_json: str):
@@ -131,7 +71,6 @@ def _model_from_key(arm_json: str):
 
     from ..model.dynamics import ArmModel
 
-    _numba_cache_guard()
     return ArmModel(ArmSpec.model_validate(json.loads(arm_json)).build())
 
 

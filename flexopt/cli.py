@@ -2,13 +2,15 @@
 
 Exit codes: 0 ok; 1 some task failed (the results were still written);
 2 bad input or usage (bad study file, bad option, missing results): a one-line
-message and detail lines on stderr, no traceback, nothing written.
+message and detail lines on stderr, no traceback, nothing written;
+130 interrupted (finished points are kept; a re-run resumes).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -37,7 +39,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-_out = Console(highlight=False, soft_wrap=True)
+_out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 150)
 _err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors.")]
@@ -177,9 +179,14 @@ def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: b
              command: str = "run"):
     from .studies import make_backend, run_study
 
-    with make_backend(workers) as backend, _RichProgress(not quiet, verbose) as progress:
-        return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
-                         command=command)
+    try:
+        with make_backend(workers) as backend, _RichProgress(not quiet, verbose) as progress:
+            return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
+                             command=command)
+    except KeyboardInterrupt:
+        _err.print(f"interrupted: the finished points are stored under {out_dir}; run again to resume",
+                   markup=False)
+        raise typer.Exit(130) from None
 
 
 # ----------------------------------------------------------------------------- commands

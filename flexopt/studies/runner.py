@@ -52,7 +52,7 @@ from .schema import ArmSpec, LoadedStudy, Study, TfGrid, spec_hash
 
 __all__ = [
     "execute_task", "plan_task", "run_task", "sweep_task", "run_study", "StudyRun", "Progress",
-    "NullProgress", "RESULTS_VERSION", "FAILURE_STATUSES", "METHOD_KINDS", "BASELINE_KINDS",
+    "NullProgress", "code_hash", "RESULTS_VERSION", "FAILURE_STATUSES", "METHOD_KINDS", "BASELINE_KINDS",
 ]
 
 RESULTS_VERSION = 1
@@ -252,11 +252,13 @@ def _options(sim: dict):
                              validity_threshold=float(sim["validity_threshold"]))
 
 
-def _gain(model, controller: dict, source):
+def _gain(model, controller: dict, source, sample_period: float | None):
+    """Eq. (13) gains: the study's constant ones (default: the paper's) or k(t) [I, ratio I] scheduled
+    along the desired motion (for the controller's zero-order hold when it is sampled)."""
     from ..control import ConstantGain, schedule_gain
 
     if controller["kind"] == "scheduled":
-        kw = {"ratio": float(controller["ratio"])}
+        kw: dict[str, Any] = {"ratio": float(controller["ratio"]), "sample_period": sample_period}
         if controller.get("margin") is not None:
             kw["margin"] = float(controller["margin"])
         return schedule_gain(model, source, **kw)
@@ -309,9 +311,10 @@ def run_task(task: dict) -> dict:
                         "sim_status": "skipped", "metrics": {}, "seconds": time.perf_counter() - start}
         else:
             source = rigid_desired(model, traj)
-        gain = _gain(model, task["controller"], source)
+        opts = _options(task["simulation"])
+        gain = _gain(model, task["controller"], source, opts.sample_period)
         pert = _perturbation(task["scenario"], task["simulation"]["seed"])
-        res = simulate(model, source, gain, _options(task["simulation"]), pert)
+        res = simulate(model, source, gain, opts, pert)
         status = _classify_sim(res.status)
         out = {"status": status, "message": "" if status == "success" else res.status, "sim_status": res.status,
                "metrics": res.metrics.as_row(), "seconds": time.perf_counter() - start,
@@ -461,8 +464,28 @@ def _planner_data(p) -> dict:
     return d
 
 
+_PHYSICS_PACKAGES = ("numerics", "model", "trajectories", "control", "simulation", "planners")
+
+
+@lru_cache(maxsize=1)
+def code_hash() -> str:
+    """Hash of the source of the layers that compute results (and of this runner).
+
+    Part of every point's key: results computed by other code are not reused.
+    """
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    files = [p for pkg in _PHYSICS_PACKAGES for p in sorted((root / pkg).rglob("*.py"))] + [Path(__file__)]
+    for f in files:
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _key(*parts) -> str:
-    return spec_hash({"v": RESULTS_VERSION, "flexopt": __version__, "parts": parts}, n=16)
+    return spec_hash({"v": RESULTS_VERSION, "flexopt": __version__, "code": code_hash(), "parts": parts}, n=16)
 
 
 def _tf_label(tf: float) -> str:
@@ -831,6 +854,7 @@ def _metadata(loaded: LoadedStudy, store: ResultStore, command, parts, counts, t
         "report": {"title": study.report.title or f"flexopt study: {loaded.name}",
                    "formats": list(study.report.formats)},
         "versions": _versions(),
+        "code_hash": code_hash(),
         "ipopt_version": _ipopt_version(),
         "platform": platform.platform(),
         "seeds": {"simulation": study.simulation.seed,

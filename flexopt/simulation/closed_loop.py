@@ -1,10 +1,12 @@
 """Closed-loop simulation of the plant under Eq. (13), u = u_ff + K(t) e (paper Sec. 4.2).
 
-The controller is the testbed's: digital, sampling period 5 ms, zero-order
-hold.  At each sample instant t_k it measures the joint angles and velocities
-(plus optional uniform noise), computes
+The controller is digital with a zero-order hold.  At each sample instant t_k
+it measures the joint angles (plus optional uniform noise, optionally
+rounded to the encoder resolution) and a joint velocity (the exact plant
+velocity, or the testbed's filtered backward difference of the measured
+angles, Sec. 4.1), computes
 
-    u_k = u_ff(t_k) + Kp(t_k) (theta_d(t_k) - theta_k) + Kd(t_k) (theta_d'(t_k) - theta_k'),
+    u_k = u_ff(t_k) + Kp(t_k) (theta_d(t_k) - theta_k) + Kd(t_k) (theta_d'(t_k) - v_k),
 
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
@@ -12,6 +14,26 @@ optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q =
 numba.  With ``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
 callback (slow; for checks).
+
+Sampling period. The testbed sampled at 5 ms, but in this model the paper's
+constant gains (Kp = 13, 10; Kd = 0.2, 0.2) are unstable at 5 ms with ANY of
+the velocity signals offered here: at high frequency joint 2 is a small
+inertia J_2 = 1/(M^-1)_22 ~ 4.5e-4 kg m^2 (Table 1's hub plus what two
+clamped modes leave), sampled PD on it needs Kp Ts / 2 < Kd < 2 J_2 / Ts
+(0.025 < Kd_2 < 0.18 at 5 ms for a pure inertia; 0.03-0.155 in the full
+model), and a low-pass filtered difference only adds lag (spectral radius
+1.12-1.34 at 5 ms for cutoffs 1 Hz-inf, against 1.56 with the exact
+velocity, and no Kd_2 at all works with Kp_2 = 10; see
+:mod:`~flexopt.simulation.stability`). The default is therefore
+``sample_period = 2 ms`` with the exact velocity: the largest period (0.5 ms
+grid) at which the paper's gains keep a factor >= 2 of gain margin in both
+Kp and Kd on the nominal and the paper-disturbed plant along the motion (the
+loop stays stable up to 4 ms, with 3 % of Kd margin there). The testbed-like
+estimate (``velocity="difference"``) is stable with the paper's gains for
+cutoffs >= 20 Hz at 1 ms and >= 50 Hz (or no filter) at 2 ms, and with no
+cutoff from 3 ms on. Each run records the spectral radius of its linearised
+sampled loop (``Metrics.sampled_spectral_radius``) and warns when it is >=
+1.
 
 Like the paper, the plant starts from REST at Theta_d(t0) (Q = 0, zero
 velocities), plus the perturbation's initial errors, while the desired
@@ -32,6 +54,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numba
 import numpy as np
@@ -42,8 +65,13 @@ from ..numerics.ode import STATUS_NAMES, dop853_advance
 from ..trajectories.base import JointTrajectory, eval_ppoly
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
+from .stability import check_sampled_loop, filter_coefficient
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "zoh_velocity_gain_limit"]
+__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "velocity_estimate",
+           "zoh_velocity_gain_limit", "VELOCITY_ESTIMATES"]
+
+#: the joint-velocity signals the sampled controller can feed back (``SimulationOptions.velocity``)
+VELOCITY_ESTIMATES = ("exact", "difference")
 
 
 # ---------------------------------------------------------------------------- options
@@ -63,8 +91,10 @@ class SimulationOptions:
     Parameters
     ----------
     sample_period : float or None
-        Controller sampling period Ts (s), zero-order hold; the testbed's 5 ms
-        by default.  None: continuous-time control (scipy solve_ivp).
+        Controller sampling period Ts (s), zero-order hold; default 2 ms, the
+        largest period at which the paper's constant gains keep a gain margin
+        of 2 in this model (the testbed's 5 ms is unstable with them: see the
+        module docstring).  None: continuous-time control (scipy solve_ivp).
     t_after : float
         Length (s, >= 0) of the residual window simulated after t_f.
     rtol, atol : float
@@ -81,9 +111,27 @@ class SimulationOptions:
         Symmetric torque saturation |u_i| <= u_limit_i (N m); None: none.
     max_norm : float
         The run stops with status "blow-up" when max|x| exceeds this.
+    velocity : {"exact", "difference"}
+        Joint velocity fed back by the sampled controller.  "exact": the plant's
+        theta' (plus ``noise_dtheta``).  "difference": the testbed's estimate
+        (Sec. 4.1, "basic numerical differentiation and filtering"), the
+        backward difference ``(theta_k - theta_{k-1}) / Ts`` of the MEASURED
+        (noisy, quantised) angles, through the first-order low-pass
+        ``v_k = alpha v_{k-1} + (1 - alpha) d_k``, ``alpha = exp(-2 pi f_c Ts)``
+        (exact discretisation of ``1 / (1 + s / (2 pi f_c))`` for a held
+        input; DC gain 1), started at rest; ``noise_dtheta`` is added to the
+        estimate.  Continuous control (``sample_period=None``) needs "exact".
+    velocity_filter_hz : float or None
+        Cutoff f_c (Hz, > 0) of that filter; None: the raw difference.  Only
+        with ``velocity="difference"``.
+    encoder_counts : int, sequence of int or None
+        Encoder counts per revolution (one for all joints, or one per joint):
+        measured angles are rounded to multiples of ``2 pi / counts`` after the
+        angle noise is added.  The testbed's: (14400, 2000).  None: no
+        quantisation.  Needs a sampled controller.
     """
 
-    sample_period: float | None = 0.005
+    sample_period: float | None = 0.002
     t_after: float = 2.0
     rtol: float = 1e-8
     atol: float = 1e-10
@@ -91,6 +139,9 @@ class SimulationOptions:
     validity_threshold: float = 0.10
     u_limit: float | tuple[float, ...] | None = None
     max_norm: float = 1e4
+    velocity: Literal["exact", "difference"] = "exact"
+    velocity_filter_hz: float | None = None
+    encoder_counts: int | tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
@@ -114,6 +165,28 @@ class SimulationOptions:
                                  f"got {self.u_limit!r}")
             object.__setattr__(self, "u_limit", float(lim[0]) if np.ndim(self.u_limit) == 0
                                else tuple(float(v) for v in lim))
+        self._validate_velocity()
+
+    def _validate_velocity(self) -> None:
+        if self.velocity not in VELOCITY_ESTIMATES:
+            raise ValueError(f"SimulationOptions.velocity must be one of {VELOCITY_ESTIMATES}, got {self.velocity!r}")
+        if self.velocity_filter_hz is not None:
+            if self.velocity != "difference":
+                raise ValueError("SimulationOptions.velocity_filter_hz filters the difference estimate: "
+                                 "set velocity='difference' (or velocity_filter_hz=None)")
+            object.__setattr__(self, "velocity_filter_hz", _positive("velocity_filter_hz", self.velocity_filter_hz))
+        if self.sample_period is None and self.velocity != "exact":
+            raise ValueError("SimulationOptions.velocity='difference' needs a sampled controller: "
+                             "set sample_period (continuous control feeds back the exact velocity)")
+        if self.encoder_counts is not None:
+            if self.sample_period is None:
+                raise ValueError("SimulationOptions.encoder_counts needs a sampled controller: set sample_period")
+            raw = np.atleast_1d(np.asarray(self.encoder_counts))
+            if raw.ndim != 1 or raw.size < 1 or raw.dtype.kind not in "iu" or np.any(raw < 1):
+                raise ValueError(f"SimulationOptions.encoder_counts must be positive integer(s) (counts per "
+                                 f"revolution) or None, got {self.encoder_counts!r}")
+            object.__setattr__(self, "encoder_counts", int(raw[0]) if np.ndim(self.encoder_counts) == 0
+                               else tuple(int(v) for v in raw))
 
     @property
     def effective_output_period(self) -> float:
@@ -121,6 +194,24 @@ class SimulationOptions:
         if self.output_period is not None:
             return self.output_period
         return self.sample_period if self.sample_period is not None else 0.005
+
+    @property
+    def filter_coefficient(self) -> float:
+        """alpha = exp(-2 pi f_c Ts) of the velocity filter (0: raw difference or exact velocity)."""
+        if self.velocity != "difference" or self.velocity_filter_hz is None:
+            return 0.0
+        return filter_coefficient(self.sample_period, self.velocity_filter_hz)
+
+    def quantisation_steps(self, n: int) -> np.ndarray:
+        """Encoder resolution 2 pi / counts (rad) per joint, (n,); 0 where angles are not quantised."""
+        if self.encoder_counts is None:
+            return np.zeros(n)
+        c = np.atleast_1d(np.asarray(self.encoder_counts, float))
+        if c.size == 1:
+            c = np.full(n, c[0])
+        if c.size != n:
+            raise ValueError(f"SimulationOptions.encoder_counts has {c.size} entries, the arm has {n} joints")
+        return 2.0 * np.pi / c
 
     def torque_limits(self, n: int) -> np.ndarray:
         """Saturation levels (n,), +inf where unlimited."""
@@ -154,7 +245,10 @@ class SimulationResult:
     ``dtheta_d``, ``u`` (applied torque, N m) have shape (k, n); ``Q``, ``dQ``
     (plant modal coordinates) (k, ne); ``tip`` and ``tip_d`` (simulated and
     desired tip deflection w_i(L_i), m) (k, n); ``work`` (k,) is the work done
-    by the joint torques since t0 (J).  ``status`` is "success" or the reason
+    by the joint torques since t0 (J).  ``theta_meas`` and ``dtheta_meas`` (k, n)
+    are what the controller fed back at each sample (noisy, quantised angles
+    and the velocity signal of ``options.velocity``); for continuous control
+    they equal ``theta`` and ``dtheta``.  ``status`` is "success" or the reason
     the run stopped ("blow-up at t = ...", "integrator ...", "skipped: ...").
     """
 
@@ -178,6 +272,8 @@ class SimulationResult:
     options: SimulationOptions
     perturbation: Perturbation | None = None
     plant_name: str = ""
+    theta_meas: np.ndarray | None = None
+    dtheta_meas: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -198,12 +294,19 @@ class SimulationResult:
         link or mode number), ``value`` (SI).
 
         Variables: ``theta``, ``theta_d``, ``dtheta``, ``dtheta_d``, ``u``, ``tip``,
-        ``tip_d`` (index = joint/link) and ``q``, ``dq`` (index = elastic coordinate).
+        ``tip_d`` (index = joint/link), ``q``, ``dq`` (index = elastic coordinate)
+        and, when the controller's signals differ from the plant's, ``theta_meas``,
+        ``dtheta_meas`` (index = joint).
         """
         parts = []
-        for name, arr in (("theta", self.theta), ("theta_d", self.theta_d), ("dtheta", self.dtheta),
-                          ("dtheta_d", self.dtheta_d), ("u", self.u), ("tip", self.tip),
-                          ("tip_d", self.tip_d), ("q", self.Q), ("dq", self.dQ)):
+        series = [("theta", self.theta), ("theta_d", self.theta_d), ("dtheta", self.dtheta),
+                  ("dtheta_d", self.dtheta_d), ("u", self.u), ("tip", self.tip),
+                  ("tip_d", self.tip_d), ("q", self.Q), ("dq", self.dQ)]
+        for name, arr, plant in (("theta_meas", self.theta_meas, self.theta),
+                                 ("dtheta_meas", self.dtheta_meas, self.dtheta)):
+            if arr is not None and not np.array_equal(arr, plant):
+                series.append((name, arr))
+        for name, arr in series:
             k, m = arr.shape
             if m == 0 or k == 0:
                 continue
@@ -219,12 +322,67 @@ class SimulationResult:
 
 
 # ---------------------------------------------------------------------------- compiled loop
+@numba.njit
+def _measure_angle(theta, noise, step):
+    """Encoder reading: theta + noise, rounded to a multiple of ``step`` (rad) when step > 0."""
+    v = theta + noise
+    if step > 0.0:
+        v = step * math.floor(v / step + 0.5)
+    return v
+
+
+@numba.njit
+def _filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
+    """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
+    return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
+
+
+@numba.njit
+def _estimate_series(theta_meas, alpha, Ts, out):
+    ns, n = theta_meas.shape
+    for j in range(n):
+        v = 0.0
+        prev = theta_meas[0, j]
+        for k in range(ns):
+            v = _filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
+            prev = theta_meas[k, j]
+            out[k, j] = v
+
+
+def velocity_estimate(theta_measured, sample_period: float, cutoff_hz: float | None = None) -> np.ndarray:
+    """The controller's ``velocity="difference"`` estimate of a series of measured angles (k, n) -> (k, n).
+
+    Backward difference ``d_k = (theta_k - theta_{k-1}) / Ts`` through the
+    first-order low-pass ``v_k = alpha v_{k-1} + (1 - alpha) d_k``,
+    ``alpha = exp(-2 pi f_c Ts)`` (None: alpha = 0, the raw difference), started
+    at rest (``d_0 = 0``, ``v_{-1} = 0``); the same compiled step as the
+    sample loop of :func:`simulate`.  DC gain 1: a ramp ``c t`` gives
+    ``v_k = c (1 - alpha^k)`` for k >= 1.
+    """
+    Ts = _positive("sample_period", sample_period)
+    if cutoff_hz is not None:
+        _positive("velocity_filter_hz", cutoff_hz)
+    raw = np.asarray(theta_measured, float)
+    if raw.ndim not in (1, 2):
+        raise ValueError(f"theta_measured must be (k,) or (k, n), got shape {raw.shape}")
+    th = np.array(raw.reshape(raw.shape[0], -1), dtype=float, order="C")
+    out = np.empty_like(th)
+    if th.shape[0]:
+        _estimate_series(th, filter_coefficient(Ts, cutoff_hz), Ts, out)
+    return out.reshape(raw.shape)
+
+
 _LOOP_LOCK = threading.Lock()
 _LOOPS: dict[str, object] = {}
 
 
 def _zoh_loop(model: ArmModel):
-    """The numba sample loop for one arm structure (compiled once per process, memoised)."""
+    """The numba sample loop for one arm structure (compiled once per process, memoised).
+
+    Per sample k: measure (angles with noise and encoder rounding; velocity
+    exact or the filtered difference, plus velocity noise), form u_k of
+    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853).
+    """
     kern = model.kernels
     key = kern.key
     with _LOOP_LOCK:
@@ -234,11 +392,16 @@ def _zoh_loop(model: ArmModel):
         n, N = model.n, model.N
 
         @numba.njit
-        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, p, K, D, rtol, atol, max_norm):
+        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
+                 p, K, D, rtol, atol, max_norm):
             ns = thd.shape[0]
             Y = np.zeros((ns, 2 * N))
             U = np.zeros((ns, n))
+            TM = np.zeros((ns, n))
+            VM = np.zeros((ns, n))
             u = np.zeros(n)
+            prev = np.zeros(n)
+            vf = np.zeros(n)
             args = (u, p, K, D)
             y = y0.copy()
             h = 0.0
@@ -251,9 +414,18 @@ def _zoh_loop(model: ArmModel):
                 for i in range(2 * N):
                     Y[k, i] = y[i]
                 for j in range(n):
-                    e = thd[k, j] - (y[j] + nth[k, j])
-                    de = dthd[k, j] - (y[N + j] + ndth[k, j])
-                    v = uff[k, j] + Kp[k, j] * e + Kd[k, j] * de
+                    th_m = _measure_angle(y[j], nth[k, j], qstep[j])
+                    if difference:
+                        if k == 0:
+                            prev[j] = th_m  # the controller starts at rest
+                        vf[j] = _filtered_difference(th_m, prev[j], vf[j], alpha, Ts)
+                        prev[j] = th_m
+                        v_m = vf[j] + ndth[k, j]
+                    else:
+                        v_m = y[N + j] + ndth[k, j]
+                    TM[k, j] = th_m
+                    VM[k, j] = v_m
+                    v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
                     if abs(v) > ulim[j]:
                         v = ulim[j] if v > 0 else -ulim[j]
                         n_sat += 1
@@ -279,12 +451,12 @@ def _zoh_loop(model: ArmModel):
                     k_last = k
                     break
                 y = y_new
-            return status, k_last, Y, U, n_rhs, n_steps, n_sat
+            return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
 
         # compile now on a one-sample problem (same argument types), so timings exclude the JIT
         one = np.zeros((1, n))
-        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
-             model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
+        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf), np.zeros(n),
+             False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
         _LOOPS[key] = loop
         return loop
 
@@ -357,7 +529,7 @@ def _empty_result(plant, source, options, perturbation, status, theta_f, t0, tf)
                               ok=False, extra_warnings=(status,))
     return SimulationResult(z(n)[:, 0], z(n), z(n), z(ne), z(ne), z(n), z(n), z(n), z(n), z(n),
                             np.zeros(0), metrics, status, SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
-                            theta_f, options, perturbation, plant.arm.name)
+                            theta_f, options, perturbation, plant.arm.name, z(n), z(n))
 
 
 # ---------------------------------------------------------------------------- public API
@@ -411,7 +583,8 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
 
 
 def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, status,
-            stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None) -> SimulationResult:
+            stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None, rho=None,
+            theta_meas=None, dtheta_meas=None) -> SimulationResult:
     n, N = plant.n, plant.N
     theta, Q = Y[:, :n], Y[:, n:N]
     dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
@@ -425,22 +598,46 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
         extra_warnings=() if status == "success" else (status,))
     if stats.n_saturated:
         metrics = _with_warning(metrics, f"torque saturated at {stats.n_saturated} joint samples")
-    if zoh_ratio is not None:
-        metrics = replace(metrics, zoh_gain_ratio=zoh_ratio)
-        if zoh_ratio >= 1.0:
-            metrics = _with_warning(metrics, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
-                                             f"bound 2 J/Ts (Ts = {options.sample_period:g} s): the sampled "
-                                             "loop is expected to be unstable; shorten sample_period")
+    metrics = _stability_warnings(metrics, options, zoh_ratio, rho)
     sl = slice(None, None, decim)
+    theta_meas = theta if theta_meas is None else theta_meas
+    dtheta_meas = dtheta if dtheta_meas is None else dtheta_meas
     return SimulationResult(
         t=t[sl], theta=theta[sl], dtheta=dtheta[sl], Q=Q[sl], dQ=dQ[sl], u=U[sl], theta_d=theta_d[sl],
         dtheta_d=dtheta_d[sl], tip=tip[sl], tip_d=tip_d[sl], work=work[sl], metrics=metrics, status=status,
         stats=stats, t0=t0, tf=tf, theta_f=theta_f, options=options, perturbation=perturbation,
-        plant_name=plant.arm.name)
+        plant_name=plant.arm.name, theta_meas=theta_meas[sl], dtheta_meas=dtheta_meas[sl])
 
 
 def _with_warning(m: Metrics, text: str) -> Metrics:
     return replace(m, warnings=m.warnings + (text,))
+
+
+def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio, rho) -> Metrics:
+    """Record the sampled-loop checks; warn when the linearised sampled loop is unstable (rho >= 1)."""
+    if zoh_ratio is None and rho is None:
+        return metrics
+    metrics = replace(metrics, zoh_gain_ratio=zoh_ratio, sampled_spectral_radius=rho)
+    Ts = options.sample_period
+    hint = (f"; the velocity gain is {zoh_ratio:.3g} x the bound 2 J/Ts" if zoh_ratio is not None
+            and zoh_ratio >= 1.0 else "")
+    if rho is not None and rho >= 1.0:
+        return _with_warning(metrics, f"the sampled closed loop (Ts = {Ts:g} s, velocity {options.velocity!r}) "
+                                      f"is unstable at the linearisation: spectral radius {rho:.6g} >= 1{hint}; "
+                                      "shorten sample_period or lower the gains")
+    if rho is None and zoh_ratio is not None and zoh_ratio >= 1.0:
+        return _with_warning(metrics, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
+                                      f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be "
+                                      "unstable; shorten sample_period")
+    return metrics
+
+
+def _sampled_radius(plant, source, gain, options) -> float | None:
+    """Largest spectral radius of the linearised sampled loop at 5 points of the motion (None if unavailable)."""
+    try:
+        return check_sampled_loop(plant, source, gain, options, n_points=5).max_spectral_radius
+    except (FloatingPointError, np.linalg.LinAlgError):
+        return None
 
 
 def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf, theta_f):
@@ -459,9 +656,10 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     y0[n:N] = err.dq0
     loop = _zoh_loop(plant)
     t_start = time.perf_counter()
-    code, k_last, Y, U, n_rhs, n_steps, n_sat = loop(
+    code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
         t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.array(noise.theta, dtype=float, order="C"),
         np.array(noise.dtheta, dtype=float, order="C"), options.torque_limits(n),
+        options.quantisation_steps(n), options.velocity == "difference", options.filter_coefficient,
         np.array(plant.params, dtype=float, order="C"), np.array(plant.K, dtype=float, order="C"),
         np.array(plant.D, dtype=float, order="C"), options.rtol, options.atol, options.max_norm)
     seconds = time.perf_counter() - t_start
@@ -472,15 +670,17 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     else:
         status = f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s"
     m = k_last + 1
-    t, Y, U = t[:m], Y[:m], U[:m]
+    t, Y, U, TM, VM = t[:m], Y[:m], U[:m], TM[:m], VM[:m]
     # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
     dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
     work = np.concatenate([[0.0], np.cumsum(dW)])
     stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
     decim = int(round(options.effective_output_period / Ts))
     zoh_ratio = _zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
+    rho = _sampled_radius(plant, source, gain, options)
     return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, status,
-                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio)
+                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio,
+                   rho, TM, VM)
 
 
 def _pointwise_reference(source, n: int):

@@ -53,8 +53,15 @@ class Metrics:
     zoh_gain_ratio : float or None
         Largest velocity gain over the zero-order-hold bound ``2 J / Ts``
         (:func:`~flexopt.simulation.closed_loop.zoh_velocity_gain_limit`);
-        >= 1 means the sampled loop is expected to be unstable.  None for
-        continuous control.
+        >= 1 means the sampled loop is expected to be unstable (a necessary
+        condition for the exact velocity and for the raw backward difference;
+        the filtered estimate is judged by ``sampled_spectral_radius``).  None
+        for continuous control.
+    sampled_spectral_radius : float or None
+        Largest spectral radius of the linearised sampled closed loop (plant
+        at theta_d(t), Q = 0, with the controller's velocity estimate) over 5
+        points of the motion (:func:`~flexopt.simulation.stability.check_sampled_loop`);
+        >= 1: unstable.  None for continuous control.
     """
 
     tf: float
@@ -74,6 +81,7 @@ class Metrics:
     n_rhs: int = 0
     seconds: float = 0.0
     zoh_gain_ratio: float | None = None
+    sampled_spectral_radius: float | None = None
 
     @property
     def residual_peak(self) -> float:
@@ -101,6 +109,7 @@ class Metrics:
         row["peak_deflection_ratio_desired"] = self.peak_deflection_ratio_desired
         row["peak_deflection_ratio_sim"] = self.peak_deflection_ratio_sim
         row["zoh_gain_ratio"] = self.zoh_gain_ratio
+        row["sampled_spectral_radius"] = self.sampled_spectral_radius
         row["valid"] = self.valid
         row["n_steps"] = self.n_steps
         row["n_rhs"] = self.n_rhs

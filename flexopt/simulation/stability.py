@@ -1,0 +1,210 @@
+"""Stability of the sampled closed loop of Eq. (13) at a frozen configuration (testbed check, Sec. 4.1).
+
+The digital controller of :func:`~flexopt.simulation.closed_loop.simulate`
+is linear in the measured joint states, so near a configuration Theta (with
+Q = 0, at rest) the sampled loop is a linear recursion on the augmented state
+
+    z_k = (x_k, theta_{k-1}, v_{k-1})          (x = (Theta, Q, Theta', Q'), plant)
+
+with the zero-order-hold discretisation ``x_{k+1} = Phi x_k + Gamma u_k`` of
+the linearised plant (:func:`~flexopt.control.feedback.linearise`,
+:func:`~flexopt.control.feedback.zoh_discretise`) and the controller
+
+    exact:       v_k = Theta'_k
+    difference:  d_k = (theta_k - theta_{k-1}) / Ts,  v_k = alpha v_{k-1} + (1 - alpha) d_k,
+                 alpha = exp(-2 pi f_c Ts)  (alpha = 0 without a filter)
+    u_k = u_static - Kp (theta_k - Theta) - Kd v_k.
+
+The loop is locally exponentially stable iff the spectral radius of the
+recursion matrix is < 1 (the "exact" loop has no controller states).
+Measurement noise and encoder quantisation do not enter (noise is additive,
+quantisation is a bounded nonlinearity).  The undamped arm's elastic poles
+under joint PD are lightly damped, so a stable loop typically has
+``rho = 1 - O(1e-5)``: compare designs with :attr:`SampledLoop.equivalent_abscissa`
+``= log(rho) / Ts`` (1/s, the continuous-time decay rate of the slowest
+mode), which does not depend on Ts for a well-sampled loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.feedback import linearise, zoh_discretise
+from ..model.dynamics import ArmModel
+
+__all__ = ["SampledLoop", "SampledLoopCheck", "sampled_closed_loop", "sampled_loop_spectral_radius",
+           "check_sampled_loop"]
+
+
+@dataclass(frozen=True, eq=False)
+class SampledLoop:
+    """The linearised sampled closed loop at one configuration.
+
+    Attributes
+    ----------
+    matrix : ndarray
+        Recursion matrix of z_k: (2N, 2N) for exact velocity, (2N + 2n, 2N + 2n)
+        for the difference estimate (state order x, theta_{k-1}, v_{k-1}).
+    eigenvalues : ndarray
+        Its eigenvalues (complex).
+    spectral_radius : float
+        max |eigenvalue|; < 1 means locally stable.
+    theta : ndarray (n,)
+        Configuration of the linearisation (Q = 0, at rest).
+    t : float
+        Time at which the gains were taken.
+    Kp, Kd : ndarray (n,)
+        The gains used.
+    sample_period : float
+        Ts (s).
+    velocity : str
+        "exact" or "difference".
+    velocity_filter_hz : float or None
+        Cutoff of the first-order filter on the difference (None: no filter).
+    """
+
+    matrix: np.ndarray
+    eigenvalues: np.ndarray
+    spectral_radius: float
+    theta: np.ndarray
+    t: float
+    Kp: np.ndarray
+    Kd: np.ndarray
+    sample_period: float
+    velocity: str
+    velocity_filter_hz: float | None
+
+    @property
+    def stable(self) -> bool:
+        """True when the spectral radius is below 1."""
+        return bool(self.spectral_radius < 1.0)
+
+    @property
+    def equivalent_abscissa(self) -> float:
+        """log(rho) / Ts (1/s): the continuous-time growth rate of the least stable mode (< 0 stable)."""
+        return float(np.log(max(self.spectral_radius, 1e-300)) / self.sample_period)
+
+
+@dataclass(frozen=True, eq=False)
+class SampledLoopCheck:
+    """:func:`sampled_closed_loop` along a desired motion.
+
+    Attributes
+    ----------
+    t : ndarray (k,)
+        Times checked (s).
+    theta : ndarray (k, n)
+        Desired configurations theta_d(t) used.
+    spectral_radius : ndarray (k,)
+        Spectral radius at each point.
+    loops : tuple of SampledLoop
+        The individual loops.
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    spectral_radius: np.ndarray
+    loops: tuple
+
+    @property
+    def max_spectral_radius(self) -> float:
+        """Largest spectral radius over the points checked."""
+        return float(np.max(self.spectral_radius))
+
+    @property
+    def stable(self) -> bool:
+        """True when every point checked is stable."""
+        return bool(self.max_spectral_radius < 1.0)
+
+
+def filter_coefficient(sample_period: float, cutoff_hz: float | None) -> float:
+    """alpha = exp(-2 pi f_c Ts) of the first-order low-pass on the velocity difference (0: no filter)."""
+    if cutoff_hz is None:
+        return 0.0
+    return float(np.exp(-2.0 * np.pi * float(cutoff_hz) * float(sample_period)))
+
+
+def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: float, Ts: float) -> np.ndarray:
+    C = np.zeros((n, 2 * N))
+    C[:, :n] = np.eye(n)
+    P, D = np.diag(Kp), np.diag(Kd)
+    if velocity == "exact":
+        Cv = np.zeros((n, 2 * N))
+        Cv[:, N:N + n] = np.eye(n)
+        return Phi - Gam @ (P @ C + D @ Cv)
+    # v_k = Vx x_k + Vth theta_{k-1} + Vv v_{k-1};  u_k = -Kp C x_k - Kd v_k
+    Vx = (1.0 - alpha) / Ts * C
+    Vth = -(1.0 - alpha) / Ts * np.eye(n)
+    Vv = alpha * np.eye(n)
+    Ux, Uth, Uv = -(P @ C + D @ Vx), -D @ Vth, -D @ Vv
+    return np.block([
+        [Phi + Gam @ Ux, Gam @ Uth, Gam @ Uv],
+        [C, np.zeros((n, n)), np.zeros((n, n))],
+        [Vx, Vth, Vv],
+    ])
+
+
+def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -> SampledLoop:
+    """Eq. (13) under a zero-order hold, linearised at (Theta, Q = 0, at rest): the recursion and its spectrum.
+
+    Parameters
+    ----------
+    plant : ArmModel
+        The simulated arm (apply a perturbation first: ``perturbation.plant(model)``).
+    gain
+        ``at(t) -> (Kp, Kd)``: ConstantGain or ScheduledGain.
+    options : SimulationOptions
+        Uses ``sample_period`` (must not be None), ``velocity`` and ``velocity_filter_hz``.
+    theta : array_like (n,)
+        Joint configuration of the linearisation.
+    t : float
+        Time at which the gains are evaluated.
+
+    Returns
+    -------
+    SampledLoop
+    """
+    Ts = getattr(options, "sample_period", None)
+    if Ts is None:
+        raise ValueError("sampled_closed_loop needs a sampled controller: options.sample_period is None")
+    velocity = getattr(options, "velocity", "exact")
+    if velocity not in ("exact", "difference"):
+        raise ValueError(f"options.velocity must be 'exact' or 'difference', got {velocity!r}")
+    fc = getattr(options, "velocity_filter_hz", None) if velocity == "difference" else None
+    n, N = plant.n, plant.N
+    th = np.asarray(theta, float).reshape(-1)
+    if th.size != n:
+        raise ValueError(f"theta has {th.size} entries, the plant has {n} joints")
+    g = gain.at(float(t))
+    Kp = np.broadcast_to(np.asarray(g.Kp if hasattr(g, "Kp") else g[0], float), (n,)).copy()
+    Kd = np.broadcast_to(np.asarray(g.Kd if hasattr(g, "Kd") else g[1], float), (n,)).copy()
+    x = np.zeros(2 * N)
+    x[:n] = th
+    u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
+    lin = zoh_discretise(linearise(plant, x, u_static), Ts)
+    A = _recursion_matrix(lin.A, lin.B, n, N, Kp, Kd, velocity, filter_coefficient(Ts, fc), Ts)
+    eig = np.linalg.eigvals(A)
+    return SampledLoop(A, eig, float(np.max(np.abs(eig))), th, float(t), Kp, Kd, float(Ts), velocity,
+                       None if fc is None else float(fc))
+
+
+def sampled_loop_spectral_radius(plant: ArmModel, gain, options, theta, t: float = 0.0) -> float:
+    """Spectral radius of the sampled closed loop at (Theta, Q = 0) (< 1: locally stable); see :func:`sampled_closed_loop`."""
+    return sampled_closed_loop(plant, gain, options, theta, t).spectral_radius
+
+
+def check_sampled_loop(plant: ArmModel, desired_source, gain, options, n_points: int = 5) -> SampledLoopCheck:
+    """:func:`sampled_closed_loop` at ``n_points`` times evenly spread on [t0, tf] of a desired source.
+
+    The configuration at time t is theta_d(t) and the gains are ``gain.at(t)``
+    (a scheduled gain is checked where it is used).
+    """
+    if int(n_points) < 1:
+        raise ValueError(f"n_points must be >= 1, got {n_points!r}")
+    t0, tf = float(desired_source.t0), float(desired_source.tf)
+    t = np.linspace(t0, tf, int(n_points)) if n_points > 1 else np.array([tf])
+    theta = np.asarray(desired_source.desired(t).theta, float).reshape(t.size, plant.n)
+    loops = tuple(sampled_closed_loop(plant, gain, options, th, tk) for tk, th in zip(t, theta))
+    return SampledLoopCheck(t, theta, np.array([lp.spectral_radius for lp in loops]), loops)

@@ -9,8 +9,9 @@
 """
 
 from .collocation import CollocationPlanProblem, CollocationResult, collocation_options
+from .free_trajectory import BoundGap, FreeTrajectoryProblem, FreeTrajectoryResult, hermite_trajectory
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
-from .shooting import METHODS, IterationInfo, OptimalPlanProblem, PlanResult, compare_m, plan_optimal
+from .shooting import METHODS, IterationInfo, OptimalPlanProblem, PlanResult, compare_m, plan_optimal, search_basis
 
 __all__ = [
     "initial_elastic_cost",
@@ -24,7 +25,12 @@ __all__ = [
     "OptimalPlanProblem",
     "plan_optimal",
     "compare_m",
+    "search_basis",
     "CollocationPlanProblem",
     "CollocationResult",
     "collocation_options",
+    "FreeTrajectoryProblem",
+    "FreeTrajectoryResult",
+    "BoundGap",
+    "hermite_trajectory",
 ]

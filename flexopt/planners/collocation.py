@@ -14,8 +14,12 @@ Normalised time ``s = (t - t0)/T``, ``T = tf - t0``, a ``ContinuousSet``
 
 Free vector, in this order:
 
-1. ``B[k, j]``, k < n, j < m: the Eq. (15) coefficients (a_6 = 0 resolution
-   of :class:`~flexopt.trajectories.PolynomialFamily`);
+1. ``beta[k, j]``, k < n, j < m: the Eq. (15) coefficients in the
+   acceleration-orthonormal coordinates of :func:`~flexopt.planners.shooting.search_basis`,
+   ``B[k] = beta[k] @ C`` (``m.B`` is that linear Expression; a_6 = 0
+   resolution of :class:`~flexopt.trajectories.PolynomialFamily`).  The raw
+   powers s^7.. are nearly collinear; in B itself Ipopt needs hundreds of
+   iterations from the quintic;
 2. for every point of ``m.s``: ``Q[i, s]`` and ``dQ[i, s]`` (i < ne; ``dQ`` is
    dQ/dt in physical time), their s-derivatives ``dQds[i, s]``,
    ``ddQds[i, s]`` (``DerivativeVar`` of Q and of dQ: chained first-order
@@ -41,6 +45,26 @@ s = 0 for Radau, all but the element boundaries for Legendre):
 Objective: ``(J(Q[., 0], dQ[., 0]) + torque_weight * z[1]) / scale`` with
 ``scale`` the value of the same cost for the quintic (B = 0), so that Ipopt
 sees an O(1) objective.
+
+Scheme
+------
+The default is Gauss-Legendre (``LAGRANGE-LEGENDRE``), not Radau.  Eq. (11)
+is an undamped oscillator (locked frequencies up to ~93 rad/s on the Table-1
+arm, tens of periods in t_f = 3 s) whose state is fixed at the END.  Radau IIA
+damps under-resolved modes forward in time (|R(i w h)| < 1), so seen from the
+terminal condition it amplifies them backward, and on coarse meshes the
+collocation J has little to do with the true J of the same B (nfe = 20, m = 2:
+J_colloc 0.21 against 0.012 by recursion).  Gauss-Legendre has |R(i w h)| = 1
+(no numerical damping, only a phase error) and superconvergent element-end
+values: at nfe = 20 it is within a few per cent of the recursion's J.  Radau
+stays available (``scheme="LAGRANGE-RADAU"``) and converges under refinement.
+
+Expressions
+-----------
+The generated equations are run on tracing nodes (:class:`_Node`) so that the
+subexpressions they share become named Pyomo ``Expression`` objects (NL
+defined variables) instead of copies: the NL file is ~12x smaller and the
+Ipopt function evaluations ~5x faster than with plain Pyomo trees.
 """
 
 from __future__ import annotations
@@ -57,6 +81,7 @@ from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
 from ..trajectories import JointTrajectory, PolynomialFamily
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+from .shooting import search_basis
 
 __all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
 
@@ -68,9 +93,10 @@ def collocation_options() -> ConfigDict:
     c = ConfigDict("collocation")
     c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
     c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))), description="collocation points per element"))
-    c.declare("scheme", ConfigValue(default="LAGRANGE-RADAU", domain=In(list(SCHEMES)), description="pyomo.dae scheme"))
+    c.declare("scheme", ConfigValue(default="LAGRANGE-LEGENDRE", domain=In(list(SCHEMES)),
+                                    description="pyomo.dae scheme (Gauss-Legendre: no numerical damping)"))
     c.declare("solver", ConfigValue(default=None, description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
-    c.declare("tol", ConfigValue(default=1e-10, domain=NonNegativeFloat, description="Ipopt tol"))
+    c.declare("tol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="Ipopt tol"))
     c.declare("max_iter", ConfigValue(default=500, domain=PositiveInt, description="Ipopt max_iter"))
     c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
     c.declare("retry", ConfigValue(default=True, domain=bool, description="retry once from another guess on failure"))
@@ -330,19 +356,31 @@ def add_terminal_rest(m) -> None:
         m.rest.add(m.dQ[i, m.s_last] == 0.0)
 
 
-def add_torque_states(m, n: int) -> None:
-    """Joint torques u[k, s] and the quadrature state z with z' = sum (u/umax)^2 (declared before discretising)."""
+def add_torque_vars(m, n: int, bound=None) -> None:
+    """Joint torques u[k, s] (Eq. 10), optionally bounded |u_k| <= bound_k."""
     m.Kj = pyo.RangeSet(0, n - 1)
-    m.u = pyo.Var(m.Kj, m.s, initialize=0.0)
-    m.z = pyo.Var(m.s, initialize=0.0)
-    m.dzds = dae.DerivativeVar(m.z, wrt=m.s, initialize=0.0)
+    bnd = (lambda m, k, s: (-float(bound[k]), float(bound[k]))) if bound is not None else None
+    m.u = pyo.Var(m.Kj, m.s, initialize=0.0, bounds=bnd)
 
 
-def add_torque_quadrature(m, umax: np.ndarray) -> None:
-    """dz/ds = sum_k (u_k/u_k,max)^2 at the collocation points, z(0) = 0: z(1) = (1/T) int sum (u/umax)^2 dt."""
+def add_quadrature_state(m, name: str) -> None:
+    """A running-cost state ``name`` with derivative ``d<name>ds`` (declared before discretising)."""
+    m.add_component(name, pyo.Var(m.s, initialize=0.0))
+    m.add_component(f"d{name}ds", dae.DerivativeVar(getattr(m, name), wrt=m.s, initialize=0.0))
+
+
+def add_quadrature(m, name: str, integrand) -> None:
+    """d<name>/ds = integrand(m, s) at the collocation points and <name>(0) = 0: <name>(1) = int_0^1 integrand ds."""
+    z = getattr(m, name)
+    dz = getattr(m, f"d{name}ds")
+    m.add_component(f"{name}_dot", pyo.Constraint(m.colloc, rule=lambda m, s: dz[s] == integrand(m, s)))
+    z[m.s_first].fix(0.0)
+
+
+def torque_integrand(umax: np.ndarray):
+    """sum_k (u_k/u_k,max)^2: with ds = dt/T its integral over s is Sec. 4.2's (1/T) int ... dt."""
     inv = [1.0 / float(u) ** 2 for u in umax]
-    m.zdot = pyo.Constraint(m.colloc, rule=lambda m, s: m.dzds[s] == sum(inv[k] * m.u[k, s] ** 2 for k in m.Kj))
-    m.z[m.s_first].fix(0.0)
+    return lambda m, s: sum(inv[k] * m.u[k, s] ** 2 for k in m.Kj)
 
 
 def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray):
@@ -359,8 +397,10 @@ def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray):
     return e
 
 
-def initialise_elastic(m, recursion, t0: float, T: float, with_torque: bool) -> None:
-    """Q, dQ, their s-derivatives (and u, z) from a backward recursion's desired motion."""
+def initialise_elastic(m, recursion, t0: float, T: float, umax=None) -> None:
+    """Q, dQ, their s-derivatives (and u, with ``umax`` also z) from a backward recursion's desired motion."""
+    if recursion is None or not recursion.ok:
+        return  # no usable elastic guess (e.g. a diverged recursion): start from Q = 0
     pts = np.array(sorted(m.s))
     des = recursion.desired(t0 + T * pts)
     for r, s in enumerate(pts):
@@ -371,19 +411,26 @@ def initialise_elastic(m, recursion, t0: float, T: float, with_torque: bool) -> 
                 m.dQds[i, s].set_value(float(T * des.dQ[r, i]))
             if not m.ddQds[i, s].fixed:
                 m.ddQds[i, s].set_value(float(T * des.ddQ[r, i]))
-    if with_torque:
-        u = np.asarray(des.u_ff)
+    u = np.asarray(des.u_ff)
+    if hasattr(m, "u"):
         for r, s in enumerate(pts):
             for k in m.Kj:
                 m.u[k, s].set_value(float(u[r, k]))
-        umax = m.umax
-        g = np.sum((u / umax[None, :]) ** 2, axis=1)
-        z = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(pts))])
-        for r, s in enumerate(pts):
-            if not m.z[s].fixed:
-                m.z[s].set_value(float(z[r]))
-            if not m.dzds[s].fixed:
-                m.dzds[s].set_value(float(g[r]))
+    if umax is not None and hasattr(m, "z"):
+        g = np.sum((u / np.asarray(umax)[None, :]) ** 2, axis=1)
+        initialise_quadrature(m, "z", pts, g)
+
+
+def initialise_quadrature(m, name: str, pts: np.ndarray, g: np.ndarray) -> None:
+    """A quadrature state and its derivative from integrand samples g at the points (trapezoid)."""
+    z = getattr(m, name)
+    dz = getattr(m, f"d{name}ds")
+    acc = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(pts))])
+    for r, s in enumerate(pts):
+        if not z[s].fixed:
+            z[s].set_value(float(acc[r]))
+        if not dz[s].fixed:
+            dz[s].set_value(float(g[r]))
 
 
 def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -392,6 +439,37 @@ def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Q = np.array([[pyo.value(m.Q[i, s]) for i in range(ne)] for s in pts])
     dQ = np.array([[pyo.value(m.dQ[i, s]) for i in range(ne)] for s in pts])
     return pts, Q, dQ
+
+
+def ipopt_options(options) -> dict:
+    """Ipopt options from the declared collocation options."""
+    d = {"tol": options.tol, "max_iter": options.max_iter, "acceptable_tol": max(options.tol, 1e-12) * 1e2}
+    d.update(options.ipopt_options or {})
+    return d
+
+
+def solve_with_retry(build, options, init, retry_guess):
+    """Build from ``init`` and solve; if that fails and ``options.retry``, build from ``retry_guess(init)``
+    and solve again (the better outcome is kept).  Returns (model, outcome, build s, solve s, attempts)."""
+
+    def attempt(guess):
+        t0 = time.perf_counter()
+        m = build(guess)
+        t1 = time.perf_counter()
+        out = solve(m, solver=options.solver, options=ipopt_options(options), tee=options.tee)
+        return m, out, t1 - t0, time.perf_counter() - t1
+
+    m, out, tb, ts = attempt(init)
+    if out.ok or not options.retry:
+        return m, out, tb, ts, 1
+    m2, out2, tb2, ts2 = attempt(retry_guess(init))
+    if out2.ok or not _usable(out):
+        m, out = m2, out2
+    return m, out, tb + tb2, ts + ts2, 2
+
+
+def _usable(out: SolveOutcome) -> bool:
+    return out.status in ("optimal", "max_iterations")
 
 
 # ----------------------------------------------------------------------------- the problem
@@ -502,20 +580,24 @@ class CollocationPlanProblem:
         m.s = dae.ContinuousSet(bounds=(0.0, 1.0))
         m.Kb = pyo.RangeSet(0, n - 1)
         m.Jb = pyo.RangeSet(0, fam.m - 1)
-        m.B = pyo.Var(m.Kb, m.Jb, initialize=lambda m, k, j: float(B0[k, j]))
+        C = search_basis(fam)
+        beta0 = np.linalg.solve(C.T, B0.T).T
+        m.beta = pyo.Var(m.Kb, m.Jb, initialize=lambda m, k, j: float(beta0[k, j]))
+        m.B = pyo.Expression(m.Kb, m.Jb, rule=lambda m, k, j: sum(float(C[i, j]) * m.beta[k, i]
+                                                                    for i in range(fam.m) if C[i, j] != 0.0))
         add_elastic_states(m, ne)
         if self.with_torque:
-            add_torque_states(m, n)
-            m.umax = self.u_max
+            add_torque_vars(m, n)
+            add_quadrature_state(m, "z")
         discretize(m, opts.nfe, opts.ncp, opts.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
         add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_torque)
         add_terminal_rest(m)
         cost = elastic_cost_expr(m, self.K1, self.K2)
         if self.with_torque:
-            add_torque_quadrature(m, self.u_max)
+            add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
-        initialise_elastic(m, rec, fam.t0, self.T, self.with_torque)
+        initialise_elastic(m, rec, fam.t0, self.T, self.u_max if self.with_torque else None)
         m.scale = self._scale()
         m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
@@ -526,36 +608,16 @@ class CollocationPlanProblem:
         return float(max(v, 1e-12))
 
     # -- solve --------------------------------------------------------------
-    def _ipopt_options(self) -> dict:
-        o = self.options
-        d = {"tol": o.tol, "max_iter": o.max_iter, "acceptable_tol": max(o.tol, 1e-12) * 1e2}
-        d.update(o.ipopt_options or {})
-        return d
-
-    def _attempt(self, init):
-        t0 = time.perf_counter()
-        m = self.build(init)
-        t1 = time.perf_counter()
-        out = solve(m, solver=self.options.solver, options=self._ipopt_options(), tee=self.options.tee)
-        return m, out, t1 - t0, time.perf_counter() - t1
-
     def _retry_guess(self, init):
         B0, _ = self.initial_guess(init)
         if np.any(B0 != 0.0):
             return None  # back to the quintic
-        rng = np.random.default_rng(0)
-        Bp = 1e-2 * rng.standard_normal(B0.shape)
+        Bp = 1e-2 * np.random.default_rng(0).standard_normal(B0.shape)
         return _Guess(Bp, self.recursion(Bp))
 
     def solve(self, init=None) -> CollocationResult:
         """Build and solve with Ipopt; on failure retry once from another guess (quintic or perturbed B)."""
-        m, out, tb, ts = self._attempt(init)
-        attempts = 1
-        if not out.ok and self.options.retry:
-            m2, out2, tb2, ts2 = self._attempt(self._retry_guess(init))
-            attempts, tb, ts = 2, tb + tb2, ts + ts2
-            if out2.ok or not out.ok:
-                m, out = m2, out2
+        m, out, tb, ts, attempts = solve_with_retry(self.build, self.options, init, self._retry_guess)
         return self._result(m, out, tb, ts, attempts)
 
     def _result(self, m, out: SolveOutcome, tb: float, ts: float, attempts: int) -> CollocationResult:

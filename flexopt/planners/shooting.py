@@ -39,7 +39,7 @@ from ..control.recursion import backward_recursion
 from ..trajectories import JointTrajectory, PolynomialFamily
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
-__all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m"]
+__all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
 
 METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares")
 
@@ -99,6 +99,18 @@ class PlanResult:
     def ratio(self) -> float:
         """J / J_quintic."""
         return self.J / self.J_quintic if self.J_quintic > 0 else float("nan")
+
+
+def search_basis(family: PolynomialFamily) -> np.ndarray:
+    """C (m, m) with B[k] = beta[k] @ C: the Eq. (15) functions of the rows of C are orthonormal
+    for int_0^1 phi_i''(s) phi_j''(s) ds (a linear change of the free coefficients)."""
+    null = family.null_basis()  # (m, 7+m) power coefficients of psi_j
+    P = null.shape[1]
+    p = np.arange(P)
+    d2 = null[:, 2:] * (p[2:] * (p[2:] - 1))[None, :]  # coefficients of s^(p-2) in psi_j''
+    k = np.arange(P - 2)
+    G = d2 @ (1.0 / (k[:, None] + k[None, :] + 1.0)) @ d2.T  # Gram matrix, int s^(a+b) ds = 1/(a+b+1)
+    return np.linalg.inv(np.linalg.cholesky(G))  # phi = L^-1 psi
 
 
 class _TargetReached(Exception):
@@ -209,16 +221,7 @@ class OptimalPlanProblem:
 
     # -- search coordinates -------------------------------------------------
     def _search_basis(self) -> np.ndarray:
-        """C (m, m): rows of B-space whose Eq. (15) functions are orthonormal in int phi'' phi'' ds."""
-        null = self.family.null_basis()  # (m, 7+m) power coefficients of psi_j
-        P = null.shape[1]
-        p = np.arange(P)
-        d2 = null[:, 2:] * (p[2:] * (p[2:] - 1))[None, :]  # coefficients of s^(p-2)
-        k = np.arange(P - 2)
-        H = 1.0 / (k[:, None] + k[None, :] + 1.0)  # int s^(a+b) ds
-        G = d2 @ H @ d2.T
-        L = np.linalg.cholesky(G)
-        return np.linalg.inv(L)  # phi = L^-1 psi  ->  B = beta @ L^-1
+        return search_basis(self.family)
 
     def to_B(self, beta) -> np.ndarray:
         return np.asarray(beta, float).reshape(self.shape) @ self.C

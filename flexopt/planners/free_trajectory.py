@@ -1,0 +1,379 @@
+"""Free joint trajectory by collocation (beyond the paper): a lower bound for the polynomial planners.
+
+Eq. (15) restricts Theta_d(t) to polynomials of degree 6 + m.  Here Theta_d is
+itself a collocated state driven by its jerk, so the minimum of J (Eq. 14) or
+J~ (Sec. 4.2) over *all* smooth rest-to-rest joint motions is computed; every
+polynomial planner's optimum lies above it (up to the regularisation below and
+the discretisation error).
+
+Transcription
+-------------
+Same mesh, scheme and elastic part as :mod:`flexopt.planners.collocation`
+(Eq. 11 at the collocation points, Eq. 12 at s = 1).  Free vector, in order:
+for every point of ``m.s``: ``th[k, s]``, ``dth[k, s]``, ``ddth[k, s]``
+(Theta, Theta', Theta'' in physical time) with their s-derivatives
+(chained ``DerivativeVar``), the jerk control ``jerk[k, s]``, then the elastic
+``Q, dQ, dQds, ddQds``, then (torque term or bounds) ``u[k, s]``, then the
+quadrature states ``z`` (torque) and ``r`` (jerk).  Constraints, in order:
+``dth_ds == T dth``, ``ddth_ds == T ddth``, ``dddth_ds == T jerk`` at the
+collocation points; the Eq. (11) rows; Eq. (12); the boundary conditions
+Eq. (6), (8): Theta(0) = Theta_0, Theta(t_f) = Theta_f, Theta' = Theta'' = 0
+at both ends; Eq. (10) into ``u`` with optional bounds |u_k| <= u_bound_k; the
+quadratures.
+
+Regularisation
+--------------
+Without it the problem is singular: J depends on the joint motion only
+through the 2 ne initial elastic values, so for J alone a whole manifold of
+motions has J = 0 (and the jerk is unobservable between collocation points).
+The objective is therefore
+
+    J~ + jerk_weight * J~_quintic * R,   R = int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum_k D_k^2),
+
+with D_k = theta_f,k - theta_0,k.  R = 1 for the quintic (its normalised jerk
+60 - 360 s + 360 s^2 has square integral 720), so ``jerk_weight`` (default
+1e-4) is the regulariser's size relative to the quintic's cost.  For any
+polynomial plan P the free optimum therefore satisfies (global optimum,
+discretisation error aside)
+
+    J~_free + eps R_free <= J~_P + eps R_P,   eps = jerk_weight * J~_quintic,
+
+which :meth:`FreeTrajectoryProblem.gap` reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyomo.dae as dae
+import pyomo.environ as pyo
+from scipy.interpolate import BPoly, PPoly
+
+from ..control.recursion import backward_recursion
+from ..solvers import SolveOutcome
+from ..trajectories import JointTrajectory, PolynomialFamily, quintic
+from .collocation import (
+    add_elastic_dynamics,
+    add_elastic_states,
+    add_quadrature,
+    add_quadrature_state,
+    add_terminal_rest,
+    add_torque_vars,
+    collocation_options,
+    discretize,
+    elastic_cost_expr,
+    fix_unused_derivatives,
+    grid_values,
+    initialise_elastic,
+    initialise_quadrature,
+    solve_with_retry,
+    torque_integrand,
+)
+from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+
+__all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory"]
+
+
+@dataclass(frozen=True)
+class BoundGap:
+    """A plan against the free-trajectory bound: ``gap = (J~_plan + eps R_plan) - (J~_free + eps R_free)``.
+
+    ``gap >= 0`` (up to discretisation error) when the free optimum is global;
+    ``relative_gap = gap / (J~_plan + eps R_plan)``.  ``J_tilde_free`` is the
+    recursion's value along the free trajectory (not the collocation's).
+    """
+
+    J_tilde_plan: float
+    J_tilde_free: float
+    regularisation_plan: float
+    regularisation_free: float
+    epsilon: float
+    gap: float
+    relative_gap: float
+
+
+@dataclass(frozen=True)
+class FreeTrajectoryResult:
+    """Outcome of a free-trajectory solve (a failure is a status, never raised).
+
+    ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
+    ``J_tilde_recursion`` come from a backward recursion along the returned
+    ``trajectory`` (a C2 piecewise quintic Hermite interpolant of the collocated
+    Theta, Theta', Theta'' at the mesh points).  ``regularisation`` is R of the
+    module docstring, ``objective`` = J~ + epsilon R (collocation values).
+    """
+
+    status: str
+    message: str
+    J: float
+    J_tilde: float
+    torque_term: float
+    regularisation: float
+    epsilon: float
+    objective: float
+    trajectory: JointTrajectory
+    iterations: int | None
+    build_seconds: float
+    solve_seconds: float
+    outcome: SolveOutcome
+    nfe: int
+    ncp: int
+    scheme: str
+    attempts: int
+    Q0: np.ndarray
+    dQ0: np.ndarray
+    J_recursion: float
+    J_tilde_recursion: float
+    max_torque: np.ndarray
+    gap: BoundGap | None
+    t: np.ndarray = field(repr=False)
+    theta: np.ndarray = field(repr=False)
+    dtheta: np.ndarray = field(repr=False)
+    ddtheta: np.ndarray = field(repr=False)
+    Q: np.ndarray = field(repr=False)
+    dQ: np.ndarray = field(repr=False)
+    method: str = "free-collocation"
+
+    @property
+    def success(self) -> bool:
+        return self.status == "optimal"
+
+    @property
+    def ok(self) -> bool:
+        return self.success
+
+
+def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTrajectory:
+    """C2 piecewise quintic through (theta, theta', theta'') at the times t (rows), one PPoly for all joints."""
+    t = np.asarray(t, float)
+    cs = []
+    for k in range(theta.shape[1]):
+        y = np.stack([theta[:, k], dtheta[:, k], ddtheta[:, k]], axis=1)
+        cs.append(PPoly.from_bernstein_basis(BPoly.from_derivatives(t, y)).c)
+    return JointTrajectory(PPoly(np.stack(cs, axis=-1), t), name=name)
+
+
+class FreeTrajectoryProblem:
+    """min over smooth rest-to-rest Theta_d of J~ + eps R (see the module docstring), by collocation.
+
+    Parameters
+    ----------
+    model : ArmModel
+        The arm.
+    theta0, thetaf : array_like (n,)
+        Rest positions (Eq. 6).
+    tf : float
+        Motion time (t0 = 0).
+    K1, K2 : None, scalar, (ne,) or (ne, ne)
+        Eq. (14) weights.
+    torque_weight, u_max :
+        Sec. 4.2 torque term, as in :class:`~flexopt.planners.CollocationPlanProblem`.
+    u_bound : None, scalar or (n,)
+        Optional hard torque bounds |u_k(t)| <= u_bound_k at the collocation points.
+    jerk_weight : float
+        Regularisation relative to the quintic's J~ (> 0, default 1e-4).
+    **options
+        :func:`~flexopt.planners.collocation_options` (nfe, ncp, scheme, solver, tol, ...).
+    """
+
+    def __init__(self, model, theta0, thetaf, tf: float, K1=None, K2=None, torque_weight: float = 0.0,
+                 u_max=None, u_bound=None, jerk_weight: float = 1e-4, **options):
+        self.model = model
+        self.theta0 = np.atleast_1d(np.asarray(theta0, float))
+        self.thetaf = np.atleast_1d(np.asarray(thetaf, float))
+        if self.theta0.shape != (model.n,) or self.thetaf.shape != (model.n,):
+            raise ValueError(f"theta0 and thetaf need {model.n} joint angles")
+        self.tf = float(tf)
+        if not (np.isfinite(self.tf) and self.tf > 0):
+            raise ValueError(f"tf must be > 0, got {tf!r}")
+        self.K1 = elastic_weights(K1, model.ne, "K1")
+        self.K2 = elastic_weights(K2, model.ne, "K2")
+        self.torque_weight = float(torque_weight)
+        self.u_max = torque_scale(u_max, model.n, self.torque_weight)
+        self.u_bound = None if u_bound is None else torque_scale(u_bound, model.n, 0.0)
+        self.jerk_weight = float(jerk_weight)
+        if not (np.isfinite(self.jerk_weight) and self.jerk_weight > 0):
+            raise ValueError(f"jerk_weight must be > 0 (the problem is singular without it), got {jerk_weight!r}")
+        self.options = collocation_options()(options)
+        D = self.thetaf - self.theta0
+        self._jerk_norm = 720.0 * max(float(D @ D), 1e-12)
+        self._quintic_traj = quintic(self.theta0, self.thetaf, self.tf)
+        self._quintic_rec = self.recursion(self._quintic_traj)
+        J, Jt = self._costs(self._quintic_rec)
+        self.J_tilde_quintic = Jt if np.isfinite(Jt) else 1.0
+        self.epsilon = self.jerk_weight * self.J_tilde_quintic
+
+    @property
+    def with_u(self) -> bool:
+        return self.torque_weight > 0 or self.u_bound is not None
+
+    # -- evaluation of a trajectory ---------------------------------------------
+    def recursion(self, trajectory):
+        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
+
+    def _costs(self, rec) -> tuple[float, float]:
+        if not rec.ok:
+            return float("inf"), float("inf")
+        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        if self.torque_weight == 0:
+            return J, J
+        return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
+
+    def regularisation(self, trajectory, n_points: int = 400) -> float:
+        """R of a joint trajectory: int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum D_k^2), by Gauss quadrature."""
+        from .cost import torque_quadrature
+
+        t, w = torque_quadrature(trajectory.t0, trajectory.tf, n_points)
+        T = trajectory.tf - trajectory.t0
+        j = np.asarray(trajectory.jerk(t)) * T**3
+        return float(np.sum(w[:, None] * j**2) / T / self._jerk_norm)
+
+    def gap(self, result: FreeTrajectoryResult, plan) -> BoundGap:
+        """The bound inequality of the module docstring for a plan with a ``trajectory`` (and ``J_tilde``)."""
+        rp = self.regularisation(plan.trajectory)
+        Jp = float(getattr(plan, "J_tilde_recursion", getattr(plan, "J_tilde", np.nan)))
+        lhs = result.J_tilde_recursion + self.epsilon * result.regularisation
+        rhs = Jp + self.epsilon * rp
+        return BoundGap(Jp, result.J_tilde_recursion, rp, result.regularisation, self.epsilon,
+                        rhs - lhs, (rhs - lhs) / rhs if rhs > 0 else float("nan"))
+
+    # -- model ----------------------------------------------------------------------
+    def _guess(self, init):
+        """(trajectory, recursion) of an initial guess: a result with ``trajectory`` or None (the quintic)."""
+        if init is None:
+            return self._quintic_traj, self._quintic_rec
+        traj = getattr(init, "trajectory", None)
+        if not isinstance(traj, JointTrajectory):
+            raise ValueError("init must be None or a result with a JointTrajectory 'trajectory'")
+        rec = getattr(init, "recursion", None)
+        if rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj:
+            rec = self.recursion(traj)
+        return traj, rec
+
+    def build(self, init=None) -> pyo.ConcreteModel:
+        """The discretised Pyomo model (module docstring), initialised from ``init`` (default: the quintic)."""
+        traj, rec = self._guess(init)
+        o = self.options
+        model = self.model
+        n, ne, T = model.n, model.ne, self.tf
+        m = pyo.ConcreteModel(name="flexopt_free_trajectory")
+        m.s = dae.ContinuousSet(bounds=(0.0, 1.0))
+        m.Kq = pyo.RangeSet(0, n - 1)
+        m.th = pyo.Var(m.Kq, m.s, initialize=0.0)
+        m.dth = pyo.Var(m.Kq, m.s, initialize=0.0)
+        m.ddth = pyo.Var(m.Kq, m.s, initialize=0.0)
+        m.jerk = pyo.Var(m.Kq, m.s, initialize=0.0)
+        m.dth_ds = dae.DerivativeVar(m.th, wrt=m.s, initialize=0.0)
+        m.ddth_ds = dae.DerivativeVar(m.dth, wrt=m.s, initialize=0.0)
+        m.dddth_ds = dae.DerivativeVar(m.ddth, wrt=m.s, initialize=0.0)
+        add_elastic_states(m, ne)
+        if self.with_u:
+            add_torque_vars(m, n, self.u_bound)
+        if self.torque_weight > 0:
+            add_quadrature_state(m, "z")
+        add_quadrature_state(m, "r")
+        discretize(m, o.nfe, o.ncp, o.scheme)
+        dvars = [m.dth_ds, m.ddth_ds, m.dddth_ds, m.dQds, m.ddQds, m.drds] + ([m.dzds] if self.torque_weight > 0 else [])
+        fix_unused_derivatives(m, *dvars)
+        colloc = set(m.colloc)
+        for idx in m.jerk:
+            if idx[1] not in colloc:
+                m.jerk[idx].fix(0.0)
+        m.kin_th = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dth_ds[k, s] == T * m.dth[k, s])
+        m.kin_dth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.ddth_ds[k, s] == T * m.ddth[k, s])
+        m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dddth_ds[k, s] == T * m.jerk[k, s])
+        add_elastic_dynamics(m, model, T, lambda s: ([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
+                                                     [m.ddth[k, s] for k in range(n)]), self.with_u)
+        add_terminal_rest(m)
+        m.bc = pyo.ConstraintList()
+        for k in range(n):
+            m.bc.add(m.th[k, m.s_first] == float(self.theta0[k]))
+            m.bc.add(m.th[k, m.s_last] == float(self.thetaf[k]))
+            for v in (m.dth, m.ddth):
+                m.bc.add(v[k, m.s_first] == 0.0)
+                m.bc.add(v[k, m.s_last] == 0.0)
+        T3 = T**3
+        inv = 1.0 / self._jerk_norm
+        add_quadrature(m, "r", lambda m, s: inv * sum((T3 * m.jerk[k, s]) ** 2 for k in m.Kq))
+        cost = elastic_cost_expr(m, self.K1, self.K2)
+        if self.torque_weight > 0:
+            add_quadrature(m, "z", torque_integrand(self.u_max))
+            cost = cost + self.torque_weight * m.z[m.s_last]
+        cost = cost + self.epsilon * m.r[m.s_last]
+        self._initialise(m, traj, rec)
+        m.cost = pyo.Objective(expr=cost * (1.0 / max(self.J_tilde_quintic, 1e-12)))
+        return m
+
+    def _initialise(self, m, traj, rec) -> None:
+        pts = np.array(sorted(m.s))
+        t = self.tf * pts
+        smp = traj.evaluate(t)
+        jerk = np.asarray(traj.jerk(t))
+        T = self.tf
+        for r, s in enumerate(pts):
+            for k in m.Kq:
+                vals = (smp.theta[r, k], smp.dtheta[r, k], smp.ddtheta[r, k])
+                for v, x in zip((m.th, m.dth, m.ddth), vals):
+                    v[k, s].set_value(float(x))
+                for dv, x in zip((m.dth_ds, m.ddth_ds, m.dddth_ds), (vals[1], vals[2], jerk[r, k])):
+                    if not dv[k, s].fixed:
+                        dv[k, s].set_value(float(T * x))
+                if not m.jerk[k, s].fixed:
+                    m.jerk[k, s].set_value(float(jerk[r, k]))
+        initialise_elastic(m, rec, 0.0, T, self.u_max if self.torque_weight > 0 else None)
+        g = np.sum((T**3 * jerk) ** 2, axis=1) / self._jerk_norm
+        initialise_quadrature(m, "r", pts, g)
+
+    # -- solve ------------------------------------------------------------------------
+    def _retry_guess(self, init):
+        if init is not None:
+            return None  # back to the quintic
+        # a different smooth rest-to-rest motion: the quintic plus 0.1 D psi_7 / max|psi_7| (Eq. 15, m = 1)
+        fam = PolynomialFamily(self.theta0, self.thetaf, self.tf, 1)
+        return _Guess(fam.trajectory((2.0 * (self.thetaf - self.theta0))[:, None]))
+
+    def solve(self, init=None, reference=None) -> FreeTrajectoryResult:
+        """Solve from ``init`` (default the quintic), retrying once from another motion on failure;
+        with a ``reference`` plan the result carries :meth:`gap` to it."""
+        m, out, tb, ts, attempts = solve_with_retry(self.build, self.options, init, self._retry_guess)
+        return self._result(m, out, tb, ts, attempts, reference)
+
+    def _result(self, m, out, tb, ts, attempts, reference) -> FreeTrajectoryResult:
+        n, ne = self.model.n, self.model.ne
+        pts, Q, dQ = grid_values(m, ne)
+        th = np.array([[pyo.value(m.th[k, s]) for k in range(n)] for s in pts])
+        dth = np.array([[pyo.value(m.dth[k, s]) for k in range(n)] for s in pts])
+        ddth = np.array([[pyo.value(m.ddth[k, s]) for k in range(n)] for s in pts])
+        t = self.tf * pts
+        finite = all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
+        traj = hermite_trajectory(t, th, dth, ddth) if finite else self._quintic_traj
+        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        tt = float(pyo.value(m.z[m.s_last])) if self.torque_weight > 0 else 0.0
+        R = float(pyo.value(m.r[m.s_last]))
+        rec = self.recursion(traj)
+        Jr, Jtr = self._costs(rec)
+        umax = (np.array([max(abs(pyo.value(m.u[k, s])) for s in m.colloc) for k in range(n)])
+                if self.with_u else np.full(n, np.nan))
+        o = self.options
+        res = FreeTrajectoryResult(
+            status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
+            regularisation=R, epsilon=self.epsilon, objective=J + self.torque_weight * tt + self.epsilon * R,
+            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
+            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
+            ddtheta=ddth, Q=Q, dQ=dQ,
+        )
+        if reference is not None:
+            from dataclasses import replace
+
+            res = replace(res, gap=self.gap(res, reference))
+        return res
+
+
+@dataclass(frozen=True)
+class _Guess:
+    """A trajectory used as an initial guess."""
+
+    trajectory: JointTrajectory
+    recursion: object = None

@@ -111,6 +111,8 @@ BAD = [
     ("sweep-planner", GOOD + "[sweep]\ntf = [2.0, 3.0]\nplanners = ['quintc']\n", "did you mean 'quintic'"),
     ("report-format", GOOD + "[report]\nformats = ['docx']\n", "report.formats[0]"),
     ("bool-seed", GOOD + "[simulation]\nseed = true\n", "simulation.seed"),
+    ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n", "velocity = \"difference\""),
+    ("encoder-length", GOOD + "[simulation]\nencoder_counts = [14400, 2000, 100]\n", "simulation.encoder_counts"),
 ]
 
 

@@ -71,7 +71,7 @@ def test_shipped_studies_are_valid(path):
 
 def test_shipped_studies_exist():
     names = {p.name for p in STUDIES}
-    assert {"paper.toml", "quick.toml", "sweep.toml", "planners.toml", "fast_motion.toml"} <= names
+    assert {"paper.toml", "quick.toml", "sweep.toml", "planners.toml", "fast_motion.toml", "testbed.toml"} <= names
 
 
 def test_error_names_file_path_value_and_expected():

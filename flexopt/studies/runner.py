@@ -247,9 +247,20 @@ def _options(sim: dict):
         out = sp * max(1, round(TIMESERIES_PERIOD / sp)) if sp else TIMESERIES_PERIOD
     elif sp:
         out = sp * max(1, round(float(out) / sp))
+    extra: dict[str, Any] = {}
+    if sim.get("velocity", "exact") != "exact":
+        extra["velocity"] = sim["velocity"]
+    if sim.get("velocity_filter_hz") is not None:
+        extra["velocity_filter_hz"] = float(sim["velocity_filter_hz"])
+    if sim.get("encoder_counts") is not None:
+        c = sim["encoder_counts"]
+        extra["encoder_counts"] = tuple(int(x) for x in c) if isinstance(c, list) else int(c)
+    if sim.get("u_limit") is not None:
+        u = sim["u_limit"]
+        extra["u_limit"] = tuple(float(x) for x in u) if isinstance(u, list) else float(u)
     return SimulationOptions(sample_period=sp, t_after=float(sim["t_after"]), rtol=float(sim["rtol"]),
                              atol=float(sim["atol"]), output_period=float(out),
-                             validity_threshold=float(sim["validity_threshold"]))
+                             validity_threshold=float(sim["validity_threshold"]), **extra)
 
 
 def _gain(model, controller: dict, source, sample_period: float | None):

@@ -335,6 +335,38 @@ class SimulationSpec(_Section):
     seed: Annotated[int, Field(ge=0)] = 0
     output_period: Pos | None = None
     validity_threshold: Pos = 0.10
+    velocity: Literal["exact", "difference"] = "exact"
+    """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
+    velocity_filter_hz: Pos | None = None
+    encoder_counts: Any = None
+    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000]."""
+    u_limit: Any = None
+    """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
+
+    @field_validator("encoder_counts", mode="before")
+    @classmethod
+    def _counts(cls, v):
+        if v is None:
+            return v
+        vals = v if isinstance(v, list) else [v]
+        if not vals or any(isinstance(x, bool) or not isinstance(x, int) or x < 4 for x in vals):
+            raise ValueError("encoder_counts must be an integer >= 4 or a list of them, one per joint")
+        return v
+
+    @field_validator("u_limit", mode="before")
+    @classmethod
+    def _ulim(cls, v):
+        return None if v is None else _float_list(v, "u_limit", positive=True, allow_scalar=True)
+
+    @model_validator(mode="after")
+    def _sampled_only(self):
+        if self.sample_period == "continuous":
+            if self.velocity != "exact" or self.encoder_counts is not None:
+                raise ValueError('velocity = "difference" and encoder_counts need a sampled controller '
+                                 '(numeric sample_period)')
+        if self.velocity_filter_hz is not None and self.velocity != "difference":
+            raise ValueError('velocity_filter_hz needs velocity = "difference"')
+        return self
 
     @field_validator("sample_period", mode="before")
     @classmethod
@@ -668,6 +700,12 @@ def check_study(study: Study) -> list[Issue]:
             if p.torque_weight > 0 and p.u_max is None:
                 issues.append(Issue(f"planners[{i}].u_max", "required when torque_weight > 0", MISSING,
                                     f"{n} positive torque limits (N m)"))
+    sim = study.simulation
+    for key in ("encoder_counts", "u_limit"):
+        v = getattr(sim, key)
+        if isinstance(v, list) and len(v) != n:
+            issues.append(Issue(f"simulation.{key}", f"has {len(v)} entries but the arm has {n} joints", v,
+                                f"one value or {n} values"))
     c = study.controller
     if isinstance(c, ConstantController):
         for key in ("Kp", "Kd"):

@@ -7,8 +7,9 @@ Q = 0, at rest) the sampled loop is a linear recursion on the augmented state
     z_k = (x_k, theta_{k-1}, v_{k-1})          (x = (Theta, Q, Theta', Q'), plant)
 
 with the zero-order-hold discretisation ``x_{k+1} = Phi x_k + Gamma u_k`` of
-the linearised plant (:func:`~flexopt.control.feedback.linearise`,
-:func:`~flexopt.control.feedback.zoh_discretise`) and the controller
+the linearised plant (:func:`~flexopt.control.feedback.linearise`; the same
+discretisation as :func:`~flexopt.control.feedback.zoh_discretise`) and the
+controller
 
     exact:       v_k = Theta'_k
     difference:  d_k = (theta_k - theta_{k-1}) / Ts,  v_k = alpha v_{k-1} + (1 - alpha) d_k,
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.feedback import linearise, zoh_discretise
+from ..control.feedback import linearise
 from ..model.dynamics import ArmModel
 
 __all__ = ["SampledLoop", "SampledLoopCheck", "sampled_closed_loop", "sampled_loop_spectral_radius",
@@ -119,6 +120,38 @@ class SampledLoopCheck:
         return bool(self.max_spectral_radius < 1.0)
 
 
+def _expm(a: np.ndarray) -> np.ndarray:
+    """exp(a) by scaling and squaring of a Taylor series (numpy matmul only).
+
+    Same result as :func:`scipy.linalg.expm` to ~1e-13 on the loop matrices here,
+    without its level-3 BLAS calls, which can cost milliseconds on a small matrix
+    when a threaded BLAS shares a loaded machine.
+    """
+    norm = float(np.max(np.sum(np.abs(a), axis=0))) if a.size else 0.0
+    s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    b = a / 2.0 ** s
+    out = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, 30):
+        term = term @ b / k
+        out = out + term
+        if np.max(np.abs(term)) <= 1e-18 * np.max(np.abs(out)):
+            break
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (Phi, Gamma) of x' = A x + B u over Ts."""
+    m, n = B.shape
+    aug = np.zeros((m + n, m + n))
+    aug[:m, :m] = A * Ts
+    aug[:m, m:] = B * Ts
+    E = _expm(aug)
+    return E[:m, :m], E[:m, m:]
+
+
 def filter_coefficient(sample_period: float, cutoff_hz: float | None) -> float:
     """alpha = exp(-2 pi f_c Ts) of the first-order low-pass on the velocity difference (0: no filter)."""
     if cutoff_hz is None:
@@ -183,8 +216,9 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
     x = np.zeros(2 * N)
     x[:n] = th
     u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
-    lin = zoh_discretise(linearise(plant, x, u_static), Ts)
-    A = _recursion_matrix(lin.A, lin.B, n, N, Kp, Kd, velocity, filter_coefficient(Ts, fc), Ts)
+    lin = linearise(plant, x, u_static)
+    Phi, Gamma = _zoh(lin.A, lin.B, Ts)
+    A = _recursion_matrix(Phi, Gamma, n, N, Kp, Kd, velocity, filter_coefficient(Ts, fc), Ts)
     eig = np.linalg.eigvals(A)
     return SampledLoop(A, eig, float(np.max(np.abs(eig))), th, float(t), Kp, Kd, float(Ts), velocity,
                        None if fc is None else float(fc))

@@ -263,7 +263,7 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 
 
 def _comparison_table(df, name: str) -> Table:
-    rows = [("status", "status"), ("J", "J (Eq. 14)"), ("e2", "|e|²"), ("residual_peak_m", "residual tip [m]"),
+    rows = [("status", "status"), ("J", "J (Eq. 14)"), ("J_recursion", "J by recursion"), ("e2", "|e|²"), ("residual_peak_m", "residual tip [m]"),
             ("final_error_rad", "|e_θ(t_f)| [rad]"), ("peak_u1_Nm", "peak u1 [Nm]"), ("peak_u2_Nm", "peak u2 [Nm]"),
             ("plan_seconds", "plan time [s]"), ("iterations", "iterations"), ("valid", "valid")]
     rows = [(c, h) for c, h in rows if c in df.columns]

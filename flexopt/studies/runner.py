@@ -131,18 +131,23 @@ def _plan_polynomial(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
 
 def _plan_collocation(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
     """Eq. (16) by direct collocation (pyomo.dae + Ipopt), or the free joint trajectory."""
+    opts: dict[str, Any] = {"nfe": int(p["nfe"]), "ncp": int(p["ncp"]), "rtol": rtol}
+    if p.get("scheme"):
+        opts["scheme"] = p["scheme"]
+    common = {"K1": _weight(p["K1"]), "K2": _weight(p["K2"]), "torque_weight": float(p["torque_weight"]),
+              "u_max": p.get("u_max")}
     if p.get("free"):
         from ..planners.free_trajectory import FreeTrajectoryProblem
 
-        prob = FreeTrajectoryProblem(model, th0, thf, tf, K1=_weight(p["K1"]), K2=_weight(p["K2"]),
-                                     torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"),
-                                     nfe=int(p["nfe"]), ncp=int(p["ncp"]))
+        if p.get("jerk_weight") is not None:
+            common["jerk_weight"] = float(p["jerk_weight"])
+        if p.get("u_bound") is not None:
+            common["u_bound"] = p["u_bound"]
+        prob = FreeTrajectoryProblem(model, th0, thf, tf, **common, **opts)
     else:
         from ..planners.collocation import CollocationPlanProblem
 
-        prob = CollocationPlanProblem(model, th0, thf, tf, m=int(p["m"]), K1=_weight(p["K1"]), K2=_weight(p["K2"]),
-                                      torque_weight=float(p["torque_weight"]), u_max=p.get("u_max"),
-                                      nfe=int(p["nfe"]), ncp=int(p["ncp"]), rtol=rtol)
+        prob = CollocationPlanProblem(model, th0, thf, tf, m=int(p["m"]), **common, **opts)
     res = prob.solve()
     B = getattr(res, "B", None)
     return {
@@ -150,7 +155,9 @@ def _plan_collocation(model, p: dict, th0, thf, tf, rtol, atol) -> dict:
         "J_tilde": _f(getattr(res, "J_tilde", None)), "J_quintic": None,
         "solver_status": str(res.status), "solver_message": str(getattr(res, "message", "")),
         "converged": bool(getattr(res, "success", res.status == "optimal")),
-        "iterations": getattr(res, "iterations", None), "n_recursions": None, "method": "ipopt",
+        "iterations": getattr(res, "iterations", None), "n_recursions": None,
+        "method": "ipopt-free" if p.get("free") else "ipopt",
+        "J_recursion": _f(getattr(res, "J_recursion", None)),
     }
 
 
@@ -632,7 +639,8 @@ def _summary_table(runs: list[_Job]) -> pd.DataFrame:
             "run": j.name, "planner": j.meta["planner"], "kind": j.meta["kind"], "scenario": j.meta["scenario"],
             "tf_s": j.meta["tf"], "status": r.get("status"), "sim_status": r.get("sim_status", ""),
             "plan_status": plan.get("status"), "solver_status": plan.get("solver_status", ""),
-            "J": plan.get("J"), "J_quintic": plan.get("J_quintic"), "plan_e2": plan.get("e2"),
+            "J": plan.get("J"), "J_recursion": plan.get("J_recursion"), "J_quintic": plan.get("J_quintic"),
+            "plan_e2": plan.get("e2"),
             "iterations": plan.get("iterations"), "n_recursions": plan.get("n_recursions"),
             "plan_seconds": plan.get("seconds"), "run_seconds": r.get("seconds"),
         }

@@ -277,7 +277,24 @@ class CollocationPlanner(_PlannerBase, _WeightedMixin):
     m: Annotated[int, Field(ge=1, le=12)] = 5
     nfe: Annotated[int, Field(ge=2, le=400)] = 20
     ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    scheme: Literal["LAGRANGE-RADAU", "LAGRANGE-LEGENDRE"] | None = None
     free: bool = False
+    """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""
+    jerk_weight: Pos | None = None
+    """Free trajectory only: jerk regularisation relative to the quintic's J~."""
+    u_bound: Any = None
+    """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
+
+    @field_validator("u_bound", mode="before")
+    @classmethod
+    def _ubound(cls, v):
+        return None if v is None else _float_list(v, "u_bound", positive=True, allow_scalar=True)
+
+    @model_validator(mode="after")
+    def _free_only(self):
+        if not self.free and (self.jerk_weight is not None or self.u_bound is not None):
+            raise ValueError("jerk_weight and u_bound apply to the free trajectory only (free = true)")
+        return self
 
 
 class RigidPlanner(_PlannerBase):

@@ -2,8 +2,10 @@
 
 Invariants checked: exact rest under zero input, the work-energy balance of
 the zero-order-hold loop, seeded noise, the paper's perturbation, metric
-units, the tidy tables, the sampled-velocity stability bound, failure
-reporting, and the t_f sweep envelope.
+units, the tidy tables, the sampled-velocity stability bound, the testbed's
+velocity estimate and encoder quantisation, the sampled-loop spectral radius
+against simulated energy growth, failure reporting, and the t_f sweep
+envelope.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from flexopt.simulation import (
     upper_envelope,
     zoh_velocity_gain_limit,
 )
+from flexopt.simulation.closed_loop import velocity_estimate
+from flexopt.simulation.stability import check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from flexopt.trajectories import quintic
 
 TH0 = np.array([0.3, -0.2])
@@ -169,6 +173,24 @@ def test_options_and_perturbation_validation():
         Perturbation(noise_theta=-1e-5)
     with pytest.raises(ValueError, match="plant_damping"):
         Perturbation(plant_damping=1.5)
+    with pytest.raises(ValueError, match="velocity must be one of"):
+        SimulationOptions(velocity="observer")
+    with pytest.raises(ValueError, match="set velocity='difference'"):
+        SimulationOptions(velocity_filter_hz=30.0)
+    with pytest.raises(ValueError, match="velocity_filter_hz must be"):
+        SimulationOptions(velocity="difference", velocity_filter_hz=-5.0)
+    with pytest.raises(ValueError, match="needs a sampled controller"):
+        SimulationOptions(sample_period=None, velocity="difference")
+    with pytest.raises(ValueError, match="needs a sampled controller"):
+        SimulationOptions(sample_period=None, encoder_counts=2000)
+    with pytest.raises(ValueError, match="encoder_counts must be positive integer"):
+        SimulationOptions(encoder_counts=(14400, 0))
+    with pytest.raises(ValueError, match="encoder_counts must be positive integer"):
+        SimulationOptions(encoder_counts=2000.5)
+    with pytest.raises(ValueError, match="encoder_counts has 3 entries"):
+        SimulationOptions(encoder_counts=(1, 2, 3)).quantisation_steps(2)
+    with pytest.raises(ValueError, match="needs a sampled controller"):
+        sampled_closed_loop(ArmModel(table1()), ZERO, SimulationOptions(sample_period=None), TH0)
 
 
 def test_torque_saturation(model):
@@ -198,7 +220,8 @@ def test_zoh_velocity_gain_bound(model, at_rest):
 
 def test_blow_up_is_reported_not_raised(model, at_rest):
     g = ConstantGain(Kp=[0.0, 0.0], Kd=[0.0, 0.5])  # ~2.8x the 5 ms bound on joint 2
-    res = simulate(model, at_rest, g, SimulationOptions(t_after=3.0, max_norm=10.0), Perturbation(dq0=1e-3))
+    res = simulate(model, at_rest, g, SimulationOptions(sample_period=0.005, t_after=3.0, max_norm=10.0),
+                   Perturbation(dq0=1e-3))
     assert res.status.startswith("blow-up") and not res.ok
     assert not res.metrics.valid and np.isnan(res.metrics.end_joint_error)
     assert res.t[-1] < res.tf + 3.0 and np.all(np.isfinite(res.theta))
@@ -259,3 +282,100 @@ def test_tf_sweep_small_grid(model):
     assert np.all(s.envelope >= s.e2) and np.all(np.diff(s.envelope) <= 0)
     assert s.e2_at(1.5) > s.e2_at(4.0)
     assert list(s.to_frame().columns) == ["tf_s", "e2", "envelope", "peak_deflection_ratio", "status"]
+
+
+# ---------------------------------------------------------------------------- testbed velocity estimate
+def test_velocity_filter_has_unit_dc_gain():
+    """A constant-velocity ramp is measured exactly once the filter transient has died out (DC gain 1)."""
+    Ts, fc = 0.002, 30.0
+    c = np.array([0.7, -2.5])
+    k = np.arange(400)
+    ramp = 0.1 + np.outer(k * Ts, c)
+    v = velocity_estimate(ramp, Ts, fc)
+    alpha = np.exp(-2 * np.pi * fc * Ts)
+    np.testing.assert_array_equal(v[0], 0.0)  # starts at rest
+    np.testing.assert_allclose(v[1], (1 - alpha) * c, rtol=1e-9)  # a first-order transient ...
+    settled = k * Ts > 20 / (2 * np.pi * fc)  # alpha^k < exp(-20)
+    assert 0 < settled.argmax() < k.size // 2
+    np.testing.assert_allclose(v[settled], np.broadcast_to(c, (settled.sum(), 2)), rtol=1e-8)  # ... then exact
+    np.testing.assert_allclose(v[-1], c, rtol=1e-12)
+    np.testing.assert_allclose(velocity_estimate(ramp, Ts)[1:], np.broadcast_to(c, (399, 2)), rtol=1e-9)
+    # the cutoff is in Hz: a sinusoid at f_c is attenuated by about 1/sqrt(2) (Ts << 1/f_c)
+    Ts, fc = 1e-4, 10.0
+    t = np.arange(40000) * Ts
+    v = velocity_estimate(np.sin(2 * np.pi * fc * t), Ts, fc)
+    gain = np.max(np.abs(v[t > 2.0])) / (2 * np.pi * fc)
+    assert 0.69 < gain < 0.73
+
+
+def test_difference_loop_feeds_back_quantised_filtered_angles(model):
+    """velocity='difference': the controller's signals are the encoder readings and their filtered difference."""
+    Ts, fc, counts = 0.002, 50.0, (14400, 2000)
+    src = rigid_desired(model, quintic(TH0, THF, 1.0))
+    pert = Perturbation(noise_theta=1e-4, noise_dtheta=1e-3, seed=3)
+    opts = SimulationOptions(sample_period=Ts, t_after=0.5, velocity="difference", velocity_filter_hz=fc,
+                             encoder_counts=counts)
+    res = simulate(model, src, ConstantGain.paper(), opts, pert)
+    assert res.ok
+    noise = pert.noise(res.t.size, 2)
+    step = 2 * np.pi / np.array(counts)
+    counts_read = res.theta_meas / step
+    np.testing.assert_allclose(counts_read, np.round(counts_read), atol=1e-6)  # whole encoder counts
+    assert np.all(np.abs(res.theta_meas - (res.theta + noise.theta)) <= step / 2 + 1e-12)
+    np.testing.assert_allclose(res.dtheta_meas, velocity_estimate(res.theta_meas, Ts, fc) + noise.dtheta,
+                               rtol=0, atol=1e-9)
+    # quantisation dominates: the readings differ from the true angles by up to half a count of joint 2
+    assert np.max(np.abs(res.theta_meas[:, 1] - res.theta[:, 1])) > 0.25 * step[1]
+    assert {"theta_meas", "dtheta_meas"} <= set(res.to_frame()["variable"])
+    # exact velocity: only the angles are quantised
+    ex = simulate(model, src, ConstantGain.paper(), SimulationOptions(sample_period=Ts, t_after=0.5,
+                                                                       encoder_counts=counts), pert)
+    np.testing.assert_allclose(ex.dtheta_meas, ex.dtheta + noise.dtheta, rtol=0, atol=1e-12)
+    counts_read = ex.theta_meas / step
+    np.testing.assert_allclose(counts_read, np.round(counts_read), atol=1e-6)
+
+
+def _loop_energy(plant, res, gain, theta_d):
+    """Plant energy plus the PD spring 1/2 Kp (theta - theta_d)^2: the closed-loop energy of a perturbation."""
+    return _energy(plant, res) + 0.5 * np.sum(gain.Kp * (res.theta - theta_d) ** 2, axis=1)
+
+
+@pytest.mark.parametrize("Ts, velocity, fc", [(0.002, "exact", None), (0.002, "difference", 50.0),
+                                              (0.002, "difference", 30.0), (0.005, "difference", 20.0)])
+def test_sampled_spectral_radius_predicts_simulated_energy_growth(model, Ts, velocity, fc):
+    """Stable (rho < 1) <=> the energy of a small perturbation decays; unstable: it grows at 2 log(rho) / Ts."""
+    theta = np.zeros(2)
+    src = rigid_desired(model, quintic(theta, theta, 0.5))
+    g = ConstantGain.paper()
+    opts = SimulationOptions(sample_period=Ts, t_after=1.0, rtol=1e-9, atol=1e-22, velocity=velocity,
+                             velocity_filter_hz=fc)
+    loop = sampled_closed_loop(model, g, opts, theta)
+    assert loop.spectral_radius == sampled_loop_spectral_radius(model, g, opts, theta)
+    res = simulate(model, src, g, opts, Perturbation(dtheta0=1e-9, dq0=1e-9))
+    assert res.ok and res.metrics.sampled_spectral_radius == pytest.approx(loop.spectral_radius, rel=1e-6)
+    E = _loop_energy(model, res, g, theta)
+    print(f"Ts={Ts} {velocity} fc={fc}: rho={loop.spectral_radius:.7f}, E_end/E_0={E[-1] / E[0]:.3g}")
+    if loop.stable:
+        assert E[-1] < 0.8 * E[0] and np.max(E[res.t > 0.5]) < E[0]
+        assert not any("unstable" in w for w in res.metrics.warnings)
+    else:
+        assert E[-1] > 1e3 * E[0]
+        assert any("unstable" in w for w in res.metrics.warnings)
+        # while the perturbation is still small (linear regime), log E grows at twice the predicted rate:
+        # fit the second half of that regime (the faster, decaying components are gone by then)
+        t_lin = res.t[np.argmax(E > 1e8 * E[0])] if np.any(E > 1e8 * E[0]) else res.t[-1]
+        win = (res.t > t_lin / 2) & (res.t <= t_lin)
+        slope = np.polyfit(res.t[win], np.log(E[win]), 1)[0]
+        print(f"  energy growth {slope:.4g} 1/s, predicted 2 log(rho) / Ts = {2 * loop.equivalent_abscissa:.4g} 1/s")
+        assert slope == pytest.approx(2 * loop.equivalent_abscissa, rel=0.05)
+    assert loop.stable == (velocity == "exact" or fc == 50.0)  # the designs chosen: two of each
+
+
+def test_check_sampled_loop_along_a_motion(model):
+    src = backward_recursion(model, quintic(TH0, THF, 2.0))
+    opts = SimulationOptions(velocity="difference", velocity_filter_hz=50.0)
+    chk = check_sampled_loop(model, src, ConstantGain.paper(), opts, n_points=4)
+    np.testing.assert_allclose(chk.t, np.linspace(0.0, 2.0, 4))
+    np.testing.assert_allclose(chk.theta[[0, -1]], [TH0, THF], atol=1e-12)
+    assert chk.stable and chk.max_spectral_radius == np.max(chk.spectral_radius)
+    assert chk.loops[0].matrix.shape == (2 * model.N + 4, 2 * model.N + 4)  # plant + theta_{k-1} + filter

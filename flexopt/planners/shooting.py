@@ -269,8 +269,11 @@ class OptimalPlanProblem:
                 raise _TargetReached
             return v
 
+        last: dict = {}
+
         def res(x):
             r = self.residuals(self.to_B(x))
+            last["x"], last["r"] = np.array(x, float), r
             v = 0.5 * float(r @ r)
             state.record(x, v, self.n_recursions - n0)
             if target is not None and v <= target:
@@ -290,11 +293,14 @@ class OptimalPlanProblem:
                 status, message = self._nelder_mead(f, x0, maxiter, fatol, xatol, initial_step, callback,
                                                     restarts, state)
             elif method == "least-squares":
-                r = so.least_squares(res, x0, method="trf", diff_step=1e-6, x_scale=self.accel_scale,
-                                     xtol=1e-12, ftol=1e-15, gtol=1e-15,
-                                     max_nfev=None if maxiter is None else int(maxiter))
-                callback()
-                state.iterations = int(r.nfev)
+                fd = _forward_jacobian(res, 1e-6 * self.accel_scale, last)
+
+                def jac(x):  # one Jacobian per trust-region iteration
+                    callback()
+                    return fd(x)
+
+                r = so.least_squares(res, x0, jac=jac, method="trf", x_scale=self.accel_scale, xtol=1e-12,
+                                     ftol=1e-15, gtol=1e-15, max_nfev=None if maxiter is None else int(maxiter))
                 status = "converged" if r.status > 0 else "max_iterations"
                 message = str(r.message)
             else:
@@ -350,6 +356,25 @@ class OptimalPlanProblem:
             n_recursions=n_rec, seconds=seconds, method=method, m=self.family.m, torque_term=e.torque_term,
             history=np.array(state.history, dtype=float).reshape(-1, 2),
         )
+
+
+def _forward_jacobian(fun, h: float, last: dict):
+    """Forward-difference Jacobian with an absolute step h (scipy's relative ``diff_step`` is 0 at x = 0).
+
+    ``last`` holds the most recent ``{"x": x, "r": fun(x)}`` so the base point is not recomputed.
+    """
+
+    def jac(x):
+        x = np.asarray(x, float)
+        r0 = last["r"] if "x" in last and np.array_equal(last["x"], x) else fun(x)
+        cols = []
+        for i in range(x.size):
+            xi = x.copy()
+            xi[i] += h
+            cols.append((fun(xi) - r0) / h)
+        return np.stack(cols, axis=1)
+
+    return jac
 
 
 @dataclass(frozen=True)

@@ -108,3 +108,15 @@ def test_pdf_is_paginated_and_not_blank(rendered, tmp_path):
 def test_report_formats_are_validated(results):
     with pytest.raises(ValueError, match="formats"):
         render_report(results, formats=("docx",))
+
+
+def test_report_api_is_documented():
+    import inspect
+
+    from flexopt import reports
+    from flexopt.reports import figures, html, pdf
+
+    for mod in (reports, figures, html, pdf):
+        missing = [n for n in mod.__all__ if (inspect.isroutine(getattr(mod, n)) or inspect.isclass(getattr(mod, n)))
+                   and not (getattr(mod, n).__doc__ or "").strip()]
+        assert not missing, (mod.__name__, missing)

@@ -36,7 +36,7 @@ from ..control.feedback import linearise
 from ..model.dynamics import ArmModel
 
 __all__ = ["SampledLoop", "SampledLoopCheck", "sampled_closed_loop", "sampled_loop_spectral_radius",
-           "check_sampled_loop"]
+           "check_sampled_loop", "filter_coefficient"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,7 +187,7 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
     plant : ArmModel
         The simulated arm (apply a perturbation first: ``perturbation.plant(model)``).
     gain
-        ``at(t) -> (Kp, Kd)``: ConstantGain or ScheduledGain.
+        ``at(t) -> (Kp, Kd)`` (or only ``sample(t_grid)``): ConstantGain or ScheduledGain.
     options : SimulationOptions
         Uses ``sample_period`` (must not be None), ``velocity`` and ``velocity_filter_hz``.
     theta : array_like (n,)
@@ -210,9 +210,14 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
     th = np.asarray(theta, float).reshape(-1)
     if th.size != n:
         raise ValueError(f"theta has {th.size} entries, the plant has {n} joints")
-    g = gain.at(float(t))
-    Kp = np.broadcast_to(np.asarray(g.Kp if hasattr(g, "Kp") else g[0], float), (n,)).copy()
-    Kd = np.broadcast_to(np.asarray(g.Kd if hasattr(g, "Kd") else g[1], float), (n,)).copy()
+    if hasattr(gain, "at"):
+        g = gain.at(float(t))
+        Kp, Kd = g[0], g[1]
+    else:  # only ``sample(t_grid)``
+        g = gain.sample(np.array([float(t)]))
+        Kp, Kd = np.asarray(g.Kp)[0], np.asarray(g.Kd)[0]
+    Kp = np.broadcast_to(np.asarray(Kp, float), (n,)).copy()
+    Kd = np.broadcast_to(np.asarray(Kd, float), (n,)).copy()
     x = np.zeros(2 * N)
     x[:n] = th
     u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)

@@ -24,8 +24,10 @@ from .closed_loop import (
     SimulationResult,
     SimulationStats,
     simulate,
+    velocity_estimate,
     zoh_velocity_gain_limit,
 )
+from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from .metrics import Metrics, compute_metrics, metrics_table
 from .perturbation import InitialError, MeasurementNoise, Perturbation
 from .sweep import (
@@ -48,5 +50,6 @@ __all__ = [
     "closed_loop_point", "closed_loop_sweep", "compute_metrics", "critical_tf", "make_shaper",
     "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",
     "scheduled_gain", "shaped_desired", "shaped_planner", "simulate", "tf_sweep", "tf_sweep_point",
-    "upper_envelope", "zoh_velocity_gain_limit",
+    "upper_envelope", "zoh_velocity_gain_limit", "velocity_estimate", "SampledLoop", "check_sampled_loop",
+    "sampled_closed_loop", "sampled_loop_spectral_radius",
 ]

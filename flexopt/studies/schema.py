@@ -345,7 +345,7 @@ ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field
 class SimulationSpec(_Section):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
-    sample_period: Any = 0.005
+    sample_period: Any = 0.002
     t_after: NonNeg = 2.0
     rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
     atol: Pos = 1e-10

@@ -191,3 +191,13 @@ def test_free_trajectory_bounds_the_polynomial_planner(model):
         np.testing.assert_allclose(smp.ddtheta, 0.0, atol=1e-8)
     # the collocation's own J~ is that of its trajectory up to discretisation error
     assert abs(f.J_tilde - f.J_tilde_recursion) < 0.05 * f.J_tilde_recursion
+
+
+def test_on_iteration_reports_a_non_increasing_best_cost(model):
+    seen = []
+    r = OptimalPlanProblem(model, TH0, THF, TF, 1).solve("nelder-mead", on_iteration=seen.append, maxiter=40)
+    assert r.status == "max_iterations" and 30 <= len(seen) == r.iterations <= 40
+    assert [s.iteration for s in seen] == list(range(1, len(seen) + 1))
+    J = np.array([s.J_tilde for s in seen])
+    assert np.all(np.diff(J) <= 0) and J[-1] < r.J_quintic
+    assert np.all(np.diff(r.history[:, 1]) <= 0) and r.history[-1, 0] == r.n_recursions

@@ -142,10 +142,12 @@ class CollocationResult:
 
     @property
     def success(self) -> bool:
+        """True when Ipopt reported an optimal solution."""
         return self.status == "optimal"
 
     @property
     def ok(self) -> bool:
+        """Same as :attr:`success`."""
         return self.success
 
 
@@ -515,10 +517,12 @@ class CollocationPlanProblem:
     # -- sizes --------------------------------------------------------------
     @property
     def with_torque(self) -> bool:
+        """True when the Sec. 4.2 torque term is in the objective."""
         return self.torque_weight > 0
 
     @property
     def T(self) -> float:
+        """Motion duration t_f - t_0 (the time scale of s)."""
         return self.family.T
 
     # -- costs of a trajectory by recursion --------------------------------

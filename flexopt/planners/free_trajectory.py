@@ -137,10 +137,12 @@ class FreeTrajectoryResult:
 
     @property
     def success(self) -> bool:
+        """True when Ipopt reported an optimal solution."""
         return self.status == "optimal"
 
     @property
     def ok(self) -> bool:
+        """Same as :attr:`success`."""
         return self.success
 
 
@@ -206,10 +208,12 @@ class FreeTrajectoryProblem:
 
     @property
     def with_u(self) -> bool:
+        """True when the torques are variables (torque term or torque bounds)."""
         return self.torque_weight > 0 or self.u_bound is not None
 
     # -- evaluation of a trajectory ---------------------------------------------
     def recursion(self, trajectory):
+        """Backward recursion (Eq. 11-12) along a joint trajectory, at the problem's tolerance."""
         return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
 
     def _costs(self, rec) -> tuple[float, float]:

@@ -172,6 +172,7 @@ class OptimalPlanProblem:
     # -- evaluation ---------------------------------------------------------
     @property
     def shape(self) -> tuple[int, int]:
+        """Shape (n, m) of B."""
         return (self.family.n, self.family.m)
 
     def trajectory(self, B) -> JointTrajectory:
@@ -224,9 +225,11 @@ class OptimalPlanProblem:
         return search_basis(self.family)
 
     def to_B(self, beta) -> np.ndarray:
+        """B (n, m) from the search coordinates beta (flat or (n, m)): B[k] = beta[k] @ C."""
         return np.asarray(beta, float).reshape(self.shape) @ self.C
 
     def to_beta(self, B) -> np.ndarray:
+        """Search coordinates beta (n, m) of B (inverse of :meth:`to_B`)."""
         return np.linalg.solve(self.C.T, np.asarray(B, float).reshape(self.shape).T).T
 
     @property

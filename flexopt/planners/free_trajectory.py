@@ -43,7 +43,7 @@ which :meth:`FreeTrajectoryProblem.gap` reports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyomo.dae as dae
@@ -70,7 +70,7 @@ from .collocation import (
     solve_with_retry,
     torque_integrand,
 )
-from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory"]
 
@@ -226,8 +226,6 @@ class FreeTrajectoryProblem:
 
     def regularisation(self, trajectory, n_points: int = 400) -> float:
         """R of a joint trajectory: int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum D_k^2), by Gauss quadrature."""
-        from .cost import torque_quadrature
-
         t, w = torque_quadrature(trajectory.t0, trajectory.tf, n_points)
         T = trajectory.tf - trajectory.t0
         j = np.asarray(trajectory.jerk(t)) * T**3
@@ -369,8 +367,6 @@ class FreeTrajectoryProblem:
             ddtheta=ddth, Q=Q, dQ=dQ,
         )
         if reference is not None:
-            from dataclasses import replace
-
             res = replace(res, gap=self.gap(res, reference))
         return res
 

@@ -139,8 +139,12 @@ def _fmt(v, digits: int = 3) -> str:
     return str(v)
 
 
+_TEXT_COLS = ("planner", "scenario", "controller", "status")
+
+
 def _summary_table(df, title: str = "summary") -> Table:
-    cols = [("planner", "planner"), ("scenario", "scenario"), ("tf_s", "t_f [s]"), ("status", "status"),
+    cols = [("planner", "planner"), ("scenario", "scenario"), ("controller", "controller"), ("tf_s", "t_f [s]"),
+            ("status", "status"),
             ("residual_peak_m", "resid. tip [m]"), ("final_error_rad", "|e_θ(t_f)| [rad]"),
             ("e2", "|e|²"), ("peak_u1_Nm", "peak u1 [Nm]"), ("peak_u2_Nm", "peak u2 [Nm]"), ("valid", "valid")]
     cols = [(c, h) for c, h in cols if c in df.columns]
@@ -148,7 +152,7 @@ def _summary_table(df, title: str = "summary") -> Table:
     for _, h in cols:
         t.add_column(h, overflow="fold")
     for _, row in df.iterrows():
-        t.add_row(*[_fmt(row[c]) if c not in ("planner", "scenario", "status") else str(row[c]) for c, _ in cols])
+        t.add_row(*[_fmt(row[c]) if c not in _TEXT_COLS else str(row[c]) for c, _ in cols])
     return t
 
 
@@ -269,7 +273,9 @@ def _comparison_table(df, name: str) -> Table:
     rows = [(c, h) for c, h in rows if c in df.columns]
     t = Table(title=f"{name}: planners side by side")
     t.add_column("")
-    labels = [f"{r.planner}\n{r.scenario}, t_f={r.tf_s:g}" for r in df.itertuples()]
+    many = "controller" in df.columns and df["controller"].nunique() > 1
+    labels = [f"{r.planner}\n{r.scenario}, t_f={r.tf_s:g}" + (f"\n{r.controller}" if many else "")
+              for r in df.itertuples()]
     for lab in labels:
         t.add_column(lab, overflow="fold")
     for c, h in rows:
@@ -311,6 +317,7 @@ def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TO
             s = ld.study
             n_sweep = len(s.sweep.tf.grid()) if s.sweep is not None else 0
             _out.print(f"ok: {path} ({ld.name}: {len(s.planners)} planner(s), {len(s.scenarios)} scenario(s), "
+                       f"{len(s.controller_specs)} controller(s), {len(s.closed_loop_runs())} closed-loop run(s), "
                        f"t_f {', '.join(f'{v:g}' for v in s.motion.tf_list)} s"
                        + (f", sweep of {n_sweep} points" if n_sweep else "") + ")", markup=False)
     if bad:

@@ -67,6 +67,19 @@ def test_validate_every_shipped_study():
 
 
 # ----------------------------------------------------------------------------- bad study files
+CTRL = """
+[[controllers]]
+name = 'paper'
+
+[[controllers]]
+name = 'fast'
+kind = 'scheduled'
+sample_period = 1e-4
+runs = [{ planner = 'quintic', tf = 5.0 }]
+"""
+NOISY = "[[scenarios]]\nname = 'nominal'\n[[scenarios]]\nname = 'noisy'\npreset = 'paper'\n"
+
+
 def _replace(old, new):
     assert old in GOOD
     return GOOD.replace(old, new)
@@ -113,6 +126,28 @@ BAD = [
     ("bool-seed", GOOD + "[simulation]\nseed = true\n", "simulation.seed"),
     ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n", "velocity = \"difference\""),
     ("encoder-length", GOOD + "[simulation]\nencoder_counts = [14400, 2000, 100]\n", "simulation.encoder_counts"),
+    # [[controllers]]
+    ("controller-and-controllers", GOOD + "[controller]\nKp = [1.0, 1.0]\n" + CTRL, "not both"),
+    ("controller-kind", GOOD + CTRL.replace("'scheduled'", "'schedulled'"), "controllers[1].kind"),
+    ("controller-unknown-key", GOOD + CTRL + "margn = 0.1\n", "did you mean 'margin'"),
+    ("controller-margin", GOOD + CTRL + "margin = 0.0\n", "controllers[1].margin"),
+    ("controller-name", GOOD + CTRL.replace("'fast'", "'k(t)'"), "controllers[1].name"),
+    ("controller-duplicate", GOOD + CTRL.replace("'fast'", "'paper'"), "duplicate controller name"),
+    ("controller-gain-length", GOOD + CTRL.replace("name = 'paper'", "name = 'paper'\nKd = [0.2]"),
+     "controllers[0].Kd"),
+    ("controller-period", GOOD + CTRL.replace("1e-4", "0.0"), "controllers[1].sample_period"),
+    ("controller-continuous-noise", GOOD + CTRL.replace("1e-4", "'continuous'") + NOISY,
+     "measurement noise needs a sampled controller"),
+    ("runs-planner", GOOD + CTRL.replace("planner = 'quintic'", "planner = 'quintik'"), "did you mean 'quintic'"),
+    ("runs-tf", GOOD + CTRL.replace("tf = 5.0 }", "tf = 3.0 }"), "controllers[1].runs[0].tf"),
+    ("runs-scenario", GOOD + CTRL.replace("tf = 5.0 }", "scenario = 'nominl' }"), "did you mean 'nominal'"),
+    ("runs-unknown-key", GOOD + CTRL.replace("planner = 'quintic'", "planners = 'quintic'"), "did you mean 'planner'"),
+    ("runs-not-a-table", GOOD + CTRL.replace("runs = [{ planner = 'quintic', tf = 5.0 }]", "runs = ['quintic']"),
+     "controllers[1].runs[0]"),
+    ("uncovered-run", GOOD + CTRL.split("[[controllers]]\nname = 'fast'")[0].replace(
+        "name = 'paper'", "name = 'paper'\nruns = [{ scenario = 'nominal' }]") + NOISY, "no controller runs planner"),
+    ("sweep-controller", GOOD + CTRL + "[sweep]\ntf = [2.0, 3.0]\nplanners = ['quintic']\ncontroller = 'fst'\n",
+     "did you mean 'fast'"),
 ]
 
 
@@ -183,8 +218,13 @@ def test_run_writes_tables_metadata_and_report(quick):
         assert (quick / name).stat().st_size > 0, name
     assert not list(quick.rglob("*.tmp"))
     summary = pd.read_csv(quick / "summary.csv")
-    assert len(summary) == 4 * 2  # planners x t_f x scenarios
+    assert len(summary) == 4 * 2 + 1  # planners x t_f x scenarios with the paper's gains, the method with k(t)
     assert set(summary["status"]) == {"success"}
+    assert summary.groupby("controller").size().to_dict() == {"paper": 8, "scheduled": 1}
+    sched = summary[summary["controller"] == "scheduled"].iloc[0]
+    assert (sched["planner"], sched["scenario"], sched["controller_kind"]) == ("method", "nominal", "scheduled")
+    assert sched["sample_period_s"] == 1e-4 and set(summary.loc[summary["controller"] == "paper",
+                                                                "sample_period_s"]) == {0.001}
     meta = json.loads((quick / "metadata.json").read_text())
     import hashlib
     assert meta["study"]["sha256"] == hashlib.sha256(QUICK.read_bytes()).hexdigest()
@@ -193,6 +233,8 @@ def test_run_writes_tables_metadata_and_report(quick):
     assert meta["timings"]["total_s"] > 0 and meta["failures"] == []
     ts = pd.read_csv(quick / "timeseries.csv")
     assert {"theta", "theta_d", "tip", "tip_d", "u", "Kp", "Kd"} <= set(ts["variable"])
+    assert set(ts["controller"]) == {"paper", "scheduled"}
+    assert [c["name"] for c in meta["controllers"]] == ["paper", "scheduled"]
     plans = pd.read_csv(quick / "plans.csv")
     assert "optimal" in set(plans["kind"])
 
@@ -200,12 +242,22 @@ def test_run_writes_tables_metadata_and_report(quick):
 def test_run_results_show_the_papers_claims(quick):
     """Through the whole pipeline: slow motion with the method vibrates far less than the rigid baseline,
     and |e|^2 rises steeply as t_f shrinks (Fig. 3)."""
-    s = pd.read_csv(quick / "summary.csv").set_index(["planner", "scenario"])
-    method, rigid = s.loc[("method", "nominal")], s.loc[("rigid", "nominal")]
+    s = pd.read_csv(quick / "summary.csv").set_index(["planner", "scenario", "controller"])
+    method, rigid = s.loc[("method", "nominal", "paper")], s.loc[("rigid", "nominal", "paper")]
     assert method["residual_peak_m"] * 3 < rigid["residual_peak_m"]
     assert method["final_error_rad"] < rigid["final_error_rad"]
-    assert s.loc[("optimal", "nominal"), "J"] < method["J"]  # the optimiser improves on the quintic
+    assert s.loc[("optimal", "nominal", "paper"), "J"] < method["J"]  # the optimiser improves on the quintic
+    # the time-scheduled gain (Sec. 4.2) also drives the method's slow motion to rest, sampled loop stable
+    sched = s.loc[("method", "nominal", "scheduled")]
+    assert sched["valid"] and sched["sampled_spectral_radius"] < 1.0
+    assert sched["residual_peak_m"] * 3 < rigid["residual_peak_m"]
     sw = pd.read_csv(quick / "sweep.csv")
+    # the optimal planner across the sweep: planned afresh at every t_f, never worse than the quintic there
+    opt = sw[sw["series"] == "optimal"].set_index("tf_s")
+    quin = sw[sw["series"] == "method"].set_index("tf_s")
+    assert sorted(opt.index) == sorted(quin.index) == [2.0, 3.0, 4.0, 5.0]
+    assert (opt["J"] <= quin["J"] * (1 + 1e-12)).all() and (opt["J"] < quin["J"]).any()
+    assert (opt["status"] == "success").all()
     e2 = sw[sw["series"] == "e2"].set_index("tf_s")["e2"]
     assert e2[2.0] > 100 * e2[5.0]
     # the runs and the sweep computed the same recursion independently
@@ -233,7 +285,7 @@ def test_sweep_override_reuses_grid_points(quick):
     r = invoke("sweep", QUICK, "--tf", "2,5", "--out", quick, "--no-report", "-q")
     assert r.exit_code == 0, _text(r)
     counts = json.loads((quick / "metadata.json").read_text())["parts"]["sweep"]["counts"]["sweep"]
-    assert counts["computed"] == 0 and counts["reused"] == 2 + 2 * 2  # e2 + two planners at two t_f
+    assert counts["computed"] == 0 and counts["reused"] == 2 + 3 * 2  # e2 + three planners at two t_f
     sw = pd.read_csv(quick / "sweep.csv")
     assert sorted(set(sw["tf_s"])) == [2.0, 5.0]
     assert (quick / "summary.csv").exists()  # the runs' tables are kept

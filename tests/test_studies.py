@@ -54,8 +54,10 @@ def test_minimal_study_gets_defaults():
     s = ld.study
     assert s.name == "minimal"
     assert s.planners[0].label == "quintic"
-    assert s.controller.kind == "constant" and s.controller.Kp is None  # the paper's gains in the runner
-    assert s.simulation.sample_period == 0.005 and s.scenarios[0].name == "nominal"
+    (c,) = s.controller_specs
+    assert c.kind == "constant" and c.Kp is None and c.label == "constant"  # the paper's gains in the runner
+    assert c.sample_period is None and c.runs == [] and s.sweep_controller() is c
+    assert s.simulation.sample_period == 0.002 and s.scenarios[0].name == "nominal"
     assert s.report.formats == ["html", "pdf"]
     assert s.arm.n_links == 2 and s.arm.modes_tuple() == (2, 2)
     assert len(ld.sha256) == 64
@@ -156,6 +158,69 @@ rho = 0.7
 EI = 2.0""")
     arm = parse_study(text).study.arm.build()
     assert arm.modes == (1, 2) and arm.links[0].EI == 40.0 and arm.links[1].damping_ratio == 0.01
+
+
+# ----------------------------------------------------------------------------- controllers
+TWO_TF = BASE.replace("tf = 5.0", "tf = [5.0, 3.0]") + """
+[[planners]]
+kind = "rigid"
+
+[[scenarios]]
+name = "nominal"
+
+[[scenarios]]
+name = "disturbed"
+preset = "paper"
+"""
+
+CONTROLLERS = TWO_TF + """
+[[controllers]]
+name = "paper"
+
+[[controllers]]
+name = "kt"
+kind = "scheduled"
+sample_period = 1e-4
+runs = [{ planner = "quintic", tf = 5.0, scenario = "nominal" }, { planner = "rigid", tf = [3.0] }]
+"""
+
+
+def test_single_controller_table_is_still_valid():
+    s = parse_study(TWO_TF + "[controller]\nkind = 'scheduled'\nratio = 0.5\n").study
+    (c,) = s.controller_specs
+    assert s.controller_key == "controller" and c.label == "scheduled" and c.ratio == 0.5
+    assert len(s.closed_loop_runs()) == 2 * 2 * 2  # every planner x t_f x scenario, once
+
+
+def test_controllers_select_their_runs():
+    s = parse_study(CONTROLLERS).study
+    runs = {(p.label, tf, sc.name, c.label) for p, tf, sc, c in s.closed_loop_runs()}
+    paper = {(p, tf, sc, "paper") for p in ("quintic", "rigid") for tf in (5.0, 3.0) for sc in ("nominal", "disturbed")}
+    assert runs == paper | {("quintic", 5.0, "nominal", "kt"), ("rigid", 3.0, "nominal", "kt"),
+                            ("rigid", 3.0, "disturbed", "kt")}
+    # the per-controller period reaches the runs' simulation options, the others keep [simulation]'s
+    ctrl, sim = runner_mod._controller_data(s, s.controller_named("kt"))
+    assert sim["sample_period"] == 1e-4 and ctrl == {"kind": "scheduled", "ratio": 0.5, "margin": None}
+    assert runner_mod._controller_data(s, s.controller_named("paper"))[1]["sample_period"] == 0.002
+
+
+def _run_keys(study) -> dict:
+    """Run-point keys of a study as the runner builds them (plans stubbed with the quintic's own data)."""
+    common = runner_mod._common(study)
+    plans = runner_mod._plan_jobs(study, common)
+    for j in plans:
+        j.result = {"status": "success", "trajectory": {"x": [0.0, j.meta["tf"]], "c": [[[0.0, 0.0]]]}}
+    return {(j.meta["planner"], j.meta["tf"], j.meta["scenario"], j.meta["controller"]): j.key
+            for j in runner_mod._run_jobs(study, common, plans)}
+
+
+def test_run_keys_depend_on_the_gains_and_period_not_on_names():
+    """Upgrading [controller] to [[controllers]] or renaming a controller reuses the cached runs."""
+    old = _run_keys(parse_study(TWO_TF + "[controller]\nKp = [13.0, 10.0]\n").study)
+    new = _run_keys(parse_study(TWO_TF + "[[controllers]]\nname = 'gains'\nKp = [13.0, 10.0]\n").study)
+    assert list(old.values()) == list(new.values()) and len(set(old.values())) == len(old)
+    faster = _run_keys(parse_study(TWO_TF + "[[controllers]]\nKp = [13.0, 10.0]\nsample_period = 0.001\n").study)
+    assert not set(faster.values()) & set(old.values())
 
 
 # ----------------------------------------------------------------------------- result storage

@@ -576,30 +576,46 @@ def _plan_jobs(study: Study, common: dict) -> list[_Job]:
     return jobs
 
 
+def _controller_data(study: Study, c) -> tuple[dict, dict]:
+    """(controller options, simulation options with the controller's period) of one controller's runs."""
+    sim = study.simulation.model_dump(mode="json")
+    if c.sample_period is not None:
+        sim["sample_period"] = c.sample_period
+    return c.physics(), sim
+
+
+def _controller_meta(c, sim: dict) -> dict:
+    sp = sim["sample_period"]
+    return {"controller": c.label, "controller_kind": c.kind,
+            "sample_period_s": None if sp == "continuous" else float(sp)}
+
+
 def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
     jobs = []
-    ctrl = study.controller.model_dump(mode="json")
-    sim = study.simulation.model_dump(mode="json")
+    many = len(study.controller_specs) > 1
     for pj in plans:
         if pj.meta["variant"]:
             continue
         for sc in study.scenarios:
-            scd = sc.model_dump(mode="json")
-            name = f"{pj.name}-{sc.name}"
-            meta = {**pj.meta, "scenario": sc.name, "plan": pj}
-            if pj.result is None or pj.result.get("status") != "success":
-                jobs.append(_Job("points/run", name, "", {}, result={
-                    "status": "skipped" if pj.result and pj.result.get("status") in ("skipped", "diverged")
-                    else "failed",
-                    "message": f"plan {pj.result.get('status') if pj.result else 'missing'}: "
-                               f"{(pj.result or {}).get('message', '')}", "metrics": {}}, meta=meta))
-                continue
-            payload = {**common, "task": "run", "kind": pj.meta["kind"], "trajectory": pj.result["trajectory"],
-                       "controller": ctrl, "simulation": sim, "scenario": {k: v for k, v in scd.items() if k != "name"},
-                       "series": True}
-            key = _key("run", common["arm"], pj.result["trajectory"], pj.meta["kind"], ctrl, sim,
-                       payload["scenario"], common["rtol"], common["atol"])
-            jobs.append(_Job("points/run", name, key, payload, meta=meta))
+            scd = {k: v for k, v in sc.model_dump(mode="json").items() if k != "name"}
+            for c in study.controller_specs:
+                if not c.applies(pj.meta["planner"], pj.meta["tf"], sc.name):
+                    continue
+                ctrl, sim = _controller_data(study, c)
+                name = f"{pj.name}-{sc.name}" + (f"-{c.label}" if many else "")
+                meta = {**pj.meta, "scenario": sc.name, "plan": pj, **_controller_meta(c, sim)}
+                if pj.result is None or pj.result.get("status") != "success":
+                    jobs.append(_Job("points/run", name, "", {}, result={
+                        "status": "skipped" if pj.result and pj.result.get("status") in ("skipped", "diverged")
+                        else "failed",
+                        "message": f"plan {pj.result.get('status') if pj.result else 'missing'}: "
+                                   f"{(pj.result or {}).get('message', '')}", "metrics": {}}, meta=meta))
+                    continue
+                payload = {**common, "task": "run", "kind": pj.meta["kind"], "trajectory": pj.result["trajectory"],
+                           "controller": ctrl, "simulation": sim, "scenario": scd, "series": True}
+                key = _key("run", common["arm"], pj.result["trajectory"], pj.meta["kind"], ctrl, sim,
+                           scd, common["rtol"], common["atol"])
+                jobs.append(_Job("points/run", name, key, payload, meta=meta))
     return jobs
 
 
@@ -612,8 +628,8 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
         jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-e2", key, payload, meta={"tf": tf, "series": "e2"}))
     if sw is None or not sw.planners:
         return jobs
-    ctrl = study.controller.model_dump(mode="json")
-    sim = study.simulation.model_dump(mode="json")
+    c = study.sweep_controller()
+    ctrl, sim = _controller_data(study, c)
     sc = study.scenarios[0] if sw.scenario is None else next(s for s in study.scenarios if s.name == sw.scenario)
     scd = {k: v for k, v in sc.model_dump(mode="json").items() if k != "name"}
     for tf in (planner_grid or grid).grid():
@@ -625,7 +641,8 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
             key = _key("sweep-cl", common["arm"], common["theta0"], common["thetaf"], tf, pdata, ctrl, sim, scd,
                        common["rtol"], common["atol"])
             jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
-                             meta={"tf": tf, "series": name, "kind": p.kind, "scenario": sc.name}))
+                             meta={"tf": tf, "series": name, "kind": p.kind, "scenario": sc.name,
+                                   **_controller_meta(c, sim)}))
     return jobs
 
 
@@ -637,7 +654,8 @@ def _summary_table(runs: list[_Job]) -> pd.DataFrame:
         plan = j.meta["plan"].result or {}
         row = {
             "run": j.name, "planner": j.meta["planner"], "kind": j.meta["kind"], "scenario": j.meta["scenario"],
-            "tf_s": j.meta["tf"], "status": r.get("status"), "sim_status": r.get("sim_status", ""),
+            "controller": j.meta["controller"], "controller_kind": j.meta["controller_kind"],
+            "sample_period_s": j.meta["sample_period_s"], "tf_s": j.meta["tf"], "status": r.get("status"), "sim_status": r.get("sim_status", ""),
             "plan_status": plan.get("status"), "solver_status": plan.get("solver_status", ""),
             "J": plan.get("J"), "J_recursion": plan.get("J_recursion"), "J_quintic": plan.get("J_quintic"),
             "plan_e2": plan.get("e2"),
@@ -671,11 +689,12 @@ def _timeseries_table(runs: list[_Job]) -> pd.DataFrame:
             k, m = a.shape
             parts.append(pd.DataFrame({
                 "run": j.name, "planner": j.meta["planner"], "kind": j.meta["kind"], "scenario": j.meta["scenario"],
-                "tf_s": j.meta["tf"], "t": np.repeat(t, m), "variable": var,
+                "controller": j.meta["controller"], "tf_s": j.meta["tf"], "t": np.repeat(t, m), "variable": var,
                 "index": np.tile(np.arange(1, m + 1), k), "value": a.reshape(-1),
             }))
     if not parts:
-        return pd.DataFrame(columns=["run", "planner", "kind", "scenario", "tf_s", "t", "variable", "index", "value"])
+        return pd.DataFrame(columns=["run", "planner", "kind", "scenario", "controller", "tf_s", "t", "variable",
+                                     "index", "value"])
     return pd.concat(parts, ignore_index=True)
 
 
@@ -747,14 +766,17 @@ def _sweep_table(jobs: list[_Job], threshold: float | None, relative: bool = Tru
                      "e2": None if not np.isfinite(e) else float(e), "e2_envelope": _f(v),
                      "peak_deflection_ratio_desired": r.get("peak_deflection_ratio"), "seconds": r.get("seconds"),
                      "message": r.get("message", "")})
-    for j in sorted((j for j in jobs if j.meta["series"] != "e2"), key=lambda j: (j.meta["series"], j.meta["tf"])):
+    order = {name: i for i, name in enumerate(dict.fromkeys(j.meta["series"] for j in jobs))}  # the study's order
+    planner_jobs = (j for j in jobs if j.meta["series"] != "e2")
+    for j in sorted(planner_jobs, key=lambda j: (order[j.meta["series"]], j.meta["tf"])):
         r = j.result or {}
         plan = r.get("plan") or {}
         m = dict(r.get("metrics") or {})
         m.pop("tf_s", None)
         rows.append({"series": j.meta["series"], "kind": j.meta["kind"], "tf_s": j.meta["tf"],
                      "status": r.get("status"), "e2": plan.get("e2"), "J": plan.get("J"),
-                     "scenario": j.meta.get("scenario"), **m, "seconds": r.get("seconds"),
+                     "scenario": j.meta.get("scenario"), "controller": j.meta.get("controller"), **m,
+                     "seconds": r.get("seconds"),
                      "message": r.get("message", "")})
     return pd.DataFrame(rows), info
 
@@ -879,6 +901,9 @@ def _metadata(loaded: LoadedStudy, store: ResultStore, command, parts, counts, t
         "seeds": {"simulation": study.simulation.seed,
                   "scenarios": {s.name: (s.seed if s.seed is not None else study.simulation.seed)
                                 for s in study.scenarios}},
+        "controllers": [{"name": c.label, "kind": c.kind, **c.physics(),
+                         "sample_period": c.sample_period or study.simulation.sample_period,
+                         "runs": [r.model_dump(exclude_none=True) for r in c.runs]} for c in study.controller_specs],
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "parts": {**old.get("parts", {})},
     }

@@ -48,7 +48,8 @@ from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
-    "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController",
+    "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
+    "RunSelector", "CONTROLLER_KINDS",
     "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "Study", "LoadedStudy",
     "PLANNER_KINDS", "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
 ]
@@ -316,8 +317,88 @@ PlannerSpec = Annotated[
 ]
 
 
-# ----------------------------------------------------------------------------- [controller]
-class ConstantController(_Section):
+# ----------------------------------------------------------------------------- [controller] / [[controllers]]
+def _sample_period(v: Any) -> float | str:
+    """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
+    if v == "continuous":
+        return v
+    if not _is_number(v) or v <= 0:
+        raise ValueError('sample_period must be a positive number of seconds or "continuous"')
+    if v > 1.0:
+        raise ValueError("sample_period must be at most 1 s")
+    return float(v)
+
+
+def _names(v: Any, what: str) -> list[str] | None:
+    if v is None:
+        return None
+    vals = [v] if isinstance(v, str) else v
+    if not isinstance(vals, list) or not vals or not all(isinstance(x, str) for x in vals):
+        raise ValueError(f"{what} must be a name or a non-empty list of names")
+    return list(vals)
+
+
+class RunSelector(_Section):
+    """One ``[[controllers.runs]]`` entry: which planner x t_f x scenario runs use the controller.
+
+    Each key is a value or a list; an absent key matches everything.
+    """
+
+    planner: Any = None
+    tf: Any = None
+    scenario: Any = None
+
+    @field_validator("planner", "scenario", mode="before")
+    @classmethod
+    def _n(cls, v, info):
+        return _names(v, info.field_name)
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return _tf_values(v, "tf")
+
+    def matches(self, planner: str, tf: float, scenario: str) -> bool:
+        """Whether the run (planner name, t_f, scenario name) is selected."""
+        return ((self.planner is None or planner in self.planner)
+                and (self.tf is None or any(math.isclose(tf, x, rel_tol=0, abs_tol=1e-9) for x in self.tf))
+                and (self.scenario is None or scenario in self.scenario))
+
+
+class _ControllerBase(_Section):
+    name: str | None = None
+    sample_period: Any = None
+    """Controller period for this controller's runs (default: simulation.sample_period)."""
+    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
+    """Where the controller is used (default: every planner x t_f x scenario)."""
+
+    @field_validator("sample_period", mode="before")
+    @classmethod
+    def _period(cls, v):
+        return None if v is None else _sample_period(v)
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        if v is not None and not NAME_RE.match(v):
+            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
+                             "'_', '.', '+', '-' (at most 48 characters)")
+        return v
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind
+
+    def applies(self, planner: str, tf: float, scenario: str) -> bool:
+        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
+        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
+
+    def physics(self) -> dict:
+        """The options that determine the gains (not the name, the selection or the period)."""
+        return self.model_dump(mode="json", exclude={"name", "runs", "sample_period"})
+
+
+class ConstantController(_ControllerBase):
     """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
 
     kind: Literal["constant"]
@@ -330,15 +411,25 @@ class ConstantController(_Section):
         return None if v is None else _float_list(v, info.field_name, nonneg=True)
 
 
-class ScheduledController(_Section):
-    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Fig. 4, 25)."""
+class ScheduledController(_ControllerBase):
+    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Figs. 4, 25).
+
+    In the Table-1 model it needs a short period (sample_period <= ~0.15 ms; 2 J_hub,2 / K_theta'2).
+    """
 
     kind: Literal["scheduled"]
     ratio: Pos = 0.5
-    margin: NonNeg | None = None
+    margin: Pos | None = None
 
 
 ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field(discriminator="kind")]
+CONTROLLER_KINDS = ("constant", "scheduled")
+
+
+def _default_controller_kind(v):
+    if isinstance(v, dict) and "kind" not in v:
+        return {"kind": "constant", **v}
+    return v
 
 
 # ----------------------------------------------------------------------------- [simulation]
@@ -388,13 +479,7 @@ class SimulationSpec(_Section):
     @field_validator("sample_period", mode="before")
     @classmethod
     def _period(cls, v):
-        if v == "continuous":
-            return v
-        if not _is_number(v) or v <= 0:
-            raise ValueError('sample_period must be a positive number of seconds or "continuous"')
-        if v > 1.0:
-            raise ValueError("sample_period must be at most 1 s")
-        return float(v)
+        return _sample_period(v)
 
 
 # ----------------------------------------------------------------------------- [[scenarios]]
@@ -481,6 +566,8 @@ class SweepSpec(_Section):
     planner_tf: TfGrid | None = None
     """Grid for the closed-loop planner comparison (default: ``tf``)."""
     scenario: str | None = None
+    controller: str | None = None
+    """Controller of the closed loops (default: the first of the study)."""
     e2_threshold: Pos | None = None
     """Level naming the critical t_f: a factor on the slowest point's |e|^2 envelope
     (``e2_relative = true``, default 100) or an absolute |e|^2 level."""
@@ -510,6 +597,9 @@ class Study(_Section):
     motion: MotionSpec
     planners: list[PlannerSpec] = Field(min_length=1, max_length=32)
     controller: ControllerSpec = Field(default_factory=lambda: ConstantController(kind="constant"))
+    """The single ``[controller]`` table (kept for older studies); see ``controllers``."""
+    controllers: list[ControllerSpec] | None = Field(default=None, min_length=1, max_length=8)
+    """``[[controllers]]``: several Eq. (13) controllers, each optionally restricted to some runs."""
     simulation: SimulationSpec = Field(default_factory=SimulationSpec)
     scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
     sweep: SweepSpec | None = None
@@ -518,9 +608,12 @@ class Study(_Section):
     @field_validator("controller", mode="before")
     @classmethod
     def _default_kind(cls, v):
-        if isinstance(v, dict) and "kind" not in v:
-            return {"kind": "constant", **v}
-        return v
+        return _default_controller_kind(v)
+
+    @field_validator("controllers", mode="before")
+    @classmethod
+    def _default_kinds(cls, v):
+        return [_default_controller_kind(x) for x in v] if isinstance(v, list) else v
 
     @field_validator("name")
     @classmethod
@@ -540,6 +633,34 @@ class Study(_Section):
     def planner_tfs(self, p) -> list[float]:
         """Travelling times a planner runs at."""
         return list(p.tf) if p.tf is not None else self.motion.tf_list
+
+    @property
+    def controller_specs(self) -> tuple:
+        """The study's controllers: the ``[[controllers]]`` list, or the single ``[controller]``."""
+        return tuple(self.controllers) if self.controllers is not None else (self.controller,)
+
+    @property
+    def controller_key(self) -> str:
+        """Key path of the controllers in the file (``controllers`` or ``controller``)."""
+        return "controllers" if self.controllers is not None else "controller"
+
+    def controller_named(self, name: str):
+        """The controller labelled ``name``."""
+        for c in self.controller_specs:
+            if c.label == name:
+                return c
+        raise KeyError(name)
+
+    def sweep_controller(self):
+        """The controller of the sweep's closed loops (``sweep.controller``, default the first)."""
+        if self.sweep is not None and self.sweep.controller is not None:
+            return self.controller_named(self.sweep.controller)
+        return self.controller_specs[0]
+
+    def closed_loop_runs(self) -> list[tuple]:
+        """Every (planner, t_f, scenario, controller) closed-loop run the study asks for."""
+        return [(p, tf, sc, c) for p in self.planners for tf in self.planner_tfs(p) for sc in self.scenarios
+                for c in self.controller_specs if c.applies(p.label, tf, sc.name)]
 
 
 @dataclass(frozen=True)
@@ -723,16 +844,6 @@ def check_study(study: Study) -> list[Issue]:
         if isinstance(v, list) and len(v) != n:
             issues.append(Issue(f"simulation.{key}", f"has {len(v)} entries but the arm has {n} joints", v,
                                 f"one value or {n} values"))
-    c = study.controller
-    if isinstance(c, ConstantController):
-        for key in ("Kp", "Kd"):
-            v = getattr(c, key)
-            if v is None and n != 2:
-                issues.append(Issue(f"controller.{key}", f"required: the paper's default gains are for 2 joints, "
-                                    f"this arm has {n}", MISSING, f"{n} gains"))
-            elif v is not None and len(v) != n:
-                issues.append(Issue(f"controller.{key}", f"has {len(v)} entries but the arm has {n} joints", v,
-                                    f"{n} gains"))
     names: dict[str, int] = {}
     for i, s in enumerate(study.scenarios):
         if s.name in names:
@@ -745,8 +856,9 @@ def check_study(study: Study) -> list[Issue]:
         if s.dq0 is not None and len(s.dq0) != ne:
             issues.append(Issue(f"scenarios[{i}].dq0", f"has {len(s.dq0)} entries", s.dq0,
                                 f"{ne} elastic coordinates (n_e = {ne})"))
-        noisy = (s.noise or 0) > 0 or (s.preset == "paper" and s.noise is None)
-        if study.simulation.sample_period == "continuous" and noisy:
+        continuous = [c for c in study.controller_specs if c.sample_period is None
+                      and any(c.applies(p.label, tf, s.name) for p in study.planners for tf in study.planner_tfs(p))]
+        if study.simulation.sample_period == "continuous" and _noisy(s) and continuous:
             issues.append(Issue(f"scenarios[{i}].noise", "measurement noise needs a sampled controller "
                                 "(simulation.sample_period is \"continuous\")",
                                 s.noise if s.noise is not None else MISSING,
@@ -754,6 +866,7 @@ def check_study(study: Study) -> list[Issue]:
         if s.dq0 is not None and s.dq0_first_mode is not None:
             issues.append(Issue(f"scenarios[{i}].dq0_first_mode", "give dq0 or dq0_first_mode, not both",
                                 s.dq0_first_mode))
+    issues += _check_controllers(study, n, seen, names)
     if study.sweep is not None:
         sw = study.sweep
         for j, name in enumerate(sw.planners):
@@ -767,6 +880,94 @@ def check_study(study: Study) -> list[Issue]:
             issues.append(Issue("sweep.scenario", "no scenario of this name"
                                 + (f"; did you mean {hint!r}?" if hint else ""), sw.scenario,
                                 "one of: " + ", ".join(names)))
+        labels = [c.label for c in study.controller_specs]
+        if sw.controller is not None and sw.controller not in labels:
+            hint = did_you_mean(sw.controller, labels)
+            issues.append(Issue("sweep.controller", "no controller of this name"
+                                + (f"; did you mean {hint!r}?" if hint else ""), sw.controller,
+                                "one of: " + ", ".join(labels)))
+    return issues
+
+
+def _noisy(s: ScenarioSpec) -> bool:
+    return (s.noise or 0) > 0 or (s.preset == "paper" and s.noise is None)
+
+
+def _check_controllers(study: Study, n: int, planners: dict, scenarios: dict) -> list[Issue]:
+    """[controller] / [[controllers]]: gain lengths, unique names, run selectors, per-controller periods."""
+    issues: list[Issue] = []
+    if study.controllers is not None and "controller" in study.model_fields_set:
+        return [Issue("controller", "give either one [controller] table or a [[controllers]] list, not both",
+                      expected="[[controllers]] entries only (a single [controller] is the same as one entry)")]
+    key = study.controller_key
+    many = study.controllers is not None
+    seen: dict[str, int] = {}
+    for i, c in enumerate(study.controller_specs):
+        at = f"{key}[{i}]" if many else key
+        if c.label in seen:
+            issues.append(Issue(f"{at}.name", f"duplicate controller name (also {key}[{seen[c.label]}])",
+                                c.label, "a unique name per controller (default: its kind)"))
+        seen.setdefault(c.label, i)
+        if isinstance(c, ConstantController):
+            for g in ("Kp", "Kd"):
+                v = getattr(c, g)
+                if v is None and n != 2:
+                    issues.append(Issue(f"{at}.{g}", f"required: the paper's default gains are for 2 joints, "
+                                        f"this arm has {n}", MISSING, f"{n} gains"))
+                elif v is not None and len(v) != n:
+                    issues.append(Issue(f"{at}.{g}", f"has {len(v)} entries but the arm has {n} joints", v,
+                                        f"{n} gains"))
+        issues += _check_selectors(study, c, at, planners, scenarios)
+        if c.sample_period == "continuous":
+            sim = study.simulation
+            if sim.velocity != "exact" or sim.encoder_counts is not None:
+                issues.append(Issue(f"{at}.sample_period", 'velocity = "difference" and encoder_counts (in '
+                                    '[simulation]) need a sampled controller', c.sample_period,
+                                    "a positive number of seconds"))
+            noisy = sorted({sc.name for (_, _, sc, cc) in study.closed_loop_runs() if cc is c and _noisy(sc)})
+            if noisy:
+                issues.append(Issue(f"{at}.sample_period", "measurement noise needs a sampled controller "
+                                    f"(scenario {', '.join(noisy)})", c.sample_period,
+                                    "a positive number of seconds, or runs without the noisy scenarios"))
+    if not issues:
+        for p in study.planners:
+            for tf in study.planner_tfs(p):
+                for sc in study.scenarios:
+                    if not any(c.applies(p.label, tf, sc.name) for c in study.controller_specs):
+                        issues.append(Issue(key, f"no controller runs planner {p.label!r} at t_f = {tf:g} s, "
+                                            f"scenario {sc.name!r}", expected="a controller without `runs` "
+                                            "(it applies everywhere), or a selector covering that run"))
+                        return issues
+    return issues
+
+
+def _check_selectors(study: Study, c, at: str, planners: dict, scenarios: dict) -> list[Issue]:
+    issues: list[Issue] = []
+    for j, r in enumerate(c.runs):
+        where = f"{at}.runs[{j}]"
+        bad = False
+        for field, known in (("planner", planners), ("scenario", scenarios)):
+            for k, name in enumerate(getattr(r, field) or []):
+                if name not in known:
+                    hint = did_you_mean(name, known)
+                    issues.append(Issue(f"{where}.{field}" + (f"[{k}]" if len(getattr(r, field)) > 1 else ""),
+                                        f"no {field} of this name" + (f"; did you mean {hint!r}?" if hint else ""),
+                                        name, "one of: " + ", ".join(known)))
+                    bad = True
+        if bad:
+            continue
+        sel = [p for p in study.planners if r.planner is None or p.label in r.planner]
+        tfs = sorted({tf for p in sel for tf in study.planner_tfs(p)})
+        for k, tf in enumerate(r.tf or []):
+            if not any(math.isclose(tf, x, rel_tol=0, abs_tol=1e-9) for x in tfs):
+                issues.append(Issue(f"{where}.tf" + (f"[{k}]" if len(r.tf) > 1 else ""),
+                                    "no selected planner runs at this t_f", tf,
+                                    "one of: " + ", ".join(f"{x:g}" for x in tfs) + " (s)"))
+                bad = True
+        if not bad and not any(r.matches(p.label, tf, sc.name) for p in sel for tf in study.planner_tfs(p)
+                               for sc in study.scenarios):
+            issues.append(Issue(where, "selects no run (no planner runs at these t_f with these scenarios)",
+                                r.model_dump(exclude_none=True), "planner, tf, scenario of a run of the study"))
     return issues
 
 

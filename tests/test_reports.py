@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import re
+from dataclasses import replace
 import shutil
 import subprocess
 from pathlib import Path
@@ -12,6 +13,8 @@ import numpy as np
 import pytest
 
 from flexopt.reports import build_figures, render_report
+from flexopt.reports.figures import warning_flag
+from flexopt.reports.html import html_text
 from flexopt.studies import SerialBackend, load_results, load_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,6 +49,75 @@ def test_figures_cover_the_papers_plots(results):
     # one joint/tip/torque figure per (t_f, scenario) of the runs
     cases = res.summary[["tf_s", "scenario"]].drop_duplicates()
     assert sum(k.startswith("tips-") for k in keys) == len(cases)
+
+
+def _figure(res, key):
+    return next(f for f in build_figures(res) if f.key == key)
+
+
+def test_gain_figure_shows_the_scheduled_k_of_the_runs(results):
+    """Figs. 4/25: the k(t) curve drawn is the scheduled run's saved gain; constant gains are levels."""
+    res = load_results(results)
+    ax_kp, ax_kd = _figure(res, "gains").figure.axes[:2]
+    curves = {l.get_label(): l for l in ax_kp.get_lines() if l.get_label().startswith("k(t):")}
+    assert list(curves) == ["k(t): method, t_f = 5 s (nominal)"]
+    line = curves["k(t): method, t_f = 5 s (nominal)"]
+    run = res.summary.loc[res.summary["controller"] == "scheduled", "run"].item()
+    ts = res.timeseries
+    kp = ts[(ts["run"] == run) & (ts["variable"] == "Kp") & (ts["index"] == 1)].sort_values("t")
+    kd = ts[(ts["run"] == run) & (ts["variable"] == "Kd") & (ts["index"] == 1)].sort_values("t")
+    np.testing.assert_allclose(line.get_ydata(), kp["value"])
+    assert np.ptp(kp["value"]) > 0.01 * kp["value"].mean()  # time-varying, not a constant gain
+    np.testing.assert_allclose(kd["value"].to_numpy(), 0.5 * kp["value"].to_numpy(), rtol=1e-6)  # K = k [I, 0.5 I]
+    levels = {l.get_label() for l in ax_kp.get_lines()}
+    assert {"paper: joint 1 = 13", "paper: joint 2 = 10"} <= levels
+    assert "paper: joints 1, 2 = 0.2" in {l.get_label() for l in ax_kd.get_lines()}
+
+
+def test_sweep_figure_shows_every_sweep_planner(results):
+    res = load_results(results)
+    ax = _figure(res, "sweep-planners").figure.axes[0]
+    labels = [l.get_label() for l in ax.get_lines() if not l.get_label().startswith("_")]
+    assert labels == ["method", "optimal", "rigid"]  # the study's order, the optimal included
+
+
+def test_warning_flags():
+    txt = ("desired tip deflection reaches 0.157 of the link length (validity threshold 0.1); "
+           "simulated tip deflection reaches 0.156 of the link length (validity threshold 0.1)")
+    assert warning_flag(txt) == "⚠ 15.7 % L"
+    assert warning_flag(float("nan")) == warning_flag("") == warning_flag(None) == ""
+    assert warning_flag("torque saturated at 3 joint samples; " + txt) == "⚠ 15.7 % L, u sat."
+    assert warning_flag("something new") == "⚠ warning"
+
+
+def test_html_table_flags_warnings_and_lists_them_once(results):
+    """The summary table shows a short flag with the full text as a tooltip; the full texts follow the table."""
+    res = load_results(results)
+    summary = res.summary.copy()
+    long = ("desired tip deflection reaches 0.157 of the link length (validity threshold 0.1); "
+            "simulated tip deflection reaches 0.203 of the link length (validity threshold 0.1)")
+    summary["warnings"] = summary["warnings"].astype(object)
+    summary.loc[1, "warnings"] = long
+    html = html_text(replace(res, summary=summary), figures=[])
+    table = html[html.index('<h2 id="summary">'):html.index('<h3 id="warnings">')]
+    cells = re.findall(r"<td[^>]*>.*?</td>", table)
+    flagged = [c for c in cells if "⚠" in c]
+    assert len(flagged) == (summary["warnings"].fillna("") != "").sum()  # one flag per row with warnings
+    (flag,) = [c for c in flagged if long in c]
+    assert "⚠ 20.3 % L" in flag and f'title="{long}"' in flag and 'href="#warn-1"' in flag
+    assert all(len(re.sub(r'title="[^"]*"', "", c)) < 120 for c in cells)  # no long text in the table itself
+    assert html.count(long) == 2  # the tooltip and the list below the table
+    item = re.search(r'<li id="warn-1">(.*?)</li>', html, re.S).group(1)
+    row = summary.loc[1]
+    assert long in item and row["planner"] in item and f"{row['scenario']} plant" in item
+    # the optimiser's own warning on the real results (maxiter) is flagged too
+    assert any("⚠ no conv." in c for c in flagged)
+
+
+def test_summary_table_names_the_controller_and_its_period(results, rendered):
+    html = rendered.html.read_text("utf-8")
+    assert ">controller, T_s</th>" in html
+    assert html.count(">scheduled, 0.1 ms</td>") == 1 and html.count(">paper, 1 ms</td>") == 8
 
 
 def test_html_is_one_self_contained_file(results, rendered):

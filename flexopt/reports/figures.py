@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +28,7 @@ from ..studies.results import StudyResults
 
 __all__ = ["ReportFigure", "build_figures", "joint_motion_figure", "tip_deflection_figure", "torque_figure",
            "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "figure_png",
-           "summary_columns", "format_value"]
+           "summary_columns", "format_value", "warning_flag", "line_labels", "run_label", "cell_text"]
 
 _STYLE = {"font.size": 9}
 _PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
@@ -72,6 +73,17 @@ def _n_joints(g: pd.DataFrame) -> int:
     return int(s["index"].max()) if not s.empty else 0
 
 
+def line_labels(ts: pd.DataFrame) -> pd.Series:
+    """Legend label of each row's run: the planner, and its controller when the results hold several."""
+    if "controller" in ts.columns and ts["controller"].nunique(dropna=True) > 1:
+        return ts["planner"].astype(str) + " · " + ts["controller"].astype(str)
+    return ts["planner"].astype(str)
+
+
+def _lined(g: pd.DataFrame) -> pd.DataFrame:
+    return g if "line" in g.columns else g.assign(line=line_labels(g))
+
+
 def _tf_line(ax, tf: float) -> None:
     ax.axvline(tf, color="0.5", lw=0.8, ls=":")
 
@@ -84,10 +96,11 @@ def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigu
     """Desired (continuous) and actual (dashed) joint motion of every planner (Figs. 5-6, 19-20)."""
     n = _n_joints(g)
     fig, axes = _fig(n)
-    colors = _colors(g["planner"])
+    g = _lined(g)
+    colors = _colors(g["line"])
     for i in range(n):
         ax = axes[i, 0]
-        for planner, gp in g.groupby("planner", sort=False):
+        for planner, gp in g.groupby("line", sort=False):
             d = _series(gp, "theta_d", i + 1)
             a = _series(gp, "theta", i + 1)
             ax.plot(d["t"], d["value"], color=colors[planner], lw=1.2, label=f"{planner} desired")
@@ -106,10 +119,11 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFi
     """Simulated (continuous) and desired (dotted) tip deflection w_i(L_i) of every link (Figs. 7-8, 21-22)."""
     n = _n_joints(g)
     fig, axes = _fig(n)
-    colors = _colors(g["planner"])
+    g = _lined(g)
+    colors = _colors(g["line"])
     for i in range(n):
         ax = axes[i, 0]
-        for planner, gp in g.groupby("planner", sort=False):
+        for planner, gp in g.groupby("line", sort=False):
             a = _series(gp, "tip", i + 1)
             ax.plot(a["t"], 1e3 * a["value"], color=colors[planner], lw=1.1, label=planner)
             d = _series(gp, "tip_d", i + 1)
@@ -130,10 +144,11 @@ def torque_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
     """Applied closed-loop joint torques (Figs. 9-10, 23-24)."""
     n = _n_joints(g)
     fig, axes = _fig(n)
-    colors = _colors(g["planner"])
+    g = _lined(g)
+    colors = _colors(g["line"])
     for i in range(n):
         ax = axes[i, 0]
-        for planner, gp in g.groupby("planner", sort=False):
+        for planner, gp in g.groupby("line", sort=False):
             a = _series(gp, "u", i + 1)
             ax.plot(a["t"], a["value"], color=colors[planner], lw=1.1, label=planner)
         _tf_line(ax, tf)
@@ -146,30 +161,63 @@ def torque_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
                         "u = u_ff + K(t) e (Eq. 13), sampled with zero-order hold.", fig)
 
 
-def gain_figure(ts: pd.DataFrame) -> ReportFigure | None:
-    """Feedback gains K_θ(t) (continuous) and K_θ'(t) (dashed) of the first joint (Figs. 4, 25)."""
-    g = ts[ts["variable"].isin(["Kp", "Kd"]) & (ts["index"] == 1)]
+def _scheduled_runs(ts: pd.DataFrame, summary: pd.DataFrame | None) -> set:
+    """Runs whose gain is time-scheduled: from the summary's controller kind, else from a varying K_θ."""
+    if summary is not None and {"run", "controller_kind"} <= set(summary.columns):
+        return set(summary.loc[summary["controller_kind"] == "scheduled", "run"])
+    kp = ts[ts["variable"] == "Kp"]
+    spread = kp.groupby("run")["value"].agg(lambda v: float(np.ptp(v)) if len(v) else 0.0)
+    return set(spread[spread > 1e-12].index)
+
+
+def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None) -> ReportFigure | None:
+    """Eq. (13) feedback gains: the scheduled k(t) of each run that uses it (Figs. 4, 25), constant gains as levels.
+
+    Top: position gain K_θ(t) (for K = k(t)[I, ratio I] every joint has k(t)); bottom: velocity gain K_θ'(t).
+    """
+    g = ts[ts["variable"].isin(["Kp", "Kd"])]
     if g.empty:
         return None
-    first = g["scenario"].iloc[0]
-    g = g[g["scenario"] == first]
-    fig, axes = _fig(1, height=2.8)
-    ax = axes[0, 0]
-    labels = [f"{p}, t_f={tf:g}" for p, tf in zip(g["planner"], g["tf_s"])]
+    if "run" not in g.columns:
+        g = g.assign(run=g["planner"].astype(str) + "-" + g["tf_s"].astype(str) + "-" + g["scenario"].astype(str))
+    sched = _scheduled_runs(g, summary)
+    fig, axes = _fig(2, height=2.4)
+    varying = g[g["run"].isin(sched) & (g["index"] == 1)]
+    labels = [f"{p}, t_f = {tf:g} s ({sc})" for p, tf, sc in zip(varying["planner"], varying["tf_s"],
+                                                                  varying["scenario"])]
     colors = _colors(labels)
-    for (planner, tf), gp in g.groupby(["planner", "tf_s"], sort=False):
-        lab = f"{planner}, t_f={tf:g}"
-        kp = gp[gp["variable"] == "Kp"].sort_values("t")
-        kd = gp[gp["variable"] == "Kd"].sort_values("t")
-        ax.plot(kp["t"], kp["value"], color=colors[lab], lw=1.2, label=f"{lab}: K_θ1")
-        ax.plot(kd["t"], kd["value"], color=colors[lab], lw=1.0, ls="--")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("gain [N m/rad], [N m s/rad]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.suptitle(f"Feedback gain of joint 1 ({first} plant)")
-    return ReportFigure("gains", "Feedback gains", "Position gain K_θ1(t) (continuous) and velocity gain K_θ1'(t) "
-                        "(dashed); a scheduled controller gives K = k(t)[I, ratio·I] (Figs. 4, 25).", fig)
+    for (run, planner, tf, sc), gr in varying.groupby(["run", "planner", "tf_s", "scenario"], sort=False):
+        lab = f"{planner}, t_f = {tf:g} s ({sc})"
+        for ax, var in ((axes[0, 0], "Kp"), (axes[1, 0], "Kd")):
+            d = gr[gr["variable"] == var].sort_values("t")
+            ax.plot(d["t"], d["value"], color=colors[lab], lw=1.3, label=f"k(t): {lab}" if var == "Kp" else None)
+            _tf_line(ax, float(tf))
+    const = g[~g["run"].isin(sched)]
+    by = "controller" if "controller" in const.columns else "variable"
+    for name, gc in const.groupby(by, sort=False):
+        name = name if by == "controller" else "constant"
+        first = gc[gc["run"] == gc["run"].iloc[0]]
+        for ax, var in ((axes[0, 0], "Kp"), (axes[1, 0], "Kd")):
+            levels: dict[float, list[int]] = {}
+            for idx, gi in first[first["variable"] == var].groupby("index"):
+                levels.setdefault(float(gi["value"].iloc[0]), []).append(int(idx))
+            for k, (level, joints) in enumerate(levels.items()):
+                ax.axhline(level, color="0.45", lw=0.9, ls="-." if k == 0 else ":",
+                           label=f"{name}: joint{'s' if len(joints) > 1 else ''} "
+                                 f"{', '.join(map(str, joints))} = {level:g}")
+    axes[0, 0].set_ylabel("K_θ [N m/rad]")
+    axes[1, 0].set_ylabel("K_θ' [N m s/rad]")
+    axes[1, 0].set_xlabel("t [s]")
+    for ax in axes[:, 0]:
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, ncol=2, loc="best")
+    fig.suptitle("Feedback gains of Eq. (13)" + (": K = k(t)[I, ratio·I]" if sched else ""))
+    caption = ("Time-scheduled gain k(t) (Figs. 4, 25) of every run that uses it, computed along that run's desired "
+               "motion so that the frozen sampled loop is stable at each time (dotted: its t_f); "
+               if not varying.empty else "No run of these results uses a scheduled gain; ")
+    caption += "constant gains are drawn as grey horizontal levels."
+    return ReportFigure("gains", "Feedback gains", caption, fig)
 
 
 def e2_figure(sweep: pd.DataFrame, meta: dict) -> ReportFigure | None:
@@ -227,10 +275,15 @@ def sweep_comparison_figure(sweep: pd.DataFrame) -> ReportFigure | None:
     for ax in axes[:, 0]:
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7, ncol=3)
-    fig.suptitle("Planners across the t_f sweep")
+    where = []
+    for col, what in (("scenario", "plant"), ("controller", "controller")):
+        if col in s.columns and s[col].notna().any():
+            where.append(f"{', '.join(map(str, dict.fromkeys(s[col].dropna())))} {what}")
+    fig.suptitle("Planners across the t_f sweep" + (f" ({'; '.join(where)})" if where else ""))
     return ReportFigure("sweep-planners", "Planners across the t_f sweep",
-                        "Peak residual tip deflection in [t_f, t_f + t_after] and final joint error for each planner "
-                        "of the sweep (crosses: blow-up or invalid runs).", fig)
+                        "Closed-loop peak residual tip deflection in [t_f, t_f + t_after] and final joint error for "
+                        "each planner of the sweep, each planned afresh at every t_f (crosses: runs that blew up or "
+                        "failed)" + (f"; {'; '.join(where)}" if where else "") + ".", fig)
 
 
 def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
@@ -279,11 +332,12 @@ def build_figures(res: StudyResults) -> list[ReportFigure]:
     with matplotlib.rc_context(_STYLE):
         ts = res.timeseries
         if not ts.empty:
+            ts = ts.assign(line=line_labels(ts))
             for (tf, scenario), g in ts.groupby(["tf_s", "scenario"], sort=False):
                 out += [joint_motion_figure(g, float(tf), str(scenario)),
                         tip_deflection_figure(g, float(tf), str(scenario)),
                         torque_figure(g, float(tf), str(scenario))]
-            gf = gain_figure(ts)
+            gf = gain_figure(ts, res.summary)
             if gf is not None:
                 out.append(gf)
         for fn in (lambda: plans_figure(res.plans), lambda: e2_figure(res.sweep, res.metadata),
@@ -296,8 +350,8 @@ def build_figures(res: StudyResults) -> list[ReportFigure]:
 
 def summary_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
     """(column, header) pairs of the report's summary table, those present in ``df``."""
-    cols = [("planner", "planner"), ("kind", "kind"), ("scenario", "scenario"), ("tf_s", "t_f [s]"),
-            ("status", "status")]
+    cols = [("planner", "planner"), ("kind", "kind"), ("scenario", "scenario"), ("controller", "controller, T_s"),
+            ("tf_s", "t_f [s]"), ("status", "status")]
     n = 1
     while f"residual_peak_tip{n}_m" in df.columns:
         cols.append((f"residual_peak_tip{n}_m", f"residual tip {n} [m]"))
@@ -310,6 +364,48 @@ def summary_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
     cols += [("e2", "|e|²"), ("J", "J (Eq. 14)"), ("solver_status", "solver"), ("plan_seconds", "plan [s]"),
              ("run_seconds", "run [s]"), ("valid", "valid"), ("warnings", "warnings")]
     return [(c, h) for c, h in cols if c in df.columns]
+
+
+_DEFLECTION = re.compile(r"tip deflection reaches ([0-9.eE+\-]+) of the link length")
+_TAGS = (("stopped before", "stopped"), ("saturated", "u sat."), ("sampled closed loop", "ρ ≥ 1"),
+         ("zero-order-hold stability", "T_s bound"), ("did not converge", "no conv."), ("diverged", "diverged"),
+         ("blow-up", "blow-up"))
+
+
+def warning_flag(v) -> str:
+    """Short flag for a warnings cell, e.g. "⚠ 15.7 % L" (peak tip deflection / link length), "⚠ ρ ≥ 1".
+
+    Empty string when there is no warning; the full text belongs in a tooltip and a list.
+    """
+    text = format_value(v)
+    if text == "-":
+        return ""
+    tags: list[str] = []
+    ratios = [float(m.group(1)) for m in _DEFLECTION.finditer(text)]
+    if ratios:
+        tags.append(f"{100 * max(ratios):.3g} % L")
+    tags += [tag for key, tag in _TAGS if key in text]
+    return "⚠ " + (", ".join(tags) if tags else "warning")
+
+
+def run_label(rec: dict) -> str:
+    """Readable name of a summary row: planner, scenario, controller (when present) and t_f."""
+    bits = [str(rec.get("planner")), f"{rec.get('scenario')} plant"]
+    if format_value(rec.get("controller")) != "-":
+        bits.append(f"{rec.get('controller')} controller")
+    tf = rec.get("tf_s")
+    return ", ".join(bits) + (f", t_f = {tf:g} s" if isinstance(tf, (int, float)) else "")
+
+
+def cell_text(rec: dict, column: str) -> str:
+    """Summary-table cell of ``column`` for a row; the controller is shown with its period ("paper, 2 ms")."""
+    if column == "controller":
+        name = format_value(rec.get("controller"))
+        ts = rec.get("sample_period_s")
+        if isinstance(ts, (int, float)) and math.isfinite(ts):
+            return f"{name}, {1e3 * ts:g} ms"
+        return name if "sample_period_s" not in rec or name == "-" else f"{name}, continuous"
+    return format_value(rec.get(column))
 
 
 def format_value(v) -> str:

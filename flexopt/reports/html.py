@@ -9,11 +9,13 @@ import jinja2
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
-from .figures import ReportFigure, build_figures, figure_png, format_value, summary_columns
+from .figures import (ReportFigure, build_figures, cell_text, figure_png, format_value, run_label,
+                      summary_columns, warning_flag)
 
 __all__ = ["render_html", "html_text"]
 
-_TEXT_COLS = {"planner", "kind", "scenario", "status", "solver_status"}
+_TEXT_COLS = {"planner", "kind", "scenario", "controller", "status", "solver_status"}
+_HTML_DROP = {"kind"}  # the planner names say it; the kinds are in summary.csv
 
 
 def _env() -> jinja2.Environment:
@@ -22,23 +24,34 @@ def _env() -> jinja2.Environment:
                               lstrip_blocks=True, undefined=jinja2.StrictUndefined)
 
 
-def _rows(res: StudyResults) -> tuple[list[dict], list[dict]]:
+def _rows(res: StudyResults) -> tuple[list[dict], list[dict], list[dict]]:
+    """Table headers, rows (the warnings column as a short flag with a tooltip) and the full warnings."""
     df = res.summary
     if df.empty:
-        return [], []
-    cols = summary_columns(df)
+        return [], [], []
+    cols = [(c, h) for c, h in summary_columns(df) if c not in _HTML_DROP]
     headers = [{"label": h, "text": c in _TEXT_COLS or c == "warnings"} for c, h in cols]
-    rows = []
+    rows, warnings = [], []
     for rec in df.to_dict("records"):
         status = str(rec.get("status"))
         css = "bad" if status in ("failed", "error", "unstable", "diverged") else (
             "invalid" if rec.get("valid") is False else "")
         cells = []
         for c, _ in cols:
-            cls = "warn" if c == "warnings" else ("text" if c in _TEXT_COLS else "")
-            cells.append({"text": format_value(rec.get(c)), "css": cls})
+            if c == "warnings":
+                flag = warning_flag(rec.get(c))
+                cell = {"text": flag or "-", "css": "warn", "title": None, "href": None, "n": None}
+                if flag:
+                    wid = f"warn-{len(warnings) + 1}"
+                    full = format_value(rec.get(c))
+                    warnings.append({"id": wid, "n": len(warnings) + 1, "label": run_label(rec), "text": full})
+                    cell.update(title=full, href=f"#{wid}", n=len(warnings))
+                cells.append(cell)
+                continue
+            cls = "text" if c in _TEXT_COLS else ""
+            cells.append({"text": cell_text(rec, c), "css": cls, "title": None, "href": None, "n": None})
         rows.append({"cells": cells, "css": css})
-    return headers, rows
+    return headers, rows, warnings
 
 
 def _info(res: StudyResults) -> list[tuple[str, str]]:
@@ -70,7 +83,7 @@ def _embed(fig: ReportFigure, dpi: int) -> dict:
 def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi: int = 100) -> str:
     """The report as HTML text (self-contained)."""
     figures = build_figures(res) if figures is None else figures
-    headers, rows = _rows(res)
+    headers, rows, warnings = _rows(res)
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
@@ -79,7 +92,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_name=res.name, description=m.get("study", {}).get("description", ""),
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
-        headers=headers, rows=rows, figures=[_embed(f, dpi) for f in figures],
+        headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
     )

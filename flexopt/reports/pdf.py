@@ -13,12 +13,14 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults
-from .figures import ReportFigure, build_figures, format_value, summary_columns
+from .figures import (ReportFigure, build_figures, cell_text, format_value, run_label, summary_columns,
+                      warning_flag)
 
 __all__ = ["render_pdf"]
 
 _A4_LANDSCAPE = (11.69, 8.27)
 ROWS_PER_PAGE = 18
+_WARNING_LINES = 22  # lines of validity warnings below a table page's rows
 _PDF_DROP = {"warnings", "kind"}  # too wide for a page; the warnings get their own list
 
 
@@ -67,21 +69,30 @@ def _table_pages(res: StudyResults) -> list[Figure]:
                  fontsize=12, weight="bold")
         ax = fig.add_axes((0.02, 0.25, 0.96, 0.66))
         ax.axis("off")
-        cells = [[format_value(r.get(c)) for c, _ in cols] for r in chunk]
-        tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols],
+        flags = [warning_flag(r.get("warnings")) for r in chunk]
+        numbers, k = [], 0
+        for f in flags:
+            k += bool(f)
+            numbers.append(k if f else None)
+        cells = [[cell_text(r, c) for c, _ in cols] + [f"{f} [{n}]" if f else "-"]
+                 for r, f, n in zip(chunk, flags, numbers)]
+        heads = [h for _, h in cols] + ["warnings"]
+        tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for h in heads],
                        loc="upper center", cellLoc="right")
         tab.auto_set_font_size(False)
         tab.set_fontsize(6.5)
-        tab.auto_set_column_width(list(range(len(cols))))
+        tab.auto_set_column_width(list(range(len(heads))))
         tab.scale(1.0, 1.5)
         for (row, _), cell in tab.get_celld().items():
             if row == 0:
                 cell.set_facecolor("#eeeeee")
                 cell.set_height(cell.get_height() * 1.8)
-        warn = [f"{r.get('run', r.get('planner'))}: {r.get('warnings')}" for r in chunk
-                if format_value(r.get("warnings")) != "-"]
+        warn = [f"[{n}] {run_label(r)}: {format_value(r.get('warnings'))}" for r, n in zip(chunk, numbers) if n]
         if warn:
-            text = "\n".join(textwrap.shorten(w, 190) for w in warn[:10])
+            wrapped = ["\n".join(textwrap.wrap(w, 200, subsequent_indent="      ")) for w in warn]
+            if sum(w.count("\n") + 1 for w in wrapped) > _WARNING_LINES:
+                wrapped = [textwrap.shorten(w, 200) for w in warn]
+            text = "\n".join(wrapped)
             fig.text(0.03, 0.2, "Validity warnings:\n" + text, fontsize=6.5, va="top", family="monospace")
         pages.append(fig)
     return pages

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from flexopt.simulation import SimulationOptions
 from flexopt.studies import (ProcessBackend, SerialBackend, StudyError, execute_task, load_study, parse_study,
                              parse_tf_grid)
 from flexopt.studies import backend as backend_mod

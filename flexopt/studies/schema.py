@@ -5,6 +5,27 @@ planners to compare (quintic of Sec. 3.2, the optimal Eq. (15)-(16) polynomial,
 collocation, two baselines), the Eq. (13) controller, the simulation options,
 perturbation scenarios (Sec. 4.2), a t_f sweep (Fig. 3) and the report.
 
+Controllers.  One ``[controller]`` table (every run uses it), or a
+``[[controllers]]`` list: each entry has a ``name`` (default: its kind), a
+``kind`` (``constant`` gains, or the ``scheduled`` k(t)[I, ratio I] of Figs. 4
+and 25), an optional ``sample_period`` overriding ``simulation.sample_period``
+for its runs, and optional ``runs`` selectors (``planner``, ``tf``,
+``scenario``, each a value or a list) naming the planner x t_f x scenario runs
+it drives (default: all of them)::
+
+    [[controllers]]
+    name = "paper"
+    kind = "constant"
+
+    [[controllers]]
+    name = "scheduled"
+    kind = "scheduled"
+    sample_period = 1e-4
+    runs = [{ planner = "quintic", tf = 5.0, scenario = "nominal" }]
+
+Every run must be driven by at least one controller; ``sweep.controller``
+names the one of the sweep's closed loops (default: the first).
+
 Every section forbids unknown keys.  :func:`load_study` reads a file and
 either returns a :class:`LoadedStudy` or raises
 :class:`~flexopt.studies.errors.StudyError` naming the file, the key path, the
@@ -25,7 +46,7 @@ Example
 ... kind = "quintic"
 ... '''
 >>> study = parse_study(text, "example.toml").study
->>> study.planners[0].name
+>>> study.planners[0].label
 'quintic'
 """
 

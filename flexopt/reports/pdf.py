@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 import textwrap
 from pathlib import Path
 
@@ -12,7 +11,7 @@ from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
 from .. import __version__
-from ..studies.results import StudyResults
+from ..studies.results import StudyResults, atomic_write_bytes
 from .figures import (ReportFigure, build_figures, cell_text, format_value, run_label, summary_columns,
                       warning_flag)
 
@@ -108,24 +107,12 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
     """Write ``report.pdf`` (default: in the results directory), atomically."""
     path = Path(path) if path is not None else res.root / "report.pdf"
     figures = build_figures(res) if figures is None else figures
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)
-    try:
-        with PdfPages(tmp, metadata={"Title": res.title, "Creator": f"flexopt {__version__}"}) as pdf:
-            pdf.savefig(_title_page(res))
-            for page in _table_pages(res):
-                pdf.savefig(page)
-            for f in figures:
-                pdf.savefig(_figure_page(f))
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    buf = io.BytesIO()
+    with PdfPages(buf, metadata={"Title": res.title, "Creator": f"flexopt {__version__}"}) as pdf:
+        pdf.savefig(_title_page(res))
+        for page in _table_pages(res):
+            pdf.savefig(page)
+        for f in figures:
+            pdf.savefig(_figure_page(f))
+    atomic_write_bytes(path, buf.getvalue())
     return path

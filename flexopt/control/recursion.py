@@ -54,6 +54,20 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
     N = n + ne
     elastic_rows = kern.elastic_rows
 
+    @numba.njit(inline="always")
+    def solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
+        """Eq. (11) solved for Q'' at (q, q') with Theta'' = ddth; False if M_ee is not SPD."""
+        elastic_rows(q, qd, p, M_e, h_e)
+        for a in range(ne):
+            acc = -h_e[a]
+            for j in range(n):
+                acc -= M_e[a, j] * ddth[j]
+            for b in range(ne):
+                acc -= K_ee[a, b] * y[b] + D_ee[a, b] * y[ne + b]
+                A[a, b] = M_e[a, n + b]
+            r[a] = acc
+        return cholesky_solve(A, r, ddQ)
+
     @numba.njit
     def elastic_rhs(t, y, args, out):
         """y = (Q, Q'); out = (Q', Q'') with Q'' from Eq. (11) along Theta_d(t)."""
@@ -66,21 +80,12 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
             q[n + j] = y[j]
             qd[n + j] = y[ne + j]
             out[j] = y[ne + j]
-        elastic_rows(q, qd, p, M_e, h_e)
-        for a in range(ne):
-            acc = -h_e[a]
-            for j in range(n):
-                acc -= M_e[a, j] * ddth[j]
-            for b in range(ne):
-                acc -= K_ee[a, b] * y[b] + D_ee[a, b] * y[ne + b]
-                A[a, b] = M_e[a, n + b]
-            r[a] = acc
-        if cholesky_solve(A, r, s):
-            for a in range(ne):
-                out[ne + a] = s[a]
-        else:  # non-finite derivative: the integrator stops with its non-finite status
-            for a in range(ne):
+        if not solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, s):
+            for a in range(ne):  # non-finite derivative: the integrator stops with its non-finite status
                 out[ne + a] = np.nan
+            return
+        for a in range(ne):
+            out[ne + a] = s[a]
 
     mass_matrix = kern.mass_matrix
     bias = kern.bias
@@ -111,16 +116,7 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
             h_e = np.empty(ne)
             A = np.empty((ne, ne))
             r = np.empty(ne)
-            elastic_rows(q, qd, p, M_e, h_e)
-            for a in range(ne):
-                acc = -h_e[a]
-                for j in range(n):
-                    acc -= M_e[a, j] * ddth[j]
-                for b in range(ne):
-                    acc -= K_ee[a, b] * y[b] + D_ee[a, b] * y[ne + b]
-                    A[a, b] = M_e[a, n + b]
-                r[a] = acc
-            if not cholesky_solve(A, r, ddQ):
+            if not solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
                 return False
         M = np.empty((N, N))
         h = np.empty(N)

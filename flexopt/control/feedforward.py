@@ -23,11 +23,51 @@ _LOOPS: dict[str, SimpleNamespace] = {}
 
 
 def _compile_loops(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
-    """Compiled grid loops for one arm structure (closures over its kernels)."""
+    """Compiled Eq. (10)/(11) kernels and grid loops for one arm structure (closures over its kernels).
+
+    ``solve_elastic`` and ``torque_at`` are the pointwise forms, inlined into the
+    grid loops here and into the backward recursion's right-hand side.
+    """
     N = n + ne
     elastic_rows = kern.elastic_rows
     mass_matrix = kern.mass_matrix
     bias = kern.bias
+
+    @numba.njit(inline="always")
+    def solve_elastic(q, qd, ddth, Q, dQ, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
+        """Eq. (11) solved for Q'' at (q, q') with Theta'' = ddth; False if M_ee is not SPD."""
+        elastic_rows(q, qd, p, M_e, h_e)
+        for a in range(ne):
+            acc = -h_e[a]
+            for j in range(n):
+                acc -= M_e[a, j] * ddth[j]
+            for b in range(ne):
+                acc -= K_ee[a, b] * Q[b] + D_ee[a, b] * dQ[b]
+                A[a, b] = M_e[a, n + b]
+            r[a] = acc
+        return cholesky_solve(A, r, ddQ)
+
+    @numba.njit(inline="always")
+    def torque_at(q, qd, ddth, ddQ, p, M, h, out):
+        """Eq. (10): out = M_rr Theta'' + M_re Q'' + h_r at (q, q')."""
+        mass_matrix(q, p, M)
+        bias(q, qd, p, h)
+        for a in range(n):
+            acc = h[a]
+            for j in range(n):
+                acc += M[a, j] * ddth[j]
+            for b in range(ne):
+                acc += M[a, n + b] * ddQ[b]
+            out[a] = acc
+
+    @numba.njit
+    def _fill(q, qd, theta, dtheta, Q, dQ):
+        for j in range(n):
+            q[j] = theta[j]
+            qd[j] = dtheta[j]
+        for j in range(ne):
+            q[n + j] = Q[j]
+            qd[n + j] = dQ[j]
 
     @numba.njit
     def accel_loop(theta, dtheta, ddtheta, Q, dQ, p, K_ee, D_ee, out):
@@ -38,28 +78,10 @@ def _compile_loops(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
         h_e = np.empty(ne)
         A = np.empty((ne, ne))
         r = np.empty(ne)
-        s = np.empty(ne)
         ok = True
         for i in range(theta.shape[0]):
-            for j in range(n):
-                q[j] = theta[i, j]
-                qd[j] = dtheta[i, j]
-            for j in range(ne):
-                q[n + j] = Q[i, j]
-                qd[n + j] = dQ[i, j]
-            elastic_rows(q, qd, p, M_e, h_e)
-            for a in range(ne):
-                acc = -h_e[a]
-                for j in range(n):
-                    acc -= M_e[a, j] * ddtheta[i, j]
-                for b in range(ne):
-                    acc -= K_ee[a, b] * Q[i, b] + D_ee[a, b] * dQ[i, b]
-                    A[a, b] = M_e[a, n + b]
-                r[a] = acc
-            if cholesky_solve(A, r, s):
-                for a in range(ne):
-                    out[i, a] = s[a]
-            else:
+            _fill(q, qd, theta[i], dtheta[i], Q[i], dQ[i])
+            if not solve_elastic(q, qd, ddtheta[i], Q[i], dQ[i], p, K_ee, D_ee, M_e, h_e, A, r, out[i]):
                 ok = False
                 for a in range(ne):
                     out[i, a] = np.nan
@@ -73,23 +95,11 @@ def _compile_loops(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
         M = np.empty((N, N))
         h = np.empty(N)
         for i in range(theta.shape[0]):
-            for j in range(n):
-                q[j] = theta[i, j]
-                qd[j] = dtheta[i, j]
-            for j in range(ne):
-                q[n + j] = Q[i, j]
-                qd[n + j] = dQ[i, j]
-            mass_matrix(q, p, M)
-            bias(q, qd, p, h)
-            for a in range(n):
-                acc = h[a]
-                for j in range(n):
-                    acc += M[a, j] * ddtheta[i, j]
-                for b in range(ne):
-                    acc += M[a, n + b] * ddQ[i, b]
-                out[i, a] = acc
+            _fill(q, qd, theta[i], dtheta[i], Q[i], dQ[i])
+            torque_at(q, qd, ddtheta[i], ddQ[i], p, M, h, out[i])
 
-    return SimpleNamespace(accel_loop=accel_loop, torque_loop=torque_loop)
+    return SimpleNamespace(accel_loop=accel_loop, torque_loop=torque_loop,
+                           solve_elastic=solve_elastic, torque_at=torque_at)
 
 
 def _loops(model) -> SimpleNamespace:

@@ -35,10 +35,9 @@ import numba
 import numpy as np
 
 from ..numerics import ode
-from ..numerics.linalg import cholesky_solve
 from ..numerics.ode import OdeSolution, OdeStats
 from ..trajectories.base import JointTrajectory, eval_ppoly
-from .feedforward import _torque, elastic_acceleration
+from .feedforward import _loops, _torque, elastic_acceleration
 
 __all__ = ["DesiredMotion", "RecursionResult", "backward_recursion"]
 
@@ -49,24 +48,11 @@ _RHS: dict[str, SimpleNamespace] = {}
 _SAMPLES_PER_STEP = 8
 
 
-def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
-    """The Eq. (11) first-order right-hand side for one arm structure."""
+def _compile_rhs(ff: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
+    """The Eq. (11) first-order right-hand side for one arm structure (``ff``: the feedforward kernels)."""
     N = n + ne
-    elastic_rows = kern.elastic_rows
-
-    @numba.njit(inline="always")
-    def solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
-        """Eq. (11) solved for Q'' at (q, q') with Theta'' = ddth; False if M_ee is not SPD."""
-        elastic_rows(q, qd, p, M_e, h_e)
-        for a in range(ne):
-            acc = -h_e[a]
-            for j in range(n):
-                acc -= M_e[a, j] * ddth[j]
-            for b in range(ne):
-                acc -= K_ee[a, b] * y[b] + D_ee[a, b] * y[ne + b]
-                A[a, b] = M_e[a, n + b]
-            r[a] = acc
-        return cholesky_solve(A, r, ddQ)
+    solve_elastic = ff.solve_elastic
+    torque_at = ff.torque_at
 
     @numba.njit
     def elastic_rhs(t, y, args, out):
@@ -80,15 +66,13 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
             q[n + j] = y[j]
             qd[n + j] = y[ne + j]
             out[j] = y[ne + j]
-        if not solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, s):
+        if not solve_elastic(q, qd, ddth, y[:ne], y[ne:], p, K_ee, D_ee, M_e, h_e, A, r, s):
             for a in range(ne):  # non-finite derivative: the integrator stops with its non-finite status
                 out[ne + a] = np.nan
             return
         for a in range(ne):
             out[ne + a] = s[a]
 
-    mass_matrix = kern.mass_matrix
-    bias = kern.bias
     dense_eval = ode.dense_eval
 
     @numba.njit
@@ -116,19 +100,9 @@ def _compile_rhs(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
             h_e = np.empty(ne)
             A = np.empty((ne, ne))
             r = np.empty(ne)
-            if not solve_elastic(q, qd, ddth, y, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
+            if not solve_elastic(q, qd, ddth, y[:ne], y[ne:], p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
                 return False
-        M = np.empty((N, N))
-        h = np.empty(N)
-        mass_matrix(q, p, M)
-        bias(q, qd, p, h)
-        for a in range(n):
-            acc = h[a]
-            for j in range(n):
-                acc += M[a, j] * ddth[j]
-            for b in range(ne):
-                acc += M[a, n + b] * ddQ[b]
-            out[a] = acc
+        torque_at(q, qd, ddth, ddQ, p, np.empty((N, N)), np.empty(N), out)
         return True
 
     return SimpleNamespace(elastic_rhs=elastic_rhs, feedforward_at=feedforward_at)
@@ -155,7 +129,7 @@ def _rhs_for(model) -> SimpleNamespace:
     kern = model.kernels
     with _LOCK:
         if kern.key not in _RHS:
-            _RHS[kern.key] = _compile_rhs(kern, model.n, model.ne)
+            _RHS[kern.key] = _compile_rhs(_loops(model), model.n, model.ne)
         return _RHS[kern.key]
 
 

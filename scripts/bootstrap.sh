@@ -52,6 +52,9 @@ T_START=$SECONDS
 
 # ---------------------------------------------------------------------------- 1. apt
 pkg_installed() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
+python_h_present() {
+  "$1" -c 'import os, sys, sysconfig; sys.exit(not os.path.isfile(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' 2>/dev/null
+}
 
 step_apt() {
   say "Debian packages"
@@ -63,6 +66,19 @@ step_apt() {
   local base_py="${PYTHON:-python3}"
   if [[ ! -x "$PY" ]] && ! "$base_py" -c 'import venv, ensurepip' >/dev/null 2>&1; then
     pkg_installed python3-venv || missing+=(python3-venv)
+  fi
+  # cyipopt (and PyNumero's build) compile against Python.h: a Debian python3 ships it
+  # only in pythonX.Y-dev. Checked on the interpreter the venv is (or will be) made from.
+  local hdr_py="$base_py"; [[ -x "$PY" ]] && hdr_py="$PY"
+  if ! python_h_present "$hdr_py"; then
+    local pyexe pyver
+    pyexe="$("$hdr_py" -c 'import sys; print(getattr(sys, "_base_executable", sys.executable))' 2>/dev/null || true)"
+    pyver="$("$hdr_py" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null || true)"
+    if [[ -n "$pyver" && -n "$pyexe" ]] && dpkg -S "$(readlink -f "$pyexe")" >/dev/null 2>&1; then
+      pkg_installed "python$pyver-dev" || missing+=("python$pyver-dev")
+    else
+      warn "no Python.h for $hdr_py (not a Debian python); cyipopt will not build"
+    fi
   fi
   if [[ ${#missing[@]} -eq 0 ]]; then info "all present"; return; fi
   info "installing: ${missing[*]}"
@@ -168,10 +184,17 @@ step_ipopt_exe() {
 # ---------------------------------------------------------------------------- 4. pip
 step_pip() {
   say "pip install -e '.[dev,ipopt]'"
-  local stamp="$VENV/.flexopt-pip-stamp" want
+  local stamp="$VENV/.flexopt-pip-stamp" want nocy have=""
   want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
-  if [[ "$FORCE" != 1 && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
+  # a fallback install (no cyipopt) is redone once its build prerequisites change
+  nocy="$want|without-cyipopt|pyh=$(python_h_present "$PY" && echo 1 || echo 0)|$(ipopt_stamp_value)"
+  [[ -f "$stamp" ]] && have="$(cat "$stamp")"
+  if [[ "$FORCE" != 1 && "$have" == "$want" ]] \
+     && "$PY" -c 'import importlib.util as u, sys; sys.exit(u.find_spec("cyipopt") is None)' 2>/dev/null; then
     info "up to date (pyproject.toml unchanged)"; return
+  fi
+  if [[ "$FORCE" != 1 && "$have" == "$nocy" ]]; then
+    info "up to date without cyipopt (its prerequisites unchanged; see ${CACHE#"$ROOT"/}/pip-install.log)"; return
   fi
   local log="$CACHE/pip-install.log"; mkdir -p "$CACHE"
   if "$PY" -m pip install -q -e '.[dev,ipopt]' >"$log" 2>&1; then
@@ -180,6 +203,7 @@ step_pip() {
     warn "pip install -e '.[dev,ipopt]' failed (most likely cyipopt did not build; see ${log#"$ROOT"/})."
     warn "continuing without cyipopt: the ipopt executable is the primary solver."
     "$PY" -m pip install -q -e '.[dev]' || die "pip install -e '.[dev]' failed"
+    want="$nocy"
   fi
   printf '%s' "$want" > "$stamp"
 }

@@ -85,6 +85,14 @@ Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 
 
+def _check_name(v, what: str = "a name"):
+    """Names used in file names and tables: letters, digits, '_', '.', '+', '-' (max 48)."""
+    if v is not None and not NAME_RE.match(v):
+        raise ValueError(f"{what} must start with a letter or digit and use only letters, digits, "
+                         "'_', '.', '+', '-' (at most 48 characters)")
+    return v
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
@@ -233,8 +241,22 @@ class MotionSpec(_Section):
 
 
 # ----------------------------------------------------------------------------- [[planners]]
-class _PlannerBase(_Section):
+class _Named(_Section):
+    """A planner or controller entry: optional ``name``, labelled by its ``kind`` otherwise."""
+
     name: str | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return _check_name(v)
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind
+
+
+class _PlannerBase(_Named):
     tf: Any = None
     """Travelling times for this planner (default: motion.tf)."""
 
@@ -243,17 +265,6 @@ class _PlannerBase(_Section):
     def _tf(cls, v):
         return _tf_values(v, "tf")
 
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v):
-        if v is not None and not NAME_RE.match(v):
-            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
-                             "'_', '.', '+', '-' (at most 48 characters)")
-        return v
-
-    @property
-    def label(self) -> str:
-        return self.name or self.kind
 
 
 class _WeightedMixin(_Section):
@@ -386,8 +397,7 @@ class RunSelector(_Section):
                 and (self.scenario is None or scenario in self.scenario))
 
 
-class _ControllerBase(_Section):
-    name: str | None = None
+class _ControllerBase(_Named):
     sample_period: Any = None
     """Controller period for this controller's runs (default: simulation.sample_period)."""
     runs: list[RunSelector] = Field(default_factory=list, max_length=64)
@@ -398,17 +408,6 @@ class _ControllerBase(_Section):
     def _period(cls, v):
         return None if v is None else _sample_period(v)
 
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v):
-        if v is not None and not NAME_RE.match(v):
-            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
-                             "'_', '.', '+', '-' (at most 48 characters)")
-        return v
-
-    @property
-    def label(self) -> str:
-        return self.name or self.kind
 
     def applies(self, planner: str, tf: float, scenario: str) -> bool:
         """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
@@ -534,10 +533,7 @@ class ScenarioSpec(_Section):
     @field_validator("name")
     @classmethod
     def _name(cls, v):
-        if not NAME_RE.match(v):
-            raise ValueError("a name must start with a letter or digit and use only letters, digits, "
-                             "'_', '.', '+', '-' (at most 48 characters)")
-        return v
+        return _check_name(v)
 
 
 # ----------------------------------------------------------------------------- [sweep]
@@ -639,10 +635,7 @@ class Study(_Section):
     @field_validator("name")
     @classmethod
     def _name(cls, v):
-        if v is not None and not NAME_RE.match(v):
-            raise ValueError("a study name must start with a letter or digit and use only letters, digits, "
-                             "'_', '.', '+', '-' (at most 48 characters)")
-        return v
+        return _check_name(v, "a study name")
 
     def planner(self, name: str):
         """The planner called ``name``."""

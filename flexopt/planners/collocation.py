@@ -105,8 +105,24 @@ def collocation_options() -> ConfigDict:
     return c
 
 
+class _SolveStatus:
+    """``success``/``ok`` of a result whose ``status`` is the solver's (see flexopt.solvers.SolveOutcome)."""
+
+    status: str
+
+    @property
+    def success(self) -> bool:
+        """True when Ipopt reported an optimal solution."""
+        return self.status == "optimal"
+
+    @property
+    def ok(self) -> bool:
+        """Same as :attr:`success`."""
+        return self.success
+
+
 @dataclass(frozen=True)
-class CollocationResult:
+class CollocationResult(_SolveStatus):
     """Outcome of a collocation solve (never raised: a failure is a status).
 
     ``J``, ``J_tilde`` are the collocation's own values (Eq. 14 on its Q(t0),
@@ -139,16 +155,6 @@ class CollocationResult:
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "collocation"
-
-    @property
-    def success(self) -> bool:
-        """True when Ipopt reported an optimal solution."""
-        return self.status == "optimal"
-
-    @property
-    def ok(self) -> bool:
-        """Same as :attr:`success`."""
-        return self.success
 
 
 

@@ -54,6 +54,7 @@ from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome
 from ..trajectories import JointTrajectory, PolynomialFamily, quintic
 from .collocation import (
+    _SolveStatus,
     add_elastic_dynamics,
     add_elastic_states,
     add_quadrature,
@@ -94,7 +95,7 @@ class BoundGap:
 
 
 @dataclass(frozen=True)
-class FreeTrajectoryResult:
+class FreeTrajectoryResult(_SolveStatus):
     """Outcome of a free-trajectory solve (a failure is a status, never raised).
 
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
@@ -134,16 +135,6 @@ class FreeTrajectoryResult:
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "free-collocation"
-
-    @property
-    def success(self) -> bool:
-        """True when Ipopt reported an optimal solution."""
-        return self.status == "optimal"
-
-    @property
-    def ok(self) -> bool:
-        """Same as :attr:`success`."""
-        return self.success
 
 
 def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTrajectory:

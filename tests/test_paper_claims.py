@@ -73,7 +73,7 @@ def run(model, sources, gains):
                            Perturbation.paper() if disturbed else None)
             assert res.ok, res.status
             assert res.metrics.sampled_spectral_radius < 1.0  # the sampled loop is locally stable
-            assert not any("unstable" in w for w in res.metrics.warnings)
+            assert "sampled_loop_unstable" not in {w.code for w in res.metrics.warnings}
             cache[key] = res
         return cache[key]
     return _run
@@ -179,7 +179,8 @@ def test_testbed_period_simulation_agrees(model, sources, lengths):
     opts = SimulationOptions(sample_period=0.005, velocity="difference", velocity_filter_hz=20.0)
     res = simulate(model, sources[("method", 5.0)], ConstantGain.paper(), opts)
     default = simulate(model, sources[("method", 5.0)], ConstantGain.paper())
-    assert res.metrics.sampled_spectral_radius > 1.0 and any("unstable" in w for w in res.metrics.warnings)
+    assert res.metrics.sampled_spectral_radius > 1.0
+    assert "sampled_loop_unstable" in {w.code for w in res.metrics.warnings}
     print(f"5 ms testbed estimate: residual {res.metrics.residual_peak_tip} m against {default.metrics.residual_peak_tip}")
     assert np.all(res.metrics.residual_peak_tip > 10 * default.metrics.residual_peak_tip)
 

@@ -198,7 +198,8 @@ def test_torque_saturation(model):
     g = ConstantGain(Kp=[13.0, 10.0], Kd=[0.2, 0.1])
     res = simulate(model, src, g, SimulationOptions(t_after=0.2, u_limit=0.5))
     assert np.max(np.abs(res.u)) <= 0.5 and res.stats.n_saturated > 0
-    assert any("saturated" in w for w in res.metrics.warnings)
+    (w,) = [w for w in res.metrics.warnings if w.code == "torque_saturated"]
+    assert w.value == res.stats.n_saturated and "saturated" in w.text
 
 
 def test_zoh_velocity_gain_bound(model, at_rest):
@@ -222,7 +223,10 @@ def test_blow_up_is_reported_not_raised(model, at_rest):
     g = ConstantGain(Kp=[0.0, 0.0], Kd=[0.0, 0.5])  # ~2.8x the 5 ms bound on joint 2
     res = simulate(model, at_rest, g, SimulationOptions(sample_period=0.005, t_after=3.0, max_norm=10.0),
                    Perturbation(dq0=1e-3))
-    assert res.status.startswith("blow-up") and not res.ok
+    assert res.status == "blow_up" and not res.ok and "blow-up" in res.message
+    assert res.t[-1] < res.blowup_time <= res.t[-1] + 0.005 + 1e-12  # the sample after the last stored one
+    (w,) = [w for w in res.metrics.warnings if w.code == "blow_up"]
+    assert (w.value, w.threshold) == (res.blowup_time, 10.0)
     assert not res.metrics.valid and np.isnan(res.metrics.end_joint_error)
     assert res.t[-1] < res.tf + 3.0 and np.all(np.isfinite(res.theta))
 
@@ -232,7 +236,9 @@ def test_failed_recursion_is_skipped(model):
     rec = backward_recursion(damped, quintic(TH0, THF, 8.0))
     assert not rec.ok
     res = simulate(damped, rec, ConstantGain.paper())
-    assert res.status.startswith("skipped") and res.t.size == 0 and not res.metrics.valid
+    assert res.status == "skipped" and res.t.size == 0 and not res.metrics.valid
+    assert "diverged" in res.message and res.blowup_time is None
+    assert [w.code for w in res.metrics.warnings][:1] == ["source_failed"]
 
 
 def test_continuous_control_matches_fast_sampling(model):
@@ -261,7 +267,8 @@ def test_baseline_sources(model):
     np.testing.assert_allclose(sh.trajectory(3.0), THF)
     rows = closed_loop_point(model, model, TH0, THF, 1.0, options=SimulationOptions(t_after=0.1))
     status = {r["planner"]: r["status"] for r in rows}
-    assert status["zvd"].startswith("skipped")  # the shaper is longer than the 1 s motion
+    assert status["zvd"] == "skipped"  # the shaper is longer than the 1 s motion
+    assert "shaper" in next(r["message"] for r in rows if r["planner"] == "zvd")
     assert status["rigid"] == "success"
 
 
@@ -357,10 +364,11 @@ def test_sampled_spectral_radius_predicts_simulated_energy_growth(model, Ts, vel
     print(f"Ts={Ts} {velocity} fc={fc}: rho={loop.spectral_radius:.7f}, E_end/E_0={E[-1] / E[0]:.3g}")
     if loop.stable:
         assert E[-1] < 0.8 * E[0] and np.max(E[res.t > 0.5]) < E[0]
-        assert not any("unstable" in w for w in res.metrics.warnings)
+        assert "sampled_loop_unstable" not in {w.code for w in res.metrics.warnings}
     else:
         assert E[-1] > 1e3 * E[0]
-        assert any("unstable" in w for w in res.metrics.warnings)
+        (w,) = [w for w in res.metrics.warnings if w.code == "sampled_loop_unstable"]
+        assert w.value == res.metrics.sampled_spectral_radius >= w.threshold == 1.0 and "unstable" in w.text
         # while the perturbation is still small (linear regime), log E grows at twice the predicted rate:
         # fit the second half of that regime (the faster, decaying components are gone by then)
         t_lin = res.t[np.argmax(E > 1e8 * E[0])] if np.any(E > 1e8 * E[0]) else res.t[-1]

@@ -1,5 +1,6 @@
 """Optimal joint trajectories for fast rest-to-rest motion (paper Sec. 3.3, Eq. 14-16).
 
+* :mod:`.result` -- :class:`PlannerResult`, the result contract every planner shares;
 * :mod:`.cost` -- Eq. (14) ``initial_elastic_cost`` and Sec. 4.2's torque term;
 * :mod:`.shooting` -- the paper's formulation: B -> backward recursion -> J,
   minimised by Nelder-Mead (or L-BFGS-B, SLSQP, Gauss-Newton least squares);
@@ -8,12 +9,16 @@
   (jerk-driven), a lower bound for every polynomial planner.
 """
 
+from .result import PLAN_STATUSES, SUCCESS_STATUSES, PlannerResult
 from .collocation import CollocationPlanProblem, CollocationResult, collocation_options
 from .free_trajectory import BoundGap, FreeTrajectoryProblem, FreeTrajectoryResult, hermite_trajectory
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
 from .shooting import METHODS, IterationInfo, OptimalPlanProblem, PlanResult, compare_m, plan_optimal, search_basis
 
 __all__ = [
+    "PlannerResult",
+    "PLAN_STATUSES",
+    "SUCCESS_STATUSES",
     "initial_elastic_cost",
     "torque_cost",
     "torque_quadrature",

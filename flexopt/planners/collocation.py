@@ -81,6 +81,7 @@ from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
 from ..trajectories import JointTrajectory, PolynomialFamily
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+from .result import PlannerResult
 from .shooting import search_basis
 
 __all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
@@ -101,29 +102,14 @@ def collocation_options() -> ConfigDict:
     c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
     c.declare("retry", ConfigValue(default=True, domain=bool, description="retry once from another guess on failure"))
     c.declare("rtol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="recursion rtol (guess, check)"))
+    c.declare("atol", ConfigValue(default=None, description="recursion atol (None: rtol * 1e-2)"))
     c.declare("tee", ConfigValue(default=False, domain=bool, description="stream the Ipopt log"))
     return c
 
 
-class _SolveStatus:
-    """``success``/``ok`` of a result whose ``status`` is the solver's (see flexopt.solvers.SolveOutcome)."""
-
-    status: str
-
-    @property
-    def success(self) -> bool:
-        """True when Ipopt reported an optimal solution."""
-        return self.status == "optimal"
-
-    @property
-    def ok(self) -> bool:
-        """Same as :attr:`success`."""
-        return self.success
-
-
 @dataclass(frozen=True)
-class CollocationResult(_SolveStatus):
-    """Outcome of a collocation solve (never raised: a failure is a status).
+class CollocationResult(PlannerResult):
+    """Outcome of a collocation solve (never raised: a failure is a status; the PlannerResult contract).
 
     ``J``, ``J_tilde`` are the collocation's own values (Eq. 14 on its Q(t0),
     Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
@@ -132,13 +118,7 @@ class CollocationResult(_SolveStatus):
     their gap is the discretisation error.
     """
 
-    status: str
-    message: str
-    J: float
-    J_tilde: float
     B: np.ndarray
-    trajectory: JointTrajectory
-    iterations: int | None
     build_seconds: float
     solve_seconds: float
     outcome: SolveOutcome
@@ -449,6 +429,11 @@ def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pts, Q, dQ
 
 
+def recursion_atol(options) -> float:
+    """The backward recursion's atol of the declared options (default rtol * 1e-2)."""
+    return options.rtol * 1e-2 if options.atol is None else float(options.atol)
+
+
 def ipopt_options(options) -> dict:
     """Ipopt options from the declared collocation options."""
     d = {"tol": options.tol, "max_iter": options.max_iter, "acceptable_tol": max(options.tol, 1e-12) * 1e2}
@@ -535,7 +520,7 @@ class CollocationPlanProblem:
     def recursion(self, B):
         """Backward recursion (Eq. 11-12) along the Eq. (15) trajectory of B."""
         return backward_recursion(self.model, self.family.trajectory(B), rtol=self.options.rtol,
-                                  atol=self.options.rtol * 1e-2)
+                                  atol=recursion_atol(self.options))
 
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
@@ -642,8 +627,8 @@ class CollocationPlanProblem:
         o = self.options
         return CollocationResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, B=B,
-            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
-            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
+            outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,
         )
 

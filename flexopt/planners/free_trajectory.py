@@ -54,7 +54,6 @@ from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome
 from ..trajectories import JointTrajectory, PolynomialFamily, quintic
 from .collocation import (
-    _SolveStatus,
     add_elastic_dynamics,
     add_elastic_states,
     add_quadrature,
@@ -68,10 +67,12 @@ from .collocation import (
     grid_values,
     initialise_elastic,
     initialise_quadrature,
+    recursion_atol,
     solve_with_retry,
     torque_integrand,
 )
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
+from .result import PlannerResult
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory"]
 
@@ -95,8 +96,8 @@ class BoundGap:
 
 
 @dataclass(frozen=True)
-class FreeTrajectoryResult(_SolveStatus):
-    """Outcome of a free-trajectory solve (a failure is a status, never raised).
+class FreeTrajectoryResult(PlannerResult):
+    """Outcome of a free-trajectory solve (a failure is a status, never raised; the PlannerResult contract).
 
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
     ``J_tilde_recursion`` come from a backward recursion along the returned
@@ -105,16 +106,10 @@ class FreeTrajectoryResult(_SolveStatus):
     module docstring, ``objective`` = J~ + epsilon R (collocation values).
     """
 
-    status: str
-    message: str
-    J: float
-    J_tilde: float
     torque_term: float
     regularisation: float
     epsilon: float
     objective: float
-    trajectory: JointTrajectory
-    iterations: int | None
     build_seconds: float
     solve_seconds: float
     outcome: SolveOutcome
@@ -205,7 +200,7 @@ class FreeTrajectoryProblem:
     # -- evaluation of a trajectory ---------------------------------------------
     def recursion(self, trajectory):
         """Backward recursion (Eq. 11-12) along a joint trajectory, at the problem's tolerance."""
-        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
+        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=recursion_atol(self.options))
 
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
@@ -352,7 +347,7 @@ class FreeTrajectoryProblem:
         res = FreeTrajectoryResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
             regularisation=R, epsilon=self.epsilon, objective=J + self.torque_weight * tt + self.epsilon * R,
-            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
+            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts, outcome=out,
             nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
             ddtheta=ddth, Q=Q, dQ=dQ,

@@ -37,6 +37,7 @@ import scipy.optimize as so
 
 from ..control.recursion import backward_recursion
 from ..trajectories import JointTrajectory, PolynomialFamily
+from .result import PlannerResult
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
 __all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
@@ -56,8 +57,8 @@ class IterationInfo:
 
 
 @dataclass(frozen=True)
-class PlanResult:
-    """Optimal Eq. (15) trajectory (modelled on scipy's OptimizeResult: ``success``, ``message``, ``x``).
+class PlanResult(PlannerResult):
+    """Optimal Eq. (15) trajectory by shooting (the :class:`~flexopt.planners.result.PlannerResult` contract).
 
     ``J`` is Eq. (14) at the optimum, ``J_tilde`` = J + torque_weight x the
     Sec. 4.2 term (= J without a torque term); ``J_quintic``/``J_tilde_quintic``
@@ -67,19 +68,11 @@ class PlanResult:
     every recursion.
     """
 
-    success: bool
-    status: str
-    message: str
     B: np.ndarray
-    J: float
-    J_tilde: float
     J_quintic: float
     J_tilde_quintic: float
-    trajectory: JointTrajectory
     recursion: object
-    iterations: int
     n_recursions: int
-    seconds: float
     method: str
     m: int
     torque_term: float
@@ -353,7 +346,7 @@ class OptimalPlanProblem:
         if not e.recursion.ok:
             status, message = "failed", f"recursion at the best B: {e.recursion.message}"
         return PlanResult(
-            success=status in ("converged", "target_reached"), status=status, message=message, B=B,
+            status=status, message=message, B=B,
             J=e.J, J_tilde=e.J_tilde, J_quintic=q.J, J_tilde_quintic=q.J_tilde,
             trajectory=e.recursion.trajectory, recursion=e.recursion, iterations=state.iterations,
             n_recursions=n_rec, seconds=seconds, method=method, m=self.family.m, torque_term=e.torque_term,

@@ -9,7 +9,11 @@ under feedforward plus joint PD with a zero-order-hold digital controller;
 """
 
 from .baselines import (
+    DESIRED_SOURCES,
     PLANNERS,
+    ROLES,
+    SHAPERS,
+    desired_source,
     RigidDesired,
     make_shaper,
     method_desired,
@@ -20,7 +24,10 @@ from .baselines import (
     shaped_planner,
 )
 from .closed_loop import (
+    SIMULATION_STATUSES,
+    VELOCITY_ESTIMATES,
     SimulationOptions,
+    check_setup,
     SimulationResult,
     SimulationStats,
     simulate,
@@ -29,7 +36,7 @@ from .closed_loop import (
 )
 from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from .metrics import Metrics, compute_metrics, metrics_table
-from .perturbation import InitialError, MeasurementNoise, Perturbation
+from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -51,5 +58,6 @@ __all__ = [
     "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",
     "scheduled_gain", "shaped_desired", "shaped_planner", "simulate", "tf_sweep", "tf_sweep_point",
     "upper_envelope", "zoh_velocity_gain_limit", "velocity_estimate", "SampledLoop", "check_sampled_loop",
-    "sampled_closed_loop", "sampled_loop_spectral_radius",
+    "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
+    "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
 ]

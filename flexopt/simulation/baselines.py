@@ -13,6 +13,12 @@ loop adds the same joint PD of Eq. (13) to each.
   locked mode at Theta_f, finishing at the same t_f, with the rigid computed
   torque (refs. [4], [15]).
 
+Roles.  A desired source is built from a planned joint trajectory by one of
+two rules, :data:`DESIRED_SOURCES` (``role -> builder``): a ``"method"``
+goes through the backward recursion and Eq. (10), a ``"baseline"`` gets the
+rigid computed torque.  :func:`desired_source` applies the rule of a role;
+the study layer's planner registry and :data:`PLANNERS` below both use it.
+
 The ``*_planner`` functions are the same with the signature
 ``planner(model, theta0, thetaf, tf)`` used by
 :func:`flexopt.simulation.sweep.closed_loop_sweep` (module-level, so they
@@ -40,10 +46,15 @@ __all__ = [
     "method_planner",
     "rigid_planner",
     "shaped_planner",
+    "desired_source",
+    "DESIRED_SOURCES",
+    "ROLES",
+    "SHAPERS",
     "PLANNERS",
 ]
 
-_SHAPERS = {"zv": zv_shaper, "zvd": zvd_shaper}
+SHAPERS = {"zv": zv_shaper, "zvd": zvd_shaper}
+"""Input shapers of the shaped baseline, by name."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,10 +122,10 @@ def rigid_desired(model: ArmModel, trajectory: JointTrajectory) -> RigidDesired:
 def make_shaper(model: ArmModel, thetaf, kind: str = "zvd") -> Shaper:
     """ZV or ZVD shaper tuned to the first locked linearised mode at Theta_f (undamped design)."""
     key = str(kind).lower()
-    if key not in _SHAPERS:
-        raise ValueError(f"shaper kind must be one of {sorted(_SHAPERS)}, got {kind!r}")
+    if key not in SHAPERS:
+        raise ValueError(f"shaper kind must be one of {sorted(SHAPERS)}, got {kind!r}")
     omega = float(model.locked_frequencies(np.asarray(thetaf, float))[0])
-    return _SHAPERS[key](omega)
+    return SHAPERS[key](omega)
 
 
 def shaped_desired(model: ArmModel, theta0, thetaf, tf: float, kind: str = "zvd",
@@ -126,15 +137,36 @@ def shaped_desired(model: ArmModel, theta0, thetaf, tf: float, kind: str = "zvd"
     return RigidDesired(model, traj, name=f"{shaper.name}-shaped", shaper=shaper)
 
 
+# ---------------------------------------------------------------------------- roles
+def _baseline_desired(model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,
+                      atol: float = 1e-10) -> RigidDesired:
+    return rigid_desired(model, trajectory)
+
+
+DESIRED_SOURCES = {"method": method_desired, "baseline": _baseline_desired}
+"""``role -> builder(model, trajectory, rtol, atol)``: how a planned joint trajectory becomes a desired source."""
+
+ROLES = tuple(DESIRED_SOURCES)
+"""The planner roles: ``"method"`` (backward recursion + Eq. 10) and ``"baseline"`` (rigid computed torque)."""
+
+
+def desired_source(role: str, model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,
+                   atol: float = 1e-10):
+    """The desired source of ``trajectory`` for a planner of ``role`` (see :data:`DESIRED_SOURCES`)."""
+    if role not in DESIRED_SOURCES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    return DESIRED_SOURCES[role](model, trajectory, rtol=rtol, atol=atol)
+
+
 # ---------------------------------------------------------------------------- planners
 def method_planner(model: ArmModel, theta0, thetaf, tf: float):
     """Quintic (Sec. 3.2) + backward recursion: the paper's method for slow motion."""
-    return method_desired(model, quintic(theta0, thetaf, tf))
+    return desired_source("method", model, quintic(theta0, thetaf, tf))
 
 
 def rigid_planner(model: ArmModel, theta0, thetaf, tf: float):
     """Quintic + rigid computed torque."""
-    return rigid_desired(model, quintic(theta0, thetaf, tf))
+    return desired_source("baseline", model, quintic(theta0, thetaf, tf))
 
 
 def shaped_planner(model: ArmModel, theta0, thetaf, tf: float):

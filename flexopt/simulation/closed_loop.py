@@ -54,12 +54,14 @@ import math
 import threading
 import time
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
 import pandas as pd
 
+from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
+                           ZOH_GAIN_BOUND, OptionError, WarningRecord)
 from ..model.dynamics import ArmModel
 from ..numerics.ode import STATUS_NAMES, dop853_advance
 from ..trajectories.base import JointTrajectory, eval_ppoly
@@ -68,10 +70,14 @@ from .perturbation import Perturbation
 from .stability import check_sampled_loop, filter_coefficient
 
 __all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "velocity_estimate",
-           "zoh_velocity_gain_limit", "VELOCITY_ESTIMATES"]
+           "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES", "SIMULATION_STATUSES"]
 
 #: the joint-velocity signals the sampled controller can feed back (``SimulationOptions.velocity``)
 VELOCITY_ESTIMATES = ("exact", "difference")
+
+#: how a run ends (``SimulationResult.status``): reached t_f + t_after, blew up (``blowup_time``), the
+#: integrator failed, or nothing was simulated because the desired source is not usable
+SIMULATION_STATUSES = ("success", "blow_up", "integrator_failed", "skipped")
 
 
 # ---------------------------------------------------------------------------- options
@@ -80,7 +86,7 @@ def _positive(name: str, v, allow_none: bool = False):
         return None
     v = float(v)
     if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"SimulationOptions.{name} must be a finite number > 0, got {v!r}")
+        raise OptionError(name, f"SimulationOptions.{name} must be a finite number > 0, got {v!r}")
     return v
 
 
@@ -110,7 +116,7 @@ class SimulationOptions:
     u_limit : float, sequence of float or None
         Symmetric torque saturation |u_i| <= u_limit_i (N m); None: none.
     max_norm : float
-        The run stops with status "blow-up" when max|x| exceeds this.
+        The run stops with status "blow_up" when max|x| exceeds this.
     velocity : {"exact", "difference"}
         Joint velocity fed back by the sampled controller.  "exact": the plant's
         theta' (plus ``noise_dtheta``).  "difference": the testbed's estimate
@@ -147,7 +153,7 @@ class SimulationOptions:
         object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
         t_after = float(self.t_after)
         if not (np.isfinite(t_after) and t_after >= 0):
-            raise ValueError(f"SimulationOptions.t_after must be a finite number >= 0, got {self.t_after!r}")
+            raise OptionError("t_after", f"SimulationOptions.t_after must be a finite number >= 0, got {self.t_after!r}")
         object.__setattr__(self, "t_after", t_after)
         for name in ("rtol", "atol", "validity_threshold", "max_norm"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
@@ -155,13 +161,13 @@ class SimulationOptions:
         if out is not None and self.sample_period is not None:
             r = out / self.sample_period
             if abs(r - round(r)) > 1e-9 * max(1.0, r) or round(r) < 1:
-                raise ValueError(f"SimulationOptions.output_period ({out!r}) must be an integer multiple "
+                raise OptionError("output_period", f"SimulationOptions.output_period ({out!r}) must be an integer multiple "
                                  f"of sample_period ({self.sample_period!r})")
         object.__setattr__(self, "output_period", out)
         if self.u_limit is not None:
             lim = np.atleast_1d(np.asarray(self.u_limit, float))
             if lim.ndim != 1 or not np.all(np.isfinite(lim) & (lim > 0)):
-                raise ValueError(f"SimulationOptions.u_limit must be positive finite torque(s) or None, "
+                raise OptionError("u_limit", f"SimulationOptions.u_limit must be positive finite torque(s) or None, "
                                  f"got {self.u_limit!r}")
             object.__setattr__(self, "u_limit", float(lim[0]) if np.ndim(self.u_limit) == 0
                                else tuple(float(v) for v in lim))
@@ -169,21 +175,22 @@ class SimulationOptions:
 
     def _validate_velocity(self) -> None:
         if self.velocity not in VELOCITY_ESTIMATES:
-            raise ValueError(f"SimulationOptions.velocity must be one of {VELOCITY_ESTIMATES}, got {self.velocity!r}")
+            raise OptionError("velocity", f"SimulationOptions.velocity must be one of {VELOCITY_ESTIMATES}, got {self.velocity!r}")
         if self.velocity_filter_hz is not None:
             if self.velocity != "difference":
-                raise ValueError("SimulationOptions.velocity_filter_hz filters the difference estimate: "
+                raise OptionError("velocity_filter_hz", "SimulationOptions.velocity_filter_hz filters the difference estimate: "
                                  "set velocity='difference' (or velocity_filter_hz=None)")
             object.__setattr__(self, "velocity_filter_hz", _positive("velocity_filter_hz", self.velocity_filter_hz))
         if self.sample_period is None and self.velocity != "exact":
-            raise ValueError("SimulationOptions.velocity='difference' needs a sampled controller: "
+            raise OptionError("velocity", "SimulationOptions.velocity='difference' needs a sampled controller: "
                              "set sample_period (continuous control feeds back the exact velocity)")
         if self.encoder_counts is not None:
             if self.sample_period is None:
-                raise ValueError("SimulationOptions.encoder_counts needs a sampled controller: set sample_period")
+                raise OptionError("encoder_counts", "SimulationOptions.encoder_counts needs a sampled controller: "
+                                  "set sample_period")
             raw = np.atleast_1d(np.asarray(self.encoder_counts))
             if raw.ndim != 1 or raw.size < 1 or raw.dtype.kind not in "iu" or np.any(raw < 1):
-                raise ValueError(f"SimulationOptions.encoder_counts must be positive integer(s) (counts per "
+                raise OptionError("encoder_counts", f"SimulationOptions.encoder_counts must be positive integer(s) (counts per "
                                  f"revolution) or None, got {self.encoder_counts!r}")
             object.__setattr__(self, "encoder_counts", int(raw[0]) if np.ndim(self.encoder_counts) == 0
                                else tuple(int(v) for v in raw))
@@ -210,7 +217,8 @@ class SimulationOptions:
         if c.size == 1:
             c = np.full(n, c[0])
         if c.size != n:
-            raise ValueError(f"SimulationOptions.encoder_counts has {c.size} entries, the arm has {n} joints")
+            raise OptionError("encoder_counts", f"SimulationOptions.encoder_counts has {c.size} entries, the arm has "
+                              f"{n} joints", f"one value or {n} values")
         return 2.0 * np.pi / c
 
     def torque_limits(self, n: int) -> np.ndarray:
@@ -221,7 +229,8 @@ class SimulationOptions:
         if lim.size == 1:
             return np.full(n, float(lim[0]))
         if lim.size != n:
-            raise ValueError(f"SimulationOptions.u_limit has {lim.size} entries, the arm has {n} joints")
+            raise OptionError("u_limit", f"SimulationOptions.u_limit has {lim.size} entries, the arm has {n} joints",
+                              f"one value or {n} values")
         return lim.copy()
 
 
@@ -248,8 +257,9 @@ class SimulationResult:
     by the joint torques since t0 (J).  ``theta_meas`` and ``dtheta_meas`` (k, n)
     are what the controller fed back at each sample (noisy, quantised angles
     and the velocity signal of ``options.velocity``); for continuous control
-    they equal ``theta`` and ``dtheta``.  ``status`` is "success" or the reason
-    the run stopped ("blow-up at t = ...", "integrator ...", "skipped: ...").
+    they equal ``theta`` and ``dtheta``.  ``status`` is one of
+    :data:`SIMULATION_STATUSES`; ``message`` says why a run stopped early (for
+    people) and ``blowup_time`` is when it blew up (s; None otherwise).
     """
 
     t: np.ndarray
@@ -274,6 +284,8 @@ class SimulationResult:
     plant_name: str = ""
     theta_meas: np.ndarray | None = None
     dtheta_meas: np.ndarray | None = None
+    message: str = ""
+    blowup_time: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -520,16 +532,16 @@ def _gain_samples(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return Kp, Kd
 
 
-def _empty_result(plant, source, options, perturbation, status, theta_f, t0, tf) -> SimulationResult:
+def _empty_result(plant, source, options, perturbation, why, theta_f, t0, tf) -> SimulationResult:
     n, ne = plant.n, plant.ne
     z = lambda m: np.zeros((0, m))  # noqa: E731
     metrics = compute_metrics(np.zeros(0), z(n), z(n), z(n), z(n), theta_f,
                               [l.length for l in plant.arm.links], tf=tf, t_after=options.t_after,
                               e2=getattr(source, "e2", None), threshold=options.validity_threshold,
-                              ok=False, extra_warnings=(status,))
+                              ok=False, extra_warnings=(WarningRecord(SOURCE_FAILED, text=why),))
     return SimulationResult(z(n)[:, 0], z(n), z(n), z(ne), z(ne), z(n), z(n), z(n), z(n), z(n),
-                            np.zeros(0), metrics, status, SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
-                            theta_f, options, perturbation, plant.arm.name, z(n), z(n))
+                            np.zeros(0), metrics, "skipped", SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
+                            theta_f, options, perturbation, plant.arm.name, z(n), z(n), message=why)
 
 
 # ---------------------------------------------------------------------------- public API
@@ -575,14 +587,33 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
     if not ok:
         return _empty_result(plant_p, desired_source, options, perturbation, why, theta_f, t0, tf)
     err = pert.initial_error(plant_p)
+    check_setup(options, pert)
     if options.sample_period is None:
-        if pert.has_noise:
-            raise ValueError("measurement noise needs a sampled controller: set SimulationOptions.sample_period")
         return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
     return _simulate_zoh(plant_p, desired_source, gain, options, pert, perturbation, err, t0, tf, theta_f)
 
 
-def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, status,
+class _Stop(NamedTuple):
+    """How a run ended: a status of SIMULATION_STATUSES, its message, the blow-up time, its warning."""
+
+    status: str
+    message: str = ""
+    blowup_time: float | None = None
+    warning: WarningRecord | None = None
+
+
+_SUCCESS = _Stop("success")
+
+
+def check_setup(options: SimulationOptions, perturbation: Perturbation | None) -> None:
+    """Raise :class:`~flexopt.diagnostics.OptionError` when the perturbation needs what the options lack
+    (measurement noise needs a sampled controller)."""
+    if options.sample_period is None and perturbation is not None and perturbation.has_noise:
+        raise OptionError("sample_period", "measurement noise needs a sampled controller: set "
+                          "SimulationOptions.sample_period", "a positive number of seconds")
+
+
+def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, stop: _Stop,
             stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None, rho=None,
             theta_meas=None, dtheta_meas=None) -> SimulationResult:
     n, N = plant.n, plant.N
@@ -593,24 +624,26 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
     metrics = compute_metrics(
         t, theta, U, tip, tip_d, theta_f, [l.length for l in plant.arm.links], tf=tf,
         t_after=options.t_after, e2=getattr(source, "e2", None), peak_ratio_desired=peak_ratio_desired,
-        threshold=options.validity_threshold, ok=status == "success", n_steps=stats.n_steps,
+        threshold=options.validity_threshold, ok=stop.status == "success", n_steps=stats.n_steps,
         n_rhs=stats.n_rhs, seconds=stats.seconds,
-        extra_warnings=() if status == "success" else (status,))
+        extra_warnings=() if stop.warning is None else (stop.warning,))
     if stats.n_saturated:
-        metrics = _with_warning(metrics, f"torque saturated at {stats.n_saturated} joint samples")
+        metrics = _with_warning(metrics, WarningRecord(TORQUE_SATURATED, stats.n_saturated, None,
+                                                       f"torque saturated at {stats.n_saturated} joint samples"))
     metrics = _stability_warnings(metrics, options, zoh_ratio, rho)
     sl = slice(None, None, decim)
     theta_meas = theta if theta_meas is None else theta_meas
     dtheta_meas = dtheta if dtheta_meas is None else dtheta_meas
     return SimulationResult(
         t=t[sl], theta=theta[sl], dtheta=dtheta[sl], Q=Q[sl], dQ=dQ[sl], u=U[sl], theta_d=theta_d[sl],
-        dtheta_d=dtheta_d[sl], tip=tip[sl], tip_d=tip_d[sl], work=work[sl], metrics=metrics, status=status,
+        dtheta_d=dtheta_d[sl], tip=tip[sl], tip_d=tip_d[sl], work=work[sl], metrics=metrics, status=stop.status,
         stats=stats, t0=t0, tf=tf, theta_f=theta_f, options=options, perturbation=perturbation,
-        plant_name=plant.arm.name, theta_meas=theta_meas[sl], dtheta_meas=dtheta_meas[sl])
+        plant_name=plant.arm.name, theta_meas=theta_meas[sl], dtheta_meas=dtheta_meas[sl], message=stop.message,
+        blowup_time=stop.blowup_time)
 
 
-def _with_warning(m: Metrics, text: str) -> Metrics:
-    return replace(m, warnings=m.warnings + (text,))
+def _with_warning(m: Metrics, record: WarningRecord) -> Metrics:
+    return replace(m, warnings=m.warnings + (record,))
 
 
 def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio, rho) -> Metrics:
@@ -622,14 +655,24 @@ def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio,
     hint = (f"; the velocity gain is {zoh_ratio:.3g} x the bound 2 J/Ts" if zoh_ratio is not None
             and zoh_ratio >= 1.0 else "")
     if rho is not None and rho >= 1.0:
-        return _with_warning(metrics, f"the sampled closed loop (Ts = {Ts:g} s, velocity {options.velocity!r}) "
+        return _with_warning(metrics, WarningRecord(SAMPLED_LOOP_UNSTABLE, rho, 1.0, f"the sampled closed loop (Ts = {Ts:g} s, velocity {options.velocity!r}) "
                                       f"is unstable at the linearisation: spectral radius {rho:.6g} >= 1{hint}; "
-                                      "shorten sample_period or lower the gains")
+                                      "shorten sample_period or lower the gains"))
     if rho is None and zoh_ratio is not None and zoh_ratio >= 1.0:
-        return _with_warning(metrics, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
+        return _with_warning(metrics, WarningRecord(ZOH_GAIN_BOUND, zoh_ratio, 1.0,
+                                                    f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
                                       f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be "
-                                      "unstable; shorten sample_period")
+                                      "unstable; shorten sample_period"))
     return metrics
+
+
+def _blow_up(t_blow: float, max_norm: float) -> _Stop:
+    msg = f"blow-up at t = {t_blow:.4g} s (max|x| > {max_norm:g})"
+    return _Stop("blow_up", msg, t_blow, WarningRecord(BLOW_UP, t_blow, max_norm, msg))
+
+
+def _integrator_failed(msg: str, t_stop: float | None) -> _Stop:
+    return _Stop("integrator_failed", msg, None, WarningRecord(INTEGRATOR_FAILED, t_stop, None, msg))
 
 
 def _sampled_radius(plant, source, gain, options) -> float | None:
@@ -664,11 +707,11 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
         np.array(plant.D, dtype=float, order="C"), options.rtol, options.atol, options.max_norm)
     seconds = time.perf_counter() - t_start
     if code == 0:
-        status = "success"
+        stop = _SUCCESS
     elif code == 2:
-        status = f"blow-up at t = {t[k_last + 1]:.4g} s (max|x| > {options.max_norm:g})"
+        stop = _blow_up(float(t[k_last + 1]), options.max_norm)
     else:
-        status = f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s"
+        stop = _integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s", float(t[k_last]))
     m = k_last + 1
     t, Y, U, TM, VM = t[:m], Y[:m], U[:m], TM[:m], VM[:m]
     # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
@@ -678,7 +721,7 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     decim = int(round(options.effective_output_period / Ts))
     zoh_ratio = _zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
     rho = _sampled_radius(plant, source, gain, options)
-    return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, status,
+    return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, stop,
                    stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio,
                    rho, TM, VM)
 
@@ -741,11 +784,11 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
                     atol=options.atol, events=blow)
     seconds = time.perf_counter() - t_start
     if sol.status == 0:
-        status = "success"
+        stop = _SUCCESS
     elif sol.status == 1:
-        status = f"blow-up at t = {sol.t_events[0][0]:.4g} s (max|x| > {options.max_norm:g})"
+        stop = _blow_up(float(sol.t_events[0][0]), options.max_norm)
     else:
-        status = f"integrator failed: {sol.message}"
+        stop = _integrator_failed(f"integrator failed: {sol.message}", float(sol.t[-1]) if sol.t.size else None)
     t = sol.t
     Z = sol.y.T
     Y, work = Z[:, :-1], Z[:, -1]
@@ -755,5 +798,5 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
     dthd = np.asarray(d.dtheta, float).reshape(t.size, n)
     Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
     stats = SimulationStats(int(t.size), 0, int(sol.nfev), 0, float(seconds))  # solve_ivp does not count steps
-    return _finish(plant, source, options, perturbation, t, Y, U, thd, dthd, Q_d, work, status, stats,
+    return _finish(plant, source, options, perturbation, t, Y, U, thd, dthd, Q_d, work, stop, stats,
                    t0, tf, theta_f, 1, getattr(source, "peak_deflection_ratio", None))

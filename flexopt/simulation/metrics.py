@@ -14,6 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..diagnostics import (DEFLECTION_DESIRED, DEFLECTION_SIMULATED, STOPPED_BEFORE_END, STOPPED_BEFORE_TF,
+                           WarningRecord, join_codes, join_text)
+
 __all__ = ["Metrics", "compute_metrics", "metrics_table"]
 
 
@@ -44,8 +47,9 @@ class Metrics:
         along the simulated motion (small-deflection model validity).
     valid : bool
         Both ratios below the validity threshold and the run succeeded.
-    warnings : tuple of str
-        Human-readable reasons when something is doubtful.
+    warnings : tuple of WarningRecord
+        What is doubtful, as records (code, value, threshold, text) of
+        :mod:`flexopt.diagnostics`.
     n_steps, n_rhs : int
         Integrator work (accepted steps, right-hand-side evaluations).
     seconds : float
@@ -76,7 +80,7 @@ class Metrics:
     peak_deflection_ratio_desired: float
     peak_deflection_ratio_sim: float
     valid: bool
-    warnings: tuple[str, ...] = field(default_factory=tuple)
+    warnings: tuple[WarningRecord, ...] = field(default_factory=tuple)
     n_steps: int = 0
     n_rhs: int = 0
     seconds: float = 0.0
@@ -114,7 +118,8 @@ class Metrics:
         row["n_steps"] = self.n_steps
         row["n_rhs"] = self.n_rhs
         row["seconds"] = self.seconds
-        row["warnings"] = "; ".join(self.warnings)
+        row["warning_codes"] = join_codes(self.warnings)
+        row["warnings"] = join_text(self.warnings)
         return row
 
 
@@ -130,6 +135,7 @@ def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e
     ``theta_f`` (n,) is the goal, ``lengths`` (n,) the link lengths (m).  The
     value "at t_f" is the first sample at or after ``tf``.  Quantities over a
     window that the run did not reach are NaN (and the run is flagged invalid).
+    ``extra_warnings`` (WarningRecord) come first in ``Metrics.warnings``.
     """
     t = np.asarray(t, float).reshape(-1)
     n = np.asarray(theta_f).size
@@ -153,13 +159,13 @@ def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e
         res_rms = np.sqrt(np.mean(tip[win] ** 2, axis=0))
     else:
         err_j, err, res_peak, res_rms = _nan(n), float("nan"), _nan(n), _nan(n)
-        warnings.append("the run stopped before t_f")
+        warnings.append(WarningRecord(STOPPED_BEFORE_TF, t[-1] if t.size else None, tf, "the run stopped before t_f"))
     if reached_end:
         end_err = float(np.linalg.norm(theta[-1] - theta_f))
     else:
         end_err = float("nan")
         if reached_tf:
-            warnings.append("the run stopped before t_f + t_after")
+            warnings.append(WarningRecord(STOPPED_BEFORE_END, t[-1], t_end, "the run stopped before t_f + t_after"))
     peak_u = np.max(np.abs(u), axis=0) if u.size else _nan(n)
     ratio_sim = float(np.max(np.abs(tip) / lengths)) if tip.size else float("nan")
     if peak_ratio_desired is None:
@@ -170,11 +176,13 @@ def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e
         if not np.isfinite(e2):
             e2 = None
     if peak_ratio_desired >= threshold:
-        warnings.append(f"desired tip deflection reaches {peak_ratio_desired:.3g} of the link length "
-                        f"(validity threshold {threshold:g})")
+        warnings.append(WarningRecord(DEFLECTION_DESIRED, peak_ratio_desired, threshold,
+                                      f"desired tip deflection reaches {peak_ratio_desired:.3g} of the link length "
+                                      f"(validity threshold {threshold:g})"))
     if not np.isfinite(ratio_sim) or ratio_sim >= threshold:
-        warnings.append(f"simulated tip deflection reaches {ratio_sim:.3g} of the link length "
-                        f"(validity threshold {threshold:g})")
+        warnings.append(WarningRecord(DEFLECTION_SIMULATED, ratio_sim, threshold,
+                                      f"simulated tip deflection reaches {ratio_sim:.3g} of the link length "
+                                      f"(validity threshold {threshold:g})"))
     valid = bool(ok and reached_end and peak_ratio_desired < threshold and np.isfinite(ratio_sim)
                  and ratio_sim < threshold)
     return Metrics(

@@ -21,16 +21,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS"]
 
 
 def _finite_nonneg(name: str, v: float) -> float:
     v = float(v)
     if not (np.isfinite(v) and v >= 0):
-        raise ValueError(f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
+        raise OptionError(name, f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
     return v
 
 
@@ -39,9 +40,9 @@ def _vector_or_scalar(name: str, v):
         return None
     a = np.asarray(v, dtype=float)
     if a.ndim > 1:
-        raise ValueError(f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
+        raise OptionError(name, f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"Perturbation.{name} must be finite, got {v!r}")
+        raise OptionError(name, f"Perturbation.{name} must be finite, got {v!r}")
     if a.ndim == 0:
         return float(a)
     return tuple(float(x) for x in a)
@@ -101,18 +102,18 @@ class Perturbation:
         for name in ("m_tip_scale", "EI_scale"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"Perturbation.{name} must be a finite number > 0, got {v!r}")
+                raise OptionError(name, f"Perturbation.{name} must be a finite number > 0, got {v!r}")
             object.__setattr__(self, name, v)
         for name in ("noise_theta", "noise_dtheta"):
             object.__setattr__(self, name, _finite_nonneg(name, getattr(self, name)))
         for name in ("dtheta0", "dq0"):
             object.__setattr__(self, name, _vector_or_scalar(name, getattr(self, name)))
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
+            raise OptionError("seed", f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
         if self.plant_damping is not None:
             z = float(self.plant_damping)
             if not (np.isfinite(z) and 0 <= z < 1):
-                raise ValueError(f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
+                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
             object.__setattr__(self, "plant_damping", z)
 
     # ------------------------------------------------------------------ presets
@@ -163,18 +164,24 @@ class Perturbation:
             return model
         return ArmModel(self.apply(model.arm))
 
+    def check_sizes(self, n: int, ne: int) -> None:
+        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints, ne elastic coordinates."""
+        if isinstance(self.dtheta0, tuple) and len(self.dtheta0) != n:
+            raise OptionError("dtheta0", f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has {n} joints",
+                              f"{n} joint offsets (rad) or one number")
+        if isinstance(self.dq0, tuple) and len(self.dq0) != ne:
+            raise OptionError("dq0", f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic "
+                              "coordinates", f"{ne} elastic coordinates (n_e = {ne})")
+
     def initial_error(self, model: ArmModel) -> InitialError:
         """Initial joint and elastic errors resolved for ``model``'s sizes (n,), (ne,)."""
         n, ne = model.n, model.ne
+        self.check_sizes(n, ne)
         if isinstance(self.dtheta0, tuple):
-            if len(self.dtheta0) != n:
-                raise ValueError(f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has {n} joints")
             dth = np.array(self.dtheta0)
         else:
             dth = np.full(n, float(self.dtheta0))
         if isinstance(self.dq0, tuple):
-            if len(self.dq0) != ne:
-                raise ValueError(f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic coordinates")
             dq = np.array(self.dq0)
         else:
             dq = np.zeros(ne)
@@ -188,3 +195,7 @@ class Perturbation:
         a = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_theta
         b = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_dtheta
         return MeasurementNoise(a, b)
+
+
+PRESETS = {"nominal": lambda seed=0: Perturbation(seed=seed), "paper": lambda seed=0: Perturbation.paper(seed=seed)}
+"""Named perturbations (``preset -> factory(seed)``): the nominal plant and the paper's disturbed plant (Sec. 4.2)."""

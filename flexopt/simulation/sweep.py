@@ -217,7 +217,7 @@ def closed_loop_point(model, plant, theta0, thetaf, tf: float, planners=None, ga
     ``planners``: ``{name: planner(model, theta0, thetaf, tf) -> desired source}``
     (default :data:`flexopt.simulation.baselines.PLANNERS`).  ``gain_factory(model,
     desired) -> gain``.  A planner that raises ``ValueError`` (e.g. a shaper longer
-    than the motion) gives a row with status ``"skipped: ..."``.
+    than the motion) gives a row with status ``"skipped"`` and the reason in ``message``.
     """
     m = _as_model(model)
     p = _as_model(plant)
@@ -228,11 +228,12 @@ def closed_loop_point(model, plant, theta0, thetaf, tf: float, planners=None, ga
         try:
             src = planner(m, theta0, thetaf, float(tf))
         except ValueError as exc:
-            row.update(status=f"skipped: {exc}", valid=False)
+            row.update(status="skipped", message=str(exc), valid=False)
             rows.append(row)
             continue
         res = simulate(p, src, gain_factory(m, src), options, perturbation)
         row["status"] = res.status
+        row["message"] = res.message
         row.update(res.metrics.as_row())
         row["tf_s"] = float(tf)
         rows.append(row)

@@ -288,14 +288,11 @@ def _gain(model, controller: dict, source, sample_period: float | None):
     return ConstantGain(np.asarray(Kp, float), np.asarray(Kd, float))
 
 
+_RUN_STATUS = {"success": "success", "blow_up": "unstable", "skipped": "skipped", "integrator_failed": "failed"}
+
+
 def _classify_sim(status: str) -> str:
-    if status == "success":
-        return "success"
-    if status.startswith("blow-up"):
-        return "unstable"
-    if status.startswith("skipped"):
-        return "skipped"
-    return "failed"
+    return _RUN_STATUS[status]
 
 
 def _series(res, gain) -> dict:
@@ -334,7 +331,7 @@ def run_task(task: dict) -> dict:
         pert = _perturbation(task["scenario"], task["simulation"]["seed"])
         res = simulate(model, source, gain, opts, pert)
         status = _classify_sim(res.status)
-        out = {"status": status, "message": "" if status == "success" else res.status, "sim_status": res.status,
+        out = {"status": status, "message": "" if status == "success" else res.message, "sim_status": res.status,
                "metrics": res.metrics.as_row(), "seconds": time.perf_counter() - start,
                "sim_seconds": res.stats.seconds}
         if task.get("series", True):

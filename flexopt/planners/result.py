@@ -1,0 +1,96 @@
+"""The one result contract of every planner (modelled on scipy's ``OptimizeResult``, as python-control does).
+
+Every planner returns a :class:`PlannerResult` or a subclass of it
+(:class:`~flexopt.planners.shooting.PlanResult`,
+:class:`~flexopt.planners.collocation.CollocationResult`,
+:class:`~flexopt.planners.free_trajectory.FreeTrajectoryResult`, and the
+planners to come).  The shared fields:
+
+``status``      one of :data:`PLAN_STATUSES` (a value, never prose);
+``success``     ``status`` in :data:`SUCCESS_STATUSES`;
+``message``     what the optimiser said (for people);
+``J``           Eq. (14) at the plan (NaN when the planner computes none);
+``J_tilde``     J plus the Sec. 4.2 torque term (= J without it);
+``trajectory``  the planned joint motion (:class:`~flexopt.trajectories.JointTrajectory`);
+``iterations``  optimiser iterations (None for a closed-form plan);
+``seconds``     wall time of the plan.
+
+:attr:`PlannerResult.warnings` gives the result's warnings as records
+(:mod:`flexopt.diagnostics`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..diagnostics import NOT_CONVERGED, WarningRecord
+from ..trajectories import JointTrajectory
+
+__all__ = ["PLAN_STATUSES", "SUCCESS_STATUSES", "PlannerResult"]
+
+PLAN_STATUSES = ("planned", "converged", "target_reached", "optimal", "max_iterations", "infeasible",
+                 "restoration_failure", "failed", "error")
+"""Every planner status.  ``planned``: closed form, nothing optimised; ``converged``: the optimiser's own test;
+``target_reached``: the cost fell below the requested target; ``optimal``: Ipopt's optimality;
+``max_iterations``, ``infeasible``, ``restoration_failure``, ``failed``, ``error``: no usable optimum."""
+
+SUCCESS_STATUSES = ("planned", "converged", "target_reached", "optimal")
+"""The statuses for which ``success`` is True."""
+
+
+@dataclass(frozen=True)
+class PlannerResult:
+    """A planned joint trajectory with its cost and how it was found (the shared base; see the module docstring).
+
+    Parameters
+    ----------
+    status : str
+        One of :data:`PLAN_STATUSES`.
+    message : str
+        The optimiser's message.
+    J, J_tilde : float
+        Eq. (14) and Eq. (14) plus the Sec. 4.2 torque term (NaN when not computed).
+    trajectory : JointTrajectory
+        The planned joint motion.
+    iterations : int or None
+        Optimiser iterations.
+    seconds : float
+        Wall time (s).
+    """
+
+    status: str
+    message: str
+    J: float
+    J_tilde: float
+    trajectory: JointTrajectory
+    iterations: int | None
+    seconds: float
+
+    def __post_init__(self) -> None:
+        if self.status not in PLAN_STATUSES:
+            raise ValueError(f"planner status must be one of {PLAN_STATUSES}, got {self.status!r}")
+
+    @property
+    def success(self) -> bool:
+        """True when the status is one of :data:`SUCCESS_STATUSES`."""
+        return self.status in SUCCESS_STATUSES
+
+    @property
+    def ok(self) -> bool:
+        """Same as :attr:`success`."""
+        return self.success
+
+    @property
+    def warnings(self) -> tuple[WarningRecord, ...]:
+        """The plan's warnings: ``not_converged`` when the optimiser found no usable optimum."""
+        if self.success:
+            return ()
+        return (WarningRecord(NOT_CONVERGED, self.iterations, None,
+                              f"optimiser did not converge ({self.status}: {self.message})"),)
+
+    @classmethod
+    def planned(cls, trajectory: JointTrajectory, J: float = math.nan, message: str = "",
+                seconds: float = 0.0) -> "PlannerResult":
+        """A closed-form plan (status ``planned``, no iterations); ``J`` when the planner knows it."""
+        return cls("planned", message, float(J), float(J), trajectory, None, float(seconds))

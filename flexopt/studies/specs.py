@@ -1,0 +1,499 @@
+"""Study sections that build domain objects: each spec's ``build()`` returns what the layers below use.
+
+=====================  =============================================================
+spec                   ``build()`` returns
+=====================  =============================================================
+:class:`ArmSpec`       :class:`~flexopt.model.links.Arm` (``model()``: its ArmModel)
+:class:`ScenarioSpec`  :class:`~flexopt.simulation.Perturbation`
+:class:`SimulationSpec` :class:`~flexopt.simulation.SimulationOptions` (optionally
+                       with a controller's own period)
+controllers            an Eq. (13) gain: :class:`~flexopt.control.ConstantGain`, or
+                       the :func:`~flexopt.control.schedule_gain` k(t) along the
+                       desired source
+planners               see :mod:`flexopt.studies.planners` (``plan()``)
+=====================  =============================================================
+
+Tasks carry these specs as plain JSON (``model_dump(mode="json")``), re-validate
+them in the worker and call ``build()``: nothing rebuilds a domain object key by
+key.  A rule that a domain constructor checks (a difference velocity needs a
+sampled controller, noise needs a sampled controller, vector sizes, ...) is
+not declared again here: the specs build the domain object and report its
+:class:`~flexopt.diagnostics.OptionError` at the key it names.
+
+This module, the planner registry and the task functions are the code that
+determines results: :func:`flexopt.studies.runner.code_hash` hashes them.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import replace
+from typing import Annotated, Any, ClassVar, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
+from pydantic_core import PydanticCustomError
+
+from ..diagnostics import OptionError
+from ..model.links import PRESETS as ARM_PRESETS
+from ..simulation.closed_loop import VELOCITY_ESTIMATES
+from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
+from .errors import did_you_mean
+
+__all__ = [
+    "Section", "Named", "LinkSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
+    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec",
+    "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
+]
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
+MAX_MODES = 6
+OUTPUT_PERIOD = 0.01  # s, default spacing of the stored time series (metrics use every sample)
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+
+
+class Section(BaseModel):
+    """A study section: unknown keys are errors, values are strict and frozen, no NaN/inf."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+
+# ----------------------------------------------------------------------------- value helpers
+def check_name(v, what: str = "a name"):
+    """Names used in file names and tables: letters, digits, '_', '.', '+', '-' (max 48)."""
+    if v is not None and not NAME_RE.match(v):
+        raise ValueError(f"{what} must start with a letter or digit and use only letters, digits, "
+                         "'_', '.', '+', '-' (at most 48 characters)")
+    return v
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def float_list(v: Any, what: str, *, positive: bool = False, nonneg: bool = False,
+               allow_scalar: bool = False) -> list[float] | float:
+    """Validate a number or a list of numbers (used where TOML allows either)."""
+    if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
+        vals, scalar = [v], True
+    elif isinstance(v, list) and v:
+        vals, scalar = v, False
+    else:
+        raise ValueError(f"{what} must be {'a number or ' if allow_scalar else ''}a non-empty list of numbers")
+    for i, x in enumerate(vals):
+        where = "" if scalar else f" entry {i} ({x!r})"
+        if not _is_number(x):
+            raise ValueError(f"{what}{where} must be a finite number")
+        if positive and x <= 0:
+            raise ValueError(f"{what}{where} must be > 0")
+        if nonneg and x < 0:
+            raise ValueError(f"{what}{where} must be >= 0")
+    out = [float(x) for x in vals]
+    return out[0] if scalar else out
+
+
+def tf_values(v: Any, what: str) -> list[float] | None:
+    """One t_f or a list of them (s, > 0) as a list; None stays None."""
+    if v is None:
+        return None
+    vals = float_list(v, what, positive=True, allow_scalar=True)
+    return [vals] if isinstance(vals, float) else vals
+
+
+def _sample_period(v: Any) -> float | str:
+    """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
+    if v == "continuous":
+        return v
+    if not _is_number(v) or v <= 0:
+        raise ValueError('sample_period must be a positive number of seconds or "continuous"')
+    if v > 1.0:
+        raise ValueError("sample_period must be at most 1 s")
+    return float(v)
+
+
+def _names(v: Any, what: str) -> list[str] | None:
+    if v is None:
+        return None
+    vals = [v] if isinstance(v, str) else v
+    if not isinstance(vals, list) or not vals or not all(isinstance(x, str) for x in vals):
+        raise ValueError(f"{what} must be a name or a non-empty list of names")
+    return list(vals)
+
+
+def option_error(exc: OptionError, keys: dict[str, str] | None = None) -> PydanticCustomError:
+    """A domain :class:`OptionError` as a pydantic error the schema reports at the key it names.
+
+    ``keys`` maps domain option names to the spec's keys where they differ.
+    """
+    key = (keys or {}).get(exc.option, exc.option)
+    return PydanticCustomError("option_error", "{message}",
+                               {"message": str(exc), "key": key, "expected": exc.expected or ""})
+
+
+class Named(Section):
+    """A planner or controller entry: optional ``name``, labelled by its ``kind`` otherwise."""
+
+    name: str | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return check_name(v)
+
+    @property
+    def label(self) -> str:
+        """The entry's name, or its kind."""
+        return self.name or self.kind
+
+
+# ----------------------------------------------------------------------------- [arm]
+class LinkSpec(Section):
+    """One ``[[arm.links]]`` entry (Table 1 columns, SI units)."""
+
+    length: Pos
+    rho: Pos
+    EI: Pos
+    m_tip: NonNeg = 0.0
+    J_tip: NonNeg = 0.0
+    J_hub: NonNeg = 0.0
+
+
+class ArmSpec(Section):
+    """``[arm]``: a preset name or explicit links, the modes per link, damping (Remark 2), gravity."""
+
+    preset: str | None = None
+    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=4)
+    modes: Any = 2
+    damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    gravity: NonNeg = 0.0
+    boundary_loads: Literal["own", "distal"] = "own"
+    name: str | None = None
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v):
+        if v is not None and v not in ARM_PRESETS:
+            hint = did_you_mean(v, ARM_PRESETS)
+            raise ValueError(f"unknown arm preset {v!r}; known presets: {', '.join(sorted(ARM_PRESETS))}"
+                             + (f"; did you mean {hint!r}?" if hint else ""))
+        return v
+
+    @field_validator("modes", mode="before")
+    @classmethod
+    def _modes(cls, v):
+        vals = v if isinstance(v, list) else [v]
+        if not vals:
+            raise ValueError("modes must be an integer >= 1 or a list of them, one per link")
+        for x in vals:
+            if isinstance(x, bool) or not isinstance(x, int):
+                raise ValueError(f"modes must be integers, got {x!r}")
+            if not 1 <= x <= MAX_MODES:
+                raise ValueError(f"modes per link must be between 1 and {MAX_MODES}, got {x}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.preset is None) == (self.links is None):
+            raise ValueError('give exactly one of arm.preset (e.g. "table1") or [[arm.links]]')
+        return self
+
+    @property
+    def n_links(self) -> int:
+        """Number of links n."""
+        if self.links is not None:
+            return len(self.links)
+        from ..model.links import preset
+
+        return preset(self.preset).n
+
+    def modes_tuple(self) -> tuple[int, ...]:
+        """Modes per link (m_1, ..., m_n)."""
+        return tuple(self.modes) if isinstance(self.modes, list) else (int(self.modes),) * self.n_links
+
+    def build(self):
+        """The :class:`~flexopt.model.links.Arm` of this section."""
+        from ..model.links import Arm, Link, preset
+
+        if self.links is not None:
+            arm = Arm(links=tuple(Link(**l.model_dump()) for l in self.links), name=self.name or "custom")
+        else:
+            arm = preset(self.preset)
+        arm = arm.with_modes(self.modes_tuple())
+        if self.damping:
+            arm = arm.with_damping(self.damping)
+        return replace(arm, gravity=float(self.gravity), boundary_loads=self.boundary_loads,
+                       name=self.name or arm.name)
+
+    def model(self):
+        """The :class:`~flexopt.model.dynamics.ArmModel` of :meth:`build`."""
+        from ..model.dynamics import ArmModel
+
+        return ArmModel(self.build())
+
+
+# ----------------------------------------------------------------------------- [motion]
+class MotionSpec(Section):
+    """``[motion]``: Eq. (6) end positions (rad) and the travelling time(s) t_f (s)."""
+
+    theta0: list[float] = Field(min_length=1)
+    thetaf: list[float] = Field(min_length=1)
+    tf: Any
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return tf_values(v, "tf")
+
+    @property
+    def tf_list(self) -> list[float]:
+        """The travelling times (s)."""
+        return list(self.tf)
+
+
+# ----------------------------------------------------------------------------- [controller] / [[controllers]]
+class RunSelector(Section):
+    """One ``[[controllers.runs]]`` entry: which planner x t_f x scenario runs use the controller.
+
+    Each key is a value or a list; an absent key matches everything.
+    """
+
+    planner: Any = None
+    tf: Any = None
+    scenario: Any = None
+
+    @field_validator("planner", "scenario", mode="before")
+    @classmethod
+    def _n(cls, v, info):
+        return _names(v, info.field_name)
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return tf_values(v, "tf")
+
+    def matches(self, planner: str, tf: float, scenario: str) -> bool:
+        """Whether the run (planner name, t_f, scenario name) is selected."""
+        return ((self.planner is None or planner in self.planner)
+                and (self.tf is None or any(math.isclose(tf, x, rel_tol=0, abs_tol=1e-9) for x in self.tf))
+                and (self.scenario is None or scenario in self.scenario))
+
+
+class _ControllerBase(Named):
+    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
+
+    sample_period: Any = None
+    """Controller period for this controller's runs (default: simulation.sample_period)."""
+    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
+    """Where the controller is used (default: every planner x t_f x scenario)."""
+
+    @field_validator("sample_period", mode="before")
+    @classmethod
+    def _period(cls, v):
+        return None if v is None else _sample_period(v)
+
+    def applies(self, planner: str, tf: float, scenario: str) -> bool:
+        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
+        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
+
+    def physics(self) -> dict:
+        """The options that determine the gains (not the name, the selection or the period)."""
+        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
+
+
+class ConstantController(_ControllerBase):
+    """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
+
+    kind: Literal["constant"]
+    Kp: Any = None
+    Kd: Any = None
+
+    @field_validator("Kp", "Kd", mode="before")
+    @classmethod
+    def _gains(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, nonneg=True)
+
+    def build(self, model, source, sample_period: float | None):
+        """The :class:`~flexopt.control.ConstantGain` (the paper's for each gain not given)."""
+        from ..control import ConstantGain
+
+        paper = ConstantGain.paper()
+        if self.Kp is None and self.Kd is None:
+            return paper
+        return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
+                            np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
+
+
+class ScheduledController(_ControllerBase):
+    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Figs. 4, 25).
+
+    In the Table-1 model it needs a short period (sample_period <= ~0.15 ms; 2 J_hub,2 / K_theta'2).
+    """
+
+    kind: Literal["scheduled"]
+    ratio: Pos = 0.5
+    margin: Pos | None = None
+
+    def build(self, model, source, sample_period: float | None):
+        """:func:`~flexopt.control.schedule_gain` along the desired source, for the controller's zero-order hold."""
+        from ..control import schedule_gain
+
+        kw: dict[str, Any] = {"ratio": float(self.ratio), "sample_period": sample_period}
+        if self.margin is not None:
+            kw["margin"] = float(self.margin)
+        return schedule_gain(model, source, **kw)
+
+
+ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field(discriminator="kind")]
+CONTROLLER_KINDS = ("constant", "scheduled")
+_CONTROLLER = TypeAdapter(ControllerSpec)
+
+
+def controller_from_data(data: dict):
+    """A controller spec from its plain data (``physics()`` or a full dump)."""
+    return _CONTROLLER.validate_python(data)
+
+
+# ----------------------------------------------------------------------------- [simulation]
+class SimulationSpec(Section):
+    """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
+
+    sample_period: Any = 0.002
+    t_after: NonNeg = 2.0
+    rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
+    atol: Pos = 1e-10
+    seed: Annotated[int, Field(ge=0)] = 0
+    output_period: Pos | None = None
+    validity_threshold: Pos = 0.10
+    velocity: Literal[VELOCITY_ESTIMATES] = "exact"
+    """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
+    velocity_filter_hz: Pos | None = None
+    encoder_counts: Any = None
+    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000]."""
+    u_limit: Any = None
+    """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
+
+    @field_validator("encoder_counts", mode="before")
+    @classmethod
+    def _counts(cls, v):
+        if v is None:
+            return v
+        vals = v if isinstance(v, list) else [v]
+        if not vals or any(isinstance(x, bool) or not isinstance(x, int) or x < 4 for x in vals):
+            raise ValueError("encoder_counts must be an integer >= 4 or a list of them, one per joint")
+        return v
+
+    @field_validator("u_limit", mode="before")
+    @classmethod
+    def _ulim(cls, v):
+        return None if v is None else float_list(v, "u_limit", positive=True, allow_scalar=True)
+
+    @field_validator("sample_period", mode="before")
+    @classmethod
+    def _period(cls, v):
+        return _sample_period(v)
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc) from None
+        return self
+
+    def build(self, sample_period: float | str | None = None):
+        """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.
+
+        The stored time series are spaced by ``output_period`` (default 10 ms),
+        rounded to a whole number of sample periods.
+        """
+        from ..simulation import SimulationOptions
+
+        sp = self.sample_period if sample_period is None else sample_period
+        Ts = None if sp == "continuous" else float(sp)
+        out = self.output_period
+        if out is None:
+            out = Ts * max(1, round(OUTPUT_PERIOD / Ts)) if Ts else OUTPUT_PERIOD
+        elif Ts:
+            out = Ts * max(1, round(float(out) / Ts))
+        counts, ulim = self.encoder_counts, self.u_limit
+        return SimulationOptions(
+            sample_period=Ts, t_after=float(self.t_after), rtol=float(self.rtol), atol=float(self.atol),
+            output_period=float(out), validity_threshold=float(self.validity_threshold), velocity=self.velocity,
+            velocity_filter_hz=None if self.velocity_filter_hz is None else float(self.velocity_filter_hz),
+            encoder_counts=tuple(counts) if isinstance(counts, list) else counts,
+            u_limit=tuple(ulim) if isinstance(ulim, list) else ulim)
+
+
+# ----------------------------------------------------------------------------- [[scenarios]]
+class ScenarioSpec(Section):
+    """A perturbation scenario (Sec. 4.2); ``preset = "paper"`` is the paper's disturbed plant.
+
+    Explicit keys override the preset's values.  The keys are those of
+    :class:`~flexopt.simulation.Perturbation`, except ``noise`` (both noise
+    half-widths) and ``dq0_first_mode`` (the first mode of every link).
+    """
+
+    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name"})
+    _KEYS: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
+
+    name: str = "nominal"
+    preset: Literal[tuple(PERTURBATION_PRESETS)] = "nominal"
+    m_tip_scale: Pos | None = None
+    EI_scale: Pos | None = None
+    dtheta0: Any = None
+    dq0: Any = None
+    dq0_first_mode: float | None = None
+    noise: NonNeg | None = None
+    plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    seed: Annotated[int, Field(ge=0)] | None = None
+
+    @field_validator("dtheta0", mode="before")
+    @classmethod
+    def _dth(cls, v):
+        return None if v is None else float_list(v, "dtheta0", allow_scalar=True)
+
+    @field_validator("dq0", mode="before")
+    @classmethod
+    def _dq(cls, v):
+        return None if v is None else float_list(v, "dq0")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return check_name(v)
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        if self.dq0 is not None and self.dq0_first_mode is not None:
+            raise PydanticCustomError("option_error", "{message}", {
+                "message": "give dq0 or dq0_first_mode, not both", "key": "dq0_first_mode", "expected": ""})
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc, self._KEYS) from None
+        return self
+
+    def physics(self) -> dict:
+        """The keys that determine the perturbation (not the name)."""
+        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
+
+    def build(self, seed: int = 0):
+        """The :class:`~flexopt.simulation.Perturbation`: the preset's, then the explicit keys.
+
+        ``seed`` is the study's seed, used when the scenario gives none.
+        """
+        base = PERTURBATION_PRESETS[self.preset](seed=int(self.seed if self.seed is not None else seed))
+        upd: dict[str, Any] = {k: getattr(self, k) for k in ("m_tip_scale", "EI_scale", "plant_damping", "dtheta0",
+                                                             "dq0") if getattr(self, k) is not None}
+        if self.dq0 is None and self.dq0_first_mode is not None:
+            upd["dq0"] = float(self.dq0_first_mode)  # scalar: the first mode of each link
+        if self.noise is not None:
+            upd["noise_theta"] = upd["noise_dtheta"] = float(self.noise)
+        return replace(base, **upd) if upd else base
+
+    def check_sizes(self, n: int, ne: int) -> None:
+        """Raise OptionError when a vector does not fit n joints and ne elastic coordinates (the domain rule)."""
+        self.build().check_sizes(n, ne)

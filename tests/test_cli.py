@@ -124,7 +124,20 @@ BAD = [
     ("sweep-planner", GOOD + "[sweep]\ntf = [2.0, 3.0]\nplanners = ['quintc']\n", "did you mean 'quintic'"),
     ("report-format", GOOD + "[report]\nformats = ['docx']\n", "report.formats[0]"),
     ("bool-seed", GOOD + "[simulation]\nseed = true\n", "simulation.seed"),
-    ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n", "velocity = \"difference\""),
+    ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n",
+     "simulation.velocity_filter_hz: SimulationOptions.velocity_filter_hz filters the difference estimate"),
+    # rules declared by the domain objects, reported at their keys
+    ("continuous-difference", GOOD + "[simulation]\nsample_period = 'continuous'\nvelocity = 'difference'\n",
+     "simulation.velocity: SimulationOptions.velocity='difference' needs a sampled controller"),
+    ("controller-continuous-encoder", GOOD + "[simulation]\nencoder_counts = 2000\n[controller]\n"
+                                      "sample_period = 'continuous'\n", "controller.sample_period"),
+    ("dq0-twice", GOOD + "[[scenarios]]\nname = 'x'\ndq0 = [0.0, 0.0]\ndq0_first_mode = 1e-3\n",
+     "scenarios[0].dq0_first_mode: give dq0 or dq0_first_mode, not both"),
+    ("scenario-preset", GOOD + "[[scenarios]]\nname = 'x'\npreset = 'papr'\n", "did you mean 'paper'"),
+    ("cross-check-name", GOOD + "[[planners]]\nkind = 'collocation'\nm = 2\ncross_check = 'quintc'\n",
+     "planners[1].cross_check: no other planner of this name; did you mean 'quintic'"),
+    ("cross-check-problem", GOOD + "[[planners]]\nkind = 'optimal'\nm = 3\n[[planners]]\nkind = 'collocation'\n"
+                            "m = 2\ncross_check = 'optimal'\n", "does not plan the same Eq. (15) problem"),
     ("encoder-length", GOOD + "[simulation]\nencoder_counts = [14400, 2000, 100]\n", "simulation.encoder_counts"),
     # [[controllers]]
     ("controller-and-controllers", GOOD + "[controller]\nKp = [1.0, 1.0]\n" + CTRL, "not both"),

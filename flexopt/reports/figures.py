@@ -8,27 +8,34 @@ state; PNG/PDF output goes through the Agg canvas).
 Figures: desired vs actual joint motion (Figs. 5-6, 11-12, 17, 19-20), tip
 deflections (Figs. 7-8, 13-14, 21-22), closed-loop torques (Figs. 9-10, 15-16,
 23-24), the feedback gain (Figs. 4, 25), |e|^2 against t_f with the critical
-t_f (Fig. 3), optimal trajectories for several m (Fig. 18) and the planners
-across the t_f sweep.
+t_f (Fig. 3), optimal trajectories for several m (Fig. 18), the collocation
+cross-checks and the planners across the t_f sweep.
+
+A figure is a function of the loaded results registered once with
+:func:`report_figure`; :func:`build_figures` calls every registered function
+in order.  Figures read data only: planner roles from the ``role`` column,
+warnings from the ``warning_codes`` column and the value columns.
 """
 
 from __future__ import annotations
 
 import io
 import math
-import re
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..diagnostics import DEFLECTION_DESIRED, DEFLECTION_SIMULATED, WARNING_CODES, split_codes
 from ..studies.results import StudyResults
 
-__all__ = ["ReportFigure", "build_figures", "joint_motion_figure", "tip_deflection_figure", "torque_figure",
-           "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "figure_png",
-           "summary_columns", "format_value", "warning_flag", "line_labels", "run_label", "cell_text"]
+__all__ = ["ReportFigure", "build_figures", "report_figure", "FIGURES", "joint_motion_figure", "tip_deflection_figure",
+           "torque_figure", "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "crosscheck_figure",
+           "figure_png", "summary_columns", "crosscheck_columns", "format_value", "warning_flag", "line_labels",
+           "run_label", "cell_text"]
 
 _STYLE = {"font.size": 9}
 _PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
@@ -286,65 +293,160 @@ def sweep_comparison_figure(sweep: pd.DataFrame) -> ReportFigure | None:
                         "failed)" + (f"; {'; '.join(where)}" if where else "") + ".", fig)
 
 
+def _method_plans(plans: pd.DataFrame) -> pd.DataFrame:
+    if plans.empty or "role" not in plans.columns:
+        return pd.DataFrame()
+    return plans[plans["role"] == "method"]
+
+
+def _plan_label(planner, m, J) -> str:
+    lab = f"{planner}, m = {int(m)}" if m == m and m is not None else str(planner)
+    return lab + (f", J = {J:.2e}" if J == J and J is not None else "")
+
+
 def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
-    """Optimal joint trajectories for several m, with the quintic (Fig. 18)."""
-    if plans.empty:
+    """The method planners' joint trajectories at the t_f with the most of them: Eq. (15) plans for several m
+    against the quintic (Fig. 18).  Closed-form plans (no m) are dashed."""
+    meth = _method_plans(plans)
+    if meth.empty:
         return None
-    opt = plans[plans["kind"].isin(["optimal", "collocation"])]
-    if opt.empty:
+    curves_per_tf = meth[["tf_s", "planner", "m"]].drop_duplicates().groupby("tf_s", sort=False).size()
+    tf = float(curves_per_tf.idxmax())
+    if curves_per_tf.max() < 2:
         return None
-    tf = float(opt["tf_s"].iloc[0])
-    g = plans[(plans["tf_s"] == tf) & plans["kind"].isin(["optimal", "collocation", "quintic"])]
+    g = meth[meth["tf_s"] == tf]
     n = int(g["joint"].max())
     fig, axes = _fig(n)
-    curves = []
-    for (planner, kind, m), gp in g.groupby(["planner", "kind", "m"], sort=False, dropna=False):
-        J = gp["J"].iloc[0]
-        if kind == "quintic":
-            lab = planner if planner == "quintic" else f"{planner} (quintic)"
-        else:
-            lab = f"{planner}, m = {int(m)}" if m == m else planner
-        if J == J and J is not None:
-            lab += f", J = {J:.2e}"
-        curves.append((lab, gp))
+    curves = [(_plan_label(planner, m, gp["J"].iloc[0]), m, gp)
+              for (planner, m), gp in g.groupby(["planner", "m"], sort=False, dropna=False)]
     colors = _colors([c[0] for c in curves])
     for i in range(n):
         ax = axes[i, 0]
-        for lab, gp in curves:
+        for lab, m, gp in curves:
             d = gp[gp["joint"] == i + 1].sort_values("t")
-            ax.plot(d["t"], d["theta"], lw=1.1, color=colors[lab], label=lab,
-                    ls="--" if "quintic" in lab else "-")
+            ax.plot(d["t"], d["theta"], lw=1.1, color=colors[lab], label=lab, ls="-" if m == m else "--")
         ax.set_ylabel(f"θ{i + 1} [rad]")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Optimal joint trajectories (Eq. 15-16), t_f = {tf:g} s")
-    return ReportFigure("plans", f"Optimal trajectories for several m (t_f = {tf:g} s)",
-                        "Joint trajectories minimising J (Eq. 14) for several numbers m of free coefficients per "
-                        "joint, against the quintic (dashed) (Fig. 18).", fig)
+    fig.suptitle(f"Planned joint trajectories (Eq. 15-16), t_f = {tf:g} s")
+    return ReportFigure("plans", f"Planned trajectories for several m (t_f = {tf:g} s)",
+                        "Joint trajectories of the method planners (backward recursion + Eq. 10), among them those "
+                        "minimising J (Eq. 14) for several numbers m of free coefficients per joint (Fig. 18); "
+                        "closed-form plans such as the quintic are dashed.", fig)
+
+
+def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
+    """Both plans of a cross-check (``crosschecks.csv`` row) on one figure, and their difference."""
+    tf = float(row["tf_s"])
+    sel = plans[(plans["tf_s"] == tf) & (plans["variant"] == False)] if not plans.empty else plans  # noqa: E712
+    a, b = (sel[sel["planner"] == row[k]] for k in ("planner", "partner"))
+    if a.empty or b.empty:
+        return None
+    n = int(a["joint"].max())
+    fig, axes = _fig(n + 1, height=2.0)
+    colors = _colors([row["partner"], row["planner"]])
+    for i in range(n):
+        ax = axes[i, 0]
+        for name, g, ls in ((row["partner"], b, "-"), (row["planner"], a, "--")):
+            d = g[g["joint"] == i + 1].sort_values("t")
+            ax.plot(d["t"], d["theta"], lw=1.2, ls=ls, color=colors[name], label=f"{name} ({g['kind'].iloc[0]})")
+        ax.set_ylabel(f"θ{i + 1} [rad]")
+        ax.grid(alpha=0.3)
+    ax = axes[n, 0]
+    for i in range(n):
+        da = a[a["joint"] == i + 1].sort_values("t")
+        db = b[b["joint"] == i + 1].sort_values("t")
+        ax.plot(da["t"], da["theta"].to_numpy() - db["theta"].to_numpy(), lw=1.0, color=_PALETTE[2 + i],
+                label=f"joint {i + 1}")
+    ax.set_ylabel("Δθ [rad]")
+    ax.set_xlabel("t [s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Cross-check at t_f = {tf:g} s: {row['planner']} against {row['partner']}")
+    txt = (f"J~ = {format_value(row.get('J_tilde'))} ({row['planner']}) against {format_value(row.get('partner_J_tilde'))}"
+           f" ({row['partner']}), relative difference {format_value(row.get('J_tilde_rel_diff'))}; "
+           f"B differs by {format_value(row.get('beta_rel_diff'))} (relative, search coordinates), "
+           f"the joint trajectories by at most {format_value(row.get('theta_max_abs_diff_rad'))} rad.")
+    key = f"crosscheck-{row['planner']}-tf{tf:g}"
+    return ReportFigure(key, f"Cross-check: {row['planner']} against {row['partner']} (t_f = {tf:g} s)",
+                        "The same Eq. (15)-(16) problem solved twice, by shooting (continuous) and by direct "
+                        "collocation (dashed); bottom: the difference of the joint trajectories. " + txt, fig)
+
+
+FigureFn = Callable[[StudyResults], "list[ReportFigure] | ReportFigure | None"]
+FIGURES: list[tuple[float, str, FigureFn]] = []
+"""The registered report figures: (order, name, function of the loaded results), in report order."""
+
+
+def report_figure(order: float, name: str | None = None) -> Callable[[FigureFn], FigureFn]:
+    """Decorator: register ``fn(results) -> ReportFigure | list[ReportFigure] | None`` as a report figure.
+
+    ``order`` places it in the report (run figures 10, gains 20, plans 30, cross-checks 35, |e|^2 40,
+    sweep 50); re-registering a name replaces it.
+    """
+
+    def deco(fn: FigureFn) -> FigureFn:
+        key = name or fn.__name__
+        FIGURES[:] = [f for f in FIGURES if f[1] != key]
+        FIGURES.append((float(order), key, fn))
+        FIGURES.sort(key=lambda f: f[0])
+        return fn
+
+    return deco
+
+
+@report_figure(10, "runs")
+def _run_figures(res: StudyResults) -> list[ReportFigure]:
+    ts = res.timeseries
+    if ts.empty:
+        return []
+    ts = ts.assign(line=line_labels(ts))
+    out = []
+    for (tf, scenario), g in ts.groupby(["tf_s", "scenario"], sort=False):
+        out += [joint_motion_figure(g, float(tf), str(scenario)), tip_deflection_figure(g, float(tf), str(scenario)),
+                torque_figure(g, float(tf), str(scenario))]
+    return out
+
+
+@report_figure(20, "gains")
+def _gains(res: StudyResults) -> ReportFigure | None:
+    return None if res.timeseries.empty else gain_figure(res.timeseries, res.summary)
+
+
+@report_figure(30, "plans")
+def _plans(res: StudyResults) -> ReportFigure | None:
+    return plans_figure(res.plans)
+
+
+@report_figure(35, "crosschecks")
+def _crosschecks(res: StudyResults) -> list[ReportFigure]:
+    xc = res.crosschecks
+    if xc.empty:
+        return []
+    return [f for f in (crosscheck_figure(res.plans, row) for row in xc.to_dict("records")) if f is not None]
+
+
+@report_figure(40, "e2")
+def _e2(res: StudyResults) -> ReportFigure | None:
+    return e2_figure(res.sweep, res.metadata)
+
+
+@report_figure(50, "sweep")
+def _sweep(res: StudyResults) -> ReportFigure | None:
+    return sweep_comparison_figure(res.sweep)
 
 
 def build_figures(res: StudyResults) -> list[ReportFigure]:
-    """All figures the saved results allow, in report order."""
+    """All figures the saved results allow: every :func:`report_figure` in order."""
     import matplotlib
 
     out: list[ReportFigure] = []
     with matplotlib.rc_context(_STYLE):
-        ts = res.timeseries
-        if not ts.empty:
-            ts = ts.assign(line=line_labels(ts))
-            for (tf, scenario), g in ts.groupby(["tf_s", "scenario"], sort=False):
-                out += [joint_motion_figure(g, float(tf), str(scenario)),
-                        tip_deflection_figure(g, float(tf), str(scenario)),
-                        torque_figure(g, float(tf), str(scenario))]
-            gf = gain_figure(ts, res.summary)
-            if gf is not None:
-                out.append(gf)
-        for fn in (lambda: plans_figure(res.plans), lambda: e2_figure(res.sweep, res.metadata),
-                   lambda: sweep_comparison_figure(res.sweep)):
-            f = fn()
-            if f is not None:
-                out.append(f)
+        for _, _, fn in FIGURES:
+            f = fn(res)
+            out += [x for x in (f if isinstance(f, list) else [f]) if x is not None]
     return out
 
 
@@ -366,26 +468,40 @@ def summary_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
     return [(c, h) for c, h in cols if c in df.columns]
 
 
-_DEFLECTION = re.compile(r"tip deflection reaches ([0-9.eE+\-]+) of the link length")
-_TAGS = (("stopped before", "stopped"), ("saturated", "u sat."), ("sampled closed loop", "ρ ≥ 1"),
-         ("zero-order-hold stability", "T_s bound"), ("did not converge", "no conv."), ("diverged", "diverged"),
-         ("blow-up", "blow-up"))
+_VALUE_COLUMNS = {DEFLECTION_DESIRED: "peak_deflection_ratio_desired", DEFLECTION_SIMULATED: "peak_deflection_ratio_sim"}
 
 
-def warning_flag(v) -> str:
-    """Short flag for a warnings cell, e.g. "⚠ 15.7 % L" (peak tip deflection / link length), "⚠ ρ ≥ 1".
+def warning_flag(rec: dict) -> str:
+    """Short flag for a summary row's warnings, e.g. "⚠ 15.7 % L" (peak tip deflection / link length), "⚠ ρ ≥ 1".
 
-    Empty string when there is no warning; the full text belongs in a tooltip and a list.
+    Read from the row's ``warning_codes`` (tags of :data:`flexopt.diagnostics.WARNING_CODES`, in their order)
+    and, for the deflection codes, the ratio columns; empty when the row has no warning.  The full text
+    (``warnings``) belongs in a tooltip and a list.
     """
-    text = format_value(v)
-    if text == "-":
+    codes = split_codes(rec.get("warning_codes"))
+    if not codes:
         return ""
+    ratios = [float(rec[_VALUE_COLUMNS[c]]) for c in codes if c in _VALUE_COLUMNS
+              and isinstance(rec.get(_VALUE_COLUMNS[c]), (int, float)) and math.isfinite(rec[_VALUE_COLUMNS[c]])]
     tags: list[str] = []
-    ratios = [float(m.group(1)) for m in _DEFLECTION.finditer(text)]
-    if ratios:
-        tags.append(f"{100 * max(ratios):.3g} % L")
-    tags += [tag for key, tag in _TAGS if key in text]
-    return "⚠ " + (", ".join(tags) if tags else "warning")
+    for code in [c for c in WARNING_CODES if c in codes] + [c for c in codes if c not in WARNING_CODES]:
+        tag = WARNING_CODES[code].tag if code in WARNING_CODES else code
+        if code in _VALUE_COLUMNS and ratios:
+            tag = f"{100 * max(ratios):.3g} % L"
+        if tag not in tags:
+            tags.append(tag)
+    return "⚠ " + ", ".join(tags)
+
+
+def crosscheck_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """(column, header) pairs of the report's cross-check table, those present in ``df``."""
+    cols = [("planner", "planner"), ("partner", "against"), ("tf_s", "t_f [s]"), ("m", "m"), ("status", "status"),
+            ("partner_status", "status (against)"), ("J", "J"), ("partner_J", "J (against)"), ("J_tilde", "J~"),
+            ("partner_J_tilde", "J~ (against)"), ("J_tilde_recursion", "J~ of its B by recursion"),
+            ("J_tilde_rel_diff", "J~ rel. diff."), ("B_rel_diff", "B rel. diff."),
+            ("beta_rel_diff", "B rel. diff. (search coord.)"), ("theta_max_abs_diff_rad", "max |Δθ| [rad]"),
+            ("plan_seconds", "plan [s]"), ("partner_plan_seconds", "plan [s] (against)")]
+    return [(c, h) for c, h in cols if c in df.columns]
 
 
 def run_label(rec: dict) -> str:

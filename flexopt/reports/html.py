@@ -9,13 +9,14 @@ import jinja2
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
-from .figures import (ReportFigure, build_figures, cell_text, figure_png, format_value, run_label,
-                      summary_columns, warning_flag)
+from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, format_value,
+                      run_label, summary_columns, warning_flag)
 
 __all__ = ["render_html", "html_text"]
 
-_TEXT_COLS = {"planner", "kind", "scenario", "controller", "status", "solver_status"}
-_HTML_DROP = {"kind"}  # the planner names say it; the kinds are in summary.csv
+_TEXT_COLS = {"planner", "kind", "role", "scenario", "controller", "status", "solver_status", "partner",
+              "partner_status"}
+_HTML_DROP = {"kind", "role"}  # the planner names say it; kinds and roles are in summary.csv
 
 
 def _env() -> jinja2.Environment:
@@ -39,7 +40,7 @@ def _rows(res: StudyResults) -> tuple[list[dict], list[dict], list[dict]]:
         cells = []
         for c, _ in cols:
             if c == "warnings":
-                flag = warning_flag(rec.get(c))
+                flag = warning_flag(rec)
                 cell = {"text": flag or "-", "css": "warn", "title": None, "href": None, "n": None}
                 if flag:
                     wid = f"warn-{len(warnings) + 1}"
@@ -52,6 +53,18 @@ def _rows(res: StudyResults) -> tuple[list[dict], list[dict], list[dict]]:
             cells.append({"text": cell_text(rec, c), "css": cls, "title": None, "href": None, "n": None})
         rows.append({"cells": cells, "css": css})
     return headers, rows, warnings
+
+
+def _crosscheck_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
+    """Headers and rows of the cross-check table (crosschecks.csv)."""
+    df = res.crosschecks
+    if df.empty:
+        return [], []
+    cols = crosscheck_columns(df)
+    headers = [{"label": h, "text": c in _TEXT_COLS} for c, h in cols]
+    rows = [[{"text": cell_text(rec, c), "css": "text" if c in _TEXT_COLS else ""} for c, _ in cols]
+            for rec in df.to_dict("records")]
+    return headers, rows
 
 
 def _info(res: StudyResults) -> list[tuple[str, str]]:
@@ -84,6 +97,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
     """The report as HTML text (self-contained)."""
     figures = build_figures(res) if figures is None else figures
     headers, rows, warnings = _rows(res)
+    xc_headers, xc_rows = _crosscheck_rows(res)
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
@@ -93,6 +107,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
         headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
+        xc_headers=xc_headers, xc_rows=xc_rows,
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
     )

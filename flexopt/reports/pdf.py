@@ -12,15 +12,15 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
-from .figures import (ReportFigure, build_figures, cell_text, format_value, run_label, summary_columns,
-                      warning_flag)
+from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, run_label,
+                      summary_columns, warning_flag)
 
 __all__ = ["render_pdf"]
 
 _A4_LANDSCAPE = (11.69, 8.27)
 ROWS_PER_PAGE = 18
 _WARNING_LINES = 22  # lines of validity warnings below a table page's rows
-_PDF_DROP = {"warnings", "kind"}  # too wide for a page; the warnings get their own list
+_PDF_DROP = {"warnings", "warning_codes", "kind", "role"}  # too wide for a page; the warnings get their own list
 
 
 def _page() -> Figure:
@@ -68,7 +68,7 @@ def _table_pages(res: StudyResults) -> list[Figure]:
                  fontsize=12, weight="bold")
         ax = fig.add_axes((0.02, 0.25, 0.96, 0.66))
         ax.axis("off")
-        flags = [warning_flag(r.get("warnings")) for r in chunk]
+        flags = [warning_flag(r) for r in chunk]
         numbers, k = [], 0
         for f in flags:
             k += bool(f)
@@ -97,6 +97,34 @@ def _table_pages(res: StudyResults) -> list[Figure]:
     return pages
 
 
+def _crosscheck_page(res: StudyResults) -> Figure | None:
+    """The cross-check table (crosschecks.csv) on one page."""
+    df = res.crosschecks
+    if df.empty:
+        return None
+    cols = crosscheck_columns(df)
+    fig = _page()
+    fig.text(0.03, 0.95, "Cross-checks: the same problem by shooting and by collocation", fontsize=12, weight="bold")
+    ax = fig.add_axes((0.02, 0.45, 0.96, 0.45))
+    ax.axis("off")
+    cells = [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")]
+    tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols], loc="upper center",
+                   cellLoc="right")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(6.5)
+    tab.auto_set_column_width(list(range(len(cols))))
+    tab.scale(1.0, 1.6)
+    for (row, _), cell in tab.get_celld().items():
+        if row == 0:
+            cell.set_facecolor("#eeeeee")
+            cell.set_height(cell.get_height() * 1.8)
+    fig.text(0.03, 0.4, "J, J~: each planner's own values; \"J~ of its B by recursion\": the collocation's B "
+             "re-evaluated by one backward recursion; B rel. diff.: max |ΔB| / max |B| (raw, and in the "
+             "acceleration-orthonormal search coordinates); max |Δθ|: largest joint-trajectory difference.",
+             fontsize=7, wrap=True)
+    return fig
+
+
 def _figure_page(f: ReportFigure) -> Figure:
     fig = f.figure
     fig.set_size_inches(_A4_LANDSCAPE[0] * 0.9, min(fig.get_size_inches()[1], _A4_LANDSCAPE[1]))
@@ -112,6 +140,9 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
         pdf.savefig(_title_page(res))
         for page in _table_pages(res):
             pdf.savefig(page)
+        xc = _crosscheck_page(res)
+        if xc is not None:
+            pdf.savefig(xc)
         for f in figures:
             pdf.savefig(_figure_page(f))
     atomic_write_bytes(path, buf.getvalue())

@@ -8,7 +8,9 @@
 from .backend import Backend, ProcessBackend, SerialBackend, make_backend
 from .errors import Issue, StudyError
 from .results import ResultsError, ResultStore, StudyResults, load_results
-from .runner import NullProgress, Progress, StudyRun, execute_task, run_study
+from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
+from .runner import NullProgress, Progress, StudyRun, run_study
+from .tasks import execute_task
 from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
 
 __all__ = [
@@ -16,5 +18,6 @@ __all__ = [
     "Issue", "StudyError",
     "ResultsError", "ResultStore", "StudyResults", "load_results",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
+    "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
 ]

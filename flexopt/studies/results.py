@@ -7,7 +7,8 @@ Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
     summary.csv            one row per planner x t_f x scenario (metrics of the closed loop)
     timeseries.csv         long format: run, planner, scenario, tf_s, t, variable, index, value
     sweep.csv              one row per (t_f, series): the Fig. 3 |e|^2 curve and closed-loop points
-    plans.csv              planned joint trajectories (long format) for the optimal planners, several m
+    plans.csv              planned joint trajectories (long format) of every planner (and the variants' other m)
+    crosschecks.csv        collocation against its cross_check partner: J, J~, B and trajectory differences
     points/plan/*.json     per-plan results   } cached by a hash of the task's configuration:
     points/run/*.json      per-run results    } a re-run recomputes only missing points
     sweep/points/*.json    per-sweep-point results
@@ -36,13 +37,14 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "load_results", "to_jsonable",
-    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "METADATA", "STUDY_COPY",
+    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
 ]
 
 SUMMARY = "summary.csv"
 TIMESERIES = "timeseries.csv"
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
+CROSSCHECKS = "crosschecks.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 
@@ -189,6 +191,7 @@ class StudyResults:
     sweep: pd.DataFrame
     plans: pd.DataFrame
     study_text: str = ""
+    crosschecks: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     @property
     def name(self) -> str:
@@ -236,4 +239,5 @@ def load_results(root: str | Path) -> StudyResults:
     return StudyResults(
         root=root, metadata=meta, summary=_read_csv(root / SUMMARY), timeseries=_read_csv(root / TIMESERIES),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
+        crosschecks=_read_csv(root / CROSSCHECKS),
     )

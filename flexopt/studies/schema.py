@@ -63,387 +63,24 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
+from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
+from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
+                       ShapedPlanner, planner_class, planner_kinds)
+from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LinkSpec, MotionSpec, Pos,
+                    RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
     "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
     "RunSelector", "CONTROLLER_KINDS",
     "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "Study", "LoadedStudy",
-    "PLANNER_KINDS", "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
+    "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
 ]
 
-PLANNER_KINDS = ("quintic", "optimal", "collocation", "rigid", "shaped")
-OPTIMIZERS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares")
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
-MAX_MODES = 6
 MAX_GRID = 2000
-
-Pos = Annotated[float, Field(gt=0)]
-NonNeg = Annotated[float, Field(ge=0)]
-
-
-def _check_name(v, what: str = "a name"):
-    """Names used in file names and tables: letters, digits, '_', '.', '+', '-' (max 48)."""
-    if v is not None and not NAME_RE.match(v):
-        raise ValueError(f"{what} must start with a letter or digit and use only letters, digits, "
-                         "'_', '.', '+', '-' (at most 48 characters)")
-    return v
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-
-# ----------------------------------------------------------------------------- helpers
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _float_list(v: Any, what: str, *, positive: bool = False, nonneg: bool = False,
-                allow_scalar: bool = False) -> list[float] | float:
-    """Validate a number or a list of numbers (used where TOML allows either)."""
-    if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
-        vals, scalar = [v], True
-    elif isinstance(v, list) and v:
-        vals, scalar = v, False
-    else:
-        raise ValueError(f"{what} must be {'a number or ' if allow_scalar else ''}a non-empty list of numbers")
-    for i, x in enumerate(vals):
-        where = "" if scalar else f" entry {i} ({x!r})"
-        if not _is_number(x):
-            raise ValueError(f"{what}{where} must be a finite number")
-        if positive and x <= 0:
-            raise ValueError(f"{what}{where} must be > 0")
-        if nonneg and x < 0:
-            raise ValueError(f"{what}{where} must be >= 0")
-    out = [float(x) for x in vals]
-    return out[0] if scalar else out
-
-
-def _weight(v: Any, what: str) -> str | list[float]:
-    if v == "identity":
-        return "identity"
-    if isinstance(v, str):
-        raise ValueError(f'{what} must be "identity" or a list of positive diagonal entries')
-    return _float_list(v, what, positive=True)
-
-
-def _tf_values(v: Any, what: str) -> list[float] | None:
-    if v is None:
-        return None
-    vals = _float_list(v, what, positive=True, allow_scalar=True)
-    return [vals] if isinstance(vals, float) else vals
-
-
-# ----------------------------------------------------------------------------- [arm]
-class LinkSpec(_Section):
-    """One ``[[arm.links]]`` entry (Table 1 columns, SI units)."""
-
-    length: Pos
-    rho: Pos
-    EI: Pos
-    m_tip: NonNeg = 0.0
-    J_tip: NonNeg = 0.0
-    J_hub: NonNeg = 0.0
-
-
-class ArmSpec(_Section):
-    """``[arm]``: a preset name or explicit links, the modes per link, damping (Remark 2), gravity."""
-
-    preset: str | None = None
-    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=4)
-    modes: Any = 2
-    damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    gravity: NonNeg = 0.0
-    boundary_loads: Literal["own", "distal"] = "own"
-    name: str | None = None
-
-    @field_validator("preset")
-    @classmethod
-    def _known_preset(cls, v):
-        from ..model.links import PRESETS
-
-        if v is not None and v not in PRESETS:
-            hint = did_you_mean(v, PRESETS)
-            raise ValueError(f"unknown arm preset {v!r}; known presets: {', '.join(sorted(PRESETS))}"
-                             + (f"; did you mean {hint!r}?" if hint else ""))
-        return v
-
-    @field_validator("modes", mode="before")
-    @classmethod
-    def _modes(cls, v):
-        vals = v if isinstance(v, list) else [v]
-        if not vals:
-            raise ValueError("modes must be an integer >= 1 or a list of them, one per link")
-        for x in vals:
-            if isinstance(x, bool) or not isinstance(x, int):
-                raise ValueError(f"modes must be integers, got {x!r}")
-            if not 1 <= x <= MAX_MODES:
-                raise ValueError(f"modes per link must be between 1 and {MAX_MODES}, got {x}")
-        return v
-
-    @model_validator(mode="after")
-    def _one_source(self):
-        if (self.preset is None) == (self.links is None):
-            raise ValueError('give exactly one of arm.preset (e.g. "table1") or [[arm.links]]')
-        return self
-
-    @property
-    def n_links(self) -> int:
-        """Number of links n."""
-        if self.links is not None:
-            return len(self.links)
-        from ..model.links import preset
-
-        return preset(self.preset).n
-
-    def modes_tuple(self) -> tuple[int, ...]:
-        """Modes per link (m_1, ..., m_n)."""
-        return tuple(self.modes) if isinstance(self.modes, list) else (int(self.modes),) * self.n_links
-
-    def build(self):
-        """The :class:`~flexopt.model.links.Arm` of this section."""
-        from ..model.links import Arm, Link, preset
-
-        if self.links is not None:
-            arm = Arm(links=tuple(Link(**l.model_dump()) for l in self.links), name=self.name or "custom")
-        else:
-            arm = preset(self.preset)
-        modes = self.modes_tuple()
-        arm = arm.with_modes(modes)
-        if self.damping:
-            arm = arm.with_damping(self.damping)
-        from dataclasses import replace
-
-        return replace(arm, gravity=float(self.gravity), boundary_loads=self.boundary_loads,
-                       name=self.name or arm.name)
-
-
-# ----------------------------------------------------------------------------- [motion]
-class MotionSpec(_Section):
-    """``[motion]``: Eq. (6) end positions (rad) and the travelling time(s) t_f (s)."""
-
-    theta0: list[float] = Field(min_length=1)
-    thetaf: list[float] = Field(min_length=1)
-    tf: Any
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return _tf_values(v, "tf")
-
-    @property
-    def tf_list(self) -> list[float]:
-        return list(self.tf)
-
-
-# ----------------------------------------------------------------------------- [[planners]]
-class _Named(_Section):
-    """A planner or controller entry: optional ``name``, labelled by its ``kind`` otherwise."""
-
-    name: str | None = None
-
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v):
-        return _check_name(v)
-
-    @property
-    def label(self) -> str:
-        return self.name or self.kind
-
-
-class _PlannerBase(_Named):
-    tf: Any = None
-    """Travelling times for this planner (default: motion.tf)."""
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return _tf_values(v, "tf")
-
-
-
-class _WeightedMixin(_Section):
-    K1: Any = "identity"
-    K2: Any = "identity"
-    torque_weight: NonNeg = 0.0
-    u_max: Any = None
-
-    @field_validator("K1", "K2", mode="before")
-    @classmethod
-    def _w(cls, v, info):
-        return _weight(v, info.field_name)
-
-    @field_validator("u_max", mode="before")
-    @classmethod
-    def _umax(cls, v):
-        return None if v is None else _float_list(v, "u_max", positive=True)
-
-
-class QuinticPlanner(_PlannerBase):
-    """The Sec. 3.2 quintic with the backward recursion (the method for slow motion)."""
-
-    kind: Literal["quintic"]
-
-
-class OptimalPlanner(_PlannerBase, _WeightedMixin):
-    """Eq. (15)-(16): polynomial with m free coefficients per joint minimising Eq. (14) (shooting)."""
-
-    kind: Literal["optimal"]
-    m: Annotated[int, Field(ge=1, le=12)] = 5
-    optimizer: Literal["nelder-mead", "l-bfgs-b", "slsqp", "least-squares"] = "nelder-mead"
-    maxiter: Annotated[int, Field(ge=1, le=100000)] | None = None
-    target_ratio: Annotated[float, Field(gt=0, lt=1)] | None = None
-    """Stop as soon as J~ <= target_ratio x J~ of the quintic (e.g. 1e-6)."""
-    compare_m: list[Annotated[int, Field(ge=1, le=12)]] = Field(default_factory=list, max_length=8)
-    """Further m values planned (no simulation) for the Fig. 18 comparison."""
-
-
-class CollocationPlanner(_PlannerBase, _WeightedMixin):
-    """Eq. (16) by direct collocation (pyomo.dae + Ipopt); ``free = true``: free joint trajectory."""
-
-    kind: Literal["collocation"]
-    m: Annotated[int, Field(ge=1, le=12)] = 5
-    nfe: Annotated[int, Field(ge=2, le=400)] = 20
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
-    scheme: Literal["LAGRANGE-RADAU", "LAGRANGE-LEGENDRE"] | None = None
-    free: bool = False
-    """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""
-    jerk_weight: Pos | None = None
-    """Free trajectory only: jerk regularisation relative to the quintic's J~."""
-    u_bound: Any = None
-    """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
-
-    @field_validator("u_bound", mode="before")
-    @classmethod
-    def _ubound(cls, v):
-        return None if v is None else _float_list(v, "u_bound", positive=True, allow_scalar=True)
-
-    @model_validator(mode="after")
-    def _free_only(self):
-        if not self.free and (self.jerk_weight is not None or self.u_bound is not None):
-            raise ValueError("jerk_weight and u_bound apply to the free trajectory only (free = true)")
-        return self
-
-
-class RigidPlanner(_PlannerBase):
-    """Baseline 1: quintic with the rigid computed torque (Q_d = 0) plus the same PD."""
-
-    kind: Literal["rigid"]
-
-
-class ShapedPlanner(_PlannerBase):
-    """Baseline 2: ZV/ZVD input-shaped quintic tuned to the first locked mode at Theta_f."""
-
-    kind: Literal["shaped"]
-    shaper: Literal["zv", "zvd"] = "zvd"
-
-
-PlannerSpec = Annotated[
-    Union[QuinticPlanner, OptimalPlanner, CollocationPlanner, RigidPlanner, ShapedPlanner],
-    Field(discriminator="kind"),
-]
-
-
-# ----------------------------------------------------------------------------- [controller] / [[controllers]]
-def _sample_period(v: Any) -> float | str:
-    """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
-    if v == "continuous":
-        return v
-    if not _is_number(v) or v <= 0:
-        raise ValueError('sample_period must be a positive number of seconds or "continuous"')
-    if v > 1.0:
-        raise ValueError("sample_period must be at most 1 s")
-    return float(v)
-
-
-def _names(v: Any, what: str) -> list[str] | None:
-    if v is None:
-        return None
-    vals = [v] if isinstance(v, str) else v
-    if not isinstance(vals, list) or not vals or not all(isinstance(x, str) for x in vals):
-        raise ValueError(f"{what} must be a name or a non-empty list of names")
-    return list(vals)
-
-
-class RunSelector(_Section):
-    """One ``[[controllers.runs]]`` entry: which planner x t_f x scenario runs use the controller.
-
-    Each key is a value or a list; an absent key matches everything.
-    """
-
-    planner: Any = None
-    tf: Any = None
-    scenario: Any = None
-
-    @field_validator("planner", "scenario", mode="before")
-    @classmethod
-    def _n(cls, v, info):
-        return _names(v, info.field_name)
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return _tf_values(v, "tf")
-
-    def matches(self, planner: str, tf: float, scenario: str) -> bool:
-        """Whether the run (planner name, t_f, scenario name) is selected."""
-        return ((self.planner is None or planner in self.planner)
-                and (self.tf is None or any(math.isclose(tf, x, rel_tol=0, abs_tol=1e-9) for x in self.tf))
-                and (self.scenario is None or scenario in self.scenario))
-
-
-class _ControllerBase(_Named):
-    sample_period: Any = None
-    """Controller period for this controller's runs (default: simulation.sample_period)."""
-    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
-    """Where the controller is used (default: every planner x t_f x scenario)."""
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return None if v is None else _sample_period(v)
-
-
-    def applies(self, planner: str, tf: float, scenario: str) -> bool:
-        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
-        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
-
-    def physics(self) -> dict:
-        """The options that determine the gains (not the name, the selection or the period)."""
-        return self.model_dump(mode="json", exclude={"name", "runs", "sample_period"})
-
-
-class ConstantController(_ControllerBase):
-    """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
-
-    kind: Literal["constant"]
-    Kp: Any = None
-    Kd: Any = None
-
-    @field_validator("Kp", "Kd", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else _float_list(v, info.field_name, nonneg=True)
-
-
-class ScheduledController(_ControllerBase):
-    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Figs. 4, 25).
-
-    In the Table-1 model it needs a short period (sample_period <= ~0.15 ms; 2 J_hub,2 / K_theta'2).
-    """
-
-    kind: Literal["scheduled"]
-    ratio: Pos = 0.5
-    margin: Pos | None = None
-
-
-ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field(discriminator="kind")]
-CONTROLLER_KINDS = ("constant", "scheduled")
 
 
 def _default_controller_kind(v):
@@ -452,92 +89,8 @@ def _default_controller_kind(v):
     return v
 
 
-# ----------------------------------------------------------------------------- [simulation]
-class SimulationSpec(_Section):
-    """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
-
-    sample_period: Any = 0.002
-    t_after: NonNeg = 2.0
-    rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
-    atol: Pos = 1e-10
-    seed: Annotated[int, Field(ge=0)] = 0
-    output_period: Pos | None = None
-    validity_threshold: Pos = 0.10
-    velocity: Literal["exact", "difference"] = "exact"
-    """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
-    velocity_filter_hz: Pos | None = None
-    encoder_counts: Any = None
-    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000]."""
-    u_limit: Any = None
-    """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
-
-    @field_validator("encoder_counts", mode="before")
-    @classmethod
-    def _counts(cls, v):
-        if v is None:
-            return v
-        vals = v if isinstance(v, list) else [v]
-        if not vals or any(isinstance(x, bool) or not isinstance(x, int) or x < 4 for x in vals):
-            raise ValueError("encoder_counts must be an integer >= 4 or a list of them, one per joint")
-        return v
-
-    @field_validator("u_limit", mode="before")
-    @classmethod
-    def _ulim(cls, v):
-        return None if v is None else _float_list(v, "u_limit", positive=True, allow_scalar=True)
-
-    @model_validator(mode="after")
-    def _sampled_only(self):
-        if self.sample_period == "continuous":
-            if self.velocity != "exact" or self.encoder_counts is not None:
-                raise ValueError('velocity = "difference" and encoder_counts need a sampled controller '
-                                 '(numeric sample_period)')
-        if self.velocity_filter_hz is not None and self.velocity != "difference":
-            raise ValueError('velocity_filter_hz needs velocity = "difference"')
-        return self
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return _sample_period(v)
-
-
-# ----------------------------------------------------------------------------- [[scenarios]]
-class ScenarioSpec(_Section):
-    """A perturbation scenario (Sec. 4.2); ``preset = "paper"`` is the paper's disturbed plant.
-
-    Explicit keys override the preset's values.
-    """
-
-    name: str = "nominal"
-    preset: Literal["nominal", "paper"] = "nominal"
-    m_tip_scale: Pos | None = None
-    EI_scale: Pos | None = None
-    dtheta0: Any = None
-    dq0: Any = None
-    dq0_first_mode: float | None = None
-    noise: NonNeg | None = None
-    plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
-    seed: Annotated[int, Field(ge=0)] | None = None
-
-    @field_validator("dtheta0", mode="before")
-    @classmethod
-    def _dth(cls, v):
-        return None if v is None else _float_list(v, "dtheta0", allow_scalar=True)
-
-    @field_validator("dq0", mode="before")
-    @classmethod
-    def _dq(cls, v):
-        return None if v is None else _float_list(v, "dq0")
-
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v):
-        return _check_name(v)
-
-
 # ----------------------------------------------------------------------------- [sweep]
-class TfGrid(_Section):
+class TfGrid(Section):
     """A t_f grid: ``{start, stop, step}`` (stop included) or explicit ``values``."""
 
     start: Pos | None = None
@@ -575,7 +128,7 @@ def _grid_input(v):
     return {"values": v} if isinstance(v, list) else v
 
 
-class SweepSpec(_Section):
+class SweepSpec(Section):
     """``[sweep]``: Fig. 3 |e|^2(t_f) of the quintic and closed-loop planner comparison across t_f."""
 
     tf: TfGrid
@@ -597,7 +150,7 @@ class SweepSpec(_Section):
 
 
 # ----------------------------------------------------------------------------- [report]
-class ReportSpec(_Section):
+class ReportSpec(Section):
     """``[report]``: output formats and title."""
 
     formats: list[Literal["html", "pdf"]] = Field(default_factory=lambda: ["html", "pdf"], min_length=1)
@@ -605,14 +158,15 @@ class ReportSpec(_Section):
 
 
 # ----------------------------------------------------------------------------- root
-class Study(_Section):
+class Study(Section):
     """A whole study file."""
 
     name: str | None = None
     description: str = ""
     arm: ArmSpec
     motion: MotionSpec
-    planners: list[PlannerSpec] = Field(min_length=1, max_length=32)
+    planners: list[PlannerEntry] = Field(min_length=1, max_length=32)
+    """``[[planners]]``: each entry is validated by the registered spec class of its ``kind``."""
     controller: ControllerSpec = Field(default_factory=lambda: ConstantController(kind="constant"))
     """The single ``[controller]`` table (kept for older studies); see ``controllers``."""
     controllers: list[ControllerSpec] | None = Field(default=None, min_length=1, max_length=8)
@@ -635,7 +189,7 @@ class Study(_Section):
     @field_validator("name")
     @classmethod
     def _name(cls, v):
-        return _check_name(v, "a study name")
+        return check_name(v, "a study name")
 
     def planner(self, name: str):
         """The planner called ``name``."""
@@ -715,8 +269,12 @@ def _unwrap(ann):
         return "other", ann
 
 
-def _walk(loc, data) -> tuple[list, list]:
-    """Map a pydantic loc onto the user's key path; return (path parts, model class chain)."""
+def _walk(loc, data) -> tuple[list, list, Any, Any]:
+    """Map a pydantic loc onto the user's key path.
+
+    Returns (path parts, model class chain, the annotation reached, the user's value there).
+    A ``[[planners]]`` entry resolves to the registered class of its ``kind``.
+    """
     parts: list = []
     models: list = [Study]
     ann: Any = Study
@@ -744,20 +302,49 @@ def _walk(loc, data) -> tuple[list, list]:
             ann = fld.annotation if fld is not None else Any
             node = node.get(comp) if isinstance(node, dict) else None
             if fld is not None:
-                k2, p2 = _unwrap(ann)
-                if k2 == "model":
-                    models.append(p2)
+                models += _model_of(ann, node)
         elif kind == "list" and isinstance(comp, int):
             parts.append(comp)
             ann = payload
             node = node[comp] if isinstance(node, list) and comp < len(node) else None
-            k2, p2 = _unwrap(ann)
-            if k2 == "model":
-                models.append(p2)
+            models += _model_of(ann, node)
+            if models[-1] is not Study and issubclass(models[-1], PlannerSpec):
+                ann = models[-1]
         else:
             parts.append(comp)
             ann = Any
-    return parts, models
+    return parts, models, ann, node
+
+
+def _model_of(ann, node) -> list:
+    """[the model class of a value of annotation ``ann``] (a planner entry: the class of its kind), or []."""
+    kind, payload = _unwrap(ann)
+    if kind != "model":
+        return []
+    if payload is PlannerSpec and isinstance(node, dict) and isinstance(node.get("kind"), str):
+        try:
+            return [planner_class(node["kind"])]
+        except KeyError:
+            return [payload]
+    return [payload]
+
+
+def _literal_options(ann) -> list[str]:
+    """The allowed values of a Literal annotation (inside Optional/Annotated), as strings."""
+    while True:
+        origin = typing.get_origin(ann)
+        if origin is Literal:
+            return [str(a) for a in typing.get_args(ann)]
+        if origin is Annotated:
+            ann = typing.get_args(ann)[0]
+        elif origin is Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            lits = [o for a in args for o in _literal_options(a)]
+            return lits
+        elif origin in (list, tuple):
+            ann = typing.get_args(ann)[0]
+        else:
+            return []
 
 
 _MESSAGES = {
@@ -786,16 +373,27 @@ def _issue_from_pydantic(err: dict, data: dict) -> Issue:
     ctx = err.get("ctx") or {}
     value = err.get("input", MISSING)
     if typ == "extra_forbidden":
-        parts, models = _walk(loc[:-1], data)
+        parts, models, _, _ = _walk(loc[:-1], data)
         key = loc[-1]
         allowed = sorted(models[-1].model_fields) if models else []
         hint = did_you_mean(str(key), allowed)
         msg = f"unknown key {key!r}" + (f"; did you mean {hint!r}?" if hint else "")
         return Issue(format_path([*parts, key]), msg, value, "one of: " + ", ".join(allowed))
-    parts, models = _walk(loc, data)
+    parts, models, ann, node = _walk(loc, data)
     path = format_path(parts)
     if typ == "missing":
         return Issue(path, "missing required key")
+    if typ == "option_error":  # a domain constructor's rule (specs.option_error), at the key it names
+        key = ctx.get("key")
+        sub = node.get(key, MISSING) if isinstance(node, dict) and key else MISSING
+        return Issue(format_path([*parts, key] if key else parts), str(ctx.get("message", err.get("msg", ""))),
+                     sub, ctx.get("expected") or None)
+    if typ == "planner_kind_unknown":
+        return Issue(format_path([*parts, "kind"]), f"unknown kind{ctx.get('hint', '')}", ctx.get("tag"),
+                     "one of: " + str(ctx.get("kinds", "")))
+    if typ == "planner_kind_missing":
+        return Issue(format_path([*parts, "kind"]), "missing required key 'kind'", MISSING,
+                     "one of: " + str(ctx.get("kinds", "")))
     if typ == "union_tag_invalid":
         tag = ctx.get("tag")
         tags = [t.strip(" '") for t in str(ctx.get("expected_tags", "")).split(",")]
@@ -803,16 +401,16 @@ def _issue_from_pydantic(err: dict, data: dict) -> Issue:
         return Issue(format_path([*parts, "kind"]), "unknown kind" + (f"; did you mean {hint!r}?" if hint else ""),
                      tag, "one of: " + ", ".join(tags))
     if typ == "union_tag_not_found":
-        return Issue(format_path([*parts, "kind"]), "missing required key 'kind'", MISSING,
-                     "one of: " + ", ".join(PLANNER_KINDS) if parts[:1] == ["planners"] else None)
+        return Issue(format_path([*parts, "kind"]), "missing required key 'kind'", MISSING)
     if typ == "literal_error":
-        expected = str(ctx.get("expected", ""))
-        opts = re.findall(r"'([^']*)'", expected)
+        opts = _literal_options(ann)
         hint = did_you_mean(str(value), opts) if isinstance(value, str) else None
-        return Issue(path, "not an allowed value" + (f"; did you mean {hint!r}?" if hint else ""), value, expected)
-    msg = _MESSAGES[typ].format(**ctx) if typ in _MESSAGES else str(err.get("msg", "invalid value"))
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        return Issue(path, "not an allowed value" + (f"; did you mean {hint!r}?" if hint else ""), value,
+                     "one of: " + ", ".join(repr(o) for o in opts) if opts else str(ctx.get("expected", "")))
+    if typ in ("value_error", "assertion_error") and ctx.get("error") is not None:
+        msg = str(ctx["error"])  # the validator's own message, without pydantic's prefix
+    else:
+        msg = _MESSAGES[typ].format(**ctx) if typ in _MESSAGES else str(err.get("msg", "invalid value"))
     if isinstance(value, dict) and typ in ("value_error", "assertion_error"):
         value = MISSING
     return Issue(path, msg, value)
@@ -822,6 +420,10 @@ def _issue_from_pydantic(err: dict, data: dict) -> Issue:
 def check_study(study: Study) -> list[Issue]:
     """Checks across sections: vector lengths against n and n_e, unique names, references.
 
+    Size rules and sampled-controller rules are the domain objects' own
+    (:class:`~flexopt.simulation.SimulationOptions`,
+    :class:`~flexopt.simulation.Perturbation`, the planners' checks); this
+    function builds them and reports their errors at the key they name.
     Returns the list of issues (empty when the study is consistent).
     """
     issues: list[Issue] = []
@@ -843,43 +445,32 @@ def check_study(study: Study) -> list[Issue]:
             issues.append(Issue(f"planners[{i}].name", f"duplicate planner name (also planners[{seen[p.label]}])",
                                 p.label, "a unique name per planner"))
         seen.setdefault(p.label, i)
-        if isinstance(p, (OptimalPlanner, CollocationPlanner)):
-            for key, size, what in (("K1", ne, "n_e"), ("K2", ne, "n_e"), ("u_max", n, "n")):
-                v = getattr(p, key)
-                if isinstance(v, list) and len(v) != size:
-                    issues.append(Issue(f"planners[{i}].{key}", f"has {len(v)} entries", v,
-                                        f"{size} entries ({what} = {size})"))
-            if p.torque_weight > 0 and p.u_max is None:
-                issues.append(Issue(f"planners[{i}].u_max", "required when torque_weight > 0", MISSING,
-                                    f"{n} positive torque limits (N m)"))
-    sim = study.simulation
-    for key in ("encoder_counts", "u_limit"):
-        v = getattr(sim, key)
-        if isinstance(v, list) and len(v) != n:
-            issues.append(Issue(f"simulation.{key}", f"has {len(v)} entries but the arm has {n} joints", v,
-                                f"one value or {n} values"))
+    for i, p in enumerate(study.planners):
+        issues += [_at(f"planners[{i}]", x) for x in p.check(study, n, ne)]
+    opts = study.simulation.build()
+    for key, fn in (("encoder_counts", opts.quantisation_steps), ("u_limit", opts.torque_limits)):
+        issues += _domain_issue(f"simulation.{key}", getattr(study.simulation, key), lambda: fn(n))
     names: dict[str, int] = {}
     for i, s in enumerate(study.scenarios):
         if s.name in names:
             issues.append(Issue(f"scenarios[{i}].name", f"duplicate scenario name (also scenarios[{names[s.name]}])",
                                 s.name, "a unique name per scenario"))
         names.setdefault(s.name, i)
-        if isinstance(s.dtheta0, list) and len(s.dtheta0) != n:
-            issues.append(Issue(f"scenarios[{i}].dtheta0", f"has {len(s.dtheta0)} entries", s.dtheta0,
-                                f"{n} joint offsets (rad) or one number"))
-        if s.dq0 is not None and len(s.dq0) != ne:
-            issues.append(Issue(f"scenarios[{i}].dq0", f"has {len(s.dq0)} entries", s.dq0,
-                                f"{ne} elastic coordinates (n_e = {ne})"))
-        continuous = [c for c in study.controller_specs if c.sample_period is None
-                      and any(c.applies(p.label, tf, s.name) for p in study.planners for tf in study.planner_tfs(p))]
-        if study.simulation.sample_period == "continuous" and _noisy(s) and continuous:
-            issues.append(Issue(f"scenarios[{i}].noise", "measurement noise needs a sampled controller "
-                                "(simulation.sample_period is \"continuous\")",
-                                s.noise if s.noise is not None else MISSING,
-                                "noise = 0.0, or a numeric simulation.sample_period"))
-        if s.dq0 is not None and s.dq0_first_mode is not None:
-            issues.append(Issue(f"scenarios[{i}].dq0_first_mode", "give dq0 or dq0_first_mode, not both",
-                                s.dq0_first_mode))
+        try:
+            s.check_sizes(n, ne)
+        except OptionError as exc:
+            issues.append(Issue(f"scenarios[{i}].{exc.option}", str(exc), getattr(s, exc.option, MISSING),
+                                exc.expected))
+        uses_default_period = [c for c in study.controller_specs if c.sample_period is None
+                               and any(c.applies(p.label, tf, s.name) for p in study.planners
+                                       for tf in study.planner_tfs(p))]
+        if uses_default_period:
+            try:
+                _check_setup(opts, s.build(study.simulation.seed))
+            except OptionError as exc:
+                issues.append(Issue(f"scenarios[{i}].noise", f"{exc} (simulation.sample_period is "
+                                    f"{study.simulation.sample_period!r})", s.noise if s.noise is not None else MISSING,
+                                    "noise = 0.0, or a numeric simulation.sample_period"))
     issues += _check_controllers(study, n, seen, names)
     if study.sweep is not None:
         sw = study.sweep
@@ -903,8 +494,26 @@ def check_study(study: Study) -> list[Issue]:
     return issues
 
 
-def _noisy(s: ScenarioSpec) -> bool:
-    return (s.noise or 0) > 0 or (s.preset == "paper" and s.noise is None)
+def _at(prefix: str, issue: Issue) -> Issue:
+    """An entry's issue (path relative to the entry) at its place in the file."""
+    from dataclasses import replace
+
+    return replace(issue, path=f"{prefix}.{issue.path}" if issue.path else prefix)
+
+
+def _domain_issue(path: str, value, check) -> list[Issue]:
+    """[the Issue of a domain check's OptionError at ``path``], or [] when ``check()`` passes."""
+    try:
+        check()
+    except OptionError as exc:
+        return [Issue(path, str(exc), value, exc.expected)]
+    return []
+
+
+def _check_setup(options, perturbation) -> None:
+    from ..simulation.closed_loop import check_setup
+
+    check_setup(options, perturbation)
 
 
 def _check_controllers(study: Study, n: int, planners: dict, scenarios: dict) -> list[Issue]:
@@ -932,16 +541,22 @@ def _check_controllers(study: Study, n: int, planners: dict, scenarios: dict) ->
                     issues.append(Issue(f"{at}.{g}", f"has {len(v)} entries but the arm has {n} joints", v,
                                         f"{n} gains"))
         issues += _check_selectors(study, c, at, planners, scenarios)
-        if c.sample_period == "continuous":
-            sim = study.simulation
-            if sim.velocity != "exact" or sim.encoder_counts is not None:
-                issues.append(Issue(f"{at}.sample_period", 'velocity = "difference" and encoder_counts (in '
-                                    '[simulation]) need a sampled controller', c.sample_period,
+        if c.sample_period is not None:
+            try:
+                opts = study.simulation.build(c.sample_period)
+            except OptionError as exc:
+                issues.append(Issue(f"{at}.sample_period", f"{exc} ([simulation] {exc.option})", c.sample_period,
                                     "a positive number of seconds"))
-            noisy = sorted({sc.name for (_, _, sc, cc) in study.closed_loop_runs() if cc is c and _noisy(sc)})
+                continue
+            noisy = []
+            for sc in dict.fromkeys(sc for (_, _, sc, cc) in study.closed_loop_runs() if cc is c):
+                try:
+                    _check_setup(opts, sc.build(study.simulation.seed))
+                except OptionError as exc:
+                    noisy.append((sc.name, exc))
             if noisy:
-                issues.append(Issue(f"{at}.sample_period", "measurement noise needs a sampled controller "
-                                    f"(scenario {', '.join(noisy)})", c.sample_period,
+                issues.append(Issue(f"{at}.sample_period", f"{noisy[0][1]} (scenario "
+                                    f"{', '.join(name for name, _ in noisy)})", c.sample_period,
                                     "a positive number of seconds, or runs without the noisy scenarios"))
     if not issues:
         for p in study.planners:
@@ -1050,7 +665,8 @@ def parse_tf_grid(text: str) -> TfGrid:
         return TfGrid.model_validate(data)
     except ValidationError as exc:
         e = exc.errors()[0]
-        msg = str(e.get("msg", "")).removeprefix("Value error, ")
+        err = (e.get("ctx") or {}).get("error")
+        msg = str(err) if err is not None else str(e.get("msg", ""))
         where = ".".join(str(x) for x in e.get("loc", ()))
         raise ValueError(f"--tf {text!r}: {where + ': ' if where else ''}{msg}") from None
 

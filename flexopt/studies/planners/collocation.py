@@ -1,0 +1,100 @@
+"""``kind = "collocation"``: Eq. (16) by direct collocation (pyomo.dae + Ipopt), or the free joint trajectory.
+
+``cross_check = "<planner name>"`` pairs the entry with another planner of
+the same Eq. (15) problem (typically the shooting one, ``kind = "optimal"``) (same m, K1, K2, torque_weight, u_max, and a common
+t_f): the runner writes ``crosschecks.csv`` (J, J~, the B difference, the
+trajectory difference) and the report draws both plans on one figure.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from ...planners.collocation import SCHEMES
+from ...planners.result import PlannerResult
+from ..errors import Issue, did_you_mean
+from ..specs import Pos, float_list
+from .base import PlannerSpec, PlanProblem, register_planner
+from .cost import CostSpec
+
+__all__ = ["CollocationPlanner"]
+
+
+@register_planner(role="method")
+class CollocationPlanner(PlannerSpec, CostSpec):
+    """Eq. (16) by direct collocation (pyomo.dae + Ipopt); ``free = true``: free joint trajectory."""
+
+    bookkeeping: ClassVar[frozenset[str]] = PlannerSpec.bookkeeping | {"cross_check"}
+
+    kind: Literal["collocation"]
+    m: Annotated[int, Field(ge=1, le=12)] = 5
+    nfe: Annotated[int, Field(ge=2, le=400)] = 20
+    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    scheme: Literal[SCHEMES] | None = None
+    free: bool = False
+    """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""
+    jerk_weight: Pos | None = None
+    """Free trajectory only: jerk regularisation relative to the quintic's J~."""
+    u_bound: Any = None
+    """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
+    cross_check: str | None = None
+    """Name of the shooting planner of the same problem this entry cross-checks (crosschecks.csv)."""
+
+    @field_validator("u_bound", mode="before")
+    @classmethod
+    def _ubound(cls, v):
+        return None if v is None else float_list(v, "u_bound", positive=True, allow_scalar=True)
+
+    @model_validator(mode="after")
+    def _free_only(self):
+        if not self.free and (self.jerk_weight is not None or self.u_bound is not None):
+            raise ValueError("jerk_weight and u_bound apply to the free trajectory only (free = true)")
+        if self.free and self.cross_check is not None:
+            raise ValueError("cross_check pairs an Eq. (15) polynomial plan; the free trajectory has no B")
+        return self
+
+    def plan(self, problem: PlanProblem) -> PlannerResult:
+        """Solve the collocation problem with Ipopt from the quintic (one retry on failure)."""
+        p = problem
+        opts: dict[str, Any] = {"nfe": int(self.nfe), "ncp": int(self.ncp), "rtol": p.rtol, "atol": p.atol}
+        if self.scheme:
+            opts["scheme"] = self.scheme
+        common = self.cost_options()
+        if self.free:
+            from ...planners.free_trajectory import FreeTrajectoryProblem
+
+            if self.jerk_weight is not None:
+                common["jerk_weight"] = float(self.jerk_weight)
+            if self.u_bound is not None:
+                common["u_bound"] = self.u_bound
+            prob = FreeTrajectoryProblem(p.model, p.theta0, p.thetaf, p.tf, **common, **opts)
+        else:
+            from ...planners.collocation import CollocationPlanProblem
+
+            prob = CollocationPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=int(self.m), **common, **opts)
+        return prob.solve()
+
+    def check(self, study, n: int, ne: int) -> list[Issue]:
+        """K1, K2, u_max against the arm; ``cross_check`` names a planner of the same problem and a common t_f."""
+        issues = self.cost_issues(n, ne)
+        if self.cross_check is None:
+            return issues
+        names = [q.label for q in study.planners]
+        partner = next((q for q in study.planners if q.label == self.cross_check), None)
+        if partner is None or partner is self:
+            hint = did_you_mean(self.cross_check, [x for x in names if x != self.label])
+            return issues + [Issue("cross_check", "no other planner of this name"
+                                   + (f"; did you mean {hint!r}?" if hint else ""), self.cross_check,
+                                   "the name of a shooting planner (kind = \"optimal\") of the same problem")]
+        same = (isinstance(partner, CostSpec) and getattr(partner, "m", None) == self.m
+                and not getattr(partner, "free", False) and partner.same_cost(self))
+        if not same:
+            issues.append(Issue("cross_check", f"planner {partner.label!r} does not plan the same Eq. (15) problem",
+                                self.cross_check, f"a planner with m = {self.m} and the same K1, K2, torque_weight, "
+                                "u_max (e.g. kind = \"optimal\")"))
+        elif not set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
+            issues.append(Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
+                                self.cross_check, "a common t_f"))
+        return issues

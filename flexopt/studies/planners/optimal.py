@@ -1,0 +1,53 @@
+"""``kind = "optimal"``: Eq. (15)-(16) by shooting -- the paper's Nelder-Mead (or L-BFGS-B, SLSQP, least squares)."""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from ...planners.shooting import METHODS, OptimalPlanProblem, PlanResult
+from .base import PlannerSpec, PlanProblem, register_planner
+from .cost import CostSpec
+
+__all__ = ["OptimalPlanner"]
+
+
+@register_planner(role="method")
+class OptimalPlanner(PlannerSpec, CostSpec):
+    """Eq. (15)-(16): polynomial with m free coefficients per joint minimising Eq. (14) (shooting)."""
+
+    bookkeeping: ClassVar[frozenset[str]] = PlannerSpec.bookkeeping | {"compare_m"}
+
+    kind: Literal["optimal"]
+    m: Annotated[int, Field(ge=1, le=12)] = 5
+    optimizer: Literal[METHODS] = "nelder-mead"
+    maxiter: Annotated[int, Field(ge=1, le=100000)] | None = None
+    target_ratio: Annotated[float, Field(gt=0, lt=1)] | None = None
+    """Stop as soon as J~ <= target_ratio x J~ of the quintic (e.g. 1e-6)."""
+    compare_m: list[Annotated[int, Field(ge=1, le=12)]] = Field(default_factory=list, max_length=8)
+    """Further m values planned (no simulation) for the Fig. 18 comparison."""
+
+    def problem(self, p: PlanProblem) -> OptimalPlanProblem:
+        """The :class:`~flexopt.planners.OptimalPlanProblem` of this entry at the study's tolerances."""
+        return OptimalPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=self.m, rtol=p.rtol, atol=p.atol,
+                                  **self.cost_options())
+
+    def plan(self, problem: PlanProblem) -> PlanResult:
+        """Minimise J~ from the quintic with the entry's optimiser (stopping at the target when given)."""
+        prob = self.problem(problem)
+        kw: dict = {"method": self.optimizer}
+        if self.maxiter:
+            kw["maxiter"] = int(self.maxiter)
+        if self.target_ratio:
+            kw["target"] = float(self.target_ratio) * float(prob.cost(np.zeros(prob.shape)))
+        return prob.solve(**kw)
+
+    def variants(self) -> list[PlannerSpec]:
+        """The same entry at each ``compare_m`` (other than ``m``)."""
+        return [self.model_copy(update={"m": int(m)}) for m in self.compare_m if m != self.m]
+
+    def check(self, study, n: int, ne: int):
+        """K1, K2, u_max against the arm (the planner's own checks)."""
+        return self.cost_issues(n, ne)

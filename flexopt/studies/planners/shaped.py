@@ -1,0 +1,40 @@
+"""``kind = "shaped"``: baseline 2, a ZV/ZVD input-shaped quintic with the rigid computed torque (refs. [4], [15])."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+from ...planners.result import PlannerResult
+from ...simulation.baselines import SHAPERS, shaped_desired
+from .base import PlannerSpec, PlanNotApplicable, PlanProblem, register_planner
+
+__all__ = ["ShapedPlanner", "ShapedPlan"]
+
+
+@dataclass(frozen=True)
+class ShapedPlan(PlannerResult):
+    """A shaped quintic: the :class:`PlannerResult` plus the shaper's name and duration (s)."""
+
+    shaper: str
+    shaper_duration: float
+
+
+@register_planner(role="baseline")
+class ShapedPlanner(PlannerSpec):
+    """Baseline 2: ZV/ZVD input-shaped quintic tuned to the first locked mode at Theta_f."""
+
+    kind: Literal["shaped"]
+    shaper: Literal[tuple(SHAPERS)] = "zvd"
+
+    def plan(self, problem: PlanProblem) -> ShapedPlan:
+        """The shaped quintic ending at t_f; not applicable when the shaper is longer than the motion."""
+        start = time.perf_counter()
+        try:
+            src = shaped_desired(problem.model, problem.theta0, problem.thetaf, problem.tf, kind=self.shaper)
+        except ValueError as exc:  # the shaper leaves no time for the base motion at this t_f
+            raise PlanNotApplicable(str(exc)) from None
+        sh = src.shaper
+        return ShapedPlan("planned", src.name, float("nan"), float("nan"), src.trajectory, None,
+                          time.perf_counter() - start, shaper=sh.name, shaper_duration=float(sh.duration))

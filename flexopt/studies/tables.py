@@ -1,0 +1,219 @@
+"""The tidy result tables of a study, built from the stored points (presentation: not part of the cache key).
+
+=================  ===========================================================
+``summary.csv``    one row per closed-loop run (planner x t_f x scenario x
+                   controller): labels (``kind``, ``role``), plan and run
+                   statuses, J, the metrics, ``warning_codes`` and ``warnings``
+``timeseries.csv`` long format: run, planner, ..., t, variable, index, value
+``plans.csv``      planned joint trajectories (long format), ``role`` included
+``sweep.csv``      the Fig. 3 |e|^2 curve and the sweep's closed-loop points
+``crosschecks.csv`` collocation against its ``cross_check`` partner: J, J~,
+                   the B difference, the trajectory difference
+=================  ===========================================================
+
+Each function takes the runner's jobs (objects with ``name``, ``meta`` and
+``result``, the stored point) and returns a DataFrame.  Warnings are the
+points' :class:`~flexopt.diagnostics.WarningRecord` lists: the codes go to
+``warning_codes``, the sentences to ``warnings``; their values are the metric
+columns (``peak_deflection_ratio_*``, ``sampled_spectral_radius``,
+``zoh_gain_ratio``, ``blowup_time_s``, ...).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+
+from ..diagnostics import WarningRecord, join_codes, join_text
+from .tasks import trajectory_from_data
+
+__all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table",
+           "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
+
+PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
+CROSSCHECK_SAMPLES = 601  # grid of the trajectory difference in crosschecks.csv
+
+
+class _Point(dict):
+    """A stored point: a missing key reads as None (points are sparse JSON records)."""
+
+    def __missing__(self, key):
+        return None
+
+
+def _point(d: Mapping | None) -> _Point:
+    return _Point(d or {})
+
+
+def _warnings(*points: Mapping) -> list[WarningRecord]:
+    return [WarningRecord.from_dict(w) for p in points for w in (p["warnings"] or [])]
+
+
+def summary_table(runs: list) -> pd.DataFrame:
+    """One row per closed-loop run (see the module docstring)."""
+    rows = []
+    for j in runs:
+        r, plan, meta = _point(j.result), _point(j.meta["plan"].result), j.meta
+        row = {
+            "run": j.name, "planner": meta["planner"], "kind": meta["kind"], "role": meta["role"],
+            "scenario": meta["scenario"], "controller": meta["controller"], "controller_kind": meta["controller_kind"],
+            "sample_period_s": meta["sample_period_s"], "tf_s": meta["tf"], "status": r["status"],
+            "sim_status": r["sim_status"] or "", "blowup_time_s": r["blowup_time"],
+            "plan_status": plan["status"], "solver_status": plan["solver_status"] or "",
+            "J": plan["J"], "J_tilde": plan["J_tilde"], "J_recursion": plan["J_recursion"],
+            "J_quintic": plan["J_quintic"], "plan_e2": plan["e2"], "iterations": plan["iterations"],
+            "n_recursions": plan["n_recursions"], "plan_seconds": plan["seconds"], "run_seconds": r["seconds"],
+        }
+        metrics = dict(r["metrics"] or {})
+        for key in ("tf_s", "warnings", "warning_codes"):
+            metrics.pop(key, None)
+        row.update(metrics)
+        records = _warnings(r, plan)
+        texts = [join_text(records)] + [m for m in (r["message"] if r["status"] != "success" else None,) if m]
+        row["warning_codes"] = join_codes(records)
+        row["warnings"] = "; ".join(dict.fromkeys(t for part in texts for t in part.split("; ") if t))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+_SERIES = ("theta", "theta_d", "tip", "tip_d", "u", "Kp", "Kd")
+_TS_COLUMNS = ["run", "planner", "kind", "role", "scenario", "controller", "tf_s", "t", "variable", "index", "value"]
+
+
+def timeseries_table(runs: list) -> pd.DataFrame:
+    """Long-format time series of every run that stored them."""
+    parts = []
+    for j in runs:
+        s = _point(j.result)["series"]
+        if not s:
+            continue
+        t = np.asarray(s["t"], float)
+        for var in _SERIES:
+            a = np.asarray(s.get(var, []), float)
+            if a.size == 0:
+                continue
+            a = a.reshape(t.size, -1)
+            k, m = a.shape
+            m_ = j.meta
+            parts.append(pd.DataFrame({
+                "run": j.name, "planner": m_["planner"], "kind": m_["kind"], "role": m_["role"],
+                "scenario": m_["scenario"], "controller": m_["controller"], "tf_s": m_["tf"], "t": np.repeat(t, m),
+                "variable": var, "index": np.tile(np.arange(1, m + 1), k), "value": a.reshape(-1),
+            }))
+    if not parts:
+        return pd.DataFrame(columns=_TS_COLUMNS)
+    return pd.concat(parts, ignore_index=True)
+
+
+_PLAN_COLUMNS = ["planner", "kind", "role", "m", "variant", "tf_s", "status", "J", "J_tilde", "e2", "t", "joint",
+                 "theta", "dtheta", "ddtheta"]
+
+
+def plans_table(plans: list) -> pd.DataFrame:
+    """Every successfully planned joint trajectory, sampled at :data:`PLAN_SAMPLES` times (long format)."""
+    parts = []
+    for j in plans:
+        r = _point(j.result)
+        if r["status"] != "success" or r["trajectory"] is None:
+            continue
+        traj = trajectory_from_data(r["trajectory"])
+        t = np.linspace(traj.t0, traj.tf, PLAN_SAMPLES)
+        s = traj.evaluate(t)
+        n = traj.n
+        parts.append(pd.DataFrame({
+            "planner": j.meta["planner"], "kind": j.meta["kind"], "role": j.meta["role"], "m": j.meta["m"],
+            "variant": j.meta["variant"], "tf_s": j.meta["tf"], "status": r["solver_status"], "J": r["J"],
+            "J_tilde": r["J_tilde"], "e2": r["e2"], "t": np.repeat(t, n), "joint": np.tile(np.arange(1, n + 1), t.size),
+            "theta": s.theta.reshape(-1), "dtheta": s.dtheta.reshape(-1), "ddtheta": s.ddtheta.reshape(-1),
+        }))
+    if not parts:
+        return pd.DataFrame(columns=_PLAN_COLUMNS)
+    return pd.concat(parts, ignore_index=True)
+
+
+_XC_COLUMNS = ["planner", "partner", "kind", "partner_kind", "tf_s", "m", "status", "partner_status", "J", "partner_J",
+               "J_tilde", "partner_J_tilde", "J_recursion", "J_tilde_recursion", "J_tilde_rel_diff", "B_max_abs_diff",
+               "B_rel_diff", "beta_rel_diff", "theta_max_abs_diff_rad", "plan_seconds", "partner_plan_seconds"]
+
+
+def crosscheck_table(plans: list) -> pd.DataFrame:
+    """One row per (planner with ``cross_check``, common t_f): the two plans of the same Eq. (15) problem side by side.
+
+    ``B_rel_diff`` = max |B - B_partner| / max |B_partner|; ``beta_rel_diff`` is the
+    same in the acceleration-orthonormal coordinates the optimisers search
+    (:func:`~flexopt.planners.shooting.search_basis`, where the raw powers'
+    near-collinearity does not inflate it); ``theta_max_abs_diff_rad`` is
+    max over t and joints of |Theta(t) - Theta_partner(t)|.
+    """
+    from ..planners.shooting import search_basis
+    from ..trajectories import PolynomialFamily
+
+    main = {(j.meta["planner"], j.meta["tf"]): j for j in plans if not j.meta["variant"]}
+    rows = []
+    for (name, tf), j in main.items():
+        partner_name = j.meta.get("cross_check")
+        if partner_name is None or (partner_name, tf) not in main:
+            continue
+        a, b = _point(j.result), _point(main[(partner_name, tf)].result)
+        row = {"planner": name, "partner": partner_name, "kind": j.meta["kind"],
+               "partner_kind": main[(partner_name, tf)].meta["kind"], "tf_s": tf, "m": j.meta["m"],
+               "status": a["solver_status"] or a["status"], "partner_status": b["solver_status"] or b["status"],
+               "J": a["J"], "partner_J": b["J"], "J_tilde": a["J_tilde"], "partner_J_tilde": b["J_tilde"],
+               "J_recursion": a["J_recursion"], "J_tilde_recursion": a["J_tilde_recursion"],
+               "plan_seconds": a["seconds"], "partner_plan_seconds": b["seconds"]}
+        if a["J_tilde"] is not None and b["J_tilde"]:
+            row["J_tilde_rel_diff"] = abs(a["J_tilde"] - b["J_tilde"]) / abs(b["J_tilde"])
+        if a["B"] is not None and b["B"] is not None:
+            Ba, Bb = np.asarray(a["B"], float), np.asarray(b["B"], float)
+            row["B_max_abs_diff"] = float(np.max(np.abs(Ba - Bb)))
+            row["B_rel_diff"] = row["B_max_abs_diff"] / max(float(np.max(np.abs(Bb))), 1e-300)
+            ta = trajectory_from_data(a["trajectory"])
+            fam = PolynomialFamily(ta(ta.t0), ta(ta.tf), tf, Ba.shape[1])
+            C = search_basis(fam)
+            ba, bb = (np.linalg.solve(C.T, B.T).T for B in (Ba, Bb))
+            row["beta_rel_diff"] = float(np.max(np.abs(ba - bb)) / max(float(np.max(np.abs(bb))), 1e-300))
+        if a["trajectory"] is not None and b["trajectory"] is not None:
+            ta, tb = trajectory_from_data(a["trajectory"]), trajectory_from_data(b["trajectory"])
+            t = np.linspace(ta.t0, ta.tf, CROSSCHECK_SAMPLES)
+            row["theta_max_abs_diff_rad"] = float(np.max(np.abs(ta(t) - tb(t))))
+        rows.append(row)
+    return pd.DataFrame(rows, columns=_XC_COLUMNS)
+
+
+def sweep_table(jobs: list, critical: dict) -> pd.DataFrame:
+    """One row per (t_f, series): the |e|^2 points with their envelope (``critical["envelope"]``), then the
+    sweep planners' closed-loop points, in the study's order."""
+    e2_jobs = sorted((j for j in jobs if j.meta["series"] == "e2"), key=lambda j: j.meta["tf"])
+    env = np.asarray(critical.get("envelope") or [np.nan] * len(e2_jobs), float)
+    rows = []
+    for j, v in zip(e2_jobs, env):
+        r = _point(j.result)
+        rows.append({"series": "e2", "kind": "recursion", "tf_s": j.meta["tf"], "status": r["status"],
+                     "e2": r["e2"], "e2_envelope": None if not np.isfinite(v) else float(v),
+                     "peak_deflection_ratio_desired": r["peak_deflection_ratio"], "seconds": r["seconds"],
+                     "message": r["message"] or ""})
+    order = {name: i for i, name in enumerate(dict.fromkeys(j.meta["series"] for j in jobs))}  # the study's order
+    planner_jobs = (j for j in jobs if j.meta["series"] != "e2")
+    for j in sorted(planner_jobs, key=lambda j: (order[j.meta["series"]], j.meta["tf"])):
+        r = _point(j.result)
+        plan = _point(r["plan"])
+        m = dict(r["metrics"] or {})
+        for key in ("tf_s", "warnings", "warning_codes"):
+            m.pop(key, None)
+        records = _warnings(r)
+        rows.append({"series": j.meta["series"], "kind": j.meta["kind"], "role": j.meta["role"], "tf_s": j.meta["tf"],
+                     "status": r["status"], "e2": plan["e2"], "J": plan["J"],
+                     "scenario": j.meta.get("scenario"), "controller": j.meta.get("controller"), **m,
+                     "warning_codes": join_codes(records), "warnings": join_text(records),
+                     "seconds": r["seconds"], "message": r["message"] or ""})
+    return pd.DataFrame(rows)
+
+
+def sweep_curve(jobs: list) -> tuple[np.ndarray, np.ndarray]:
+    """(t_f, |e|^2) of the sweep's e2 points, sorted by t_f (NaN where the recursion failed)."""
+    e2_jobs = sorted((j for j in jobs if j.meta["series"] == "e2"), key=lambda j: j.meta["tf"])
+    tf = np.array([j.meta["tf"] for j in e2_jobs], float)
+    e2 = np.array([np.nan if _point(j.result)["e2"] is None else _point(j.result)["e2"] for j in e2_jobs], float)
+    return tf, e2

@@ -1,0 +1,241 @@
+"""The task functions of a study: plain JSON data in, plain JSON data out, runnable in any process.
+
+:func:`plan_task`, :func:`run_task` and :func:`sweep_task` (dispatched by
+:func:`execute_task` on ``task["task"]``) re-validate the specs they carry
+(:mod:`flexopt.studies.specs`, the planner registry) and call their
+``build()`` / ``plan()``; the physics is in the layers below.  A task never
+raises: an exception becomes a result with ``status = "error"``.
+
+Task statuses (:data:`TASK_STATUSES`)
+-------------------------------------
+``success``     the task produced its result;
+``unstable``    the closed loop blew up (a physical outcome: e.g. the plain
+                quintic at small t_f, Sec. 4.2) -- recorded, not a failure;
+``diverged``    the backward recursion grew without bound (Remark 2) -- recorded;
+``skipped``     not applicable (e.g. an input shaper longer than t_f);
+``failed``      the task could not produce its result (integrator failure, planner error);
+``error``       an unexpected exception (message and traceback stored).
+
+Each result carries ``warnings``: a list of
+:class:`~flexopt.diagnostics.WarningRecord` as plain dicts.
+
+This module, :mod:`~flexopt.studies.specs` and :mod:`~flexopt.studies.planners`
+determine the results; :func:`flexopt.studies.runner.code_hash` hashes them
+(and the physics packages), not the tables, reports or orchestration.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import traceback
+from functools import lru_cache
+from typing import Any, Callable
+
+import numpy as np
+
+from ..diagnostics import RECURSION_DIVERGED, RECURSION_FAILED, WarningRecord
+from .planners import PlanNotApplicable, PlanProblem, planner_from_data
+from .results import to_jsonable
+from .specs import ArmSpec, ScenarioSpec, SimulationSpec, controller_from_data
+
+__all__ = ["execute_task", "plan_task", "run_task", "sweep_task", "model_of", "trajectory_to_data",
+           "trajectory_from_data", "plan_record", "TASK_STATUSES", "RUN_STATUS"]
+
+TASK_STATUSES = ("success", "unstable", "diverged", "skipped", "failed", "error")
+RUN_STATUS = {"success": "success", "blow_up": "unstable", "skipped": "skipped", "integrator_failed": "failed"}
+"""Task status of each :data:`~flexopt.simulation.closed_loop.SIMULATION_STATUSES` value."""
+
+
+# ============================================================================= plain-data helpers
+@lru_cache(maxsize=16)
+def _model_from_key(arm_json: str):
+    return ArmSpec.model_validate(json.loads(arm_json)).model()
+
+
+def model_of(arm: dict):
+    """The (memoised) ArmModel of ``[arm]`` data."""
+    return _model_from_key(json.dumps(arm, sort_keys=True))
+
+
+def trajectory_to_data(traj) -> dict:
+    """A joint trajectory as plain data (PPoly breakpoints and coefficients)."""
+    return {"x": traj.breakpoints.tolist(), "c": traj.coefficients.tolist(), "name": traj.name}
+
+
+def trajectory_from_data(d: dict):
+    """Inverse of :func:`trajectory_to_data`."""
+    from ..trajectories import JointTrajectory
+
+    return JointTrajectory.from_coefficients(np.asarray(d["x"]), np.asarray(d["c"]), name=d.get("name", "plan"))
+
+
+def _f(v) -> float | None:
+    """Finite float or None."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if np.isfinite(x) else None
+
+
+def _error(exc: BaseException) -> dict:
+    return {"status": "error", "message": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+
+
+def _scalar(v) -> bool:
+    return isinstance(v, (bool, int, float, str, np.integer, np.floating)) and not isinstance(v, np.ndarray)
+
+
+def plan_record(result) -> dict:
+    """Plain data of a planner result: the shared contract, ``B`` when the plan has one, and every other
+    scalar field of its class (e.g. ``n_recursions``, ``J_quintic``, ``J_recursion``, ``nfe``)."""
+    from dataclasses import fields
+
+    out: dict[str, Any] = {"solver_status": result.status, "solver_message": result.message,
+                           "converged": bool(result.success), "J": _f(result.J), "J_tilde": _f(result.J_tilde),
+                           "iterations": result.iterations, "solver_seconds": float(result.seconds)}
+    B = getattr(result, "B", None)
+    if B is not None:
+        out["B"] = np.asarray(B, float).tolist()
+    for f in fields(result):
+        v = getattr(result, f.name)
+        if f.name not in out and f.name not in ("status", "message", "seconds") and _scalar(v):
+            out[f.name] = v
+    return out
+
+
+# ============================================================================= task: plan
+def plan_task(task: dict) -> dict:
+    """Plan one joint trajectory (planner x t_f) and build its desired source (Eq. 10-12 for a method).
+
+    ``task``: ``arm`` (ArmSpec data), ``theta0``, ``thetaf``, ``tf``, ``planner``
+    (planner data, with its ``kind``), ``planner_module`` (optional: the module
+    that registers the kind), ``rtol``, ``atol``.  Returns ``status``,
+    ``trajectory`` (PPoly data), ``kind``, ``role``, ``e2``, ``J`` (Eq. 14),
+    :func:`plan_record`, ``warnings`` and timings.
+    """
+    start = time.perf_counter()
+    try:
+        spec = planner_from_data(task["planner"], task.get("planner_module"))
+        model = model_of(task["arm"])
+        rtol, atol = float(task["rtol"]), float(task["atol"])
+        problem = PlanProblem(model, np.asarray(task["theta0"], float), np.asarray(task["thetaf"], float),
+                              float(task["tf"]), rtol, atol)
+        head = {"kind": spec.kind, "role": spec.role}
+        try:
+            result = spec.plan(problem)
+        except PlanNotApplicable as exc:  # e.g. a shaper longer than the motion at this t_f
+            return {"status": "skipped", "message": str(exc), **head, "warnings": [],
+                    "seconds": time.perf_counter() - start}
+        out: dict[str, Any] = {**head, **plan_record(result), "trajectory": trajectory_to_data(result.trajectory)}
+        source = spec.desired_source(model, result.trajectory, rtol, atol)
+        out.update(recursion_status=source.status, e2=_f(source.e2),
+                   peak_deflection_ratio=_f(source.peak_deflection_ratio))
+        warnings = list(result.warnings)
+        out["status"] = "success"
+        if not source.ok:
+            code = RECURSION_DIVERGED if source.status == "diverged" else RECURSION_FAILED
+            warnings.insert(0, WarningRecord(code, text=f"backward recursion {source.status}: {source.message}"))
+            out["status"] = "diverged" if source.status == "diverged" else "failed"
+        out["message"] = "; ".join(w.text for w in warnings)
+        out["warnings"] = [w.as_dict() for w in warnings]
+        out["seconds"] = time.perf_counter() - start
+        return to_jsonable(out)
+    except Exception as exc:  # noqa: BLE001 - a task never raises
+        return {**_error(exc), "seconds": time.perf_counter() - start}
+
+
+# ============================================================================= task: run (closed loop)
+def _series(res, gain) -> dict:
+    """Time series the report figures need (decimated by the simulation's output period)."""
+    g = gain.sample(res.t)
+    return {"t": res.t, "theta": res.theta, "theta_d": res.theta_d, "tip": res.tip, "tip_d": res.tip_d,
+            "u": res.u, "Kp": g.Kp, "Kd": g.Kd}
+
+
+def run_task(task: dict) -> dict:
+    """One closed-loop run (planner x t_f x scenario x controller): Eq. (13) on the (perturbed) plant.
+
+    ``task``: ``arm``, ``planner`` (planner data), ``planner_module``,
+    ``trajectory`` (PPoly data), ``controller``, ``simulation`` (SimulationSpec
+    data with the controller's period), ``scenario`` (ScenarioSpec data),
+    ``rtol``, ``atol``, ``series`` (store time series).  Returns ``status``,
+    ``sim_status``, ``blowup_time``, ``metrics`` (flat row), ``warnings``,
+    ``series`` and timings.
+    """
+    start = time.perf_counter()
+    try:
+        from ..simulation import simulate
+
+        spec = planner_from_data(task["planner"], task.get("planner_module"))
+        model = model_of(task["arm"])
+        traj = trajectory_from_data(task["trajectory"])
+        source = spec.desired_source(model, traj, float(task["rtol"]), float(task["atol"]))
+        if not source.ok:
+            st = "diverged" if source.status == "diverged" else "failed"
+            return {"status": st, "message": f"backward recursion {source.status}: {source.message}",
+                    "sim_status": "skipped", "metrics": {}, "warnings": [], "seconds": time.perf_counter() - start}
+        sim = SimulationSpec.model_validate(task["simulation"])
+        opts = sim.build()
+        gain = controller_from_data(task["controller"]).build(model, source, opts.sample_period)
+        pert = ScenarioSpec.model_validate(task["scenario"]).build(sim.seed)
+        res = simulate(model, source, gain, opts, pert)
+        status = RUN_STATUS[res.status]
+        out = {"status": status, "message": "" if status == "success" else res.message, "sim_status": res.status,
+               "sim_message": res.message, "blowup_time": res.blowup_time, "metrics": res.metrics.as_row(),
+               "warnings": [w.as_dict() for w in res.metrics.warnings], "seconds": time.perf_counter() - start,
+               "sim_seconds": res.stats.seconds}
+        if task.get("series", True):
+            out["series"] = _series(res, gain)
+        return to_jsonable(out)
+    except Exception as exc:  # noqa: BLE001
+        return {**_error(exc), "seconds": time.perf_counter() - start}
+
+
+# ============================================================================= task: sweep point
+def sweep_task(task: dict) -> dict:
+    """One point of the t_f sweep.
+
+    ``task["what"] == "e2"``: |e|^2 = |Q_d(t0)|^2 + |Q_d'(t0)|^2 of the quintic at
+    this t_f (Fig. 3).  ``"closed_loop"``: plan with ``task["planner"]`` and run the
+    closed loop (no stored time series); returns the plan and the metrics.
+    """
+    start = time.perf_counter()
+    try:
+        if task["what"] == "e2":
+            from ..simulation.sweep import tf_sweep_point
+
+            pt = tf_sweep_point(model_of(task["arm"]), np.asarray(task["theta0"], float),
+                                np.asarray(task["thetaf"], float), float(task["tf"]),
+                                rtol=float(task["rtol"]), atol=float(task["atol"]))
+            ok = pt.status == "success"
+            return to_jsonable({"status": "success" if ok else pt.status,
+                                "message": "" if ok else f"backward recursion {pt.status}",
+                                "e2": _f(pt.e2), "recursion_status": pt.status,
+                                "peak_deflection_ratio": _f(pt.peak_deflection_ratio),
+                                "seconds": time.perf_counter() - start})
+        plan = plan_task(task)
+        if plan["status"] != "success":
+            return {"status": plan["status"], "message": plan.get("message", ""), "plan": plan, "metrics": {},
+                    "warnings": plan.get("warnings", []), "seconds": time.perf_counter() - start}
+        run = run_task({**task, "trajectory": plan["trajectory"], "series": False})
+        plan = {k: v for k, v in plan.items() if k != "trajectory"}
+        return {"status": run["status"], "message": run.get("message", ""), "plan": plan,
+                "metrics": run.get("metrics", {}), "sim_status": run.get("sim_status"),
+                "warnings": plan.get("warnings", []) + run.get("warnings", []),
+                "seconds": time.perf_counter() - start}
+    except Exception as exc:  # noqa: BLE001
+        return {**_error(exc), "seconds": time.perf_counter() - start}
+
+
+_TASKS: dict[str, Callable[[dict], dict]] = {"plan": plan_task, "run": run_task, "sweep": sweep_task}
+
+
+def execute_task(task: dict) -> dict:
+    """Dispatch a task by ``task["task"]`` ("plan", "run", "sweep"); never raises."""
+    try:
+        fn = _TASKS[task["task"]]
+    except KeyError:
+        return {"status": "error", "message": f"unknown task {task.get('task')!r}"}
+    return fn(task)

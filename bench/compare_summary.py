@@ -79,8 +79,10 @@ def main(argv=None) -> int:
     rep = compare(old, new, args.rtol)
     print(f"rows: {rep['rows_old']} old, {rep['rows_new']} new, {rep['rows_common']} common")
     print(f"new rows ({len(rep['new_rows'])}): {', '.join(rep['new_rows']) or '-'}")
-    print(f"new columns: {', '.join(rep['new_columns']) or '-'}; dropped columns: {', '.join(rep['dropped_columns']) or '-'}")
-    print(f"numeric columns compared ({len(rep['numeric_columns'])}, timing excluded): {', '.join(rep['numeric_columns'])}")
+    print(f"new columns: {', '.join(rep['new_columns']) or '-'}; "
+          f"dropped columns: {', '.join(rep['dropped_columns']) or '-'}")
+    print(f"numeric columns compared ({len(rep['numeric_columns'])}, timing excluded): "
+          f"{', '.join(rep['numeric_columns'])}")
     print(f"max relative difference: {rep['max_rel_diff']:.3g} (tolerance {args.rtol:g})")
     for r, c, x, y, rel in rep["violations"]:
         print(f"  DIFFERS {r} {c}: {x!r} -> {y!r} (rel {rel:.3g})")

@@ -52,6 +52,9 @@ Formats = Annotated[Optional[str], typer.Option("--format", "-f",
                                                 help="Report formats, comma separated: html,pdf "
                                                      "(default: the study's [report] formats).")]
 NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result files only.")]
+BackendName = Annotated[Optional[str], typer.Option("--backend", "-b",
+                                                     help="Execution backend (default: serial for -j 1, else process); "
+                                                          "registered: see flexopt.studies.BACKENDS.")]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -179,12 +182,24 @@ def _finish(run, quiet: bool) -> None:
         raise typer.Exit(EXIT_FAILURES)
 
 
-def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
-             command: str = "run"):
-    from .studies import make_backend, run_study
+def _backend(name: str | None, workers: int):
+    from .studies import BACKENDS, make_backend
+    from .studies.errors import did_you_mean
 
+    if name is not None and name not in BACKENDS:
+        hint = did_you_mean(name, BACKENDS)
+        raise _bad_input(f"--backend {name!r}: no such backend" + (f"; did you mean {hint!r}?" if hint else ""),
+                         [f"  expected one of: {', '.join(BACKENDS)}"])
+    return make_backend(workers, name)
+
+
+def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
+             command: str = "run", backend: str | None = None):
+    from .studies import run_study
+
+    chosen = _backend(backend, workers)
     try:
-        with make_backend(workers) as backend, _RichProgress(not quiet, verbose) as progress:
+        with chosen as backend, _RichProgress(not quiet, verbose) as progress:
             return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
                              command=command)
     except KeyboardInterrupt:
@@ -198,14 +213,14 @@ def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: b
                     "  flexopt run studies/quick.toml --out /tmp/quick --format html -j 1\n\n"
                     "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
-        out: OutDir = None, workers: Workers = 2, format: Formats = None, no_report: NoReport = False,
-        quiet: Quiet = False, verbose: Verbose = False) -> None:
+        out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
+        no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
     loaded = _load(study)
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
     parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
-    result = _execute(loaded, out_dir, parts, workers, quiet, verbose)
+    result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend)
     if not quiet and not result.summary.empty:
         _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
     if not no_report:
@@ -219,8 +234,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
           tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
                                                                  "or a list 2,3,5 (s); overrides [sweep].")] = None,
-          out: OutDir = None, workers: Workers = 2, format: Formats = None, no_report: NoReport = False,
-          quiet: Quiet = False, verbose: Verbose = False) -> None:
+          out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
+          no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
     """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
     from .studies import parse_tf_grid
 
@@ -235,7 +250,8 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         raise _bad_input(f"{study}: no [sweep] section; give a grid with --tf START:STOP:STEP")
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
-    result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep")
+    result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",
+                      backend=backend)
     if not no_report:
         _render(out_dir, fmts, quiet)
     _finish(result, quiet)
@@ -246,7 +262,8 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
-            out: OutDir = None, workers: Workers = 2, quiet: Quiet = False, verbose: Verbose = False) -> None:
+            out: OutDir = None, workers: Workers = 2, backend: BackendName = None, quiet: Quiet = False,
+            verbose: Verbose = False) -> None:
     """Run the study's planners (no sweep) and print them side by side: one column per planner."""
     loaded = _load(study)
     names = [s.name for s in loaded.study.scenarios]
@@ -257,7 +274,7 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         raise _bad_input(f"--scenario {scenario!r}: no such scenario" + (f"; did you mean {hint!r}?" if hint else ""),
                          [f"  expected one of: {', '.join(names)}"])
     out_dir = _out_dir(out, loaded.name)
-    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare")
+    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend)
     df = result.summary
     if scenario is not None and not df.empty:
         df = df[df["scenario"] == scenario]
@@ -413,6 +430,7 @@ def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm p
 
 
 def main() -> None:  # pragma: no cover - console entry point
+    """Console entry point."""
     app()
 
 

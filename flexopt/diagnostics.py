@@ -55,7 +55,8 @@ def _declare(code: str, tag: str, description: str, value: str = "", threshold: 
     return code
 
 
-DEFLECTION_DESIRED = _declare("deflection_desired", "% L", "the desired tip deflection leaves the small-deflection model",
+DEFLECTION_DESIRED = _declare("deflection_desired", "% L",
+                              "the desired tip deflection leaves the small-deflection model",
                               "peak |w_i(L_i)| / L_i along the desired motion", "validity threshold")
 DEFLECTION_SIMULATED = _declare("deflection_simulated", "% L",
                                 "the simulated tip deflection leaves the small-deflection model",

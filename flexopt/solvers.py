@@ -139,6 +139,7 @@ class SolveOutcome:
 
     @property
     def ok(self) -> bool:
+        """True when the solver reported an optimal solution."""
         return self.status == "optimal"
 
 
@@ -159,9 +160,11 @@ class DoctorReport:
 
     @property
     def working_solvers(self) -> list[str]:
+        """Names of the Pyomo solver interfaces that solved the probe problem correctly."""
         return [p.name for p in self.probes if p.solved]
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as plain data (JSON)."""
         d = asdict(self)
         d["working_solvers"] = self.working_solvers
         return d

@@ -186,6 +186,7 @@ def test_bad_inputs_of_commands_exit_2(tmp_path):
              ("sweep", QUICK, "--tf", "1:2", "--out", out),
              ("sweep", QUICK, "--tf", "2:1:0.5", "--out", out),
              ("run", QUICK, "--format", "docx", "--out", out),
+             ("run", QUICK, "--backend", "dsak", "--out", out),
              ("compare", QUICK, "--scenario", "nominl", "--out", out),
              ("report", tmp_path / "nothing-here"),
              ("arm", "tabel1"),
@@ -218,10 +219,17 @@ def test_run_failure_exit_1_results_written(tmp_path):
 
 # ----------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
+def quick(tmp_path_factory, quick_results):
+    """The session's quick-study results run again through the CLI: every point comes from the cache, the CLI
+    writes the tables, the metadata and the report."""
+    import shutil
+
     out = tmp_path_factory.mktemp("quick") / "results"
+    shutil.copytree(quick_results, out)
     r = invoke("run", QUICK, "--out", out, "--quiet")
     assert r.exit_code == 0, _text(r)
+    counts = json.loads((out / "metadata.json").read_text())["counts"]
+    assert all(c["computed"] == 0 and c["reused"] > 0 for c in counts.values()), counts
     return out
 
 

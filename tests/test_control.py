@@ -23,13 +23,8 @@ THF = np.array([np.pi / 2, np.pi / 2])
 
 
 @pytest.fixture(scope="module")
-def arm():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
-def slow(arm):
-    return backward_recursion(arm, quintic([0, 0], THF, 5.0))
+def slow(model):
+    return backward_recursion(model, quintic([0, 0], THF, 5.0))
 
 
 def elastic_part(model, x):
@@ -38,38 +33,38 @@ def elastic_part(model, x):
 
 
 # ----------------------------------------------------------------------------- consistency
-def test_feedforward_alone_brings_the_plant_to_rest(arm):
+def test_feedforward_alone_brings_the_plant_to_rest(model):
     """Start ON the desired state, apply u_ff(t) only (continuous time): the arm ends at rest at t_f,
     to within the recursion tolerance, and the error shrinks monotonically as that tolerance tightens."""
     tf = 5.0
     traj = quintic([0, 0], THF, tf)
     errors, joint_errors = [], []
     for rtol in (1e-5, 1e-7, 1e-9):
-        rec = backward_recursion(arm, traj, rtol=rtol, atol=1e-2 * rtol)
+        rec = backward_recursion(model, traj, rtol=rtol, atol=1e-2 * rtol)
         assert rec.ok
-        sol = solve_ivp(lambda t, x: arm.rhs(t, x, rec.feedforward_at(t)), (0.0, tf), rec.initial_state,
+        sol = solve_ivp(lambda t, x: model.rhs(t, x, rec.feedforward_at(t)), (0.0, tf), rec.initial_state,
                         method="DOP853", rtol=1e-11, atol=1e-13)
         assert sol.success
         x_end = sol.y[:, -1]
-        errors.append(np.linalg.norm(elastic_part(arm, x_end)))
-        joint_errors.append(np.abs(x_end[:arm.n] - THF).max())
+        errors.append(np.linalg.norm(elastic_part(model, x_end)))
+        joint_errors.append(np.abs(x_end[:model.n] - THF).max())
     # the elastic state at t_f is far below its initial size |e| and falls with the recursion tolerance
-    e0 = np.sqrt(backward_recursion(arm, traj).e2)
+    e0 = np.sqrt(backward_recursion(model, traj).e2)
     assert errors[-1] < 1e-6 * e0
     assert errors[0] > errors[1] > errors[2]
     assert errors[0] > 10 * errors[2]
     assert joint_errors[-1] < 1e-7
 
 
-def test_desired_motion_satisfies_both_halves_of_the_model(arm, slow):
+def test_desired_motion_satisfies_both_halves_of_the_model(model, slow):
     """u_ff (Eq. 10) applied at x_d(t) reproduces Theta_d'' and Q_d'' (Eq. 4-5) in the full forward dynamics."""
     t = np.linspace(0.0, 5.0, 23)
     d = slow.desired(t)
     for i in range(t.size):
-        acc = arm.forward_dynamics(np.r_[d.theta[i], d.Q[i]], np.r_[d.dtheta[i], d.dQ[i]], d.u_ff[i])
+        acc = model.forward_dynamics(np.r_[d.theta[i], d.Q[i]], np.r_[d.dtheta[i], d.dQ[i]], d.u_ff[i])
         scale = 1.0 + np.abs(acc).max()
-        assert np.allclose(acc[:arm.n], d.ddtheta[i], atol=1e-10 * scale)
-        assert np.allclose(acc[arm.n:], d.ddQ[i], atol=1e-10 * scale)
+        assert np.allclose(acc[:model.n], d.ddtheta[i], atol=1e-10 * scale)
+        assert np.allclose(acc[model.n:], d.ddQ[i], atol=1e-10 * scale)
 
 
 def test_scalar_feedforward_matches_the_grid_evaluation(slow):
@@ -80,7 +75,7 @@ def test_scalar_feedforward_matches_the_grid_evaluation(slow):
         assert np.allclose(slow.desired(ti).u_ff, u[i], rtol=1e-13, atol=1e-13)
 
 
-def test_dense_output_is_a_solution_of_eq11(arm, slow):
+def test_dense_output_is_a_solution_of_eq11(model, slow):
     """Q_d' is the derivative of Q_d and Q_d'' (Eq. 11) the derivative of Q_d' along the dense output."""
     t = np.linspace(0.2, 4.8, 15)
     h = 1e-4
@@ -91,7 +86,7 @@ def test_dense_output_is_a_solution_of_eq11(arm, slow):
 
 
 # ----------------------------------------------------------------------------- boundary values, |e|^2
-def test_rest_at_tf_by_construction_and_rest_outside(arm, slow):
+def test_rest_at_tf_by_construction_and_rest_outside(model, slow):
     assert np.all(slow.solution.y_nodes[0] == 0.0)
     d = slow.desired(np.array([-1.0, 5.0, 6.0]))
     assert np.all(d.Q == 0) and np.all(d.dQ == 0)
@@ -100,8 +95,8 @@ def test_rest_at_tf_by_construction_and_rest_outside(arm, slow):
     assert np.all(d.dtheta[[0, 2]] == 0) and np.all(d.ddtheta[[0, 2]] == 0)
     assert np.allclose(d.u_ff, 0.0, atol=1e-14)  # h_r at rest, no gravity
     x0 = slow.initial_state
-    assert x0.shape == (2 * arm.N,)
-    assert np.array_equal(elastic_part(arm, x0), np.r_[slow.Q0, slow.dQ0])
+    assert x0.shape == (2 * model.N,)
+    assert np.array_equal(elastic_part(model, x0), np.r_[slow.Q0, slow.dQ0])
     assert slow.e2 == pytest.approx(slow.Q0 @ slow.Q0 + slow.dQ0 @ slow.dQ0)
     assert slow.e2 > 0 and 0 < slow.peak_deflection_ratio < 0.1
 
@@ -118,15 +113,15 @@ def test_static_feedforward_with_gravity():
         assert np.abs(h[:model.n]).max() > 1.0
 
 
-def test_faster_motion_has_much_larger_initial_elastic_error(arm, slow):
-    fast = backward_recursion(arm, quintic([0, 0], THF, 2.0))
+def test_faster_motion_has_much_larger_initial_elastic_error(model, slow):
+    fast = backward_recursion(model, quintic([0, 0], THF, 2.0))
     assert fast.ok
     assert fast.e2 > 100 * slow.e2
     assert fast.peak_deflection_ratio > 3 * slow.peak_deflection_ratio
 
 
-def test_zero_motion_gives_zero_elastic_motion(arm):
-    rec = backward_recursion(arm, quintic([0.4, -0.3], [0.4, -0.3], 3.0))
+def test_zero_motion_gives_zero_elastic_motion(model):
+    rec = backward_recursion(model, quintic([0.4, -0.3], [0.4, -0.3], 3.0))
     assert rec.ok
     assert rec.e2 == 0.0
     assert np.all(rec.solution.y_nodes == 0.0)
@@ -147,12 +142,12 @@ def test_reversed_motion_flips_the_elastic_motion_one_link():
     assert np.array_equal(plus.solution.y_nodes, -minus.solution.y_nodes)
 
 
-def test_mirror_symmetry_and_base_rotation_two_links(arm):
+def test_mirror_symmetry_and_base_rotation_two_links(model):
     """n = 2, no gravity: the mirror image of a motion from Theta = 0 has the opposite Q_d; rotating the
     base angle theta_1 leaves Q_d unchanged (M and h depend on relative angles only)."""
-    ref = backward_recursion(arm, quintic([0, 0], THF, 3.0))
-    mirror = backward_recursion(arm, quintic([0, 0], -THF, 3.0))
-    shifted = backward_recursion(arm, quintic([0.7, 0], THF + [0.7, 0], 3.0))
+    ref = backward_recursion(model, quintic([0, 0], THF, 3.0))
+    mirror = backward_recursion(model, quintic([0, 0], -THF, 3.0))
+    shifted = backward_recursion(model, quintic([0.7, 0], THF + [0.7, 0], 3.0))
     scale = np.abs(ref.solution.y_nodes).max()
     assert np.allclose(mirror.Q0, -ref.Q0, atol=1e-12 * scale) and np.allclose(mirror.dQ0, -ref.dQ0, atol=1e-12 * scale)
     assert np.allclose(shifted.Q0, ref.Q0, atol=1e-12 * scale) and np.allclose(shifted.dQ0, ref.dQ0, atol=1e-12 * scale)
@@ -181,18 +176,18 @@ def test_realistic_damping_changes_little(slow):
     assert np.linalg.norm(y - y_ref) < 0.3 * np.linalg.norm(y_ref)
 
 
-def test_step_limit_is_a_failure_status(arm):
-    rec = backward_recursion(arm, quintic([0, 0], THF, 5.0), max_steps=5)
+def test_step_limit_is_a_failure_status(model):
+    rec = backward_recursion(model, quintic([0, 0], THF, 5.0), max_steps=5)
     assert rec.status == "failed" and "step limit" in rec.message
     assert np.isfinite(rec.e2) and rec.t_stop > 0
 
 
-def test_option_validation(arm):
+def test_option_validation(model):
     traj = quintic([0, 0], THF, 5.0)
     with pytest.raises(ValueError, match="rtol"):
-        backward_recursion(arm, traj, rtol=0.0)
+        backward_recursion(model, traj, rtol=0.0)
     with pytest.raises(ValueError, match="joints"):
-        backward_recursion(arm, quintic([0], [1], 5.0))
+        backward_recursion(model, quintic([0], [1], 5.0))
 
 
 # ----------------------------------------------------------------------------- feedforward
@@ -213,27 +208,27 @@ def _rigid_two_link(model, theta, dtheta, ddtheta):
     return out
 
 
-def test_feedforward_with_zero_elastic_motion_is_the_rigid_computed_torque(arm):
+def test_feedforward_with_zero_elastic_motion_is_the_rigid_computed_torque(model):
     traj = quintic([0.2, -0.4], [1.9, 1.3], 2.5)
     t = np.linspace(-0.5, 3.0, 41)
     s = traj.evaluate(t)
-    u = rigid_computed_torque(arm, traj, t)
-    assert np.allclose(u, _rigid_two_link(arm, s.theta, s.dtheta, s.ddtheta), rtol=1e-12, atol=1e-12)
-    z = np.zeros((t.size, arm.ne))
-    assert np.array_equal(feedforward(arm, traj, t, z, z, z), u)
+    u = rigid_computed_torque(model, traj, t)
+    assert np.allclose(u, _rigid_two_link(model, s.theta, s.dtheta, s.ddtheta), rtol=1e-12, atol=1e-12)
+    z = np.zeros((t.size, model.ne))
+    assert np.array_equal(feedforward(model, traj, t, z, z, z), u)
     for i in (5, 20, 33):
-        p = arm.partition(np.r_[s.theta[i], np.zeros(arm.ne)], np.r_[s.dtheta[i], np.zeros(arm.ne)])
+        p = model.partition(np.r_[s.theta[i], np.zeros(model.ne)], np.r_[s.dtheta[i], np.zeros(model.ne)])
         assert np.allclose(u[i], p.M_rr @ s.ddtheta[i] + p.h_r, rtol=1e-12, atol=1e-12)
 
 
-def test_feedforward_computes_eq11_acceleration_when_omitted(arm, slow):
+def test_feedforward_computes_eq11_acceleration_when_omitted(model, slow):
     t = np.linspace(0.0, 5.0, 11)
     d = slow.desired(t)
-    assert np.allclose(feedforward(arm, slow.trajectory, t, d.Q, d.dQ), d.u_ff, rtol=1e-13, atol=1e-13)
-    ddQ = elastic_acceleration(arm, d.theta, d.dtheta, d.ddtheta, d.Q, d.dQ)
+    assert np.allclose(feedforward(model, slow.trajectory, t, d.Q, d.dQ), d.u_ff, rtol=1e-13, atol=1e-13)
+    ddQ = elastic_acceleration(model, d.theta, d.dtheta, d.ddtheta, d.Q, d.dQ)
     assert np.array_equal(ddQ, d.ddQ)
     with pytest.raises(ValueError, match="shape"):
-        elastic_acceleration(arm, d.theta, d.dtheta, d.ddtheta, d.Q[:, :2], d.dQ)
+        elastic_acceleration(model, d.theta, d.dtheta, d.ddtheta, d.Q[:, :2], d.dQ)
 
 
 # ----------------------------------------------------------------------------- gains
@@ -271,51 +266,41 @@ def _independent_abscissa(model, x, u, k, ratio):
     return np.linalg.eigvals(A - k * B @ G).real.max()
 
 
-def test_schedule_gain_meets_its_criterion(arm, slow):
+def test_schedule_gain_meets_its_criterion(model, slow):
     t = np.linspace(0.0, 5.0, 9)
-    sg = schedule_gain(arm, slow, t_grid=t, margin=0.05)
+    sg = schedule_gain(model, slow, t_grid=t, margin=0.05)
     assert np.all(sg.k > 0) and sg.feasible.all()
-    assert np.allclose(sg.sigma, 0.05 * arm.locked_frequencies([0, 0])[0], rtol=0.1)
+    assert np.allclose(sg.sigma, 0.05 * model.locked_frequencies([0, 0])[0], rtol=0.1)
     d = slow.desired(t)
     k_lo = sg.k.min()
     for i in range(t.size):
-        a = _independent_abscissa(arm, d.state[i], d.u_ff[i], sg.k[i], 0.5)
+        a = _independent_abscissa(model, d.state[i], d.u_ff[i], sg.k[i], 0.5)
         assert a <= -sg.sigma[i] * (1 - 1e-4)
         assert a == pytest.approx(sg.abscissa[i], abs=1e-4 * sg.sigma[i])
         # smallest: 5 % less gain misses the margin
-        assert _independent_abscissa(arm, d.state[i], d.u_ff[i], sg.k[i] / 1.05, 0.5) > -sg.sigma[i]
+        assert _independent_abscissa(model, d.state[i], d.u_ff[i], sg.k[i] / 1.05, 0.5) > -sg.sigma[i]
     # gain samples follow k(t) with Kd = 0.5 Kp
     s = sg.sample(t)
     assert np.allclose(s.Kp[:, 1], sg.k) and np.allclose(s.Kd, 0.5 * s.Kp)
     assert k_lo > 1.0  # the margin is not met by the lowest gains
 
 
-def test_schedule_gain_flags_unreachable_margin(arm, slow):
-    sg = schedule_gain(arm, slow, t_grid=[2.5], margin=5.0)
+def test_schedule_gain_flags_unreachable_margin(model, slow):
+    sg = schedule_gain(model, slow, t_grid=[2.5], margin=5.0)
     assert not sg.feasible.any()
     assert sg.abscissa[0] > -sg.sigma[0]
     with pytest.raises(ValueError, match="margin"):
-        schedule_gain(arm, slow, margin=0.0)
+        schedule_gain(model, slow, margin=0.0)
 
 
-def test_public_api_is_documented():
-    import flexopt.control as control
-
-    for name in control.__all__:
-        doc = getattr(control, name).__doc__
-        assert doc and doc.strip(), f"{name} has no docstring"
-    for fn in (backward_recursion, feedforward, schedule_gain):
-        assert "Eq." in fn.__doc__ and "Returns" in fn.__doc__
-
-
-def test_sampled_schedule_tends_to_continuous_and_flags_slow_sampling(arm, slow):
+def test_sampled_schedule_tends_to_continuous_and_flags_slow_sampling(model, slow):
     """A fast zero-order hold reproduces the continuous schedule; at the testbed's 5 ms the joint-2 velocity
     gain 0.5 k exceeds what its hub inertia tolerates (about 2 J_hub / Ts) and the margin is out of reach."""
     t = [1.0, 2.5, 4.0]
-    cont = schedule_gain(arm, slow, t_grid=t)
-    fast = schedule_gain(arm, slow, t_grid=t, sample_period=1e-4)
+    cont = schedule_gain(model, slow, t_grid=t)
+    fast = schedule_gain(model, slow, t_grid=t, sample_period=1e-4)
     assert fast.feasible.all() and fast.sample_period == 1e-4
     assert np.allclose(fast.k, cont.k, rtol=0.02)
-    slow_zoh = schedule_gain(arm, slow, t_grid=t, sample_period=5e-3)
+    slow_zoh = schedule_gain(model, slow, t_grid=t, sample_period=5e-3)
     assert not slow_zoh.feasible.any()
     assert np.all(slow_zoh.abscissa > -slow_zoh.sigma)

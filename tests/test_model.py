@@ -17,11 +17,6 @@ RNG = np.random.default_rng(1234)
 
 
 @pytest.fixture(scope="module")
-def arm2():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
 def arm3g():
     """A three-link arm with uneven modes, damping off, gravity on."""
     links = (
@@ -38,7 +33,7 @@ def random_state(model, scale_q=0.05, scale_v=0.5):
     return q, qd
 
 
-@pytest.mark.parametrize("name", ["arm2", "arm3g"])
+@pytest.mark.parametrize("name", ["model", "arm3g"])
 def test_mass_matrix_symmetric_positive_definite(name, request):
     model = request.getfixturevalue(name)
     for _ in range(50):
@@ -48,7 +43,7 @@ def test_mass_matrix_symmetric_positive_definite(name, request):
         assert np.linalg.eigvalsh(M).min() > 0
 
 
-@pytest.mark.parametrize("name", ["arm2", "arm3g"])
+@pytest.mark.parametrize("name", ["model", "arm3g"])
 def test_power_balance_mdot_minus_2c(name, request):
     """q'^T h_c = 1/2 q'^T Mdot q' (the skew-symmetry of Mdot - 2C), gravity removed."""
     model = request.getfixturevalue(name)
@@ -91,7 +86,7 @@ def _simulate(model, x0, t_end, u_fun=None, rtol=1e-11, atol=1e-12):
                      rtol=rtol, atol=atol, dense_output=False)
 
 
-@pytest.mark.parametrize("name", ["arm2", "arm3g"])
+@pytest.mark.parametrize("name", ["model", "arm3g"])
 def test_free_motion_conserves_energy(name, request):
     model = request.getfixturevalue(name)
     q, qd = random_state(model, scale_q=0.02, scale_v=0.3)
@@ -102,18 +97,18 @@ def test_free_motion_conserves_energy(name, request):
     assert drift < 1e-7, drift
 
 
-def test_energy_rate_equals_joint_power(arm2):
+def test_energy_rate_equals_joint_power(model):
     """dE/dt = Theta'^T u (no damping) and dE/dt = Theta'^T u - q'^T D q' (damped)."""
     u_fun = lambda t: np.array([0.8 * math.sin(2 * t), -0.3 * math.cos(3 * t)])
-    x0 = np.zeros(2 * arm2.N)
-    for model in (arm2, ArmModel(table1().with_damping(0.02))):
-        sol = _simulate(model, x0, 4.0, u_fun)
+    x0 = np.zeros(2 * model.N)
+    for m in (model, ArmModel(table1().with_damping(0.02))):
+        sol = _simulate(m, x0, 4.0, u_fun)
         y = sol.y[:, -1]
-        E1 = model.energy(y[:model.N], y[model.N:2 * model.N]).total
+        E1 = m.energy(y[:m.N], y[m.N:2 * m.N]).total
         work, loss = y[-2], y[-1]
         assert abs(work) > 1e-2  # the input really did work
         assert abs(E1 - (work - loss)) < 1e-8 * max(1.0, abs(work))
-        if model.D.any():
+        if m.D.any():
             assert loss > 1e-6
 
 
@@ -137,14 +132,14 @@ def _rigid_two_link(arm: Arm):
     return M, h
 
 
-def test_rigid_blocks_match_closed_form_two_link(arm2):
-    M_rigid, h_rigid = _rigid_two_link(arm2.arm)
+def test_rigid_blocks_match_closed_form_two_link(model):
+    M_rigid, h_rigid = _rigid_two_link(model.arm)
     for _ in range(20):
         th = RNG.uniform(-np.pi, np.pi, 2)
         w = RNG.normal(0, 1, 2)
-        q = np.concatenate([th, np.zeros(arm2.ne)])
-        qd = np.concatenate([w, np.zeros(arm2.ne)])
-        P = arm2.partition(q, qd)
+        q = np.concatenate([th, np.zeros(model.ne)])
+        qd = np.concatenate([w, np.zeros(model.ne)])
+        P = model.partition(q, qd)
         assert np.allclose(P.M_rr, M_rigid(th), rtol=1e-12, atol=1e-12)
         assert np.allclose(P.h_r, h_rigid(th, w), rtol=1e-10, atol=1e-12)
 
@@ -183,7 +178,7 @@ def test_single_link_linear_model_in_closed_form():
     assert np.allclose(model.locked_frequencies([0.0]), ms.omega, rtol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["arm2", "arm3g"])
+@pytest.mark.parametrize("name", ["model", "arm3g"])
 def test_numeric_algebraic_and_sympy_agree(name, request):
     """The numba kernels, the algebraic (Pyomo-facing) path and sympy itself agree to round-off."""
     pyo = pytest.importorskip("pyomo.environ")
@@ -213,18 +208,18 @@ def test_numeric_algebraic_and_sympy_agree(name, request):
     assert np.allclose([pyo.value(e) for e in he], h_num[model.n:], rtol=1e-12, atol=1e-12)
 
 
-def test_tip_positions_stretched_arm(arm2):
-    q = np.zeros(arm2.N)
-    tips = arm2.tip_positions(q)
-    L1, L2 = (l.length for l in arm2.arm.links)
+def test_tip_positions_stretched_arm(model):
+    q = np.zeros(model.N)
+    tips = model.tip_positions(q)
+    L1, L2 = (l.length for l in model.arm.links)
     assert np.allclose(tips, [[L1, 0], [L1 + L2, 0]])
     q[:2] = [np.pi / 2, np.pi / 2]
-    assert np.allclose(arm2.tip_positions(q), [[0, L1], [-L2, L1]], atol=1e-12)
+    assert np.allclose(model.tip_positions(q), [[0, L1], [-L2, L1]], atol=1e-12)
     # a pure first-link deflection moves the second tip by w + L2 * w'
-    q = np.zeros(arm2.N)
+    q = np.zeros(model.N)
     q[2] = 1e-3
-    ms = arm2.mode_shapes[0]
-    tips = arm2.tip_positions(q)
+    ms = model.mode_shapes[0]
+    tips = model.tip_positions(q)
     assert math.isclose(tips[0, 1], 1e-3 * ms.tip[0], rel_tol=1e-12)
     assert math.isclose(tips[1, 1], 1e-3 * ms.tip[0] + L2 * math.sin(1e-3 * ms.tip_slope[0]), rel_tol=1e-9)
 

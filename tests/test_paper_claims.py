@@ -39,11 +39,6 @@ OPTIONS = {
 
 
 @pytest.fixture(scope="module")
-def model():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
 def lengths(model):
     return np.array([link.length for link in model.arm.links])
 

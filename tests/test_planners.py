@@ -28,11 +28,6 @@ UMAX = np.array([20.0, 2.0])
 
 
 @pytest.fixture(scope="module")
-def model():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
 def plan_m1(model):
     """The m = 1 optimum (2 coefficients for 8 initial elastic conditions: isolated, J* > 0)."""
     return OptimalPlanProblem(model, TH0, THF, TF, 1).solve("nelder-mead")
@@ -201,22 +196,3 @@ def test_on_iteration_reports_a_non_increasing_best_cost(model):
     J = np.array([s.J_tilde for s in seen])
     assert np.all(np.diff(J) <= 0) and J[-1] < r.J_quintic
     assert np.all(np.diff(r.history[:, 1]) <= 0) and r.history[-1, 0] == r.n_recursions
-
-
-def test_public_api_is_documented():
-    import inspect
-
-    import flexopt.planners as planners
-
-    for name in planners.__all__:
-        obj = getattr(planners, name)
-        if not (inspect.isclass(obj) or inspect.isfunction(obj)):
-            continue
-        assert (obj.__doc__ or "").strip(), f"{name} has no docstring"
-        if inspect.isclass(obj):
-            for key, v in vars(obj).items():
-                f = v.fget if isinstance(v, property) else v
-                if not key.startswith("_") and callable(f):
-                    assert (f.__doc__ or "").strip(), f"{name}.{key} has no docstring"
-    for obj in (planners.initial_elastic_cost, planners.OptimalPlanProblem, planners.CollocationPlanProblem):
-        assert "Eq. (1" in obj.__doc__

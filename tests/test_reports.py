@@ -15,7 +15,7 @@ import pytest
 from flexopt.reports import build_figures, render_report
 from flexopt.reports.figures import warning_flag
 from flexopt.reports.html import html_text
-from flexopt.studies import SerialBackend, load_results, load_study, run_study
+from flexopt.studies import load_results
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -23,11 +23,10 @@ PDFTOPPM = shutil.which("pdftoppm")
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
+def results(tmp_path_factory, quick_results):
     """The quick study's results, with the per-point caches deleted: a report must need only the tables."""
     out = tmp_path_factory.mktemp("report") / "quick"
-    run = run_study(load_study(ROOT / "studies" / "quick.toml"), out, backend=SerialBackend())
-    assert run.ok, run.failures
+    shutil.copytree(quick_results, out)
     shutil.rmtree(out / "points")
     shutil.rmtree(out / "sweep")
     return out
@@ -81,13 +80,23 @@ def test_sweep_figure_shows_every_sweep_planner(results):
     assert labels == ["method", "optimal", "rigid"]  # the study's order, the optimal included
 
 
-def test_warning_flags():
-    txt = ("desired tip deflection reaches 0.157 of the link length (validity threshold 0.1); "
-           "simulated tip deflection reaches 0.156 of the link length (validity threshold 0.1)")
-    assert warning_flag(txt) == "⚠ 15.7 % L"
-    assert warning_flag(float("nan")) == warning_flag("") == warning_flag(None) == ""
-    assert warning_flag("torque saturated at 3 joint samples; " + txt) == "⚠ 15.7 % L, u sat."
-    assert warning_flag("something new") == "⚠ warning"
+def test_warning_flags_read_codes_and_value_columns_not_text():
+    row = {"warning_codes": "deflection_desired deflection_simulated", "peak_deflection_ratio_desired": 0.157,
+           "peak_deflection_ratio_sim": 0.156, "warnings": "reworded prose the flag never reads"}
+    assert warning_flag(row) == "⚠ 15.7 % L"
+    assert warning_flag({**row, "warning_codes": "deflection_simulated"}) == "⚠ 15.6 % L"
+    assert warning_flag({"warning_codes": float("nan"), "warnings": "text"}) == warning_flag({}) == ""
+    assert warning_flag({**row, "warning_codes": "torque_saturated " + row["warning_codes"]}) == "⚠ 15.7 % L, u sat."
+    assert warning_flag({"warning_codes": "sampled_loop_unstable zoh_gain_bound"}) == "⚠ ρ ≥ 1, T_s bound"
+    assert warning_flag({"warning_codes": "some_future_code"}) == "⚠ some_future_code"  # never silently dropped
+
+
+def test_every_warning_code_has_a_distinct_flag():
+    from flexopt.diagnostics import WARNING_CODES
+
+    tags = {c: warning_flag({"warning_codes": c}) for c in WARNING_CODES}
+    assert all(t.startswith("⚠ ") and t != "⚠ " for t in tags.values())
+    assert len(set(tags.values())) >= len(tags) - 2  # the two deflection codes share "% L", the two stops "stopped"
 
 
 def test_html_table_flags_warnings_and_lists_them_once(results):
@@ -97,7 +106,10 @@ def test_html_table_flags_warnings_and_lists_them_once(results):
     long = ("desired tip deflection reaches 0.157 of the link length (validity threshold 0.1); "
             "simulated tip deflection reaches 0.203 of the link length (validity threshold 0.1)")
     summary["warnings"] = summary["warnings"].astype(object)
+    summary["warning_codes"] = summary["warning_codes"].astype(object)
     summary.loc[1, "warnings"] = long
+    summary.loc[1, "warning_codes"] = "deflection_desired deflection_simulated"
+    summary.loc[1, ["peak_deflection_ratio_desired", "peak_deflection_ratio_sim"]] = [0.157, 0.203]
     html = html_text(replace(res, summary=summary), figures=[])
     table = html[html.index('<h2 id="summary">'):html.index('<h3 id="warnings">')]
     cells = re.findall(r"<td[^>]*>.*?</td>", table)
@@ -180,15 +192,3 @@ def test_pdf_is_paginated_and_not_blank(rendered, tmp_path):
 def test_report_formats_are_validated(results):
     with pytest.raises(ValueError, match="formats"):
         render_report(results, formats=("docx",))
-
-
-def test_report_api_is_documented():
-    import inspect
-
-    from flexopt import reports
-    from flexopt.reports import figures, html, pdf
-
-    for mod in (reports, figures, html, pdf):
-        missing = [n for n in mod.__all__ if (inspect.isroutine(getattr(mod, n)) or inspect.isclass(getattr(mod, n)))
-                   and not (getattr(mod, n).__doc__ or "").strip()]
-        assert not missing, (mod.__name__, missing)

@@ -38,11 +38,6 @@ THF = np.array([0.9, 0.4])
 
 
 @pytest.fixture(scope="module")
-def model():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
 def at_rest(model):
     """A zero motion (Theta0 -> Theta0): rigid computed torque is identically zero."""
     return rigid_desired(model, quintic(TH0, TH0, 1.0))
@@ -387,16 +382,3 @@ def test_check_sampled_loop_along_a_motion(model):
     np.testing.assert_allclose(chk.theta[[0, -1]], [TH0, THF], atol=1e-12)
     assert chk.stable and chk.max_spectral_radius == np.max(chk.spectral_radius)
     assert chk.loops[0].matrix.shape == (2 * model.N + 4, 2 * model.N + 4)  # plant + theta_{k-1} + filter
-
-
-def test_public_api_is_documented():
-    import flexopt.simulation.closed_loop as cl
-    import flexopt.simulation.stability as st
-
-    for mod in (cl, st):
-        for name in mod.__all__:
-            obj = getattr(mod, name)
-            if callable(obj):
-                assert obj.__doc__ and obj.__doc__.strip(), f"{mod.__name__}.{name} has no docstring"
-    for fn in (cl.simulate, st.sampled_closed_loop):
-        assert "Eq." in fn.__doc__ and "Returns" in fn.__doc__

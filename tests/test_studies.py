@@ -302,11 +302,103 @@ def test_tasks_never_raise():
     assert r["status"] == "error" and "tf" in r["message"] and "Traceback" in r["traceback"]
 
 
-# ----------------------------------------------------------------------------- docs
-@pytest.mark.parametrize("mod", [schema_mod, errors_mod, results_mod, backend_mod, runner_mod],
-                         ids=lambda m: m.__name__)
-def test_public_api_is_documented(mod):
-    missing = [name for name in getattr(mod, "__all__", []) if inspect.isroutine(getattr(mod, name))
-               or inspect.isclass(getattr(mod, name))
-               if not (getattr(mod, name).__doc__ or "").strip()]
-    assert not missing, f"undocumented: {missing}"
+# ----------------------------------------------------------------------------- cache key
+def _edit(path: Path) -> None:
+    path.write_text(path.read_text() + "\n# an edit\n")
+
+
+def test_code_hash_covers_the_task_code_and_not_the_presentation(tmp_path):
+    """The cache key hashes what computes results (task functions, specs, planner kinds, physics), not the
+    tables, the metadata, the orchestration, the schema's error messages or the reports."""
+    import shutil
+
+    import flexopt
+
+    src = Path(flexopt.__file__).resolve().parent
+    root = tmp_path / "flexopt"
+    shutil.copytree(src, root, ignore=shutil.ignore_patterns("__pycache__"))
+    h = runner_mod.code_hash.__wrapped__  # the uncached function: the copy changes under it
+    base = h(root)
+    assert base == runner_mod.code_hash()  # same files, same hash, wherever the tree lives
+    for presentation in ("studies/tables.py", "studies/runner.py", "studies/schema.py", "studies/results.py",
+                         "reports/figures.py", "cli.py"):
+        _edit(root / presentation)
+        assert h(root) == base, presentation
+    for physics in ("studies/tasks.py", "studies/specs.py", "studies/planners/quintic.py", "simulation/closed_loop.py",
+                    "planners/collocation.py", "control/recursion.py", "diagnostics.py"):
+        before = h(root)
+        _edit(root / physics)
+        assert h(root) != before, physics
+
+
+def test_a_table_change_keeps_every_cached_point(results_copy, quick_study, monkeypatch):
+    """Re-running with different table code (here: an extra summary column) recomputes nothing."""
+    from flexopt.studies import tables
+
+    real = tables.summary_table
+    monkeypatch.setattr(tables, "summary_table", lambda runs: real(runs).assign(extra_column=1.0))
+    run = runner_mod.run_study(quick_study, results_copy, backend=SerialBackend())
+    assert all(c["computed"] == 0 and c["reused"] > 0 for c in run.counts.values()), run.counts
+    assert (pd.read_csv(results_copy / "summary.csv")["extra_column"] == 1.0).all()
+
+
+def test_point_keys_change_with_the_code_hash(monkeypatch):
+    study = parse_study(TWO_TF + "[controller]\nKp = [13.0, 10.0]\n").study
+    before = _run_keys(study)
+    monkeypatch.setattr(runner_mod, "code_hash", lambda root=None: "another-physics")
+    after = _run_keys(study)
+    assert before.keys() == after.keys() and not set(before.values()) & set(after.values())
+
+
+# ----------------------------------------------------------------------------- specs build the domain objects
+def test_specs_build_the_domain_objects(model):
+    from flexopt.control import ConstantGain, ScheduledGain
+    from flexopt.simulation import Perturbation
+    from flexopt.studies.specs import controller_from_data
+
+    s = parse_study(CONTROLLERS.replace('name = "disturbed"\npreset = "paper"',
+                                        'name = "disturbed"\npreset = "paper"\nnoise = 0.0\ndq0_first_mode = 2e-3')
+                    + "[simulation]\nu_limit = [5.0, 2.0]\nseed = 3\n").study
+    nominal, disturbed = (sc.build(s.simulation.seed) for sc in s.scenarios)
+    assert nominal == Perturbation(seed=3)
+    assert disturbed == Perturbation(m_tip_scale=1.1, EI_scale=0.8, dtheta0=1e-2, dq0=2e-3, seed=3)  # preset, then keys
+    opts = s.simulation.build()
+    assert (opts.sample_period, opts.u_limit, opts.output_period) == (0.002, (5.0, 2.0), 0.01)
+    assert s.simulation.build(1e-4).sample_period == 1e-4 and s.simulation.build("continuous").sample_period is None
+    gain = s.controller_named("paper").build(model, None, 0.002)
+    assert isinstance(gain, ConstantGain) and list(gain.Kp) == [13.0, 10.0]
+    kt = controller_from_data(s.controller_named("kt").physics())
+    from flexopt.control import backward_recursion
+    from flexopt.trajectories import quintic
+
+    sg = kt.build(model, backward_recursion(model, quintic([0, 0], [1.5707963, 1.5707963], 5.0)), 1e-4)
+    assert isinstance(sg, ScheduledGain) and sg.ratio == 0.5 and sg.sample_period == 1e-4
+
+
+def test_domain_rules_are_reported_at_their_keys():
+    """The schema reports the domain constructors' own rules (SimulationOptions, Perturbation, the planners')."""
+    e = _err(BASE + "[simulation]\nsample_period = 'continuous'\nencoder_counts = 2000\n")
+    assert e.issues[0].path == "simulation.encoder_counts" and "needs a sampled controller" in e.issues[0].message
+    e = _err(BASE + "[simulation]\nu_limit = [1.0, 2.0, 3.0]\n")
+    assert e.issues[0].path == "simulation.u_limit" and e.issues[0].expected == "one value or 2 values"
+    e = _err(BASE + "[[scenarios]]\nname = 'x'\ndtheta0 = [0.1, 0.2, 0.3]\n")
+    assert e.issues[0].path == "scenarios[0].dtheta0" and "3 entries" in e.issues[0].message
+    e = _err(BASE + "[[planners]]\nkind = 'optimal'\ntorque_weight = 1.0\n")
+    assert e.issues[0].path == "planners[1].u_max" and "needs u_max" in e.issues[0].message
+    e = _err(BASE + "[[planners]]\nkind = 'optimal'\noptimizer = 'nelder_mead'\n")
+    from flexopt.planners import METHODS
+
+    assert e.issues[0].expected == "one of: " + ", ".join(repr(m) for m in METHODS)
+
+
+def test_every_planner_gets_the_study_tolerances(model):
+    """The study's recursion tolerances reach every planner, collocation included (it used to drop atol)."""
+    from flexopt.planners.collocation import recursion_atol
+    from flexopt.studies.planners import CollocationPlanner, OptimalPlanner, PlanProblem
+
+    prob = PlanProblem(model, np.zeros(2), np.full(2, 1.0), 3.0, 1e-7, 3e-12)
+    for free in (False, True):
+        c = CollocationPlanner(kind="collocation", m=1, nfe=4, free=free).problem(prob)
+        assert (c.options.rtol, recursion_atol(c.options)) == (1e-7, 3e-12)
+    o = OptimalPlanner(kind="optimal", m=1).problem(prob)
+    assert (o.rtol, o.atol) == (1e-7, 3e-12)

@@ -74,6 +74,7 @@ class ConstantGain:
 
     @property
     def n(self) -> int:
+        """Number of joints."""
         return int(self.Kp.size)
 
     def at(self, t: float) -> GainAt:

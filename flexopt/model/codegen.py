@@ -60,6 +60,7 @@ def _generator_hash() -> str:
 
 
 def structure_key(n: int, modes: tuple[int, ...], gravity: bool) -> str:
+    """Cache key of one arm structure (links, modes per link, gravity on/off)."""
     m = "-".join(str(int(k)) for k in modes)
     return f"arm_n{n}_m{m}_g{int(bool(gravity))}_{_generator_hash()}"
 
@@ -111,6 +112,7 @@ def generate_source(sa: symbolic.SymbolicArm) -> str:
 
 
 def symbolic_arm(n: int, modes: tuple[int, ...], gravity: bool) -> symbolic.SymbolicArm:
+    """The symbolic Lagrangian model of one arm structure (memoised)."""
     key = (n, tuple(modes), bool(gravity))
     if key not in _SYMBOLIC_CACHE:
         _SYMBOLIC_CACHE[key] = symbolic.derive(n, tuple(modes), gravity)

@@ -49,10 +49,12 @@ class Energy:
 
     @property
     def potential(self) -> float:
+        """Elastic potential energy 1/2 Q^T K_ee Q plus the gravity potential (J)."""
         return self.elastic + self.gravity
 
     @property
     def total(self) -> float:
+        """Kinetic plus potential energy (J)."""
         return self.kinetic + self.elastic + self.gravity
 
 
@@ -148,6 +150,7 @@ class ArmModel:
 
     @property
     def gravity_on(self) -> bool:
+        """True when the arm has gravity."""
         return self.arm.gravity > 0
 
     # -- compiled kernels -------------------------------------------------

@@ -59,6 +59,7 @@ class SymbolicArm:
 
     @property
     def N(self) -> int:
+        """Number of generalized coordinates n + n_e."""
         return len(self.q)
 
 

@@ -769,6 +769,7 @@ class OdeSolution:
 
     @property
     def success(self) -> bool:
+        """True when the integration reached its end time."""
         return self.status == "success"
 
     @property
@@ -778,6 +779,7 @@ class OdeSolution:
 
     @property
     def t_final(self) -> float:
+        """The time the integration reached."""
         return float(self.t_nodes[-1])
 
     def __call__(self, t):

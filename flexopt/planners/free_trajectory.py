@@ -347,8 +347,8 @@ class FreeTrajectoryProblem:
         res = FreeTrajectoryResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
             regularisation=R, epsilon=self.epsilon, objective=J + self.torque_weight * tt + self.epsilon * R,
-            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts, outcome=out,
-            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
+            outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
             ddtheta=ddth, Q=Q, dQ=dQ,
         )

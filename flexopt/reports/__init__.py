@@ -29,6 +29,7 @@ class ReportFiles:
 
     @property
     def paths(self) -> list[Path]:
+        """The files written (HTML and/or PDF)."""
         return [p for p in (self.html, self.pdf) if p is not None]
 
 

@@ -365,8 +365,8 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     ax.legend(fontsize=7)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Cross-check at t_f = {tf:g} s: {row['planner']} against {row['partner']}")
-    txt = (f"J~ = {format_value(row.get('J_tilde'))} ({row['planner']}) against {format_value(row.get('partner_J_tilde'))}"
-           f" ({row['partner']}), relative difference {format_value(row.get('J_tilde_rel_diff'))}; "
+    txt = (f"J~ = {format_value(row.get('J_tilde'))} ({row['planner']}) against "
+           f"{format_value(row.get('partner_J_tilde'))} ({row['partner']}), relative difference {format_value(row.get('J_tilde_rel_diff'))}; "
            f"B differs by {format_value(row.get('beta_rel_diff'))} (relative, search coordinates), "
            f"the joint trajectories by at most {format_value(row.get('theta_max_abs_diff_rad'))} rad.")
     key = f"crosscheck-{row['planner']}-tf{tf:g}"

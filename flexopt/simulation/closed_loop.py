@@ -153,7 +153,8 @@ class SimulationOptions:
         object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
         t_after = float(self.t_after)
         if not (np.isfinite(t_after) and t_after >= 0):
-            raise OptionError("t_after", f"SimulationOptions.t_after must be a finite number >= 0, got {self.t_after!r}")
+            raise OptionError("t_after", f"SimulationOptions.t_after must be a finite number >= 0, "
+                              f"got {self.t_after!r}")
         object.__setattr__(self, "t_after", t_after)
         for name in ("rtol", "atol", "validity_threshold", "max_norm"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
@@ -161,37 +162,38 @@ class SimulationOptions:
         if out is not None and self.sample_period is not None:
             r = out / self.sample_period
             if abs(r - round(r)) > 1e-9 * max(1.0, r) or round(r) < 1:
-                raise OptionError("output_period", f"SimulationOptions.output_period ({out!r}) must be an integer multiple "
-                                 f"of sample_period ({self.sample_period!r})")
+                raise OptionError("output_period", f"SimulationOptions.output_period ({out!r}) must be an integer "
+                                  f"multiple of sample_period ({self.sample_period!r})")
         object.__setattr__(self, "output_period", out)
         if self.u_limit is not None:
             lim = np.atleast_1d(np.asarray(self.u_limit, float))
             if lim.ndim != 1 or not np.all(np.isfinite(lim) & (lim > 0)):
                 raise OptionError("u_limit", f"SimulationOptions.u_limit must be positive finite torque(s) or None, "
-                                 f"got {self.u_limit!r}")
+                                  f"got {self.u_limit!r}")
             object.__setattr__(self, "u_limit", float(lim[0]) if np.ndim(self.u_limit) == 0
                                else tuple(float(v) for v in lim))
         self._validate_velocity()
 
     def _validate_velocity(self) -> None:
         if self.velocity not in VELOCITY_ESTIMATES:
-            raise OptionError("velocity", f"SimulationOptions.velocity must be one of {VELOCITY_ESTIMATES}, got {self.velocity!r}")
+            raise OptionError("velocity", f"SimulationOptions.velocity must be one of {VELOCITY_ESTIMATES}, "
+                              f"got {self.velocity!r}")
         if self.velocity_filter_hz is not None:
             if self.velocity != "difference":
-                raise OptionError("velocity_filter_hz", "SimulationOptions.velocity_filter_hz filters the difference estimate: "
-                                 "set velocity='difference' (or velocity_filter_hz=None)")
+                raise OptionError("velocity_filter_hz", "SimulationOptions.velocity_filter_hz filters the difference "
+                                  "estimate: set velocity='difference' (or velocity_filter_hz=None)")
             object.__setattr__(self, "velocity_filter_hz", _positive("velocity_filter_hz", self.velocity_filter_hz))
         if self.sample_period is None and self.velocity != "exact":
             raise OptionError("velocity", "SimulationOptions.velocity='difference' needs a sampled controller: "
-                             "set sample_period (continuous control feeds back the exact velocity)")
+                              "set sample_period (continuous control feeds back the exact velocity)")
         if self.encoder_counts is not None:
             if self.sample_period is None:
                 raise OptionError("encoder_counts", "SimulationOptions.encoder_counts needs a sampled controller: "
                                   "set sample_period")
             raw = np.atleast_1d(np.asarray(self.encoder_counts))
             if raw.ndim != 1 or raw.size < 1 or raw.dtype.kind not in "iu" or np.any(raw < 1):
-                raise OptionError("encoder_counts", f"SimulationOptions.encoder_counts must be positive integer(s) (counts per "
-                                 f"revolution) or None, got {self.encoder_counts!r}")
+                raise OptionError("encoder_counts", f"SimulationOptions.encoder_counts must be positive integer(s) "
+                                  f"(counts per revolution) or None, got {self.encoder_counts!r}")
             object.__setattr__(self, "encoder_counts", int(raw[0]) if np.ndim(self.encoder_counts) == 0
                                else tuple(int(v) for v in raw))
 
@@ -655,14 +657,14 @@ def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio,
     hint = (f"; the velocity gain is {zoh_ratio:.3g} x the bound 2 J/Ts" if zoh_ratio is not None
             and zoh_ratio >= 1.0 else "")
     if rho is not None and rho >= 1.0:
-        return _with_warning(metrics, WarningRecord(SAMPLED_LOOP_UNSTABLE, rho, 1.0, f"the sampled closed loop (Ts = {Ts:g} s, velocity {options.velocity!r}) "
-                                      f"is unstable at the linearisation: spectral radius {rho:.6g} >= 1{hint}; "
-                                      "shorten sample_period or lower the gains"))
+        return _with_warning(metrics, WarningRecord(
+            SAMPLED_LOOP_UNSTABLE, rho, 1.0, f"the sampled closed loop (Ts = {Ts:g} s, velocity {options.velocity!r}) "
+            f"is unstable at the linearisation: spectral radius {rho:.6g} >= 1{hint}; "
+            "shorten sample_period or lower the gains"))
     if rho is None and zoh_ratio is not None and zoh_ratio >= 1.0:
-        return _with_warning(metrics, WarningRecord(ZOH_GAIN_BOUND, zoh_ratio, 1.0,
-                                                    f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
-                                      f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be "
-                                      "unstable; shorten sample_period"))
+        return _with_warning(metrics, WarningRecord(
+            ZOH_GAIN_BOUND, zoh_ratio, 1.0, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
+            f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be unstable; shorten sample_period"))
     return metrics
 
 

@@ -165,10 +165,11 @@ class Perturbation:
         return ArmModel(self.apply(model.arm))
 
     def check_sizes(self, n: int, ne: int) -> None:
-        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints, ne elastic coordinates."""
+        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints, ne elastic
+        coordinates."""
         if isinstance(self.dtheta0, tuple) and len(self.dtheta0) != n:
-            raise OptionError("dtheta0", f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has {n} joints",
-                              f"{n} joint offsets (rad) or one number")
+            raise OptionError("dtheta0", f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has "
+                              f"{n} joints", f"{n} joint offsets (rad) or one number")
         if isinstance(self.dq0, tuple) and len(self.dq0) != ne:
             raise OptionError("dq0", f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic "
                               "coordinates", f"{ne} elastic coordinates (n_e = {ne})")

@@ -5,7 +5,7 @@
 >>> run.summary[["planner", "scenario", "residual_peak_m"]]       # doctest: +SKIP
 """
 
-from .backend import Backend, ProcessBackend, SerialBackend, make_backend
+from .backend import BACKENDS, Backend, ProcessBackend, SerialBackend, make_backend, register_backend
 from .errors import Issue, StudyError
 from .results import ResultsError, ResultStore, StudyResults, load_results
 from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
@@ -14,7 +14,7 @@ from .tasks import execute_task
 from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
 
 __all__ = [
-    "Backend", "SerialBackend", "ProcessBackend", "make_backend",
+    "Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
     "Issue", "StudyError",
     "ResultsError", "ResultStore", "StudyResults", "load_results",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",

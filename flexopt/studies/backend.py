@@ -1,10 +1,18 @@
-"""Execution backends: run independent study tasks serially or in worker processes.
+"""Execution backends: run independent study tasks serially, in worker processes, or anywhere else.
 
-A task is a top-level (picklable) function of plain data returning plain data,
-so any executor can run it; a Dask or MPI backend only has to implement
-:class:`Backend`.  ``on_done(index, result)`` is called in the calling process
-as each task finishes (in completion order), which is where the runner
-stores per-point results atomically and advances progress bars.
+A task is a top-level (picklable) function of plain data returning plain data
+(:func:`flexopt.studies.tasks.execute_task`), so any executor can run it.  A
+backend implements :class:`Backend` (``map``, ``close``, context manager) and is
+registered once, by name, with :func:`register_backend`; ``make_backend`` and
+the CLI's ``--backend`` option list the registered names.  ``on_done(index,
+result)`` is called in the calling process as each task finishes (in
+completion order), which is where the runner stores per-point results
+atomically and advances progress bars.
+
+A task whose planner kind is registered in a module the worker has not imported
+carries that module's name (``planner_module``) and imports it: workers that do
+not fork from the study's process (spawn, Dask) find the kind too, provided the
+module is importable there.
 """
 
 from __future__ import annotations
@@ -15,15 +23,26 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
-__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend"]
+__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS"]
 
 OnDone = Callable[[int, Any], None]
 
 
 class Backend(Protocol):
-    """Maps a picklable function over items; results in input order."""
+    """Maps a picklable function over items; results in input order.  Used as a context manager."""
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any], on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]`` in input order; ``on_done(i, result)`` as each finishes."""
+        ...
+
+    def close(self, cancel: bool = False) -> None:
+        """Release the workers (``cancel``: drop queued tasks)."""
+        ...
+
+    def __enter__(self) -> "Backend":
+        ...
+
+    def __exit__(self, *exc) -> None:
         ...
 
 
@@ -32,6 +51,7 @@ class SerialBackend:
     """Run tasks one after the other in this process (debugging, tiny studies)."""
 
     def close(self, cancel: bool = False) -> None:
+        """Nothing to release."""
         pass
 
     def __enter__(self) -> "SerialBackend":
@@ -41,6 +61,7 @@ class SerialBackend:
         pass
 
     def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]``, one after the other; ``on_done(i, result)`` after each."""
         out = []
         for i, item in enumerate(items):
             r = fn(item)
@@ -98,6 +119,7 @@ class ProcessBackend:
         return self._pool
 
     def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]`` on the worker processes, in input order; ``on_done`` in completion order."""
         items = list(items)
         results: list = [None] * len(items)
         first = 0
@@ -148,13 +170,44 @@ class ProcessBackend:
         self.close(cancel=exc[0] is not None)
 
 
-def make_backend(workers: int | None) -> Backend:
-    """``workers`` <= 1: :class:`SerialBackend`; otherwise a :class:`ProcessBackend`.
+BACKENDS: dict[str, Callable[[int], Backend]] = {}
+"""Registered backends: ``name -> factory(workers) -> Backend``."""
 
-    ``None`` means ``min(2, os.cpu_count())``.
+
+def register_backend(name: str) -> Callable:
+    """Decorator: register ``factory(workers: int) -> Backend`` under ``name`` (replacing an earlier one)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a backend name must be an identifier, got {name!r}")
+
+    def deco(factory: Callable[[int], Backend]) -> Callable[[int], Backend]:
+        BACKENDS[name] = factory
+        return factory
+
+    return deco
+
+
+@register_backend("serial")
+def _serial(workers: int) -> Backend:
+    return SerialBackend()
+
+
+@register_backend("process")
+def _process(workers: int) -> Backend:
+    return ProcessBackend(workers=max(1, workers))
+
+
+def make_backend(workers: int | None = None, name: str | None = None) -> Backend:
+    """The backend ``name`` (see :data:`BACKENDS`) with ``workers`` workers.
+
+    Without a name: ``workers`` <= 1 gives :class:`SerialBackend`, otherwise a
+    :class:`ProcessBackend`.  ``workers=None`` means ``min(2, os.cpu_count())``.
     """
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
     if workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
-    return SerialBackend() if workers <= 1 else ProcessBackend(workers=workers)
+    if name is None:
+        name = "serial" if workers <= 1 else "process"
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; registered: {', '.join(BACKENDS)}")
+    return BACKENDS[name](workers)

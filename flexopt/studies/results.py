@@ -142,6 +142,7 @@ class ResultStore:
         object.__setattr__(self, "root", Path(self.root))
 
     def path(self, name: str) -> Path:
+        """The path of a result file ``name`` in this directory."""
         return self.root / name
 
     def _point_dir(self, group: str) -> Path:
@@ -170,12 +171,15 @@ class ResultStore:
         return atomic_write_json(self.point_file(group, name, key), {**payload, "key": key})
 
     def write_csv(self, name: str, df: pd.DataFrame, float_format: str | None = None) -> Path:
+        """Write a table ``name`` atomically."""
         return atomic_write_csv(self.path(name), df, float_format)
 
     def write_json(self, name: str, obj: Any) -> Path:
+        """Write JSON ``name`` atomically."""
         return atomic_write_json(self.path(name), obj)
 
     def write_text(self, name: str, text: str) -> Path:
+        """Write text ``name`` atomically."""
         return atomic_write_text(self.path(name), text)
 
 
@@ -195,14 +199,17 @@ class StudyResults:
 
     @property
     def name(self) -> str:
+        """The study's name."""
         return str(self.metadata.get("study", {}).get("name", self.root.name))
 
     @property
     def title(self) -> str:
+        """The report title."""
         return str(self.metadata.get("report", {}).get("title") or f"flexopt study: {self.name}")
 
     @property
     def formats(self) -> list[str]:
+        """The report formats of the study."""
         return list(self.metadata.get("report", {}).get("formats") or ["html", "pdf"])
 
 

@@ -85,12 +85,15 @@ class NullProgress:
     """Progress sink that ignores everything."""
 
     def phase(self, name: str, total: int, reused: int) -> None:
+        """Ignored."""
         pass
 
     def advance(self, name: str, label: str, status: str) -> None:
+        """Ignored."""
         pass
 
     def log(self, text: str) -> None:
+        """Ignored."""
         pass
 
 
@@ -126,6 +129,7 @@ class StudyRun:
 
     @property
     def ok(self) -> bool:
+        """True when no task failed."""
         return not self.failures
 
     @property

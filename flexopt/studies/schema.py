@@ -242,6 +242,7 @@ class LoadedStudy:
 
     @property
     def name(self) -> str:
+        """The study's name (default: the file's stem)."""
         return self.study.name or "study"
 
 

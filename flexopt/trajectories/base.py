@@ -77,14 +77,17 @@ class JointTrajectory:
     # ------------------------------------------------------------------ properties
     @property
     def t0(self) -> float:
+        """Start of the motion (s)."""
         return float(self._x[0])
 
     @property
     def tf(self) -> float:
+        """End of the motion (s)."""
         return float(self._x[-1])
 
     @property
     def duration(self) -> float:
+        """t_f - t_0 (s)."""
         return self.tf - self.t0
 
     @property
@@ -94,10 +97,12 @@ class JointTrajectory:
 
     @property
     def degree(self) -> int:
+        """Polynomial degree of the pieces."""
         return int(self._c.shape[0]) - 1
 
     @property
     def n_intervals(self) -> int:
+        """Number of polynomial pieces."""
         return int(self._c.shape[1])
 
     @property

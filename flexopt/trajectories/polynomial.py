@@ -183,10 +183,12 @@ class PolynomialFamily:
     # ------------------------------------------------------------------ sizes
     @property
     def n(self) -> int:
+        """Number of joints."""
         return int(self.theta0.size)
 
     @property
     def T(self) -> float:
+        """Motion duration t_f - t_0 (s)."""
         return self.tf - self.t0
 
     @property

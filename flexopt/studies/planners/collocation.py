@@ -1,4 +1,4 @@
-"""``kind = "collocation"``: Eq. (16) by direct collocation (pyomo.dae + Ipopt), or the free joint trajectory.
+"""``kind = "collocation"``: Eq. (16) by direct collocation (pyomo.dae + Ipopt), or the free joint motion.
 
 ``cross_check = "<planner name>"`` pairs the entry with another planner of
 the same Eq. (15) problem (typically the shooting one, ``kind = "optimal"``) (same m, K1, K2, torque_weight, u_max, and a common
@@ -55,9 +55,9 @@ class CollocationPlanner(PlannerSpec, CostSpec):
             raise ValueError("cross_check pairs an Eq. (15) polynomial plan; the free trajectory has no B")
         return self
 
-    def plan(self, problem: PlanProblem) -> PlannerResult:
-        """Solve the collocation problem with Ipopt from the quintic (one retry on failure)."""
-        p = problem
+    def problem(self, p: PlanProblem):
+        """The :class:`~flexopt.planners.CollocationPlanProblem` (or, with ``free``, the
+        :class:`~flexopt.planners.FreeTrajectoryProblem`) of this entry at the study's tolerances."""
         opts: dict[str, Any] = {"nfe": int(self.nfe), "ncp": int(self.ncp), "rtol": p.rtol, "atol": p.atol}
         if self.scheme:
             opts["scheme"] = self.scheme
@@ -69,12 +69,14 @@ class CollocationPlanner(PlannerSpec, CostSpec):
                 common["jerk_weight"] = float(self.jerk_weight)
             if self.u_bound is not None:
                 common["u_bound"] = self.u_bound
-            prob = FreeTrajectoryProblem(p.model, p.theta0, p.thetaf, p.tf, **common, **opts)
-        else:
-            from ...planners.collocation import CollocationPlanProblem
+            return FreeTrajectoryProblem(p.model, p.theta0, p.thetaf, p.tf, **common, **opts)
+        from ...planners.collocation import CollocationPlanProblem
 
-            prob = CollocationPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=int(self.m), **common, **opts)
-        return prob.solve()
+        return CollocationPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=int(self.m), **common, **opts)
+
+    def plan(self, problem: PlanProblem) -> PlannerResult:
+        """Solve the collocation problem with Ipopt from the quintic (one retry on failure)."""
+        return self.problem(problem).solve()
 
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """K1, K2, u_max against the arm; ``cross_check`` names a planner of the same problem and a common t_f."""

@@ -192,3 +192,25 @@ def test_pdf_is_paginated_and_not_blank(rendered, tmp_path):
 def test_report_formats_are_validated(results):
     with pytest.raises(ValueError, match="formats"):
         render_report(results, formats=("docx",))
+
+
+def test_a_registered_figure_reaches_the_report(results):
+    """The report-figure recipe: one function, one registration; the HTML and the PDF include it."""
+    from flexopt.reports import figures
+    from flexopt.reports.figures import FIGURES, ReportFigure, _fig, report_figure
+
+    @report_figure(99, "toy-residuals")
+    def toy(res):
+        fig, axes = _fig(1)
+        s = res.summary
+        axes[0, 0].bar(range(len(s)), s["residual_peak_m"])
+        return ReportFigure("toy-residuals", "Toy: residual peak of every run", "A registered figure.", fig)
+
+    try:
+        res = load_results(results)
+        keys = [f.key for f in build_figures(res)]
+        assert keys[-1] == "toy-residuals"
+        assert "Toy: residual peak of every run" in html_text(res)
+    finally:
+        FIGURES[:] = [f for f in FIGURES if f[1] != "toy-residuals"]
+    assert "toy-residuals" not in [f.key for f in figures.build_figures(load_results(results))]

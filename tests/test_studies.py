@@ -402,3 +402,17 @@ def test_every_planner_gets_the_study_tolerances(model):
         assert (c.options.rtol, recursion_atol(c.options)) == (1e-7, 3e-12)
     o = OptimalPlanner(kind="optimal", m=1).problem(prob)
     assert (o.rtol, o.atol) == (1e-7, 3e-12)
+
+
+def test_every_scenario_key_reaches_the_perturbation():
+    """A scenario key is a Perturbation field (passed through by build) or one build handles itself."""
+    from dataclasses import fields
+
+    from flexopt.simulation import Perturbation
+    from flexopt.studies.specs import ScenarioSpec
+
+    perturbation = {f.name for f in fields(Perturbation)}
+    assert set(ScenarioSpec.model_fields) - ScenarioSpec.special <= perturbation
+    s = ScenarioSpec(name="x", plant_damping=0.05, EI_scale=0.9, dtheta0=[0.1, 0.2], noise=1e-4, seed=7)
+    assert s.build(0) == Perturbation(EI_scale=0.9, plant_damping=0.05, dtheta0=(0.1, 0.2), noise_theta=1e-4,
+                                      noise_dtheta=1e-4, seed=7)

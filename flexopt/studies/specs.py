@@ -437,6 +437,8 @@ class ScenarioSpec(Section):
     """
 
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name"})
+    special: ClassVar[frozenset[str]] = frozenset({"name", "preset", "seed", "noise", "dq0_first_mode"})
+    """Keys handled by :meth:`build` itself; every other key is a :class:`~flexopt.simulation.Perturbation` field."""
     _KEYS: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
 
     name: str = "nominal"
@@ -486,8 +488,8 @@ class ScenarioSpec(Section):
         ``seed`` is the study's seed, used when the scenario gives none.
         """
         base = PERTURBATION_PRESETS[self.preset](seed=int(self.seed if self.seed is not None else seed))
-        upd: dict[str, Any] = {k: getattr(self, k) for k in ("m_tip_scale", "EI_scale", "plant_damping", "dtheta0",
-                                                             "dq0") if getattr(self, k) is not None}
+        upd: dict[str, Any] = {k: getattr(self, k) for k in type(self).model_fields
+                               if k not in self.special and getattr(self, k) is not None}
         if self.dq0 is None and self.dq0_first_mode is not None:
             upd["dq0"] = float(self.dq0_first_mode)  # scalar: the first mode of each link
         if self.noise is not None:

@@ -196,3 +196,20 @@ def test_a_registered_backend_runs_the_missing_points(results_copy, quick_study)
     assert made[0].calls == 2 and run.counts["sweep"]["computed"] == 2 and run.counts["plan"]["computed"] == 0
     sweep = pd.read_csv(results_copy / "sweep.csv")
     assert sweep[sweep["series"] == "e2"]["e2"].notna().all()
+
+
+def test_a_plan_that_breaks_the_contract_is_an_error_not_a_crash():
+    from flexopt.studies import execute_task
+
+    @register_planner(role="baseline")
+    class Sloppy(PlannerSpec):
+        """Returns a bare trajectory instead of a PlannerResult (tests)."""
+
+        kind: Literal["sloppy"]
+
+        def plan(self, problem):
+            return PolynomialFamily(problem.theta0, problem.thetaf, problem.tf, 1).trajectory()
+
+    r = execute_task({"task": "plan", "arm": {"preset": "table1", "modes": 1}, "theta0": [0, 0], "thetaf": [1, 1],
+                      "tf": 3.0, "planner": {"kind": "sloppy"}, "rtol": 1e-8, "atol": 1e-10})
+    assert r["status"] == "error" and "must return a PlannerResult" in r["message"]

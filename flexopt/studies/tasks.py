@@ -35,6 +35,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..diagnostics import RECURSION_DIVERGED, RECURSION_FAILED, WarningRecord
+from ..planners.result import PlannerResult
 from .planners import PlanNotApplicable, PlanProblem, planner_from_data
 from .results import to_jsonable
 from .specs import ArmSpec, ScenarioSpec, SimulationSpec, controller_from_data
@@ -128,6 +129,8 @@ def plan_task(task: dict) -> dict:
         except PlanNotApplicable as exc:  # e.g. a shaper longer than the motion at this t_f
             return {"status": "skipped", "message": str(exc), **head, "warnings": [],
                     "seconds": time.perf_counter() - start}
+        if not isinstance(result, PlannerResult):
+            raise TypeError(f"{type(spec).__name__}.plan must return a PlannerResult, got {type(result).__name__}")
         out: dict[str, Any] = {**head, **plan_record(result), "trajectory": trajectory_to_data(result.trajectory)}
         source = spec.desired_source(model, result.trajectory, rtol, atol)
         out.update(recursion_status=source.status, e2=_f(source.e2),

@@ -248,6 +248,10 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             raise _bad_input(str(exc)) from None
     elif loaded.study.sweep is None:
         raise _bad_input(f"{study}: no [sweep] section; give a grid with --tf START:STOP:STEP")
+    from .studies.schema import sweep_issues
+
+    for issue in sweep_issues(loaded.study):
+        raise _bad_input(f"{study}: cannot sweep: {issue.describe()}")
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
     result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",

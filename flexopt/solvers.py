@@ -11,6 +11,13 @@ Solver names (Pyomo ``SolverFactory`` names):
 * ``ipopt_v2``     pyomo.contrib.solver interface to the executable
 
 ``FLEXOPT_SOLVER=<name>`` makes :func:`default_solver` try that interface first.
+``FLEXOPT_IPOPT=<path>`` selects the Ipopt executable (the executable interfaces
+use no other); ``FLEXOPT_IPOPT=none`` disables every Ipopt interface, cyipopt
+included, as if Ipopt were not installed (to check the failure path).
+
+The Ipopt options a study may set are declared once, in :data:`IPOPT_OPTIONS`
+(name, type, allowed values, description, after Ipopt's documentation);
+:func:`check_ipopt_option` validates one value against its declaration.
 
 Only a real solve of a small NLP with a known optimum counts as "available";
 ``SolverFactory('cyipopt').available()`` is True even without PyNumero.
@@ -19,6 +26,7 @@ Only a real solve of a small NLP with a known optimum counts as "available";
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import platform
 import re
@@ -33,6 +41,11 @@ from typing import Any
 
 __all__ = [
     "DEFAULT_SOLVERS",
+    "IPOPT_OPTIONS",
+    "IpoptOption",
+    "check_ipopt_option",
+    "ipopt_disabled",
+    "ipopt_status",
     "SolverProbe",
     "SolveOutcome",
     "DoctorReport",
@@ -47,6 +60,7 @@ __all__ = [
 ]
 
 DEFAULT_SOLVERS: tuple[str, ...] = ("ipopt", "cyipopt", "appsi_ipopt", "ipopt_v2")
+_EXECUTABLE_SOLVERS = ("ipopt", "appsi_ipopt", "ipopt_v2")
 
 # HS071 (Hock & Schittkowski problem 71): nonlinear objective, one inequality,
 # one equality, bounds.  Known optimum.
@@ -62,8 +76,36 @@ _INSTALL_HINT = (
 
 
 # --------------------------------------------------------------------------- discovery
+def _ipopt_setting() -> str | None:
+    v = os.environ.get("FLEXOPT_IPOPT", "").strip()
+    return v or None
+
+
+def ipopt_disabled() -> bool:
+    """True when ``FLEXOPT_IPOPT=none``: no Ipopt interface may be used."""
+    return (_ipopt_setting() or "").lower() == "none"
+
+
+def _executable_problem() -> str | None:
+    """Why the executable interfaces cannot be used (disabled, or FLEXOPT_IPOPT names no executable), or None."""
+    s = _ipopt_setting()
+    if s is None:
+        return None
+    if s.lower() == "none":
+        return "Ipopt disabled (FLEXOPT_IPOPT=none)"
+    if ipopt_executable() is None:
+        return f"FLEXOPT_IPOPT={s}: not an executable file"
+    return None
+
+
 def ipopt_executable() -> str | None:
-    """Path of the ``ipopt`` AMPL executable: this interpreter's bin dir first, then PATH."""
+    """Path of the ``ipopt`` AMPL executable: ``$FLEXOPT_IPOPT``, else this interpreter's bin dir, then PATH."""
+    s = _ipopt_setting()
+    if s is not None:
+        if s.lower() == "none":
+            return None
+        p = Path(s)
+        return str(p) if p.is_file() and os.access(p, os.X_OK) else None
     candidates = [Path(sys.executable).parent / "ipopt", Path(sys.prefix) / "bin" / "ipopt"]
     for c in candidates:
         if c.is_file() and os.access(c, os.X_OK):
@@ -90,7 +132,10 @@ def _register_executable() -> str | None:
 
 
 def ipopt_version() -> str | None:
-    """Ipopt version, from ``ipopt -v`` of the executable, else ``pkg-config --modversion ipopt``."""
+    """Ipopt version, from ``ipopt -v`` of the executable, else ``pkg-config --modversion ipopt``
+    (None when Ipopt is disabled).  :func:`ipopt_status` tells whether any interface really solves."""
+    if ipopt_disabled():
+        return None
     exe = ipopt_executable()
     if exe:
         try:
@@ -143,6 +188,99 @@ class SolveOutcome:
         return self.status == "optimal"
 
 
+# --------------------------------------------------------------------------- Ipopt options
+@dataclass(frozen=True)
+class IpoptOption:
+    """One documented Ipopt option: its type, allowed values and a description (Ipopt's options reference).
+
+    ``kind`` is ``int``, ``float`` or ``str``; ``low``/``high`` bound numbers
+    (``low_open``: strictly above ``low``); ``choices`` lists a string option's values.
+    """
+
+    name: str
+    kind: type
+    description: str
+    low: float | None = None
+    low_open: bool = False
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+
+    @property
+    def expected(self) -> str:
+        """What a valid value looks like, for error messages."""
+        if self.choices is not None:
+            return "one of: " + ", ".join(repr(c) for c in self.choices)
+        what = "an integer" if self.kind is int else "a number"
+        bits = []
+        if self.low is not None:
+            bits.append(f"{'>' if self.low_open else '>='} {self.low:g}")
+        if self.high is not None:
+            bits.append(f"<= {self.high:g}")
+        return what + (" " + " and ".join(bits) if bits else "")
+
+    def check(self, value) -> str | None:
+        """None when ``value`` is valid, else the reason (a sentence)."""
+        if self.kind is str:
+            if not isinstance(value, str) or value not in (self.choices or ()):
+                return f"Ipopt option {self.name!r} must be {self.expected}"
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"Ipopt option {self.name!r} must be {self.expected}"
+        if self.kind is int and not isinstance(value, int):
+            return f"Ipopt option {self.name!r} must be an integer"
+        if not math.isfinite(value):
+            return f"Ipopt option {self.name!r} must be finite"
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return f"Ipopt option {self.name!r} must be {self.expected}"
+        if self.high is not None and value > self.high:
+            return f"Ipopt option {self.name!r} must be {self.expected}"
+        return None
+
+
+def _options(*opts: IpoptOption) -> dict[str, IpoptOption]:
+    return {o.name: o for o in opts}
+
+
+_YES_NO = ("yes", "no")
+IPOPT_OPTIONS: dict[str, IpoptOption] = _options(
+    IpoptOption("tol", float, "desired relative convergence tolerance", 0.0, True),
+    IpoptOption("max_iter", int, "maximum number of iterations", 0),
+    IpoptOption("max_cpu_time", float, "maximum CPU seconds", 0.0, True),
+    IpoptOption("acceptable_tol", float, "'acceptable' convergence tolerance (relative)", 0.0, True),
+    IpoptOption("acceptable_iter", int, "acceptable iterates in a row before stopping there", 0),
+    IpoptOption("acceptable_constr_viol_tol", float, "acceptable constraint violation", 0.0, True),
+    IpoptOption("acceptable_obj_change_tol", float, "acceptable relative objective change", 0.0),
+    IpoptOption("constr_viol_tol", float, "absolute constraint violation tolerance", 0.0, True),
+    IpoptOption("dual_inf_tol", float, "absolute dual infeasibility tolerance", 0.0, True),
+    IpoptOption("compl_inf_tol", float, "absolute complementarity tolerance", 0.0, True),
+    IpoptOption("mu_strategy", str, "barrier parameter update strategy", choices=("monotone", "adaptive")),
+    IpoptOption("mu_init", float, "initial barrier parameter", 0.0, True),
+    IpoptOption("print_level", int, "console output verbosity", 0, high=12),
+    IpoptOption("linear_solver", str, "linear solver of the KKT systems",
+                choices=("ma27", "ma57", "ma77", "ma86", "ma97", "pardiso", "wsmp", "mumps", "custom")),
+    IpoptOption("hessian_approximation", str, "exact Hessian or limited-memory quasi-Newton",
+                choices=("exact", "limited-memory")),
+    IpoptOption("nlp_scaling_method", str, "problem scaling",
+                choices=("none", "user-scaling", "gradient-based", "equilibration-based")),
+    IpoptOption("obj_scaling_factor", float, "scaling factor of the objective"),
+    IpoptOption("bound_push", float, "minimal absolute distance of the start from the bounds", 0.0, True),
+    IpoptOption("bound_frac", float, "minimal relative distance of the start from the bounds", 0.0, True, 0.5),
+    IpoptOption("bound_relax_factor", float, "relaxation of the bounds", 0.0),
+    IpoptOption("max_soc", int, "maximum second-order correction steps", 0),
+    IpoptOption("warm_start_init_point", str, "warm-start from the given point", choices=_YES_NO),
+    IpoptOption("expect_infeasible_problem", str, "enable the infeasibility heuristics", choices=_YES_NO),
+)
+"""The Ipopt options a study may set (``solver_options``), declared once with type and range."""
+
+
+def check_ipopt_option(name: str, value) -> str | None:
+    """None when ``name = value`` is a declared Ipopt option with a valid value, else the reason."""
+    opt = IPOPT_OPTIONS.get(name)
+    if opt is None:
+        return f"unknown Ipopt option {name!r}"
+    return opt.check(value)
+
+
 @dataclass(frozen=True)
 class DoctorReport:
     """Environment report for ``flexopt doctor``."""
@@ -176,6 +314,11 @@ def make_solver(name: str | None = None, options: dict | None = None):
     from pyomo.environ import SolverFactory
 
     name = name or default_solver()
+    if ipopt_disabled():
+        raise RuntimeError("Ipopt disabled (FLEXOPT_IPOPT=none)")
+    why = _executable_problem() if name in _EXECUTABLE_SOLVERS else None
+    if why:
+        raise RuntimeError(why)
     _register_executable()
     opt = SolverFactory(name)
     if opt is None or type(opt).__name__ == "UnknownSolver":
@@ -314,6 +457,10 @@ def _hs071():
 def _probe_one(name: str) -> SolverProbe:
     t0 = time.perf_counter()
     available = False
+    why = "Ipopt disabled (FLEXOPT_IPOPT=none)" if ipopt_disabled() else (
+        _executable_problem() if name in _EXECUTABLE_SOLVERS else None)
+    if why:
+        return SolverProbe(name, False, False, None, why, time.perf_counter() - t0)
     try:
         from pyomo.environ import SolverFactory, value
 
@@ -346,24 +493,49 @@ def probe_solvers(names=DEFAULT_SOLVERS) -> list[SolverProbe]:
     return [_probe_one(n) for n in names]
 
 
-_default_cache: str | None = None
+_default_cache: dict[tuple, str] = {}
 
 
 def default_solver() -> str:
-    """First of :data:`DEFAULT_SOLVERS` that really solves (cached per process); RuntimeError if none."""
-    global _default_cache
-    if _default_cache is not None:
-        return _default_cache
+    """First of :data:`DEFAULT_SOLVERS` that really solves (cached per process and environment);
+    RuntimeError if none."""
     env = os.environ.get("FLEXOPT_SOLVER")
+    ckey = (env, _ipopt_setting())
+    if ckey in _default_cache:
+        return _default_cache[ckey]
     names = (env,) + tuple(n for n in DEFAULT_SOLVERS if n != env) if env else DEFAULT_SOLVERS
     tried = []
     for n in names:
         p = _probe_one(n)
         if p.solved:
-            _default_cache = n
+            _default_cache[ckey] = n
             return n
         tried.append(f"{n}: {p.message}")
     raise RuntimeError(_INSTALL_HINT + " Tried: " + "; ".join(tried))
+
+
+def _cyipopt_version() -> str | None:
+    try:
+        import cyipopt
+
+        v = getattr(cyipopt, "IPOPT_VERSION", None)
+        return ".".join(str(x) for x in v) if v else None
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def ipopt_status() -> dict[str, Any]:
+    """Whether an Ipopt interface really solves (:func:`default_solver`), which one, and its Ipopt version.
+
+    ``{"working": bool, "solver": name | None, "version": str | None, "message": str}``; the
+    version is only given for a working interface (metadata never claims a version nobody can use).
+    """
+    try:
+        name = default_solver()
+    except RuntimeError as exc:
+        return {"working": False, "solver": None, "version": None, "message": str(exc)}
+    version = _cyipopt_version() if name == "cyipopt" else ipopt_version()
+    return {"working": True, "solver": name, "version": version, "message": "ok"}
 
 
 # --------------------------------------------------------------------------- doctor

@@ -9,7 +9,7 @@
   (jerk-driven), a lower bound for every polynomial planner.
 """
 
-from .result import PLAN_STATUSES, SUCCESS_STATUSES, PlannerResult
+from .result import FAILED_STATUSES, PLAN_STATUSES, SUCCESS_STATUSES, USABLE_STATUSES, PlannerResult
 from .collocation import CollocationPlanProblem, CollocationResult, collocation_options
 from .free_trajectory import BoundGap, FreeTrajectoryProblem, FreeTrajectoryResult, hermite_trajectory
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
@@ -19,6 +19,8 @@ __all__ = [
     "PlannerResult",
     "PLAN_STATUSES",
     "SUCCESS_STATUSES",
+    "USABLE_STATUSES",
+    "FAILED_STATUSES",
     "initial_elastic_cost",
     "torque_cost",
     "torque_quadrature",

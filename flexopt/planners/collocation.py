@@ -111,6 +111,12 @@ def collocation_options() -> ConfigDict:
 class CollocationResult(PlannerResult):
     """Outcome of a collocation solve (never raised: a failure is a status; the PlannerResult contract).
 
+    ``status`` is ``"optimal"`` when Ipopt converged, else ``"solver_failed"``
+    (the iterate of a failed solve satisfies nothing, whatever stopped Ipopt);
+    ``solver_exit`` is the :class:`~flexopt.solvers.SolveOutcome` status
+    (``max_iterations``, ``infeasible``, ``error``, ...) and
+    ``termination_condition`` Ipopt's own (Pyomo's ``TerminationCondition``).
+
     ``J``, ``J_tilde`` are the collocation's own values (Eq. 14 on its Q(t0),
     Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
     ``J_recursion``, ``J_tilde_recursion`` re-evaluate the returned B by one
@@ -135,6 +141,8 @@ class CollocationResult(PlannerResult):
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "collocation"
+    solver_exit: str = ""
+    termination_condition: str = ""
 
 
 
@@ -465,6 +473,13 @@ def _usable(out: SolveOutcome) -> bool:
     return out.status in ("optimal", "max_iterations")
 
 
+def plan_status(out: SolveOutcome) -> dict:
+    """The PlannerResult fields of an Ipopt outcome: ``status`` ("optimal" or "solver_failed"),
+    ``solver_exit`` (the outcome's status) and ``termination_condition`` (Ipopt's, or the exit)."""
+    return {"status": "optimal" if out.ok else "solver_failed", "solver_exit": out.status,
+            "termination_condition": out.termination_condition or out.status}
+
+
 # ----------------------------------------------------------------------------- the problem
 class CollocationPlanProblem:
     """Eq. (14)-(16) transcribed by direct collocation (pyomo.dae); see the module docstring.
@@ -626,7 +641,7 @@ class CollocationPlanProblem:
         traj = fam.trajectory(B if good else None, name=f"collocation(m={fam.m})")
         o = self.options
         return CollocationResult(
-            status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, B=B,
+            **plan_status(out), message=out.message, J=J, J_tilde=J + self.torque_weight * tt, B=B,
             trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
             outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,

@@ -67,6 +67,7 @@ from .collocation import (
     grid_values,
     initialise_elastic,
     initialise_quadrature,
+    plan_status,
     recursion_atol,
     solve_with_retry,
     torque_integrand,
@@ -99,6 +100,9 @@ class BoundGap:
 class FreeTrajectoryResult(PlannerResult):
     """Outcome of a free-trajectory solve (a failure is a status, never raised; the PlannerResult contract).
 
+    ``status``, ``solver_exit``, ``termination_condition``: as for
+    :class:`~flexopt.planners.collocation.CollocationResult` ("optimal" or "solver_failed").
+
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
     ``J_tilde_recursion`` come from a backward recursion along the returned
     ``trajectory`` (a C2 piecewise quintic Hermite interpolant of the collocated
@@ -130,6 +134,8 @@ class FreeTrajectoryResult(PlannerResult):
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "free-collocation"
+    solver_exit: str = ""
+    termination_condition: str = ""
 
 
 def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTrajectory:
@@ -345,7 +351,7 @@ class FreeTrajectoryProblem:
                 if self.with_u else np.full(n, np.nan))
         o = self.options
         res = FreeTrajectoryResult(
-            status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
+            **plan_status(out), message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
             regularisation=R, epsilon=self.epsilon, objective=J + self.torque_weight * tt + self.epsilon * R,
             trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
             outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),

@@ -8,6 +8,8 @@ planners to come).  The shared fields:
 
 ``status``      one of :data:`PLAN_STATUSES` (a value, never prose);
 ``success``     ``status`` in :data:`SUCCESS_STATUSES`;
+``usable``      ``status`` in :data:`USABLE_STATUSES`: the trajectory may be flown (a
+                failed plan's trajectory is whatever the optimiser held, often its guess);
 ``message``     what the optimiser said (for people);
 ``J``           Eq. (14) at the plan (NaN when the planner computes none);
 ``J_tilde``     J plus the Sec. 4.2 torque term (= J without it);
@@ -27,16 +29,26 @@ from dataclasses import dataclass
 from ..diagnostics import NOT_CONVERGED, WarningRecord
 from ..trajectories import JointTrajectory
 
-__all__ = ["PLAN_STATUSES", "SUCCESS_STATUSES", "PlannerResult"]
+__all__ = ["PLAN_STATUSES", "SUCCESS_STATUSES", "USABLE_STATUSES", "FAILED_STATUSES", "PlannerResult"]
 
-PLAN_STATUSES = ("planned", "converged", "target_reached", "optimal", "max_iterations", "infeasible",
-                 "restoration_failure", "failed", "error")
+PLAN_STATUSES = ("planned", "converged", "target_reached", "optimal", "max_iterations", "solver_failed",
+                 "infeasible", "restoration_failure", "failed", "error")
 """Every planner status.  ``planned``: closed form, nothing optimised; ``converged``: the optimiser's own test;
 ``target_reached``: the cost fell below the requested target; ``optimal``: Ipopt's optimality;
-``max_iterations``, ``infeasible``, ``restoration_failure``, ``failed``, ``error``: no usable optimum."""
+``max_iterations``: a shooting optimiser stopped at its iteration budget -- every iterate is a rest-to-rest
+trajectory whose J is exact, so the best one is usable, but it is not an optimum;
+``solver_failed``: the NLP solver (Ipopt) did not converge or could not run (its exit and termination
+condition are fields of the result): the transcription's iterate satisfies nothing, the plan is not usable;
+``infeasible``, ``restoration_failure``, ``failed``, ``error``: no usable plan."""
 
 SUCCESS_STATUSES = ("planned", "converged", "target_reached", "optimal")
 """The statuses for which ``success`` is True."""
+
+USABLE_STATUSES = SUCCESS_STATUSES + ("max_iterations",)
+"""The statuses whose trajectory may be used (simulated, cached as a result); the others are failures."""
+
+FAILED_STATUSES = tuple(s for s in PLAN_STATUSES if s not in USABLE_STATUSES)
+"""The statuses of plans that must not be used: the study records them as failures (exit code 1)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,11 @@ class PlannerResult:
     def success(self) -> bool:
         """True when the status is one of :data:`SUCCESS_STATUSES`."""
         return self.status in SUCCESS_STATUSES
+
+    @property
+    def usable(self) -> bool:
+        """True when the status is one of :data:`USABLE_STATUSES` (the trajectory may be flown)."""
+        return self.status in USABLE_STATUSES
 
     @property
     def ok(self) -> bool:

@@ -25,7 +25,7 @@ from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR"]
 
 
 def _finite_nonneg(name: str, v: float) -> float:
@@ -33,6 +33,11 @@ def _finite_nonneg(name: str, v: float) -> float:
     if not (np.isfinite(v) and v >= 0):
         raise OptionError(name, f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
     return v
+
+
+MAX_INITIAL_ERROR = {"dtheta0": np.pi, "dq0": 1.0}
+"""Largest |initial error|: half a turn of a joint (rad); a modal coordinate of 1 (unit generalized mass),
+a tip deflection of the order of the link length for kg-scale links, far outside the small-deflection model."""
 
 
 def _vector_or_scalar(name: str, v):
@@ -43,6 +48,10 @@ def _vector_or_scalar(name: str, v):
         raise OptionError(name, f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise OptionError(name, f"Perturbation.{name} must be finite, got {v!r}")
+    bound = MAX_INITIAL_ERROR.get(name)
+    if bound is not None and np.any(np.abs(a) > bound):
+        raise OptionError(name, f"Perturbation.{name} must be within +-{bound:.6g}, got {v!r}",
+                          f"|{name}| <= {bound:.6g}")
     if a.ndim == 0:
         return float(a)
     return tuple(float(x) for x in a)
@@ -74,11 +83,13 @@ class Perturbation:
         Factors (> 0) applied to every link's tip mass and flexural rigidity.
     dtheta0 : float or sequence of float
         Initial joint-angle error (rad): a scalar applies to every joint, a
-        sequence gives one value per joint.
+        sequence gives one value per joint.  At most pi in magnitude
+        (:data:`MAX_INITIAL_ERROR`).
     dq0 : float or sequence of float
         Initial elastic-coordinate error: a scalar sets the FIRST mode of every
         link (the paper's delta q_i1) and leaves the others at 0; a sequence
-        gives all ``ne`` coordinates (in the plant's own modal basis).
+        gives all ``ne`` coordinates (in the plant's own modal basis).  At most 1
+        in magnitude (:data:`MAX_INITIAL_ERROR`).
     noise_theta, noise_dtheta : float
         Half-width (rad, rad/s) of the uniform measurement noise on sampled
         joint angles and velocities (0: noise-free).

@@ -60,7 +60,8 @@ __all__ = [
 ]
 
 RESULTS_VERSION = 2
-FAILURE_STATUSES = ("failed", "error")
+FAILURE_STATUSES = ("solver_failed", "failed", "error")
+"""Task statuses that are failures: counted in ``metadata.failures`` (exit code 1) and never reused from the cache."""
 RUN_FAILURE_STATUSES = FAILURE_STATUSES + ("diverged",)  # for planned runs: no simulation was possible
 
 TASK_CODE = ("numerics", "model", "trajectories", "control", "simulation", "planners", "diagnostics.py",
@@ -435,6 +436,10 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
         if grid is None:
             raise ValueError("this study has no [sweep] section; give a t_f grid (--tf)")
+        from .schema import sweep_issues
+
+        for issue in sweep_issues(study):
+            raise ValueError(f"cannot sweep: {issue.describe()}")
         planner_grid = tf_grid or (study.sweep.planner_tf if study.sweep is not None else None)
         t0 = time.perf_counter()
         sweeps = _sweep_jobs(study, common, grid, planner_grid)

@@ -69,18 +69,24 @@ from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
-from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LinkSpec, MotionSpec, Pos,
-                    RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
+from .specs import (CONTROLLER_KINDS, TF_DIGITS, TF_MIN, ArmSpec, ConstantController, ControllerSpec, LinkSpec,
+                    MotionSpec, Pos, RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec,
+                    check_name)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
     "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
     "RunSelector", "CONTROLLER_KINDS",
     "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "Study", "LoadedStudy",
-    "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
+    "load_study", "parse_study", "study_from_data", "check_study", "sweep_issues", "parse_tf_grid", "spec_hash",
+    "MAX_GRID", "MAX_STUDY_BYTES",
 ]
 
 MAX_GRID = 2000
+MIN_STEP = 1e-6
+"""Smallest t_f grid step (s): grid values are rounded to 1e-9 s, finer steps would merge points."""
+MAX_STUDY_BYTES = 1 << 20
+"""Largest study file read (bytes); the shipped studies are a few kB."""
 
 
 def _default_controller_kind(v):
@@ -93,16 +99,18 @@ def _default_controller_kind(v):
 class TfGrid(Section):
     """A t_f grid: ``{start, stop, step}`` (stop included) or explicit ``values``."""
 
-    start: Pos | None = None
-    stop: Pos | None = None
-    step: Pos | None = None
-    values: list[Pos] | None = None
+    start: Annotated[float, Field(ge=TF_MIN)] | None = None
+    stop: Annotated[float, Field(ge=TF_MIN)] | None = None
+    step: Annotated[float, Field(ge=MIN_STEP)] | None = None
+    values: list[Annotated[float, Field(ge=TF_MIN)]] | None = None
 
     @model_validator(mode="after")
     def _shape(self):
         if self.values is not None:
             if any(x is not None for x in (self.start, self.stop, self.step)):
                 raise ValueError("give either a list of t_f values or {start, stop, step}, not both")
+            if not self.values:
+                raise ValueError("needs at least one t_f value (an empty sweep computes nothing)")
             if len(self.values) > MAX_GRID:
                 raise ValueError(f"at most {MAX_GRID} t_f values")
             return self
@@ -121,7 +129,7 @@ class TfGrid(Section):
         else:
             k = int(math.floor((self.stop - self.start) / self.step + 1e-9))
             vals = [self.start + i * self.step for i in range(k + 1)]
-        return sorted({round(float(v), 9) for v in vals})
+        return sorted({round(float(v), TF_DIGITS) for v in vals})
 
 
 def _grid_input(v):
@@ -440,6 +448,8 @@ def check_study(study: Study) -> list[Issue]:
         if len(v) != n:
             issues.append(Issue(f"motion.{key}", f"has {len(v)} entries but the arm has {n} links", v,
                                 f"{n} joint angles (rad)"))
+    if study.sweep is not None and not issues:
+        issues += sweep_issues(study)
     seen: dict[str, int] = {}
     for i, p in enumerate(study.planners):
         if p.label in seen:
@@ -493,6 +503,17 @@ def check_study(study: Study) -> list[Issue]:
                                 + (f"; did you mean {hint!r}?" if hint else ""), sw.controller,
                                 "one of: " + ", ".join(labels)))
     return issues
+
+
+def sweep_issues(study: Study) -> list[Issue]:
+    """What makes a t_f sweep of the study meaningless (used for ``[sweep]`` and ``flexopt sweep --tf``):
+    with theta_f = theta_0 there is no motion, |e|^2 = 0 at every t_f and no critical t_f exists."""
+    m = study.motion
+    if len(m.theta0) == len(m.thetaf) and max(abs(a - b) for a, b in zip(m.theta0, m.thetaf)) < 1e-9:
+        return [Issue("motion.thetaf", "equals motion.theta0: with no motion |e|^2 = 0 at every t_f, "
+                      "the t_f sweep has no critical t_f", m.thetaf,
+                      "thetaf != theta0 (a rest-to-rest motion) for a t_f sweep")]
+    return []
 
 
 def _at(prefix: str, issue: Issue) -> Issue:
@@ -605,10 +626,17 @@ def _check_selectors(study: Study, c, at: str, planners: dict, scenarios: dict) 
 _TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
-def parse_study(text: str, file: str = "<study>") -> LoadedStudy:
-    """Parse and validate study TOML text; raise :class:`StudyError` on any problem."""
+def parse_study(text: str, file: str = "<study>", sha256: str | None = None) -> LoadedStudy:
+    """Parse and validate study TOML text; raise :class:`StudyError` on any problem.
+
+    A leading UTF-8 byte-order mark is ignored; ``sha256`` (default: of the text) identifies the study.
+    """
+    text = text[1:] if text.startswith("\ufeff") else text
     try:
         data = tomllib.loads(text)
+    except RecursionError:
+        raise StudyError(file, (Issue("<toml>", "nested too deeply to parse (arrays or tables inside each "
+                                      "other hundreds of levels deep)"),), kind="TOML syntax error") from None
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc)
         m = _TOML_POS.search(msg)
@@ -618,11 +646,18 @@ def parse_study(text: str, file: str = "<study>") -> LoadedStudy:
         src = lines[line - 1] if line is not None and 0 < line <= len(lines) else None
         raise StudyError(file, (Issue("<toml>", clean, line=line, column=col, source=src),),
                          kind="TOML syntax error") from None
+    return study_from_data(data, file, text, sha256)
+
+
+def study_from_data(data: dict, file: str = "<study>", text: str = "", sha256: str | None = None) -> LoadedStudy:
+    """Validate parsed study data (the TOML's dict); raise :class:`StudyError` naming the key of every problem."""
     try:
         study = Study.model_validate(data)
     except ValidationError as exc:
         issues = [_issue_from_pydantic(e, data) for e in exc.errors()]
         raise StudyError(file, tuple(issues)) from None
+    except RecursionError:
+        raise StudyError(file, (Issue("<top level>", "values nested too deeply"),)) from None
     issues = check_study(study)
     if issues:
         raise StudyError(file, tuple(issues))
@@ -630,22 +665,56 @@ def parse_study(text: str, file: str = "<study>") -> LoadedStudy:
         stem = Path(file).stem
         safe = re.sub(r"[^A-Za-z0-9_.+\-]", "_", stem)[:48] or "study"
         study = study.model_copy(update={"name": safe})
-    return LoadedStudy(study=study, path=str(file), sha256=hashlib.sha256(text.encode()).hexdigest(), text=text)
+    digest = sha256 or hashlib.sha256(text.encode()).hexdigest()
+    return LoadedStudy(study=study, path=str(file), sha256=digest, text=text)
+
+
+def _read_study_bytes(p: Path) -> bytes:
+    """The bytes of a regular study file (never blocks on a FIFO or a device; bounded size)."""
+    import os
+    import stat
+
+    def cannot(msg: str) -> StudyError:
+        return StudyError(str(p), (Issue("<file>", msg),), kind="cannot read study")
+
+    try:
+        st = os.stat(p)
+    except OSError as exc:
+        raise cannot(exc.strerror or str(exc)) from None
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a socket"
+                if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise cannot(f"is {what}, not a regular file")
+    if st.st_size > MAX_STUDY_BYTES:
+        raise cannot(f"is {st.st_size} bytes; a study file has at most {MAX_STUDY_BYTES} bytes")
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # a file swapped for a FIFO: never block
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise cannot("is not a regular file")
+            return fh.read(MAX_STUDY_BYTES + 1)
+    except OSError as exc:
+        raise cannot(exc.strerror or str(exc)) from None
 
 
 def load_study(path: str | Path) -> LoadedStudy:
-    """Read and validate a study file; raise :class:`StudyError` naming the file on any problem."""
+    """Read and validate a study file; raise :class:`StudyError` naming the file on any problem.
+
+    Only regular files of at most :data:`MAX_STUDY_BYTES` are read (a FIFO or a device is refused, never
+    waited on); the text is UTF-8, with or without a byte-order mark.
+    """
     p = Path(path)
+    raw = _read_study_bytes(p)
+    if len(raw) > MAX_STUDY_BYTES:
+        raise StudyError(str(p), (Issue("<file>", f"has more than {MAX_STUDY_BYTES} bytes"),),
+                         kind="cannot read study")
     try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise StudyError(str(p), (Issue("<file>", exc.strerror or str(exc)),), kind="cannot read study") from None
-    try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise StudyError(str(p), (Issue("<file>", f"not UTF-8 text ({exc.reason} at byte {exc.start})"),),
                          kind="cannot read study") from None
-    return parse_study(text, str(p))
+    return parse_study(text, str(p), hashlib.sha256(raw).hexdigest())
 
 
 def parse_tf_grid(text: str) -> TfGrid:
@@ -666,9 +735,11 @@ def parse_tf_grid(text: str) -> TfGrid:
         return TfGrid.model_validate(data)
     except ValidationError as exc:
         e = exc.errors()[0]
-        err = (e.get("ctx") or {}).get("error")
-        msg = str(err) if err is not None else str(e.get("msg", ""))
-        where = ".".join(str(x) for x in e.get("loc", ()))
+        ctx = e.get("ctx") or {}
+        err, typ = ctx.get("error"), e.get("type", "")
+        msg = str(err) if err is not None else (_MESSAGES[typ].format(**ctx) if typ in _MESSAGES
+                                                else str(e.get("msg", "")))
+        where = format_path(e.get("loc", ())) if e.get("loc") else ""
         raise ValueError(f"--tf {text!r}: {where + ': ' if where else ''}{msg}") from None
 
 

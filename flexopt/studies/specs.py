@@ -45,10 +45,16 @@ __all__ = [
     "Section", "Named", "LinkSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
     "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec",
     "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
+    "TF_MIN", "TF_DIGITS",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
 MAX_MODES = 6
+TF_MIN = 1e-3
+"""Shortest travelling time t_f (s).  Grids round t_f to 1e-9 s (stable cache keys); far above that, a
+rest-to-rest motion of a manipulator in under a millisecond is not a motion the model describes."""
+TF_DIGITS = 9
+"""t_f values are rounded to 10**-TF_DIGITS s: two t_f that round alike are the same point."""
 OUTPUT_PERIOD = 0.01  # s, default spacing of the stored time series (metrics use every sample)
 
 Pos = Annotated[float, Field(gt=0)]
@@ -96,11 +102,21 @@ def float_list(v: Any, what: str, *, positive: bool = False, nonneg: bool = Fals
 
 
 def tf_values(v: Any, what: str) -> list[float] | None:
-    """One t_f or a list of them (s, > 0) as a list; None stays None."""
+    """One t_f or a list of them (s, >= :data:`TF_MIN`, no duplicates) as a list; None stays None."""
     if v is None:
         return None
     vals = float_list(v, what, positive=True, allow_scalar=True)
-    return [vals] if isinstance(vals, float) else vals
+    vals = [vals] if isinstance(vals, float) else vals
+    seen: dict[float, int] = {}
+    for i, x in enumerate(vals):
+        where = f" entry {i} ({x!r})" if len(vals) > 1 else ""
+        if x < TF_MIN:
+            raise ValueError(f"{what}{where} must be >= {TF_MIN:g} s")
+        key = round(x, TF_DIGITS)
+        if key in seen:
+            raise ValueError(f"{what}{where} repeats entry {seen[key]}: each t_f once (duplicate runs)")
+        seen[key] = i
+    return vals
 
 
 def _sample_period(v: Any) -> float | str:

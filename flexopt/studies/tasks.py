@@ -13,7 +13,10 @@ Task statuses (:data:`TASK_STATUSES`)
                 quintic at small t_f, Sec. 4.2) -- recorded, not a failure;
 ``diverged``    the backward recursion grew without bound (Remark 2) -- recorded;
 ``skipped``     not applicable (e.g. an input shaper longer than t_f);
-``failed``      the task could not produce its result (integrator failure, planner error);
+``solver_failed`` the planner's NLP solver (Ipopt) did not converge or could not run: the plan
+                is not usable (its ``solver_exit`` and ``termination_condition`` are stored);
+``failed``      the task could not produce its result (integrator failure, planner error, a plan
+                whose status is one of :data:`~flexopt.planners.result.FAILED_STATUSES`);
 ``error``       an unexpected exception (message and traceback stored).
 
 Each result carries ``warnings``: a list of
@@ -43,7 +46,7 @@ from .specs import ArmSpec, ScenarioSpec, SimulationSpec, controller_from_data
 __all__ = ["execute_task", "plan_task", "run_task", "sweep_task", "model_of", "trajectory_to_data",
            "trajectory_from_data", "plan_record", "TASK_STATUSES", "RUN_STATUS"]
 
-TASK_STATUSES = ("success", "unstable", "diverged", "skipped", "failed", "error")
+TASK_STATUSES = ("success", "unstable", "diverged", "skipped", "solver_failed", "failed", "error")
 RUN_STATUS = {"success": "success", "blow_up": "unstable", "skipped": "skipped", "integrator_failed": "failed"}
 """Task status of each :data:`~flexopt.simulation.closed_loop.SIMULATION_STATUSES` value."""
 
@@ -132,6 +135,12 @@ def plan_task(task: dict) -> dict:
         if not isinstance(result, PlannerResult):
             raise TypeError(f"{type(spec).__name__}.plan must return a PlannerResult, got {type(result).__name__}")
         out: dict[str, Any] = {**head, **plan_record(result), "trajectory": trajectory_to_data(result.trajectory)}
+        if not result.usable:  # never a wrong success: the trajectory of a failed plan is not flown
+            out["status"] = "solver_failed" if result.status == "solver_failed" else "failed"
+            out["message"] = f"planner {result.status}: {result.message}"
+            out["warnings"] = [w.as_dict() for w in result.warnings]
+            out["seconds"] = time.perf_counter() - start
+            return to_jsonable(out)
         source = spec.desired_source(model, result.trajectory, rtol, atol)
         out.update(recursion_status=source.status, e2=_f(source.e2),
                    peak_deflection_ratio=_f(source.peak_deflection_ratio))

@@ -4,6 +4,24 @@
 the same Eq. (15) problem (typically the shooting one, ``kind = "optimal"``) (same m, K1, K2, torque_weight, u_max, and a common
 t_f): the runner writes ``crosschecks.csv`` (J, J~, the B difference, the
 trajectory difference) and the report draws both plans on one figure.
+
+``solver`` picks a Pyomo Ipopt interface (default: the first that really
+solves, :func:`flexopt.solvers.default_solver`); ``solver_options`` sets Ipopt
+options, validated against their declarations in
+:data:`flexopt.solvers.IPOPT_OPTIONS` (name, type, range)::
+
+    [[planners]]
+    kind = "collocation"
+    m = 2
+
+    [planners.solver_options]      # this entry's Ipopt options
+    max_iter = 200
+    tol = 1e-9
+    mu_strategy = "adaptive"
+
+A solve that does not converge is a failure (status ``solver_failed``, Ipopt's
+termination condition recorded): the run exits with code 1 and the point is
+recomputed next time.
 """
 
 from __future__ import annotations
@@ -11,8 +29,10 @@ from __future__ import annotations
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from ...planners.collocation import SCHEMES
+from ...solvers import DEFAULT_SOLVERS, IPOPT_OPTIONS, check_ipopt_option
 from ...planners.result import PlannerResult
 from ..errors import Issue, did_you_mean
 from ..specs import Pos, float_list
@@ -41,6 +61,32 @@ class CollocationPlanner(PlannerSpec, CostSpec):
     """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
     cross_check: str | None = None
     """Name of the shooting planner of the same problem this entry cross-checks (crosschecks.csv)."""
+    solver: Literal[DEFAULT_SOLVERS] | None = None
+    """Pyomo Ipopt interface (default: the first that really solves)."""
+    solver_options: dict[str, Any] | None = None
+    """Ipopt options (``[planners.solver_options]``), checked against :data:`flexopt.solvers.IPOPT_OPTIONS`."""
+
+    @field_validator("solver_options", mode="before")
+    @classmethod
+    def _ipopt(cls, v):
+        if v is None:
+            return v
+        if not isinstance(v, dict):
+            raise ValueError("solver_options must be a table of Ipopt options")
+        out = {}
+        for name, value in v.items():
+            why = check_ipopt_option(name, value)
+            if why is None:
+                out[name] = float(value) if IPOPT_OPTIONS[name].kind is float else value
+                continue
+            opt = IPOPT_OPTIONS.get(name)
+            hint = (did_you_mean(name, IPOPT_OPTIONS) if opt is None else
+                    did_you_mean(value, opt.choices) if opt.choices and isinstance(value, str) else None)
+            why += f"; did you mean {hint!r}?" if hint else ""
+            expected = "one of: " + ", ".join(IPOPT_OPTIONS) if opt is None else opt.expected
+            raise PydanticCustomError("option_error", "{message}",
+                                      {"message": why, "key": name, "expected": expected})
+        return out
 
     @field_validator("u_bound", mode="before")
     @classmethod
@@ -61,6 +107,10 @@ class CollocationPlanner(PlannerSpec, CostSpec):
         opts: dict[str, Any] = {"nfe": int(self.nfe), "ncp": int(self.ncp), "rtol": p.rtol, "atol": p.atol}
         if self.scheme:
             opts["scheme"] = self.scheme
+        if self.solver:
+            opts["solver"] = self.solver
+        if self.solver_options:
+            opts["ipopt_options"] = dict(self.solver_options)
         common = self.cost_options()
         if self.free:
             from ...planners.free_trajectory import FreeTrajectoryProblem

@@ -1,13 +1,20 @@
 """The ``flexopt`` command line (typer): thin wrappers over flexopt.studies and flexopt.reports.
 
-Exit codes: 0 ok; 1 some task failed (the results were still written);
-2 bad input or usage (bad study file, bad option, missing results): a one-line
+Exit codes: 0 ok; 1 some task failed (the results were still written), or the
+results directory failed after some points were computed; 2 bad input or usage
+(bad study file, a study beyond the resource limits, bad option, missing
+results, a results directory that cannot be created or written): a one-line
 message and detail lines on stderr, no traceback, nothing written;
-130 interrupted (finished points are kept; a re-run resumes).
+130 interrupted by SIGINT, 143 by SIGTERM (the workers are stopped, finished
+points are kept, the metadata says what is missing; a re-run resumes).
+
+A run holds a lock on its results directory: a second run on the same
+directory waits for the first (then reuses its points), with a message.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -55,6 +62,19 @@ NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result fi
 BackendName = Annotated[Optional[str], typer.Option("--backend", "-b",
                                                      help="Execution backend (default: serial for -j 1, else process); "
                                                           "registered: see flexopt.studies.BACKENDS.")]
+
+
+def _limit_option(name: str):
+    """A resource-limit option, from its one declaration (flexopt.studies.bounds.LIMITS)."""
+    from .studies.bounds import LIMITS
+
+    spec = LIMITS[name]
+    return Annotated[Optional[str], typer.Option(spec.option, help=spec.help, show_default=False)]
+
+
+MaxSamples = _limit_option("max_samples")
+MaxMemory = _limit_option("max_memory")
+MaxGeneration = _limit_option("max_generation")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -159,10 +179,14 @@ def _summary_table(df, title: str = "summary") -> Table:
     return t
 
 
-def _render(out_dir: Path, formats: list[str], quiet: bool) -> list[Path]:
+def _render(out_dir: Path, formats: list[str], quiet: bool, code: int = EXIT_FAILURES) -> list[Path]:
     from .reports import render_report
 
-    files = render_report(out_dir, formats=formats)
+    try:
+        files = render_report(out_dir, formats=formats)
+    except OSError as exc:
+        _err.print(f"error: cannot write the report in {out_dir}: {exc.strerror or exc}", markup=False)
+        raise typer.Exit(code) from None
     if not quiet:
         for f in files.paths:
             _out.print(f"report: {f}", markup=False)
@@ -193,19 +217,55 @@ def _backend(name: str | None, workers: int):
     return make_backend(workers, name)
 
 
+def _limits(max_samples: str | None, max_memory: str | None, max_generation: str | None):
+    from .studies.bounds import Limits
+
+    try:
+        return Limits.from_text(max_samples=max_samples, max_memory=max_memory, max_generation=max_generation)
+    except ValueError as exc:
+        raise _bad_input(str(exc)) from None
+
+
+def _interrupted(exc: BaseException, out_dir: Path | None) -> typer.Exit:
+    import signal
+
+    from .studies.interrupts import exit_code
+
+    code = exit_code(exc)
+    name = signal.Signals(code - 128).name if code > 128 else "interrupt"
+    where = f"; the finished points are stored under {out_dir}; run again to resume" if out_dir else ""
+    _err.print(f"interrupted ({name}){where}", markup=False)
+    return typer.Exit(code)
+
+
 def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
-             command: str = "run", backend: str | None = None):
-    from .studies import run_study
+             command: str = "run", backend: str | None = None, limits=None):
+    from .studies import OutputDirError, StudyError, run_study
 
     chosen = _backend(backend, workers)
     try:
         with chosen as backend, _RichProgress(not quiet, verbose) as progress:
             return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
-                             command=command)
-    except KeyboardInterrupt:
-        _err.print(f"interrupted: the finished points are stored under {out_dir}; run again to resume",
-                   markup=False)
-        raise typer.Exit(130) from None
+                             command=command, limits=limits,
+                             on_wait=lambda msg: _err.print(f"waiting: {msg}", markup=False))
+    except StudyError as exc:  # beyond the resource limits: nothing was written
+        raise _bad_input(exc.summary, exc.detail_lines()) from None
+    except OutputDirError as exc:
+        _err.print(f"error: cannot write the results: {exc}" + (" (the points computed so far are kept where they "
+                   "could be written)" if exc.partial else ""), markup=False)
+        raise typer.Exit(EXIT_FAILURES if exc.partial else EXIT_BAD_INPUT) from None
+
+
+@contextlib.contextmanager
+def _interruptible(out_dir: Path | None = None):
+    """SIGINT/SIGTERM end the command with 130/143 (flexopt.studies.interrupts), never a traceback."""
+    from .studies.interrupts import guard
+
+    try:
+        with guard():
+            yield
+    except KeyboardInterrupt as exc:
+        raise _interrupted(exc, out_dir) from None
 
 
 # ----------------------------------------------------------------------------- commands
@@ -214,17 +274,20 @@ def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: b
                     "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-        no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
+        no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
+        max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
     loaded = _load(study)
     fmts = _formats(format, loaded.study.report.formats)
+    limits = _limits(max_samples, max_memory, max_generation)
     out_dir = _out_dir(out, loaded.name)
     parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
-    result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend)
-    if not quiet and not result.summary.empty:
-        _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
-    if not no_report:
-        _render(out_dir, fmts, quiet)
+    with _interruptible(out_dir):
+        result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend, limits=limits)
+        if not quiet and not result.summary.empty:
+            _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
+        if not no_report:
+            _render(out_dir, fmts, quiet)
     _finish(result, quiet)
 
 
@@ -235,7 +298,8 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
           tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
                                                                  "or a list 2,3,5 (s); overrides [sweep].")] = None,
           out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-          no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
+          no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
+          max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
     """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
     from .studies import parse_tf_grid
 
@@ -253,11 +317,13 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     for issue in sweep_issues(loaded.study):
         raise _bad_input(f"{study}: cannot sweep: {issue.describe()}")
     fmts = _formats(format, loaded.study.report.formats)
+    limits = _limits(max_samples, max_memory, max_generation)
     out_dir = _out_dir(out, loaded.name)
-    result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",
-                      backend=backend)
-    if not no_report:
-        _render(out_dir, fmts, quiet)
+    with _interruptible(out_dir):
+        result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",
+                          backend=backend, limits=limits)
+        if not no_report:
+            _render(out_dir, fmts, quiet)
     _finish(result, quiet)
 
 
@@ -267,7 +333,8 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
             out: OutDir = None, workers: Workers = 2, backend: BackendName = None, quiet: Quiet = False,
-            verbose: Verbose = False) -> None:
+            verbose: Verbose = False, max_samples: MaxSamples = None, max_memory: MaxMemory = None,
+            max_generation: MaxGeneration = None) -> None:
     """Run the study's planners (no sweep) and print them side by side: one column per planner."""
     loaded = _load(study)
     names = [s.name for s in loaded.study.scenarios]
@@ -277,8 +344,11 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         hint = did_you_mean(scenario, names)
         raise _bad_input(f"--scenario {scenario!r}: no such scenario" + (f"; did you mean {hint!r}?" if hint else ""),
                          [f"  expected one of: {', '.join(names)}"])
+    limits = _limits(max_samples, max_memory, max_generation)
     out_dir = _out_dir(out, loaded.name)
-    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend)
+    with _interruptible(out_dir):
+        result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend,
+                          limits=limits)
     df = result.summary
     if scenario is not None and not df.empty:
         df = df[df["scenario"] == scenario]
@@ -315,19 +385,34 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     except ResultsError as exc:
         raise _bad_input(str(exc)) from None
     fmts = _formats(format, res.formats)
-    _render(results_dir, fmts, quiet)
+    if not res.complete and not quiet:
+        _err.print(f"warning: {results_dir} holds the results of a run that did not finish ({res.state}); "
+                   f"{len(res.missing)} point(s) missing" + (":" if res.missing else ""), markup=False)
+        for m in res.missing[:20]:
+            _err.print(f"  {m}", markup=False)
+        if len(res.missing) > 20:
+            _err.print(f"  ... and {len(res.missing) - 20} more (listed in the report)", markup=False)
+    _render(results_dir, fmts, quiet, code=EXIT_BAD_INPUT)
 
 
 @app.command(epilog="Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")
 def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TOML).")],
-             quiet: Quiet = False) -> None:
-    """Check study files without running anything (exit code 2 if any is invalid)."""
+             quiet: Quiet = False, workers: Workers = 2, max_samples: MaxSamples = None,
+             max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
+    """Check study files without running anything: the schema and the resource estimates (exit code 2 if any
+    is invalid or beyond the limits)."""
     from .studies import StudyError, load_study
+    from .studies.bounds import estimate
 
+    limits = _limits(max_samples, max_memory, max_generation)
     bad = 0
     for path in studies:
         try:
             ld = load_study(path)
+            est = estimate(ld.study, ("runs", "sweep") if ld.study.sweep is not None else ("runs",), workers=workers)
+            issues = est.issues(limits)
+            if issues:
+                raise StudyError(str(path), tuple(issues), kind="exceeds the resource limits")
         except StudyError as exc:
             bad += 1
             _err.print(f"error: {exc.summary}", markup=False)
@@ -340,7 +425,7 @@ def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TO
             _out.print(f"ok: {path} ({ld.name}: {len(s.planners)} planner(s), {len(s.scenarios)} scenario(s), "
                        f"{len(s.controller_specs)} controller(s), {len(s.closed_loop_runs())} closed-loop run(s), "
                        f"t_f {', '.join(f'{v:g}' for v in s.motion.tf_list)} s"
-                       + (f", sweep of {n_sweep} points" if n_sweep else "") + ")", markup=False)
+                       + (f", sweep of {n_sweep} points" if n_sweep else "") + f"; {est.describe()})", markup=False)
     if bad:
         raise typer.Exit(EXIT_BAD_INPUT)
 
@@ -434,8 +519,18 @@ def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm p
 
 
 def main() -> None:  # pragma: no cover - console entry point
-    """Console entry point."""
-    app()
+    """Console entry point.  After an interruption (exit 130/143) everything is written already: the process
+    ends at once instead of tearing the interpreter down (seconds with numba and Pyomo loaded)."""
+    import os
+
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code in (130, 143):
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(int(exc.code))
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

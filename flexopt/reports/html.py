@@ -110,6 +110,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         xc_headers=xc_headers, xc_rows=xc_rows,
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
+        incomplete=not res.complete, state=res.state, missing=list(res.missing),
     )
 
 

@@ -47,9 +47,13 @@ def _title_page(res: StudyResults) -> Figure:
     for i, line in enumerate(lines):
         fig.text(0.05, 0.87 - 0.035 * i, line, fontsize=9, family="monospace")
     fails = m.get("failures") or []
+    y = 0.87 - 0.035 * len(lines)
     if fails:
-        fig.text(0.05, 0.87 - 0.035 * len(lines), f"{len(fails)} failed task(s): " + "; ".join(fails)[:300],
-                 fontsize=8, color="darkred")
+        fig.text(0.05, y, f"{len(fails)} failed task(s): " + "; ".join(fails)[:300], fontsize=8, color="darkred")
+        y -= 0.035
+    if not res.complete:
+        fig.text(0.05, y, f"INCOMPLETE RESULTS ({res.state}): {len(res.missing)} point(s) missing: "
+                 + "; ".join(res.missing)[:300], fontsize=8, color="darkred", wrap=True)
     return fig
 
 

@@ -7,7 +7,8 @@
 
 from .backend import BACKENDS, Backend, ProcessBackend, SerialBackend, make_backend, register_backend
 from .errors import Issue, StudyError
-from .results import ResultsError, ResultStore, StudyResults, load_results
+from .bounds import LIMITS, Limits
+from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
 from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
 from .runner import NullProgress, Progress, StudyRun, run_study
 from .tasks import execute_task
@@ -16,7 +17,7 @@ from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_s
 __all__ = [
     "Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
     "Issue", "StudyError",
-    "ResultsError", "ResultStore", "StudyResults", "load_results",
+    "ResultsError", "OutputDirError", "ResultStore", "StudyResults", "load_results", "LIMITS", "Limits",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
     "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",

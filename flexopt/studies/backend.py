@@ -9,6 +9,14 @@ result)`` is called in the calling process as each task finishes (in
 completion order), which is where the runner stores per-point results
 atomically and advances progress bars.
 
+Cancellation.  ``close(cancel=True)`` must stop the workers promptly (not wait
+for running tasks) and be idempotent: the runner calls it when a run is
+interrupted (SIGINT, SIGTERM: :mod:`flexopt.studies.interrupts`) or fails,
+before it writes the finished points' tables, and the CLI's ``with`` block
+calls it again.  :class:`ProcessBackend` terminates its worker processes;
+its workers ignore SIGINT (the parent decides), die on SIGTERM and die with
+the parent (:func:`~flexopt.studies.interrupts.worker_signals`).
+
 A task whose planner kind is registered in a module the worker has not imported
 carries that module's name (``planner_module``) and imports it: workers that do
 not fork from the study's process (spawn, Dask) find the kind too, provided the
@@ -19,6 +27,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
@@ -36,7 +45,7 @@ class Backend(Protocol):
         ...
 
     def close(self, cancel: bool = False) -> None:
-        """Release the workers (``cancel``: drop queued tasks)."""
+        """Release the workers; ``cancel``: drop queued tasks and stop running ones now (idempotent)."""
         ...
 
     def __enter__(self) -> "Backend":
@@ -114,8 +123,10 @@ class ProcessBackend:
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
+            from .interrupts import worker_signals
+
             ctx = multiprocessing.get_context(self.start_method)
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=worker_signals)
         return self._pool
 
     def map(self, fn, items, on_done: OnDone | None = None) -> list:
@@ -149,6 +160,9 @@ class ProcessBackend:
                     if on_done is not None:
                         on_done(i, results[i])
         except BaseException:
+            from .interrupts import acknowledge
+
+            acknowledge()
             for f in pending:
                 f.cancel()
             self.close(cancel=True)
@@ -158,10 +172,25 @@ class ProcessBackend:
         return results
 
     def close(self, cancel: bool = False) -> None:
-        """Shut the worker pool down (``cancel``: drop queued tasks)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=cancel)
-            self._pool = None
+        """Shut the worker pool down; ``cancel``: drop queued tasks and terminate the workers now
+        (SIGTERM, then SIGKILL after 2 s) instead of waiting for their tasks (idempotent)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if not cancel:
+            pool.shutdown(wait=True)
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        deadline = time.monotonic() + 2.0
+        for p in procs:
+            p.join(timeout=max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=1.0)
 
     def __enter__(self) -> "ProcessBackend":
         return self

@@ -2,7 +2,9 @@
 
 Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
 
-    metadata.json          study sha256, versions, Ipopt version, seeds, timings, failures
+    metadata.json          study sha256, versions, Ipopt version, seeds, timings, failures; written FIRST,
+                           marked incomplete (``complete: false``, the expected points), updated at the end
+    .flexopt.lock          the lock a run holds on the directory (fcntl.flock): a second run waits
     study.toml             copy of the study file that produced the results
     summary.csv            one row per planner x t_f x scenario (metrics of the closed loop)
     timeseries.csv         long format: run, planner, scenario, tf_s, t, variable, index, value
@@ -16,28 +18,38 @@ Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
 
 Every file is written to a temporary file in the same directory and moved
 into place with :func:`os.replace`, so an interrupted run never leaves a
-half-written file behind.
+half-written file behind (a hard exit removes the temporary files in flight,
+:func:`remove_in_flight`).  A point file is named by a bounded key: at most
+:data:`MAX_NAME` characters of its readable name, then the hash of its
+configuration; the values (t_f, ...) are in the content (``point``).
+
+A directory whose run was interrupted or killed has ``complete: false`` in its
+metadata; :func:`load_results` still reads it and lists the points that are
+missing (:attr:`StudyResults.missing`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
 import os
 import re
 import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import pandas as pd
 
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
-    "ResultStore", "StudyResults", "ResultsError", "load_results", "to_jsonable",
-    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "ResultStore", "StudyResults", "ResultsError", "OutputDirError", "load_results", "to_jsonable",
+    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "LOCK", "REPORT_FILES", "TABLES", "MAX_NAME",
 ]
 
 SUMMARY = "summary.csv"
@@ -47,10 +59,36 @@ PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
+LOCK = ".flexopt.lock"
+REPORT_FILES = ("index.html", "report.pdf")
+TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS), "sweep": (SWEEP,)}
+"""The tables each part of a study writes."""
+MAX_NAME = 96
+"""Longest readable part of a point file's name (the key follows): file names stay far below 255 bytes."""
 
 
 class ResultsError(Exception):
     """A results directory that cannot be read (missing or corrupt files)."""
+
+
+class OutputDirError(Exception):
+    """The results directory cannot be created, locked or written (read-only, full, not a directory, ...).
+
+    ``path`` is what failed, ``reason`` the system's word for it; ``partial`` is set by the runner when
+    points were computed before the failure (the CLI then exits with 1, else 2).
+    """
+
+    def __init__(self, path: str | Path, reason: str, partial: bool = False):
+        super().__init__(f"{path}: {reason}")
+        self.path = str(path)
+        self.reason = reason
+        self.partial = partial
+
+    @classmethod
+    def from_os(cls, exc: OSError, path: str | Path | None = None) -> "OutputDirError":
+        """From an OSError (its file name and strerror)."""
+        where = path if path is not None else (exc.filename or "")
+        return cls(where, exc.strerror or str(exc))
 
 
 # ----------------------------------------------------------------------------- atomic writes
@@ -61,13 +99,28 @@ def _read_umask() -> int:
 
 
 _UMASK = _read_umask()
+_IN_FLIGHT: set[str] = set()
+_IN_FLIGHT_LOCK = threading.Lock()
+
+
+def remove_in_flight() -> None:
+    """Remove the temporary files of atomic writes in progress (before a hard exit; best effort)."""
+    with _IN_FLIGHT_LOCK:
+        paths = list(_IN_FLIGHT)
+    for tmp in paths:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, os.replace)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:64]}.", suffix=".tmp", dir=path.parent)
+    with _IN_FLIGHT_LOCK:
+        _IN_FLIGHT.add(tmp)
     try:
         os.chmod(tmp, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
@@ -81,6 +134,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
         except FileNotFoundError:
             pass
         raise
+    finally:
+        with _IN_FLIGHT_LOCK:
+            _IN_FLIGHT.discard(tmp)
     return path
 
 
@@ -127,13 +183,49 @@ def atomic_write_csv(path: str | Path, df: pd.DataFrame, float_format: str | Non
 _SAFE = re.compile(r"[^A-Za-z0-9_.+\-]")
 
 
+_LOCK_FDS: set[int] = set()
+
+
+def _close_lock_fds_in_child() -> None:
+    """A forked worker must not keep the parent's results-directory lock alive (fork copies the fd)."""
+    for fd in list(_LOCK_FDS):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _LOCK_FDS.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_lock_fds_in_child)
+
+
+def _lock_holder(fd: int) -> str:
+    try:
+        text = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+    except OSError:
+        return ""
+    return text
+
+
+def point_name(name: str) -> str:
+    """The readable part of a point file's name: safe characters, at most :data:`MAX_NAME` of them."""
+    safe = _SAFE.sub("_", name)
+    if len(safe) > MAX_NAME:
+        import hashlib
+
+        safe = safe[: MAX_NAME - 9] + "~" + hashlib.sha256(name.encode()).hexdigest()[:8]
+    return safe
+
+
 @dataclass(frozen=True)
 class ResultStore:
     """A results directory with its per-point cache.
 
-    Points are JSON files ``<group>/<name>-<key>.json``; ``key`` is a hash of
-    everything that determines the point's result, so a point is reused only
-    when its configuration is unchanged.
+    Points are JSON files ``<group>/<name>-<key>.json`` (``name`` bounded by
+    :func:`point_name`); ``key`` is a hash of everything that determines the
+    point's result, so a point is reused only when its configuration is
+    unchanged.  Every write failure is an :class:`OutputDirError`.
     """
 
     root: Path
@@ -150,7 +242,61 @@ class ResultStore:
 
     def point_file(self, group: str, name: str, key: str) -> Path:
         """Where the point ``key`` of ``group`` is stored."""
-        return self._point_dir(group) / f"{_SAFE.sub('_', name)}-{key}.json"
+        return self._point_dir(group) / f"{point_name(name)}-{key}.json"
+
+    def prepare(self) -> None:
+        """Create the directory and prove it writable (a probe file); :class:`OutputDirError` otherwise."""
+        try:
+            if self.root.exists() and not self.root.is_dir():
+                raise OutputDirError(self.root, "exists and is not a directory")
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OutputDirError:
+            raise
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, self.root) from None
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".flexopt-probe.", dir=self.root)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise OutputDirError(self.root, f"not writable ({exc.strerror or exc})") from None
+
+    @contextlib.contextmanager
+    def lock(self, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+        """Hold the directory's lock (``fcntl.flock`` on :data:`LOCK`) for a run.
+
+        A second run on the same directory waits for the first to finish (it then reuses
+        the first run's points); ``on_wait(message)`` is called once before waiting.
+        """
+        import fcntl
+
+        path = self.path(LOCK)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666 & ~_UMASK)
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, path) from None
+        _LOCK_FDS.add(fd)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _lock_holder(fd)
+                if on_wait is not None:
+                    on_wait(f"{self.root} is in use by another run ({holder or 'unknown process'}); waiting "
+                            "for it to finish (Ctrl-C to stop waiting)")
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()} on {os.uname().nodename}\n".encode(), 0)
+            except OSError:
+                pass  # the holder's note is a courtesy
+            yield
+        finally:
+            _LOCK_FDS.discard(fd)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            finally:
+                os.close(fd)
 
     def load_point(self, group: str, key: str) -> dict | None:
         """The stored point with this key, or None (missing or unreadable)."""
@@ -166,21 +312,91 @@ class ResultStore:
                 return data
         return None
 
-    def save_point(self, group: str, name: str, key: str, payload: dict) -> Path:
-        """Store a point atomically (the payload gets its ``key``)."""
-        return atomic_write_json(self.point_file(group, name, key), {**payload, "key": key})
+    def save_point(self, group: str, name: str, key: str, payload: dict, info: dict | None = None) -> Path:
+        """Store a point atomically: the payload, its ``key`` and ``point`` (its name and ``info``, e.g. t_f)."""
+        path = self.point_file(group, name, key)
+        try:
+            return atomic_write_json(path, {**payload, "key": key, "point": {"name": name, **(info or {})}})
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, path) from None
 
     def write_csv(self, name: str, df: pd.DataFrame, float_format: str | None = None) -> Path:
         """Write a table ``name`` atomically."""
-        return atomic_write_csv(self.path(name), df, float_format)
+        try:
+            return atomic_write_csv(self.path(name), df, float_format)
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, self.path(name)) from None
 
     def write_json(self, name: str, obj: Any) -> Path:
         """Write JSON ``name`` atomically."""
-        return atomic_write_json(self.path(name), obj)
+        try:
+            return atomic_write_json(self.path(name), obj)
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, self.path(name)) from None
 
     def write_text(self, name: str, text: str) -> Path:
         """Write text ``name`` atomically."""
-        return atomic_write_text(self.path(name), text)
+        try:
+            return atomic_write_text(self.path(name), text)
+        except OSError as exc:
+            raise OutputDirError.from_os(exc, self.path(name)) from None
+
+    def remove(self, *names: str) -> None:
+        """Remove result files (stale tables and reports at the start of a run); OutputDirError on failure."""
+        for name in names:
+            try:
+                self.path(name).unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                raise OutputDirError.from_os(exc, self.path(name)) from None
+
+    def remove_stale_temporaries(self) -> int:
+        """Remove the temporary files a killed run left (``.<name>.<random>.tmp``, probes); call it only while
+        holding :meth:`lock` (no other writer exists then).  Returns how many were removed."""
+        n = 0
+        for dirpath, _, files in os.walk(self.root):
+            for f in files:
+                if (f.startswith(".") and f.endswith(".tmp")) or f.startswith(".flexopt-probe."):
+                    try:
+                        os.unlink(os.path.join(dirpath, f))
+                        n += 1
+                    except OSError:
+                        pass
+        return n
+
+    def stored_points(self, group: str) -> tuple[set[str], set[str]]:
+        """(keys, readable names) of the point files of ``group`` present on disk."""
+        d = self._point_dir(group)
+        keys: set[str] = set()
+        names: set[str] = set()
+        try:
+            entries = os.listdir(d)
+        except OSError:
+            return keys, names
+        for e in entries:
+            if e.endswith(".json") and "-" in e:
+                stem = e[:-5]
+                name, _, key = stem.rpartition("-")
+                keys.add(key)
+                names.add(name)
+        return keys, names
+
+    def missing(self, expected: list[dict]) -> list[str]:
+        """``"group name"`` of each expected point (``{"group", "name", "key"}``) with no file on disk
+        (by key; by name for points whose key was not known yet)."""
+        by_group: dict[str, tuple[set[str], set[str]]] = {}
+        out = []
+        for e in expected:
+            g = str(e.get("group", ""))
+            if g not in by_group:
+                by_group[g] = self.stored_points(g)
+            keys, names = by_group[g]
+            key = e.get("key")
+            present = key in keys if key else point_name(str(e.get("name", ""))) in names
+            if not present:
+                out.append(f"{g} {e.get('name')}")
+        return out
 
 
 # ----------------------------------------------------------------------------- loading
@@ -196,6 +412,19 @@ class StudyResults:
     plans: pd.DataFrame
     study_text: str = ""
     crosschecks: pd.DataFrame = field(default_factory=pd.DataFrame)
+    missing: tuple[str, ...] = ()
+    """The points of an incomplete run that are not on disk (``"group name"``)."""
+
+    @property
+    def complete(self) -> bool:
+        """False when the run that wrote these results was interrupted or killed (see :attr:`missing`)."""
+        return bool(self.metadata.get("complete", True))
+
+    @property
+    def state(self) -> str:
+        """``complete``, or how the run ended: ``interrupted`` (a signal), ``failed``, ``running`` (killed
+        while running, or still running)."""
+        return str(self.metadata.get("state", "complete" if self.complete else "running"))
 
     @property
     def name(self) -> str:
@@ -242,9 +471,17 @@ def load_results(root: str | Path) -> StudyResults:
         meta = json.loads(meta_path.read_text("utf-8"))
     except (OSError, ValueError) as exc:
         raise ResultsError(f"{meta_path}: cannot read ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ResultsError(f"{meta_path}: not a flexopt metadata file")
     study_text = (root / STUDY_COPY).read_text("utf-8") if (root / STUDY_COPY).exists() else ""
+    missing: list[str] = []
+    if not meta.get("complete", True):
+        store = ResultStore(root)
+        for part in (meta.get("parts") or {}).values():
+            if isinstance(part, dict) and not part.get("complete", True):
+                missing += store.missing(list(part.get("expected") or []))
     return StudyResults(
         root=root, metadata=meta, summary=_read_csv(root / SUMMARY), timeseries=_read_csv(root / TIMESERIES),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
-        crosschecks=_read_csv(root / CROSSCHECKS),
+        crosschecks=_read_csv(root / CROSSCHECKS), missing=tuple(missing),
     )

@@ -28,12 +28,14 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import json
+import os
 import platform
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 import pandas as pd
@@ -41,7 +43,10 @@ import pandas as pd
 from .. import __version__
 from . import tables
 from .backend import Backend, SerialBackend
-from .results import CROSSCHECKS, METADATA, PLANS, STUDY_COPY, SUMMARY, SWEEP, TIMESERIES, ResultStore, to_jsonable
+from .bounds import Limits
+from .errors import StudyError
+from .results import (CROSSCHECKS, METADATA, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP, TABLES, TIMESERIES,
+                      OutputDirError, ResultStore, to_jsonable)
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
 
@@ -177,7 +182,8 @@ def _key(*parts) -> str:
 
 
 def _tf_label(tf: float) -> str:
-    return f"tf{tf:08.4f}"
+    """t_f in a point's name: ``tf005.0000`` (sorts as text); bounded for any t_f (the value is in the point)."""
+    return f"tf{tf:08.4f}" if tf < 1e4 else f"tf{tf:.4e}"
 
 
 def _execute(jobs: list[_Job], store: ResultStore, backend: Backend, progress: Progress, phase: str) -> None:
@@ -194,7 +200,7 @@ def _execute(jobs: list[_Job], store: ResultStore, backend: Backend, progress: P
     def done(i: int, result: dict) -> None:
         j = todo[i]
         j.result = result
-        store.save_point(j.group, j.name, j.key, result)
+        store.save_point(j.group, j.name, j.key, result, {"tf": j.meta.get("tf"), "group": j.group})
         progress.advance(phase, j.name, str(result.get("status")))
 
     if todo:
@@ -213,13 +219,14 @@ def _versions() -> dict:
     return out
 
 
-def _ipopt_version() -> str | None:
+def _ipopt() -> dict:
+    """Whether an Ipopt interface really solves, and its version (never a version nobody can use)."""
     try:
-        from ..solvers import ipopt_version
+        from ..solvers import ipopt_status
 
-        return ipopt_version()
-    except Exception:  # noqa: BLE001 - metadata only
-        return None
+        return ipopt_status()
+    except Exception as exc:  # noqa: BLE001 - metadata only
+        return {"working": False, "solver": None, "version": None, "message": f"{type(exc).__name__}: {exc}"}
 
 
 def _failure_line(j: _Job) -> str:
@@ -364,10 +371,190 @@ def _sweep_criterion(jobs: list[_Job], threshold: float | None, relative: bool) 
 PARTS = ("runs", "sweep")
 
 
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _expected(jobs: list[_Job]) -> list[dict]:
+    """The points a part computes (a run whose plan failed is recorded, never computed: not expected)."""
+    return [{"group": j.group, "name": j.name, "key": j.key or None} for j in jobs if j.key or j.result is None]
+
+
+class _Run:
+    """The bookkeeping of one :func:`run_study` call: metadata first (incomplete), tables and metadata last.
+
+    ``begin`` removes the tables and reports this run replaces (the directory never shows tables of
+    another run next to this run's metadata), writes the study copy and the metadata marked
+    incomplete with every expected point; ``checkpoint`` rewrites it when more keys are known;
+    ``abort`` (interrupted or failed) writes the tables of the finished points and the metadata with
+    the missing points; ``finish`` writes the tables and the complete metadata.
+    """
+
+    def __init__(self, loaded: LoadedStudy, store: ResultStore, parts, command: str, estimate):
+        self.loaded, self.store, self.parts, self.command = loaded, store, tuple(parts), command
+        self.estimate = estimate
+        self.t_start = time.perf_counter()
+        self.started = _now()
+        self.counts: dict = {}
+        self.timings: dict = {}
+        self.failures: list[str] = []
+        self.critical: dict = {}
+        self.jobs: dict[str, list[_Job]] = {"plan": [], "run": [], "sweep": []}
+        self.run_names: list[_Job] = []
+        self.files: list[str] = []
+        self.summary = pd.DataFrame()
+        self.base = self._static_metadata()
+
+    # -- metadata -------------------------------------------------------------------------------
+    def _static_metadata(self) -> dict:
+        loaded, study = self.loaded, self.loaded.study
+        ipopt = _ipopt()
+        return {
+            "results_version": RESULTS_VERSION,
+            "study": {"name": loaded.name, "file": str(Path(loaded.path).resolve()), "sha256": loaded.sha256,
+                      "description": study.description},
+            "report": {"title": study.report.title or f"flexopt study: {loaded.name}",
+                       "formats": list(study.report.formats)},
+            "versions": _versions(),
+            "code_hash": code_hash(),
+            "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
+            "ipopt_version": ipopt.get("version") if ipopt.get("working") else None,
+            "ipopt": ipopt,
+            "platform": platform.platform(),
+            "seeds": {"simulation": study.simulation.seed,
+                      "scenarios": {s.name: (s.seed if s.seed is not None else study.simulation.seed)
+                                    for s in study.scenarios}},
+            "controllers": [{"name": c.label, "kind": c.kind, **c.physics(),
+                             "sample_period": c.sample_period or study.simulation.sample_period,
+                             "runs": [r.model_dump(exclude_none=True) for r in c.runs]}
+                            for c in study.controller_specs],
+            "estimate": {"samples": self.estimate.total_samples, "peak_memory_bytes": self.estimate.peak_memory,
+                         "generation_s": self.estimate.generation_s},
+        }
+
+    def _old_parts(self) -> dict:
+        path = self.store.path(METADATA)
+        try:
+            old = json.loads(path.read_text("utf-8"))
+        except (OSError, ValueError):
+            return {}
+        if not isinstance(old, dict) or old.get("study", {}).get("sha256") != self.loaded.sha256:
+            return {}  # results of another study version: do not mix their bookkeeping
+        return {k: v for k, v in (old.get("parts") or {}).items() if k not in self.parts and isinstance(v, dict)}
+
+    def _part_jobs(self, part: str) -> list[_Job]:
+        if part == "runs":
+            runs = self.jobs["run"] or self.run_names
+            return self.jobs["plan"] + runs
+        return self.jobs["sweep"]
+
+    def _write_metadata(self, state: str, error: str | None = None) -> None:
+        done = state == "complete"
+        parts = dict(self.old_parts)
+        for part in self.parts:
+            jobs = self._part_jobs(part)
+            missing = [] if done else [f"{j.group} {j.name}" for j in jobs if j.result is None]
+            parts[part] = {"command": self.command, "state": state, "complete": done, "started": self.started,
+                           "finished": None if state == "running" else _now(), "pid": os.getpid(),
+                           "timings": self.timings, "counts": self.counts, "failures": list(self.failures),
+                           "expected": _expected(jobs), "missing": missing,
+                           **({"error": error} if error else {}),
+                           **({"sweep": self.critical} if part == "sweep" else {})}
+        meta = {**self.base, "created": self.started, "parts": parts,
+                "complete": all(p.get("complete", True) for p in parts.values()),
+                "state": state if not done or all(p.get("complete", True) for p in parts.values()) else "partial"}
+        meta["failures"] = [f for p in parts.values() for f in p.get("failures", [])]
+        meta["missing"] = [m for p in parts.values() for m in p.get("missing", [])]
+        meta["counts"] = {g: c for p in parts.values() for g, c in p.get("counts", {}).items()}
+        if "sweep" in parts:
+            meta["sweep"] = {k: v for k, v in (parts["sweep"].get("sweep") or {}).items() if k != "envelope"}
+        meta["timings"] = self.timings
+        self.store.write_json(METADATA, to_jsonable(meta))
+
+    # -- phases ---------------------------------------------------------------------------------
+    def begin(self, plans: list[_Job], runs: list[_Job], sweeps: list[_Job]) -> None:
+        self.jobs["plan"], self.run_names, self.jobs["sweep"] = plans, runs, sweeps
+        self.old_parts = self._old_parts()
+        self.store.remove_stale_temporaries()  # left by a killed run (we hold the lock: nobody else writes)
+        stale = [t for part in self.parts for t in TABLES[part]] + list(REPORT_FILES)
+        self.store.remove(*stale)
+        self.store.write_text(STUDY_COPY, self.loaded.text)
+        self._write_metadata("running")
+
+    def checkpoint(self) -> None:
+        self._write_metadata("running")
+
+    def tally(self, group: str, jobs: list[_Job]) -> None:
+        real = [j for j in jobs if j.key]
+        self.counts[group] = {"computed": sum(not j.reused and j.result is not None for j in real),
+                              "reused": sum(j.reused for j in real), "total": len(jobs)}
+        bad = FAILURE_STATUSES if group == "sweep" else RUN_FAILURE_STATUSES
+        self.failures.extend(_failure_line(j) for j in real if (j.result or {}).get("status") in bad)
+
+    @property
+    def computed(self) -> int:
+        return sum(1 for js in self.jobs.values() for j in js if j.key and j.result is not None and not j.reused)
+
+    def write_tables(self, finished_only: bool = False) -> None:
+        keep = (lambda js: [j for j in js if j.result is not None]) if finished_only else (lambda js: js)
+        if "runs" in self.parts:
+            plans = keep(self.jobs["plan"])
+            runs = [j for j in keep(self.jobs["run"]) if j.meta["plan"].result is not None]
+            self.summary = tables.summary_table(runs)
+            self.store.write_csv(SUMMARY, self.summary)
+            self.store.write_csv(TIMESERIES, tables.timeseries_table(runs), float_format="%.7g")
+            self.store.write_csv(PLANS, tables.plans_table(plans))
+            self.store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
+            self.files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
+        if "sweep" in self.parts:
+            self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))
+            self.files.append(SWEEP)
+
+    def abort(self, exc: BaseException) -> None:
+        """After an interruption or a failure: the finished points' tables and the metadata (incomplete)."""
+        if isinstance(exc, OutputDirError):
+            exc.partial = self.computed > 0
+            return  # the directory cannot be written: nothing more to write
+        state = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+        self.timings["total_s"] = time.perf_counter() - self.t_start
+        for group, jobs in self.jobs.items():
+            if jobs and group not in self.counts:  # the phase that was running
+                self.tally(group, jobs)
+        try:
+            self.write_tables(finished_only=True)
+        except Exception:  # noqa: BLE001 - the metadata below still says what is missing
+            pass
+        self._write_metadata(state, error=None if state == "interrupted" else f"{type(exc).__name__}: {exc}")
+
+    def finish(self) -> StudyRun:
+        self.write_tables()
+        seconds = time.perf_counter() - self.t_start
+        self.timings["total_s"] = seconds
+        self._write_metadata("complete")
+        self.files += [STUDY_COPY, METADATA]
+        return StudyRun(out_dir=self.store.root, counts=self.counts, failures=tuple(self.failures), seconds=seconds,
+                        critical_tf=self.critical.get("critical_tf"), files=tuple(self.files),
+                        summary=self.summary)
+
+
+def _interrupt_acknowledged() -> None:
+    from .interrupts import acknowledge
+
+    acknowledge()
+
+
 def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | None = None,
               parts: tuple[str, ...] = PARTS, tf_grid: TfGrid | None = None, progress: Progress | None = None,
-              command: str = "run") -> StudyRun:
+              command: str = "run", limits: Limits | None = None,
+              on_wait: Callable[[str], None] | None = None) -> StudyRun:
     """Run (parts of) a study and write its result files under ``out_dir``.
+
+    Before anything is written, the study's resources are estimated (:mod:`flexopt.studies.bounds`)
+    and checked against ``limits``; then the directory is created, locked (a second run on it waits,
+    ``on_wait(message)``), and ``metadata.json`` is written marked incomplete with the expected points.
+    Points are stored as they finish.  On an interruption (SIGINT, SIGTERM) or a failure the backend is
+    closed with ``cancel=True``, the tables of the finished points and the metadata (incomplete, with
+    the missing points) are written, and the exception propagates.
 
     Parameters
     ----------
@@ -386,52 +573,29 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         Progress sink.
     command : str
         Recorded in the metadata.
+    limits : Limits, optional
+        Resource limits (default :class:`~flexopt.studies.bounds.Limits`).
+    on_wait : callable, optional
+        Called with a message when another run holds the directory (this one then waits).
 
     Returns
     -------
     StudyRun
+
+    Raises
+    ------
+    StudyError
+        The study exceeds a resource limit (nothing written).
+    OutputDirError
+        The directory cannot be created, locked or written (``partial`` when points were computed).
     """
-    t_start = time.perf_counter()
     bad = [p for p in parts if p not in PARTS]
     if bad:
         raise ValueError(f"parts must be among {PARTS}, got {bad}")
     study = loaded.study
     backend = backend or SerialBackend()
     progress = progress or NullProgress()
-    store = ResultStore(Path(out_dir))
-    store.root.mkdir(parents=True, exist_ok=True)
-    common = _common(study)
-    counts: dict = {}
-    timings: dict = {}
-    failures: list[str] = []
-    files: list[str] = []
-    critical: dict = {}
-    summary = pd.DataFrame()
-
-    def tally(group: str, jobs: list[_Job]) -> None:
-        real = [j for j in jobs if j.key]
-        counts[group] = {"computed": sum(not j.reused for j in real), "reused": sum(j.reused for j in real),
-                         "total": len(jobs)}
-        bad = FAILURE_STATUSES if group == "sweep" else RUN_FAILURE_STATUSES
-        failures.extend(_failure_line(j) for j in real if (j.result or {}).get("status") in bad)
-
-    if "runs" in parts:
-        t0 = time.perf_counter()
-        plans = _plan_jobs(study, common)
-        _execute(plans, store, backend, progress, "plan")
-        tally("plan", plans)
-        timings["plan_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        runs = _run_jobs(study, common, plans)
-        _execute([j for j in runs if j.key], store, backend, progress, "run")
-        tally("run", runs)
-        timings["run_s"] = time.perf_counter() - t0
-        summary = tables.summary_table(runs)
-        store.write_csv(SUMMARY, summary)
-        store.write_csv(TIMESERIES, tables.timeseries_table(runs), float_format="%.7g")
-        store.write_csv(PLANS, tables.plans_table(plans))
-        store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
-        files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
+    grid = planner_grid = None
     if "sweep" in parts:
         grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
         if grid is None:
@@ -441,64 +605,53 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         for issue in sweep_issues(study):
             raise ValueError(f"cannot sweep: {issue.describe()}")
         planner_grid = tf_grid or (study.sweep.planner_tf if study.sweep is not None else None)
-        t0 = time.perf_counter()
-        sweeps = _sweep_jobs(study, common, grid, planner_grid)
-        _execute(sweeps, store, backend, progress, "sweep")
-        tally("sweep", sweeps)
-        timings["sweep_s"] = time.perf_counter() - t0
-        sw = study.sweep
-        critical = _sweep_criterion(sweeps, sw.e2_threshold if sw else None, sw.e2_relative if sw else True)
-        store.write_csv(SWEEP, tables.sweep_table(sweeps, critical))
-        files.append(SWEEP)
-    seconds = time.perf_counter() - t_start
-    timings["total_s"] = seconds
-    meta = _metadata(loaded, store, command, parts, counts, timings, failures, critical)
-    store.write_text(STUDY_COPY, loaded.text)
-    store.write_json(METADATA, meta)
-    files += [STUDY_COPY, METADATA]
-    return StudyRun(out_dir=store.root, counts=counts, failures=tuple(failures), seconds=seconds,
-                    critical_tf=critical.get("critical_tf"), files=tuple(files), summary=summary)
+    from .bounds import estimate
 
-
-def _metadata(loaded: LoadedStudy, store: ResultStore, command, parts, counts, timings, failures, critical) -> dict:
-    import json
-
-    old: dict = {}
-    if store.path(METADATA).exists():
+    est = estimate(study, parts, grid, planner_grid, workers=int(getattr(backend, "workers", 1) or 1))
+    issues = est.issues(limits or Limits())
+    if issues:
+        raise StudyError(loaded.path, tuple(issues), kind="exceeds the resource limits")
+    common = _common(study)
+    plans = _plan_jobs(study, common) if "runs" in parts else []
+    run_names = _run_jobs(study, common, plans) if "runs" in parts else []  # names (keys need the plans)
+    for j in run_names:
+        j.result = None  # placeholders: expected, not computed yet
+    sweeps = _sweep_jobs(study, common, grid, planner_grid) if "sweep" in parts else []
+    store = ResultStore(Path(out_dir))
+    store.prepare()
+    with store.lock(on_wait):
+        run = _Run(loaded, store, parts, command, est)
+        run.begin(plans, run_names, sweeps)
         try:
-            old = json.loads(store.path(METADATA).read_text("utf-8"))
-        except (OSError, ValueError):
-            old = {}
-    if old.get("study", {}).get("sha256") != loaded.sha256:
-        old = {}  # results of another study version: do not mix their bookkeeping
-    study = loaded.study
-    meta = {
-        "results_version": RESULTS_VERSION,
-        "study": {"name": loaded.name, "file": str(Path(loaded.path).resolve()), "sha256": loaded.sha256,
-                  "description": study.description},
-        "report": {"title": study.report.title or f"flexopt study: {loaded.name}",
-                   "formats": list(study.report.formats)},
-        "versions": _versions(),
-        "code_hash": code_hash(),
-        "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
-        "ipopt_version": _ipopt_version(),
-        "platform": platform.platform(),
-        "seeds": {"simulation": study.simulation.seed,
-                  "scenarios": {s.name: (s.seed if s.seed is not None else study.simulation.seed)
-                                for s in study.scenarios}},
-        "controllers": [{"name": c.label, "kind": c.kind, **c.physics(),
-                         "sample_period": c.sample_period or study.simulation.sample_period,
-                         "runs": [r.model_dump(exclude_none=True) for r in c.runs]} for c in study.controller_specs],
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "parts": {**old.get("parts", {})},
-    }
-    entry = {"command": command, "timings": timings, "counts": counts, "failures": list(failures)}
-    for part in parts:
-        meta["parts"][part] = {**entry, **({"sweep": critical} if part == "sweep" else {})}
-    meta["failures"] = [f for p in meta["parts"].values() for f in p.get("failures", [])]
-    meta["counts"] = {g: c for p in meta["parts"].values() for g, c in p.get("counts", {}).items()}
-    if "sweep" in meta["parts"]:
-        meta["sweep"] = meta["parts"]["sweep"].get("sweep", {})
-        meta["sweep"].pop("envelope", None)
-    meta["timings"] = timings
-    return to_jsonable(meta)
+            if "runs" in parts:
+                t0 = time.perf_counter()
+                _execute(plans, store, backend, progress, "plan")
+                run.tally("plan", plans)
+                run.timings["plan_s"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                runs = _run_jobs(study, common, plans)
+                run.jobs["run"] = runs
+                run.checkpoint()  # the runs' keys are known now
+                _execute([j for j in runs if j.key], store, backend, progress, "run")
+                run.tally("run", runs)
+                run.timings["run_s"] = time.perf_counter() - t0
+            if "sweep" in parts:
+                t0 = time.perf_counter()
+                _execute(sweeps, store, backend, progress, "sweep")
+                run.tally("sweep", sweeps)
+                run.timings["sweep_s"] = time.perf_counter() - t0
+                sw = study.sweep
+                run.critical = _sweep_criterion(sweeps, sw.e2_threshold if sw else None,
+                                                sw.e2_relative if sw else True)
+            return run.finish()
+        except BaseException as exc:
+            _interrupt_acknowledged()
+            try:
+                backend.close(cancel=True)  # stop the workers before writing what is finished
+            except Exception:  # noqa: BLE001
+                pass
+            try:
+                run.abort(exc)
+            except Exception:  # noqa: BLE001 - the original exception matters more
+                pass
+            raise

@@ -132,13 +132,17 @@ class _RichProgress:
         self.tasks: dict[str, int] = {}
 
     def __enter__(self):
-        self.bar.start()
+        self.started = False  # the bars start with the first phase (after the checks, the lock, the metadata)
         return self
 
     def __exit__(self, *exc):
-        self.bar.stop()
+        if self.started:
+            self.bar.stop()
 
     def phase(self, name: str, total: int, reused: int) -> None:
+        if not self.started:
+            self.bar.start()
+            self.started = True
         label = {"plan": "planning", "run": "closed-loop runs", "sweep": "t_f sweep"}.get(name, name)
         if reused:
             label += f" ({reused} cached)"

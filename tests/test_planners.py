@@ -164,7 +164,8 @@ def test_torque_penalised_cross_check(model):
 
 def test_collocation_failure_is_a_status(model):
     c = CollocationPlanProblem(model, TH0, THF, TF, 1, nfe=5, max_iter=1).solve()
-    assert c.status == "max_iterations" and not c.success
+    assert c.status == "solver_failed" and not c.success and not c.usable
+    assert c.solver_exit == "max_iterations" and c.termination_condition == "maxIterations"
     assert c.attempts == 2  # retried once from another guess
     assert np.isfinite(c.J) and c.B.shape == (2, 1)
 

@@ -259,7 +259,7 @@ def test_point_store_roundtrip_and_nan_free_json(tmp_path):
     store = ResultStore(tmp_path)
     store.save_point("sweep/points", "tf1.0", "abc123", {"e2": float("nan"), "x": np.arange(3), "ok": np.bool_(True)})
     p = store.load_point("sweep/points", "abc123")
-    assert p == {"e2": None, "x": [0, 1, 2], "ok": True, "key": "abc123"}
+    assert p == {"e2": None, "x": [0, 1, 2], "ok": True, "key": "abc123", "point": {"name": "tf1.0"}}
     assert store.load_point("sweep/points", "missing") is None
     f = next((tmp_path / "sweep/points").glob("*.json"))
     f.write_text("{truncated")

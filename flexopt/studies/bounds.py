@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, fields
+from functools import lru_cache
 from typing import Any, Callable
 
 from .errors import Issue
@@ -146,8 +147,10 @@ STEP_OVERHEAD = 50.0
 """Steps of a recursion besides the oscillation (start, the end of the motion)."""
 BYTES_PER_STEP_AND_STATE = 8.0 * 11
 """Dense output of a recursion per step and per elastic state (nodes, values, 8 dense rows, margin)."""
-GENERATION_SECONDS = {(1, 4): 0.4, (1, 7): 1.5, (2, 4): 5.8, (2, 6): 25.2, (2, 8): 192.0, (3, 6): 62.5}
-"""Measured seconds to derive and generate the equations of (n links, N coordinates), no gravity."""
+GENERATION_SECONDS = {(1, 4): 0.4, (1, 7): 1.5, (2, 4): 5.8, (2, 6): 25.2, (2, 8): 192.0, (3, 6): 62.5,
+                      (3, 9): 808.0}
+"""Measured seconds to derive and generate the equations of (n links, N coordinates), no gravity, on the
+development machine (loaded, ~3x slower than a quiet one): sympy's derivation and common subexpressions."""
 GENERATION_GROWTH = {1: 0.45}
 """Growth of the generation time per extra coordinate, exp(growth) (default 1.0: e per coordinate)."""
 LINK_FACTOR = 2.5
@@ -242,19 +245,35 @@ class StudyEstimate:
         return out
 
 
+@lru_cache(maxsize=64)
+def _fastest_mode_hz(links: tuple) -> float:
+    """Frequency (Hz) of the fastest clamped mode of the links (the arm's fastest mode, roughly)."""
+    from ..model.modes import modes_for_link
+
+    return max(float(max(modes_for_link(l).omega)) for l in links) / (2 * math.pi)
+
+
+@lru_cache(maxsize=1)
+def _recursion_step_cap() -> int:
+    """The backward recursion's own step limit (its ``max_steps`` default): a recursion never takes more."""
+    import inspect
+
+    from ..control.recursion import backward_recursion
+
+    return int(inspect.signature(backward_recursion).parameters["max_steps"].default)
+
+
 class _Context:
     """What the estimates need from a study: sizes, the fastest modes, and where each value is declared."""
 
     def __init__(self, study):
-        from ..model.modes import modes_for_link
-
         self.study = study
         arm = study.arm.build()
         self.arm = arm
         self.n = arm.n
         self.N = arm.n + sum(arm.modes)
         self.ne = self.N - self.n
-        self.f_max = max(float(max(modes_for_link(l).omega)) for l in arm.links) / (2 * math.pi)
+        self.f_max = _fastest_mode_hz(tuple(arm.links))
         self.rtol = float(study.simulation.rtol)
 
     def steps_factor(self) -> float:
@@ -262,10 +281,7 @@ class _Context:
         return (1e-8 / min(self.rtol, 1e-2)) ** 0.125
 
     def recursion(self, tf: float, tf_key: str, what: str) -> TaskEstimate:
-        from ..control.recursion import backward_recursion
-        import inspect
-
-        cap = inspect.signature(backward_recursion).parameters["max_steps"].default
+        cap = _recursion_step_cap()
         steps = STEP_OVERHEAD + STEPS_PER_PERIOD * self.steps_factor() * tf * self.f_max
         steps = min(steps, float(cap))  # the recursion stops at its step limit ("failed")
         mem = steps * BYTES_PER_STEP_AND_STATE * 2 * self.ne
@@ -283,11 +299,9 @@ class _Context:
             p_key = "controller.sample_period"
         else:
             p_key = f"controllers[{c_index}].sample_period"
-        opts = sim.build(controller.sample_period)
+        out_period, pert = self._built(scenario, controller)
         span = tf + float(sim.t_after)
-        out_period = float(opts.effective_output_period)
         stored = (span / out_period + 1) * (1 + 7 * self.n) if store else 0.0
-        pert = scenario.build(sim.seed)
         f_plant = self.f_max * math.sqrt(max(pert.EI_scale, 1e-12) / max(pert.m_tip_scale, 1e-12))
         span_key, span_value = ("simulation.t_after", float(sim.t_after)) if sim.t_after > tf else (tf_key, tf)
         if period == "continuous":
@@ -317,6 +331,16 @@ class _Context:
             est = TaskEstimate(what, est.samples + rec.samples, est.memory + rec.memory, est.key, est.value,
                                est.formula, stored)
         return est
+
+    def _built(self, scenario, controller):
+        """(output period, Perturbation) of a scenario under a controller (built once)."""
+        key = (id(scenario), id(controller))
+        cache = self.__dict__.setdefault("_cache", {})
+        if key not in cache:
+            sim = self.study.simulation
+            cache[key] = (float(sim.build(controller.sample_period).effective_output_period),
+                          scenario.build(sim.seed))
+        return cache[key]
 
     def _scenario_index(self, scenario) -> int:
         return next(i for i, s in enumerate(self.study.scenarios) if s is scenario)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 from typing import Iterator
@@ -167,11 +168,19 @@ def guard() -> Iterator[None]:
     for s in SIGNALS:
         signal.signal(s, g.handler)
     watchdog = threading.Thread(target=g.watch, name="flexopt-interrupt-watchdog", daemon=True)
+    old_hook = sys.unraisablehook
+
+    def unraisable(args) -> None:  # our interrupt, swallowed by a callback: raised again, not worth a traceback
+        if not isinstance(args.exc_value, Interrupted):
+            old_hook(args)
+
+    sys.unraisablehook = unraisable
     _ACTIVE = g
     watchdog.start()
     try:
         yield
     finally:
+        sys.unraisablehook = old_hook
         if _DEBUG and g.signum is not None:
             os.write(2, f"[interrupts] guard exit at {time.monotonic() - g.t_signal:.2f}\n".encode())
         for s, h in old.items():

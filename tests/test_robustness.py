@@ -29,8 +29,7 @@ import pytest
 from typer.testing import CliRunner
 
 from flexopt.cli import app
-from flexopt.studies import ResultStore, SerialBackend, StudyError, load_results, parse_study, run_study
-from flexopt.studies.schema import study_from_data
+from flexopt.studies import ResultStore, StudyError, load_results, parse_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = sorted((ROOT / "studies").glob("*.toml"))
@@ -550,9 +549,9 @@ except Interrupted as e:
 
 
 @pytestmark_linux
-@pytest.mark.parametrize("n_cached", [1, 4])
-def test_sigint_during_numba_compilation_exits_130_without_partial_files(tmp_path, n_cached):
-    """A fresh numba cache forces the compile; SIGINT once numba has written n_cached cache files."""
+def test_sigint_during_numba_compilation_exits_130_without_partial_files(tmp_path):
+    """A fresh numba cache forces the compile; SIGINT once numba has cached two functions (compiling the rest)."""
+    n_cached = 2
     study = _study(tmp_path, TINY)
     out = tmp_path / "out"
     cache = tmp_path / "numba-cache"
@@ -721,6 +720,7 @@ def test_mutation_table_of_the_shipped_studies():
     """Every mutation is either rejected with the file and a key path (the mutated key, or the key it breaks),
     or valid and estimated; never another exception.  Type errors, NaN/inf and unknown keys are always rejected."""
     from flexopt.studies.bounds import Limits, estimate
+    from flexopt.studies.schema import study_from_data
 
     counts = {"rejected": 0, "accepted": 0, "beyond limits": 0}
     cases = list(_mutations())

@@ -37,9 +37,9 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from functools import lru_cache
-from typing import Any, Callable
+from typing import Any
 
 from .errors import Issue
 
@@ -195,7 +195,6 @@ class StudyEstimate:
     generation_key: str = "arm.modes"
     generation_value: Any = None
     structure: str = ""
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
     @property
     def total_samples(self) -> float:

@@ -475,11 +475,10 @@ class _Run:
     def begin(self, plans: list[_Job], runs: list[_Job], sweeps: list[_Job]) -> None:
         self.jobs["plan"], self.run_names, self.jobs["sweep"] = plans, runs, sweeps
         self.old_parts = self._old_parts()
-        self.store.remove_stale_temporaries()  # left by a killed run (we hold the lock: nobody else writes)
-        stale = [t for part in self.parts for t in TABLES[part]] + list(REPORT_FILES)
-        self.store.remove(*stale)
         self.store.write_text(STUDY_COPY, self.loaded.text)
-        self._write_metadata("running")
+        self._write_metadata("running")  # first: from now on the directory says it is incomplete
+        self.store.remove_stale_temporaries()  # left by a killed run (we hold the lock: nobody else writes)
+        self.store.remove(*[t for part in self.parts for t in TABLES[part]], *REPORT_FILES)
 
     def checkpoint(self) -> None:
         self._write_metadata("running")

@@ -11,7 +11,9 @@ from flexopt.numerics.ode import (
     dense_eval,
     dense_eval_many,
     dop853_advance,
+    dop853_hold,
     dop853_solve,
+    hold_workspace,
     integrate,
 )
 
@@ -26,6 +28,8 @@ __all__ = [
     "dense_eval",
     "dense_eval_many",
     "dop853_advance",
+    "dop853_hold",
     "dop853_solve",
+    "hold_workspace",
     "integrate",
 ]

@@ -24,6 +24,11 @@ Compiled API (call from other jitted code):
 * ``dense_eval(t_nodes, dense_coeffs, t, out)`` / ``dense_eval_many(t_nodes, dense_coeffs, ts, out)``
 * ``dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess)
   -> (status, y_new, h_next, n_rhs, n_steps)``
+* ``dop853_hold(rhs, t, t_end, y, args, rtol, atol, h_guess, work)
+  -> (status, h_next, n_rhs, n_steps)``: the same steps as ``dop853_advance``,
+  in place in ``y``, on a preallocated workspace (:func:`hold_workspace`), without
+  the first-same-as-last evaluation at ``t_end`` that a held (zero-order-hold)
+  input makes useless: 12 RHS evaluations per single-step interval instead of 13.
 
 Status codes: 0 success, 1 max_steps exceeded, 2 blow-up (``max|y| > max_norm``),
 3 step-size underflow or non-finite values.
@@ -59,6 +64,8 @@ __all__ = [
     "integrate",
     "dop853_solve",
     "dop853_advance",
+    "dop853_hold",
+    "hold_workspace",
     "dense_eval",
     "dense_eval_many",
 ]
@@ -728,6 +735,142 @@ def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
             status = STATUS_STEP_UNDERFLOW
             break
     return status, yc, h_abs, n_rhs, n_steps
+
+
+@njit(cache=True)
+def _error_norm_stages(y, y_new, h, K, rtol, atol):
+    """:func:`_error_norm` from K[0:12] only (the E3/E5 weights of K[12] are zero): no FSAL stage needed."""
+    n = y.shape[0]
+    e5s = 0.0
+    e3s = 0.0
+    for i in range(n):
+        e5 = 0.0
+        e3 = 0.0
+        for j in range(_N_STAGES):
+            e5 += _E5[j] * K[j, i]
+            e3 += _E3[j] * K[j, i]
+        sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+        e5 /= sc
+        e3 /= sc
+        e5s += e5 * e5
+        e3s += e3 * e3
+    if e5s == 0.0 and e3s == 0.0:
+        return 0.0
+    return abs(h) * e5s / np.sqrt((e5s + 0.01 * e3s) * n)
+
+
+@njit  # not cached: rhs is a per-process closure (see module docstring)
+def _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
+    """One DOP853 attempt without the FSAL stage: K[1:12], y_new and the error norm (11 RHS evaluations)."""
+    for s in range(1, _N_STAGES):
+        _stage_input(y, h, K, s, ytmp)
+        rhs(t + _C[s] * h, ytmp, args, K[s])
+    _solution_update(y, h, K, y_new)
+    return _error_norm_stages(y, y_new, h, K, rtol, atol)
+
+
+def hold_workspace(n: int) -> tuple:
+    """Scratch arrays of :func:`dop853_hold` for a state of size n: (stages (12, n), y_stage (n,), y_new (n,))."""
+    return np.empty((_N_STAGES, n)), np.empty(n), np.empty(n)
+
+
+@njit  # not cached: rhs is a per-process closure (see module docstring)
+def dop853_hold(rhs, t, t_end, y, args, rtol, atol, h_guess, work):
+    """Integrate y from t to t_end IN PLACE, for an input held constant over the interval (zero-order hold).
+
+    The same accepted steps, step-size control and results as
+    :func:`dop853_advance` (bit for bit), but for the loops that call it once
+    per sample period: the scratch arrays come from ``work``
+    (:func:`hold_workspace`, allocated once per run), and the FSAL evaluation
+    f(t_new, y_new) is made only when another step follows in the same
+    interval: at t_end the input changes, so the next interval starts with a
+    fresh f(t_end, y) anyway, and a rejected attempt needs none.  A
+    single-step interval costs 12 RHS evaluations instead of 13.
+
+    h_guess: |h| to try first (the previous call's h_next; <= 0 selects it
+    automatically).  Returns (status, h_next, n_rhs, n_steps); status 0
+    success, 1 more than 100000 attempts, 3 underflow / non-finite state or
+    f(t, y).  On failure y holds the last accepted state.
+    """
+    K, ytmp, y_new = work
+    n = y.shape[0]
+    direction = 1.0 if t_end >= t else -1.0
+    n_rhs = 0
+    n_steps = 0
+    if t_end == t:
+        return STATUS_SUCCESS, h_guess, n_rhs, n_steps
+    rhs(t, y, args, K[0])
+    n_rhs += 1
+    if not _all_finite(K[0]):
+        return STATUS_STEP_UNDERFLOW, h_guess, n_rhs, n_steps
+    if h_guess > 0.0:
+        h_abs = h_guess
+    else:
+        h_abs = _select_initial_step(rhs, t, y, K[0], args, t_end, direction, rtol, atol, ytmp, K[1])
+        n_rhs += 1
+    n_attempts = 0
+    status = STATUS_SUCCESS
+    while direction * (t - t_end) < 0.0:
+        min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)
+        if h_abs < min_step:
+            h_abs = min_step
+        rejected = False
+        accepted = False
+        h_prop = h_abs
+        clipped = False
+        t_new = t
+        while not accepted:
+            if n_attempts >= 100000:
+                status = STATUS_MAX_STEPS
+                break
+            if not (h_abs >= min_step):
+                status = STATUS_STEP_UNDERFLOW
+                break
+            h_prop = h_abs
+            h = h_abs * direction
+            t_new = t + h
+            clipped = False
+            if direction * (t_new - t_end) > 0.0:
+                t_new = t_end
+                clipped = True
+            h = t_new - t
+            h_abs = abs(h)
+            err = _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
+            n_rhs += _N_STAGES - 1
+            n_attempts += 1
+            if np.isfinite(err) and err < 1.0:
+                if err == 0.0:
+                    factor = _MAX_FACTOR
+                else:
+                    factor = min(_MAX_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
+                if rejected:
+                    factor = min(1.0, factor)
+                h_abs *= factor
+                if clipped and not rejected:
+                    h_abs = max(h_abs, h_prop)
+                accepted = True
+            else:
+                if np.isfinite(err):
+                    h_abs *= max(_MIN_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
+                else:
+                    h_abs *= _MIN_FACTOR
+                rejected = True
+        if not accepted:
+            break
+        n_steps += 1
+        t = t_new
+        for i in range(n):
+            y[i] = y_new[i]
+        if not _all_finite(y):
+            status = STATUS_STEP_UNDERFLOW
+            break
+        if direction * (t - t_end) < 0.0:  # another step in this interval: FSAL
+            rhs(t, y, args, K[0])
+            n_rhs += 1
+            if not _all_finite(K[0]):
+                status = STATUS_STEP_UNDERFLOW
+                break
+    return status, h_abs, n_rhs, n_steps
 
 
 # ---------------------------------------------------------------------------

@@ -11,8 +11,9 @@ equations, the stiffness ``K`` and the optional modal damping ``D``
 
 from __future__ import annotations
 
+import copy
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from types import SimpleNamespace
 
@@ -127,12 +128,46 @@ class ArmModel:
             self.elastic_slices.append(slice(start, start + m))
             start += m
         self.params = self._parameter_vector()
-        self.K = np.zeros((self.N, self.N))
-        self.D = np.zeros((self.N, self.N))
-        for link, ms, sl in zip(arm.links, self.mode_shapes, self.elastic_slices):
-            self.K[sl, sl] = ms.stiffness
-            self.D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
+        self.K, self.D = self._stiffness_damping()
         self.W = np.vstack([np.eye(self.n), np.zeros((self.ne, self.n))])
+
+    def _stiffness_damping(self) -> tuple[np.ndarray, np.ndarray]:
+        """K (modal stiffness blocks) and D (Remark 2: diag(2 zeta omega) per link), (N, N) each."""
+        K = np.zeros((self.N, self.N))
+        D = np.zeros((self.N, self.N))
+        for link, ms, sl in zip(self.arm.links, self.mode_shapes, self.elastic_slices):
+            K[sl, sl] = ms.stiffness
+            D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
+        return K, D
+
+    def with_rigidity(self, arm: Arm) -> "ArmModel":
+        """This model for ``arm``, which may differ from ``self.arm`` only in the links' EI and damping ratios.
+
+        The clamped modes depend on the tip load through mu = m_tip / (rho L)
+        and nu = J_tip / (rho L^3), not on EI: a new EI scales each link's
+        omega_j by sqrt(EI / EI_old) and its modal stiffness by EI / EI_old,
+        and leaves the shapes and the parameter vector unchanged.  Same
+        result as ``ArmModel(arm)`` (to rounding) without the root finding
+        and quadrature; the compiled kernels are shared.
+        """
+        old = self.arm
+        if (arm.n != old.n or arm.gravity != old.gravity or arm.boundary_loads != old.boundary_loads
+                or any(replace(a, EI=b.EI, damping_ratio=b.damping_ratio) != b
+                       for a, b in zip(arm.links, old.links))):
+            raise ValueError("with_rigidity: the arms may differ only in the links' EI and damping ratios")
+        out = copy.copy(self)
+        out.arm = arm
+        shapes = []
+        for ms, link in zip(self.mode_shapes, arm.links):
+            s = link.EI / ms.EI
+            omega, stiff = ms.omega * np.sqrt(s), ms.stiffness * s
+            omega.setflags(write=False)
+            stiff.setflags(write=False)
+            shapes.append(replace(ms, EI=link.EI, omega=omega, stiffness=stiff))
+        out.mode_shapes = tuple(shapes)
+        out.params = self.params.copy()
+        out.K, out.D = out._stiffness_damping()
+        return out
 
     # -- parameters -------------------------------------------------------
     def _parameter_vector(self) -> np.ndarray:

@@ -47,6 +47,7 @@ is the beam-only part ``∫ rho phi_j phi_k dx``.  The modal integrals use
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -58,6 +59,15 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["ModeShapes", "characteristic", "clamped_modes", "modes_for_link", "modal_damping"]
 
 _N_QUAD = 200
+
+
+@lru_cache(maxsize=None)
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [-1, 1] (computed once: ``leggauss(200)`` costs ~10 ms)."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
 
 
 def characteristic(lam, mu: float, nu: float):
@@ -194,7 +204,7 @@ def clamped_modes(length: float, rho: float, EI: float, m_tip: float = 0.0,
     omega = beta**2 * np.sqrt(EI / rho)
     pq = np.array([_null_vector(l, mu, nu) for l in lam])
 
-    xg, wg = np.polynomial.legendre.leggauss(_N_QUAD)
+    xg, wg = _gauss_legendre(_N_QUAD)
     xq, wq = 0.5 * L * (xg + 1.0), 0.5 * L * wg
     xL = np.array([L])
 

@@ -13,10 +13,19 @@ planning model:
   ``numpy.random.default_rng(seed)`` so runs are reproducible.
 
 The paper's case is :meth:`Perturbation.paper`.
+
+Perturbed plants are memoised per process (:func:`perturbed_model`, keyed by
+the perturbed :class:`~flexopt.model.links.Arm`), and a plant that differs
+from a known one only in EI or damping reuses its mode shapes
+(:meth:`~flexopt.model.dynamics.ArmModel.with_rigidity`): a run on the
+paper's disturbed plant, or an EI sensitivity curve, builds no mode shapes
+after the first point.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,7 +33,56 @@ import numpy as np
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "perturbed_model"]
+
+_MODELS_LOCK = threading.Lock()
+_MODELS: OrderedDict[Arm, ArmModel] = OrderedDict()
+_MODELS_MAX = 64
+
+
+def _remember(arm: Arm, model: ArmModel) -> ArmModel:
+    with _MODELS_LOCK:
+        _MODELS[arm] = model
+        _MODELS.move_to_end(arm)
+        while len(_MODELS) > _MODELS_MAX:
+            _MODELS.popitem(last=False)
+    return model
+
+
+def _recall(arm: Arm) -> ArmModel | None:
+    with _MODELS_LOCK:
+        model = _MODELS.get(arm)
+        if model is not None:
+            _MODELS.move_to_end(arm)
+        return model
+
+
+def perturbed_model(model: ArmModel, arm: Arm) -> ArmModel:
+    """ArmModel of ``arm`` (a perturbed ``model.arm``), memoised per process (last 64 arms).
+
+    When ``arm`` differs from ``model.arm`` (or from an arm already built) only
+    in EI and damping, the model is derived from that one by
+    :meth:`~flexopt.model.dynamics.ArmModel.with_rigidity` (no mode-shape
+    computation); otherwise the mode shapes of the arm with the base EI and
+    damping are built once and the rigidity applied to them.
+    """
+    if arm == model.arm:
+        return model
+    hit = _recall(arm)
+    if hit is not None:
+        return hit
+    if arm.modes != model.arm.modes:
+        return _remember(arm, ArmModel(arm))
+    base_links = tuple(replace(new, EI=old.EI, damping_ratio=old.damping_ratio)
+                       for new, old in zip(arm.links, model.arm.links))
+    base_arm = replace(arm, links=base_links, name=model.arm.name)
+    if base_arm == model.arm:
+        base = model
+    else:
+        base = _recall(base_arm) or _remember(base_arm, ArmModel(base_arm))
+    if base_arm == arm:
+        return base
+    return _remember(arm, base.with_rigidity(arm))
 
 
 def _finite_nonneg(name: str, v: float) -> float:
@@ -158,10 +216,10 @@ class Perturbation:
         return out
 
     def plant(self, model: ArmModel) -> ArmModel:
-        """ArmModel of the perturbed arm (``model`` itself when nothing changes)."""
+        """ArmModel of the perturbed arm (``model`` itself when nothing changes); see :func:`perturbed_model`."""
         if not self.changes_parameters:
             return model
-        return ArmModel(self.apply(model.arm))
+        return perturbed_model(model, self.apply(model.arm))
 
     def initial_error(self, model: ArmModel) -> InitialError:
         """Initial joint and elastic errors resolved for ``model``'s sizes (n,), (ne,)."""

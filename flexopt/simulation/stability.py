@@ -36,7 +36,7 @@ from ..control.feedback import linearise
 from ..model.dynamics import ArmModel
 
 __all__ = ["SampledLoop", "SampledLoopCheck", "sampled_closed_loop", "sampled_loop_spectral_radius",
-           "check_sampled_loop", "filter_coefficient"]
+           "sampled_loop_radii", "check_sampled_loop", "check_points", "gains_at", "filter_coefficient"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,17 +121,18 @@ class SampledLoopCheck:
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
-    """exp(a) by scaling and squaring of a Taylor series (numpy matmul only).
+    """exp(a) by scaling and squaring of a Taylor series (numpy matmul only), for (m, m) or a stack (k, m, m).
 
     Same result as :func:`scipy.linalg.expm` to ~1e-13 on the loop matrices here,
     without its level-3 BLAS calls, which can cost milliseconds on a small matrix
-    when a threaded BLAS shares a loaded machine.
+    when a threaded BLAS shares a loaded machine.  A stack shares one scaling
+    (that of its largest norm) and is exponentiated in one pass.
     """
-    norm = float(np.max(np.sum(np.abs(a), axis=0))) if a.size else 0.0
+    norm = float(np.max(np.sum(np.abs(a), axis=-2))) if a.size else 0.0
     s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
     b = a / 2.0 ** s
-    out = np.eye(a.shape[0])
-    term = np.eye(a.shape[0])
+    out = np.broadcast_to(np.eye(a.shape[-1]), a.shape).copy()
+    term = out.copy()
     for k in range(1, 30):
         term = term @ b / k
         out = out + term
@@ -143,13 +144,13 @@ def _expm(a: np.ndarray) -> np.ndarray:
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation (Phi, Gamma) of x' = A x + B u over Ts."""
-    m, n = B.shape
-    aug = np.zeros((m + n, m + n))
-    aug[:m, :m] = A * Ts
-    aug[:m, m:] = B * Ts
+    """Zero-order-hold discretisation (Phi, Gamma) of x' = A x + B u over Ts; A (..., m, m), B (..., m, n)."""
+    m, n = B.shape[-2:]
+    aug = np.zeros(A.shape[:-2] + (m + n, m + n))
+    aug[..., :m, :m] = A * Ts
+    aug[..., :m, m:] = B * Ts
     E = _expm(aug)
-    return E[:m, :m], E[:m, m:]
+    return E[..., :m, :m], E[..., :m, m:]
 
 
 def filter_coefficient(sample_period: float, cutoff_hz: float | None) -> float:
@@ -179,6 +180,72 @@ def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: fl
     ])
 
 
+def _controller(options) -> tuple[float, str, float | None]:
+    """(Ts, velocity, cutoff) of the sampled controller in ``options`` (validated)."""
+    Ts = getattr(options, "sample_period", None)
+    if Ts is None:
+        raise ValueError("sampled_closed_loop needs a sampled controller: options.sample_period is None")
+    velocity = getattr(options, "velocity", "exact")
+    if velocity not in ("exact", "difference"):
+        raise ValueError(f"options.velocity must be 'exact' or 'difference', got {velocity!r}")
+    fc = getattr(options, "velocity_filter_hz", None) if velocity == "difference" else None
+    return float(Ts), velocity, None if fc is None else float(fc)
+
+
+def gains_at(gain, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Kp, Kd), each (n,), of a gain law at time t: ``gain.at(t)``, or ``gain.sample([t])`` when it has no ``at``."""
+    if hasattr(gain, "at"):
+        g = gain.at(float(t))
+        Kp, Kd = g[0], g[1]
+    else:  # only ``sample(t_grid)``
+        g = gain.sample(np.array([float(t)]))
+        Kp, Kd = np.asarray(g.Kp)[0], np.asarray(g.Kd)[0]
+    return (np.broadcast_to(np.asarray(Kp, float), (n,)).copy(),
+            np.broadcast_to(np.asarray(Kd, float), (n,)).copy())
+
+
+def _recursion_matrices(plant: ArmModel, theta: np.ndarray, Kp: np.ndarray, Kd: np.ndarray,
+                        options) -> np.ndarray:
+    """Recursion matrices (k, m, m) of the linearised sampled loop at k configurations theta (k, n)."""
+    Ts, velocity, fc = _controller(options)
+    n, N = plant.n, plant.N
+    A, B = [], []
+    for th in theta:
+        x = np.zeros(2 * N)
+        x[:n] = th
+        u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
+        lin = linearise(plant, x, u_static)
+        A.append(lin.A)
+        B.append(lin.B)
+    Phi, Gamma = _zoh(np.array(A), np.array(B), Ts)
+    alpha = filter_coefficient(Ts, fc)
+    return np.array([_recursion_matrix(Phi[i], Gamma[i], n, N, Kp[i], Kd[i], velocity, alpha, Ts)
+                     for i in range(theta.shape[0])])
+
+
+def sampled_loop_radii(plant: ArmModel, theta, Kp, Kd, options) -> np.ndarray:
+    """Spectral radii (k,) of the linearised sampled loop at k configurations theta (k, n) with gains Kp, Kd (k, n).
+
+    The batched core of :func:`sampled_closed_loop` and :func:`check_sampled_loop`
+    (one exponential for the whole stack), for callers that already hold the
+    configurations and gains, e.g. :class:`~flexopt.simulation.prepared.ClosedLoop`.
+    """
+    n = plant.n
+    th = np.asarray(theta, float).reshape(-1, n)
+    P = np.broadcast_to(np.asarray(Kp, float), th.shape)
+    Dg = np.broadcast_to(np.asarray(Kd, float), th.shape)
+    eig = np.linalg.eigvals(_recursion_matrices(plant, th, P, Dg, options))
+    return np.max(np.abs(eig), axis=-1)
+
+
+def _loops(plant, th, Kp, Kd, t, options) -> tuple:
+    Ts, velocity, fc = _controller(options)
+    mats = _recursion_matrices(plant, th, Kp, Kd, options)
+    eig = np.linalg.eigvals(mats)
+    return tuple(SampledLoop(mats[i], eig[i], float(np.max(np.abs(eig[i]))), th[i].copy(), float(t[i]),
+                             Kp[i].copy(), Kd[i].copy(), Ts, velocity, fc) for i in range(th.shape[0]))
+
+
 def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -> SampledLoop:
     """Eq. (13) under a zero-order hold, linearised at (Theta, Q = 0, at rest): the recursion and its spectrum.
 
@@ -199,39 +266,26 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
     -------
     SampledLoop
     """
-    Ts = getattr(options, "sample_period", None)
-    if Ts is None:
-        raise ValueError("sampled_closed_loop needs a sampled controller: options.sample_period is None")
-    velocity = getattr(options, "velocity", "exact")
-    if velocity not in ("exact", "difference"):
-        raise ValueError(f"options.velocity must be 'exact' or 'difference', got {velocity!r}")
-    fc = getattr(options, "velocity_filter_hz", None) if velocity == "difference" else None
-    n, N = plant.n, plant.N
+    _controller(options)
+    n = plant.n
     th = np.asarray(theta, float).reshape(-1)
     if th.size != n:
         raise ValueError(f"theta has {th.size} entries, the plant has {n} joints")
-    if hasattr(gain, "at"):
-        g = gain.at(float(t))
-        Kp, Kd = g[0], g[1]
-    else:  # only ``sample(t_grid)``
-        g = gain.sample(np.array([float(t)]))
-        Kp, Kd = np.asarray(g.Kp)[0], np.asarray(g.Kd)[0]
-    Kp = np.broadcast_to(np.asarray(Kp, float), (n,)).copy()
-    Kd = np.broadcast_to(np.asarray(Kd, float), (n,)).copy()
-    x = np.zeros(2 * N)
-    x[:n] = th
-    u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
-    lin = linearise(plant, x, u_static)
-    Phi, Gamma = _zoh(lin.A, lin.B, Ts)
-    A = _recursion_matrix(Phi, Gamma, n, N, Kp, Kd, velocity, filter_coefficient(Ts, fc), Ts)
-    eig = np.linalg.eigvals(A)
-    return SampledLoop(A, eig, float(np.max(np.abs(eig))), th, float(t), Kp, Kd, float(Ts), velocity,
-                       None if fc is None else float(fc))
+    Kp, Kd = gains_at(gain, t, n)
+    return _loops(plant, th[None, :], Kp[None, :], Kd[None, :], [t], options)[0]
 
 
 def sampled_loop_spectral_radius(plant: ArmModel, gain, options, theta, t: float = 0.0) -> float:
     """Spectral radius of the sampled closed loop at (Theta, Q = 0) (< 1: locally stable); see :func:`sampled_closed_loop`."""
     return sampled_closed_loop(plant, gain, options, theta, t).spectral_radius
+
+
+def check_points(desired_source, n_points: int = 5) -> np.ndarray:
+    """The times (k,) :func:`check_sampled_loop` linearises at: ``n_points`` evenly spread on [t0, tf]."""
+    if int(n_points) < 1:
+        raise ValueError(f"n_points must be >= 1, got {n_points!r}")
+    t0, tf = float(desired_source.t0), float(desired_source.tf)
+    return np.linspace(t0, tf, int(n_points)) if n_points > 1 else np.array([tf])
 
 
 def check_sampled_loop(plant: ArmModel, desired_source, gain, options, n_points: int = 5) -> SampledLoopCheck:
@@ -240,10 +294,10 @@ def check_sampled_loop(plant: ArmModel, desired_source, gain, options, n_points:
     The configuration at time t is theta_d(t) and the gains are ``gain.at(t)``
     (a scheduled gain is checked where it is used).
     """
-    if int(n_points) < 1:
-        raise ValueError(f"n_points must be >= 1, got {n_points!r}")
-    t0, tf = float(desired_source.t0), float(desired_source.tf)
-    t = np.linspace(t0, tf, int(n_points)) if n_points > 1 else np.array([tf])
-    theta = np.asarray(desired_source.desired(t).theta, float).reshape(t.size, plant.n)
-    loops = tuple(sampled_closed_loop(plant, gain, options, th, tk) for tk, th in zip(t, theta))
+    t = check_points(desired_source, n_points)
+    _controller(options)
+    n = plant.n
+    theta = np.asarray(desired_source.desired(t).theta, float).reshape(t.size, n)
+    g = [gains_at(gain, tk, n) for tk in t]
+    loops = _loops(plant, theta, np.array([k[0] for k in g]), np.array([k[1] for k in g]), t, options)
     return SampledLoopCheck(t, theta, np.array([lp.spectral_radius for lp in loops]), loops)

@@ -2,6 +2,8 @@
 
 :func:`simulate` runs the plant (possibly perturbed, :class:`Perturbation`)
 under feedforward plus joint PD with a zero-order-hold digital controller;
+:class:`ClosedLoop` prepares one plan for many plants (Monte Carlo,
+sensitivity curves: :meth:`ClosedLoop.summaries`, :func:`run_plants`);
 :class:`Metrics` and :func:`metrics_table` summarise runs;
 :mod:`~flexopt.simulation.baselines` gives the desired sources compared
 (the method, rigid computed torque, input shaping) and
@@ -20,6 +22,8 @@ from .baselines import (
     shaped_planner,
 )
 from .closed_loop import (
+    OUTCOMES,
+    RunSummary,
     SimulationOptions,
     SimulationResult,
     SimulationStats,
@@ -27,9 +31,16 @@ from .closed_loop import (
     velocity_estimate,
     zoh_velocity_gain_limit,
 )
-from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
+from .prepared import ClosedLoop, prepared_loop, run_plants, summarise_plants, summary_table
+from .stability import (
+    SampledLoop,
+    check_sampled_loop,
+    sampled_closed_loop,
+    sampled_loop_radii,
+    sampled_loop_spectral_radius,
+)
 from .metrics import Metrics, compute_metrics, metrics_table
-from .perturbation import InitialError, MeasurementNoise, Perturbation
+from .perturbation import InitialError, MeasurementNoise, Perturbation, perturbed_model
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -51,5 +62,6 @@ __all__ = [
     "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",
     "scheduled_gain", "shaped_desired", "shaped_planner", "simulate", "tf_sweep", "tf_sweep_point",
     "upper_envelope", "zoh_velocity_gain_limit", "velocity_estimate", "SampledLoop", "check_sampled_loop",
-    "sampled_closed_loop", "sampled_loop_spectral_radius",
+    "sampled_closed_loop", "sampled_loop_spectral_radius", "sampled_loop_radii", "ClosedLoop", "RunSummary",
+    "OUTCOMES", "prepared_loop", "run_plants", "summarise_plants", "summary_table", "perturbed_model",
 ]

@@ -10,7 +10,7 @@ angles, Sec. 4.1), computes
 
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
-(:func:`flexopt.numerics.ode.dop853_advance`).  The whole sample loop runs in
+(:func:`flexopt.numerics.ode.dop853_hold`).  The whole sample loop runs in
 numba.  With ``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
 callback (slow; for checks).
@@ -53,7 +53,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import numba
@@ -61,17 +61,23 @@ import numpy as np
 import pandas as pd
 
 from ..model.dynamics import ArmModel
-from ..numerics.ode import STATUS_NAMES, dop853_advance
+from ..numerics.linalg import cholesky_solve
+from ..numerics.ode import STATUS_NAMES, dop853_hold
 from ..trajectories.base import JointTrajectory, eval_ppoly
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
-from .stability import check_sampled_loop, filter_coefficient
+from .stability import filter_coefficient
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "velocity_estimate",
-           "zoh_velocity_gain_limit", "VELOCITY_ESTIMATES"]
+__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
+           "velocity_estimate", "zoh_velocity_gain_limit", "VELOCITY_ESTIMATES", "OUTCOMES"]
 
 #: the joint-velocity signals the sampled controller can feed back (``SimulationOptions.velocity``)
 VELOCITY_ESTIMATES = ("exact", "difference")
+
+#: how a run ended (``SimulationResult.outcome``, ``RunSummary.outcome``): reached t_f + t_after;
+#: max|x| exceeded ``max_norm``; the integrator failed (step underflow, non-finite state, step
+#: limit); not run because the desired source failed
+OUTCOMES = ("success", "blow-up", "integrator-failure", "skipped")
 
 
 # ---------------------------------------------------------------------------- options
@@ -249,7 +255,8 @@ class SimulationResult:
     are what the controller fed back at each sample (noisy, quantised angles
     and the velocity signal of ``options.velocity``); for continuous control
     they equal ``theta`` and ``dtheta``.  ``status`` is "success" or the reason
-    the run stopped ("blow-up at t = ...", "integrator ...", "skipped: ...").
+    the run stopped ("blow-up at t = ...", "integrator ...", "skipped: ..."),
+    ``outcome`` the same as a value of :data:`OUTCOMES`.
     """
 
     t: np.ndarray
@@ -274,6 +281,7 @@ class SimulationResult:
     plant_name: str = ""
     theta_meas: np.ndarray | None = None
     dtheta_meas: np.ndarray | None = None
+    outcome: str = "success"
 
     @property
     def ok(self) -> bool:
@@ -319,6 +327,54 @@ class SimulationResult:
         if not parts:
             return pd.DataFrame({"t": [], "variable": [], "index": [], "value": []})
         return pd.concat(parts, ignore_index=True)
+
+
+@dataclass(frozen=True, eq=False)
+class RunSummary:
+    """One closed-loop run without its time series: how it ended and its :class:`Metrics`.
+
+    Attributes
+    ----------
+    outcome : str
+        One of :data:`OUTCOMES`.
+    status : str
+        The same as :attr:`SimulationResult.status` ("success" or why the run stopped).
+    t_stop : float
+        Time the run reached (t_f + t_after on success; NaN when skipped).
+    metrics : Metrics
+        Residual peak/RMS tip deflection per link, final joint errors, peak
+        torques, validity, sampled-loop checks, work counters.
+    stats : SimulationStats
+        Samples, steps, RHS evaluations, saturated samples, loop time.
+    perturbation : Perturbation or None
+        What the plant was run with.
+    plant_name : str
+        Name of the (perturbed) arm.
+    """
+
+    outcome: str
+    status: str
+    t_stop: float
+    metrics: Metrics
+    stats: SimulationStats
+    perturbation: Perturbation | None = None
+    plant_name: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when the run reached t_f + t_after without failure."""
+        return self.outcome == "success"
+
+    def as_row(self) -> dict:
+        """Flat dict: ``outcome``, ``message`` (the status when not a success), ``t_stop_s``, the metrics'
+        columns (:meth:`Metrics.as_row`) and the perturbation's scalar fields (``pert_*``)."""
+        row = {"outcome": self.outcome, "message": "" if self.ok else self.status, "t_stop_s": self.t_stop}
+        row.update(self.metrics.as_row())
+        if self.perturbation is not None:
+            for f in fields(self.perturbation):
+                v = getattr(self.perturbation, f.name)
+                row[f"pert_{f.name}"] = v if v is None or np.isscalar(v) else str(v)
+        return row
 
 
 # ---------------------------------------------------------------------------- compiled loop
@@ -376,33 +432,71 @@ _LOOP_LOCK = threading.Lock()
 _LOOPS: dict[str, object] = {}
 
 
+def _held_input_rhs(kern, n: int, N: int):
+    """Eq. (2) as x' = (q', M^-1 (W u - h - K q - D q')) for the sample loop: ``kern.plant_rhs`` on a workspace.
+
+    The same arithmetic as ``forward_dynamics``/``plant_rhs`` of
+    :mod:`flexopt.model.dynamics` (bit for bit: a test checks it), with the
+    arrays M, h, r, q, q' preallocated once per run (``args = (u, p, K, D, q,
+    qd, M, h, r)``) instead of three allocations per evaluation (a quarter of
+    its cost for the 2-link arm).
+    """
+    mass_matrix = kern.mass_matrix
+    bias = kern.bias
+
+    @numba.njit
+    def rhs(t, y, args, out):
+        u, p, K, D, q, qd, M, h, r = args
+        for i in range(N):
+            q[i] = y[i]
+            qd[i] = y[N + i]
+            out[i] = y[N + i]
+        mass_matrix(q, p, M)
+        bias(q, qd, p, h)
+        for i in range(N):
+            s = -h[i]
+            for j in range(N):
+                s -= K[i, j] * q[j] + D[i, j] * qd[j]
+            if i < n:
+                s += u[i]
+            r[i] = s
+        if not cholesky_solve(M, r, out[N:]):
+            for i in range(N, 2 * N):
+                out[i] = np.nan  # M not positive definite: let the integrator stop on non-finite values
+
+    return rhs
+
+
 def _zoh_loop(model: ArmModel):
     """The numba sample loop for one arm structure (compiled once per process, memoised).
 
     Per sample k: measure (angles with noise and encoder rounding; velocity
     exact or the filtered difference, plus velocity noise), form u_k of
-    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853).
+    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853,
+    :func:`~flexopt.numerics.ode.dop853_hold`: one 12-evaluation step per
+    sample at 2 ms on the Table-1 arm; no allocation inside the loop).
     """
     kern = model.kernels
     key = kern.key
     with _LOOP_LOCK:
         if key in _LOOPS:
             return _LOOPS[key]
-        rhs = kern.plant_rhs
         n, N = model.n, model.N
+        rhs = _held_input_rhs(kern, n, N)
 
         @numba.njit
         def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
                  p, K, D, rtol, atol, max_norm):
             ns = thd.shape[0]
-            Y = np.zeros((ns, 2 * N))
-            U = np.zeros((ns, n))
-            TM = np.zeros((ns, n))
-            VM = np.zeros((ns, n))
+            Y = np.empty((ns, 2 * N))
+            U = np.empty((ns, n))
+            TM = np.empty((ns, n))
+            VM = np.empty((ns, n))
             u = np.zeros(n)
             prev = np.zeros(n)
             vf = np.zeros(n)
-            args = (u, p, K, D)
+            args = (u, p, K, D, np.empty(N), np.empty(N), np.empty((N, N)), np.empty(N), np.empty(N))
+            work = (np.empty((12, 2 * N)), np.empty(2 * N), np.empty(2 * N))  # hold_workspace(2 N)
             y = y0.copy()
             h = 0.0
             status = 0
@@ -433,8 +527,7 @@ def _zoh_loop(model: ArmModel):
                     U[k, j] = v
                 if k == ns - 1:
                     break
-                st, y_new, h, nr, nst = dop853_advance(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args,
-                                                       rtol, atol, h)
+                st, h, nr, nst = dop853_hold(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args, rtol, atol, h, work)
                 n_rhs += nr
                 n_steps += nst
                 if st != 0:
@@ -443,14 +536,13 @@ def _zoh_loop(model: ArmModel):
                     break
                 big = 0.0
                 for i in range(2 * N):
-                    a = abs(y_new[i])
+                    a = abs(y[i])
                     if not (a <= big):  # NaN-safe max
                         big = a
                 if not (big <= max_norm):
                     status = 2
                     k_last = k
                     break
-                y = y_new
             return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
 
         # compile now on a one-sample problem (same argument types), so timings exclude the JIT
@@ -520,22 +612,44 @@ def _gain_samples(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return Kp, Kd
 
 
-def _empty_result(plant, source, options, perturbation, status, theta_f, t0, tf) -> SimulationResult:
+def _goal(source, ok: bool, n: int | None = None) -> np.ndarray:
+    """Theta_f of a desired source: its trajectory's end, else desired(tf); NaN (n,) for a failed source."""
+    tf = float(source.tf)
+    traj = getattr(source, "trajectory", None)
+    if isinstance(traj, JointTrajectory):
+        return np.asarray(traj(tf), float).reshape(-1)
+    if ok:
+        return np.asarray(source.desired(np.array([tf])).theta, float).reshape(-1)
+    return np.full(n, np.nan) if n is not None else np.zeros(0)
+
+
+def _empty_metrics(plant, options, status, theta_f, tf, e2) -> Metrics:
+    n = plant.n
+    z = np.zeros((0, n))
+    return compute_metrics(np.zeros(0), z, z, z, z, theta_f, [l.length for l in plant.arm.links], tf=tf,
+                           t_after=options.t_after, e2=e2, threshold=options.validity_threshold, ok=False,
+                           extra_warnings=(status,))
+
+
+def _empty_result(plant, options, perturbation, status, theta_f, t0, tf, e2) -> SimulationResult:
     n, ne = plant.n, plant.ne
     z = lambda m: np.zeros((0, m))  # noqa: E731
-    metrics = compute_metrics(np.zeros(0), z(n), z(n), z(n), z(n), theta_f,
-                              [l.length for l in plant.arm.links], tf=tf, t_after=options.t_after,
-                              e2=getattr(source, "e2", None), threshold=options.validity_threshold,
-                              ok=False, extra_warnings=(status,))
+    metrics = _empty_metrics(plant, options, status, theta_f, tf, e2)
     return SimulationResult(z(n)[:, 0], z(n), z(n), z(ne), z(ne), z(n), z(n), z(n), z(n), z(n),
                             np.zeros(0), metrics, status, SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
-                            theta_f, options, perturbation, plant.arm.name, z(n), z(n))
+                            theta_f, options, perturbation, plant.arm.name, z(n), z(n), outcome="skipped")
 
 
 # ---------------------------------------------------------------------------- public API
 def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions = SimulationOptions(),
              perturbation: Perturbation | None = None) -> SimulationResult:
     """Simulate the plant under Eq. (13), u = u_ff + K(t) e, from rest at Theta_d(t0) to t_f + t_after.
+
+    With a sampled controller this is
+    ``ClosedLoop(desired_source, gain, options).simulate(plant, perturbation)``
+    (:class:`~flexopt.simulation.prepared.ClosedLoop`), with the preparation
+    (desired motion and gains sampled on the controller grid) memoised per
+    (source, gain, options): a plan run on several plants is sampled once.
 
     Parameters
     ----------
@@ -559,46 +673,49 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
     """
     if not isinstance(options, SimulationOptions):
         raise TypeError(f"options must be SimulationOptions, got {type(options).__name__}")
+    if options.sample_period is not None:
+        from .prepared import prepared_loop  # the prepared loop builds on this module
+
+        return prepared_loop(desired_source, gain, options).simulate(plant, perturbation)
     pert = perturbation if perturbation is not None else Perturbation()
     plant_p = pert.plant(plant)
     t0, tf = float(desired_source.t0), float(desired_source.tf)
     ok, why = _source_ok(desired_source)
-    traj = getattr(desired_source, "trajectory", None)
-    if isinstance(traj, JointTrajectory):
-        theta_f = np.asarray(traj(tf), float).reshape(-1)
-    elif ok:
-        theta_f = np.asarray(desired_source.desired(np.array([tf])).theta, float).reshape(-1)
-    else:
-        theta_f = np.full(plant.n, np.nan)
+    theta_f = _goal(desired_source, ok, plant.n)
     if theta_f.size != plant.n:
         raise ValueError(f"desired motion has {theta_f.size} joints, the plant has {plant.n}")
     if not ok:
-        return _empty_result(plant_p, desired_source, options, perturbation, why, theta_f, t0, tf)
+        return _empty_result(plant_p, options, perturbation, why, theta_f, t0, tf,
+                             getattr(desired_source, "e2", None))
+    if pert.has_noise:
+        raise ValueError("measurement noise needs a sampled controller: set SimulationOptions.sample_period")
     err = pert.initial_error(plant_p)
-    if options.sample_period is None:
-        if pert.has_noise:
-            raise ValueError("measurement noise needs a sampled controller: set SimulationOptions.sample_period")
-        return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
-    return _simulate_zoh(plant_p, desired_source, gain, options, pert, perturbation, err, t0, tf, theta_f)
+    return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
 
 
-def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, status,
-            stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None, rho=None,
-            theta_meas=None, dtheta_meas=None) -> SimulationResult:
-    n, N = plant.n, plant.N
-    theta, Q = Y[:, :n], Y[:, n:N]
-    dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
-    tip = plant.tip_deflection(Q)
-    tip_d = _desired_tip(source, plant, Q_d)
+def _run_metrics(plant, options, t, theta, U, tip, tip_d, theta_f, tf, e2, peak_ratio_desired, status,
+                 stats, zoh_ratio=None, rho=None) -> Metrics:
+    """Metrics of one run from its samples (every sample, whatever the output decimation)."""
     metrics = compute_metrics(
         t, theta, U, tip, tip_d, theta_f, [l.length for l in plant.arm.links], tf=tf,
-        t_after=options.t_after, e2=getattr(source, "e2", None), peak_ratio_desired=peak_ratio_desired,
+        t_after=options.t_after, e2=e2, peak_ratio_desired=peak_ratio_desired,
         threshold=options.validity_threshold, ok=status == "success", n_steps=stats.n_steps,
         n_rhs=stats.n_rhs, seconds=stats.seconds,
         extra_warnings=() if status == "success" else (status,))
     if stats.n_saturated:
         metrics = _with_warning(metrics, f"torque saturated at {stats.n_saturated} joint samples")
-    metrics = _stability_warnings(metrics, options, zoh_ratio, rho)
+    return _stability_warnings(metrics, options, zoh_ratio, rho)
+
+
+def _finish(plant, options, perturbation, t, Y, U, theta_d, dtheta_d, tip_d, work, status, outcome,
+            stats, t0, tf, theta_f, decim, e2, peak_ratio_desired, zoh_ratio=None, rho=None,
+            theta_meas=None, dtheta_meas=None) -> SimulationResult:
+    n, N = plant.n, plant.N
+    theta, Q = Y[:, :n], Y[:, n:N]
+    dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
+    tip = plant.tip_deflection(Q)
+    metrics = _run_metrics(plant, options, t, theta, U, tip, tip_d, theta_f, tf, e2, peak_ratio_desired,
+                           status, stats, zoh_ratio, rho)
     sl = slice(None, None, decim)
     theta_meas = theta if theta_meas is None else theta_meas
     dtheta_meas = dtheta if dtheta_meas is None else dtheta_meas
@@ -606,7 +723,7 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
         t=t[sl], theta=theta[sl], dtheta=dtheta[sl], Q=Q[sl], dQ=dQ[sl], u=U[sl], theta_d=theta_d[sl],
         dtheta_d=dtheta_d[sl], tip=tip[sl], tip_d=tip_d[sl], work=work[sl], metrics=metrics, status=status,
         stats=stats, t0=t0, tf=tf, theta_f=theta_f, options=options, perturbation=perturbation,
-        plant_name=plant.arm.name, theta_meas=theta_meas[sl], dtheta_meas=dtheta_meas[sl])
+        plant_name=plant.arm.name, theta_meas=theta_meas[sl], dtheta_meas=dtheta_meas[sl], outcome=outcome)
 
 
 def _with_warning(m: Metrics, text: str) -> Metrics:
@@ -630,57 +747,6 @@ def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio,
                                       f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be "
                                       "unstable; shorten sample_period")
     return metrics
-
-
-def _sampled_radius(plant, source, gain, options) -> float | None:
-    """Largest spectral radius of the linearised sampled loop at 5 points of the motion (None if unavailable)."""
-    try:
-        return check_sampled_loop(plant, source, gain, options, n_points=5).max_spectral_radius
-    except (FloatingPointError, np.linalg.LinAlgError):
-        return None
-
-
-def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf, theta_f):
-    n, N = plant.n, plant.N
-    Ts = options.sample_period
-    t = _sample_grid(t0, tf + options.t_after, Ts)
-    d = source.desired(t)
-    thd = np.array(d.theta, dtype=float, order="C").reshape(t.size, n)
-    dthd = np.array(d.dtheta, dtype=float, order="C").reshape(t.size, n)
-    uff = np.array(d.u_ff, dtype=float, order="C").reshape(t.size, n)
-    Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
-    Kp, Kd = _gain_samples(gain, t, n)
-    noise = pert.noise(t.size, n)
-    y0 = np.zeros(2 * N)
-    y0[:n] = thd[0] + err.dtheta0
-    y0[n:N] = err.dq0
-    loop = _zoh_loop(plant)
-    t_start = time.perf_counter()
-    code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
-        t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.array(noise.theta, dtype=float, order="C"),
-        np.array(noise.dtheta, dtype=float, order="C"), options.torque_limits(n),
-        options.quantisation_steps(n), options.velocity == "difference", options.filter_coefficient,
-        np.array(plant.params, dtype=float, order="C"), np.array(plant.K, dtype=float, order="C"),
-        np.array(plant.D, dtype=float, order="C"), options.rtol, options.atol, options.max_norm)
-    seconds = time.perf_counter() - t_start
-    if code == 0:
-        status = "success"
-    elif code == 2:
-        status = f"blow-up at t = {t[k_last + 1]:.4g} s (max|x| > {options.max_norm:g})"
-    else:
-        status = f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s"
-    m = k_last + 1
-    t, Y, U, TM, VM = t[:m], Y[:m], U[:m], TM[:m], VM[:m]
-    # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
-    dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
-    work = np.concatenate([[0.0], np.cumsum(dW)])
-    stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
-    decim = int(round(options.effective_output_period / Ts))
-    zoh_ratio = _zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
-    rho = _sampled_radius(plant, source, gain, options)
-    return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, status,
-                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio,
-                   rho, TM, VM)
 
 
 def _pointwise_reference(source, n: int):
@@ -755,5 +821,7 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
     dthd = np.asarray(d.dtheta, float).reshape(t.size, n)
     Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
     stats = SimulationStats(int(t.size), 0, int(sol.nfev), 0, float(seconds))  # solve_ivp does not count steps
-    return _finish(plant, source, options, perturbation, t, Y, U, thd, dthd, Q_d, work, status, stats,
-                   t0, tf, theta_f, 1, getattr(source, "peak_deflection_ratio", None))
+    outcome = {0: "success", 1: "blow-up"}.get(sol.status, "integrator-failure")
+    return _finish(plant, options, perturbation, t, Y, U, thd, dthd, _desired_tip(source, plant, Q_d), work,
+                   status, outcome, stats, t0, tf, theta_f, 1, getattr(source, "e2", None),
+                   getattr(source, "peak_deflection_ratio", None))

@@ -1,0 +1,391 @@
+"""One plan prepared for many closed-loop runs: Monte Carlo, sensitivity curves, robust planning.
+
+:class:`ClosedLoop` samples a desired source and its gains ONCE on the
+zero-order-hold grid of :class:`~flexopt.simulation.closed_loop.SimulationOptions`,
+then runs the compiled sample loop of Eq. (13) on plant after plant::
+
+    loop = ClosedLoop(plan, ConstantGain.paper(), SimulationOptions())
+    res = loop.simulate(model, Perturbation.paper())       # SimulationResult, with time series
+    one = loop.summary(model, Perturbation.paper())        # RunSummary: outcome + Metrics only
+    runs = loop.summaries(model, [Perturbation(EI_scale=s) for s in np.linspace(0.6, 1.4, 41)])
+    summary_table(runs)                                    # one row per plant (pandas)
+
+:func:`~flexopt.simulation.closed_loop.simulate` is ``ClosedLoop(...).simulate(...)``
+with the preparation memoised per (source, gain, options) (:func:`prepared_loop`).
+
+What a run costs, and what is done once:
+
+* once per ClosedLoop: the desired motion, feedforward and gains on every
+  sample (``source.desired(t)``), the desired tip deflection, the 5
+  configurations and gains of the sampled-loop stability check;
+* once per plant (memoised per ClosedLoop on the plant's parameters): the
+  zero-order-hold gain ratio and the spectral radius of the linearised
+  sampled loop (:func:`~flexopt.simulation.stability.sampled_loop_radii`);
+  the perturbed ArmModel itself is memoised by
+  :func:`~flexopt.simulation.perturbation.perturbed_model` (an EI change
+  reuses the mode shapes);
+* every run: the noise draw, the compiled loop, the metrics from the samples.
+
+A ClosedLoop holds plain arrays only (no source, no model), so it pickles:
+:func:`summarise_plants` is a top-level task that a process pool or a
+backend ships to its workers with the nominal arm as plain data, and
+:func:`run_plants` maps it over chunks of plants with any ``map``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import weakref
+from functools import lru_cache
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..model.dynamics import ArmModel
+from ..model.links import Arm
+from ..numerics.ode import STATUS_NAMES
+from .closed_loop import (
+    RunSummary,
+    SimulationOptions,
+    SimulationResult,
+    SimulationStats,
+    _empty_metrics,
+    _empty_result,
+    _finish,
+    _gain_samples,
+    _goal,
+    _run_metrics,
+    _sample_grid,
+    _source_ok,
+    _zoh_gain_ratio,
+    _zoh_loop,
+)
+from .perturbation import Perturbation
+from .stability import check_points, gains_at, sampled_loop_radii
+
+__all__ = ["ClosedLoop", "prepared_loop", "summary_table", "summarise_plants", "run_plants"]
+
+#: number of linearisation points of the per-run sampled-loop check (as ``check_sampled_loop``)
+CHECK_POINTS = 5
+_PLANT_CHECKS_MAX = 256
+
+
+def _c(a, rows: int, cols: int) -> np.ndarray:
+    """A fresh writable C-contiguous float array (rows, cols): one compiled signature for the loop."""
+    return np.array(np.asarray(a, float).reshape(rows, cols), dtype=float, order="C")
+
+
+class ClosedLoop:
+    """Eq. (13) under a zero-order hold, prepared once for one plan and run on many plants.
+
+    Parameters
+    ----------
+    desired_source
+        ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``: a RecursionResult
+        or a baseline source (see :mod:`~flexopt.simulation.closed_loop`).  A
+        failed source (``ok`` false) gives "skipped" runs.
+    gain
+        ``sample(t_grid)`` (and ``at(t)``): ConstantGain or ScheduledGain.
+    options : SimulationOptions
+        Must have a ``sample_period`` (continuous control runs through
+        :func:`~flexopt.simulation.closed_loop.simulate` only).
+
+    Notes
+    -----
+    The loop, the measurement model and the results are exactly those of
+    :func:`~flexopt.simulation.closed_loop.simulate` (which calls this
+    class).  The object keeps no reference to the source or the gain: only
+    their samples.
+    """
+
+    def __init__(self, desired_source, gain, options: SimulationOptions = SimulationOptions()):
+        if not isinstance(options, SimulationOptions):
+            raise TypeError(f"options must be SimulationOptions, got {type(options).__name__}")
+        if options.sample_period is None:
+            raise ValueError("ClosedLoop needs a sampled controller (SimulationOptions.sample_period); "
+                             "continuous control runs through simulate()")
+        self.options = options
+        self.t0, self.tf = float(desired_source.t0), float(desired_source.tf)
+        ok, why = _source_ok(desired_source)
+        self.skip_reason = "" if ok else why
+        self.e2 = getattr(desired_source, "e2", None)
+        self.peak_ratio_desired = getattr(desired_source, "peak_deflection_ratio", None)
+        self._theta_f = _goal(desired_source, ok)
+        self._checks: dict = {}
+        if ok:
+            self._sample(desired_source, gain)
+
+    def _sample(self, source, gain) -> None:
+        Ts = self.options.sample_period
+        t = _sample_grid(self.t0, self.tf + self.options.t_after, Ts)
+        n = self._theta_f.size
+        d = source.desired(t)
+        self.t = t
+        self.theta_d = _c(d.theta, t.size, n)
+        self.dtheta_d = _c(d.dtheta, t.size, n)
+        self.u_ff = _c(d.u_ff, t.size, n)
+        Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
+        model = getattr(source, "model", None)
+        if isinstance(model, ArmModel):
+            if Q_d.shape[1] != model.ne:
+                raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
+                                 f"the planning model has {model.ne}")
+            self._tip_d, self._Q_d = model.tip_deflection(Q_d), None
+        else:  # no planning model: the tip deflection is taken with the simulated plant's modes
+            self._tip_d, self._Q_d = None, Q_d
+        self.Kp, self.Kd = _gain_samples(gain, t, n)
+        self._zeros = np.zeros((t.size, n))
+        tc = check_points(source, CHECK_POINTS)
+        self._check_theta = _c(source.desired(tc).theta, tc.size, n)
+        g = [gains_at(gain, tk, n) for tk in tc]
+        self._check_Kp = np.array([k[0] for k in g])
+        self._check_Kd = np.array([k[1] for k in g])
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_checks"] = {}  # per-process memo
+        return state
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def ok(self) -> bool:
+        """False when the desired source failed (every run is "skipped")."""
+        return not self.skip_reason
+
+    @property
+    def n_samples(self) -> int:
+        """Samples per run (t0 to t_f + t_after at the sample period); 0 for a failed source."""
+        return int(self.t.size) if self.ok else 0
+
+    def theta_f(self, n: int) -> np.ndarray:
+        """Theta_f (n,) (NaN for a failed source without a trajectory)."""
+        th = self._theta_f
+        if th.size == 0:
+            th = np.full(n, np.nan)
+        if th.size != n:
+            raise ValueError(f"desired motion has {th.size} joints, the plant has {n}")
+        return th
+
+    # ------------------------------------------------------------------ per-plant checks
+    def plant_checks(self, plant: ArmModel, stability: bool = True) -> tuple[float, float | None]:
+        """(zoh_gain_ratio, sampled_spectral_radius) of ``plant`` (already perturbed) under this plan.
+
+        The radius is the largest over :data:`CHECK_POINTS` points of [t0, tf]
+        (as :func:`~flexopt.simulation.stability.check_sampled_loop`; None when
+        ``stability`` is False or the linearisation fails).  Memoised per plant
+        parameters (params, K, D).
+        """
+        key = (plant.arm.modes, plant.params.tobytes(), plant.K.tobytes(), plant.D.tobytes())
+        hit = self._checks.get(key)
+        if hit is not None and (hit[1] is not None or not stability or hit[2]):
+            return hit[0], hit[1]
+        ratio = _zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
+                                (self.theta_d[0], self.theta_f(plant.n)))
+        rho, tried = None, False
+        if stability:
+            tried = True
+            try:
+                rho = float(np.max(sampled_loop_radii(plant, self._check_theta, self._check_Kp, self._check_Kd,
+                                                      self.options)))
+            except (FloatingPointError, np.linalg.LinAlgError):
+                rho = None
+        if len(self._checks) >= _PLANT_CHECKS_MAX:
+            self._checks.pop(next(iter(self._checks)))
+        self._checks[key] = (ratio, rho, tried)
+        return ratio, rho
+
+    # ------------------------------------------------------------------ runs
+    def _integrate(self, plant_p: ArmModel, pert: Perturbation):
+        """The compiled sample loop on the perturbed plant: samples, status, outcome, t_stop, stats."""
+        n, N = plant_p.n, plant_p.N
+        opts = self.options
+        Ts = opts.sample_period
+        ns = self.t.size
+        err = pert.initial_error(plant_p)
+        if pert.has_noise:
+            noise = pert.noise(ns, n)
+            nth, ndth = _c(noise.theta, ns, n), _c(noise.dtheta, ns, n)
+        else:
+            nth = ndth = self._zeros
+        y0 = np.zeros(2 * N)
+        y0[:n] = self.theta_d[0] + err.dtheta0
+        y0[n:N] = err.dq0
+        loop = _zoh_loop(plant_p)
+        start = time.perf_counter()
+        code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
+            self.t0, Ts, y0, self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd, nth, ndth,
+            opts.torque_limits(n), opts.quantisation_steps(n), opts.velocity == "difference",
+            opts.filter_coefficient, plant_p.params, plant_p.K, plant_p.D, opts.rtol, opts.atol, opts.max_norm)
+        seconds = time.perf_counter() - start
+        t = self.t
+        if code == 0:
+            status, outcome, t_stop = "success", "success", float(t[-1])
+        elif code == 2:
+            t_stop = float(t[k_last + 1])
+            status, outcome = f"blow-up at t = {t_stop:.4g} s (max|x| > {opts.max_norm:g})", "blow-up"
+        else:
+            t_stop = float(t[k_last])
+            status, outcome = f"integrator {STATUS_NAMES[code - 10]} at t = {t_stop:.4g} s", "integrator-failure"
+        m = k_last + 1
+        stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
+        return Y[:m], U[:m], TM[:m], VM[:m], status, outcome, t_stop, stats
+
+    def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
+        if self._tip_d is not None:
+            return self._tip_d if m is None else self._tip_d[:m]
+        Q_d = self._Q_d if m is None else self._Q_d[:m]
+        if Q_d.shape[1] != plant_p.ne:
+            raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
+                             f"the planning model has {plant_p.ne}")
+        return plant_p.tip_deflection(Q_d)
+
+    def simulate(self, plant: ArmModel, perturbation: Perturbation | None = None) -> SimulationResult:
+        """One run with its time series: the same result as :func:`~flexopt.simulation.closed_loop.simulate`.
+
+        Parameters
+        ----------
+        plant : ArmModel
+            The NOMINAL plant (the perturbation's parameter errors are applied here).
+        perturbation : Perturbation or None
+            Parameter errors, initial-state errors and measurement noise.
+        """
+        pert = perturbation if perturbation is not None else Perturbation()
+        plant_p = pert.plant(plant)
+        theta_f = self.theta_f(plant.n)
+        if not self.ok:
+            return _empty_result(plant_p, self.options, perturbation, self.skip_reason, theta_f, self.t0,
+                                 self.tf, self.e2)
+        Y, U, TM, VM, status, outcome, _, stats = self._integrate(plant_p, pert)
+        m = stats.n_samples
+        n = plant_p.n
+        # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
+        dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
+        work = np.concatenate([[0.0], np.cumsum(dW)])
+        decim = int(round(self.options.effective_output_period / self.options.sample_period))
+        ratio, rho = self.plant_checks(plant_p)
+        return _finish(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
+                       self.dtheta_d[:m], self._tip_desired(plant_p, m), work, status, outcome, stats, self.t0,
+                       self.tf, theta_f, decim, self.e2, self.peak_ratio_desired, ratio, rho, TM, VM)
+
+    def summary(self, plant: ArmModel, perturbation: Perturbation | None = None,
+                stability: bool = True) -> RunSummary:
+        """One run without time series: outcome and :class:`~flexopt.simulation.metrics.Metrics`.
+
+        The metrics equal those of :meth:`simulate` (same samples, same
+        :func:`~flexopt.simulation.metrics.compute_metrics`).  ``stability=False``
+        skips the sampled-loop spectral radius (``sampled_spectral_radius`` None).
+        """
+        pert = perturbation if perturbation is not None else Perturbation()
+        plant_p = pert.plant(plant)
+        theta_f = self.theta_f(plant.n)
+        if not self.ok:
+            metrics = _empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
+            return RunSummary("skipped", self.skip_reason, float("nan"), metrics,
+                              SimulationStats(0, 0, 0, 0, 0.0), perturbation, plant_p.arm.name)
+        Y, U, _, _, status, outcome, t_stop, stats = self._integrate(plant_p, pert)
+        m = stats.n_samples
+        n = plant_p.n
+        tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
+        ratio, rho = self.plant_checks(plant_p, stability)
+        metrics = _run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
+                               theta_f, self.tf, self.e2, self.peak_ratio_desired, status, stats, ratio, rho)
+        return RunSummary(outcome, status, t_stop, metrics, stats, perturbation, plant_p.arm.name)
+
+    def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
+                  stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
+                  ) -> list[RunSummary]:
+        """:meth:`summary` for each perturbation, in order (``progress(i, summary)`` after each)."""
+        out = []
+        for i, pert in enumerate(perturbations):
+            s = self.summary(plant, pert, stability)
+            out.append(s)
+            if progress is not None:
+                progress(i, s)
+        return out
+
+
+# ---------------------------------------------------------------------------- memo for simulate()
+_PREPARED_LOCK = threading.Lock()
+_PREPARED: "weakref.WeakKeyDictionary[object, list]" = weakref.WeakKeyDictionary()
+_PREPARED_PER_SOURCE = 4
+
+
+def prepared_loop(desired_source, gain, options: SimulationOptions) -> ClosedLoop:
+    """The :class:`ClosedLoop` of (source, gain, options), memoised while the source lives.
+
+    Keyed by the source object (weakly) and the gain object (by identity) and
+    the options (by value); sources that cannot be weakly referenced or
+    hashed are prepared afresh.
+    """
+    with _PREPARED_LOCK:
+        try:
+            entries = _PREPARED.get(desired_source)
+        except TypeError:  # unhashable or not weak-referenceable
+            return ClosedLoop(desired_source, gain, options)
+        for g, o, loop in entries or ():
+            if g is gain and o == options:
+                return loop
+    loop = ClosedLoop(desired_source, gain, options)
+    with _PREPARED_LOCK:
+        try:
+            entries = _PREPARED.setdefault(desired_source, [])
+        except TypeError:
+            return loop
+        entries.append((gain, options, loop))
+        del entries[:-_PREPARED_PER_SOURCE]
+    return loop
+
+
+# ---------------------------------------------------------------------------- many plants
+def summary_table(summaries: Iterable[RunSummary], labels: Iterable[dict] | None = None) -> pd.DataFrame:
+    """One row per run (:meth:`RunSummary.as_row`), with optional label columns first (one dict per run)."""
+    rows = []
+    summaries = list(summaries)
+    label_rows = list(labels) if labels is not None else [{}] * len(summaries)
+    if len(label_rows) != len(summaries):
+        raise ValueError(f"{len(label_rows)} label rows for {len(summaries)} runs")
+    for lab, s in zip(label_rows, summaries):
+        rows.append({**lab, **s.as_row()})
+    return pd.DataFrame(rows)
+
+
+@lru_cache(maxsize=8)
+def _nominal_model(arm: Arm) -> ArmModel:
+    return ArmModel(arm)
+
+
+def summarise_plants(loop: ClosedLoop, arm: Arm, perturbations: Sequence[Perturbation | None],
+                     stability: bool = True) -> list[RunSummary]:
+    """Top-level (picklable) task: ``loop.summaries`` on the nominal ``arm`` under each perturbation.
+
+    The ArmModel of ``arm`` is built once per process (memoised), so a worker
+    that runs many chunks builds it once; ``loop`` and ``arm`` are plain data.
+    """
+    return loop.summaries(_nominal_model(arm), perturbations, stability)
+
+
+def _chunk_task(args) -> list[RunSummary]:
+    loop, arm, perts, stability = args
+    return summarise_plants(loop, arm, perts, stability)
+
+
+def run_plants(loop: ClosedLoop, arm: Arm, perturbations: Sequence[Perturbation | None],
+               mapper: Callable = map, chunk_size: int = 50, stability: bool = True) -> list[RunSummary]:
+    """The plan on every plant, in chunks of ``chunk_size`` through ``mapper(fn, chunks)``, in order.
+
+    ``mapper`` is anything with the signature of the builtin ``map``
+    (default: serial in this process): ``ProcessPoolExecutor.map``,
+    ``multiprocessing.Pool.map``, or a study backend's ``map``.  Each chunk
+    is one :func:`summarise_plants` call.
+    """
+    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+        raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
+    perts = list(perturbations)
+    chunks = [(loop, arm, perts[i:i + chunk_size], stability) for i in range(0, len(perts), chunk_size)]
+    out: list[RunSummary] = []
+    for part in mapper(_chunk_task, chunks):
+        out.extend(part)
+    return out

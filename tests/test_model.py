@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -234,3 +235,38 @@ def test_bad_link_data_is_refused():
         Link(1.0, 1.0, -1.0)
     with pytest.raises(ValueError, match="n_modes"):
         Link(1.0, 1.0, 1.0, n_modes=0)
+
+
+def _same_model(a: ArmModel, b: ArmModel, rtol: float) -> None:
+    """Every attribute of two models agrees (arrays to rtol of their scale, mode shapes field by field)."""
+    from dataclasses import fields
+
+    for key, vb in vars(b).items():
+        if key == "kernels":
+            continue
+        va = getattr(a, key)
+        pairs = [(va, vb)]
+        if key == "mode_shapes":
+            pairs = [(getattr(ma, f.name), getattr(mb, f.name)) for ma, mb in zip(va, vb) for f in fields(mb)]
+        for x, y in pairs:
+            if isinstance(y, np.ndarray) or isinstance(y, float):
+                x, y = np.asarray(x, float), np.asarray(y, float)
+                assert x.shape == y.shape, key
+                assert np.max(np.abs(x - y), initial=0.0) <= rtol * max(np.max(np.abs(y), initial=0.0), 1e-300), key
+            else:
+                assert x == y, key
+
+
+@pytest.mark.parametrize("arm_fixture", ["arm2", "arm3g"])
+def test_with_rigidity_equals_a_fresh_model(arm_fixture, request):
+    """A new EI only scales omega (sqrt) and the modal stiffness: the shortcut equals ArmModel(arm)."""
+    base = request.getfixturevalue(arm_fixture)
+    scales = (0.8, 1.3, 0.6)[:base.n]
+    arm = Arm(tuple(dataclasses.replace(l, EI=l.EI * s, damping_ratio=0.01 * i)
+                    for i, (l, s) in enumerate(zip(base.arm.links, scales))),
+              gravity=base.arm.gravity, boundary_loads=base.arm.boundary_loads, name="stiffer")
+    fast = base.with_rigidity(arm)
+    _same_model(fast, ArmModel(arm), rtol=1e-13)
+    assert fast.mode_shapes[0].omega[0] == pytest.approx(base.mode_shapes[0].omega[0] * math.sqrt(scales[0]))
+    with pytest.raises(ValueError, match="only in the links' EI"):
+        base.with_rigidity(base.arm.perturbed(m_tip_scale=1.1))

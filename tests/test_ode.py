@@ -16,7 +16,9 @@ from flexopt.numerics import (
     OdeSolution,
     dense_eval,
     dop853_advance,
+    dop853_hold,
     dop853_solve,
+    hold_workspace,
     integrate,
 )
 
@@ -319,3 +321,59 @@ def test_callable_from_nopython():
     status, out = _solve_and_sample(osc_rhs, y0, OSC_ARGS, ts)
     assert status == 0
     assert rel_err(out, osc_exact(ts)) < 3e-6
+
+
+@njit(cache=True)
+def _hold_loops(rhs, y0, w, u_seq, t0, dt, rtol, atol, work):
+    """The same sample-and-hold loop stepped by dop853_advance and by dop853_hold: both trajectories and work."""
+    n_per = u_seq.shape[0]
+    m = y0.shape[0]
+    Ya = np.empty((n_per + 1, m))
+    Yh = np.empty((n_per + 1, m))
+    ya = y0.copy()
+    yh = y0.copy()
+    u = np.zeros(w.shape[0])
+    ha = 0.0
+    hh = 0.0
+    counts = np.zeros(6, dtype=np.int64)  # steps, rhs, worst status: advance then hold
+    Ya[0] = ya
+    Yh[0] = yh
+    for k in range(n_per):
+        for i in range(u.shape[0]):
+            u[i] = u_seq[k, i]
+        sa, ya, ha, nra, nsa = dop853_advance(rhs, t0 + k * dt, t0 + (k + 1) * dt, ya, (w, u), rtol, atol, ha)
+        sh, hh, nrh, nsh = dop853_hold(rhs, t0 + k * dt, t0 + (k + 1) * dt, yh, (w, u), rtol, atol, hh, work)
+        counts[0] += nsa
+        counts[1] += nra
+        counts[2] = max(counts[2], sa)
+        counts[3] += nsh
+        counts[4] += nrh
+        counts[5] = max(counts[5], sh)
+        Ya[k + 1] = ya
+        Yh[k + 1] = yh
+    return Ya, Yh, counts
+
+
+@pytest.mark.parametrize("dt, rtol", [(0.002, 1e-8), (0.05, 1e-10)])
+def test_hold_takes_the_same_steps_as_advance_without_the_fsal_evaluation(dt, rtol):
+    """dop853_hold is dop853_advance in place: identical states and steps, one RHS evaluation
+    fewer per interval (the FSAL at the interval end); multi-step intervals keep their FSAL."""
+    n_per = 60
+    rng = np.random.default_rng(3)
+    u_seq = rng.normal(size=(n_per, 4)) * OMEGA**2 * 0.01
+    Ya, Yh, c = _hold_loops(osc_rhs, Y0, OMEGA, u_seq, 0.0, dt, rtol, rtol * 1e-2, hold_workspace(8))
+    assert c[2] == 0 and c[5] == 0
+    np.testing.assert_array_equal(Yh, Ya)
+    assert c[3] == c[0]  # same accepted steps
+    assert c[4] == c[1] - n_per  # no f(t_end, y_end) with the old input
+    if dt == 0.05:
+        assert c[0] > 2 * n_per  # several steps per interval: the in-interval FSAL path is exercised
+
+
+def test_hold_reports_non_finite_state():
+    y = np.array([np.nan])
+    st, h, nr, ns = dop853_hold(square_rhs, 0.0, 1.0, y, (), 1e-8, 1e-10, 0.0, hold_workspace(1))
+    assert st == 3 and ns == 0
+    y = np.array([1.0])  # y' = y^2 blows up at t = 1
+    st, h, nr, ns = dop853_hold(square_rhs, 0.0, 2.0, y, (), 1e-8, 1e-10, 0.0, hold_workspace(1))
+    assert st in (1, 3) and np.isfinite(y[0]) and y[0] > 1e3

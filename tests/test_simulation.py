@@ -259,6 +259,9 @@ def test_baseline_sources(model):
     omega1 = model.locked_frequencies(THF)[0]
     assert sh.shaper.transfer(omega1) < 1e-12  # ZVD nulls the tuned mode
     np.testing.assert_allclose(sh.trajectory(3.0), THF)
+    ei = shaped_desired(model, TH0, THF, 3.0, kind="ei", v_tol=0.1)
+    assert ei.name == "EI-shaped" and ei.shaper.transfer(omega1) == pytest.approx(0.1)  # EI keeps v_tol there
+    assert ei.shaper.duration == pytest.approx(sh.shaper.duration) and ei.tf == pytest.approx(3.0)
     rows = closed_loop_point(model, model, TH0, THF, 1.0, options=SimulationOptions(t_after=0.1))
     status = {r["planner"]: r["status"] for r in rows}
     assert status["zvd"].startswith("skipped")  # the shaper is longer than the 1 s motion

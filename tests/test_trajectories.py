@@ -14,6 +14,10 @@ from flexopt.trajectories import (
     eval_ppoly,
     optimal_polynomial,
     quintic,
+    design_shaper,
+    ei_shaper,
+    insensitivity_band,
+    insensitivity_width,
     shape_trajectory,
     shaped,
     shaped_quintic,
@@ -330,3 +334,97 @@ def test_zvd_more_robust_than_zv():
         worst_zv, worst_zvd = max(worst_zv, r_zv), max(worst_zvd, r_zvd)
     assert worst_zvd < 0.5 * worst_zv
     assert worst_zvd < 0.25 * _residual(unshaped, omega)
+
+
+# ---------------------------------------------------------------- shaper sensitivity (one linear mode)
+def _simulated_residual(shaper, ratio, zeta=0.0, grid=2000):
+    """Singer-Seering V measured on x'' + 2 zeta w x' + w^2 x = w^2 u for the shaped unit step u.
+
+    Undamped shapers (impulses at multiples of T/2): scipy.signal.lsim with a zero-order hold on a grid
+    that holds every impulse time (exact).  Otherwise: solve_ivp between the impulses (tight tolerances).
+    Residual amplitude after the last impulse, relative to a unit step started at t_n.
+    """
+    from scipy.signal import lsim
+
+    w = ratio * shaper.omega
+    wd = w * np.sqrt(1 - zeta**2)
+    t_end = shaper.duration + 2.0 * np.pi / shaper.omega
+    A = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
+    B = np.array([[0.0], [w * w]])
+    if zeta == 0.0 and np.allclose(shaper.times / (np.pi / shaper.omega), np.round(shaper.times / (np.pi / shaper.omega))):
+        dt = (np.pi / shaper.omega) / grid
+        T = dt * np.arange(int(round(t_end / dt)) + 1)
+        U = np.zeros(T.size)
+        for a, ti in zip(shaper.amplitudes, shaper.times):
+            U[int(round(ti / dt)):] += a
+        _, _, X = lsim((A, B, np.eye(2), np.zeros((2, 1))), U, T, interp=False)
+        x, v = X[-1]
+    else:
+        y, u = np.zeros(2), 0.0
+        edges = list(shaper.times) + [t_end]
+        for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            u += shaper.amplitudes[k]
+            y = solve_ivp(lambda t, s: A @ s + B[:, 0] * u, (a, b), y, method="DOP853", rtol=1e-12,
+                          atol=1e-14).y[:, -1]
+        x, v = y
+    e = x - 1.0
+    amp = np.hypot(e, (v + zeta * w * e) / wd)
+    unit = np.exp(-zeta * w * (t_end - shaper.duration)) / np.sqrt(1 - zeta**2)  # unit step started at t_n
+    return amp / unit
+
+
+def test_insensitivity_widths_on_one_undamped_mode():
+    """5 % widths: ZV 0.064 (+-3.2 %), ZVD 0.287, EI 0.40, from the formula, its closed forms and a simulation."""
+    v = 0.05
+    closed = {"zv": 2 - 4 / np.pi * np.arccos(v), "zvd": 2 - 4 / np.pi * np.arccos(np.sqrt(v)),
+              "ei": 2 * (1 - np.arccos((3 * v - 1) / (1 + v)) / np.pi)}
+    quoted = {"zv": (0.064, 3), "zvd": (0.287, 3), "ei": (0.40, 2)}
+    for kind, (value, digits) in quoted.items():
+        sh = design_shaper(kind, 7.0)
+        lo, hi = insensitivity_band(sh, 0.05)
+        assert round(hi - lo, digits) == value, kind
+        assert hi - lo == pytest.approx(closed[kind], abs=1e-8), kind
+        assert 1 - lo == pytest.approx(hi - 1, abs=1e-9)  # symmetric for an undamped mode
+        # a linear mass-spring driven by the shaped step agrees with the formula, edges included
+        for r in (0.7, 0.9, lo, 1.0, hi, 1.15):
+            assert _simulated_residual(sh, r) == pytest.approx(sh.residual_vibration(r), abs=1e-9), (kind, r)
+        assert _simulated_residual(sh, lo) == pytest.approx(0.05, abs=1e-8)
+    assert round(1 - insensitivity_band(zv_shaper(7.0))[0], 3) == 0.032
+    widths = [insensitivity_width(design_shaper(k, 1.0)) for k in ("zv", "zvd", "ei")]
+    assert widths == sorted(widths)
+    assert insensitivity_width(design_shaper("ei", 1.0), tol=0.02) == 0.0  # V(1) = 5 % > 2 %
+
+
+@pytest.mark.parametrize("zeta", [0.0, 0.1])
+@pytest.mark.parametrize("v_tol", [0.05, 0.1])
+def test_ei_shaper(zeta, v_tol):
+    """EI: impulses sum to 1, V = v_tol at the design frequency (its hump), V = 0 at two zeros either side."""
+    from scipy.optimize import minimize_scalar
+
+    sh = ei_shaper(3.0, zeta, v_tol=v_tol)
+    assert sh.amplitudes.sum() == pytest.approx(1.0, abs=1e-14) and np.all(sh.amplitudes > 0)
+    assert sh.residual_vibration(1.0) == pytest.approx(v_tol, abs=1e-12)
+    h = 1e-5
+    assert abs(sh.residual_vibration(1 + h) - sh.residual_vibration(1 - h)) < 1e-8  # dV/dr = 0 at 1
+    if zeta == 0.0:
+        d = np.arccos((1 - v_tol) / (1 + v_tol)) / np.pi
+        np.testing.assert_allclose(sh.residual_vibration(np.array([1 - d, 1 + d])), 0.0, atol=1e-14)
+        np.testing.assert_allclose(sh.amplitudes, np.array([1 + v_tol, 2 * (1 - v_tol), 1 + v_tol]) / 4)
+    for lo, hi in ((0.6, 1.0), (1.0, 1.5)):
+        z = minimize_scalar(sh.residual_vibration, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
+        assert z.fun < 1e-7 and abs(z.x - 1.0) > 0.05
+    assert _simulated_residual(sh, 1.0, zeta) == pytest.approx(v_tol, abs=1e-8)
+    assert _simulated_residual(sh, 1.2, zeta) == pytest.approx(sh.residual_vibration(1.2), abs=1e-8)
+    assert insensitivity_width(sh, v_tol) > insensitivity_width(zvd_shaper(3.0, zeta), v_tol)
+
+
+def test_shaper_options_are_checked():
+    with pytest.raises(ValueError, match="v_tol"):
+        ei_shaper(3.0, v_tol=0.0)
+    with pytest.raises(ValueError, match="has no option 'v_tol'"):
+        design_shaper("zvd", 3.0, v_tol=0.1)
+    with pytest.raises(ValueError, match="must be one of"):
+        design_shaper("zvdd", 3.0)
+    with pytest.raises(ValueError, match="design frequency"):
+        Shaper([0.5, 0.5], [0.0, 1.0]).residual_vibration(1.0)
+    assert design_shaper("EI", 3.0, v_tol=0.1).residual_vibration(1.0) == pytest.approx(0.1)

@@ -9,9 +9,9 @@ loop adds the same joint PD of Eq. (13) to each.
   :class:`~flexopt.control.recursion.RecursionResult`.
 * :func:`rigid_desired`: rigid computed torque, Eq. (10) with Q_d = 0
   (the "rigid" feedforward of the input-shaping literature, ref. [15]).
-* :func:`shaped_desired`: a ZV/ZVD input-shaped quintic tuned to the first
+* :func:`shaped_desired`: a ZV/ZVD/EI input-shaped quintic tuned to the first
   locked mode at Theta_f, finishing at the same t_f, with the rigid computed
-  torque (refs. [4], [15]).
+  torque (refs. [4], [15]; the shapers of :data:`~flexopt.trajectories.shaping.SHAPERS`).
 
 The ``*_planner`` functions are the same with the signature
 ``planner(model, theta0, thetaf, tf)`` used by
@@ -28,8 +28,8 @@ import numpy as np
 from ..control.feedforward import rigid_computed_torque
 from ..control.recursion import DesiredMotion, RecursionResult, backward_recursion
 from ..model.dynamics import ArmModel
-from ..trajectories import JointTrajectory, quintic, shaped_quintic, zv_shaper, zvd_shaper
-from ..trajectories.shaping import Shaper
+from ..trajectories import JointTrajectory, quintic, shaped_quintic
+from ..trajectories.shaping import Shaper, design_shaper
 
 __all__ = [
     "RigidDesired",
@@ -42,9 +42,6 @@ __all__ = [
     "shaped_planner",
     "PLANNERS",
 ]
-
-_SHAPERS = {"zv": zv_shaper, "zvd": zvd_shaper}
-
 
 @dataclass(frozen=True, eq=False)
 class RigidDesired:
@@ -108,20 +105,19 @@ def rigid_desired(model: ArmModel, trajectory: JointTrajectory) -> RigidDesired:
     return RigidDesired(model, trajectory, name="rigid")
 
 
-def make_shaper(model: ArmModel, thetaf, kind: str = "zvd") -> Shaper:
-    """ZV or ZVD shaper tuned to the first locked linearised mode at Theta_f (undamped design)."""
-    key = str(kind).lower()
-    if key not in _SHAPERS:
-        raise ValueError(f"shaper kind must be one of {sorted(_SHAPERS)}, got {kind!r}")
+def make_shaper(model: ArmModel, thetaf, kind: str = "zvd", **options) -> Shaper:
+    """ZV, ZVD or EI shaper (:data:`~flexopt.trajectories.shaping.SHAPERS`) tuned to the first locked
+    linearised mode at Theta_f (undamped design); ``options``: the kind's own (EI: ``v_tol``, default 0.05)."""
     omega = float(model.locked_frequencies(np.asarray(thetaf, float))[0])
-    return _SHAPERS[key](omega)
+    return design_shaper(kind, omega, **options)
 
 
 def shaped_desired(model: ArmModel, theta0, thetaf, tf: float, kind: str = "zvd",
-                   t0: float = 0.0) -> RigidDesired:
-    """Input-shaped quintic (ZV/ZVD on the first locked mode at Theta_f) ending at ``tf``,
-    with rigid computed torque.  Raises ValueError when the shaper is longer than the motion."""
-    shaper = make_shaper(model, thetaf, kind)
+                   t0: float = 0.0, **options) -> RigidDesired:
+    """Input-shaped quintic (ZV/ZVD/EI on the first locked mode at Theta_f) ending at ``tf``,
+    with rigid computed torque; ``options`` go to the shaper (EI: ``v_tol``).  Raises ValueError
+    when the shaper is longer than the motion."""
+    shaper = make_shaper(model, thetaf, kind, **options)
     traj = shaped_quintic(theta0, thetaf, tf, shaper, t0=t0)
     return RigidDesired(model, traj, name=f"{shaper.name}-shaped", shaper=shaper)
 

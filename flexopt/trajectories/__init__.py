@@ -8,7 +8,19 @@ from .polynomial import (
     quintic_coefficients,
     quintic_correction,
 )
-from .shaping import Shaper, shape_trajectory, shaped, shaped_quintic, zv_shaper, zvd_shaper
+from .shaping import (
+    SHAPERS,
+    Shaper,
+    design_shaper,
+    ei_shaper,
+    insensitivity_band,
+    insensitivity_width,
+    shape_trajectory,
+    shaped,
+    shaped_quintic,
+    zv_shaper,
+    zvd_shaper,
+)
 
 __all__ = [
     "JointTrajectory",
@@ -20,6 +32,11 @@ __all__ = [
     "quintic_coefficients",
     "quintic_correction",
     "Shaper",
+    "SHAPERS",
+    "design_shaper",
+    "ei_shaper",
+    "insensitivity_band",
+    "insensitivity_width",
     "shape_trajectory",
     "shaped",
     "shaped_quintic",

@@ -180,8 +180,8 @@ class ClosedLoop:
         """
         key = (plant.arm.modes, plant.params.tobytes(), plant.K.tobytes(), plant.D.tobytes())
         hit = self._checks.get(key)
-        if hit is not None and (hit[1] is not None or not stability or hit[2]):
-            return hit[0], hit[1]
+        if hit is not None and (hit[2] or not stability):
+            return hit[0], hit[1] if stability else None
         ratio = _zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
                                 (self.theta_d[0], self.theta_f(plant.n)))
         rho, tried = None, False

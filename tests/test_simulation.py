@@ -386,9 +386,10 @@ def test_check_sampled_loop_along_a_motion(model):
 
 def test_public_api_is_documented():
     import flexopt.simulation.closed_loop as cl
+    import flexopt.simulation.prepared as pr
     import flexopt.simulation.stability as st
 
-    for mod in (cl, st):
+    for mod in (cl, st, pr):
         for name in mod.__all__:
             obj = getattr(mod, name)
             if callable(obj):

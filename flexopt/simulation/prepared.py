@@ -114,6 +114,7 @@ class ClosedLoop:
         self.peak_ratio_desired = getattr(desired_source, "peak_deflection_ratio", None)
         self._theta_f = _goal(desired_source, ok)
         self._checks: dict = {}
+        self._checks_lock = threading.Lock()
         if ok:
             self._sample(desired_source, gain)
 
@@ -147,7 +148,12 @@ class ClosedLoop:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state["_checks"] = {}  # per-process memo
+        del state["_checks_lock"]
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._checks_lock = threading.Lock()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -179,7 +185,8 @@ class ClosedLoop:
         parameters (params, K, D).
         """
         key = (plant.arm.modes, plant.params.tobytes(), plant.K.tobytes(), plant.D.tobytes())
-        hit = self._checks.get(key)
+        with self._checks_lock:
+            hit = self._checks.get(key)
         if hit is not None and (hit[2] or not stability):
             return hit[0], hit[1] if stability else None
         ratio = _zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
@@ -192,9 +199,10 @@ class ClosedLoop:
                                                       self.options)))
             except (FloatingPointError, np.linalg.LinAlgError):
                 rho = None
-        if len(self._checks) >= _PLANT_CHECKS_MAX:
-            self._checks.pop(next(iter(self._checks)))
-        self._checks[key] = (ratio, rho, tried)
+        with self._checks_lock:
+            if len(self._checks) >= _PLANT_CHECKS_MAX:
+                self._checks.pop(next(iter(self._checks)))
+            self._checks[key] = (ratio, rho, tried)
         return ratio, rho
 
     # ------------------------------------------------------------------ runs

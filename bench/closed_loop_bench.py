@@ -20,12 +20,17 @@ Measured in this process, interleaved, median of REPS runs each:
   new loop on the paper's cases (nominal and disturbed plant, t_f = 5 and 3 s);
 * mc: 1000 perturbed plants (EI x U(0.8, 1.2), tip masses x U(0.9, 1.1),
   joint errors U(-0.01, 0.01), the paper's dq0 and noise, one seed each) on 2
-  worker processes (``run_plants`` through ``ProcessPoolExecutor.map``; the
-  pool is forked after the loop is compiled and warmed: compile excluded),
+  worker processes (``summarise_plants`` on chunks of 25 through
+  ``ProcessPoolExecutor.map``, as ``run_plants`` does; the pool is forked
+  after the loop is compiled and warmed: compile excluded),
   and 100 of them serially for the ratio.
 
 BLAS runs single-threaded (OPENBLAS_NUM_THREADS / OMP_NUM_THREADS = 1 unless
 set): the figures are per core, and two workers must not oversubscribe 2 cores.
+Per-run times are CPU time of the running thread (``time.thread_time``), so
+that other processes on a shared machine do not count (the wall-clock
+medians are printed too); the Monte Carlo reports its wall time and the
+CPU time of its busier worker (what the wall time is on 2 free cores).
 
 ``--start-commit REV`` also times the real ``simulate`` at REV in a temporary
 git worktree (a separate process: a cross-check of the "before" replica only).
@@ -58,7 +63,7 @@ from flexopt.control import ConstantGain, backward_recursion  # noqa: E402
 from flexopt.model.dynamics import ArmModel  # noqa: E402
 from flexopt.model.links import table1  # noqa: E402
 from flexopt.numerics.ode import dop853_advance  # noqa: E402
-from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions, run_plants, simulate  # noqa: E402
+from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions, simulate, summarise_plants  # noqa: E402
 from flexopt.simulation import closed_loop as cl  # noqa: E402
 from flexopt.simulation.stability import sampled_closed_loop  # noqa: E402
 from flexopt.trajectories import quintic  # noqa: E402
@@ -151,7 +156,7 @@ def old_zoh_loop(model: ArmModel):
 
 def old_simulate(model, source, gain, options, pert, parts=None):
     """The start commit's simulate() with a sampled controller, step by step (``parts``: seconds per stage)."""
-    clock = time.perf_counter
+    clock = time.thread_time
     t_a = clock()
     plant = model
     if pert.changes_parameters:
@@ -247,6 +252,18 @@ def _median_ms(xs) -> float:
     return 1e3 * float(np.median(xs))
 
 
+def _chunks(loop, model, perts, size):
+    return [(loop, model.arm, perts[i:i + size]) for i in range(0, len(perts), size)]
+
+
+def _timed_chunk(task):
+    """summarise_plants on one chunk, with this worker's pid and CPU seconds."""
+    loop, arm, perts = task
+    s = time.process_time()
+    out = summarise_plants(loop, arm, perts)
+    return os.getpid(), time.process_time() - s, out
+
+
 def mc_perturbations(count: int, seed: int = 2024) -> list[Perturbation]:
     rng = np.random.default_rng(seed)
     out = []
@@ -323,60 +340,71 @@ def main() -> None:
     # -- timings, interleaved
     parts: dict = {}
     t_old, t_sim, t_sum, loop_s = [], [], [], []
+    wall = {"old": [], "sim": [], "sum": []}
     for _ in range(args.reps):
-        s = time.perf_counter()
+        w, s = time.perf_counter(), time.thread_time()
         old_simulate(model, rec, gain, opts, pert, parts)
-        t_old.append(time.perf_counter() - s)
-        s = time.perf_counter()
+        t_old.append(time.thread_time() - s)
+        wall["old"].append(time.perf_counter() - w)
+        w, s = time.perf_counter(), time.thread_time()
         res = simulate(model, rec, gain, opts, pert)
-        t_sim.append(time.perf_counter() - s)
-        s = time.perf_counter()
+        t_sim.append(time.thread_time() - s)
+        wall["sim"].append(time.perf_counter() - w)
+        w, s = time.perf_counter(), time.thread_time()
         summ = prep.summary(model, pert)
-        t_sum.append(time.perf_counter() - s)
+        t_sum.append(time.thread_time() - s)
+        wall["sum"].append(time.perf_counter() - w)
         loop_s.append(summ.stats.seconds)
     before_ms, after_ms, summary_ms = _median_ms(t_old), _median_ms(t_sim), _median_ms(t_sum)
     loop_ms = _median_ms(loop_s)
-    print(f"\nper run (median of {args.reps}, machine load {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores):")
+    print(f"\nper run, CPU time (median of {args.reps}; machine load {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+          f"wall-clock medians: before {_median_ms(wall['old']):.1f}, simulate {_median_ms(wall['sim']):.1f}, "
+          f"summary {_median_ms(wall['sum']):.1f} ms):")
     print(f"  before (start-commit path) : {before_ms:7.1f} ms   {res.stats.n_rhs + res.stats.n_samples - 1} RHS")
     for key, xs in parts.items():
         print(f"      {key:34s} {_median_ms(xs):7.2f} ms")
     print(f"  after, simulate()          : {after_ms:7.1f} ms   {res.stats.n_rhs} RHS, {res.stats.n_steps} steps")
     print(f"  after, ClosedLoop.summary(): {summary_ms:7.1f} ms")
-    print(f"      sample loop (integrator)           {loop_ms:7.2f} ms")
-    print(f"      everything else                    {summary_ms - loop_ms:7.2f} ms")
+    print(f"      sample loop (integrator, wall)     {loop_ms:7.2f} ms")
     print(f"  speed-up before/after      : {before_ms / after_ms:.2f}x (simulate), {before_ms / summary_ms:.2f}x (summary)")
 
     # -- scipy
-    s = time.perf_counter()
+    s = time.thread_time()
     sp_peak, sp_nfev = scipy_simulate(model, rec, gain, opts, pert)
-    scipy_ms = 1e3 * (time.perf_counter() - s)
+    scipy_ms = 1e3 * (time.thread_time() - s)
     sp_diff = float(np.max(np.abs(sp_peak - summ.metrics.residual_peak_tip)))
     print(f"  scipy solve_ivp per sample : {scipy_ms:7.0f} ms   {sp_nfev} RHS; residual peak differs by {sp_diff:.2g} m")
     print(f"  speed-up vs scipy          : {scipy_ms / summary_ms:.0f}x")
 
     # -- Monte Carlo
     perts = mc_perturbations(args.mc)
+    n_serial = min(100, args.mc)
     s = time.perf_counter()
-    serial = run_plants(prep, model.arm, perts[:100])
-    serial_100_s = time.perf_counter() - s
+    serial = [r for part in map(_timed_chunk, _chunks(prep, model, perts[:n_serial], 25)) for r in part[2]]
+    serial_100_s = (time.perf_counter() - s) * 100 / n_serial
     ctx = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
-        run_plants(prep, model.arm, perts[:4], mapper=pool.map, chunk_size=2)  # warm both workers
+        list(pool.map(_timed_chunk, _chunks(prep, model, perts[:4], 2)))  # warm both workers
         s = time.perf_counter()
-        runs = run_plants(prep, model.arm, perts, mapper=pool.map, chunk_size=25)
+        parts_mc = list(pool.map(_timed_chunk, _chunks(prep, model, perts, 25)))
         mc_s = time.perf_counter() - s
+    runs = [r for part in parts_mc for r in part[2]]
+    cpu = {}
+    for pid, sec, _ in parts_mc:
+        cpu[pid] = cpu.get(pid, 0.0) + sec
+    mc_cpu_s = max(cpu.values())
     outcomes = {o: sum(r.outcome == o for r in runs) for o in {r.outcome for r in runs}}
     loop_serial_ms = _median_ms([r.stats.seconds for r in serial])
     loop_parallel_ms = _median_ms([r.stats.seconds for r in runs])
     peaks = np.array([r.metrics.residual_peak for r in runs])
     same = all(np.array_equal(a.metrics.residual_peak_tip, b.metrics.residual_peak_tip)
-               for a, b in zip(serial, runs[:100]))
+               for a, b in zip(serial, runs[:n_serial]))
     print(f"\nMonte Carlo: {args.mc} plants on 2 processes {mc_s:.1f} s ({args.mc / mc_s:.1f} runs/s); "
           f"100 serially {serial_100_s:.1f} s; outcomes {outcomes}; residual peak median "
           f"{1e3 * np.median(peaks):.2f} mm, p90 {1e3 * np.percentile(peaks, 90):.2f} mm; "
           f"parallel = serial: {same}")
-    print(f"  sample loop per run: {loop_serial_ms:.1f} ms serially, {loop_parallel_ms:.1f} ms in the 2 workers "
-          f"(> serially: the workers did not get a core each)")
+    print(f"  CPU time of the busier worker {mc_cpu_s:.1f} s (the wall time on 2 free cores); sample loop per run "
+          f"(wall) {loop_serial_ms:.1f} ms serially, {loop_parallel_ms:.1f} ms in the workers")
 
     start_ms = start_commit_ms(args.start_commit, args.reps) if args.start_commit else None
     if start_ms is not None:
@@ -399,9 +427,10 @@ def main() -> None:
         "max_residual_diff_vs_old_m": max_res,
         "scipy_residual_peak_diff_m": sp_diff,
         "mc_1000_s_2proc": round(mc_s * 1000 / args.mc, 2),
+        "mc_1000_cpu_s_2proc": round(mc_cpu_s * 1000 / args.mc, 2),
         "mc_runs_per_s_2proc": round(args.mc / mc_s, 2),
         "mc_serial_100_s": round(serial_100_s, 2),
-        "mc_parallel_speedup": round(serial_100_s * args.mc / 100 / mc_s, 2),
+        "mc_parallel_speedup": round(serial_100_s * args.mc / 100 / mc_s, 2),  # 1000 serially / on 2 processes
         "mc_loop_ms_serial": round(loop_serial_ms, 2),
         "mc_loop_ms_workers": round(loop_parallel_ms, 2),
         "start_commit_ms": None if start_ms is None else round(start_ms, 2),
@@ -410,6 +439,7 @@ def main() -> None:
         "target_mc_1000_s": TARGET_MC_S,
         "meets_runs_target": bool(runs_per_s >= TARGET_RUNS_PER_S),
         "meets_mc_target": bool(mc_s * 1000 / args.mc <= TARGET_MC_S),
+        "meets_mc_target_cpu": bool(mc_cpu_s * 1000 / args.mc <= TARGET_MC_S),
     }
     print(json.dumps(out))
 

@@ -354,7 +354,10 @@ def main() -> None:
         summ = prep.summary(model, pert)
         t_sum.append(time.thread_time() - s)
         wall["sum"].append(time.perf_counter() - w)
-        loop_s.append(summ.stats.seconds)
+        plant_p = pert.plant(model)
+        s = time.thread_time()
+        prep._integrate(plant_p, pert)  # the sample loop alone (with the noise draw)
+        loop_s.append(time.thread_time() - s)
     before_ms, after_ms, summary_ms = _median_ms(t_old), _median_ms(t_sim), _median_ms(t_sum)
     loop_ms = _median_ms(loop_s)
     print(f"\nper run, CPU time (median of {args.reps}; machine load {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
@@ -365,7 +368,8 @@ def main() -> None:
         print(f"      {key:34s} {_median_ms(xs):7.2f} ms")
     print(f"  after, simulate()          : {after_ms:7.1f} ms   {res.stats.n_rhs} RHS, {res.stats.n_steps} steps")
     print(f"  after, ClosedLoop.summary(): {summary_ms:7.1f} ms")
-    print(f"      sample loop (integrator, wall)     {loop_ms:7.2f} ms")
+    print(f"      sample loop (integrator)             {loop_ms:7.2f} ms")
+    print(f"      everything else                      {summary_ms - loop_ms:7.2f} ms")
     print(f"  speed-up before/after      : {before_ms / after_ms:.2f}x (simulate), {before_ms / summary_ms:.2f}x (summary)")
 
     # -- scipy

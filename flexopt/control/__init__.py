@@ -13,6 +13,8 @@ from .feedback import (
 )
 from .feedforward import elastic_acceleration, feedforward, rigid_computed_torque
 from .recursion import DesiredMotion, RecursionResult, backward_recursion
+from .limits import LIMIT_KINDS, JointLimits
+from .reference import ReferenceFit, fit_reference
 
 __all__ = [
     "backward_recursion",
@@ -30,4 +32,8 @@ __all__ = [
     "closed_loop_matrix",
     "spectral_abscissa",
     "zoh_discretise",
+    "JointLimits",
+    "LIMIT_KINDS",
+    "ReferenceFit",
+    "fit_reference",
 ]

@@ -37,6 +37,7 @@ from .closed_loop import (
 from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from .metrics import Metrics, compute_metrics, metrics_table
 from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation
+from .replay import ReplayGain, ReplaySource
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -61,3 +62,4 @@ __all__ = [
     "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
     "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
 ]
+__all__ += ["ReplaySource", "ReplayGain"]

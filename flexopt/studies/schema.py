@@ -26,6 +26,21 @@ it drives (default: all of them)::
 Every run must be driven by at least one controller; ``sweep.controller``
 names the one of the sweep's closed loops (default: the first).
 
+Limits and export.  ``[limits]`` declares symmetric bounds of the plan,
+one number (every joint) or one per joint: ``torque`` (N m, on the Eq. (10)
+feedforward), ``velocity`` (rad/s), ``acceleration`` (rad/s^2), ``jerk``
+(rad/s^3); the rule is :class:`flexopt.control.limits.JointLimits`'.
+``[export]`` names the joints (``joint_names``, default joint1..n), the default
+controller ``rate`` (Hz, 1000), the ROS ``frame_id`` and the
+``continuity_margin`` of ``flexopt export``::
+
+    [limits]
+    torque = [20.0, 2.0]
+    velocity = 3.0
+
+    [export]
+    joint_names = ["shoulder", "elbow"]
+
 Every section forbids unknown keys.  :func:`load_study` reads a file and
 either returns a :class:`LoadedStudy` or raises
 :class:`~flexopt.studies.errors.StudyError` naming the file, the key path, the
@@ -69,14 +84,15 @@ from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
-from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LinkSpec, MotionSpec, Pos,
-                    RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
+from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LimitsSpec, LinkSpec, MotionSpec,
+                    Pos, RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
     "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
     "RunSelector", "CONTROLLER_KINDS",
-    "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "Study", "LoadedStudy",
+    "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "LimitsSpec", "ExportSpec", "Study",
+    "LoadedStudy",
     "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
 ]
 
@@ -157,6 +173,43 @@ class ReportSpec(Section):
     title: str | None = None
 
 
+# ----------------------------------------------------------------------------- [export]
+JOINT_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_/]{0,63}$")
+
+
+class ExportSpec(Section):
+    """``[export]``: what ``flexopt export`` writes for a real controller (no result depends on it)."""
+
+    joint_names: list[str] | None = None
+    """Joint names of the files (ROS 2 ``joint_names``); default ``joint1 .. jointn``."""
+    rate: Pos = 1000.0
+    """Default controller rate (Hz) of ``flexopt export`` (``--rate`` overrides it)."""
+    frame_id: str = ""
+    """``header.frame_id`` of the ROS 2 JointTrajectory."""
+    continuity_margin: Annotated[float, Field(ge=0, le=1)] = 0.05
+    """Margin of the continuity check, |x_{k+1} - x_k| <= (1 + margin) Ts max|x'| (see flexopt.control.limits)."""
+
+    @field_validator("joint_names")
+    @classmethod
+    def _names(cls, v):
+        if v is None:
+            return v
+        if not v:
+            raise ValueError("joint_names must list one name per joint")
+        for i, name in enumerate(v):
+            if not JOINT_NAME_RE.match(name):
+                raise ValueError(f"joint name {name!r} (entry {i}) must start with a letter or '_' and use only "
+                                 "letters, digits, '_' and '/' (at most 64 characters; ROS 2 names)")
+        dup = sorted({x for x in v if v.count(x) > 1})
+        if dup:
+            raise ValueError(f"joint names must be unique; repeated: {', '.join(dup)}")
+        return v
+
+    def names(self, n: int) -> list[str]:
+        """The n joint names (the declared ones, or joint1 .. jointn)."""
+        return list(self.joint_names) if self.joint_names is not None else [f"joint{i + 1}" for i in range(n)]
+
+
 # ----------------------------------------------------------------------------- root
 class Study(Section):
     """A whole study file."""
@@ -175,6 +228,10 @@ class Study(Section):
     scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
     sweep: SweepSpec | None = None
     report: ReportSpec = Field(default_factory=ReportSpec)
+    limits: LimitsSpec = Field(default_factory=LimitsSpec)
+    """``[limits]``: torque, velocity, acceleration and jerk bounds of the plan (checked by the export)."""
+    export: ExportSpec = Field(default_factory=ExportSpec)
+    """``[export]``: joint names, default rate, ROS frame of ``flexopt export``."""
 
     @field_validator("controller", mode="before")
     @classmethod
@@ -448,6 +505,11 @@ def check_study(study: Study) -> list[Issue]:
         seen.setdefault(p.label, i)
     for i, p in enumerate(study.planners):
         issues += [_at(f"planners[{i}]", x) for x in p.check(study, n, ne)]
+    issues += _domain_issue_at("limits", study.limits, lambda: study.limits.check_sizes(n))
+    names = study.export.joint_names
+    if names is not None and len(names) != n:
+        issues.append(Issue("export.joint_names", f"has {len(names)} entries but the arm has {n} joints", names,
+                            f"{n} joint names"))
     opts = study.simulation.build()
     for key, fn in (("encoder_counts", opts.quantisation_steps), ("u_limit", opts.torque_limits)):
         issues += _domain_issue(f"simulation.{key}", getattr(study.simulation, key), lambda: fn(n))
@@ -508,6 +570,15 @@ def _domain_issue(path: str, value, check) -> list[Issue]:
         check()
     except OptionError as exc:
         return [Issue(path, str(exc), value, exc.expected)]
+    return []
+
+
+def _domain_issue_at(section: str, spec, check) -> list[Issue]:
+    """[the Issue of a domain check's OptionError at ``section.<option>``], or []."""
+    try:
+        check()
+    except OptionError as exc:
+        return [Issue(f"{section}.{exc.option}", str(exc), getattr(spec, exc.option, MISSING), exc.expected)]
     return []
 
 

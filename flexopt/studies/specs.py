@@ -10,6 +10,7 @@ spec                   ``build()`` returns
 controllers            an Eq. (13) gain: :class:`~flexopt.control.ConstantGain`, or
                        the :func:`~flexopt.control.schedule_gain` k(t) along the
                        desired source
+:class:`LimitsSpec`    :class:`~flexopt.control.limits.JointLimits` (``[limits]``)
 planners               see :mod:`flexopt.studies.planners` (``plan()``)
 =====================  =============================================================
 
@@ -43,7 +44,7 @@ from .errors import did_you_mean
 
 __all__ = [
     "Section", "Named", "LinkSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
-    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec",
+    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
     "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
 ]
 
@@ -425,6 +426,48 @@ class SimulationSpec(Section):
             velocity_filter_hz=None if self.velocity_filter_hz is None else float(self.velocity_filter_hz),
             encoder_counts=tuple(counts) if isinstance(counts, list) else counts,
             u_limit=tuple(ulim) if isinstance(ulim, list) else ulim)
+
+
+# ----------------------------------------------------------------------------- [limits]
+class LimitsSpec(Section):
+    """``[limits]``: symmetric per-joint bounds of the plan (one number: every joint; a list: one per joint).
+
+    The rule is :class:`~flexopt.control.limits.JointLimits`' (declared there,
+    once); ``flexopt export`` checks every sample against it, and planners that
+    respect limits read the same section.
+    """
+
+    torque: Any = None
+    """|u_ff,i| <= torque_i (N m): the Eq. (10) feedforward torque (the exported effort)."""
+    velocity: Any = None
+    """|theta_d,i'| <= velocity_i (rad/s)."""
+    acceleration: Any = None
+    """|theta_d,i''| <= acceleration_i (rad/s^2)."""
+    jerk: Any = None
+    """|theta_d,i'''| <= jerk_i (rad/s^3)."""
+
+    @field_validator("torque", "velocity", "acceleration", "jerk", mode="before")
+    @classmethod
+    def _bounds(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc) from None
+        return self
+
+    def build(self):
+        """The :class:`~flexopt.control.limits.JointLimits` of this section."""
+        from ..control.limits import JointLimits
+
+        return JointLimits(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.model_dump().items()})
+
+    def check_sizes(self, n: int) -> None:
+        """Raise OptionError when a per-joint list does not fit n joints (the domain rule)."""
+        self.build().check_sizes(n)
 
 
 # ----------------------------------------------------------------------------- [[scenarios]]

@@ -3,6 +3,8 @@
 Exit codes: 0 ok; 1 some task failed (the results were still written);
 2 bad input or usage (bad study file, bad option, missing results): a one-line
 message and detail lines on stderr, no traceback, nothing written;
+3 ``export`` refused: a check failed (the run's closed loop, the study's
+[limits], continuity), nothing written;
 130 interrupted (finished points are kept; a re-run resumes).
 """
 
@@ -312,6 +314,47 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
         raise _bad_input(str(exc)) from None
     fmts = _formats(format, res.formats)
     _render(results_dir, fmts, quiet)
+
+
+@app.command(epilog="Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
+                    "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
+                    "--format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
+                    "--rate 10000 --format json\n\n"
+                    "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
+                    "the [limits], continuity; nothing written).")
+def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
+           run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
+                                            "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
+           rate: Annotated[Optional[float], typer.Option("--rate", help="Controller rate in Hz "
+                                                         "(default: the study's [export] rate, 1000).")] = None,
+           format: Annotated[str, typer.Option("--format", "-f", help="csv, json or ros2 "
+                                               "(trajectory_msgs/JointTrajectory YAML).")] = "csv",
+           out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file (default: "
+                                                       "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>).",
+                                                       dir_okay=False)] = None,
+           recompute: Annotated[bool, typer.Option("--recompute", help="Recompute the backward recursion and the "
+                                                   "gains from the stored trajectory instead of using the stored "
+                                                   "reference.")] = False,
+           quiet: Quiet = False) -> None:
+    """Write a stored run's reference for a real controller: Theta_d, Theta_d', Theta_d'', u_ff (Eq. 10),
+    the desired tip deflections and the gains, sampled at the controller's rate, after the checks."""
+    from .studies.export import ExportError, export_run
+
+    try:
+        res = export_run(results_dir, run, rate=rate, fmt=format.strip().lower(), out=out, recompute=recompute)
+    except ExportError as exc:
+        _err.print(f"error: {exc.summary}", markup=False)
+        for line in exc.details:
+            _err.print(line, markup=False)
+        raise typer.Exit(exc.exit_code) from None
+    if not quiet:
+        ref = res.reference
+        m = ref.metadata
+        _out.print(f"export: {res.path}  ({res.format}, run {m['run']}, {ref.n_samples} samples at {ref.rate:g} Hz, "
+                   f"t_f = {m['tf_s']:g} s, {m['source']} reference; checks passed: status, "
+                   f"limits [{', '.join(m['checks']['limits']) or 'none declared'}], continuity)", markup=False)
+        for note in res.notes:
+            _err.print(f"note: {note}", markup=False)
 
 
 @app.command(epilog="Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")

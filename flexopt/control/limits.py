@@ -144,10 +144,10 @@ class LimitViolation:
     def text(self, joint_names=None) -> str:
         """One sentence: time, joint, value and limit."""
         name = joint_names[self.joint] if joint_names is not None else f"joint{self.joint + 1}"
-        q = {"torque": "feedforward torque u_ff"}.get(self.kind, self.kind)
+        q = {"torque": "torque u_ff", "velocity": "velocity theta'", "acceleration": "acceleration theta''",
+             "jerk": "jerk theta'''"}[self.kind]
         return (f"t = {self.t:.6g} s (sample {self.index} of {self.total}), joint {self.joint + 1} {name!r}: "
-                f"{q} {self.value:.6g} {self.unit}, |{self.value:.6g}| > limit {self.limit:.6g} {self.unit}"
-                f"; {self.n_samples} sample(s) violate the limits")
+                f"{q} = {self.value:.6g} {self.unit}, beyond the limit +-{self.limit:.6g} {self.unit}")
 
 
 def first_limit_violation(t, values: Mapping[str, np.ndarray], limits: JointLimits) -> LimitViolation | None:

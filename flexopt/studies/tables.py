@@ -3,7 +3,8 @@
 =================  ===========================================================
 ``summary.csv``    one row per closed-loop run (planner x t_f x scenario x
                    controller): labels (``kind``, ``role``), plan and run
-                   statuses, J, the metrics, ``warning_codes`` and ``warnings``
+                   statuses, J, the metrics, ``warning_codes`` and ``warnings``,
+                   ``point_key`` (the run's stored point, read by the export)
 ``timeseries.csv`` long format: run, planner, ..., t, variable, index, value
 ``plans.csv``      planned joint trajectories (long format), ``role`` included
 ``sweep.csv``      the Fig. 3 |e|^2 curve and the sweep's closed-loop points
@@ -65,6 +66,7 @@ def summary_table(runs: list) -> pd.DataFrame:
             "J": plan["J"], "J_tilde": plan["J_tilde"], "J_recursion": plan["J_recursion"],
             "J_quintic": plan["J_quintic"], "plan_e2": plan["e2"], "iterations": plan["iterations"],
             "n_recursions": plan["n_recursions"], "plan_seconds": plan["seconds"], "run_seconds": r["seconds"],
+            "point_key": j.key or None,
         }
         metrics = dict(r["metrics"] or {})
         for key in ("tf_s", "warnings", "warning_codes"):

@@ -41,7 +41,8 @@ from .results import to_jsonable
 from .specs import ArmSpec, ScenarioSpec, SimulationSpec, controller_from_data
 
 __all__ = ["execute_task", "plan_task", "run_task", "sweep_task", "model_of", "trajectory_to_data",
-           "trajectory_from_data", "plan_record", "TASK_STATUSES", "RUN_STATUS"]
+           "trajectory_from_data", "gain_to_data", "gain_from_data", "export_record", "plan_record", "TASK_STATUSES",
+           "RUN_STATUS"]
 
 TASK_STATUSES = ("success", "unstable", "diverged", "skipped", "failed", "error")
 RUN_STATUS = {"success": "success", "blow_up": "unstable", "skipped": "skipped", "integrator_failed": "failed"}
@@ -69,6 +70,44 @@ def trajectory_from_data(d: dict):
     from ..trajectories import JointTrajectory
 
     return JointTrajectory.from_coefficients(np.asarray(d["x"]), np.asarray(d["c"]), name=d.get("name", "plan"))
+
+
+def gain_to_data(gain) -> dict:
+    """An Eq. (13) gain as plain data: ``{"kind": "constant", Kp, Kd}`` or ``{"kind": "scheduled", t, k, ratio, n}``."""
+    from ..control import ConstantGain, ScheduledGain
+
+    if isinstance(gain, ConstantGain):
+        return {"kind": "constant", "Kp": gain.Kp.tolist(), "Kd": gain.Kd.tolist()}
+    if isinstance(gain, ScheduledGain):
+        return {"kind": "scheduled", "t": gain.t.tolist(), "k": gain.k.tolist(), "ratio": gain.ratio, "n": gain.n,
+                "sample_period": gain.sample_period}
+    raise TypeError(f"no plain-data form for a gain of type {type(gain).__name__}")
+
+
+def gain_from_data(d: dict):
+    """Inverse of :func:`gain_to_data`."""
+    from ..control import ConstantGain, ScheduledGain
+
+    if d["kind"] == "constant":
+        return ConstantGain(np.asarray(d["Kp"], float), np.asarray(d["Kd"], float))
+    if d["kind"] == "scheduled":
+        return ScheduledGain(np.asarray(d["t"], float), np.asarray(d["k"], float), ratio=float(d["ratio"]),
+                             n=int(d["n"]), sample_period=d.get("sample_period"))
+    raise ValueError(f"unknown gain kind {d['kind']!r}")
+
+
+def export_record(model, source, gain) -> dict:
+    """What ``flexopt export`` needs of a run, stored in its point: the joint trajectory (PPoly data), the
+    :class:`~flexopt.control.reference.ReferenceFit` of u_ff (Eq. 10) and the desired tip deflections,
+    and the gain (:func:`gain_to_data`).  A failure is recorded as ``{"error": ...}``, never raised."""
+    from ..control.reference import fit_reference
+
+    try:
+        fit = fit_reference(source, model.tip_deflection)
+        return {"trajectory": trajectory_to_data(source.trajectory), "reference": fit.to_data(),
+                "gain": gain_to_data(gain)}
+    except Exception as exc:  # noqa: BLE001 - the run itself stands
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def _f(v) -> float | None:
@@ -163,9 +202,10 @@ def run_task(task: dict) -> dict:
     ``task``: ``arm``, ``planner`` (planner data), ``planner_module``,
     ``trajectory`` (PPoly data), ``controller``, ``simulation`` (SimulationSpec
     data with the controller's period), ``scenario`` (ScenarioSpec data),
-    ``rtol``, ``atol``, ``series`` (store time series).  Returns ``status``,
-    ``sim_status``, ``blowup_time``, ``metrics`` (flat row), ``warnings``,
-    ``series`` and timings.
+    ``rtol``, ``atol``, ``series`` (store time series and the export record).
+    Returns ``status``, ``sim_status``, ``blowup_time``, ``metrics`` (flat
+    row), ``warnings``, ``series``, ``export`` (:func:`export_record`) and
+    timings.
     """
     start = time.perf_counter()
     try:
@@ -191,6 +231,7 @@ def run_task(task: dict) -> dict:
                "sim_seconds": res.stats.seconds}
         if task.get("series", True):
             out["series"] = _series(res, gain)
+            out["export"] = export_record(model, source, gain)
         return to_jsonable(out)
     except Exception as exc:  # noqa: BLE001
         return {**_error(exc), "seconds": time.perf_counter() - start}

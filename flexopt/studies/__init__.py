@@ -21,3 +21,8 @@ __all__ = [
     "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
 ]
+
+from .export import ExportCheckError, ExportError, export_run  # noqa: E402
+from .export_formats import EXPORT_FORMATS, read_export, register_format  # noqa: E402
+
+__all__ += ["ExportError", "ExportCheckError", "export_run", "EXPORT_FORMATS", "read_export", "register_format"]

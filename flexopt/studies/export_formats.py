@@ -203,21 +203,21 @@ def _columns(ref: ExportedReference) -> list[tuple[str, np.ndarray]]:
 
 
 def _read_csv(text: str) -> ExportedReference:
-    import pandas as pd
-
-    lines = text.splitlines(keepends=True)
+    lines = text.splitlines()
     k = 0
     while k < len(lines) and lines[k].startswith("#"):
         k += 1
     meta = _parse_meta_lines(lines[:k])
-    df = pd.read_csv(io.StringIO("".join(lines[k:])), float_precision="round_trip")
+    header = lines[k].split(",")
+    data = np.loadtxt(io.StringIO("\n".join(lines[k + 1:])), delimiter=",", ndmin=2)  # float(): exact
+    col = {name: data[:, i] for i, name in enumerate(header)}
     names = _field_names(meta)
     arrays = {}
     for f in FIELDS:
         cols = [f"tip_deflection_link{j + 1}" if f == "tip_deflection" else f"{_COLUMN[f]}_{nm}"
                 for j, nm in enumerate(names)]
-        arrays[f] = df[cols].to_numpy(float) if all(c in df.columns for c in cols) else None
-    return ExportedReference(meta, names, df["t"].to_numpy(float), **arrays)
+        arrays[f] = np.column_stack([col[c] for c in cols]) if all(c in col for c in cols) else None
+    return ExportedReference(meta, names, col["t"].copy(), **arrays)
 
 
 @register_format("csv", ".csv", read=_read_csv)

@@ -147,9 +147,9 @@ def test_the_stored_reference_matches_a_recomputation(quick_results):
     np.testing.assert_array_equal(stored.positions, fresh.positions)
     for f in ("effort", "tip_deflection"):
         a, b = getattr(stored, f), getattr(fresh, f)
-        assert np.max(np.abs(a - b) / np.max(np.abs(b), axis=0)) < 1e-7, f  # the fit's 1e-8 at its midpoints
+        assert np.max(np.abs(a - b) / np.max(np.abs(b), axis=0)) < 2e-6, f  # the fit's 1e-6 at its midpoints
     np.testing.assert_array_equal(stored.Kp, fresh.Kp)
-    assert stored.metadata["reference_max_rel_error"] <= 1e-8
+    assert stored.metadata["reference_max_rel_error"] <= 1e-6
 
 
 # ----------------------------------------------------------------------------- selector
@@ -285,6 +285,30 @@ def test_reference_fit_accuracy_and_data_round_trip(quick_study):
     assert errs[0][0] < errs[1][0] < errs[2][0] and errs[0][1] > errs[2][1]
     du = fit.derivative(t[1:-1])[0]
     np.testing.assert_allclose(du[1000:-1000], np.gradient(u, t, axis=0)[1001:-1001], rtol=0, atol=1e-4)
+
+
+def test_a_torque_jump_at_a_breakpoint_stays_a_jump_and_fails_continuity(quick_study):
+    """Bang-bang acceleration (+a then -a): u_ff jumps at t = 1 s; the fit keeps the jump, the check finds it."""
+    from flexopt.control.reference import fit_reference
+    from flexopt.simulation import rigid_desired
+    from flexopt.trajectories import JointTrajectory
+
+    model = quick_study.study.arm.model()
+    a = 0.5
+    c = np.zeros((3, 2, 2))
+    c[:, 0, :] = np.array([0.5 * a, 0.0, 0.0])[:, None]
+    c[:, 1, :] = np.array([-0.5 * a, a, 0.5 * a])[:, None]
+    src = rigid_desired(model, JointTrajectory.from_coefficients(np.array([0.0, 1.0, 2.0]), c))
+    fit = fit_reference(src, model.tip_deflection)
+    assert fit.max_rel_error <= 1e-6 and len(fit.pieces) == 2
+    left, right = src.desired(np.array([1 - 1e-7, 1 + 1e-7])).u_ff
+    fl, fr = fit.evaluate(np.array([1.0, 1 + 1e-12]))[0]
+    np.testing.assert_allclose([fl, fr], [left, right], atol=1e-5)
+    assert np.max(np.abs(right - left)) > 0.1
+    t = np.arange(2001) * 1e-3
+    u, du = fit.evaluate(t)[0], fit.derivative(t)[0]
+    j = first_jump(t, {"effort": (u, du, "du_ff/dt", "N m", "N m/s")})
+    assert j is not None and j.t0 == pytest.approx(1.0)
 
 
 def test_replay_holds_each_sample():

@@ -28,8 +28,8 @@ Two checks on samples at times t_k (what a controller would receive):
       B_i = max_k |x'_{k,i}|,   floor_i = 1e-6 max_k |x_{k,i}|
 
   (the mean-value theorem with the largest sampled derivative; ``margin``
-  covers a peak of |x'| between samples; ``floor`` round-off and the 1e-8
-  interpolation error of a stored reference).  A file that passes both checks
+  covers a peak of |x'| between samples; ``floor`` the round-off of stored
+  values).  A file that passes both checks
   has no jump larger than the declared limits allow: e.g. |Δθ_i| <=
   (1 + margin) Ts v_max,i.
 """

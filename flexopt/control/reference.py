@@ -8,19 +8,27 @@ export (:mod:`flexopt.studies.export`) samples it at any controller rate
 without integrating the recursion again.
 
 Representation.  On each interval of the trajectory's breakpoints inside
-[t0, tf] (where u_ff may have a kink), a uniform grid of N_j + 1 nodes holds
-the 2n values (u_ff, w) taken from the source itself; between the nodes they
-are interpolated by the not-a-knot spline of degree :data:`REFERENCE_DEGREE`
-(5).  The spacing h (N_j = ceil(len_j / h), at least 8) is halved from
+[t0, tf] (where u_ff may have a kink, or a jump if Theta_d'' jumps), a
+uniform grid of N_j + 1 nodes holds the 2n values (u_ff, w) taken from the
+source itself (at an interior breakpoint, its one-sided value, 1e-9 (tf - t0)
+inside the interval, so that a jump stays a jump); between the nodes they are
+interpolated by the not-a-knot spline of degree :data:`REFERENCE_DEGREE` (5).
+The spacing h (N_j = ceil(len_j / h), at least 8) is halved from
 (tf - t0) / 16 until, at every midpoint of the grid, the spline differs from
 the source by at most ``tol`` times that channel's peak (default
-:data:`REFERENCE_TOL` = 1e-8), or the node budget :data:`MAX_NODES` is spent;
-the error reached is measured and kept (``max_rel_error``).  Outside [t0, tf]
-the values are the rest state's (``rest``: u_ff = h_r at rest, w = 0).
+:data:`REFERENCE_TOL` = 1e-6), or the node budget :data:`MAX_NODES` is spent;
+the error reached is measured and kept (``max_rel_error``; a dense check
+finds at most ~1.2x the midpoint value).  Outside [t0, tf] the values are the
+rest state's (``rest``: u_ff = h_r at rest, w = 0).
 
-On the Table-1 arm (2 modes per link, t_f = 5 s) the quintic needs h = 5 ms
-(1 001 nodes, 4 004 numbers) for 1e-8; the nodes are stored with 12
-significant digits.
+The default tolerance is measured by ``bench/export_bench.py``: on the
+Table-1 arm (2 modes per link) the quintic at t_f = 5 s and the optimal
+polynomial at 3 s need h = 10 ms for 1e-6 (513 nodes, 34 kB of JSON, against
+the ~19 000 numbers of the recursion's dense solution), and the closed loop
+on 1 kHz samples of the fit reproduces the residual of the closed loop on the
+recursion to 1.3e-7 (relative) on the nominal and the paper's disturbed
+plant (1e-4: 1.8e-5; 1e-8: 1.2e-10, twice the size).  The nodes are stored
+with 12 significant digits.
 """
 
 from __future__ import annotations
@@ -34,7 +42,7 @@ from scipy.interpolate import make_interp_spline
 __all__ = ["ReferenceFit", "ReferencePiece", "fit_reference", "REFERENCE_DEGREE", "REFERENCE_TOL", "MAX_NODES"]
 
 REFERENCE_DEGREE = 5
-REFERENCE_TOL = 1e-8
+REFERENCE_TOL = 1e-6
 MAX_NODES = 20_000
 _MIN_INTERVALS = 8
 _DIGITS = 12
@@ -194,9 +202,15 @@ def fit_reference(source, tip_deflection, tol: float = REFERENCE_TOL, max_nodes:
         if best is not None and sum(c + 1 for c in counts) > max_nodes:
             break
         pieces, mids = [], []
+        eps = 1e-9 * (tf - t0)
         for (a, b), c in zip(spans, counts):
             nodes = np.linspace(a, b, c + 1)
-            pieces.append(ReferencePiece(a, b, _values(source, tip_deflection, nodes)))
+            at = nodes.copy()
+            if a > t0:
+                at[0] += eps  # one-sided values at interior breakpoints
+            if b < tf:
+                at[-1] -= eps
+            pieces.append(ReferencePiece(a, b, _values(source, tip_deflection, at)))
             mids.append(0.5 * (nodes[1:] + nodes[:-1]))
         true_mid = [_values(source, tip_deflection, m) for m in mids]
         scale = np.max([np.max(np.abs(np.vstack([p.values, y])), axis=0) for p, y in zip(pieces, true_mid)], axis=0)

@@ -12,7 +12,7 @@ What is sampled
   run's joint trajectory (PPoly data, exact);
 * u_ff (Eq. 10) and the desired tip deflections w_i(L_i) from the run's stored
   :class:`~flexopt.control.reference.ReferenceFit` (degree-5 splines through
-  the recursion's values, accurate to 1e-8 of each channel's peak);
+  the recursion's values, accurate to 1e-6 of each channel's peak);
 * the gains Kp, Kd of the run's controller (constant, or the scheduled k(t)
   stored with the run).
 
@@ -31,7 +31,9 @@ or several matches is an :class:`ExportError` listing the candidates.
 
 Checks, before anything is written (:class:`ExportCheckError`)
 --------------------------------------------------------------
-1. the stored closed loop of the run succeeded (not unstable, not failed);
+1. the stored closed loop of the run succeeded (not unstable, not failed),
+   and its stored reference is accurate to :data:`REFERENCE_ACCEPT` (1e-4) of
+   each channel's peak (its measured error; else use ``recompute``);
 2. the limits of the study's ``[limits]`` (torque on u_ff, velocity,
    acceleration, jerk), sample by sample
    (:func:`~flexopt.control.limits.first_limit_violation`);
@@ -64,10 +66,12 @@ from .schema import LoadedStudy, StudyError, parse_study
 from .tasks import gain_from_data, trajectory_from_data
 
 __all__ = ["export_run", "sample_run", "check_reference", "select_run", "ExportError", "ExportCheckError",
-           "ExportResult", "SELECTOR_KEYS", "EXPORT_VERSION", "MAX_SAMPLES", "sample_times"]
+           "ExportResult", "SELECTOR_KEYS", "EXPORT_VERSION", "MAX_SAMPLES", "REFERENCE_ACCEPT", "sample_times"]
 
 EXPORT_VERSION = 1
 MAX_SAMPLES = 2_000_000
+REFERENCE_ACCEPT = 1e-4
+"""Largest measured relative error of a stored ReferenceFit that the export accepts (the fit aims at 1e-6)."""
 SELECTOR_KEYS = {"planner": "planner", "tf": "tf_s", "scenario": "scenario", "controller": "controller",
                  "kind": "kind"}
 """Selector keys and the summary.csv column each matches."""
@@ -89,7 +93,7 @@ class ExportError(Exception):
 
 
 class ExportCheckError(ExportError):
-    """A check failed (``check``: "status", "limits" or "continuity"); nothing was written.  CLI exit code 3.
+    """A check failed (``check``: "status", "reference", "limits" or "continuity"); nothing written.  CLI exit 3.
 
     ``violation`` is the :class:`~flexopt.control.limits.LimitViolation` or
     :class:`~flexopt.control.limits.Jump` (None for the status check).
@@ -287,6 +291,11 @@ def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: b
     study = loaded.study
     traj = trajectory_from_data(rec["trajectory"])
     fit = ReferenceFit.from_data(rec["reference"])
+    if not recompute and not fit.max_rel_error <= REFERENCE_ACCEPT:
+        raise ExportCheckError("reference", f"run {name!r}: its stored reference is accurate to only "
+                               f"{fit.max_rel_error:.3g} of its peak (accepted: {REFERENCE_ACCEPT:g}; the node budget "
+                               "ran out, or u_ff jumps inside a trajectory interval); nothing written",
+                               ["  export with --recompute (u_ff and Q_d evaluated at every sample)"])
     r = _check_rate(study.export.rate if rate is None else rate, traj.t0, traj.tf)
     t = sample_times(traj.t0, traj.tf, r)
     s = traj.evaluate(t)

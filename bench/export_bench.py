@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from flexopt.control import ConstantGain, backward_recursion
-from flexopt.control.reference import ReferenceFit, fit_reference
+from flexopt.control.reference import REFERENCE_TOL, ReferenceFit, fit_reference
 from flexopt.model import ArmModel, table1
 from flexopt.planners import plan_optimal
 from flexopt.simulation import Perturbation, SimulationOptions, simulate
@@ -84,8 +84,9 @@ def main() -> None:
         print(f"{pname}: dense DOP853 solution {o['dense_solution_floats']} floats vs stored fit "
               f"{o['stored_floats']} floats; sampling the stored fit at 1 kHz {o['sample_stored_s'] * 1e3:.1f} ms vs "
               f"recomputing {o['recompute_s'] * 1e3:.0f} ms (x{o['speedup']:.0f})")
-    worst = max(max(r[6], r[7]) for r in rows if r[1] == 1e-8)
-    print(json.dumps({"bench": "export", "rate_hz": RATE, "default_tol": 1e-8, "worst_round_trip_rel_diff": worst,
+    worst = max(max(r[6], r[7]) for r in rows if r[1] == REFERENCE_TOL)
+    print(json.dumps({"bench": "export", "rate_hz": RATE, "default_tol": REFERENCE_TOL,
+                      "worst_round_trip_rel_diff_at_default_tol": worst, "target": 0.01,
                       "rows": [dict(zip(("plan", "tol", "nodes", "json_kb", "midpoint_err", "dense_err",
                                          "rt_nominal", "rt_disturbed"), r)) for r in rows], "plans": out}))
 

@@ -47,6 +47,7 @@ from .stability import (
 )
 from .metrics import Metrics, compute_metrics, metrics_table
 from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation, perturbed_model
+from .replay import ReplayGain, ReplaySource
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -71,5 +72,5 @@ __all__ = [
     "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
     "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
     "sampled_loop_radii", "ClosedLoop", "RunSummary", "prepared_loop", "run_plants", "summarise_plants",
-    "summary_table", "perturbed_model",
+    "summary_table", "perturbed_model", "ReplaySource", "ReplayGain",
 ]

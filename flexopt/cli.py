@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -53,8 +54,13 @@ Formats = Annotated[Optional[str], typer.Option("--format", "-f",
                                                      "(default: the study's [report] formats).")]
 NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result files only.")]
 BackendName = Annotated[Optional[str], typer.Option("--backend", "-b",
-                                                     help="Execution backend (default: serial for -j 1, else process); "
+                                                     help="Execution backend: serial, process, dask (default: serial "
+                                                          "for -j 1, else process; dask with --scheduler); "
                                                           "registered: see flexopt.studies.BACKENDS.")]
+Scheduler = Annotated[Optional[str], typer.Option("--scheduler", metavar="ADDRESS",
+                                                  help="Dask scheduler address, e.g. tcp://host:8786 (implies "
+                                                       "--backend dask; default $DASK_SCHEDULER_ADDRESS; neither: "
+                                                       "a LocalCluster of -j worker processes).")]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -182,7 +188,7 @@ def _finish(run, quiet: bool) -> None:
         raise typer.Exit(EXIT_FAILURES)
 
 
-def _backend(name: str | None, workers: int):
+def _backend(name: str | None, workers: int, scheduler: str | None = None):
     from .studies import BACKENDS, make_backend
     from .studies.errors import did_you_mean
 
@@ -190,16 +196,37 @@ def _backend(name: str | None, workers: int):
         hint = did_you_mean(name, BACKENDS)
         raise _bad_input(f"--backend {name!r}: no such backend" + (f"; did you mean {hint!r}?" if hint else ""),
                          [f"  expected one of: {', '.join(BACKENDS)}"])
-    return make_backend(workers, name)
+    if scheduler is None:
+        return make_backend(workers, name)
+    if name not in (None, "dask"):
+        raise _bad_input(f"--scheduler {scheduler!r} needs --backend dask, not {name!r}")
+    return make_backend(workers, "dask", scheduler=scheduler)
+
+
+def _start(chosen, quiet: bool):
+    """Enter the backend: one that cannot start (unreachable scheduler) is bad input, before anything is written."""
+    from .studies import BackendUnavailable
+
+    try:
+        backend = chosen.__enter__()
+    except BackendUnavailable as exc:
+        raise _bad_input(str(exc)) from None
+    describe = getattr(backend, "describe", None)
+    if not quiet and callable(describe):
+        _err.print(describe(), markup=False)
+    return backend
 
 
 def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
-             command: str = "run", backend: str | None = None):
+             command: str = "run", backend: str | None = None, scheduler: str | None = None):
     from .studies import run_study
 
-    chosen = _backend(backend, workers)
+    chosen = _backend(backend, workers, scheduler)
     try:
-        with chosen as backend, _RichProgress(not quiet, verbose) as progress:
+        with ExitStack() as stack:
+            backend = _start(chosen, quiet)
+            stack.push(chosen)  # its __exit__ closes it (cancelling on an error)
+            progress = stack.enter_context(_RichProgress(not quiet, verbose))
             return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
                              command=command)
     except KeyboardInterrupt:
@@ -213,14 +240,14 @@ def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: b
                     "  flexopt run studies/quick.toml --out /tmp/quick --format html -j 1\n\n"
                     "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
-        out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-        no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
+        out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+        format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
     loaded = _load(study)
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
     parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
-    result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend)
+    result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend, scheduler=scheduler)
     if not quiet and not result.summary.empty:
         _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
     if not no_report:
@@ -234,8 +261,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
           tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
                                                                  "or a list 2,3,5 (s); overrides [sweep].")] = None,
-          out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-          no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
+          out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+          format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
     """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
     from .studies import parse_tf_grid
 
@@ -251,7 +278,7 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
     result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",
-                      backend=backend)
+                      backend=backend, scheduler=scheduler)
     if not no_report:
         _render(out_dir, fmts, quiet)
     _finish(result, quiet)
@@ -262,8 +289,8 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
-            out: OutDir = None, workers: Workers = 2, backend: BackendName = None, quiet: Quiet = False,
-            verbose: Verbose = False) -> None:
+            out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+            quiet: Quiet = False, verbose: Verbose = False) -> None:
     """Run the study's planners (no sweep) and print them side by side: one column per planner."""
     loaded = _load(study)
     names = [s.name for s in loaded.study.scenarios]
@@ -274,7 +301,8 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         raise _bad_input(f"--scenario {scenario!r}: no such scenario" + (f"; did you mean {hint!r}?" if hint else ""),
                          [f"  expected one of: {', '.join(names)}"])
     out_dir = _out_dir(out, loaded.name)
-    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend)
+    result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend,
+                      scheduler=scheduler)
     df = result.summary
     if scenario is not None and not df.empty:
         df = df[df["scenario"] == scenario]

@@ -5,7 +5,9 @@
 >>> run.summary[["planner", "scenario", "residual_peak_m"]]       # doctest: +SKIP
 """
 
-from .backend import BACKENDS, Backend, ProcessBackend, SerialBackend, make_backend, register_backend
+from .backend import (BACKENDS, Backend, BackendUnavailable, ProcessBackend, SerialBackend, make_backend,
+                      register_backend)
+from .backend_dask import DaskBackend  # registers "dask" (distributed is imported when it starts)
 from .errors import Issue, StudyError
 from .results import ResultsError, ResultStore, StudyResults, load_results
 from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
@@ -14,7 +16,8 @@ from .tasks import execute_task
 from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
 
 __all__ = [
-    "Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
+    "Backend", "SerialBackend", "ProcessBackend", "DaskBackend", "make_backend", "register_backend", "BACKENDS",
+    "BackendUnavailable",
     "Issue", "StudyError",
     "ResultsError", "ResultStore", "StudyResults", "load_results",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",

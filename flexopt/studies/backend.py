@@ -13,6 +13,11 @@ A task whose planner kind is registered in a module the worker has not imported
 carries that module's name (``planner_module``) and imports it: workers that do
 not fork from the study's process (spawn, Dask) find the kind too, provided the
 module is importable there.
+
+A backend that cannot start (e.g. an unreachable Dask scheduler) raises
+:class:`BackendUnavailable` from ``__enter__``, before any task runs or any
+file is written; the CLI turns it into exit code 2.  Factories may accept
+keyword options (``make_backend(..., scheduler=...)``).
 """
 
 from __future__ import annotations
@@ -23,9 +28,14 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
-__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS"]
+__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
+           "BackendUnavailable"]
 
 OnDone = Callable[[int, Any], None]
+
+
+class BackendUnavailable(RuntimeError):
+    """A backend could not start (missing optional dependency, unreachable scheduler): nothing was run."""
 
 
 class Backend(Protocol):
@@ -170,12 +180,12 @@ class ProcessBackend:
         self.close(cancel=exc[0] is not None)
 
 
-BACKENDS: dict[str, Callable[[int], Backend]] = {}
-"""Registered backends: ``name -> factory(workers) -> Backend``."""
+BACKENDS: dict[str, Callable[..., Backend]] = {}
+"""Registered backends: ``name -> factory(workers, **options) -> Backend``."""
 
 
 def register_backend(name: str) -> Callable:
-    """Decorator: register ``factory(workers: int) -> Backend`` under ``name`` (replacing an earlier one)."""
+    """Decorator: register ``factory(workers: int, **options) -> Backend`` under ``name`` (replacing an earlier one)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"a backend name must be an identifier, got {name!r}")
 
@@ -196,11 +206,12 @@ def _process(workers: int) -> Backend:
     return ProcessBackend(workers=max(1, workers))
 
 
-def make_backend(workers: int | None = None, name: str | None = None) -> Backend:
+def make_backend(workers: int | None = None, name: str | None = None, **options) -> Backend:
     """The backend ``name`` (see :data:`BACKENDS`) with ``workers`` workers.
 
     Without a name: ``workers`` <= 1 gives :class:`SerialBackend`, otherwise a
     :class:`ProcessBackend`.  ``workers=None`` means ``min(2, os.cpu_count())``.
+    ``options`` go to the factory (e.g. ``scheduler=`` for ``"dask"``).
     """
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
@@ -210,4 +221,4 @@ def make_backend(workers: int | None = None, name: str | None = None) -> Backend
         name = "serial" if workers <= 1 else "process"
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; registered: {', '.join(BACKENDS)}")
-    return BACKENDS[name](workers)
+    return BACKENDS[name](workers, **options)

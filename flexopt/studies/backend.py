@@ -86,9 +86,11 @@ class ProcessBackend:
 
     Compiled numba code is the expensive part of a fresh worker (several
     seconds per kernel, per process).  With the ``fork`` start method and
-    ``warmup=True`` (the default on Linux) the first task of every :meth:`map`
-    runs in the calling process, which compiles what the tasks need, and the
-    pool is forked afterwards so that the workers inherit the compiled code.
+    ``warmup=True`` (the default on Linux) the calling process compiles what
+    the tasks need before the pool is forked, so that the workers inherit the
+    compiled code: study tasks (items that carry an ``arm``) are warmed by
+    :func:`flexopt.studies.warm.warm_up` once per arm structure, other items
+    by running the first one here.
     With ``spawn`` each worker compiles (or loads from numba's disk cache) once
     and the pool is reused across calls until :meth:`close`.
 
@@ -99,7 +101,7 @@ class ProcessBackend:
     start_method : {"fork", "spawn", "forkserver"}, optional
         Default: ``fork`` where available, else ``spawn``.
     warmup : bool
-        Run the first task of each map in this process before starting the pool.
+        Compile in this process before the pool forks (study warm-up, or the first task).
     """
 
     def __init__(self, workers: int = 2, start_method: str | None = None, warmup: bool = True):
@@ -114,6 +116,7 @@ class ProcessBackend:
         self.start_method = start_method
         self.warmup = bool(warmup)
         self._pool: ProcessPoolExecutor | None = None
+        self._warmed: set[str] = set()
 
     def __repr__(self) -> str:
         return f"ProcessBackend(workers={self.workers}, start_method={self.start_method!r}, warmup={self.warmup})"
@@ -133,7 +136,7 @@ class ProcessBackend:
         items = list(items)
         results: list = [None] * len(items)
         first = 0
-        if items and self.warmup and self._forking:
+        if items and self.warmup and self._forking and not self._warm_study(items):
             results[0] = fn(items[0])  # compiles here; the forked workers inherit it
             if on_done is not None:
                 on_done(0, results[0])
@@ -166,6 +169,20 @@ class ProcessBackend:
         if self._forking:
             self.close()  # fork afresh next time, after the next warm-up
         return results
+
+    def _warm_study(self, items) -> bool:
+        """Warm this process for the arm structures among study task items; False when there are none."""
+        from .warm import study_warmups, warm_up
+
+        arms = study_warmups(items)
+        for key, arm in arms.items():
+            if key not in self._warmed:
+                try:
+                    warm_up(arm)
+                except Exception:  # noqa: BLE001 - the tasks report their own errors
+                    pass
+                self._warmed.add(key)
+        return bool(arms)
 
     def close(self, cancel: bool = False) -> None:
         """Shut the worker pool down (``cancel``: drop queued tasks)."""

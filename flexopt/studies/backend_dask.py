@@ -76,6 +76,8 @@ def _plugin_class():
     class WarmKernels(distributed.WorkerPlugin):
         """Worker plugin: :func:`~flexopt.studies.warm.warm_up` one arm structure when a worker starts."""
 
+        idempotent = True  # registering it again (another run on the same cluster) is a no-op
+
         def __init__(self, arm: dict, sample_period: float = 0.002):
             self.arm = arm
             self.sample_period = float(sample_period)

@@ -189,6 +189,7 @@ def _execute(jobs: list[_Job], store: ResultStore, backend: Backend, progress: P
         else:
             todo.append(j)
     progress.phase(phase, len(jobs), len(jobs) - len(todo))
+    todo.sort(key=lambda j: -j.meta.get("cost", 0.0))  # longest first: less idle time at the end of a phase
 
     def done(i: int, result: dict) -> None:
         j = todo[i]
@@ -238,6 +239,17 @@ def _planner_meta(p) -> dict:
             "cross_check": getattr(p, "cross_check", None)}
 
 
+#: closed-loop samples costing about one backward recursion (orders tasks; never part of a result)
+SAMPLES_PER_RECURSION = 50.0
+
+
+def _run_cost(tf: float, sim: dict) -> float:
+    """Rough cost of one closed-loop run, in recursions: its samples (a 1 ms guess for continuous control)."""
+    Ts = sim.get("sample_period")
+    Ts = float(Ts) if isinstance(Ts, (int, float)) and Ts > 0 else 1e-3
+    return 1.0 + (tf + float(sim.get("t_after", 0.0))) / Ts / SAMPLES_PER_RECURSION
+
+
 def _plan_jobs(study: Study, common: dict) -> list[_Job]:
     jobs = []
     for p in study.planners:
@@ -250,7 +262,8 @@ def _plan_jobs(study: Study, common: dict) -> list[_Job]:
                 key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
                            common["rtol"], common["atol"])
                 jobs.append(_Job("points/plan", name, key, payload,
-                                 meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant}))
+                                 meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
+                                       "cost": q.cost_hint(len(common["theta0"]))}))
     return jobs
 
 
@@ -281,7 +294,8 @@ def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
                     continue
                 ctrl, sim = _controller_data(study, c)
                 name = f"{pj.name}-{sc.name}" + (f"-{c.label}" if many else "")
-                meta = {**pj.meta, "scenario": sc.name, "plan": pj, **_controller_meta(c, sim)}
+                meta = {**pj.meta, "scenario": sc.name, "plan": pj, **_controller_meta(c, sim),
+                        "cost": _run_cost(pj.meta["tf"], sim)}
                 if pj.result is None or pj.result.get("status") != "success":
                     jobs.append(_Job("points/run", name, "", {}, result={
                         "status": "skipped" if pj.result and pj.result.get("status") in ("skipped", "diverged")
@@ -304,7 +318,8 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
     for tf in grid.grid():
         payload = {**common, "task": "sweep", "what": "e2", "tf": tf}
         key = _key("sweep-e2", common["arm"], common["theta0"], common["thetaf"], tf, common["rtol"], common["atol"])
-        jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-e2", key, payload, meta={"tf": tf, "series": "e2"}))
+        jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-e2", key, payload,
+                         meta={"tf": tf, "series": "e2", "cost": 1.0}))
     if sw is None or not sw.planners:
         return jobs
     c = study.sweep_controller()
@@ -321,7 +336,8 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
                        scd, common["rtol"], common["atol"])
             jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
                              meta={"tf": tf, "series": name, "kind": p.kind, "role": p.role, "scenario": sc.name,
-                                   **_controller_meta(c, sim)}))
+                                   **_controller_meta(c, sim),
+                                   "cost": p.cost_hint(len(common["theta0"])) + _run_cost(tf, sim)}))
     return jobs
 
 

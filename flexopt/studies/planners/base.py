@@ -98,6 +98,13 @@ class PlannerSpec(Named):
         """The plain data that determines the plan (``kind`` included, :attr:`bookkeeping` left out)."""
         return self.model_dump(mode="json", exclude=set(self.bookkeeping))
 
+    def cost_hint(self, n: int) -> float:
+        """Rough cost of one plan, in backward recursions, for an arm of ``n`` joints (orders tasks, longest first).
+
+        Not part of any result; the default is one recursion (a closed-form plan and its desired source).
+        """
+        return 1.0
+
     def variants(self) -> list["PlannerSpec"]:
         """Further plans of this entry that are planned but not simulated (e.g. Fig. 18's other m)."""
         return []

@@ -74,6 +74,10 @@ class CollocationPlanner(PlannerSpec, CostSpec):
 
         return CollocationPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=int(self.m), **common, **opts)
 
+    def cost_hint(self, n: int) -> float:
+        """Building and solving the NLP: ~20 recursions' worth per finite element."""
+        return 20.0 * self.nfe * self.ncp / 3
+
     def plan(self, problem: PlanProblem) -> PlannerResult:
         """Solve the collocation problem with Ipopt from the quintic (one retry on failure)."""
         return self.problem(problem).solve()

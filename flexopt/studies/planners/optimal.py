@@ -44,6 +44,11 @@ class OptimalPlanner(PlannerSpec, CostSpec):
             kw["target"] = float(self.target_ratio) * float(prob.cost(np.zeros(prob.shape)))
         return prob.solve(**kw)
 
+    def cost_hint(self, n: int) -> float:
+        """Recursions of the search: Nelder-Mead ~200 per free coefficient, least squares ~10 (a Jacobian each)."""
+        per = 10.0 if self.optimizer == "least-squares" else 200.0
+        return 1.0 + per * n * self.m
+
     def variants(self) -> list[PlannerSpec]:
         """The same entry at each ``compare_m`` (other than ``m``)."""
         return [self.model_copy(update={"m": int(m)}) for m in self.compare_m if m != self.m]

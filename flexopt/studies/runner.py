@@ -243,6 +243,11 @@ def _planner_meta(p) -> dict:
 SAMPLES_PER_RECURSION = 50.0
 
 
+def _sizes(study: Study) -> tuple[int, int]:
+    """(n joints, n_e modes) of the study's arm."""
+    return study.arm.n_links, sum(study.arm.modes_tuple())
+
+
 def _run_cost(tf: float, sim: dict) -> float:
     """Rough cost of one closed-loop run, in recursions: its samples (a 1 ms guess for continuous control)."""
     Ts = sim.get("sample_period")
@@ -263,7 +268,7 @@ def _plan_jobs(study: Study, common: dict) -> list[_Job]:
                            common["rtol"], common["atol"])
                 jobs.append(_Job("points/plan", name, key, payload,
                                  meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
-                                       "cost": q.cost_hint(len(common["theta0"]))}))
+                                       "cost": q.cost_hint(*_sizes(study))}))
     return jobs
 
 
@@ -337,7 +342,7 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
             jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
                              meta={"tf": tf, "series": name, "kind": p.kind, "role": p.role, "scenario": sc.name,
                                    **_controller_meta(c, sim),
-                                   "cost": p.cost_hint(len(common["theta0"])) + _run_cost(tf, sim)}))
+                                   "cost": p.cost_hint(*_sizes(study)) + _run_cost(tf, sim)}))
     return jobs
 
 

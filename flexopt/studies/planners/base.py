@@ -98,8 +98,8 @@ class PlannerSpec(Named):
         """The plain data that determines the plan (``kind`` included, :attr:`bookkeeping` left out)."""
         return self.model_dump(mode="json", exclude=set(self.bookkeeping))
 
-    def cost_hint(self, n: int) -> float:
-        """Rough cost of one plan, in backward recursions, for an arm of ``n`` joints (orders tasks, longest first).
+    def cost_hint(self, n: int, ne: int) -> float:
+        """Rough cost of one plan, in backward recursions, for ``n`` joints and ``ne`` modes (orders tasks, longest first).
 
         Not part of any result; the default is one recursion (a closed-form plan and its desired source).
         """

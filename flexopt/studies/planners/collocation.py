@@ -74,7 +74,7 @@ class CollocationPlanner(PlannerSpec, CostSpec):
 
         return CollocationPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=int(self.m), **common, **opts)
 
-    def cost_hint(self, n: int) -> float:
+    def cost_hint(self, n: int, ne: int) -> float:
         """Building and solving the NLP: ~20 recursions' worth per finite element."""
         return 20.0 * self.nfe * self.ncp / 3
 

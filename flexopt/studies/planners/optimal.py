@@ -44,10 +44,19 @@ class OptimalPlanner(PlannerSpec, CostSpec):
             kw["target"] = float(self.target_ratio) * float(prob.cost(np.zeros(prob.shape)))
         return prob.solve(**kw)
 
-    def cost_hint(self, n: int) -> float:
-        """Recursions of the search: Nelder-Mead ~200 per free coefficient, least squares ~10 (a Jacobian each)."""
-        per = 10.0 if self.optimizer == "least-squares" else 200.0
-        return 1.0 + per * n * self.m
+    def cost_hint(self, n: int, ne: int) -> float:
+        """Recursions of the search (measured on the paper study; orders tasks only).
+
+        Least squares: ~10 per free coefficient.  Nelder-Mead: ~120 per coefficient when a target
+        J ~ 0 is reachable (n m >= 2 ne coefficients for the 2 ne initial elastic states), else it
+        runs to convergence: ~60 per coefficient squared.
+        """
+        dim = n * self.m
+        if self.optimizer == "least-squares":
+            return 1.0 + 10.0 * dim
+        if self.optimizer == "nelder-mead":
+            return 1.0 + (120.0 * dim if self.target_ratio and dim >= 2 * ne else 60.0 * dim**2)
+        return 1.0 + 50.0 * dim
 
     def variants(self) -> list[PlannerSpec]:
         """The same entry at each ``compare_m`` (other than ``m``)."""

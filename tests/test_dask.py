@@ -111,6 +111,8 @@ def test_a_worker_killed_mid_sweep_loses_no_point(cluster, quick_results, tmp_pa
     r = _invoke("run", QUICK, "--out", out, "--scheduler", lc.scheduler_address, "--no-report", "--quiet")
     watcher.join(timeout=5)
     assert r.exit_code == 0, r.output
+    print(f"killed {killed.get('worker')} (pid {killed.get('pid')}) holding {killed.get('keys')} "
+          f"after {killed.get('done')} of {len(expected)} points")
     assert killed and killed["keys"], "the worker was killed while it held sweep tasks"
     assert killed["done"] < len(expected)  # mid-run
     assert killed["pid"] not in client.run(os.getpid).values()  # the nanny started a fresh process

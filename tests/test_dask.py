@@ -1,5 +1,9 @@
 """The Dask backend on a real LocalCluster (one per module): streaming, faults, warm workers, the CLI.
 
+Most of this module's time is the numba compile of a fresh worker process (twice: the warm-up of the
+two workers, in parallel, and of the one restarted after the kill); with the per-user compile cache it
+is a cache load.
+
 A worker process killed in the middle of a sweep loses no point; a task that
 raises becomes an error record and the others go on; an unreachable scheduler
 is bad input (exit 2, nothing written).
@@ -23,7 +27,7 @@ distributed = pytest.importorskip("distributed")
 from typer.testing import CliRunner  # noqa: E402
 
 from flexopt.cli import app  # noqa: E402
-from flexopt.studies import BACKENDS, DaskBackend, execute_task, make_backend  # noqa: E402
+from flexopt.studies import BACKENDS, DaskBackend, make_backend  # noqa: E402
 
 QUICK = Path(__file__).resolve().parents[1] / "studies" / "quick.toml"
 
@@ -64,21 +68,6 @@ def _pid_after(delay: float) -> int:
     return os.getpid()
 
 
-def test_study_tasks_warm_every_worker_and_match_the_serial_result(cluster):
-    lc, client = cluster
-    task = {"task": "sweep", "what": "e2", "tf": 3.0, "arm": {"preset": "table1", "modes": 1},
-            "theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "rtol": 1e-8, "atol": 1e-10}
-    with DaskBackend(scheduler=lc.scheduler_address) as backend:
-        out = backend.map(execute_task, [task, {**task, "tf": 4.0}])
-    assert [r["status"] for r in out] == ["success", "success"]
-    assert out[0]["e2"] == execute_task(task)["e2"]  # the same numbers as in this process
-    warmed = client.run(lambda dask_worker: [p.timings for n, p in dask_worker.plugins.items()
-                                             if n.startswith("flexopt-warm-")])
-    assert len(warmed) == 2
-    for timings in warmed.values():  # every worker ran the warm-up, before its first task
-        assert len(timings) == 1 and timings[0]["total_s"] > 0 and timings[0]["recursion_s"] >= 0
-
-
 def _invoke(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
@@ -102,7 +91,9 @@ def test_a_worker_killed_mid_sweep_loses_no_point(cluster, quick_results, tmp_pa
                     victim = max(busy, key=lambda w: len(busy[w]))
                     pid = client.run(os.getpid, workers=[victim])[victim]
                     os.kill(pid, signal.SIGKILL)
-                    killed.update(worker=victim, pid=pid, keys=list(busy[victim]), done=len(list(points.glob("*"))))
+                    others = [w for w in client.scheduler_info()["workers"] if w != victim]
+                    killed.update(worker=victim, pid=pid, keys=list(busy[victim]), done=len(list(points.glob("*"))),
+                                  survivor=others[0] if others else None)
                     return
             time.sleep(0.05)
 
@@ -122,6 +113,13 @@ def test_a_worker_killed_mid_sweep_loses_no_point(cluster, quick_results, tmp_pa
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["counts"]["sweep"] == {"computed": len(expected), "reused": 0, "total": len(expected)}
     assert meta["counts"]["plan"]["computed"] == 0 and meta["failures"] == []
+    # the worker plugin warmed the survivor before its first task, and is registered on the restarted worker
+    plugins = client.run(lambda dask_worker: {n: p.timings for n, p in dask_worker.plugins.items()
+                                              if n.startswith("flexopt-warm-")})
+    assert len(plugins) == 2 and all(len(p) == 1 for p in plugins.values())
+    timings = next(iter(plugins[killed["survivor"]].values()))
+    assert timings["total_s"] > 0 and timings["recursion_s"] > 0 and timings["closed_loop_s"] > 0
+    # the numbers are those of the serial run
     a = pd.read_csv(quick_results / "sweep.csv").set_index(["tf_s", "series"]).sort_index()
     b = pd.read_csv(out / "sweep.csv").set_index(["tf_s", "series"]).sort_index()
     cols = [c for c in a.columns if "seconds" not in c and pd.api.types.is_numeric_dtype(a[c])]

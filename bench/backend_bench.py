@@ -3,12 +3,11 @@ serial, process and Dask backends, a fresh Dask worker's first task, and the pap
 
 * runs_per_s_per_core: the paper's run (Table-1 arm, quintic Theta (0, 0) -> (pi/2, pi/2), t_f = 5 s,
   planned once by ``backward_recursion``, t_after = 2 s: 7 s at a 2 ms zero-order hold, paper gains, on
-  ``Perturbation.paper()``), the closed-loop API on this checkout (``ClosedLoop.summary`` where it
-  exists, else ``simulate``); median CPU time of the thread over REPS runs (load on other cores does
-  not count).
+  ``Perturbation.paper()``) by ``ClosedLoop.summary``; median CPU time of the thread over REPS runs (load
+  on other cores does not count).
 * Monte Carlo: 1000 perturbed plants (EI x U(0.8, 1.2), tip masses x U(0.9, 1.1), joint errors
   U(-0.01, 0.01) rad, dq0 = 1e-3, noise; one seed each) in chunks of CHUNK plants per task
-  (``run_plants``' chunk task where it exists), mapped by ``ProcessBackend(2)`` (forked after the
+  (``summarise_plants``, the chunk task of ``run_plants``, with the ClosedLoop prepared once), mapped by ``ProcessBackend(2)`` (forked after the
   kernels are compiled here) and by ``DaskBackend(2)`` (a 2-worker LocalCluster, started and warmed
   before the clock starts), wall time of ``map``; serial: SERIAL plants in this process, scaled to 1000
   (the per-plant cost is constant).  The busier worker's CPU time is printed too.
@@ -45,20 +44,15 @@ import numpy as np  # noqa: E402
 from flexopt.control import ConstantGain, backward_recursion  # noqa: E402
 from flexopt.model.dynamics import ArmModel  # noqa: E402
 from flexopt.model.links import table1  # noqa: E402
-from flexopt.simulation import Perturbation, SimulationOptions, simulate  # noqa: E402
+from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions, summarise_plants  # noqa: E402
 from flexopt.studies import DaskBackend, ProcessBackend, execute_task  # noqa: E402
 from flexopt.trajectories import quintic  # noqa: E402
-
-try:  # the many-plants API (branch i10c); without it each plant is one simulate()
-    from flexopt.simulation import ClosedLoop
-except ImportError:  # pragma: no cover - depends on the checkout
-    ClosedLoop = None
 
 ROOT = Path(__file__).resolve().parents[1]
 THETA0, THETAF, TF = [0.0, 0.0], [math.pi / 2, math.pi / 2], 5.0
 REPS = 15
 PLANTS = 1000
-CHUNK = 25
+CHUNK = 50
 SERIAL = 100
 TARGETS = {"runs_per_s_per_core": 25.0, "dask_over_process": 1.3, "serial_over_dask": 1.7,
            "fresh_worker_extra_s": 1.0, "paper_study_s": 30.0}
@@ -67,16 +61,11 @@ TARGETS = {"runs_per_s_per_core": 25.0, "dask_over_process": 1.3, "serial_over_d
 # ---------------------------------------------------------------------------- the run and its plants
 @lru_cache(maxsize=1)
 def setup():
-    """(model, plan, gain, options, runner) in this process (memoised: once per worker)."""
+    """(model, plan, ClosedLoop) of the paper's run: the plan sampled once for many plants."""
     model = ArmModel(table1())
     plan = backward_recursion(model, quintic(THETA0, THETAF, TF))
-    gain, opts = ConstantGain.paper(), SimulationOptions(sample_period=0.002, t_after=2.0)
-    if ClosedLoop is not None:
-        loop = ClosedLoop(plan, gain, opts)
-        run = lambda pert: loop.summary(model, pert).metrics.residual_peak_m  # noqa: E731
-    else:
-        run = lambda pert: simulate(model, plan, gain, opts, pert).metrics.residual_peak_m  # noqa: E731
-    return model, plan, gain, opts, run
+    loop = ClosedLoop(plan, ConstantGain.paper(), SimulationOptions(sample_period=0.002, t_after=2.0))
+    return model, plan, loop
 
 
 def mc_perturbations(count: int, seed: int = 2024) -> list[Perturbation]:
@@ -87,16 +76,18 @@ def mc_perturbations(count: int, seed: int = 2024) -> list[Perturbation]:
                          noise_theta=1.6e-5, noise_dtheta=1.6e-5, seed=i) for i in range(count)]
 
 
-def mc_chunk(perts) -> dict:
-    """Task: the paper's plan on a chunk of plants; residual peaks, the thread's CPU time, the worker pid."""
-    run = setup()[-1]
+def mc_chunk(task) -> dict:
+    """Task: ``summarise_plants`` (the chunk task of ``run_plants``) on (loop, arm, plants); residual peaks,
+    the thread's CPU time and the worker's pid."""
+    loop, arm, perts = task
     c = time.thread_time()
-    peaks = [float(run(p)) for p in perts]
+    peaks = [float(s.metrics.residual_peak) for s in summarise_plants(loop, arm, perts)]
     return {"peaks": peaks, "cpu_s": time.thread_time() - c, "pid": os.getpid()}
 
 
 def chunks(perts) -> list:
-    return [perts[i:i + CHUNK] for i in range(0, len(perts), CHUNK)]
+    model, _, loop = setup()
+    return [(loop, model.arm, perts[i:i + CHUNK]) for i in range(0, len(perts), CHUNK)]
 
 
 def busiest_cpu(results) -> float:
@@ -130,31 +121,30 @@ def _timed(backend, fn, item) -> float:
 
 # ---------------------------------------------------------------------------- parts
 def per_core() -> dict:
-    model, plan, gain, opts, run = setup()
+    model, _, loop = setup()
     pert = Perturbation.paper()
     t = time.perf_counter()
-    run(pert)
+    loop.summary(model, pert)
     first = time.perf_counter() - t
     for _ in range(2):
-        run(pert)
+        loop.summary(model, pert)
     cpu, wall = [], []
     for _ in range(REPS):
         c, w = time.thread_time(), time.perf_counter()
-        run(pert)
+        loop.summary(model, pert)
         cpu.append(time.thread_time() - c)
         wall.append(time.perf_counter() - w)
     ms = 1e3 * float(np.median(cpu))
-    print(f"closed loop ({'ClosedLoop.summary' if ClosedLoop is not None else 'simulate'}): first call "
-          f"{first:.2f} s; {ms:.1f} ms CPU (median of {REPS}; wall {1e3 * np.median(wall):.1f} ms) "
-          f"-> {1e3 / ms:.1f} runs/s per core (target >= {TARGETS['runs_per_s_per_core']:g})")
-    return {"run_ms": ms, "runs_per_s_per_core": 1e3 / ms,
-            "closed_loop_api": "ClosedLoop.summary" if ClosedLoop is not None else "simulate"}
+    print(f"closed loop (ClosedLoop.summary, the Monte Carlo path): first call {first:.2f} s; {ms:.1f} ms CPU "
+          f"(median of {REPS}; wall {1e3 * np.median(wall):.1f} ms) -> {1e3 / ms:.1f} runs/s per core "
+          f"(target >= {TARGETS['runs_per_s_per_core']:g})")
+    return {"run_ms": ms, "runs_per_s_per_core": 1e3 / ms}
 
 
 def monte_carlo() -> dict:
     perts = mc_perturbations(PLANTS)
     parts = chunks(perts)
-    mc_chunk(perts[:2])  # compiled and prepared here before the pool forks
+    mc_chunk(chunks(perts[:2])[0])  # compiled and prepared here before the pool forks
     t = time.perf_counter()
     serial = [mc_chunk(c) for c in chunks(perts[:SERIAL])]
     serial_s = (time.perf_counter() - t) * PLANTS / SERIAL
@@ -165,7 +155,7 @@ def monte_carlo() -> dict:
     with DaskBackend(workers=2) as db:
         t = time.perf_counter()
         db.warm_up([{"arm": {"preset": "table1", "modes": 2}}])  # the worker plugin
-        db.map(mc_chunk, [perts[:1], perts[1:2]])  # each worker's memoised setup() (plan, loop)
+        db.map(mc_chunk, chunks(perts[:1]) + chunks(perts[1:2]))  # each worker's nominal model (memoised)
         warm_s = time.perf_counter() - t
         t = time.perf_counter()
         dask = db.map(mc_chunk, parts)

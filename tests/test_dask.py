@@ -72,6 +72,7 @@ def _invoke(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_loses_no_point(cluster, quick_results, tmp_path):
     """The quick study's sweep recomputed on the cluster while one worker process is SIGKILLed."""
     lc, client = cluster

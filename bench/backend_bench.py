@@ -10,7 +10,9 @@ serial, process and Dask backends, a fresh Dask worker's first task, and the pap
   (``summarise_plants``, the chunk task of ``run_plants``, with the ClosedLoop prepared once), mapped by ``ProcessBackend(2)`` (forked after the
   kernels are compiled here) and by ``DaskBackend(2)`` (a 2-worker LocalCluster, started and warmed
   before the clock starts), wall time of ``map``; serial: SERIAL plants in this process, scaled to 1000
-  (the per-plant cost is constant).  The busier worker's CPU time is printed too.
+  (the per-plant cost is constant).  The busier worker's CPU time is printed too, and the ratios on CPU
+  time (``*_cpu``: what the wall-time ratios are on free cores; on a shared machine the wall times of
+  runs a few minutes apart see different loads).
 * fresh_worker_extra_s: a fresh 1-worker LocalCluster without the warm-up plugin; wall time of its first
   study run task (the same closed loop, as ``execute_task`` data) minus that of the same task again.
   worker_warmup_s: the ``WarmKernels`` plugin's warm-up on another fresh worker (what a study waits
@@ -160,6 +162,7 @@ def monte_carlo() -> dict:
         t = time.perf_counter()
         dask = db.map(mc_chunk, parts)
         dask_s = time.perf_counter() - t
+    serial_cpu_s = sum(r["cpu_s"] for r in serial) * PLANTS / SERIAL
     same = bool(np.array_equal(peaks_of(proc), peaks_of(dask))
                 and np.array_equal(peaks_of(serial), peaks_of(proc)[:SERIAL]))
     print(f"Monte Carlo, {PLANTS} plants in {len(parts)} tasks of {CHUNK}: serial {serial_s:.1f} s "
@@ -167,11 +170,15 @@ def monte_carlo() -> dict:
           f"dask(2) {dask_s:.1f} s (busier worker CPU {busiest_cpu(dask):.1f} s; cluster warm-up {warm_s:.1f} s "
           f"not counted); identical results: {same}")
     print(f"  dask/process {dask_s / process_s:.2f} (target <= {TARGETS['dask_over_process']:g}), "
-          f"serial/dask {serial_s / dask_s:.2f} (target >= {TARGETS['serial_over_dask']:g})")
+          f"serial/dask {serial_s / dask_s:.2f} (target >= {TARGETS['serial_over_dask']:g}); on CPU time "
+          f"(what the wall times are on free cores): serial {serial_cpu_s:.1f} s / busier dask worker "
+          f"{busiest_cpu(dask):.1f} s = {serial_cpu_s / busiest_cpu(dask):.2f}")
     return {"mc_plants": PLANTS, "mc_chunk": CHUNK, "mc_serial_s": serial_s, "mc_process_s": process_s,
             "mc_dask_s": dask_s, "mc_dask_warmup_s": warm_s, "dask_over_process": dask_s / process_s,
             "serial_over_dask": serial_s / dask_s, "mc_identical": same,
-            "mc_process_busiest_cpu_s": busiest_cpu(proc), "mc_dask_busiest_cpu_s": busiest_cpu(dask)}
+            "mc_process_busiest_cpu_s": busiest_cpu(proc), "mc_dask_busiest_cpu_s": busiest_cpu(dask),
+            "mc_serial_cpu_s": serial_cpu_s, "serial_over_dask_cpu": serial_cpu_s / busiest_cpu(dask),
+            "dask_over_process_cpu": busiest_cpu(dask) / busiest_cpu(proc)}
 
 
 def fresh_worker() -> dict:

@@ -1,4 +1,8 @@
-"""Generate, cache and load the code of the arm equations.
+"""Generate, cache and load the code of the symbolic ORACLE's equations (:mod:`flexopt.model.symbolic`).
+
+Used by the tests and by ``bench/model_bench.py`` as the independent
+reference for the recursive model; the package itself runs
+:mod:`flexopt.model.recursive`.
 
 :func:`flexopt.model.symbolic.derive` gives sympy expressions; this module
 prints them once, with common subexpressions shared, as plain Python source

@@ -1,12 +1,15 @@
-"""The assumed-modes arm model ``M(q) q'' + h(q, q') + D q' + K q = W u`` (paper Eq. 2-5).
+"""The assumed-modes arm model ``M(q) q'' + h(q, q') + D q' + K q = W (u - tau_f)`` (paper Eq. 2-5).
 
 :class:`ArmModel` turns an :class:`~flexopt.model.links.Arm` into numbers:
-clamped mode shapes per link, the parameter vector of the generated
-equations, the stiffness ``K`` and the optional modal damping ``D``
-(Remark 2).  Evaluation goes through the code generated from
-:mod:`flexopt.model.symbolic`: numba-compiled for integrators
-(:attr:`ArmModel.kernels`), or on algebraic objects such as Pyomo variables
-(:meth:`ArmModel.algebraic_terms`).
+clamped mode shapes per link, the parameter vector of the recursive model
+(:mod:`flexopt.model.layout`), the stiffness ``K`` and the optional modal
+damping ``D`` (Remark 2).  Evaluation goes through the one definition of the
+equations, :mod:`flexopt.model.recursive`: compiled for integrators
+(:attr:`ArmModel.kernels`: the generic kernels, or for a small structure
+their copy bound to straight-line terms, :mod:`flexopt.model.unrolled`), or
+traced and replayed on algebraic objects such as Pyomo variables
+(:meth:`ArmModel.algebraic_terms`).  ``tau_f`` is the joint friction of the
+arm's actuators (plant only).
 """
 
 from __future__ import annotations
@@ -14,14 +17,14 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from functools import cached_property
-from types import SimpleNamespace
+from types import ModuleType
 
-import numba
 import numpy as np
 import scipy.linalg
 
-from ..numerics.linalg import cholesky_solve
-from . import codegen
+from ..numerics import specialise
+from . import kernels as _generic_kernels
+from . import layout, tape, unrolled
 from .links import Arm
 from .modes import ModeShapes, modes_for_link
 
@@ -58,41 +61,18 @@ class Energy:
         return self.kinetic + self.elastic + self.gravity
 
 
-_PLANT_LOCK = threading.Lock()
-_PLANT: dict[str, SimpleNamespace] = {}
+_BACKEND_LOCK = threading.Lock()
+_BACKEND: dict[tuple, str] = {}
 
 
-def _compile_plant(kern: SimpleNamespace, n: int, N: int) -> SimpleNamespace:
-    """Forward dynamics and the first-order plant right-hand side, compiled for one structure."""
-    mass_matrix = kern.mass_matrix
-    bias = kern.bias
-
-    @numba.njit
-    def forward_dynamics(q, qd, u, p, K, D, out):
-        M = np.empty((N, N))
-        h = np.empty(N)
-        r = np.empty(N)
-        mass_matrix(q, p, M)
-        bias(q, qd, p, h)
-        for i in range(N):
-            s = -h[i]
-            for j in range(N):
-                s -= K[i, j] * q[j] + D[i, j] * qd[j]
-            if i < n:
-                s += u[i]
-            r[i] = s
-        return cholesky_solve(M, r, out)
-
-    @numba.njit
-    def plant_rhs(t, y, args, out):
-        u, p, K, D = args
-        for i in range(N):
-            out[i] = y[N + i]
-        if not forward_dynamics(y[:N], y[N:], u, p, K, D, out[N:]):
-            for i in range(N, 2 * N):
-                out[i] = np.nan  # M not positive definite: let the integrator stop on non-finite values
-
-    return SimpleNamespace(forward_dynamics=forward_dynamics, plant_rhs=plant_rhs)
+def _backend_for(p: np.ndarray, backend: str, budget: int) -> str:
+    """unrolled.choose_backend, memoised per structure (a perturbed plant must not re-trace)."""
+    n, modes = layout.structure(p)
+    key = (n, modes, bool(p[1] != 0.0), backend, budget)
+    with _BACKEND_LOCK:
+        if key not in _BACKEND:
+            _BACKEND[key] = unrolled.choose_backend(p, backend, budget)
+        return _BACKEND[key]
 
 
 def _boundary_loads(arm: Arm, i: int) -> tuple[float, float]:
@@ -110,9 +90,22 @@ def _boundary_loads(arm: Arm, i: int) -> tuple[float, float]:
 
 
 class ArmModel:
-    """Numeric model of an arm: modes, parameters, K, D and compiled equations (Eq. 2)."""
+    """Numeric model of an arm: modes, parameters, K, D and compiled equations (Eq. 2).
 
-    def __init__(self, arm: Arm):
+    Parameters
+    ----------
+    arm : Arm
+        Links, gravity, actuators.
+    backend : {"auto", "generic", "unrolled"}
+        Which compiled terms serve :attr:`kernels`: the generic loops (one
+        compilation for every structure) or straight-line code for this
+        structure (about twice as fast, compiled once per structure and
+        cached); "auto" picks straight-line code for small structures
+        (:data:`flexopt.model.unrolled.DEFAULT_BUDGET`).  Results agree to
+        round-off.
+    """
+
+    def __init__(self, arm: Arm, backend: str = "auto"):
         self.arm = arm
         self.n = arm.n
         self.modes = arm.modes
@@ -128,7 +121,8 @@ class ArmModel:
         for m in self.modes:
             self.elastic_slices.append(slice(start, start + m))
             start += m
-        self.params = self._parameter_vector()
+        self.params = layout.parameter_vector(arm, self.mode_shapes)
+        self.backend = _backend_for(self.params, backend, unrolled.DEFAULT_BUDGET)
         self.K = np.zeros((self.N, self.N))
         self.D = np.zeros((self.N, self.N))
         for link, ms, sl in zip(arm.links, self.mode_shapes, self.elastic_slices):
@@ -136,37 +130,34 @@ class ArmModel:
             self.D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
         self.W = np.vstack([np.eye(self.n), np.zeros((self.ne, self.n))])
 
-    # -- parameters -------------------------------------------------------
-    def _parameter_vector(self) -> np.ndarray:
-        vals: list[float] = []
-        for link, ms in zip(self.arm.links, self.mode_shapes):
-            L, rho = link.length, link.rho
-            vals += [L, rho * L, rho * L**2 / 2, rho * L**3 / 3, link.m_tip, link.J_tip, link.J_hub]
-            vals += list(ms.int_phi) + list(ms.int_x_phi) + list(ms.tip) + list(ms.tip_slope)
-            m = ms.n_modes
-            vals += [ms.mass[j, k] for j in range(m) for k in range(j, m)]
-        vals.append(self.arm.gravity)
-        return np.asarray(vals, dtype=float)
-
     @property
     def gravity_on(self) -> bool:
         """True when the arm has gravity."""
         return self.arm.gravity > 0
 
+    @property
+    def structure_key(self) -> str:
+        """What the compiled kernels depend on: ``"generic"``, or the structure of the straight-line terms."""
+        return "generic" if self.backend == "generic" else unrolled.structure_key(self.params)
+
     # -- compiled kernels -------------------------------------------------
+    def specialised(self, module: ModuleType) -> ModuleType:
+        """The kernel module ``module`` (see :mod:`flexopt.numerics.specialise`) for this model's backend.
+
+        Generic backend: ``module`` itself.  Straight-line backend: its copy bound
+        to this structure's terms (generated and compiled once, cached on disk).
+        """
+        if self.backend == "generic":
+            return module
+        prov = unrolled.provider(self.params)
+        return specialise.instance(module, self.structure_key, {"flexopt.model.terms": prov.__name__})
+
     @cached_property
-    def kernels(self) -> SimpleNamespace:
-        """numba kernels: the generated ``mass_matrix``, ``bias``, ``elastic_rows``, ...
-        plus ``forward_dynamics(q, qd, u, p, K, D, out)`` and ``plant_rhs(t, y, (u, p, K, D), out)``."""
-        gen = codegen.load_numeric(self.n, self.modes, self.gravity_on)
-        if gen.n_params != self.params.size:
-            raise RuntimeError(f"parameter vector has {self.params.size} entries, "
-                               f"generated code {gen.path} expects {gen.n_params}")
-        with _PLANT_LOCK:
-            if gen.key not in _PLANT:
-                _PLANT[gen.key] = _compile_plant(gen, self.n, self.N)
-        plant = _PLANT[gen.key]
-        return SimpleNamespace(**vars(gen), **vars(plant))
+    def kernels(self) -> ModuleType:
+        """Compiled kernels (:mod:`flexopt.model.kernels`): ``mass_matrix(q, p, out)``, ``bias(q, qd, p, out)``,
+        ``elastic_rows``, ``gravity_potential``, ``tip_positions``, ``joint_friction``,
+        ``forward_dynamics(q, qd, u, p, K, D, out)`` and ``plant_rhs(t, y, (u, p, K, D), out)``."""
+        return self.specialised(_generic_kernels)
 
     # -- numeric evaluation -----------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:
@@ -182,7 +173,7 @@ class ArmModel:
         return out
 
     def forward_dynamics(self, q, qd, u) -> np.ndarray:
-        """q'' = M^{-1} (W u - h - D q' - K q)."""
+        """q'' = M^{-1} (W (u - tau_f) - h - D q' - K q) (tau_f: joint friction of the actuators)."""
         out = np.empty(self.N)
         ok = self.kernels.forward_dynamics(np.asarray(q, float), np.asarray(qd, float),
                                            np.asarray(u, float), self.params, self.K, self.D, out)
@@ -194,6 +185,12 @@ class ArmModel:
         """First-order plant x' = (q', q'') for the state x = (q, q')."""
         out = np.empty(2 * self.N)
         self.kernels.plant_rhs(float(t), np.asarray(x, float), (np.asarray(u, float), self.params, self.K, self.D), out)
+        return out
+
+    def joint_friction(self, qd) -> np.ndarray:
+        """Friction torques tau_f (n,) at the joint velocities of q' (plant only, never in Eq. 10-11)."""
+        out = np.empty(self.n)
+        self.kernels.joint_friction(np.asarray(qd, float), self.params, out)
         return out
 
     def partition(self, q, qd=None) -> Partition:
@@ -231,29 +228,77 @@ class ArmModel:
         lam = scipy.linalg.eigvalsh(self.K[self.n:, self.n:], M_ee)
         return np.sqrt(np.maximum(lam, 0.0))
 
+    # -- rest under gravity ---------------------------------------------------
+    def static_equilibrium(self, theta, tol: float = 1e-13, max_iter: int = 50) -> np.ndarray:
+        """Q_eq(Theta) (ne,): the elastic rest state at joint angles Theta, ``K_ee Q + dV/dQ (Theta, Q) = 0``.
+
+        Zero without gravity.  Newton's method on the model's own elastic rows of
+        h at rest (the gravity force), with a finite-difference Jacobian, from
+        the linear estimate ``-K_ee^-1 dV/dQ (Theta, 0)``.
+
+        Raises
+        ------
+        FloatingPointError
+            If Newton's method does not converge (gravity beyond what the links can carry).
+        """
+        theta = np.asarray(theta, float).reshape(self.n)
+        if not self.gravity_on:
+            return np.zeros(self.ne)
+        n, ne = self.n, self.ne
+        K_ee = self.K[n:, n:]
+        z = np.zeros(self.N)
+
+        def force(Q):
+            return self.bias(np.concatenate([theta, Q]), z)[n:]
+
+        Q = np.linalg.solve(K_ee, -force(np.zeros(ne)))
+        scale = max(1.0, float(np.max(np.abs(np.diag(K_ee)))))
+        for _ in range(max_iter):
+            F = K_ee @ Q + force(Q)
+            J = K_ee.copy()
+            for j in range(ne):
+                hstep = 1e-7 * max(1.0, abs(Q[j]))
+                e = np.zeros(ne)
+                e[j] = hstep
+                J[:, j] += (force(Q + e) - force(Q - e)) / (2 * hstep)
+            dQ = np.linalg.solve(J, -F)
+            Q = Q + dQ
+            if np.max(np.abs(dQ)) <= tol * max(1.0, float(np.max(np.abs(Q)))) \
+                    and np.max(np.abs(F)) <= 1e-9 * scale:
+                return Q
+        raise FloatingPointError(f"static equilibrium under gravity not found at theta = {theta} "
+                                 f"(|residual| = {np.max(np.abs(F)):.3g})")
+
+    def rest_state(self, theta) -> np.ndarray:
+        """q at rest at joint angles Theta: (Theta, Q_eq(Theta)), shape (N,)."""
+        theta = np.asarray(theta, float).reshape(self.n)
+        return np.concatenate([theta, self.static_equilibrium(theta)])
+
+    def rest_torque(self, theta) -> np.ndarray:
+        """Joint torques (n,) that hold the arm at rest at Theta: h_r(Theta, Q_eq(Theta), 0) (gravity; 0 without)."""
+        if not self.gravity_on:
+            return np.zeros(self.n)
+        return self.bias(self.rest_state(theta), np.zeros(self.N))[:self.n]
+
     # -- algebraic evaluation (Pyomo) -------------------------------------
+    @cached_property
+    def programs(self) -> tape.ArmPrograms:
+        """M(q), h(q, q') and the elastic rows traced from the recursion, with this arm's numbers folded in."""
+        return tape.trace_arm(self.params)
+
     def algebraic_terms(self, q, qd, sin, cos) -> tuple[np.ndarray, np.ndarray]:
         """M(q) and h(q, q') built from arbitrary objects (e.g. Pyomo expressions).
 
-        Runs the same generated source as the numeric kernels, with the
-        caller's ``sin`` and ``cos``.  Returns object arrays (N, N) and (N,).
+        Replays the traced recursion (:attr:`programs`, the same definition as
+        the compiled kernels) with the caller's ``sin`` and ``cos``; shared
+        subexpressions are computed once and the same object is reused.
+        Returns object arrays (N, N) and (N,).
         """
-        alg = codegen.load_algebraic(self.n, self.modes, self.gravity_on, sin, cos)
-        p = [float(v) for v in self.params]
-        M = np.empty((self.N, self.N), dtype=object)
-        h = np.empty(self.N, dtype=object)
-        alg.mass_matrix(list(q), p, M)
-        alg.bias(list(q), list(qd), p, h)
-        return M, h
+        return self.programs.mass_and_bias(list(q), list(qd), sin, cos)
 
     def algebraic_elastic_rows(self, q, qd, sin, cos) -> tuple[np.ndarray, np.ndarray]:
         """Rows n: of M and h (the elastic equations, Eq. 5/11) on arbitrary objects."""
-        alg = codegen.load_algebraic(self.n, self.modes, self.gravity_on, sin, cos)
-        p = [float(v) for v in self.params]
-        M_e = np.empty((self.ne, self.N), dtype=object)
-        h_e = np.empty(self.ne, dtype=object)
-        alg.elastic_rows(list(q), list(qd), p, M_e, h_e)
-        return M_e, h_e
+        return self.programs.elastic_rows(list(q), list(qd), sin, cos)
 
     def describe(self) -> dict:
         """Link data, mode roots, tip values and the locked frequencies at theta = 0, as plain data."""
@@ -263,6 +308,13 @@ class ArmModel:
             "modes": list(self.modes),
             "gravity": self.arm.gravity,
             "boundary_loads": self.arm.boundary_loads,
+            "backend": self.backend,
+            "actuators": [
+                {"rotor_inertia": a.rotor_inertia, "gear_ratio": a.gear_ratio,
+                 "reflected_inertia": a.reflected_inertia, "viscous": a.viscous, "coulomb": a.coulomb,
+                 "coulomb_velocity": a.coulomb_velocity}
+                for a in self.arm.actuators
+            ],
             "links": [
                 {
                     "length": l.length, "rho": l.rho, "EI": l.EI, "m_tip": l.m_tip, "J_tip": l.J_tip,

@@ -73,6 +73,55 @@ class Link:
 
 
 @dataclass(frozen=True)
+class Actuator:
+    """The drive of one joint: a geared motor and the joint's friction.
+
+    Parameters
+    ----------
+    rotor_inertia : float
+        Motor rotor inertia J_m (kg m^2), >= 0, on the motor side of the gear.
+    gear_ratio : float
+        Reduction N (motor turns per joint turn), > 0.  The rotor appears on the
+        joint coordinate as J_m N^2 (the usual reflected inertia; the rotor's
+        gyroscopic coupling with the link before it, of order J_m N, is left out).
+    viscous : float
+        Viscous joint friction b (N m s/rad), >= 0: torque -b theta'.
+    coulomb : float
+        Coulomb joint friction tau_c (N m), >= 0: torque -tau_c tanh(theta'/v_c).
+    coulomb_velocity : float
+        Smoothing velocity v_c (rad/s), > 0, of the Coulomb term (a smooth sign, so
+        that the adaptive integrator does not chatter at theta' = 0).
+
+    Friction acts in the plant's forward dynamics only: the backward recursion and
+    the feedforward (Eq. 10-11) never see it, like the paper's planning model.
+    """
+
+    rotor_inertia: float = 0.0
+    gear_ratio: float = 1.0
+    viscous: float = 0.0
+    coulomb: float = 0.0
+    coulomb_velocity: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("rotor_inertia", "viscous", "coulomb"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v >= 0, f"Actuator.{name} must be >= 0, got {v!r}")
+        for name in ("gear_ratio", "coulomb_velocity"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v > 0, f"Actuator.{name} must be a positive number, got {v!r}")
+
+    @property
+    def reflected_inertia(self) -> float:
+        """J_m N^2 (kg m^2): the rotor inertia seen on the joint coordinate."""
+        return self.rotor_inertia * self.gear_ratio**2
+
+    @property
+    def has_friction(self) -> bool:
+        """True when the joint has viscous or Coulomb friction."""
+        return self.viscous > 0 or self.coulomb > 0
+
+
+@dataclass(frozen=True)
 class Arm:
     """A planar arm of flexible links.
 
@@ -93,12 +142,16 @@ class Arm:
         full; this choice only changes the basis functions.
     name : str
         Label used in reports.
+    actuators : tuple of Actuator
+        One drive per joint (rotor inertia through the gear, joint friction), or
+        empty for none (the paper's Table 1 has only hub inertias).
     """
 
     links: tuple[Link, ...]
     gravity: float = 0.0
     boundary_loads: BoundaryLoads = "own"
     name: str = "arm"
+    actuators: tuple[Actuator, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "links", tuple(self.links))
@@ -107,6 +160,11 @@ class Arm:
         _require(np.isfinite(self.gravity) and self.gravity >= 0, f"Arm.gravity must be >= 0, got {self.gravity!r}")
         _require(self.boundary_loads in ("own", "distal"),
                  f"Arm.boundary_loads must be 'own' or 'distal', got {self.boundary_loads!r}")
+        object.__setattr__(self, "actuators", tuple(self.actuators))
+        _require(len(self.actuators) in (0, len(self.links)),
+                 f"Arm.actuators needs one Actuator per joint ({len(self.links)}) or none, "
+                 f"got {len(self.actuators)}")
+        _require(all(isinstance(a, Actuator) for a in self.actuators), "Arm.actuators must be Actuator objects")
 
     @property
     def n(self) -> int:
@@ -136,6 +194,21 @@ class Arm:
             ratio = (float(ratio),) * self.n
         _require(len(ratio) == self.n, f"need {self.n} damping ratios, got {len(ratio)}")
         return replace(self, links=tuple(replace(l, damping_ratio=float(z)) for l, z in zip(self.links, ratio)))
+
+    def with_actuators(self, actuators: "Actuator | tuple[Actuator, ...]") -> "Arm":
+        """Same arm with these joint drives (one for all joints, or one per joint)."""
+        if isinstance(actuators, Actuator):
+            actuators = (actuators,) * self.n
+        return replace(self, actuators=tuple(actuators))
+
+    def without_friction(self) -> "Arm":
+        """Same arm with the joint friction removed (rotor inertias kept)."""
+        return replace(self, actuators=tuple(replace(a, viscous=0.0, coulomb=0.0) for a in self.actuators))
+
+    @property
+    def has_friction(self) -> bool:
+        """True when some joint has friction."""
+        return any(a.has_friction for a in self.actuators)
 
     def perturbed(self, m_tip_scale: float = 1.0, EI_scale: float = 1.0) -> "Arm":
         """The arm with every tip mass and every EI scaled (paper Sec. 4.2 disturbances)."""

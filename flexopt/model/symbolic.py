@@ -1,11 +1,12 @@
-"""Symbolic Lagrangian of a planar multi-link flexible arm (paper Sec. 2, Eq. 2-5).
+"""Symbolic Lagrangian of a planar multi-link flexible arm (paper Sec. 2, Eq. 2-5): the test ORACLE.
 
-This is the *single* definition of the arm's equations of motion.  It is
-derived once per structure (number of links, modes per link, gravity on/off)
-in terms of generic parameters (lengths, beam mass integrals, modal integrals,
-tip loads), then turned into plain Python source by :mod:`flexopt.model.codegen`.
-That source is compiled with numba for the integrators and evaluated on Pyomo
-variables for the collocation models: same text, two namespaces.
+The model the package runs is :mod:`flexopt.model.recursive` (link-by-link
+recursion, polynomial cost).  This module derives the same kinetic and
+potential energy independently, symbolically, and differentiates the
+Lagrangian with sympy: its cost explodes with the number of links (3 links x
+2 modes: about a minute, 4 x 2: over ten), so it serves as the independent
+reference the tests compare the recursion against for n <= 3
+(:mod:`flexopt.model.codegen` prints and compiles it).
 
 Kinematics (De Luca & Siciliano 1991, small deflections)
 -------------------------------------------------------
@@ -181,3 +182,21 @@ def derive(n: int, modes: tuple[int, ...], gravity: bool = False) -> SymbolicArm
         n=n, modes=modes, gravity=gravity, q=q, qd=qd, p=tuple(syms),
         param_names=tuple(names), M=M, h=h, V_gravity=V, tips=tuple(tips),
     )
+
+
+def parameter_vector(arm, mode_shapes):
+    """The parameter vector of :func:`derive`'s layout (``param_names``) for an arm and its modes.
+
+    Actuators are not part of this model (the oracle has hub inertias only).
+    """
+    import numpy as np
+
+    vals: list[float] = []
+    for link, ms in zip(arm.links, mode_shapes):
+        L, rho = link.length, link.rho
+        vals += [L, rho * L, rho * L**2 / 2, rho * L**3 / 3, link.m_tip, link.J_tip, link.J_hub]
+        vals += list(ms.int_phi) + list(ms.int_x_phi) + list(ms.tip) + list(ms.tip_slope)
+        m = ms.n_modes
+        vals += [ms.mass[j, k] for j in range(m) for k in range(j, m)]
+    vals.append(arm.gravity)
+    return np.asarray(vals, dtype=float)

@@ -1,0 +1,146 @@
+"""Where flexopt's compiled kernels are cached: per user, persistent, safe under concurrent processes.
+
+Every numba kernel of flexopt is a module-level function compiled with
+``cache=True`` through :func:`njit` below; none closes over per-structure
+code (the arm's structure is data, :mod:`flexopt.model.layout`), so one
+compilation serves every arm and every later process loads it from disk.
+
+The cache lives in ``$FLEXOPT_CACHE/numba`` (default ``~/.cache/flexopt/numba``),
+not next to the sources: it is per user and survives reinstalls.  numba
+writes each index and data file to a unique temporary name and renames it
+into place (``os.replace``), so processes that populate the cache at the
+same time never see a partial file; the worst case is that both compile.
+
+Freshness: numba checks only the source file of the function it loads, but a
+cached kernel embeds the machine code of every kernel it calls (the
+integrator, the model, the trajectory evaluation) and the constants it reads
+(e.g. the parameter layout).  The stamp used here is therefore a hash of the
+function's module AND of every flexopt module it imports, transitively
+(:func:`module_stamp`), and of the numba version: editing any module a kernel
+builds on invalidates it, never serving stale code.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+
+__all__ = ["njit", "cache_root", "numba_cache_dir", "module_stamp", "LOCATOR_INSTALLED"]
+
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def cache_root() -> Path:
+    """flexopt's per-user cache directory: ``$FLEXOPT_CACHE`` or ``~/.cache/flexopt``."""
+    root = os.environ.get("FLEXOPT_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "flexopt")
+    return Path(root)
+
+
+def numba_cache_dir() -> Path:
+    """Directory of the compiled kernels (under :func:`cache_root`)."""
+    return cache_root() / "numba"
+
+
+def _module_file(name: str) -> Path | None:
+    """The source file of flexopt module ``name`` (a package's __init__), or None outside flexopt."""
+    parts = name.split(".")
+    if parts[0] != _PACKAGE.name:
+        return None
+    base = _PACKAGE.joinpath(*parts[1:])
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def _imports(path: Path, mtime_ns: int) -> tuple[Path, ...]:
+    """flexopt modules imported by the file at ``path`` (absolute or relative imports)."""
+    rel = path.relative_to(_PACKAGE)
+    pkg = [_PACKAGE.name] + list(rel.parent.parts)
+    out = set()
+    for node in ast.walk(ast.parse(path.read_bytes())):
+        files = []
+        if isinstance(node, ast.Import):
+            files = [_module_file(a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = pkg[:len(pkg) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            for a in node.names:  # "from pkg import submodule" depends on the submodule only
+                files.append(_module_file(f"{mod}.{a.name}") or _module_file(mod))
+        out.update(f for f in files if f is not None)
+    out.discard(path)
+    return tuple(sorted(out))
+
+
+def module_stamp(path) -> str:
+    """Hash of a flexopt source file and of every flexopt module it imports, transitively (+ numba version)."""
+    path = Path(path).resolve()
+    seen: set[Path] = set()
+    todo = [path]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        todo.extend(_imports(f, f.stat().st_mtime_ns))
+    h = hashlib.sha256(numba.__version__.encode())
+    for f in sorted(seen):
+        h.update(str(f.relative_to(_PACKAGE)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _install_locator() -> bool:
+    try:
+        from numba.core import caching
+        base = caching._CacheLocator
+        mixin = caching._SourceFileBackedLocatorMixin
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        classes = impl._locator_classes
+    except (ImportError, AttributeError):  # pragma: no cover - other numba internals: numba's default cache
+        return False
+
+    class FlexoptCacheLocator(mixin, base):
+        """numba cache locator for flexopt's own source files (see the module docstring)."""
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            rel = Path(py_file).resolve().relative_to(_PACKAGE)
+            self._cache_path = str(numba_cache_dir() / rel.parent)
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            return module_stamp(self._py_file)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            try:
+                Path(py_file).resolve().relative_to(_PACKAGE)
+            except ValueError:
+                return None
+            return super().from_function(py_func, py_file)
+
+    if not any(getattr(c, "__name__", "") == "FlexoptCacheLocator" for c in classes):
+        classes.insert(0, FlexoptCacheLocator)
+    return True
+
+
+#: False when numba's cache internals differ from the ones known here (numba's default cache is used then)
+LOCATOR_INSTALLED = _install_locator()
+
+
+def njit(fn=None, **options):
+    """``numba.njit(cache=True, ...)``: compiled once, cached in :func:`numba_cache_dir`."""
+    options.setdefault("cache", True)
+    if fn is None:
+        return lambda f: numba.njit(**options)(f)
+    return numba.njit(**options)(fn)

@@ -1,113 +1,22 @@
 """Feedforward torque along a desired motion (paper Eq. 10) and Eq. (11) solved for Q''.
 
-Both functions run a compiled loop over a time grid.  The loops call the
-structure-specific generated kernels (``elastic_rows``, ``mass_matrix``,
-``bias``) through closures compiled once per arm structure per process and
-memoised by ``model.kernels.key``.
+Both functions run a compiled loop over a time grid (:mod:`flexopt.control.compiled`,
+compiled once and cached; for an arm with straight-line terms, its copy for
+that structure, :meth:`~flexopt.model.dynamics.ArmModel.specialised`).
 """
 
 from __future__ import annotations
 
-import threading
-from types import SimpleNamespace
-
-import numba
 import numpy as np
 
-from ..numerics.linalg import cholesky_solve
+from . import compiled
 
 __all__ = ["elastic_acceleration", "feedforward", "rigid_computed_torque"]
 
-_LOCK = threading.Lock()
-_LOOPS: dict[str, SimpleNamespace] = {}
 
-
-def _compile_loops(kern: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
-    """Compiled Eq. (10)/(11) kernels and grid loops for one arm structure (closures over its kernels).
-
-    ``solve_elastic`` and ``torque_at`` are the pointwise forms, inlined into the
-    grid loops here and into the backward recursion's right-hand side.
-    """
-    N = n + ne
-    elastic_rows = kern.elastic_rows
-    mass_matrix = kern.mass_matrix
-    bias = kern.bias
-
-    @numba.njit(inline="always")
-    def solve_elastic(q, qd, ddth, Q, dQ, p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
-        """Eq. (11) solved for Q'' at (q, q') with Theta'' = ddth; False if M_ee is not SPD."""
-        elastic_rows(q, qd, p, M_e, h_e)
-        for a in range(ne):
-            acc = -h_e[a]
-            for j in range(n):
-                acc -= M_e[a, j] * ddth[j]
-            for b in range(ne):
-                acc -= K_ee[a, b] * Q[b] + D_ee[a, b] * dQ[b]
-                A[a, b] = M_e[a, n + b]
-            r[a] = acc
-        return cholesky_solve(A, r, ddQ)
-
-    @numba.njit(inline="always")
-    def torque_at(q, qd, ddth, ddQ, p, M, h, out):
-        """Eq. (10): out = M_rr Theta'' + M_re Q'' + h_r at (q, q')."""
-        mass_matrix(q, p, M)
-        bias(q, qd, p, h)
-        for a in range(n):
-            acc = h[a]
-            for j in range(n):
-                acc += M[a, j] * ddth[j]
-            for b in range(ne):
-                acc += M[a, n + b] * ddQ[b]
-            out[a] = acc
-
-    @numba.njit
-    def _fill(q, qd, theta, dtheta, Q, dQ):
-        for j in range(n):
-            q[j] = theta[j]
-            qd[j] = dtheta[j]
-        for j in range(ne):
-            q[n + j] = Q[j]
-            qd[n + j] = dQ[j]
-
-    @numba.njit
-    def accel_loop(theta, dtheta, ddtheta, Q, dQ, p, K_ee, D_ee, out):
-        """Eq. (11): out[i] = Q''(t_i); returns False if M_ee is not positive definite somewhere."""
-        q = np.empty(N)
-        qd = np.empty(N)
-        M_e = np.empty((ne, N))
-        h_e = np.empty(ne)
-        A = np.empty((ne, ne))
-        r = np.empty(ne)
-        ok = True
-        for i in range(theta.shape[0]):
-            _fill(q, qd, theta[i], dtheta[i], Q[i], dQ[i])
-            if not solve_elastic(q, qd, ddtheta[i], Q[i], dQ[i], p, K_ee, D_ee, M_e, h_e, A, r, out[i]):
-                ok = False
-                for a in range(ne):
-                    out[i, a] = np.nan
-        return ok
-
-    @numba.njit
-    def torque_loop(theta, dtheta, ddtheta, Q, dQ, ddQ, p, out):
-        """Eq. (10): out[i] = M_rr Theta'' + M_re Q'' + h_r at (Theta, Q, Theta', Q')(t_i)."""
-        q = np.empty(N)
-        qd = np.empty(N)
-        M = np.empty((N, N))
-        h = np.empty(N)
-        for i in range(theta.shape[0]):
-            _fill(q, qd, theta[i], dtheta[i], Q[i], dQ[i])
-            torque_at(q, qd, ddtheta[i], ddQ[i], p, M, h, out[i])
-
-    return SimpleNamespace(accel_loop=accel_loop, torque_loop=torque_loop,
-                           solve_elastic=solve_elastic, torque_at=torque_at)
-
-
-def _loops(model) -> SimpleNamespace:
-    kern = model.kernels
-    with _LOCK:
-        if kern.key not in _LOOPS:
-            _LOOPS[kern.key] = _compile_loops(kern, model.n, model.ne)
-        return _LOOPS[kern.key]
+def _loops(model):
+    """The compiled control kernels for this model (:mod:`flexopt.control.compiled`)."""
+    return model.specialised(compiled)
 
 
 def _grid(a, cols: int, name: str) -> np.ndarray:

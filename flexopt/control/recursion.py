@@ -4,19 +4,22 @@ Given Theta_d(t) on [t0, tf], Eq. (11)
 
     (M_re^d)^T Theta_d'' + M_ee^d Q_d'' + h_ed + D_ee Q_d' + K_ee Q_d = 0
 
-is integrated BACKWARD from the rest state Q_d(tf) = Q_d'(tf) = 0 (Eq. 12) to
-t0.  The result gives the desired elastic motion Q_d(t), whose initial value
-(Q_d(t0), Q_d'(t0)) is the initial elastic error |e|^2 of Sec. 4.2 (Fig. 3),
-and, through Eq. (10), the feedforward torque.
+is integrated BACKWARD from the rest state Q_d(tf) = Q_eq(Theta_f), Q_d'(tf) = 0
+(Eq. 12) to t0.  The result gives the desired elastic motion Q_d(t), whose
+initial deviation from rest (Q_d(t0) - Q_eq(Theta_0), Q_d'(t0)) is the initial
+elastic error |e|^2 of Sec. 4.2 (Fig. 3), and, through Eq. (10), the
+feedforward torque.
 
-The right-hand side (trajectory evaluation, generated ``elastic_rows`` kernel,
-Cholesky solve on M_ee) is compiled with numba once per arm structure and
-handed to the compiled DOP853 integrator of :mod:`flexopt.numerics.ode`.
+The right-hand side (trajectory evaluation, the model's elastic rows, SPD
+solve on M_ee) and the DOP853 loop around it are compiled once and cached on
+disk (:mod:`flexopt.control.compiled`).
 
-Gravity: the paper's arm moves in a horizontal plane.  With gravity on,
-Q_d(tf) = 0 is not an elastic equilibrium (the links sag), so the "rest" of
-Eq. (12) and the rest state used outside [t0, tf] (Q = 0) are only
-approximately at rest; the recursion is still well defined.
+Gravity: the paper's arm moves in a horizontal plane, where the rest state of
+Eq. (12) is Q = 0.  Under gravity the links sag: the rest state is the static
+equilibrium ``Q_eq(Theta)`` (``K_ee Q + dV/dQ = 0``,
+:meth:`~flexopt.model.dynamics.ArmModel.static_equilibrium`), computed at
+Theta_0 and Theta_f.  The recursion ends there, the desired motion outside
+[t0, tf] rests there, and the feedforward at rest is the gravity torque.
 
 Damping (Remark 2): modal damping D_ee makes the backward problem
 anti-damped.  Growth beyond ``max_norm`` (the integrator's blow-up status) or
@@ -26,87 +29,21 @@ beyond ``max_deflection_ratio`` link lengths of tip deflection is reported as
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
-import numba
 import numpy as np
 
 from ..numerics import ode
 from ..numerics.ode import OdeSolution, OdeStats
-from ..trajectories.base import JointTrajectory, eval_ppoly
-from .feedforward import _loops, _torque, elastic_acceleration
+from ..trajectories.base import JointTrajectory
+from . import compiled
+from .feedforward import _torque, elastic_acceleration
 
 __all__ = ["DesiredMotion", "RecursionResult", "backward_recursion"]
 
-_LOCK = threading.Lock()
-_RHS: dict[str, SimpleNamespace] = {}
-
 #: dense-output samples per accepted step used for ``peak_deflection_ratio``
 _SAMPLES_PER_STEP = 8
-
-
-def _compile_rhs(ff: SimpleNamespace, n: int, ne: int) -> SimpleNamespace:
-    """The Eq. (11) first-order right-hand side for one arm structure (``ff``: the feedforward kernels)."""
-    N = n + ne
-    solve_elastic = ff.solve_elastic
-    torque_at = ff.torque_at
-
-    @numba.njit
-    def elastic_rhs(t, y, args, out):
-        """y = (Q, Q'); out = (Q', Q'') with Q'' from Eq. (11) along Theta_d(t)."""
-        x, c, p, K_ee, D_ee, q, qd, th, dth, ddth, M_e, h_e, A, r, s = args
-        eval_ppoly(x, c, t, th, dth, ddth)
-        for j in range(n):
-            q[j] = th[j]
-            qd[j] = dth[j]
-        for j in range(ne):
-            q[n + j] = y[j]
-            qd[n + j] = y[ne + j]
-            out[j] = y[ne + j]
-        if not solve_elastic(q, qd, ddth, y[:ne], y[ne:], p, K_ee, D_ee, M_e, h_e, A, r, s):
-            for a in range(ne):  # non-finite derivative: the integrator stops with its non-finite status
-                out[ne + a] = np.nan
-            return
-        for a in range(ne):
-            out[ne + a] = s[a]
-
-    dense_eval = ode.dense_eval
-
-    @numba.njit
-    def feedforward_at(t, x, c, t_nodes, dense, t0, tf, p, K_ee, D_ee, out):
-        """Eq. (10) at one time from the dense recursion output (rest outside [t0, tf])."""
-        th = np.empty(n)
-        dth = np.empty(n)
-        ddth = np.empty(n)
-        eval_ppoly(x, c, t, th, dth, ddth)
-        y = np.zeros(2 * ne)
-        ddQ = np.zeros(ne)
-        q = np.empty(N)
-        qd = np.empty(N)
-        inside = t >= t0 and t <= tf
-        if inside:
-            dense_eval(t_nodes, dense, t, y)
-        for j in range(n):
-            q[j] = th[j]
-            qd[j] = dth[j]
-        for j in range(ne):
-            q[n + j] = y[j]
-            qd[n + j] = y[ne + j]
-        if inside:
-            M_e = np.empty((ne, N))
-            h_e = np.empty(ne)
-            A = np.empty((ne, ne))
-            r = np.empty(ne)
-            if not solve_elastic(q, qd, ddth, y[:ne], y[ne:], p, K_ee, D_ee, M_e, h_e, A, r, ddQ):
-                return False
-        torque_at(q, qd, ddth, ddQ, p, np.empty((N, N)), np.empty(N), out)
-        return True
-
-    return SimpleNamespace(elastic_rhs=elastic_rhs, feedforward_at=feedforward_at)
-
 
 _ODE_MESSAGES = (
     "The solver successfully reached the end of the integration interval.",
@@ -116,32 +53,21 @@ _ODE_MESSAGES = (
 )
 
 
-def _integrate(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm) -> OdeSolution:
-    """As numerics.ode.integrate, without the wrapper's checks (hot path of the planners)."""
-    status, t_nodes, y_nodes, dense, n_steps, n_rhs, n_rej = ode.dop853_solve(
-        rhs, float(t0), float(t1), y0, args, float(rtol), float(atol), int(max_steps), float(max_norm), 0.0)
+def _integrate(kern, t0, t1, y0, args, rtol, atol, max_steps, max_norm) -> OdeSolution:
+    """The compiled backward DOP853 solve (hot path of the planners), as an OdeSolution."""
+    status, t_nodes, y_nodes, dense, n_steps, n_rhs, n_rej = kern.backward_solve(
+        float(t0), float(t1), y0, args, float(rtol), float(atol), int(max_steps), float(max_norm))
     return OdeSolution(status=ode.STATUS_NAMES[status], message=_ODE_MESSAGES[status], t0=float(t0), t1=float(t1),
                        t_nodes=t_nodes, y_nodes=y_nodes, stats=OdeStats(int(n_steps), int(n_rhs), int(n_rej)),
                        dense_coeffs=dense)
 
 
-def _rhs_for(model) -> SimpleNamespace:
-    kern = model.kernels
-    with _LOCK:
-        if kern.key not in _RHS:
-            _RHS[kern.key] = _compile_rhs(_loops(model), model.n, model.ne)
-        return _RHS[kern.key]
-
-
 def _rhs_args(model, trajectory: JointTrajectory) -> tuple:
     """Arrays handed to the compiled RHS: data, then scratch space (not re-entrant)."""
-    n, ne, N = model.n, model.ne, model.N
-    return (
-        trajectory.breakpoints, trajectory.coefficients, model.params,
-        np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:]),
-        np.zeros(N), np.zeros(N), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros((ne, N)), np.zeros(ne), np.zeros((ne, ne)), np.zeros(ne), np.zeros(ne),
-    )
+    n = model.n
+    return (trajectory.breakpoints, trajectory.coefficients, model.params,
+            np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:])
+            ) + compiled.rhs_scratch(n, model.ne)
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,8 +79,8 @@ class DesiredMotion:
     ``ddQ`` of shape (len(t), ne).  For a scalar time the rows are dropped
     ((n,) and (ne,)), as in :class:`~flexopt.trajectories.TrajectorySample`.
     Outside [t0, tf] the motion is the rest state (Theta at its end value,
-    Q = Q' = Q'' = 0) and ``u_ff = h_r`` at rest (0 without gravity, the
-    static torque with gravity).
+    Q at the static equilibrium Q_eq(Theta) (0 without gravity), Q' = Q'' = 0)
+    and ``u_ff = h_r`` at rest (0 without gravity, the gravity torque with it).
     """
 
     t: np.ndarray
@@ -191,8 +117,12 @@ class RecursionResult:
     Q0, dQ0 : ndarray, shape (ne,)
         Q_d(t0), Q_d'(t0).  When the integration stopped early, the last state
         reached (at ``t_stop``); always finite.
+    Q_rest0, Q_restf : ndarray, shape (ne,)
+        The rest states Q_eq(Theta_0), Q_eq(Theta_f) (static equilibria under
+        gravity; zero without).  The recursion starts from (Q_restf, 0).
     e2 : float
-        |Q_d(t0)|^2 + |Q_d'(t0)|^2 (the |e|^2 of Fig. 3).
+        |Q_d(t0) - Q_rest0|^2 + |Q_d'(t0)|^2 (the |e|^2 of Fig. 3): the initial
+        elastic error against the state the plant starts from.
     t_stop : float
         Where the backward integration ended (``t0`` on success).
     solution : OdeSolution
@@ -224,7 +154,20 @@ class RecursionResult:
     rtol: float
     atol: float
     model: object = field(repr=False)
+    Q_rest0: np.ndarray | None = None
+    Q_restf: np.ndarray | None = None
     _ff_data: tuple | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        ne = self.Q0.shape[0]
+        for name in ("Q_rest0", "Q_restf"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.zeros(ne))
+
+    @property
+    def elastic_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Q_d(t0) - Q_rest0, Q_d'(t0)): the initial elastic error the joint feedback must absorb (Eq. 14)."""
+        return self.Q0 - self.Q_rest0, self.dQ0
 
     @property
     def ok(self) -> bool:
@@ -238,12 +181,16 @@ class RecursionResult:
         return np.concatenate([s.theta, self.Q0, s.dtheta, self.dQ0])
 
     def elastic(self, t):
-        """Q_d(t), Q_d'(t) from the dense output as one array (..., 2 ne); zero outside [t0, tf]."""
+        """Q_d(t), Q_d'(t) from the dense output as one array (..., 2 ne); at rest outside [t0, tf]
+        (Q_rest0 before t0, Q_restf after tf, zero velocity)."""
         self._require_ok()
+        ne = self.model.ne
         t_arr = np.asarray(t, dtype=np.float64)
         flat = np.atleast_1d(t_arr).ravel()
         inside = (flat >= self.t0) & (flat <= self.tf)
-        y = np.zeros((flat.size, 2 * self.model.ne))
+        y = np.zeros((flat.size, 2 * ne))
+        y[flat < self.t0, :ne] = self.Q_rest0
+        y[flat > self.tf, :ne] = self.Q_restf
         if inside.any():
             y[inside] = self.solution(flat[inside])
         return y[0] if t_arr.ndim == 0 else y.reshape(t_arr.shape + (2 * self.model.ne,))
@@ -283,12 +230,13 @@ class RecursionResult:
         n = model.n
         if self._ff_data is None:
             object.__setattr__(self, "_ff_data", (
-                _rhs_for(model).feedforward_at, self.trajectory.breakpoints, self.trajectory.coefficients,
-                self.solution.t_nodes, self.solution.dense_coeffs, model.params,
+                model.specialised(compiled).feedforward_at, self.trajectory.breakpoints,
+                self.trajectory.coefficients, self.solution.t_nodes, self.solution.dense_coeffs,
+                np.ascontiguousarray(self.Q_rest0), np.ascontiguousarray(self.Q_restf), model.params,
                 np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:])))
-        fn, x, c, tn, dc, p, K_ee, D_ee = self._ff_data
+        fn, x, c, tn, dc, r0, rf, p, K_ee, D_ee = self._ff_data
         out = np.empty(n)
-        if not fn(float(t), x, c, tn, dc, self.t0, self.tf, p, K_ee, D_ee, out):
+        if not fn(float(t), x, c, tn, dc, self.t0, self.tf, r0, rf, p, K_ee, D_ee, out):
             raise FloatingPointError(f"M_ee is not positive definite at t = {t}")
         return out
 
@@ -369,8 +317,10 @@ def backward_recursion(model, trajectory: JointTrajectory, rtol: float = 1e-8, a
         raise ValueError(f"max_deflection_ratio must be > 0, got {max_deflection_ratio!r}")
     ne = model.ne
     t0, tf = trajectory.t0, trajectory.tf
-    rhs = _rhs_for(model).elastic_rhs
-    sol = _integrate(rhs, tf, t0, np.zeros(2 * ne), _rhs_args(model, trajectory),
+    Q_rest0, Q_restf = _rest_states(model, trajectory)
+    y_end = np.zeros(2 * ne)
+    y_end[:ne] = Q_restf
+    sol = _integrate(model.specialised(compiled), tf, t0, y_end, _rhs_args(model, trajectory),
                      rtol=rtol, atol=atol, max_steps=max_steps, max_norm=max_norm)
     damped = bool(np.any(model.D != 0.0))
     status, message = _classify(sol, max_norm, damped)
@@ -387,9 +337,20 @@ def backward_recursion(model, trajectory: JointTrajectory, rtol: float = 1e-8, a
         message = (f"backward solution grew to a tip deflection of {peak:.3g} link lengths "
                    f"(bound max_deflection_ratio = {max_deflection_ratio:g})"
                    + (": modal damping makes the backward elastic dynamics anti-damped (Remark 2)" if damped else ""))
+    e = Q0 - Q_rest0
     return RecursionResult(
         status=status, message=message, trajectory=trajectory, t0=t0, tf=tf,
-        Q0=Q0, dQ0=dQ0, e2=float(Q0 @ Q0 + dQ0 @ dQ0), t_stop=float(sol.t_nodes[k]),
+        Q0=Q0, dQ0=dQ0, e2=float(e @ e + dQ0 @ dQ0), t_stop=float(sol.t_nodes[k]),
         solution=sol, stats=sol.stats, seconds=time.perf_counter() - start,
         peak_deflection_ratio=peak, rtol=float(rtol), atol=float(atol), model=model,
+        Q_rest0=Q_rest0, Q_restf=Q_restf,
     )
+
+
+def _rest_states(model, trajectory: JointTrajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Q_eq(Theta_d(t0)), Q_eq(Theta_d(tf)): the rest states of Eq. (12) (zero without gravity)."""
+    if not model.gravity_on:
+        z = np.zeros(model.ne)
+        return z, z.copy()
+    return (model.static_equilibrium(trajectory(trajectory.t0)),
+            model.static_equilibrium(trajectory(trajectory.tf)))

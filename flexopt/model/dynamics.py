@@ -129,6 +129,7 @@ class ArmModel:
             self.K[sl, sl] = ms.stiffness
             self.D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
         self.W = np.vstack([np.eye(self.n), np.zeros((self.ne, self.n))])
+        self._equilibria: dict[tuple, np.ndarray] = {}
 
     @property
     def gravity_on(self) -> bool:
@@ -244,6 +245,13 @@ class ArmModel:
         theta = np.asarray(theta, float).reshape(self.n)
         if not self.gravity_on:
             return np.zeros(self.ne)
+        key = (tuple(theta), tol)
+        hit = self._equilibria.get(key)
+        if hit is None:
+            hit = self._equilibria[key] = self._newton_equilibrium(theta, tol, max_iter)
+        return hit.copy()
+
+    def _newton_equilibrium(self, theta, tol, max_iter) -> np.ndarray:
         n, ne = self.n, self.ne
         K_ee = self.K[n:, n:]
         z = np.zeros(self.N)

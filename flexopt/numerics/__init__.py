@@ -1,5 +1,8 @@
-"""Generic compiled numerics (no physics): numba DOP853 integrator with dense output."""
+"""Generic compiled numerics (no physics): numba DOP853 integrator with dense output, the on-disk
+kernel cache (:mod:`~flexopt.numerics.jitcache`, imported first so that every flexopt kernel uses it)
+and per-structure kernel modules (:mod:`~flexopt.numerics.specialise`)."""
 
+from flexopt.numerics import jitcache  # noqa: F401  (installs the cache locator before any kernel is defined)
 from flexopt.numerics.ode import (
     STATUS_BLOW_UP,
     STATUS_MAX_STEPS,

@@ -11,6 +11,12 @@ writes each index and data file to a unique temporary name and renames it
 into place (``os.replace``), so processes that populate the cache at the
 same time never see a partial file; the worst case is that both compile.
 
+Functions as arguments: numba lowers a jit function used as a VALUE (e.g.
+``dop853_solve(rhs, ...)`` with ``rhs`` a global) as the address of the Python
+dispatcher object, which makes the caller uncacheable.  :func:`static` wraps a
+jit function for exactly that use: typed as the function (calls resolve at
+compile time, as before), lowered as nothing, so the caller caches.
+
 Freshness: numba checks only the source file of the function it loads, but a
 cached kernel embeds the machine code of every kernel it calls (the
 integrator, the model, the trajectory evaluation) and the constants it reads
@@ -29,8 +35,11 @@ import os
 from pathlib import Path
 
 import numba
+from numba import types
+from numba.core.imputils import lower_constant
+from numba.extending import models, register_model, typeof_impl
 
-__all__ = ["njit", "cache_root", "numba_cache_dir", "module_stamp", "LOCATOR_INSTALLED"]
+__all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "LOCATOR_INSTALLED"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -144,3 +153,42 @@ def njit(fn=None, **options):
     if fn is None:
         return lambda f: numba.njit(**options)(f)
     return numba.njit(**options)(fn)
+
+
+class _StaticFunctionType(types.Dispatcher):
+    """Type of a :func:`static` jit function: the dispatcher's type, with no run-time value."""
+
+    def __init__(self, dispatcher):
+        super().__init__(dispatcher)
+        self.name = f"static({dispatcher})"
+
+
+register_model(_StaticFunctionType)(models.OpaqueModel)
+
+
+@lower_constant(_StaticFunctionType)
+def _lower_static(context, builder, ty, pyval):
+    return context.get_dummy_value()
+
+
+class StaticFunction:
+    """A jit function to pass to other jit functions from cached code (see :func:`static`)."""
+
+    __slots__ = ("dispatcher",)
+
+    def __init__(self, dispatcher):
+        self.dispatcher = dispatcher
+
+    def __repr__(self) -> str:
+        return f"static({self.dispatcher.__name__})"
+
+
+@typeof_impl.register(StaticFunction)
+def _typeof_static(val, c):
+    return _StaticFunctionType(val.dispatcher)
+
+
+def static(dispatcher) -> StaticFunction:
+    """``dispatcher`` as a compile-time function argument: ``dop853_solve(static(rhs), ...)`` inside a
+    cached kernel stays cacheable (module docstring)."""
+    return StaticFunction(dispatcher)

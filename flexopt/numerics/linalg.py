@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from .jitcache import njit
 
-@numba.njit(cache=True)
+
+@njit
 def cholesky_solve(A, b, out):
     """Solve A x = b for a small symmetric positive definite A, in place in ``out``.
 
@@ -40,7 +41,7 @@ def cholesky_solve(A, b, out):
     return True
 
 
-@numba.njit(cache=True)
+@njit
 def spd_solve(A, b, out):
     """Solve A x = b for a small symmetric positive definite A into ``out`` (Cholesky, one division per row).
 

@@ -3,7 +3,7 @@
 Everything here runs in numba nopython mode; the right-hand side is a numba-jitted
 function passed as an argument (no Python callbacks)::
 
-    @njit(cache=True)
+    @njit
     def rhs(t, y, args, out):      # writes dy/dt into out (float64 1-D)
         ...
 
@@ -30,11 +30,13 @@ Status codes: 0 success, 1 max_steps exceeded, 2 blow-up (``max|y| > max_norm``)
 
 Python API: ``integrate(...) -> OdeSolution``.
 
-Caching: the functions that take ``rhs`` as an argument are compiled per process
-and NOT cached on disk.  Right-hand sides are usually closures over generated
-model kernels; a disk cache index would record those per-process modules and a
-later process that never imported them fails to unpickle it.  The arithmetic
-helpers that do not take ``rhs`` are cached.
+Caching: the functions that take ``rhs`` as an argument are not cached themselves
+(numba keys a function that receives another by that function's identity, which
+no later process shares).  Callers that want a cached integration define a
+module-level cached kernel that calls ``dop853_solve(their_rhs, ...)`` with
+``their_rhs`` a global: the specialisation is compiled into, and cached with,
+that kernel (e.g. :func:`flexopt.control.compiled.backward_solve`).  The
+arithmetic helpers that do not take ``rhs`` are cached.
 
 The DOP853 coefficients below are copied from SciPy
 (``scipy/integrate/_ivp/dop853_coefficients.py``, BSD-3-Clause), which in turn takes
@@ -46,7 +48,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit as _numba_njit
+
+from .jitcache import njit
 
 __all__ = [
     "STATUS_SUCCESS",
@@ -277,7 +281,7 @@ _ERROR_EXPONENT = -1.0 / 8.0  # error estimator order 7
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit
 def _rms_norm_scaled(x, scale):
     s = 0.0
     for i in range(x.shape[0]):
@@ -286,7 +290,7 @@ def _rms_norm_scaled(x, scale):
     return np.sqrt(s / x.shape[0])
 
 
-@njit  # not cached: rhs is a per-process closure (see module docstring)
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, ytmp, ftmp):
     """Initial |h| as scipy's select_initial_step (1 RHS evaluation)."""
     n = y0.shape[0]
@@ -321,7 +325,7 @@ def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, 
     return min(100.0 * h0, h1, interval)
 
 
-@njit(cache=True)
+@njit
 def _stage_input(y, h, K, s, ytmp):
     """ytmp = y + h * sum_{j<s} A[s, j] K[j]  (rhs-independent, cached)."""
     n = y.shape[0]
@@ -332,7 +336,7 @@ def _stage_input(y, h, K, s, ytmp):
         ytmp[i] = y[i] + h * acc
 
 
-@njit(cache=True)
+@njit
 def _solution_update(y, h, K, y_new):
     """y_new = y + h * sum_j B[j] K[j]."""
     n = y.shape[0]
@@ -343,7 +347,7 @@ def _solution_update(y, h, K, y_new):
         y_new[i] = y[i] + h * acc
 
 
-@njit(cache=True)
+@njit
 def _error_norm(y, y_new, h, K, rtol, atol):
     """scipy DOP853._estimate_error_norm: err5 with err3 correction, RMS-scaled."""
     n = y.shape[0]
@@ -365,7 +369,7 @@ def _error_norm(y, y_new, h, K, rtol, atol):
     return abs(h) * e5s / np.sqrt((e5s + 0.01 * e3s) * n)
 
 
-@njit(cache=True)
+@njit
 def _dense_from_stages(y, y_new, h, K, out):
     """out (8, n): row 0 = y_old, rows 1..7 = scipy's F[0..6] (needs K[0:16])."""
     n = y.shape[0]
@@ -385,7 +389,7 @@ def _dense_from_stages(y, y_new, h, K, out):
 # The functions below take ``rhs`` as an argument, so numba specialises them per RHS
 # and (as of numba 0.68) cannot reuse them from the on-disk cache in a new process:
 # keep them thin; the arithmetic lives in the cached rhs-independent kernels above.
-@njit  # not cached: rhs is a per-process closure (see module docstring)
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
     """One DOP853 attempt from (t, y) with step h; K[0] must hold f(t, y).
 
@@ -400,7 +404,7 @@ def _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
     return _error_norm(y, y_new, h, K, rtol, atol)
 
 
-@njit  # not cached: rhs is a per-process closure (see module docstring)
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def _dense_coeffs_step(rhs, t, y, y_new, h, args, K, ytmp, out):
     """7th-order continuous extension for the accepted step (3 RHS evaluations)."""
     for s in range(_N_STAGES + 1, _N_STAGES_EXTENDED):
@@ -409,7 +413,7 @@ def _dense_coeffs_step(rhs, t, y, y_new, h, args, K, ytmp, out):
     _dense_from_stages(y, y_new, h, K, out)
 
 
-@njit(cache=True)
+@njit
 def _all_finite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -417,7 +421,7 @@ def _all_finite(x):
     return True
 
 
-@njit(cache=True)
+@njit
 def _max_abs(x):
     m = 0.0
     for i in range(x.shape[0]):
@@ -427,7 +431,7 @@ def _max_abs(x):
     return m
 
 
-@njit(cache=True)
+@njit
 def _grow(t_nodes, y_nodes, dense, cap):
     new_cap = 2 * cap
     n = y_nodes.shape[1]
@@ -447,7 +451,7 @@ def _grow(t_nodes, y_nodes, dense, cap):
     return t2, y2, d2, new_cap
 
 
-@njit(cache=True)
+@njit
 def _trim(t_nodes, y_nodes, dense, m):
     n = y_nodes.shape[1]
     t2 = np.empty(m + 1)
@@ -464,7 +468,7 @@ def _trim(t_nodes, y_nodes, dense, m):
     return t2, y2, d2
 
 
-@njit  # not cached: rhs is a per-process closure (see module docstring)
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_step):
     """Integrate y' = rhs(t, y, args) from t0 to t1 (t1 < t0 allowed) with dense output.
 
@@ -575,7 +579,7 @@ def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_s
     return status, t_out, y_out, d_out, n_steps, n_rhs, n_rejected
 
 
-@njit(cache=True)
+@njit
 def _find_interval(t_nodes, t):
     """Index k with t between t_nodes[k] and t_nodes[k+1] (either ordering), clamped."""
     m = t_nodes.shape[0] - 1
@@ -594,7 +598,7 @@ def _find_interval(t_nodes, t):
     return lo
 
 
-@njit(cache=True)
+@njit
 def _dense_eval_step(t_nodes, dense_coeffs, k, t, out):
     n = dense_coeffs.shape[2]
     t_old = t_nodes[k]
@@ -612,7 +616,7 @@ def _dense_eval_step(t_nodes, dense_coeffs, k, t, out):
         out[i] = acc + dense_coeffs[k, 0, i]
 
 
-@njit(cache=True)
+@njit
 def dense_eval(t_nodes, dense_coeffs, t, out):
     """Dense output y(t) into out (n,); nodes may be ascending or descending.
 
@@ -625,7 +629,7 @@ def dense_eval(t_nodes, dense_coeffs, t, out):
     _dense_eval_step(t_nodes, dense_coeffs, k, t, out)
 
 
-@njit(cache=True)
+@njit
 def dense_eval_many(t_nodes, dense_coeffs, ts, out):
     """Dense output at each ts[j] into out[j, :]."""
     if dense_coeffs.shape[0] == 0:
@@ -635,7 +639,7 @@ def dense_eval_many(t_nodes, dense_coeffs, ts, out):
         _dense_eval_step(t_nodes, dense_coeffs, k, ts[j], out[j])
 
 
-@njit  # not cached: rhs is a per-process closure (see module docstring)
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
     """Integrate from t to t_end without dense output (e.g. one zero-order-hold period).
 

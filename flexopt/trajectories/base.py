@@ -15,9 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from scipy.interpolate import PPoly
+
+from ..numerics.jitcache import njit
 
 __all__ = ["TrajectorySample", "JointTrajectory", "eval_ppoly"]
 
@@ -151,7 +152,7 @@ class JointTrajectory:
                 f"intervals={self.n_intervals}, degree={self.degree})")
 
 
-@numba.njit(cache=True)
+@njit
 def eval_ppoly(x, c, t, out_theta, out_dtheta, out_ddtheta):
     """Eq. (9) in compiled code: theta, theta', theta'' of a scipy-layout PPoly at scalar ``t``.
 

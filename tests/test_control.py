@@ -102,15 +102,28 @@ def test_rest_at_tf_by_construction_and_rest_outside(model, slow):
 
 
 def test_static_feedforward_with_gravity():
-    """Outside [t0, tf] u_ff is h_r at rest: the static gravity torque of the arm held at Theta (Q = 0)."""
+    """Outside [t0, tf] the desired state rests at the static equilibrium Q_eq(Theta) (not Q = 0) and
+    u_ff is h_r there: the torque that holds the sagging arm."""
     model = ArmModel(Arm(table1().links, gravity=9.81))
     rec = backward_recursion(model, quintic([0.3, -0.2], [0.5, 0.1], 4.0))
     assert rec.ok
     d = rec.desired(np.array([-0.5, 4.5]))
     for i, th in enumerate(([0.3, -0.2], [0.5, 0.1])):
-        h = model.bias(np.r_[th, np.zeros(model.ne)], np.zeros(model.N))
+        Q_eq = model.static_equilibrium(th)
+        q = np.r_[th, Q_eq]
+        assert np.allclose(d.Q[i], Q_eq, rtol=0, atol=1e-12) and np.all(d.dQ[i] == 0)
+        # at rest: K_ee Q + h_e = 0 (the elastic rows balance), and u_ff = h_r
+        h = model.bias(q, np.zeros(model.N))
+        assert np.allclose(model.K[model.n:, model.n:] @ Q_eq + h[model.n:], 0.0, atol=1e-9)
         assert np.allclose(d.u_ff[i], h[:model.n], rtol=1e-12)
-        assert np.abs(h[:model.n]).max() > 1.0
+        assert np.allclose(model.rest_torque(th), h[:model.n], rtol=1e-12)
+        assert np.allclose(rec.feedforward_at([-0.5, 4.5][i]), h[:model.n], rtol=1e-12)
+        # the sag matters: the torque differs from the one of the arm held straight (Q = 0)
+        h0 = model.bias(np.r_[th, np.zeros(model.ne)], np.zeros(model.N))
+        assert np.abs(h[:model.n] - h0[:model.n]).max() > 0.01 * np.abs(h0[:model.n]).max()
+    assert np.allclose(rec.Q_restf, model.static_equilibrium([0.5, 0.1]))
+    e = rec.Q0 - rec.Q_rest0
+    assert rec.e2 == pytest.approx(e @ e + rec.dQ0 @ rec.dQ0)
 
 
 def test_faster_motion_has_much_larger_initial_elastic_error(model, slow):

@@ -336,11 +336,11 @@ def add_elastic_dynamics(m, model, T: float, theta_at, with_torque: bool) -> Non
             m.dyn.add(e == 0.0)
 
 
-def add_terminal_rest(m) -> None:
-    """Eq. (12): Q_d(tf) = 0, Q_d'(tf) = 0."""
+def add_terminal_rest(m, Q_rest=None) -> None:
+    """Eq. (12): Q_d(tf) = Q_rest (the static equilibrium Q_eq(Theta_f); 0 without gravity), Q_d'(tf) = 0."""
     m.rest = pyo.ConstraintList()
     for i in m.I:
-        m.rest.add(m.Q[i, m.s_last] == 0.0)
+        m.rest.add(m.Q[i, m.s_last] == (0.0 if Q_rest is None else float(Q_rest[i])))
         m.rest.add(m.dQ[i, m.s_last] == 0.0)
 
 
@@ -371,15 +371,17 @@ def torque_integrand(umax: np.ndarray):
     return lambda m, s: sum(inv[k] * m.u[k, s] ** 2 for k in m.Kj)
 
 
-def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray):
-    """Eq. (14) on the states at s = 0, as a Pyomo expression."""
+def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray, Q_rest=None):
+    """Eq. (14) on the states at s = 0 (Q measured from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
     s0 = m.s_first
     ne = K1.shape[0]
+    z = np.zeros(ne) if Q_rest is None else np.asarray(Q_rest, float)
+    dq = [m.Q[i, s0] - float(z[i]) if z[i] != 0.0 else m.Q[i, s0] for i in range(ne)]
     e = 0.0
     for i in range(ne):
         for j in range(ne):
             if K1[i, j] != 0.0:
-                e = e + 0.5 * float(K1[i, j]) * m.Q[i, s0] * m.Q[j, s0]
+                e = e + 0.5 * float(K1[i, j]) * dq[i] * dq[j]
             if K2[i, j] != 0.0:
                 e = e + 0.5 * float(K2[i, j]) * m.dQ[i, s0] * m.dQ[j, s0]
     return e
@@ -516,6 +518,12 @@ class CollocationPlanProblem:
         """Motion duration t_f - t_0 (the time scale of s)."""
         return self.family.T
 
+    @property
+    def rest_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Q_eq(Theta_0), Q_eq(Theta_f): the elastic rest states (static equilibria; 0 without gravity)."""
+        fam = self.family
+        return self.model.static_equilibrium(fam.theta0), self.model.static_equilibrium(fam.thetaf)
+
     # -- costs of a trajectory by recursion --------------------------------
     def recursion(self, B):
         """Backward recursion (Eq. 11-12) along the Eq. (15) trajectory of B."""
@@ -525,7 +533,7 @@ class CollocationPlanProblem:
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
             return float("inf"), float("inf")
-        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        J = initial_elastic_cost(*rec.elastic_error, self.K1, self.K2)
         if not self.with_torque:
             return J, J
         return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
@@ -587,8 +595,9 @@ class CollocationPlanProblem:
         discretize(m, opts.nfe, opts.ncp, opts.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
         add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_torque)
-        add_terminal_rest(m)
-        cost = elastic_cost_expr(m, self.K1, self.K2)
+        rest0, restf = self.rest_states
+        add_terminal_rest(m, restf)
+        cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.with_torque:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
@@ -619,7 +628,7 @@ class CollocationPlanProblem:
         fam, ne = self.family, self.model.ne
         B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
         s, Q, dQ = grid_values(m, ne)
-        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        J = initial_elastic_cost(Q[0] - self.rest_states[0], dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.with_torque else 0.0
         good = np.all(np.isfinite(B))
         Jr, Jtr = self._costs(self.recursion(B)) if good else (float("inf"), float("inf"))

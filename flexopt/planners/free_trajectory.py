@@ -205,7 +205,7 @@ class FreeTrajectoryProblem:
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
             return float("inf"), float("inf")
-        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        J = initial_elastic_cost(*rec.elastic_error, self.K1, self.K2)
         if self.torque_weight == 0:
             return J, J
         return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
@@ -273,7 +273,8 @@ class FreeTrajectoryProblem:
         m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dddth_ds[k, s] == T * m.jerk[k, s])
         add_elastic_dynamics(m, model, T, lambda s: ([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
                                                      [m.ddth[k, s] for k in range(n)]), self.with_u)
-        add_terminal_rest(m)
+        rest0, restf = self.model.static_equilibrium(self.theta0), self.model.static_equilibrium(self.thetaf)
+        add_terminal_rest(m, restf)
         m.bc = pyo.ConstraintList()
         for k in range(n):
             m.bc.add(m.th[k, m.s_first] == float(self.theta0[k]))
@@ -284,7 +285,7 @@ class FreeTrajectoryProblem:
         T3 = T**3
         inv = 1.0 / self._jerk_norm
         add_quadrature(m, "r", lambda m, s: inv * sum((T3 * m.jerk[k, s]) ** 2 for k in m.Kq))
-        cost = elastic_cost_expr(m, self.K1, self.K2)
+        cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.torque_weight > 0:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
@@ -336,7 +337,7 @@ class FreeTrajectoryProblem:
         t = self.tf * pts
         finite = all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
         traj = hermite_trajectory(t, th, dth, ddth) if finite else self._quintic_traj
-        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        J = initial_elastic_cost(Q[0] - self.model.static_equilibrium(self.theta0), dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.torque_weight > 0 else 0.0
         R = float(pyo.value(m.r[m.s_last]))
         rec = self.recursion(traj)

@@ -182,7 +182,7 @@ class OptimalPlanProblem:
         return u / self.u_max[None, :]
 
     def residuals(self, B) -> np.ndarray:
-        """r(B) with J~ = 1/2 |r|^2: (L1^T Q0, L2^T Q0', sqrt(2 w omega_k) u(t_k)/u_max); large finite on failure."""
+        """r(B) with J~ = 1/2 |r|^2: (L1^T (Q0 - Q_rest0), L2^T Q0', sqrt(2 w omega_k) u(t_k)/u_max); large finite on failure."""
         rec = self.recursion(B)
         return self._residuals(rec)
 
@@ -191,7 +191,8 @@ class OptimalPlanProblem:
         if not rec.ok:
             r = np.full(2 * self.model.ne + n_tq, np.sqrt(2 * self.penalty / (2 * self.model.ne + n_tq)))
             return r
-        r = [self.L1.T @ rec.Q0, self.L2.T @ rec.dQ0]
+        eQ, edQ = rec.elastic_error
+        r = [self.L1.T @ eQ, self.L2.T @ edQ]
         if n_tq:
             v = self._torque_samples(rec) * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]
             r.append(v.ravel())
@@ -202,7 +203,7 @@ class OptimalPlanProblem:
         rec = self.recursion(B)
         if not rec.ok:
             return _Evaluation(float("inf"), float("inf"), float("inf"), rec)
-        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        J = initial_elastic_cost(*rec.elastic_error, self.K1, self.K2)
         tt = 0.0
         if self.torque_weight > 0:
             tt = float(np.sum(self._tq_w[:, None] * self._torque_samples(rec) ** 2))
@@ -276,8 +277,11 @@ class OptimalPlanProblem:
                 raise _TargetReached
             return r
 
+        history: list[float] = []
+
         def callback(*args, **kw):
             state.iterations += 1
+            history.append(state.best_f)
             if on_iteration is not None:
                 on_iteration(IterationInfo(state.iterations, self.to_B(state.best_x), state.best_f,
                                            self.n_recursions - n0, time.perf_counter() - start))
@@ -308,6 +312,9 @@ class OptimalPlanProblem:
                 r = so.minimize(f, x0, method=method, options=opts, callback=callback)
                 status = "converged" if r.success else ("max_iterations" if r.nit >= opts["maxiter"] else "failed")
                 message = str(r.message)
+                if status == "failed" and _stalled_at_noise(method, r, history):
+                    status = "converged"
+                    message += " (line search stalled at the recursion's accuracy: converged)"
         except _TargetReached:
             status, message = "target_reached", f"J~ <= target {target:g}"
         return self._result(state, method, status, message, time.perf_counter() - start, self.n_recursions - n0)
@@ -352,6 +359,20 @@ class OptimalPlanProblem:
             n_recursions=n_rec, seconds=seconds, method=method, m=self.family.m, torque_term=e.torque_term,
             history=np.array(state.history, dtype=float).reshape(-1, 2),
         )
+
+
+#: relative change of J~ between the last two iterations below which an L-BFGS-B line-search failure means
+#: convergence: J~ comes from a recursion at rtol ~ 1e-8 and finite-difference gradients, so it is noisy
+#: well above the method's own tolerances
+_NOISE_FLOOR = 1e-8
+
+
+def _stalled_at_noise(method: str, r, history: list[float]) -> bool:
+    """L-BFGS-B's "ABNORMAL" line-search exit after iterations that no longer change J~ beyond its noise."""
+    if method != "l-bfgs-b" or getattr(r, "status", None) != 2 or len(history) < 2:
+        return False
+    f1, f2 = history[-2], history[-1]
+    return bool(np.isfinite(f2) and abs(f1 - f2) <= _NOISE_FLOOR * max(abs(f2), 1e-300))
 
 
 def _forward_jacobian(fun, h: float, last: dict):

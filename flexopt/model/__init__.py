@@ -1,8 +1,9 @@
-"""The arm model layer: links, clamped modes, the symbolic Lagrangian and ArmModel (paper Sec. 2)."""
+"""The arm model layer: links and actuators, clamped modes, the recursive equations of motion and ArmModel
+(paper Sec. 2); the symbolic Lagrangian survives as the tests' oracle."""
 
 from .dynamics import ArmModel, Energy, Partition
-from .links import PRESETS, Arm, Link, preset, table1
+from .links import PRESETS, Actuator, Arm, Link, preset, table1, table1_vertical, three_link
 from .modes import ModeShapes, clamped_modes, modes_for_link
 
-__all__ = ["Arm", "ArmModel", "Energy", "Link", "ModeShapes", "PRESETS", "Partition",
-           "clamped_modes", "modes_for_link", "preset", "table1"]
+__all__ = ["Actuator", "Arm", "ArmModel", "Energy", "Link", "ModeShapes", "PRESETS", "Partition",
+           "clamped_modes", "modes_for_link", "preset", "table1", "table1_vertical", "three_link"]

@@ -230,7 +230,57 @@ def table1(modes: int | tuple[int, ...] = 2) -> Arm:
     return arm.with_modes(modes)
 
 
-PRESETS = {"table1": table1}
+#: steel (E, density) used to read Table 1 as strips and to derive the presets below
+_E_STEEL, _RHO_STEEL = 210e9, 7850.0
+_E_ALU, _RHO_ALU = 70e9, 2700.0
+
+
+def _strip(length: float, width: float, thickness: float, E: float, density: float, **kw) -> Link:
+    """A link cut from a rectangular strip: rho = density b d, EI = E b d^3 / 12."""
+    return Link(length=length, rho=density * width * thickness, EI=E * width * thickness**3 / 12.0, **kw)
+
+
+def three_link(modes: int | tuple[int, ...] = 2) -> Arm:
+    """A three-link planar arm in the horizontal plane, in the spirit of the Table-1 testbed.
+
+    Aluminium strips (E = 70 GPa, 2700 kg/m^3), 0.6 / 0.5 / 0.4 m long, 50 x 4,
+    40 x 3 and 30 x 2 mm in section (so rho = 0.54 / 0.32 / 0.16 kg/m and
+    EI = 18.7 / 6.3 / 1.4 N m^2, the same decreasing stiffness towards the tip
+    as Table 1).  The tip loads are the next joints' geared DC motors with
+    their hubs (1.2 kg, 1e-3 kg m^2 and 0.6 kg, 3e-4 kg m^2: small servo motors
+    with gearheads) and a 0.2 kg payload; hub inertias 2e-3, 6e-4 and 1.5e-4
+    kg m^2 as in Table 1's range.  Clamped first modes 2-3 Hz, as the testbed's.
+    """
+    links = (
+        _strip(0.6, 0.050, 0.004, _E_ALU, _RHO_ALU, m_tip=1.2, J_tip=1e-3, J_hub=2e-3),
+        _strip(0.5, 0.040, 0.003, _E_ALU, _RHO_ALU, m_tip=0.6, J_tip=3e-4, J_hub=6e-4),
+        _strip(0.4, 0.030, 0.002, _E_ALU, _RHO_ALU, m_tip=0.2, J_tip=5e-5, J_hub=1.5e-4),
+    )
+    return Arm(links=links, name="three_link").with_modes(modes)
+
+
+def table1_vertical(modes: int | tuple[int, ...] = 2) -> Arm:
+    """The Table-1 arm rebuilt to move in a VERTICAL plane (gravity 9.81 m/s^2 along -y).
+
+    Table 1's links read as steel strips (E = 210 GPa, 7850 kg/m^3) are 86 and
+    90 mm wide (from rho = 2.032 / 0.706 kg/m at d = 3 / 1 mm; their EI then
+    come out at 41 and 1.6 N m^2 against Table 1's 47 and 1.7).  Under gravity
+    those links would sag by some 0.6 m, far outside a small-deflection model,
+    so this preset keeps the lengths, widths, tip loads and hubs of Table 1 and
+    thickens the strips to 10 and 4 mm: rho = 6.75 / 2.83 kg/m, EI = 1505 /
+    101 N m^2, and the static sag at the horizontal is about 2.7 % and 1 % of
+    the link lengths.
+    """
+    t1 = table1()
+    l1, l2 = t1.links
+    links = (
+        _strip(l1.length, 0.086, 0.010, _E_STEEL, _RHO_STEEL, m_tip=l1.m_tip, J_tip=l1.J_tip, J_hub=l1.J_hub),
+        _strip(l2.length, 0.090, 0.004, _E_STEEL, _RHO_STEEL, m_tip=l2.m_tip, J_tip=l2.J_tip, J_hub=l2.J_hub),
+    )
+    return Arm(links=links, gravity=9.81, name="table1_vertical").with_modes(modes)
+
+
+PRESETS = {"table1": table1, "three_link": three_link, "table1_vertical": table1_vertical}
 
 
 def preset(name: str, modes: int | tuple[int, ...] = 2) -> Arm:

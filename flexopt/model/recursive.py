@@ -49,20 +49,18 @@ from .layout import (LINK_J_HUB, LINK_J_ROTOR, LINK_J_TIP, LINK_L, LINK_M, LINK_
 __all__ = ["arm_terms", "forward_kinematics"]
 
 
-def arm_terms(q, qd, p, mass, do_bias, M, h, work):
+def arm_terms(q, qd, p, do_mass, do_bias, M, h, work):
     """Eq. (2): ``M = M(q)`` and ``h = h(q, q')`` by the link-by-link recursion.
 
     ``q``, ``qd``: generalized coordinates and velocities (N,); ``p``: the
     parameter vector of :mod:`flexopt.model.layout`; ``work``: scratch (6, N).
-    ``mass``: 0 leaves ``M`` alone, 1 fills it, 2 fills all but the joint-joint
-    block ``M[:n, :n]`` (enough for the elastic rows, Eq. 5 / 11).  ``do_bias``:
-    fill ``h`` (Coriolis, centrifugal and gravity; no stiffness, damping or
-    friction).
+    ``do_mass``: fill ``M``; ``do_bias``: fill ``h`` (Coriolis, centrifugal and
+    gravity; no stiffness, damping or friction).
     """
     n = int(p[0])
     grav = p[1]
     N = q.shape[0]
-    if mass:
+    if do_mass:
         for a in range(N):
             for b in range(a, N):
                 M[a, b] = 0.0
@@ -120,7 +118,7 @@ def arm_terms(q, qd, p, mass, do_bias, M, h, work):
         mtot = mb + mt
         Mxw = -(W0 + mt * wL)
         Myw = s1 + mt * L
-        if mass:
+        if do_mass:
             WW = 0.0
             for j in range(m):
                 acc = 0.0
@@ -135,8 +133,7 @@ def arm_terms(q, qd, p, mass, do_bias, M, h, work):
                 Gw[c] = Mxw * Ax[c] + Myw * Ay[c] + Mww * gw[c]
             for a in range(nc):  # J^T M_i J on the active columns (upper triangle: ca < cb)
                 ca = a if a <= i else a + n - i - 1
-                b0 = a if (mass == 1 or ca >= n) else i + 1
-                for b in range(b0, nc):
+                for b in range(a, nc):
                     cb = b if b <= i else b + n - i - 1
                     M[ca, cb] = M[ca, cb] + Ax[ca] * Gx[cb] + Ay[ca] * Gy[cb] + gw[ca] * Gw[cb]
             for j in range(m):
@@ -149,8 +146,7 @@ def arm_terms(q, qd, p, mass, do_bias, M, h, work):
                 for k in range(j, m):
                     M[cj, qo + k] = M[cj, qo + k] + (p[mb0 + j * m + k] + mt * p[pl0 + j] * p[pl0 + k]
                                                      + Jt * p[dl0 + j] * p[dl0 + k])
-            if mass == 1:
-                M[i, i] = M[i, i] + p[o + LINK_J_ROTOR]
+            M[i, i] = M[i, i] + p[o + LINK_J_ROTOR]
         # bias accelerations: beam and tip mass (rotary inertias have none: constant Jacobians)
         om2 = om * om
         aPx = ax - om2 * L - 2.0 * om * dwL
@@ -196,7 +192,7 @@ def arm_terms(q, qd, p, mass, do_bias, M, h, work):
         ax = bx
         om = om + dLQd + qd[i + 1]
         qo += m
-    if mass:
+    if do_mass:
         for a in range(N):
             for b in range(a + 1, N):
                 M[b, a] = M[a, b]

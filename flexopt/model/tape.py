@@ -360,7 +360,7 @@ def trace_arm(p, symbolic_params: bool = False) -> ArmPrograms:
         qda[:] = qd
         M = _ozeros((N, N))
         h = _ozeros(N)
-        traced(recursive.arm_terms)(qa, qda, pv, 1, True, M, h, _ozeros((6, N)))
+        traced(recursive.arm_terms)(qa, qda, pv, True, True, M, h, _ozeros((6, N)))
     both = tape.program([M[i, j] for i in range(N) for j in range(i, N)] + list(h))
     elastic = tape.program([M[i, j] for i in range(n, N) for j in range(N)] + list(h[n:]))
     return ArmPrograms(n, N, both, elastic, symbolic_params)

@@ -23,12 +23,10 @@ forward_kinematics = njit(recursive.forward_kinematics)
 @njit
 def terms_both(q, qd, p, M, h, w):
     """M(q) into M (N, N) and h(q, q') into h (N,)."""
-    _arm_terms(q, qd, p, 1, True, M, h, w)
+    _arm_terms(q, qd, p, True, True, M, h, w)
     return 0
 
 
-@njit
-def terms_elastic(q, qd, p, M, h, w):
-    """Rows n: of M(q) and h(q, q') into M[n:, :] and h[n:]."""
-    _arm_terms(q, qd, p, 2, True, M, h, w)
-    return 0
+#: rows n: of M(q) and h(q, q'): here all of them (one compiled function, not two; the joint block is ~ (n/N)^2
+#: of the work), the straight-line provider computes the elastic rows only
+terms_elastic = terms_both

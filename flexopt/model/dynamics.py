@@ -151,7 +151,10 @@ class ArmModel:
         if self.backend == "generic":
             return module
         prov = unrolled.provider(self.params)
-        return specialise.instance(module, self.structure_key, {"flexopt.model.terms": prov.__name__})
+        inst = specialise.instance(module, self.structure_key, {"flexopt.model.terms": prov.__name__})
+        if hasattr(module, "key"):
+            inst.key = self.structure_key
+        return inst
 
     @cached_property
     def kernels(self) -> ModuleType:

@@ -32,6 +32,9 @@ from .layout import LINK_COULOMB, LINK_COULOMB_VELOCITY, LINK_VISCOUS
 from .terms import forward_kinematics
 from .terms import terms_both, terms_elastic  # specialise
 
+#: identifies the compiled structure (``"generic"`` here; a per-structure copy carries its structure key)
+key = "generic"
+
 __all__ = ["mass_matrix", "bias", "elastic_rows", "gravity_potential", "tip_positions", "joint_friction",
            "terms_both", "terms_elastic", "forward_dynamics", "plant_rhs"]
 

@@ -180,7 +180,8 @@ def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: fl
 
 
 def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -> SampledLoop:
-    """Eq. (13) under a zero-order hold, linearised at (Theta, Q = 0, at rest): the recursion and its spectrum.
+    """Eq. (13) under a zero-order hold, linearised at rest at Theta (Q = Q_eq(Theta), 0 without gravity):
+    the recursion and its spectrum.
 
     Parameters
     ----------
@@ -219,8 +220,8 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
     Kp = np.broadcast_to(np.asarray(Kp, float), (n,)).copy()
     Kd = np.broadcast_to(np.asarray(Kd, float), (n,)).copy()
     x = np.zeros(2 * N)
-    x[:n] = th
-    u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
+    x[:N] = plant.rest_state(th)  # Q at the static equilibrium (0 without gravity)
+    u_static = plant.rest_torque(th)  # the torque that holds it there (0 without gravity)
     lin = linearise(plant, x, u_static)
     Phi, Gamma = _zoh(lin.A, lin.B, Ts)
     A = _recursion_matrix(Phi, Gamma, n, N, Kp, Kd, velocity, filter_coefficient(Ts, fc), Ts)
@@ -230,7 +231,7 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
 
 
 def sampled_loop_spectral_radius(plant: ArmModel, gain, options, theta, t: float = 0.0) -> float:
-    """Spectral radius of the sampled closed loop at (Theta, Q = 0) (< 1: locally stable); see :func:`sampled_closed_loop`."""
+    """Spectral radius of the sampled closed loop at rest at Theta (< 1: locally stable); see :func:`sampled_closed_loop`."""
     return sampled_closed_loop(plant, gain, options, theta, t).spectral_radius
 
 

@@ -16,7 +16,7 @@ from flexopt.control import (
     schedule_gain,
 )
 from flexopt.model.dynamics import ArmModel
-from flexopt.model.links import Arm, table1
+from flexopt.model.links import Arm, table1, table1_vertical
 from flexopt.trajectories import quintic
 
 THF = np.array([np.pi / 2, np.pi / 2])
@@ -317,3 +317,19 @@ def test_sampled_schedule_tends_to_continuous_and_flags_slow_sampling(model, slo
     slow_zoh = schedule_gain(model, slow, t_grid=t, sample_period=5e-3)
     assert not slow_zoh.feasible.any()
     assert np.all(slow_zoh.abscissa > -slow_zoh.sigma)
+
+
+def test_recursion_along_a_constant_trajectory_stays_at_the_equilibrium():
+    """Under gravity, Theta_d constant: Eq. (11) from (Q_eq, 0) stays at (Q_eq, 0), so |e|^2 = 0 and u_ff = h_r."""
+    model = ArmModel(table1_vertical())
+    th = np.array([0.4, -0.3])
+    rec = backward_recursion(model, quintic(th, th, 2.0))
+    assert rec.ok
+    Q_eq = model.static_equilibrium(th)
+    t = np.linspace(0.0, 2.0, 21)
+    d = rec.desired(t)
+    assert np.abs(Q_eq).max() > 1e-3  # it does sag
+    np.testing.assert_allclose(d.Q, np.tile(Q_eq, (t.size, 1)), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(d.dQ, 0.0, atol=1e-8)
+    assert rec.e2 < 1e-16
+    np.testing.assert_allclose(d.u_ff, np.tile(model.rest_torque(th), (t.size, 1)), rtol=1e-8)

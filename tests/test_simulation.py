@@ -382,3 +382,41 @@ def test_check_sampled_loop_along_a_motion(model):
     np.testing.assert_allclose(chk.theta[[0, -1]], [TH0, THF], atol=1e-12)
     assert chk.stable and chk.max_spectral_radius == np.max(chk.spectral_radius)
     assert chk.loops[0].matrix.shape == (2 * model.N + 4, 2 * model.N + 4)  # plant + theta_{k-1} + filter
+
+
+# ----------------------------------------------------------------------------- gravity
+VERTICAL_GAIN = ConstantGain(Kp=[400.0, 40.0], Kd=[15.0, 0.4])
+
+
+@pytest.fixture(scope="module")
+def vertical():
+    from flexopt.model import table1_vertical
+
+    return ArmModel(table1_vertical())
+
+
+def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
+    """The plant starts at its own equilibrium; with the recursion's feedforward (the gravity torque) it does not move."""
+    th = np.array([0.4, -0.3])
+    rec = backward_recursion(vertical, quintic(th, th, 1.0))
+    res = simulate(vertical, rec, VERTICAL_GAIN, SimulationOptions(t_after=0.5))
+    assert res.ok
+    Q_eq = vertical.static_equilibrium(th)
+    np.testing.assert_allclose(res.Q[0], Q_eq, rtol=0, atol=0)  # the start is the rest state, not Q = 0
+    assert np.abs(res.Q - Q_eq).max() < 1e-8 and np.abs(res.theta - th).max() < 1e-8
+    assert res.metrics.residual_peak < 1e-8  # measured from the static sag
+    assert np.abs(res.tip[0]).max() > 1e-3  # which is there
+
+
+def test_slow_motion_under_gravity_leaves_small_residual_vibration(vertical):
+    """Raise the vertical arm in 5 s: the tips end near rest (residual << the static sag), better than the rigid plan."""
+    traj = quintic([0.0, 0.0], [np.pi / 2, np.pi / 2], 5.0)
+    opts = SimulationOptions(t_after=1.0)
+    res = simulate(vertical, backward_recursion(vertical, traj), VERTICAL_GAIN, opts)
+    rigid = simulate(vertical, rigid_desired(vertical, traj), VERTICAL_GAIN, opts)
+    assert res.ok and rigid.ok
+    sag0 = np.abs(vertical.tip_deflection(vertical.static_equilibrium([0.0, 0.0]))).max()
+    print(f"residual {res.metrics.residual_peak_tip} m (rigid {rigid.metrics.residual_peak_tip}), sag {sag0:.3g} m")
+    assert res.metrics.residual_peak < 0.03 * sag0
+    assert res.metrics.residual_peak < 0.5 * rigid.metrics.residual_peak
+    assert res.metrics.final_joint_error < 5e-3

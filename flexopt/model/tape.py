@@ -120,6 +120,7 @@ class Tape:
         return v
 
     def binary(self, op, a, b):
+        """``a op b`` (op: add, sub, mul, div) for Values or floats: folded, shared, or a new node."""
         ca, cb = type(a) is not Value, type(b) is not Value
         if ca and cb:
             a, b = float(a), float(b)
@@ -159,6 +160,7 @@ class Tape:
         return self._node(op, a, b)
 
     def unary(self, op, a):
+        """``-a``, ``sin a`` or ``cos a`` for a Value or a float: folded, shared, or a new node."""
         if type(a) is not Value:
             a = float(a)
             return -a if op == _NEG else math.sin(a) if op == _SIN else math.cos(a)

@@ -36,9 +36,11 @@ sampled loop (``Metrics.sampled_spectral_radius``) and warns when it is >=
 1.
 
 Like the paper, the plant starts from REST at Theta_d(t0) (Q = 0, zero
-velocities), plus the perturbation's initial errors, while the desired
-elastic trajectory starts at Q_d(t0) != 0: the joint feedback has to absorb
-that initial elastic error.
+velocities; under gravity Q at its own static equilibrium Q_eq(Theta)),
+plus the perturbation's initial errors, while the desired elastic
+trajectory starts at Q_d(t0) != Q_eq: the joint feedback has to absorb that
+initial elastic error.  Under gravity the residual vibration is measured
+from the plant's static sag at Theta_f.
 
 Desired sources: anything with ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``
 (the control layer's :class:`~flexopt.control.recursion.RecursionResult`, or
@@ -628,6 +630,7 @@ def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_
         t_after=options.t_after, e2=getattr(source, "e2", None), peak_ratio_desired=peak_ratio_desired,
         threshold=options.validity_threshold, ok=stop.status == "success", n_steps=stats.n_steps,
         n_rhs=stats.n_rhs, seconds=stats.seconds,
+        tip_rest=plant.tip_deflection(plant.static_equilibrium(theta_f)) if plant.gravity_on else None,
         extra_warnings=() if stop.warning is None else (stop.warning,))
     if stats.n_saturated:
         metrics = _with_warning(metrics, WarningRecord(TORQUE_SATURATED, stats.n_saturated, None,
@@ -698,7 +701,7 @@ def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf,
     noise = pert.noise(t.size, n)
     y0 = np.zeros(2 * N)
     y0[:n] = thd[0] + err.dtheta0
-    y0[n:N] = err.dq0
+    y0[n:N] = plant.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
     loop = _zoh_loop(plant)
     t_start = time.perf_counter()
     code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
@@ -775,7 +778,7 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
 
     z0 = np.zeros(2 * N + 1)
     z0[:n] = np.asarray(source.desired(np.array([t0])).theta).reshape(-1) + err.dtheta0
-    z0[n:N] = err.dq0
+    z0[n:N] = plant.static_equilibrium(z0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
 
     def blow(t, z):
         return options.max_norm - np.max(np.abs(z[:-1]))

@@ -129,13 +129,16 @@ def _nan(n: int) -> np.ndarray:
 
 def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e2=None,
                     peak_ratio_desired=None, threshold=0.10, ok=True, n_steps=0, n_rhs=0,
-                    seconds=0.0, extra_warnings=()) -> Metrics:
+                    seconds=0.0, extra_warnings=(), tip_rest=None) -> Metrics:
     """Metrics from sampled arrays: t (k,), theta (k, n), u (k, n), tip and tip_d (k, n) in metres.
 
     ``theta_f`` (n,) is the goal, ``lengths`` (n,) the link lengths (m).  The
     value "at t_f" is the first sample at or after ``tf``.  Quantities over a
     window that the run did not reach are NaN (and the run is flagged invalid).
     ``extra_warnings`` (WarningRecord) come first in ``Metrics.warnings``.
+    ``tip_rest`` (n,): the tip deflection of the plant at rest at Theta_f (its
+    static sag under gravity; default 0): the residual vibration is measured
+    from it, the validity of the small-deflection model on the whole deflection.
     """
     t = np.asarray(t, float).reshape(-1)
     n = np.asarray(theta_f).size
@@ -155,8 +158,9 @@ def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e
         err_j = np.abs(theta[i_f] - theta_f)
         err = float(np.linalg.norm(theta[i_f] - theta_f))
         win = slice(i_f, None)
-        res_peak = np.max(np.abs(tip[win]), axis=0)
-        res_rms = np.sqrt(np.mean(tip[win] ** 2, axis=0))
+        vib = tip[win] if tip_rest is None else tip[win] - np.asarray(tip_rest, float).reshape(1, n)
+        res_peak = np.max(np.abs(vib), axis=0)
+        res_rms = np.sqrt(np.mean(vib ** 2, axis=0))
     else:
         err_j, err, res_peak, res_rms = _nan(n), float("nan"), _nan(n), _nan(n)
         warnings.append(WarningRecord(STOPPED_BEFORE_TF, t[-1] if t.size else None, tf, "the run stopped before t_f"))

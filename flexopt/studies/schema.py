@@ -435,6 +435,9 @@ def check_study(study: Study) -> list[Issue]:
                             f"{n} integers (one per link) or one integer"))
         return issues
     ne = sum(arm.modes_tuple())
+    if arm.actuators is not None and len(arm.actuators) not in (1, n):
+        issues.append(Issue("arm.actuators", f"has {len(arm.actuators)} entries but the arm has {n} joints",
+                            MISSING, f"one [[arm.actuators]] table for every joint, or {n} (one per joint)"))
     for key in ("theta0", "thetaf"):
         v = getattr(study.motion, key)
         if len(v) != n:

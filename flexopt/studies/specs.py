@@ -42,13 +42,14 @@ from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "Named", "LinkSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
+    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
     "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec",
     "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
 MAX_MODES = 6
+MAX_LINKS = 6
 OUTPUT_PERIOD = 0.01  # s, default spacing of the stored time series (metrics use every sample)
 
 Pos = Annotated[float, Field(gt=0)]
@@ -161,16 +162,39 @@ class LinkSpec(Section):
     J_hub: NonNeg = 0.0
 
 
+class ActuatorSpec(Section):
+    """One ``[[arm.actuators]]`` entry: a joint's geared motor and friction (:class:`~flexopt.model.Actuator`).
+
+    The rotor appears on the joint as ``rotor_inertia * gear_ratio**2`` (in the
+    planning model and the plant); the friction acts in the plant only.
+    """
+
+    rotor_inertia: NonNeg = 0.0
+    gear_ratio: Pos = 1.0
+    viscous: NonNeg = 0.0
+    coulomb: NonNeg = 0.0
+    coulomb_velocity: Pos = 0.01
+
+    def build(self):
+        """The :class:`~flexopt.model.links.Actuator`."""
+        from ..model.links import Actuator
+
+        return Actuator(**self.model_dump())
+
+
 class ArmSpec(Section):
-    """``[arm]``: a preset name or explicit links, the modes per link, damping (Remark 2), gravity."""
+    """``[arm]``: a preset name or explicit links (1 to 6), the modes per link, damping (Remark 2), gravity
+    (default: the preset's, 0 for explicit links), and optional ``[[arm.actuators]]`` (one for every joint,
+    or one per joint)."""
 
     preset: str | None = None
-    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=4)
+    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
     modes: Any = 2
     damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    gravity: NonNeg = 0.0
+    gravity: NonNeg | None = None
     boundary_loads: Literal["own", "distal"] = "own"
     name: str | None = None
+    actuators: list[ActuatorSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
 
     @field_validator("preset")
     @classmethod
@@ -224,8 +248,11 @@ class ArmSpec(Section):
         arm = arm.with_modes(self.modes_tuple())
         if self.damping:
             arm = arm.with_damping(self.damping)
-        return replace(arm, gravity=float(self.gravity), boundary_loads=self.boundary_loads,
-                       name=self.name or arm.name)
+        if self.actuators is not None:
+            acts = [a.build() for a in self.actuators]
+            arm = arm.with_actuators(acts[0] if len(acts) == 1 else tuple(acts))
+        gravity = arm.gravity if self.gravity is None else float(self.gravity)
+        return replace(arm, gravity=gravity, boundary_loads=self.boundary_loads, name=self.name or arm.name)
 
     def model(self):
         """The :class:`~flexopt.model.dynamics.ArmModel` of :meth:`build`."""

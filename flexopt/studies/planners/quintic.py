@@ -26,5 +26,5 @@ class QuinticPlanner(PlannerSpec):
         start = time.perf_counter()
         traj = quintic(problem.theta0, problem.thetaf, problem.tf)
         rec = backward_recursion(problem.model, traj, rtol=problem.rtol, atol=problem.atol)
-        J = initial_elastic_cost(rec.Q0, rec.dQ0) if rec.ok else math.nan
+        J = initial_elastic_cost(*rec.elastic_error) if rec.ok else math.nan
         return PlannerResult.planned(traj, J=J, seconds=time.perf_counter() - start)

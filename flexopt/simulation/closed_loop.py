@@ -11,7 +11,7 @@ angles, Sec. 4.1), computes
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
 (:func:`flexopt.numerics.ode.dop853_advance`).  The whole sample loop runs in
-numba.  With ``sample_period=None`` the control is continuous in time and the
+numba (:mod:`flexopt.simulation.compiled`, compiled once and cached on disk).  With ``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
 callback (slow; for checks).
 
@@ -53,20 +53,21 @@ planning model, for the desired tip deflection in metres).
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple
 
-import numba
 import numpy as np
 import pandas as pd
 
 from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
                            ZOH_GAIN_BOUND, OptionError, WarningRecord)
 from ..model.dynamics import ArmModel
-from ..numerics.ode import STATUS_NAMES, dop853_advance
+from ..numerics.jitcache import njit
+from ..numerics.ode import STATUS_NAMES
 from ..trajectories.base import JointTrajectory, eval_ppoly
+from . import compiled
+from .compiled import filtered_difference
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
 from .stability import check_sampled_loop, filter_coefficient
@@ -338,29 +339,14 @@ class SimulationResult:
 
 
 # ---------------------------------------------------------------------------- compiled loop
-@numba.njit
-def _measure_angle(theta, noise, step):
-    """Encoder reading: theta + noise, rounded to a multiple of ``step`` (rad) when step > 0."""
-    v = theta + noise
-    if step > 0.0:
-        v = step * math.floor(v / step + 0.5)
-    return v
-
-
-@numba.njit
-def _filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
-    """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
-    return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
-
-
-@numba.njit
+@njit
 def _estimate_series(theta_meas, alpha, Ts, out):
     ns, n = theta_meas.shape
     for j in range(n):
         v = 0.0
         prev = theta_meas[0, j]
         for k in range(ns):
-            v = _filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
+            v = filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
             prev = theta_meas[k, j]
             out[k, j] = v
 
@@ -388,93 +374,20 @@ def velocity_estimate(theta_measured, sample_period: float, cutoff_hz: float | N
     return out.reshape(raw.shape)
 
 
-_LOOP_LOCK = threading.Lock()
-_LOOPS: dict[str, object] = {}
+_WARM: set[str] = set()
 
 
 def _zoh_loop(model: ArmModel):
-    """The numba sample loop for one arm structure (compiled once per process, memoised).
-
-    Per sample k: measure (angles with noise and encoder rounding; velocity
-    exact or the filtered difference, plus velocity noise), form u_k of
-    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853).
-    """
-    kern = model.kernels
-    key = kern.key
-    with _LOOP_LOCK:
-        if key in _LOOPS:
-            return _LOOPS[key]
-        rhs = kern.plant_rhs
+    """The compiled sample loop for the model's structure (:func:`flexopt.simulation.compiled.zoh_loop`,
+    compiled once and cached on disk), loaded on a one-sample problem first so that run timings exclude it."""
+    mod = model.specialised(compiled)
+    if mod.__name__ not in _WARM:
         n, N = model.n, model.N
-
-        @numba.njit
-        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-                 p, K, D, rtol, atol, max_norm):
-            ns = thd.shape[0]
-            Y = np.zeros((ns, 2 * N))
-            U = np.zeros((ns, n))
-            TM = np.zeros((ns, n))
-            VM = np.zeros((ns, n))
-            u = np.zeros(n)
-            prev = np.zeros(n)
-            vf = np.zeros(n)
-            args = (u, p, K, D)
-            y = y0.copy()
-            h = 0.0
-            status = 0
-            k_last = ns - 1
-            n_rhs = 0
-            n_steps = 0
-            n_sat = 0
-            for k in range(ns):
-                for i in range(2 * N):
-                    Y[k, i] = y[i]
-                for j in range(n):
-                    th_m = _measure_angle(y[j], nth[k, j], qstep[j])
-                    if difference:
-                        if k == 0:
-                            prev[j] = th_m  # the controller starts at rest
-                        vf[j] = _filtered_difference(th_m, prev[j], vf[j], alpha, Ts)
-                        prev[j] = th_m
-                        v_m = vf[j] + ndth[k, j]
-                    else:
-                        v_m = y[N + j] + ndth[k, j]
-                    TM[k, j] = th_m
-                    VM[k, j] = v_m
-                    v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
-                    if abs(v) > ulim[j]:
-                        v = ulim[j] if v > 0 else -ulim[j]
-                        n_sat += 1
-                    u[j] = v
-                    U[k, j] = v
-                if k == ns - 1:
-                    break
-                st, y_new, h, nr, nst = dop853_advance(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args,
-                                                       rtol, atol, h)
-                n_rhs += nr
-                n_steps += nst
-                if st != 0:
-                    status = 10 + st
-                    k_last = k
-                    break
-                big = 0.0
-                for i in range(2 * N):
-                    a = abs(y_new[i])
-                    if not (a <= big):  # NaN-safe max
-                        big = a
-                if not (big <= max_norm):
-                    status = 2
-                    k_last = k
-                    break
-                y = y_new
-            return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
-
-        # compile now on a one-sample problem (same argument types), so timings exclude the JIT
         one = np.zeros((1, n))
-        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf), np.zeros(n),
-             False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
-        _LOOPS[key] = loop
-        return loop
+        mod.zoh_loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
+                     np.zeros(n), False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
+        _WARM.add(mod.__name__)
+    return mod.zoh_loop
 
 
 # ---------------------------------------------------------------------------- helpers

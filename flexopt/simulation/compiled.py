@@ -1,0 +1,102 @@
+"""Compiled kernels of the simulation layer: the zero-order-hold sample loop of Eq. (13) (a kernel module).
+
+Written once against the model's kernels, compiled once and cached on disk;
+for an arm with straight-line terms :meth:`ArmModel.specialised` gives its copy
+for that structure (:mod:`flexopt.numerics.specialise`).  Nothing closes over a
+structure: ``n`` and ``N`` come from the arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..model.kernels import plant_rhs  # specialise
+from ..numerics.jitcache import njit, static
+from ..numerics.ode import dop853_advance
+
+__all__ = ["measure_angle", "filtered_difference", "zoh_loop"]
+
+_PLANT_RHS = static(plant_rhs)
+
+
+@njit
+def measure_angle(theta, noise, step):
+    """Encoder reading: theta + noise, rounded to a multiple of ``step`` (rad) when step > 0."""
+    v = theta + noise
+    if step > 0.0:
+        v = step * math.floor(v / step + 0.5)
+    return v
+
+
+@njit
+def filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
+    """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
+    return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
+
+
+@njit
+def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
+             p, K, D, rtol, atol, max_norm):
+    """The sample loop: per sample k measure (angles with noise and encoder rounding; velocity exact or the
+    filtered difference, plus velocity noise), form u_k of Eq. (13), saturate, hold it over [t_k, t_{k+1}]
+    (DOP853 on the plant).  Returns (status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_saturated)."""
+    ns, n = thd.shape
+    N = y0.shape[0] // 2
+    Y = np.zeros((ns, 2 * N))
+    U = np.zeros((ns, n))
+    TM = np.zeros((ns, n))
+    VM = np.zeros((ns, n))
+    u = np.zeros(n)
+    prev = np.zeros(n)
+    vf = np.zeros(n)
+    args = (u, p, K, D)
+    y = y0.copy()
+    h = 0.0
+    status = 0
+    k_last = ns - 1
+    n_rhs = 0
+    n_steps = 0
+    n_sat = 0
+    for k in range(ns):
+        for i in range(2 * N):
+            Y[k, i] = y[i]
+        for j in range(n):
+            th_m = measure_angle(y[j], nth[k, j], qstep[j])
+            if difference:
+                if k == 0:
+                    prev[j] = th_m  # the controller starts at rest
+                vf[j] = filtered_difference(th_m, prev[j], vf[j], alpha, Ts)
+                prev[j] = th_m
+                v_m = vf[j] + ndth[k, j]
+            else:
+                v_m = y[N + j] + ndth[k, j]
+            TM[k, j] = th_m
+            VM[k, j] = v_m
+            v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
+            if abs(v) > ulim[j]:
+                v = ulim[j] if v > 0 else -ulim[j]
+                n_sat += 1
+            u[j] = v
+            U[k, j] = v
+        if k == ns - 1:
+            break
+        st, y_new, h, nr, nst = dop853_advance(_PLANT_RHS, t0 + k * Ts, t0 + (k + 1) * Ts, y, args, rtol, atol, h)
+        n_rhs += nr
+        n_steps += nst
+        if st != 0:
+            status = 10 + st
+            k_last = k
+            break
+        big = 0.0
+        for i in range(2 * N):
+            a = abs(y_new[i])
+            if not (a <= big):  # NaN-safe max
+                big = a
+        if not (big <= max_norm):
+            status = 2
+            k_last = k
+            break
+        y = y_new
+    return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat

@@ -28,10 +28,10 @@ builds on invalidates it, never serving stale code.
 
 from __future__ import annotations
 
-import ast
 import functools
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -67,28 +67,43 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
+_FROM = re.compile(r"^[ \t]*from[ \t]+(\.*[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)", re.M)
+_IMPORT = re.compile(r"^[ \t]*import[ \t]+([\w.]+(?:[ \t]*,[ \t]*[\w.]+)*)", re.M)
+
+
 @functools.lru_cache(maxsize=None)
 def _imports(path: Path, mtime_ns: int) -> tuple[Path, ...]:
-    """flexopt modules imported by the file at ``path`` (absolute or relative imports)."""
+    """flexopt modules imported by the file at ``path`` (absolute or relative imports; a text scan, so an
+    import in a docstring counts too: the closure can only be larger than the true one)."""
     rel = path.relative_to(_PACKAGE)
     pkg = [_PACKAGE.name] + list(rel.parent.parts)
+    text = path.read_text()
     out = set()
-    for node in ast.walk(ast.parse(path.read_bytes())):
-        files = []
-        if isinstance(node, ast.Import):
-            files = [_module_file(a.name) for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            base = pkg[:len(pkg) - node.level + 1] if node.level else []
-            mod = ".".join(base + ([node.module] if node.module else []))
-            for a in node.names:  # "from pkg import submodule" depends on the submodule only
-                files.append(_module_file(f"{mod}.{a.name}") or _module_file(mod))
-        out.update(f for f in files if f is not None)
+    for m in _FROM.finditer(text):
+        target, names = m.group(1), m.group(2)
+        level = len(target) - len(target.lstrip("."))
+        base = pkg[:len(pkg) - level + 1] if level else []
+        mod = ".".join(base + ([target.lstrip(".")] if target.lstrip(".") else []))
+        for a in names.strip("()").replace("\n", " ").split(","):
+            a = a.split(" as ")[0].strip()
+            if a:  # "from pkg import submodule" depends on the submodule only
+                out.add(_module_file(f"{mod}.{a}") or _module_file(mod))
+    for m in _IMPORT.finditer(text):
+        out.update(_module_file(a.strip()) for a in m.group(1).split(","))
+    out.discard(None)
     out.discard(path)
     return tuple(sorted(out))
 
 
+_STAMPS: dict[Path, tuple[tuple, str]] = {}
+
+
 def module_stamp(path) -> str:
-    """Hash of a flexopt source file and of every flexopt module it imports, transitively (+ numba version)."""
+    """Hash of a flexopt source file and of every flexopt module it imports, transitively (+ numba version).
+
+    Memoised per file while none of the files changes (size and mtime): numba asks for it once per
+    cached function, at import.
+    """
     path = Path(path).resolve()
     seen: set[Path] = set()
     todo = [path]
@@ -98,11 +113,23 @@ def module_stamp(path) -> str:
             continue
         seen.add(f)
         todo.extend(_imports(f, f.stat().st_mtime_ns))
+    files = sorted(seen)
+    key = tuple((f, f.stat().st_mtime_ns, f.stat().st_size) for f in files)
+    hit = _STAMPS.get(path)
+    if hit is not None and hit[0] == key:
+        return hit[1]
     h = hashlib.sha256(numba.__version__.encode())
-    for f in sorted(seen):
+    for f in files:
         h.update(str(f.relative_to(_PACKAGE)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+        h.update(_file_hash(f, f.stat().st_mtime_ns, f.stat().st_size))
+    stamp = h.hexdigest()
+    _STAMPS[path] = (key, stamp)
+    return stamp
+
+
+@functools.lru_cache(maxsize=None)
+def _file_hash(path: Path, mtime_ns: int, size: int) -> bytes:
+    return hashlib.sha256(path.read_bytes()).digest()
 
 
 def _install_locator() -> bool:

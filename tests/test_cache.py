@@ -24,6 +24,7 @@ model = ArmModel(Arm((Link(0.7, 1.0, 12.0, m_tip=0.3, J_tip=1e-3, J_hub=1e-3, n_
 k = model.kernels
 x = np.array([0.3, -0.2, 0.01, -0.02, 0.5, -0.4, 0.1, 0.2])
 f = model.rhs(0.0, x, np.array([0.2, -0.1]))
+assert np.allclose(f[4:], model.forward_dynamics(x[:4], x[4:], np.array([0.2, -0.1])))
 stats = {name: [sum(getattr(k, name).stats.cache_hits.values()), sum(getattr(k, name).stats.cache_misses.values())]
          for name in ("plant_rhs", "forward_dynamics")}
 print(json.dumps({"rhs": f.tolist(), "module": k.__name__, "stats": stats}))

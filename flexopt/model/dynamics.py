@@ -14,8 +14,9 @@ arm's actuators (plant only).
 
 from __future__ import annotations
 
+import copy
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from types import ModuleType
 
@@ -123,13 +124,50 @@ class ArmModel:
             start += m
         self.params = layout.parameter_vector(arm, self.mode_shapes)
         self.backend = _backend_for(self.params, backend, unrolled.DEFAULT_BUDGET)
-        self.K = np.zeros((self.N, self.N))
-        self.D = np.zeros((self.N, self.N))
-        for link, ms, sl in zip(arm.links, self.mode_shapes, self.elastic_slices):
-            self.K[sl, sl] = ms.stiffness
-            self.D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
+        self.K, self.D = self._stiffness_damping()
         self.W = np.vstack([np.eye(self.n), np.zeros((self.ne, self.n))])
         self._equilibria: dict[tuple, np.ndarray] = {}
+
+    def _stiffness_damping(self) -> tuple[np.ndarray, np.ndarray]:
+        """K (modal stiffness blocks) and D (Remark 2: diag(2 zeta omega) per link), (N, N) each."""
+        K = np.zeros((self.N, self.N))
+        D = np.zeros((self.N, self.N))
+        for link, ms, sl in zip(self.arm.links, self.mode_shapes, self.elastic_slices):
+            K[sl, sl] = ms.stiffness
+            D[sl, sl] = np.diag(2.0 * link.damping_ratio * ms.omega)
+        return K, D
+
+    def with_rigidity(self, arm: Arm) -> "ArmModel":
+        """This model for ``arm``, which may differ from ``self.arm`` only in the links' EI and damping ratios
+        (and in its actuators).
+
+        The clamped modes depend on the tip load through mu = m_tip / (rho L)
+        and nu = J_tip / (rho L^3), not on EI: a new EI scales each link's
+        omega_j by sqrt(EI / EI_old) and its modal stiffness by EI / EI_old,
+        and leaves the shapes and the parameter vector unchanged (EI enters
+        through K only).  Same result as ``ArmModel(arm)`` (to rounding)
+        without the root finding and quadrature; the compiled kernels are shared.
+        """
+        old = self.arm
+        if (arm.n != old.n or arm.gravity != old.gravity or arm.boundary_loads != old.boundary_loads
+                or any(replace(a, EI=b.EI, damping_ratio=b.damping_ratio) != b
+                       for a, b in zip(arm.links, old.links))):
+            raise ValueError("with_rigidity: the arms may differ only in the links' EI and damping ratios")
+        out = copy.copy(self)
+        out.arm = arm
+        shapes = []
+        for ms, link in zip(self.mode_shapes, arm.links):
+            s = link.EI / ms.EI
+            omega, stiff = ms.omega * np.sqrt(s), ms.stiffness * s
+            omega.setflags(write=False)
+            stiff.setflags(write=False)
+            shapes.append(replace(ms, EI=link.EI, omega=omega, stiffness=stiff))
+        out.mode_shapes = tuple(shapes)
+        out.params = layout.parameter_vector(arm, out.mode_shapes)  # the actuators may differ
+        out.K, out.D = out._stiffness_damping()
+        out._equilibria = {}  # Q_eq depends on K
+        out.__dict__.pop("programs", None)  # traced with the numbers of p
+        return out
 
     @property
     def gravity_on(self) -> bool:

@@ -18,6 +18,7 @@ Kernels (``q``, ``qd``: (N,); ``p``: parameter vector; results written in ``out`
 ``joint_friction(qd, p, out)``             out[n] friction torques (plant only)
 ``forward_dynamics(q, qd, u, p, K, D, out)``  q'' = M^-1 (W u - h - D q' - K q - W tau_f); False if M not SPD
 ``plant_rhs(t, y, (u, p, K, D), out)``     first-order plant x' = (q', q'')
+``held_rhs(t, y, (u, p, K, D) + held_workspace(N), out)``  the same on a workspace (sample loops)
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from .terms import terms_both, terms_elastic  # specialise
 key = "generic"
 
 __all__ = ["mass_matrix", "bias", "elastic_rows", "gravity_potential", "tip_positions", "joint_friction",
-           "terms_both", "terms_elastic", "forward_dynamics", "plant_rhs"]
+           "terms_both", "terms_elastic", "forward_dynamics", "plant_rhs", "held_rhs", "held_workspace"]
 
 
 @njit
@@ -96,13 +97,11 @@ def joint_friction(qd, p, out):
     return 0
 
 
-@njit
-def forward_dynamics(q, qd, u, p, K, D, out):
-    """q'' = M^-1 (W (u - tau_f) - h - D q' - K q); returns False if M is not positive definite."""
+@njit(inline="always")
+def _accelerations(q, qd, u, p, K, D, M, w, out):
+    """q'' into ``out`` (M, w: (N, N) and (8, N) scratch); False if M is not positive definite."""
     N = q.shape[0]
     n = int(p[0])
-    M = np.empty((N, N))
-    w = np.empty((8, N))
     h = w[6]
     r = w[7]
     terms_both(q, qd, p, M, h, w)
@@ -121,6 +120,13 @@ def forward_dynamics(q, qd, u, p, K, D, out):
 
 
 @njit
+def forward_dynamics(q, qd, u, p, K, D, out):
+    """q'' = M^-1 (W (u - tau_f) - h - D q' - K q); returns False if M is not positive definite."""
+    N = q.shape[0]
+    return _accelerations(q, qd, u, p, K, D, np.empty((N, N)), np.empty((8, N)), out)
+
+
+@njit
 def plant_rhs(t, y, args, out):
     """x' = (q', q'') of the plant for x = y = (q, q'), args = (u, p, K, D); NaN if M is not SPD."""
     u, p, K, D = args
@@ -130,3 +136,26 @@ def plant_rhs(t, y, args, out):
     if not forward_dynamics(y[:N], y[N:], u, p, K, D, out[N:]):
         for i in range(N, 2 * N):
             out[i] = np.nan  # M not positive definite: let the integrator stop on non-finite values
+
+
+def held_workspace(N: int) -> tuple:
+    """Scratch of :func:`held_rhs` after (u, p, K, D): q, q' (N,), M (N, N), w (8, N)."""
+    return (np.empty(N), np.empty(N), np.empty((N, N)), np.empty((8, N)))
+
+
+@njit
+def held_rhs(t, y, args, out):
+    """:func:`plant_rhs` on a preallocated workspace (the sample loop's: no allocation per evaluation).
+
+    ``args = (u, p, K, D) + held_workspace(N)``; the same arithmetic as
+    :func:`forward_dynamics`, bit for bit.
+    """
+    u, p, K, D, q, qd, M, w = args
+    N = y.shape[0] // 2
+    for i in range(N):
+        q[i] = y[i]
+        qd[i] = y[N + i]
+        out[i] = y[N + i]
+    if not _accelerations(q, qd, u, p, K, D, M, w, out[N:]):
+        for i in range(N, 2 * N):
+            out[i] = np.nan

@@ -12,13 +12,13 @@ import math
 
 import numpy as np
 
-from ..model.kernels import plant_rhs  # specialise
+from ..model.kernels import held_rhs  # specialise
 from ..numerics.jitcache import njit, static
-from ..numerics.ode import dop853_advance
+from ..numerics.ode import dop853_hold
 
 __all__ = ["measure_angle", "filtered_difference", "zoh_loop"]
 
-_PLANT_RHS = static(plant_rhs)
+_HELD_RHS = static(held_rhs)
 
 
 @njit
@@ -41,17 +41,19 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
              p, K, D, rtol, atol, max_norm):
     """The sample loop: per sample k measure (angles with noise and encoder rounding; velocity exact or the
     filtered difference, plus velocity noise), form u_k of Eq. (13), saturate, hold it over [t_k, t_{k+1}]
-    (DOP853 on the plant).  Returns (status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_saturated)."""
+    (DOP853 on the plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
+    Returns (status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_saturated)."""
     ns, n = thd.shape
     N = y0.shape[0] // 2
-    Y = np.zeros((ns, 2 * N))
-    U = np.zeros((ns, n))
-    TM = np.zeros((ns, n))
-    VM = np.zeros((ns, n))
+    Y = np.empty((ns, 2 * N))
+    U = np.empty((ns, n))
+    TM = np.empty((ns, n))
+    VM = np.empty((ns, n))
     u = np.zeros(n)
     prev = np.zeros(n)
     vf = np.zeros(n)
-    args = (u, p, K, D)
+    args = (u, p, K, D, np.empty(N), np.empty(N), np.empty((N, N)), np.empty((8, N)))  # + held_workspace(N)
+    work = (np.empty((12, 2 * N)), np.empty(2 * N), np.empty(2 * N))  # hold_workspace(2 N)
     y = y0.copy()
     h = 0.0
     status = 0
@@ -82,7 +84,7 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
             U[k, j] = v
         if k == ns - 1:
             break
-        st, y_new, h, nr, nst = dop853_advance(_PLANT_RHS, t0 + k * Ts, t0 + (k + 1) * Ts, y, args, rtol, atol, h)
+        st, h, nr, nst = dop853_hold(_HELD_RHS, t0 + k * Ts, t0 + (k + 1) * Ts, y, args, rtol, atol, h, work)
         n_rhs += nr
         n_steps += nst
         if st != 0:
@@ -91,12 +93,11 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
             break
         big = 0.0
         for i in range(2 * N):
-            a = abs(y_new[i])
+            a = abs(y[i])
             if not (a <= big):  # NaN-safe max
                 big = a
         if not (big <= max_norm):
             status = 2
             k_last = k
             break
-        y = y_new
     return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat

@@ -28,7 +28,6 @@ from flexopt.simulation import (
     simulate,
     summary_table,
 )
-from flexopt.simulation.closed_loop import _held_input_rhs
 from flexopt.trajectories import quintic
 
 TH0 = np.array([0.3, -0.2])
@@ -52,11 +51,12 @@ def loop(plan):
 
 
 def test_workspace_rhs_is_the_plant_rhs_bit_for_bit(model):
+    """The sample loop's workspace right-hand side (model.kernels.held_rhs) equals plant_rhs exactly."""
     plant = Perturbation(m_tip_scale=1.2, EI_scale=0.7, plant_damping=0.02).plant(model)
     N = plant.N
-    rhs = _held_input_rhs(plant.kernels, plant.n, N)
+    rhs = plant.kernels.held_rhs
     rng = np.random.default_rng(0)
-    ws = (np.empty(N), np.empty(N), np.empty((N, N)), np.empty(N), np.empty(N))
+    ws = plant.kernels.held_workspace(N)
     for _ in range(5):
         y = np.r_[rng.uniform(-3, 3, plant.n), rng.normal(0, 0.02, plant.ne), rng.normal(0, 1, N)]
         u = rng.normal(0, 2, plant.n)

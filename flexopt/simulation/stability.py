@@ -2,7 +2,8 @@
 
 The digital controller of :func:`~flexopt.simulation.closed_loop.simulate`
 is linear in the measured joint states, so near a configuration Theta (with
-Q = 0, at rest) the sampled loop is a linear recursion on the augmented state
+Q = Q_eq(Theta), the static equilibrium, 0 without gravity; at rest) the sampled loop is a linear
+recursion on the augmented state
 
     z_k = (x_k, theta_{k-1}, v_{k-1})          (x = (Theta, Q, Theta', Q'), plant)
 
@@ -53,7 +54,7 @@ class SampledLoop:
     spectral_radius : float
         max |eigenvalue|; < 1 means locally stable.
     theta : ndarray (n,)
-        Configuration of the linearisation (Q = 0, at rest).
+        Configuration of the linearisation (at rest, Q at the static equilibrium).
     t : float
         Time at which the gains were taken.
     Kp, Kd : ndarray (n,)
@@ -212,8 +213,8 @@ def _recursion_matrices(plant: ArmModel, theta: np.ndarray, Kp: np.ndarray, Kd: 
     A, B = [], []
     for th in theta:
         x = np.zeros(2 * N)
-        x[:n] = th
-        u_static = plant.bias(x[:N], np.zeros(N))[:n]  # gravity torque at rest (0 without gravity)
+        x[:N] = plant.rest_state(th)  # Q at the static equilibrium (0 without gravity)
+        u_static = plant.rest_torque(th)  # the torque that holds it there (0 without gravity)
         lin = linearise(plant, x, u_static)
         A.append(lin.A)
         B.append(lin.B)
@@ -247,7 +248,8 @@ def _loops(plant, th, Kp, Kd, t, options) -> tuple:
 
 
 def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -> SampledLoop:
-    """Eq. (13) under a zero-order hold, linearised at (Theta, Q = 0, at rest): the recursion and its spectrum.
+    """Eq. (13) under a zero-order hold, linearised at rest at Theta (Q = Q_eq(Theta), 0 without gravity):
+    the recursion and its spectrum.
 
     Parameters
     ----------
@@ -276,7 +278,7 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
 
 
 def sampled_loop_spectral_radius(plant: ArmModel, gain, options, theta, t: float = 0.0) -> float:
-    """Spectral radius of the sampled closed loop at (Theta, Q = 0) (< 1: locally stable); see :func:`sampled_closed_loop`."""
+    """Spectral radius of the sampled closed loop at rest at Theta (< 1: locally stable); see :func:`sampled_closed_loop`."""
     return sampled_closed_loop(plant, gain, options, theta, t).spectral_radius
 
 

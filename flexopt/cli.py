@@ -5,6 +5,8 @@ results directory failed after some points were computed; 2 bad input or usage
 (bad study file, a study beyond the resource limits, bad option, missing
 results, a results directory that cannot be created or written): a one-line
 message and detail lines on stderr, no traceback, nothing written;
+3 ``export`` refused: a check failed (the run's closed loop, the study's
+[limits], continuity), nothing written;
 130 interrupted by SIGINT, 143 by SIGTERM (the workers are stopped, finished
 points are kept, the metadata says what is missing; a re-run resumes).
 
@@ -18,6 +20,7 @@ import contextlib
 import json
 import math
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -60,8 +63,13 @@ Formats = Annotated[Optional[str], typer.Option("--format", "-f",
                                                      "(default: the study's [report] formats).")]
 NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result files only.")]
 BackendName = Annotated[Optional[str], typer.Option("--backend", "-b",
-                                                     help="Execution backend (default: serial for -j 1, else process); "
+                                                     help="Execution backend: serial, process, dask (default: serial "
+                                                          "for -j 1, else process; dask with --scheduler); "
                                                           "registered: see flexopt.studies.BACKENDS.")]
+Scheduler = Annotated[Optional[str], typer.Option("--scheduler", metavar="ADDRESS",
+                                                  help="Dask scheduler address, e.g. tcp://host:8786 (implies "
+                                                       "--backend dask; default $DASK_SCHEDULER_ADDRESS; neither: "
+                                                       "a LocalCluster of -j worker processes).")]
 
 
 def _limit_option(name: str):
@@ -210,7 +218,7 @@ def _finish(run, quiet: bool) -> None:
         raise typer.Exit(EXIT_FAILURES)
 
 
-def _backend(name: str | None, workers: int):
+def _backend(name: str | None, workers: int, scheduler: str | None = None):
     from .studies import BACKENDS, make_backend
     from .studies.errors import did_you_mean
 
@@ -218,7 +226,25 @@ def _backend(name: str | None, workers: int):
         hint = did_you_mean(name, BACKENDS)
         raise _bad_input(f"--backend {name!r}: no such backend" + (f"; did you mean {hint!r}?" if hint else ""),
                          [f"  expected one of: {', '.join(BACKENDS)}"])
-    return make_backend(workers, name)
+    if scheduler is None:
+        return make_backend(workers, name)
+    if name not in (None, "dask"):
+        raise _bad_input(f"--scheduler {scheduler!r} needs --backend dask, not {name!r}")
+    return make_backend(workers, "dask", scheduler=scheduler)
+
+
+def _start(chosen, quiet: bool):
+    """Enter the backend: one that cannot start (unreachable scheduler) is bad input, before anything is written."""
+    from .studies import BackendUnavailable
+
+    try:
+        backend = chosen.__enter__()
+    except BackendUnavailable as exc:
+        raise _bad_input(str(exc)) from None
+    describe = getattr(backend, "describe", None)
+    if not quiet and callable(describe):
+        _err.print(describe(), markup=False)
+    return backend
 
 
 def _limits(max_samples: str | None, max_memory: str | None, max_generation: str | None):
@@ -243,12 +269,15 @@ def _interrupted(exc: BaseException, out_dir: Path | None) -> typer.Exit:
 
 
 def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
-             command: str = "run", backend: str | None = None, limits=None):
+             command: str = "run", backend: str | None = None, scheduler: str | None = None, limits=None):
     from .studies import OutputDirError, StudyError, run_study
 
-    chosen = _backend(backend, workers)
+    chosen = _backend(backend, workers, scheduler)
     try:
-        with chosen as backend, _RichProgress(not quiet, verbose) as progress:
+        with ExitStack() as stack:
+            backend = _start(chosen, quiet)
+            stack.push(chosen)  # its __exit__ closes it (cancelling on an error)
+            progress = stack.enter_context(_RichProgress(not quiet, verbose))
             return run_study(loaded, out_dir, backend=backend, parts=parts, tf_grid=tf_grid, progress=progress,
                              command=command, limits=limits,
                              on_wait=lambda msg: _err.print(f"waiting: {msg}", markup=False))
@@ -277,8 +306,8 @@ def _interruptible(out_dir: Path | None = None):
                     "  flexopt run studies/quick.toml --out /tmp/quick --format html -j 1\n\n"
                     "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
-        out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-        no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
+        out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+        format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
         max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
     loaded = _load(study)
@@ -287,7 +316,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     out_dir = _out_dir(out, loaded.name)
     parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
     with _interruptible(out_dir):
-        result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend, limits=limits)
+        result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend, scheduler=scheduler,
+                          limits=limits)
         if not quiet and not result.summary.empty:
             _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
         if not no_report:
@@ -301,8 +331,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
           tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
                                                                  "or a list 2,3,5 (s); overrides [sweep].")] = None,
-          out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
-          no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
+          out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+          format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
           max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
     """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
     from .studies import parse_tf_grid
@@ -325,7 +355,7 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     out_dir = _out_dir(out, loaded.name)
     with _interruptible(out_dir):
         result = _execute(loaded, out_dir, ("sweep",), workers, quiet, verbose, tf_grid=grid, command="sweep",
-                          backend=backend, limits=limits)
+                          backend=backend, scheduler=scheduler, limits=limits)
         if not no_report:
             _render(out_dir, fmts, quiet)
     _finish(result, quiet)
@@ -336,9 +366,9 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
-            out: OutDir = None, workers: Workers = 2, backend: BackendName = None, quiet: Quiet = False,
-            verbose: Verbose = False, max_samples: MaxSamples = None, max_memory: MaxMemory = None,
-            max_generation: MaxGeneration = None) -> None:
+            out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
+            quiet: Quiet = False, verbose: Verbose = False, max_samples: MaxSamples = None,
+            max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
     """Run the study's planners (no sweep) and print them side by side: one column per planner."""
     loaded = _load(study)
     names = [s.name for s in loaded.study.scenarios]
@@ -352,7 +382,7 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     out_dir = _out_dir(out, loaded.name)
     with _interruptible(out_dir):
         result = _execute(loaded, out_dir, ("runs",), workers, quiet, verbose, command="compare", backend=backend,
-                          limits=limits)
+                          scheduler=scheduler, limits=limits)
     df = result.summary
     if scenario is not None and not df.empty:
         df = df[df["scenario"] == scenario]
@@ -397,6 +427,47 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
         if len(res.missing) > 20:
             _err.print(f"  ... and {len(res.missing) - 20} more (listed in the report)", markup=False)
     _render(results_dir, fmts, quiet, code=EXIT_BAD_INPUT)
+
+
+@app.command(epilog="Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
+                    "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
+                    "--format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
+                    "--rate 10000 --format json\n\n"
+                    "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
+                    "the [limits], continuity; nothing written).")
+def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
+           run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
+                                            "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
+           rate: Annotated[Optional[float], typer.Option("--rate", help="Controller rate in Hz "
+                                                         "(default: the study's [export] rate, 1000).")] = None,
+           format: Annotated[str, typer.Option("--format", "-f", help="csv, json or ros2 "
+                                               "(trajectory_msgs/JointTrajectory YAML).")] = "csv",
+           out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file (default: "
+                                                       "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>).",
+                                                       dir_okay=False)] = None,
+           recompute: Annotated[bool, typer.Option("--recompute", help="Recompute the backward recursion and the "
+                                                   "gains from the stored trajectory instead of using the stored "
+                                                   "reference.")] = False,
+           quiet: Quiet = False) -> None:
+    """Write a stored run's reference for a real controller: Theta_d, Theta_d', Theta_d'', u_ff (Eq. 10),
+    the desired tip deflections and the gains, sampled at the controller's rate, after the checks."""
+    from .studies.export import ExportError, export_run
+
+    try:
+        res = export_run(results_dir, run, rate=rate, fmt=format.strip().lower(), out=out, recompute=recompute)
+    except ExportError as exc:
+        _err.print(f"error: {exc.summary}", markup=False)
+        for line in exc.details:
+            _err.print(line, markup=False)
+        raise typer.Exit(exc.exit_code) from None
+    if not quiet:
+        ref = res.reference
+        m = ref.metadata
+        _out.print(f"export: {res.path}  ({res.format}, run {m['run']}, {ref.n_samples} samples at {ref.rate:g} Hz, "
+                   f"t_f = {m['tf_s']:g} s, {m['source']} reference; checks passed: status, "
+                   f"limits [{', '.join(m['checks']['limits']) or 'none declared'}], continuity)", markup=False)
+        for note in res.notes:
+            _err.print(f"note: {note}", markup=False)
 
 
 @app.command(epilog="Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")

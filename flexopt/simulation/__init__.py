@@ -2,6 +2,8 @@
 
 :func:`simulate` runs the plant (possibly perturbed, :class:`Perturbation`)
 under feedforward plus joint PD with a zero-order-hold digital controller;
+:class:`ClosedLoop` prepares one plan for many plants (Monte Carlo,
+sensitivity curves: :meth:`ClosedLoop.summaries`, :func:`run_plants`);
 :class:`Metrics` and :func:`metrics_table` summarise runs;
 :mod:`~flexopt.simulation.baselines` gives the desired sources compared
 (the method, rigid computed torque, input shaping) and
@@ -26,6 +28,7 @@ from .baselines import (
 from .closed_loop import (
     SIMULATION_STATUSES,
     VELOCITY_ESTIMATES,
+    RunSummary,
     SimulationOptions,
     check_setup,
     SimulationResult,
@@ -34,9 +37,17 @@ from .closed_loop import (
     velocity_estimate,
     zoh_velocity_gain_limit,
 )
-from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
+from .prepared import ClosedLoop, prepared_loop, run_plants, summarise_plants, summary_table
+from .stability import (
+    SampledLoop,
+    check_sampled_loop,
+    sampled_closed_loop,
+    sampled_loop_radii,
+    sampled_loop_spectral_radius,
+)
 from .metrics import Metrics, compute_metrics, metrics_table
-from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation
+from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation, perturbed_model
+from .replay import ReplayGain, ReplaySource
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -60,4 +71,6 @@ __all__ = [
     "upper_envelope", "zoh_velocity_gain_limit", "velocity_estimate", "SampledLoop", "check_sampled_loop",
     "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
     "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
+    "sampled_loop_radii", "ClosedLoop", "RunSummary", "prepared_loop", "run_plants", "summarise_plants",
+    "summary_table", "perturbed_model", "ReplaySource", "ReplayGain",
 ]

@@ -10,8 +10,9 @@ angles, Sec. 4.1), computes
 
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
-(:func:`flexopt.numerics.ode.dop853_advance`).  The whole sample loop runs in
-numba.  With ``sample_period=None`` the control is continuous in time and the
+(:func:`flexopt.numerics.ode.dop853_hold`).  The whole sample loop runs in
+numba (:mod:`flexopt.simulation.compiled`, compiled once and cached on disk).  With
+``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
 callback (slow; for checks).
 
@@ -36,9 +37,11 @@ sampled loop (``Metrics.sampled_spectral_radius``) and warns when it is >=
 1.
 
 Like the paper, the plant starts from REST at Theta_d(t0) (Q = 0, zero
-velocities), plus the perturbation's initial errors, while the desired
-elastic trajectory starts at Q_d(t0) != 0: the joint feedback has to absorb
-that initial elastic error.
+velocities; under gravity Q at its own static equilibrium Q_eq(Theta)),
+plus the perturbation's initial errors, while the desired elastic
+trajectory starts at Q_d(t0) != Q_eq: the joint feedback has to absorb that
+initial elastic error.  Under gravity the residual vibration is measured
+from the plant's static sag at Theta_f.
 
 Desired sources: anything with ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``
 (the control layer's :class:`~flexopt.control.recursion.RecursionResult`, or
@@ -51,32 +54,35 @@ planning model, for the desired tip deflection in metres).
 from __future__ import annotations
 
 import math
-import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Literal, NamedTuple
 
-import numba
 import numpy as np
 import pandas as pd
 
 from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
                            ZOH_GAIN_BOUND, OptionError, WarningRecord)
 from ..model.dynamics import ArmModel
-from ..numerics.ode import STATUS_NAMES, dop853_advance
+from ..numerics.jitcache import njit
+from ..numerics.ode import STATUS_NAMES
 from ..trajectories.base import JointTrajectory, eval_ppoly
+from . import compiled
+from .compiled import filtered_difference
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
-from .stability import check_sampled_loop, filter_coefficient
+from .stability import filter_coefficient
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "simulate", "velocity_estimate",
-           "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES", "SIMULATION_STATUSES"]
+__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
+           "velocity_estimate", "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES",
+           "SIMULATION_STATUSES"]
 
 #: the joint-velocity signals the sampled controller can feed back (``SimulationOptions.velocity``)
 VELOCITY_ESTIMATES = ("exact", "difference")
 
-#: how a run ends (``SimulationResult.status``): reached t_f + t_after, blew up (``blowup_time``), the
-#: integrator failed, or nothing was simulated because the desired source is not usable
+#: how a run ends (``SimulationResult.status``, ``RunSummary.status``): reached t_f + t_after, blew up
+#: (max|x| exceeded ``max_norm``; ``blowup_time``), the integrator failed (step underflow, non-finite
+#: state, step limit), or nothing was simulated because the desired source is not usable
 SIMULATION_STATUSES = ("success", "blow_up", "integrator_failed", "skipped")
 
 
@@ -335,30 +341,67 @@ class SimulationResult:
         return pd.concat(parts, ignore_index=True)
 
 
+@dataclass(frozen=True, eq=False)
+class RunSummary:
+    """One closed-loop run without its time series: how it ended and its :class:`Metrics`.
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`SIMULATION_STATUSES` (as :attr:`SimulationResult.status`).
+    message : str
+        Why the run stopped early, for people ("" on success).
+    blowup_time : float or None
+        When the run blew up (s), else None.
+    t_stop : float
+        Time the run reached (t_f + t_after on success; NaN when skipped).
+    metrics : Metrics
+        Residual peak/RMS tip deflection per link, final joint errors, peak
+        torques, validity, sampled-loop checks, work counters.
+    stats : SimulationStats
+        Samples, steps, RHS evaluations, saturated samples, loop time.
+    perturbation : Perturbation or None
+        What the plant was run with.
+    plant_name : str
+        Name of the (perturbed) arm.
+    """
+
+    status: str
+    message: str
+    blowup_time: float | None
+    t_stop: float
+    metrics: Metrics
+    stats: SimulationStats
+    perturbation: Perturbation | None = None
+    plant_name: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when the run reached t_f + t_after without failure."""
+        return self.status == "success"
+
+    def as_row(self) -> dict:
+        """Flat dict: ``status``, ``message``, ``blowup_time_s``, ``t_stop_s``, the metrics'
+        columns (:meth:`Metrics.as_row`) and the perturbation's scalar fields (``pert_*``)."""
+        row = {"status": self.status, "message": self.message, "blowup_time_s": self.blowup_time,
+               "t_stop_s": self.t_stop}
+        row.update(self.metrics.as_row())
+        if self.perturbation is not None:
+            for f in fields(self.perturbation):
+                v = getattr(self.perturbation, f.name)
+                row[f"pert_{f.name}"] = v if v is None or np.isscalar(v) else str(v)
+        return row
+
+
 # ---------------------------------------------------------------------------- compiled loop
-@numba.njit
-def _measure_angle(theta, noise, step):
-    """Encoder reading: theta + noise, rounded to a multiple of ``step`` (rad) when step > 0."""
-    v = theta + noise
-    if step > 0.0:
-        v = step * math.floor(v / step + 0.5)
-    return v
-
-
-@numba.njit
-def _filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
-    """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
-    return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
-
-
-@numba.njit
+@njit
 def _estimate_series(theta_meas, alpha, Ts, out):
     ns, n = theta_meas.shape
     for j in range(n):
         v = 0.0
         prev = theta_meas[0, j]
         for k in range(ns):
-            v = _filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
+            v = filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
             prev = theta_meas[k, j]
             out[k, j] = v
 
@@ -386,93 +429,27 @@ def velocity_estimate(theta_measured, sample_period: float, cutoff_hz: float | N
     return out.reshape(raw.shape)
 
 
-_LOOP_LOCK = threading.Lock()
-_LOOPS: dict[str, object] = {}
+_WARM: set[str] = set()
 
 
 def _zoh_loop(model: ArmModel):
-    """The numba sample loop for one arm structure (compiled once per process, memoised).
+    """The compiled sample loop for the model's structure (:func:`flexopt.simulation.compiled.zoh_loop`,
+    compiled once and cached on disk), loaded on a one-sample problem first so that run timings exclude it.
 
     Per sample k: measure (angles with noise and encoder rounding; velocity
     exact or the filtered difference, plus velocity noise), form u_k of
-    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853).
+    Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853,
+    :func:`~flexopt.numerics.ode.dop853_hold`: one 12-evaluation step per
+    sample at 2 ms on the Table-1 arm; no allocation inside the loop).
     """
-    kern = model.kernels
-    key = kern.key
-    with _LOOP_LOCK:
-        if key in _LOOPS:
-            return _LOOPS[key]
-        rhs = kern.plant_rhs
+    mod = model.specialised(compiled)
+    if mod.__name__ not in _WARM:
         n, N = model.n, model.N
-
-        @numba.njit
-        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-                 p, K, D, rtol, atol, max_norm):
-            ns = thd.shape[0]
-            Y = np.zeros((ns, 2 * N))
-            U = np.zeros((ns, n))
-            TM = np.zeros((ns, n))
-            VM = np.zeros((ns, n))
-            u = np.zeros(n)
-            prev = np.zeros(n)
-            vf = np.zeros(n)
-            args = (u, p, K, D)
-            y = y0.copy()
-            h = 0.0
-            status = 0
-            k_last = ns - 1
-            n_rhs = 0
-            n_steps = 0
-            n_sat = 0
-            for k in range(ns):
-                for i in range(2 * N):
-                    Y[k, i] = y[i]
-                for j in range(n):
-                    th_m = _measure_angle(y[j], nth[k, j], qstep[j])
-                    if difference:
-                        if k == 0:
-                            prev[j] = th_m  # the controller starts at rest
-                        vf[j] = _filtered_difference(th_m, prev[j], vf[j], alpha, Ts)
-                        prev[j] = th_m
-                        v_m = vf[j] + ndth[k, j]
-                    else:
-                        v_m = y[N + j] + ndth[k, j]
-                    TM[k, j] = th_m
-                    VM[k, j] = v_m
-                    v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
-                    if abs(v) > ulim[j]:
-                        v = ulim[j] if v > 0 else -ulim[j]
-                        n_sat += 1
-                    u[j] = v
-                    U[k, j] = v
-                if k == ns - 1:
-                    break
-                st, y_new, h, nr, nst = dop853_advance(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args,
-                                                       rtol, atol, h)
-                n_rhs += nr
-                n_steps += nst
-                if st != 0:
-                    status = 10 + st
-                    k_last = k
-                    break
-                big = 0.0
-                for i in range(2 * N):
-                    a = abs(y_new[i])
-                    if not (a <= big):  # NaN-safe max
-                        big = a
-                if not (big <= max_norm):
-                    status = 2
-                    k_last = k
-                    break
-                y = y_new
-            return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
-
-        # compile now on a one-sample problem (same argument types), so timings exclude the JIT
         one = np.zeros((1, n))
-        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf), np.zeros(n),
-             False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
-        _LOOPS[key] = loop
-        return loop
+        mod.zoh_loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
+                     np.zeros(n), False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
+        _WARM.add(mod.__name__)
+    return mod.zoh_loop
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -534,13 +511,29 @@ def _gain_samples(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return Kp, Kd
 
 
-def _empty_result(plant, source, options, perturbation, why, theta_f, t0, tf) -> SimulationResult:
+def _goal(source, ok: bool, n: int | None = None) -> np.ndarray:
+    """Theta_f of a desired source: its trajectory's end, else desired(tf); NaN (n,) for a failed source."""
+    tf = float(source.tf)
+    traj = getattr(source, "trajectory", None)
+    if isinstance(traj, JointTrajectory):
+        return np.asarray(traj(tf), float).reshape(-1)
+    if ok:
+        return np.asarray(source.desired(np.array([tf])).theta, float).reshape(-1)
+    return np.full(n, np.nan) if n is not None else np.zeros(0)
+
+
+def _empty_metrics(plant, options, why, theta_f, tf, e2) -> Metrics:
+    n = plant.n
+    z = np.zeros((0, n))
+    return compute_metrics(np.zeros(0), z, z, z, z, theta_f, [l.length for l in plant.arm.links], tf=tf,
+                           t_after=options.t_after, e2=e2, threshold=options.validity_threshold, ok=False,
+                           extra_warnings=(WarningRecord(SOURCE_FAILED, text=why),))
+
+
+def _empty_result(plant, options, perturbation, why, theta_f, t0, tf, e2) -> SimulationResult:
     n, ne = plant.n, plant.ne
     z = lambda m: np.zeros((0, m))  # noqa: E731
-    metrics = compute_metrics(np.zeros(0), z(n), z(n), z(n), z(n), theta_f,
-                              [l.length for l in plant.arm.links], tf=tf, t_after=options.t_after,
-                              e2=getattr(source, "e2", None), threshold=options.validity_threshold,
-                              ok=False, extra_warnings=(WarningRecord(SOURCE_FAILED, text=why),))
+    metrics = _empty_metrics(plant, options, why, theta_f, tf, e2)
     return SimulationResult(z(n)[:, 0], z(n), z(n), z(ne), z(ne), z(n), z(n), z(n), z(n), z(n),
                             np.zeros(0), metrics, "skipped", SimulationStats(0, 0, 0, 0, 0.0), t0, tf,
                             theta_f, options, perturbation, plant.arm.name, z(n), z(n), message=why)
@@ -550,6 +543,12 @@ def _empty_result(plant, source, options, perturbation, why, theta_f, t0, tf) ->
 def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions = SimulationOptions(),
              perturbation: Perturbation | None = None) -> SimulationResult:
     """Simulate the plant under Eq. (13), u = u_ff + K(t) e, from rest at Theta_d(t0) to t_f + t_after.
+
+    With a sampled controller this is
+    ``ClosedLoop(desired_source, gain, options).simulate(plant, perturbation)``
+    (:class:`~flexopt.simulation.prepared.ClosedLoop`), with the preparation
+    (desired motion and gains sampled on the controller grid) memoised per
+    (source, gain, options): a plan run on several plants is sampled once.
 
     Parameters
     ----------
@@ -573,26 +572,23 @@ def simulate(plant: ArmModel, desired_source, gain, options: SimulationOptions =
     """
     if not isinstance(options, SimulationOptions):
         raise TypeError(f"options must be SimulationOptions, got {type(options).__name__}")
+    if options.sample_period is not None:
+        from .prepared import prepared_loop  # the prepared loop builds on this module
+
+        return prepared_loop(desired_source, gain, options).simulate(plant, perturbation)
     pert = perturbation if perturbation is not None else Perturbation()
     plant_p = pert.plant(plant)
     t0, tf = float(desired_source.t0), float(desired_source.tf)
     ok, why = _source_ok(desired_source)
-    traj = getattr(desired_source, "trajectory", None)
-    if isinstance(traj, JointTrajectory):
-        theta_f = np.asarray(traj(tf), float).reshape(-1)
-    elif ok:
-        theta_f = np.asarray(desired_source.desired(np.array([tf])).theta, float).reshape(-1)
-    else:
-        theta_f = np.full(plant.n, np.nan)
+    theta_f = _goal(desired_source, ok, plant.n)
     if theta_f.size != plant.n:
         raise ValueError(f"desired motion has {theta_f.size} joints, the plant has {plant.n}")
     if not ok:
-        return _empty_result(plant_p, desired_source, options, perturbation, why, theta_f, t0, tf)
-    err = pert.initial_error(plant_p)
+        return _empty_result(plant_p, options, perturbation, why, theta_f, t0, tf,
+                             getattr(desired_source, "e2", None))
     check_setup(options, pert)
-    if options.sample_period is None:
-        return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
-    return _simulate_zoh(plant_p, desired_source, gain, options, pert, perturbation, err, t0, tf, theta_f)
+    err = pert.initial_error(plant_p)
+    return _simulate_continuous(plant_p, desired_source, gain, options, perturbation, err, t0, tf, theta_f)
 
 
 class _Stop(NamedTuple):
@@ -615,24 +611,40 @@ def check_setup(options: SimulationOptions, perturbation: Perturbation | None) -
                           "SimulationOptions.sample_period", "a positive number of seconds")
 
 
-def _finish(plant, source, options, perturbation, t, Y, U, theta_d, dtheta_d, Q_d, work, stop: _Stop,
-            stats, t0, tf, theta_f, decim, peak_ratio_desired, zoh_ratio=None, rho=None,
+def _blow_up(t_blow: float, max_norm: float) -> _Stop:
+    msg = f"blow-up at t = {t_blow:.4g} s (max|x| > {max_norm:g})"
+    return _Stop("blow_up", msg, t_blow, WarningRecord(BLOW_UP, t_blow, max_norm, msg))
+
+
+def _integrator_failed(msg: str, t_stop: float | None) -> _Stop:
+    return _Stop("integrator_failed", msg, None, WarningRecord(INTEGRATOR_FAILED, t_stop, None, msg))
+
+
+def _run_metrics(plant, options, t, theta, U, tip, tip_d, theta_f, tf, e2, peak_ratio_desired, stop: _Stop,
+                 stats, zoh_ratio=None, rho=None) -> Metrics:
+    """Metrics of one run from its samples (every sample, whatever the output decimation)."""
+    metrics = compute_metrics(
+        t, theta, U, tip, tip_d, theta_f, [l.length for l in plant.arm.links], tf=tf,
+        t_after=options.t_after, e2=e2, peak_ratio_desired=peak_ratio_desired,
+        threshold=options.validity_threshold, ok=stop.status == "success", n_steps=stats.n_steps,
+        n_rhs=stats.n_rhs, seconds=stats.seconds,
+        extra_warnings=() if stop.warning is None else (stop.warning,),
+        tip_rest=plant.tip_deflection(plant.static_equilibrium(theta_f)) if plant.gravity_on else None)
+    if stats.n_saturated:
+        metrics = _with_warning(metrics, WarningRecord(TORQUE_SATURATED, stats.n_saturated, None,
+                                                       f"torque saturated at {stats.n_saturated} joint samples"))
+    return _stability_warnings(metrics, options, zoh_ratio, rho)
+
+
+def _finish(plant, options, perturbation, t, Y, U, theta_d, dtheta_d, tip_d, work, stop: _Stop,
+            stats, t0, tf, theta_f, decim, e2, peak_ratio_desired, zoh_ratio=None, rho=None,
             theta_meas=None, dtheta_meas=None) -> SimulationResult:
     n, N = plant.n, plant.N
     theta, Q = Y[:, :n], Y[:, n:N]
     dtheta, dQ = Y[:, N:N + n], Y[:, N + n:]
     tip = plant.tip_deflection(Q)
-    tip_d = _desired_tip(source, plant, Q_d)
-    metrics = compute_metrics(
-        t, theta, U, tip, tip_d, theta_f, [l.length for l in plant.arm.links], tf=tf,
-        t_after=options.t_after, e2=getattr(source, "e2", None), peak_ratio_desired=peak_ratio_desired,
-        threshold=options.validity_threshold, ok=stop.status == "success", n_steps=stats.n_steps,
-        n_rhs=stats.n_rhs, seconds=stats.seconds,
-        extra_warnings=() if stop.warning is None else (stop.warning,))
-    if stats.n_saturated:
-        metrics = _with_warning(metrics, WarningRecord(TORQUE_SATURATED, stats.n_saturated, None,
-                                                       f"torque saturated at {stats.n_saturated} joint samples"))
-    metrics = _stability_warnings(metrics, options, zoh_ratio, rho)
+    metrics = _run_metrics(plant, options, t, theta, U, tip, tip_d, theta_f, tf, e2, peak_ratio_desired,
+                           stop, stats, zoh_ratio, rho)
     sl = slice(None, None, decim)
     theta_meas = theta if theta_meas is None else theta_meas
     dtheta_meas = dtheta if dtheta_meas is None else dtheta_meas
@@ -666,66 +678,6 @@ def _stability_warnings(metrics: Metrics, options: SimulationOptions, zoh_ratio,
             ZOH_GAIN_BOUND, zoh_ratio, 1.0, f"velocity gain is {zoh_ratio:.3g} x the zero-order-hold stability "
             f"bound 2 J/Ts (Ts = {Ts:g} s): the sampled loop is expected to be unstable; shorten sample_period"))
     return metrics
-
-
-def _blow_up(t_blow: float, max_norm: float) -> _Stop:
-    msg = f"blow-up at t = {t_blow:.4g} s (max|x| > {max_norm:g})"
-    return _Stop("blow_up", msg, t_blow, WarningRecord(BLOW_UP, t_blow, max_norm, msg))
-
-
-def _integrator_failed(msg: str, t_stop: float | None) -> _Stop:
-    return _Stop("integrator_failed", msg, None, WarningRecord(INTEGRATOR_FAILED, t_stop, None, msg))
-
-
-def _sampled_radius(plant, source, gain, options) -> float | None:
-    """Largest spectral radius of the linearised sampled loop at 5 points of the motion (None if unavailable)."""
-    try:
-        return check_sampled_loop(plant, source, gain, options, n_points=5).max_spectral_radius
-    except (FloatingPointError, np.linalg.LinAlgError):
-        return None
-
-
-def _simulate_zoh(plant, source, gain, options, pert, perturbation, err, t0, tf, theta_f):
-    n, N = plant.n, plant.N
-    Ts = options.sample_period
-    t = _sample_grid(t0, tf + options.t_after, Ts)
-    d = source.desired(t)
-    thd = np.array(d.theta, dtype=float, order="C").reshape(t.size, n)
-    dthd = np.array(d.dtheta, dtype=float, order="C").reshape(t.size, n)
-    uff = np.array(d.u_ff, dtype=float, order="C").reshape(t.size, n)
-    Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
-    Kp, Kd = _gain_samples(gain, t, n)
-    noise = pert.noise(t.size, n)
-    y0 = np.zeros(2 * N)
-    y0[:n] = thd[0] + err.dtheta0
-    y0[n:N] = err.dq0
-    loop = _zoh_loop(plant)
-    t_start = time.perf_counter()
-    code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
-        t0, Ts, y0, thd, dthd, uff, Kp, Kd, np.array(noise.theta, dtype=float, order="C"),
-        np.array(noise.dtheta, dtype=float, order="C"), options.torque_limits(n),
-        options.quantisation_steps(n), options.velocity == "difference", options.filter_coefficient,
-        np.array(plant.params, dtype=float, order="C"), np.array(plant.K, dtype=float, order="C"),
-        np.array(plant.D, dtype=float, order="C"), options.rtol, options.atol, options.max_norm)
-    seconds = time.perf_counter() - t_start
-    if code == 0:
-        stop = _SUCCESS
-    elif code == 2:
-        stop = _blow_up(float(t[k_last + 1]), options.max_norm)
-    else:
-        stop = _integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t[k_last]:.4g} s", float(t[k_last]))
-    m = k_last + 1
-    t, Y, U, TM, VM = t[:m], Y[:m], U[:m], TM[:m], VM[:m]
-    # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
-    dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
-    work = np.concatenate([[0.0], np.cumsum(dW)])
-    stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
-    decim = int(round(options.effective_output_period / Ts))
-    zoh_ratio = _zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
-    rho = _sampled_radius(plant, source, gain, options)
-    return _finish(plant, source, options, perturbation, t, Y, U, thd[:m], dthd[:m], Q_d[:m], work, stop,
-                   stats, t0, tf, theta_f, decim, getattr(source, "peak_deflection_ratio", None), zoh_ratio,
-                   rho, TM, VM)
 
 
 def _pointwise_reference(source, n: int):
@@ -775,7 +727,7 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
 
     z0 = np.zeros(2 * N + 1)
     z0[:n] = np.asarray(source.desired(np.array([t0])).theta).reshape(-1) + err.dtheta0
-    z0[n:N] = err.dq0
+    z0[n:N] = plant.static_equilibrium(z0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
 
     def blow(t, z):
         return options.max_norm - np.max(np.abs(z[:-1]))
@@ -800,5 +752,6 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
     dthd = np.asarray(d.dtheta, float).reshape(t.size, n)
     Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
     stats = SimulationStats(int(t.size), 0, int(sol.nfev), 0, float(seconds))  # solve_ivp does not count steps
-    return _finish(plant, source, options, perturbation, t, Y, U, thd, dthd, Q_d, work, stop, stats,
-                   t0, tf, theta_f, 1, getattr(source, "peak_deflection_ratio", None))
+    return _finish(plant, options, perturbation, t, Y, U, thd, dthd, _desired_tip(source, plant, Q_d), work,
+                   stop, stats, t0, tf, theta_f, 1, getattr(source, "e2", None),
+                   getattr(source, "peak_deflection_ratio", None))

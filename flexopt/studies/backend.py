@@ -21,6 +21,11 @@ A task whose planner kind is registered in a module the worker has not imported
 carries that module's name (``planner_module``) and imports it: workers that do
 not fork from the study's process (spawn, Dask) find the kind too, provided the
 module is importable there.
+
+A backend that cannot start (e.g. an unreachable Dask scheduler) raises
+:class:`BackendUnavailable` from ``__enter__``, before any task runs or any
+file is written; the CLI turns it into exit code 2.  Factories may accept
+keyword options (``make_backend(..., scheduler=...)``).
 """
 
 from __future__ import annotations
@@ -32,9 +37,14 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
-__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS"]
+__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
+           "BackendUnavailable"]
 
 OnDone = Callable[[int, Any], None]
+
+
+class BackendUnavailable(RuntimeError):
+    """A backend could not start (missing optional dependency, unreachable scheduler): nothing was run."""
 
 
 class Backend(Protocol):
@@ -85,9 +95,11 @@ class ProcessBackend:
 
     Compiled numba code is the expensive part of a fresh worker (several
     seconds per kernel, per process).  With the ``fork`` start method and
-    ``warmup=True`` (the default on Linux) the first task of every :meth:`map`
-    runs in the calling process, which compiles what the tasks need, and the
-    pool is forked afterwards so that the workers inherit the compiled code.
+    ``warmup=True`` (the default on Linux) the calling process compiles what
+    the tasks need before the pool is forked, so that the workers inherit the
+    compiled code: study tasks (items that carry an ``arm``) are warmed by
+    :func:`flexopt.studies.warm.warm_up` once per arm structure, other items
+    by running the first one here.
     With ``spawn`` each worker compiles (or loads from numba's disk cache) once
     and the pool is reused across calls until :meth:`close`.
 
@@ -98,7 +110,7 @@ class ProcessBackend:
     start_method : {"fork", "spawn", "forkserver"}, optional
         Default: ``fork`` where available, else ``spawn``.
     warmup : bool
-        Run the first task of each map in this process before starting the pool.
+        Compile in this process before the pool forks (study warm-up, or the first task).
     """
 
     def __init__(self, workers: int = 2, start_method: str | None = None, warmup: bool = True):
@@ -113,6 +125,7 @@ class ProcessBackend:
         self.start_method = start_method
         self.warmup = bool(warmup)
         self._pool: ProcessPoolExecutor | None = None
+        self._warmed: set[str] = set()
 
     def __repr__(self) -> str:
         return f"ProcessBackend(workers={self.workers}, start_method={self.start_method!r}, warmup={self.warmup})"
@@ -134,7 +147,7 @@ class ProcessBackend:
         items = list(items)
         results: list = [None] * len(items)
         first = 0
-        if items and self.warmup and self._forking:
+        if items and self.warmup and self._forking and not self._warm_study(items):
             results[0] = fn(items[0])  # compiles here; the forked workers inherit it
             if on_done is not None:
                 on_done(0, results[0])
@@ -171,6 +184,20 @@ class ProcessBackend:
             self.close()  # fork afresh next time, after the next warm-up
         return results
 
+    def _warm_study(self, items) -> bool:
+        """Warm this process for the arm structures among study task items; False when there are none."""
+        from .warm import study_warmups, warm_up
+
+        arms = study_warmups(items)
+        for key, arm in arms.items():
+            if key not in self._warmed:
+                try:
+                    warm_up(arm)
+                except Exception:  # noqa: BLE001 - the tasks report their own errors
+                    pass
+                self._warmed.add(key)
+        return bool(arms)
+
     def close(self, cancel: bool = False) -> None:
         """Shut the worker pool down; ``cancel``: drop queued tasks and terminate the workers now
         (SIGTERM, then SIGKILL after 2 s) instead of waiting for their tasks (idempotent)."""
@@ -199,12 +226,12 @@ class ProcessBackend:
         self.close(cancel=exc[0] is not None)
 
 
-BACKENDS: dict[str, Callable[[int], Backend]] = {}
-"""Registered backends: ``name -> factory(workers) -> Backend``."""
+BACKENDS: dict[str, Callable[..., Backend]] = {}
+"""Registered backends: ``name -> factory(workers, **options) -> Backend``."""
 
 
 def register_backend(name: str) -> Callable:
-    """Decorator: register ``factory(workers: int) -> Backend`` under ``name`` (replacing an earlier one)."""
+    """Decorator: register ``factory(workers: int, **options) -> Backend`` under ``name`` (replacing an earlier one)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"a backend name must be an identifier, got {name!r}")
 
@@ -225,11 +252,12 @@ def _process(workers: int) -> Backend:
     return ProcessBackend(workers=max(1, workers))
 
 
-def make_backend(workers: int | None = None, name: str | None = None) -> Backend:
+def make_backend(workers: int | None = None, name: str | None = None, **options) -> Backend:
     """The backend ``name`` (see :data:`BACKENDS`) with ``workers`` workers.
 
     Without a name: ``workers`` <= 1 gives :class:`SerialBackend`, otherwise a
     :class:`ProcessBackend`.  ``workers=None`` means ``min(2, os.cpu_count())``.
+    ``options`` go to the factory (e.g. ``scheduler=`` for ``"dask"``).
     """
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
@@ -239,4 +267,4 @@ def make_backend(workers: int | None = None, name: str | None = None) -> Backend
         name = "serial" if workers <= 1 else "process"
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; registered: {', '.join(BACKENDS)}")
-    return BACKENDS[name](workers)
+    return BACKENDS[name](workers, **options)

@@ -632,6 +632,45 @@ def test_kill_9_leaves_a_reportable_directory_and_the_rerun_completes_it(tmp_pat
     pd.testing.assert_frame_equal(resumed.drop(columns=timing), clean.drop(columns=timing))  # as a clean run
 
 
+def _sleep_in_worker(args) -> int:
+    """A task that tells where it runs, then takes far longer than the test (stands for a long point)."""
+    path, seconds = args
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(seconds)
+    return os.getpid()
+
+
+@pytestmark_linux
+def test_an_interrupted_dask_run_stops_its_local_cluster_at_once(tmp_path):
+    """Ctrl-C while a Dask task runs: map raises the interrupt, close(cancel=True) does not wait for the task,
+    the LocalCluster's worker process is gone; close is idempotent."""
+    pytest.importorskip("distributed")
+    import _thread
+
+    from flexopt.studies import DaskBackend
+
+    marker = tmp_path / "pid"
+    backend = DaskBackend(1, warm=False).start()
+    try:
+        def interrupt_when_running():
+            t0 = time.monotonic()
+            while not marker.exists() and time.monotonic() - t0 < 120:
+                time.sleep(0.05)
+            _thread.interrupt_main()
+
+        timer = threading.Thread(target=interrupt_when_running, daemon=True)
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            backend.map(_sleep_in_worker, [(str(marker), 600.0)])
+        timer.join()
+        worker = int(marker.read_text())
+        assert _alive(worker)
+    finally:
+        backend.close(cancel=True)
+    assert not _alive(worker), "the worker still runs the interrupted task"
+    backend.close(cancel=True)  # idempotent
+
+
 @pytestmark_linux
 def test_a_second_run_on_a_locked_directory_waits_for_the_first(tmp_path):
     """While another run holds the directory's lock, a run waits (with a message) and writes nothing; when the

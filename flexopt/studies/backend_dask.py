@@ -50,6 +50,38 @@ __all__ = ["DaskBackend", "SCHEDULER_ENV", "error_record"]
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 """Environment variable with the scheduler address used when none is given."""
+CANCEL_TIMEOUT = 3.0
+"""Seconds ``close(cancel=True)`` gives the client and the LocalCluster before it kills the worker processes
+(well inside :data:`flexopt.studies.interrupts.DEADLINE`)."""
+
+
+def _worker_pids(cluster) -> list[int]:
+    """The process ids of a LocalCluster's workers (their nannies run in this process)."""
+    pids = []
+    for w in list(getattr(cluster, "workers", {}).values()):
+        try:
+            pid = w.pid
+        except Exception:  # noqa: BLE001 - a nanny without a process
+            pid = None
+        if isinstance(pid, int) and pid > 0 and pid != os.getpid():
+            pids.append(pid)
+    return pids
+
+
+def _kill(pids: list[int]) -> None:
+    """SIGKILL those of ``pids`` still alive as children of this process (a nanny that did not stop its worker
+    in time); a pid reused by another process since is left alone."""
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                if int(fh.read().rsplit(")", 1)[1].split()[1]) != os.getpid():
+                    continue
+        except (OSError, ValueError, IndexError):
+            continue  # gone (or not Linux: the nannies' own kill has to do)
+        try:
+            os.kill(pid, 9)
+        except OSError:
+            pass
 
 
 def _distributed():
@@ -197,20 +229,39 @@ class DaskBackend:
         return self
 
     def close(self, cancel: bool = False) -> None:
-        """Cancel what is pending (``cancel``), close the client and the LocalCluster (if this backend started it)."""
+        """Close the client and the LocalCluster (if this backend started it); idempotent.
+
+        ``cancel`` (an interrupted or failed run): the pending futures are cancelled (``force``: also
+        those other clients want), and nothing waits for running tasks -- the LocalCluster's worker
+        processes are stopped within :data:`CANCEL_TIMEOUT` s (the nannies kill them).  On an
+        existing cluster the scheduler drops the cancelled tasks; a task already running on a worker
+        there finishes in the background (Dask cannot stop a running task without restarting a
+        worker it does not own) and its result is discarded.
+        """
         client, cluster = self._client, self._cluster
         self._client = self._cluster = None
         self._warmed.clear()
+        pending, self._pending = list(self._pending), set()
+        timeout = CANCEL_TIMEOUT if cancel else None
         if client is not None:
-            if cancel and self._pending:
+            if cancel and pending:
                 try:
-                    client.cancel(list(self._pending))
+                    client.cancel(pending, force=True)
                 except Exception:  # noqa: BLE001 - closing anyway
                     pass
-            self._pending = set()
-            client.close()
+            try:
+                client.close(**({"timeout": timeout} if timeout else {}))
+            except Exception:  # noqa: BLE001 - the cluster below still closes
+                if not cancel:
+                    raise
         if cluster is not None:
-            cluster.close()
+            pids = _worker_pids(cluster) if cancel else []
+            try:
+                cluster.close(**({"timeout": timeout} if timeout else {}))
+            except Exception:  # noqa: BLE001
+                if not cancel:
+                    raise
+            _kill(pids)
 
     def __enter__(self) -> "DaskBackend":
         return self.start()
@@ -278,6 +329,9 @@ class DaskBackend:
                 if on_done is not None:
                     on_done(i, result)
         except BaseException:
+            from .interrupts import acknowledge
+
+            acknowledge()  # an interrupt reached the backend: the runner closes it (cancel=True) and writes
             if self._pending:
                 try:
                     client.cancel(list(self._pending))

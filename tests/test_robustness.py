@@ -278,7 +278,6 @@ HUGE = [
     ("stiff-plant", TINY + "[[scenarios]]\nname = 'stiff'\nEI_scale = 1e12\n", "scenarios[2].EI_scale"),
     ("sweep", TINY + "[sweep]\ntf = {start = 1.0, stop = 1000.0, step = 0.5}\nplanners = ['quintic', 'rigid']\n",
      "sweep.tf"),
-    ("generation", _replace("modes = 1", "modes = 6"), "arm.modes"),
 ]
 
 
@@ -297,6 +296,28 @@ def test_runaway_studies_are_refused_before_anything_runs(tmp_path, name, text, 
     assert not out.exists()
     r = invoke("validate", study, "--max-samples", "1e15", "--max-memory", "1000TiB", "--max-generation", "1000h")
     assert r.exit_code == 0, _text(r)
+
+
+def test_kernel_compilation_is_estimated_within_the_limit_for_every_valid_arm(tmp_path, monkeypatch):
+    """An empty cache: every structure up to 6 links x 6 modes is ready within the default --max-generation
+    (the recursive model bounds it); a tighter limit refuses an uncached structure, naming arm.modes; with
+    its kernels cached the estimate is 0."""
+    from flexopt.model.links import Arm, Link
+    from flexopt.studies.bounds import Limits, generation_seconds
+
+    def chain(n, modes):
+        return Arm(tuple(Link(length=1.0 - 0.08 * i, rho=1.5, EI=20.0, m_tip=0.5, J_tip=1e-3, J_hub=1e-3,
+                              n_modes=modes) for i in range(n)), name=f"chain{n}x{modes}")
+
+    monkeypatch.setenv("FLEXOPT_CACHE", str(tmp_path / "empty-cache"))
+    seconds = {(n, m): generation_seconds(chain(n, m)) for n in (1, 3, 6) for m in (1, 2, 6)}
+    assert all(0 < t < Limits().max_generation for t in seconds.values()), seconds
+    assert seconds[(3, 2)] > seconds[(1, 1)]  # straight-line kernels grow with the structure
+    assert generation_seconds(chain(3, 2), cached=True) == 0.0
+    study = _study(tmp_path, _replace("modes = 1", "modes = 2"))
+    msg = _one_line_error(invoke("validate", study, "--max-generation", "1s"), 2)
+    assert "arm.modes" in msg and "compiling the kernels" in msg and "raise --max-generation" in msg, msg
+    assert invoke("validate", study).exit_code == 0
 
 
 def test_limit_options_are_validated():

@@ -21,16 +21,21 @@ limit               default    CLI option            bounds
                                                      every backward recursion
 ``max_memory``      4 GiB      ``--max-memory``      peak memory: the ``workers`` largest tasks at once,
                                                      the tables of the stored time series, the processes
-``max_generation``  600 s      ``--max-generation``  deriving and generating the equations of an arm
-                                                     structure that is not in the cache yet
+``max_generation``  600 s      ``--max-generation``  tracing and compiling the kernels of an arm
+                                                     structure that are not in the cache yet
 ==================  =========  ====================  =================================================
 
 The estimates are conservative models calibrated on the development machine
 (see the constants below): per closed-loop sample ~40 + 7.5 N doubles
 (measured 545 B at N = 4 and 660 B at N = 6, with a 1.5 margin), a backward
 recursion ~10 DOP853 steps per period of the fastest clamped mode, and the
-symbolic generation time of the measured structures extrapolated by e per
-extra coordinate.  They bound orders of magnitude, not seconds.
+time to a ready model from an empty cache (:func:`generation_seconds`): the
+straight-line kernels of a small structure grow with its traced operations
+(at most :data:`flexopt.model.unrolled.DEFAULT_BUDGET`), the generic kernels
+beyond are compiled once for every structure.  The recursive model bounds
+that time for every valid arm (up to 6 links x 6 modes) well inside the
+default limit; the limit stays for a user who wants a tighter one (a CI
+job on a cold cache).  They bound orders of magnitude, not seconds.
 """
 
 from __future__ import annotations
@@ -112,7 +117,7 @@ LIMITS: dict[str, LimitSpec] = {s.name: s for s in (
     LimitSpec("max_memory", 4 * 2**30, "bytes", "--max-memory",
               "Largest estimated peak memory, e.g. 8GiB (default 4GiB)."),
     LimitSpec("max_generation", 600.0, "s", "--max-generation",
-              "Longest estimated generation of an arm's equations not yet cached, e.g. 30min (default 600 s)."),
+              "Longest estimated compilation of an arm's kernels not yet cached, e.g. 30min (default 600 s)."),
 )}
 """The resource limits, declared once: the :class:`Limits` fields and the CLI options come from here."""
 
@@ -147,28 +152,57 @@ STEP_OVERHEAD = 50.0
 """Steps of a recursion besides the oscillation (start, the end of the motion)."""
 BYTES_PER_STEP_AND_STATE = 8.0 * 11
 """Dense output of a recursion per step and per elastic state (nodes, values, 8 dense rows, margin)."""
-GENERATION_SECONDS = {(1, 4): 0.4, (1, 7): 1.5, (2, 4): 5.8, (2, 6): 25.2, (2, 8): 192.0, (3, 6): 62.5,
-                      (3, 9): 808.0}
-"""Measured seconds to derive and generate the equations of (n links, N coordinates), no gravity, on the
-development machine (loaded, ~3x slower than a quiet one): sympy's derivation and common subexpressions."""
-GENERATION_GROWTH = {1: 0.45}
-"""Growth of the generation time per extra coordinate, exp(growth) (default 1.0: e per coordinate)."""
-LINK_FACTOR = 2.5
-"""Generation time ratio per extra link at the same N (measured 62.5 s / 25.2 s at N = 6)."""
+GENERIC_READY_S = 90.0
+"""Seconds to compile the generic kernels (model, backward recursion, sample loop) from an empty cache: once
+for every structure beyond the straight-line budget (measured: see the module docstring)."""
+UNROLLED_READY_S = (10.0, 0.05)
+"""(base, per traced operation) seconds to trace and compile a straight-line structure's kernels from an
+empty cache (up to :data:`flexopt.model.unrolled.DEFAULT_BUDGET` operations; measured, see the module docstring)."""
 REF_PERIOD, REF_SPAN, REF_OUTPUT = 1e-3, 10.0, 1e-2
 """Typical controller period, simulated span and output period (s): to name the key that drives an estimate."""
 
 
-def generation_seconds(n: int, N: int, gravity: bool = False) -> float:
-    """Estimated seconds to derive and generate the equations of an arm of n links and N coordinates."""
-    same = sorted((k, v) for k, v in GENERATION_SECONDS.items() if k[0] == n)
-    if not same:
-        m = max(k[0] for k in GENERATION_SECONDS if k[0] < n) if n > 1 else 1
-        return generation_seconds(m, N - (n - m), gravity) * LINK_FACTOR ** (n - m)
-    below = [kv for kv in same if kv[0][1] <= N]
-    (_, n_ref), t_ref = below[-1] if below else same[0]
-    t = t_ref * math.exp(GENERATION_GROWTH.get(n, 1.0) * (N - n_ref))
-    return t * (1.5 if gravity else 1.0)
+_STRUCTURES: dict[tuple, tuple[str, str, int]] = {}
+
+
+def _structure(arm) -> tuple[str, str, int]:
+    """(backend, structure key, traced operations) of the model of ``arm``, memoised per structure.
+
+    Builds the :class:`~flexopt.model.dynamics.ArmModel` (mode shapes and the backend's choice, a trace
+    of the structure for small arms), never its compiled kernels."""
+    key = (arm.n, tuple(arm.modes), arm.gravity != 0)
+    if key not in _STRUCTURES:
+        from ..model import unrolled
+        from ..model.dynamics import ArmModel
+
+        try:
+            model = ArmModel(arm)
+            ops = unrolled.program_size(model.params) if model.backend == "unrolled" else 0
+            _STRUCTURES[key] = (model.backend, model.structure_key, ops)
+        except Exception:  # noqa: BLE001 - an estimate: the run reports the model's own error
+            small = arm.n + sum(arm.modes) <= 12
+            return ("unrolled", "", unrolled.DEFAULT_BUDGET) if small else ("generic", "generic", 0)
+    return _STRUCTURES[key]
+
+
+def generation_seconds(arm, cached: bool | None = None) -> float:
+    """Estimated seconds before a process can compute with ``arm``: tracing and compiling its kernels (the
+    model's, the backward recursion's, the sample loop's) from an empty cache; 0 when they are cached
+    (``cached=None``: look in the per-user cache, :mod:`flexopt.numerics.jitcache`)."""
+    from ..numerics.jitcache import cache_root, numba_cache_dir
+
+    backend, key, ops = _structure(arm)
+    if cached is None:
+        if backend == "unrolled":
+            cached = (cache_root() / "generated" / f"flexopt_unrolled_{key}.py").exists()
+        else:
+            cached = any((numba_cache_dir() / "model").glob("kernels.forward_dynamics-*.nbi"))
+    if cached:
+        return 0.0
+    if backend == "unrolled":
+        base, per_op = UNROLLED_READY_S
+        return base + per_op * ops
+    return GENERIC_READY_S
 
 
 # ----------------------------------------------------------------------------- estimates
@@ -218,7 +252,7 @@ class StudyEstimate:
         out = (f"~{format_quantity(self.total_samples, 'samples')} samples, "
                f"peak ~{format_quantity(self.peak_memory, 'bytes')}")
         if self.generation_s:
-            out += f", equations ~{format_quantity(self.generation_s, 's')} to generate"
+            out += f", kernels ~{format_quantity(self.generation_s, 's')} to compile"
         return out
 
     def issues(self, limits: Limits) -> list[Issue]:
@@ -237,7 +271,7 @@ class StudyEstimate:
                              f"above the limit of {format_quantity(limits.max_memory, 'bytes')}",
                              top.value, f"a smaller study, or raise {LIMITS['max_memory'].option}"))
         if self.generation_s > limits.max_generation:
-            out.append(Issue(self.generation_key, f"generating the equations of {self.structure} takes "
+            out.append(Issue(self.generation_key, f"compiling the kernels of {self.structure} takes "
                              f"~{format_quantity(self.generation_s, 's')} (not in the cache yet), above the "
                              f"limit of {format_quantity(limits.max_generation, 's')}", self.generation_value,
                              f"fewer links or modes, or raise {LIMITS['max_generation'].option}"))
@@ -348,14 +382,8 @@ class _Context:
         i = next(i for i, p in enumerate(self.study.planners) if p is planner)
         return f"planners[{i}].tf" if planner.tf is not None else "motion.tf"
 
-    def generation(self) -> tuple[float, str]:
-        from ..model import codegen
-
-        arm = self.arm
-        path = codegen.cache_dir() / f"{codegen.structure_key(arm.n, arm.modes, arm.gravity != 0)}.py"
-        if path.exists():
-            return 0.0, str(path)
-        return generation_seconds(arm.n, self.N, arm.gravity != 0), ""
+    def generation(self) -> float:
+        return generation_seconds(self.arm)
 
 
 def estimate(study, parts: tuple[str, ...] = ("runs", "sweep"), grid=None, planner_grid=None,
@@ -401,7 +429,7 @@ def estimate(study, parts: tuple[str, ...] = ("runs", "sweep"), grid=None, plann
                         p = study.planner(name)
                         tasks.append(ctx.closed_loop(tf, pg_key, sc, c, c_index(c),
                                                      f"sweep {name} at t_f = {tf:g} s", False, p.role == "method"))
-    gen, _ = ctx.generation()
+    gen = ctx.generation()
     arm = ctx.arm
     modes = list(arm.modes)
     key = "arm.modes" if max(modes) > 1 else ("arm.links" if study.arm.links is not None else "arm.preset")

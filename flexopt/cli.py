@@ -271,9 +271,12 @@ def _interrupted(exc: BaseException, out_dir: Path | None) -> typer.Exit:
 def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: bool, tf_grid=None,
              command: str = "run", backend: str | None = None, scheduler: str | None = None, limits=None):
     from .studies import OutputDirError, StudyError, run_study
+    from .studies.runner import check_resources
 
     chosen = _backend(backend, workers, scheduler)
     try:
+        # beyond the limits: refused before a backend starts (a Dask cluster takes seconds) and nothing written
+        check_resources(loaded, parts, tf_grid, int(getattr(chosen, "workers", 1) or 1), limits)
         with ExitStack() as stack:
             backend = _start(chosen, quiet)
             stack.push(chosen)  # its __exit__ closes it (cancelling on an error)

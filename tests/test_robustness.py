@@ -282,9 +282,12 @@ HUGE = [
 
 
 @pytest.mark.parametrize("name,text,key", HUGE, ids=[h[0] for h in HUGE])
-def test_runaway_studies_are_refused_before_anything_runs(tmp_path, name, text, key):
+def test_runaway_studies_are_refused_before_anything_runs(tmp_path, monkeypatch, name, text, key):
     """Extreme but valid values: the estimate exceeds a declared limit, exit 2 names the key and the estimate,
-    nothing is written; the limit is raised with an explicit option."""
+    nothing is written, no backend is started (not even a Dask cluster); the limit is raised with an explicit
+    option."""
+    from flexopt.studies.backend_dask import DaskBackend
+
     study = _study(tmp_path, text, f"{name}.toml")
     r = invoke("validate", study)
     msg = _one_line_error(r, 2)
@@ -294,6 +297,13 @@ def test_runaway_studies_are_refused_before_anything_runs(tmp_path, name, text, 
     r = invoke("run", study, "--out", out)
     _one_line_error(r, 2)
     assert not out.exists()
+
+    def no_cluster(self):
+        raise AssertionError("a backend was started for a study beyond the limits")
+
+    monkeypatch.setattr(DaskBackend, "start", no_cluster)
+    r = invoke("run", study, "--out", out, "--backend", "dask")
+    assert "exceeds the resource limits" in _one_line_error(r, 2) and not out.exists()
     r = invoke("validate", study, "--max-samples", "1e15", "--max-memory", "1000TiB", "--max-generation", "1000h")
     assert r.exit_code == 0, _text(r)
 

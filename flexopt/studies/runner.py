@@ -61,7 +61,7 @@ def _f(v) -> float | None:
 
 __all__ = [
     "run_study", "StudyRun", "Progress", "NullProgress", "code_hash", "RESULTS_VERSION", "FAILURE_STATUSES",
-    "TASK_CODE", "execute_task",
+    "TASK_CODE", "execute_task", "check_resources",
 ]
 
 RESULTS_VERSION = 2
@@ -563,6 +563,42 @@ def _interrupt_acknowledged() -> None:
     acknowledge()
 
 
+def _grids(study: Study, parts, tf_grid: TfGrid | None) -> tuple[TfGrid | None, TfGrid | None]:
+    """(sweep grid, planner grid) of the parts (None without a sweep); ValueError for a sweep that cannot run."""
+    bad = [p for p in parts if p not in PARTS]
+    if bad:
+        raise ValueError(f"parts must be among {PARTS}, got {bad}")
+    if "sweep" not in parts:
+        return None, None
+    grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
+    if grid is None:
+        raise ValueError("this study has no [sweep] section; give a t_f grid (--tf)")
+    from .schema import sweep_issues
+
+    for issue in sweep_issues(study):
+        raise ValueError(f"cannot sweep: {issue.describe()}")
+    return grid, tf_grid or (study.sweep.planner_tf if study.sweep is not None else None)
+
+
+def _checked(loaded: LoadedStudy, parts, tf_grid, workers: int, limits: Limits | None):
+    from .bounds import estimate
+
+    grid, planner_grid = _grids(loaded.study, parts, tf_grid)
+    est = estimate(loaded.study, parts, grid, planner_grid, workers=max(1, int(workers)))
+    issues = est.issues(limits or Limits())
+    if issues:
+        raise StudyError(loaded.path, tuple(issues), kind="exceeds the resource limits")
+    return est, grid, planner_grid
+
+
+def check_resources(loaded: LoadedStudy, parts: tuple[str, ...] = ("runs", "sweep"), tf_grid: TfGrid | None = None,
+                    workers: int = 1, limits: Limits | None = None):
+    """The study's resource estimate (:func:`flexopt.studies.bounds.estimate`) for these parts, checked
+    against ``limits``: :class:`StudyError` (exit 2) when it exceeds one.  :func:`run_study` calls it before
+    it writes anything; the CLI also before it starts a backend (a Dask cluster takes seconds)."""
+    return _checked(loaded, parts, tf_grid, workers, limits)[0]
+
+
 def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | None = None,
               parts: tuple[str, ...] = PARTS, tf_grid: TfGrid | None = None, progress: Progress | None = None,
               command: str = "run", limits: Limits | None = None,
@@ -609,28 +645,10 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
     OutputDirError
         The directory cannot be created, locked or written (``partial`` when points were computed).
     """
-    bad = [p for p in parts if p not in PARTS]
-    if bad:
-        raise ValueError(f"parts must be among {PARTS}, got {bad}")
     study = loaded.study
     backend = backend or SerialBackend()
     progress = progress or NullProgress()
-    grid = planner_grid = None
-    if "sweep" in parts:
-        grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
-        if grid is None:
-            raise ValueError("this study has no [sweep] section; give a t_f grid (--tf)")
-        from .schema import sweep_issues
-
-        for issue in sweep_issues(study):
-            raise ValueError(f"cannot sweep: {issue.describe()}")
-        planner_grid = tf_grid or (study.sweep.planner_tf if study.sweep is not None else None)
-    from .bounds import estimate
-
-    est = estimate(study, parts, grid, planner_grid, workers=int(getattr(backend, "workers", 1) or 1))
-    issues = est.issues(limits or Limits())
-    if issues:
-        raise StudyError(loaded.path, tuple(issues), kind="exceeds the resource limits")
+    est, grid, planner_grid = _checked(loaded, parts, tf_grid, int(getattr(backend, "workers", 1) or 1), limits)
     common = _common(study)
     plans = _plan_jobs(study, common) if "runs" in parts else []
     run_names = _run_jobs(study, common, plans) if "runs" in parts else []  # names (keys need the plans)

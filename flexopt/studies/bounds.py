@@ -154,10 +154,15 @@ BYTES_PER_STEP_AND_STATE = 8.0 * 11
 """Dense output of a recursion per step and per elastic state (nodes, values, 8 dense rows, margin)."""
 GENERIC_READY_S = 90.0
 """Seconds to compile the generic kernels (model, backward recursion, sample loop) from an empty cache: once
-for every structure beyond the straight-line budget (measured: see the module docstring)."""
-UNROLLED_READY_S = (10.0, 0.05)
-"""(base, per traced operation) seconds to trace and compile a straight-line structure's kernels from an
-empty cache (up to :data:`flexopt.model.unrolled.DEFAULT_BUDGET` operations; measured, see the module docstring)."""
+for every structure beyond the straight-line budget.  Measured on the development machine (one core, CPU
+time): the generic model kernels of 4 links x 2 modes 15 s; with the recursion and the sample loop about
+4x that, here rounded up."""
+UNROLLED_READY_S = (35.0, 0.035)
+"""(base, per traced operation) seconds to trace and compile a straight-line structure's kernels (the model's
+and its copies of the recursion and the sample loop) from an empty cache, up to
+:data:`flexopt.model.unrolled.DEFAULT_BUDGET` operations.  Measured on the development machine (CPU time of a
+fresh process, ``bench/compile_bench.py``'s child): Table 1, 2 x 2 (578 operations), 56 s; the 3 x 2 model
+kernels alone (1350 operations) 15 s."""
 REF_PERIOD, REF_SPAN, REF_OUTPUT = 1e-3, 10.0, 1e-2
 """Typical controller period, simulated span and output period (s): to name the key that drives an estimate."""
 

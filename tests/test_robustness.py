@@ -254,12 +254,29 @@ def test_a_utf8_bom_is_accepted(tmp_path):
 
 def test_a_fifo_is_refused_not_waited_on(tmp_path):
     """validate and run refuse a FIFO at once (before: they blocked forever opening it)."""
+    from flexopt.studies import load_study
+
     fifo = tmp_path / "study.toml"
     os.mkfifo(fifo)
-    p = subprocess.run([sys.executable, "-m", "flexopt.cli", "validate", str(fifo)], capture_output=True, text=True,
-                       timeout=120, cwd=tmp_path)  # in a subprocess: blocking here would hang the suite
-    assert p.returncode == 2, p.stderr
-    assert "FIFO" in p.stderr and "Traceback" not in p.stderr
+    outcome: list = []
+
+    def load():
+        try:
+            load_study(fifo)
+            outcome.append("loaded")
+        except StudyError as exc:
+            outcome.append(exc)
+
+    t = threading.Thread(target=load, daemon=True)  # in a thread: blocking here must not hang the suite
+    t.start()
+    t.join(timeout=60)
+    if t.is_alive():
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # release the reader blocked in open()
+        t.join(timeout=10)
+        pytest.fail("load_study blocked on a FIFO")
+    assert isinstance(outcome[0], StudyError) and "FIFO" in str(outcome[0]), outcome
+    r = invoke("validate", fifo)
+    assert "FIFO" in _one_line_error(r, 2)
     r = invoke("run", fifo, "--out", tmp_path / "out")
     assert "FIFO" in _one_line_error(r, 2) and not (tmp_path / "out").exists()
 
@@ -550,8 +567,11 @@ def test_sigint_inside_a_ctypes_callback_still_ends_the_run():
     """The mechanism of the lost Ctrl-C: a KeyboardInterrupt raised inside a ctypes callback (numba's compiler
     runs such callbacks) is printed and swallowed.  Under the guard it is raised again and the work ends."""
     script = r"""
-import ctypes, os, signal, sys, time
-from flexopt.studies.interrupts import Interrupted, guard
+import ctypes, importlib.util, os, signal, sys, time
+spec = importlib.util.spec_from_file_location("interrupts", %r)  # the module alone: no package import
+interrupts = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(interrupts)
+Interrupted, guard = interrupts.Interrupted, interrupts.guard
 libc = ctypes.CDLL(None)
 CMP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
 fired = []
@@ -574,6 +594,7 @@ except Interrupted as e:
     print("interrupted", e.signum)
 """
     env = {**os.environ, "FLEXOPT_DEBUG_INTERRUPTS": "1"}
+    script = script % str(ROOT / "flexopt" / "studies" / "interrupts.py")
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env)
     assert p.stdout.strip() == f"interrupted {int(signal.SIGINT)}", (p.stdout, p.stderr[-2000:])
     assert "[interrupts] repeat 1" in p.stderr  # the first KeyboardInterrupt was swallowed, the repeat ended it
@@ -581,12 +602,13 @@ except Interrupted as e:
 
 @pytestmark_linux
 def test_sigint_during_numba_compilation_exits_130_without_partial_files(tmp_path):
-    """A fresh numba cache forces the compile; SIGINT once numba has cached two functions (compiling the rest)."""
+    """Empty caches (flexopt's kernels, numba's default) force the compile; SIGINT once numba has cached two
+    functions, while it compiles the rest."""
     n_cached = 2
     study = _study(tmp_path, TINY)
     out = tmp_path / "out"
-    cache = tmp_path / "numba-cache"
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    cache = tmp_path / "cache"
+    env = {**os.environ, "FLEXOPT_CACHE": str(cache), "NUMBA_CACHE_DIR": str(cache / "numba-default")}
     proc = _cli("run", study, "--out", out, "-j", "1", "--no-report", "-q", env=env)
     _wait_for(lambda: cache.exists() and sum(1 for p in cache.rglob("*.nbi")) >= n_cached, proc,
               what="numba compiling")

@@ -696,7 +696,8 @@ def _sleep_in_worker(args) -> int:
 @pytestmark_linux
 def test_an_interrupted_dask_run_stops_its_local_cluster_at_once(tmp_path):
     """Ctrl-C while a Dask task runs: map raises the interrupt, close(cancel=True) does not wait for the task,
-    the LocalCluster's worker process is gone; close is idempotent."""
+    the LocalCluster's worker process is gone; close is idempotent.  The workers ignore SIGINT (the
+    terminal sends it to the whole process group; the parent stops them)."""
     pytest.importorskip("distributed")
     import _thread
 
@@ -718,8 +719,14 @@ def test_an_interrupted_dask_run_stops_its_local_cluster_at_once(tmp_path):
         timer.join()
         worker = int(marker.read_text())
         assert _alive(worker)
+        ignored = int(next(x for x in Path(f"/proc/{worker}/status").read_text().splitlines()
+                           if x.startswith("SigIgn:")).split()[1], 16)
+        assert ignored & (1 << (signal.SIGINT - 1)), "a Ctrl-C to the process group would hit the worker"
     finally:
         backend.close(cancel=True)
+    t0 = time.monotonic()
+    while _alive(worker) and time.monotonic() - t0 < 10:  # a killed process takes a moment to be reaped
+        time.sleep(0.1)
     assert not _alive(worker), "the worker still runs the interrupted task"
     backend.close(cancel=True)  # idempotent
 

@@ -39,6 +39,8 @@ import asyncio
 import hashlib
 import logging
 import os
+import signal
+import threading
 import traceback
 import uuid
 from typing import Any, Callable, Sequence
@@ -53,6 +55,15 @@ SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 CANCEL_TIMEOUT = 3.0
 """Seconds ``close(cancel=True)`` gives the client and the LocalCluster before it kills the worker processes
 (well inside :data:`flexopt.studies.interrupts.DEADLINE`)."""
+
+
+def dask_setup(worker=None) -> None:
+    """Preload of the LocalCluster's worker processes (``preload=[this module]``): ignore SIGINT.  A Ctrl-C,
+    sent to the whole process group, is the parent's to handle (its runner stops the workers), instead of
+    a KeyboardInterrupt traceback from every worker.  A worker whose parent dies exits by itself (dask's
+    parent-alive pipe).  Runs in the worker's main thread."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _worker_pids(cluster) -> list[int]:
@@ -219,7 +230,7 @@ class DaskBackend:
                                          f"{type(exc).__name__}: {exc}") from None
             return self
         opts = {"n_workers": self.workers, "threads_per_worker": 1, "processes": True, "dashboard_address": ":0",
-                "silence_logs": logging.ERROR, **self.cluster_options}
+                "silence_logs": logging.ERROR, "preload": [__name__], **self.cluster_options}
         try:
             self._cluster = distributed.LocalCluster(**opts)
             self._client = distributed.Client(self._cluster, set_as_default=False)

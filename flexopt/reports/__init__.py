@@ -33,6 +33,16 @@ class ReportFiles:
         return [p for p in (self.html, self.pdf) if p is not None]
 
 
+def _probe_writable(root: Path) -> None:
+    """OSError unless a file can be created in ``root`` (what the report's atomic writes need)."""
+    import os
+    import tempfile
+
+    fd, probe = tempfile.mkstemp(prefix=".flexopt-probe.", dir=root)
+    os.close(fd)
+    os.unlink(probe)
+
+
 def render_report(results: str | Path | StudyResults, formats=FORMATS) -> ReportFiles:
     """Render ``index.html`` and/or ``report.pdf`` into the results directory.
 
@@ -55,6 +65,7 @@ def render_report(results: str | Path | StudyResults, formats=FORMATS) -> Report
     if bad or not formats:
         raise ValueError(f"formats must be a non-empty subset of {FORMATS}, got {list(formats)}")
     res = results if isinstance(results, StudyResults) else load_results(results)
+    _probe_writable(Path(res.root))  # before the figures: an unwritable directory fails at once
     figures = build_figures(res)
     html = render_html(res, figures=figures) if "html" in formats else None
     pdf = render_pdf(res, figures=figures) if "pdf" in formats else None

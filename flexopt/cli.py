@@ -429,7 +429,8 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
             _err.print(f"  {m}", markup=False)
         if len(res.missing) > 20:
             _err.print(f"  ... and {len(res.missing) - 20} more (listed in the report)", markup=False)
-    _render(results_dir, fmts, quiet, code=EXIT_BAD_INPUT)
+    with _interruptible():
+        _render(results_dir, fmts, quiet, code=EXIT_BAD_INPUT)
 
 
 @app.command(epilog="Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
@@ -457,7 +458,8 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     from .studies.export import ExportError, export_run
 
     try:
-        res = export_run(results_dir, run, rate=rate, fmt=format.strip().lower(), out=out, recompute=recompute)
+        with _interruptible():  # Ctrl-C: exit 130, nothing written (the file is written atomically)
+            res = export_run(results_dir, run, rate=rate, fmt=format.strip().lower(), out=out, recompute=recompute)
     except ExportError as exc:
         _err.print(f"error: {exc.summary}", markup=False)
         for line in exc.details:

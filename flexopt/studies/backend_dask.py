@@ -25,6 +25,12 @@
 * An unreachable scheduler raises
   :class:`~flexopt.studies.backend.BackendUnavailable` from ``__enter__``,
   before any task is submitted (the CLI exits with code 2, writing nothing).
+* Interruption (SIGINT, SIGTERM: :mod:`flexopt.studies.interrupts`): ``map``
+  acknowledges it and cancels the pending futures; ``close(cancel=True)``
+  does not wait for running tasks -- a LocalCluster's workers are stopped
+  within :data:`CANCEL_TIMEOUT` s (killed if need be).  The LocalCluster's
+  workers ignore SIGINT (:func:`dask_setup`, their preload): the terminal
+  sends Ctrl-C to every process of the group and the parent decides.
 * The worker plugin ``WarmKernels`` warms every worker, those that join or
   are restarted later included, for each arm structure the tasks carry
   (:func:`flexopt.studies.warm.warm_up`: the model and its compiled kernels).

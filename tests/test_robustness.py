@@ -630,10 +630,11 @@ def test_sigint_during_numba_compilation_exits_130_without_partial_files(tmp_pat
 
 @pytestmark_linux
 def test_sigterm_stops_the_workers_keeps_the_finished_points_and_exits_143(tmp_path):
-    study = _study(tmp_path, TINY)
+    study = _study(tmp_path, TINY.replace("t_after = 0.2", "t_after = 3.0"))  # closed loops that take a while
     out = tmp_path / "out"
     proc = _cli("run", study, "--out", out, "-j", "2", "--no-report", "-q")
-    _wait_for(lambda: len(_children(proc.pid)) >= 2, proc, what="the worker processes")
+    _wait_for(lambda: len(_children(proc.pid)) >= 2 and any(out.glob("points/*/*.json")), proc,
+              what="the worker processes and a finished point")
     workers = _children(proc.pid)
     proc.send_signal(signal.SIGTERM)
     try:
@@ -650,7 +651,7 @@ def test_sigterm_stops_the_workers_keeps_the_finished_points_and_exits_143(tmp_p
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["complete"] is False and meta["state"] == "interrupted" and meta["missing"]
     kept = {p.stem.rpartition("-")[2] for p in out.glob("points/*/*.json")}
-    assert kept  # the first plan finishes in the parent before the pool starts
+    assert kept
     r = invoke("report", out, "--format", "html")
     assert r.exit_code == 0 and "missing" in _text(r), _text(r)
     r = invoke("run", study, "--out", out, "-j", "1", "--no-report", "-q")

@@ -155,14 +155,14 @@ BYTES_PER_STEP_AND_STATE = 8.0 * 11
 GENERIC_READY_S = 90.0
 """Seconds to compile the generic kernels (model, backward recursion, sample loop) from an empty cache: once
 for every structure beyond the straight-line budget.  Measured on the development machine (one core, CPU
-time): the generic model kernels of 4 links x 2 modes 15 s; with the recursion and the sample loop about
-4x that, here rounded up."""
-UNROLLED_READY_S = (35.0, 0.035)
+time): the generic model kernels of 4 links x 2 modes alone, 15 s; the whole pipeline is not measured for
+the generic kernels: this is the straight-line figure of the largest budget rounded up."""
+UNROLLED_READY_S = (50.0, 0.012)
 """(base, per traced operation) seconds to trace and compile a straight-line structure's kernels (the model's
 and its copies of the recursion and the sample loop) from an empty cache, up to
-:data:`flexopt.model.unrolled.DEFAULT_BUDGET` operations.  Measured on the development machine (CPU time of a
-fresh process, ``bench/compile_bench.py``'s child): Table 1, 2 x 2 (578 operations), 56 s; the 3 x 2 model
-kernels alone (1350 operations) 15 s."""
+:data:`flexopt.model.unrolled.DEFAULT_BUDGET` operations.  Fitted to the development machine (CPU time of a
+fresh process running a recursion and a closed loop, ``bench/compile_bench.py``'s child, empty
+``FLEXOPT_CACHE``): Table 1, 2 x 2 (578 operations), 56 s; three_link, 3 x 2 (1350 operations), 65 s."""
 REF_PERIOD, REF_SPAN, REF_OUTPUT = 1e-3, 10.0, 1e-2
 """Typical controller period, simulated span and output period (s): to name the key that drives an estimate."""
 

@@ -8,6 +8,20 @@
 * output-directory faults, bounded point names, parser edge cases, degenerate studies;
 * interrupted runs are reportable (metadata first), concurrent runs wait for the lock;
 * a mutation table of the shipped studies, validated in-process.
+
+The issue's defects and their tests:
+ 1 solver failure     test_an_ipopt_failure_is_solver_failed_not_a_plan, test_a_free_trajectory_ipopt_failure_...,
+                      test_max_iter_from_the_study_fails_the_run_and_is_recomputed, test_without_ipopt_...,
+                      BAD ipopt-* (solver_options validated)
+ 2 Ctrl-C ignored     test_sigint_inside_a_ctypes_callback_still_ends_the_run, test_sigint_during_numba_compilation_...
+ 3 SIGTERM orphans    test_sigterm_stops_the_workers_..., test_an_interrupted_dask_run_stops_its_local_cluster_at_once
+ 4 no bounds          test_runaway_studies_are_refused_before_anything_runs, test_kernel_compilation_..., estimates
+ 5 output dir faults  test_out_whose_parent_is_a_file_..., test_an_unwritable_directory_..., read-only / full tmpfs
+ 6 huge t_f names     test_point_files_are_named_by_a_bounded_key_with_tf_in_the_content
+ 7 parser edge cases  BAD deep-nesting, test_a_fifo_is_refused_not_waited_on, test_a_utf8_bom_is_accepted
+ 8 degenerate studies BAD sweep-*/tf-*/no-motion-sweep/dtheta0-huge/dq0-huge, test_empty_or_meaningless_sweep_...
+ 9 interrupted runs   test_an_interrupted_run_leaves_reportable_results_..., test_kill_9_leaves_a_reportable_...
+10 concurrent runs    test_a_second_run_on_a_locked_directory_waits_for_the_first
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ size, see ``arm_of``):
   ``forward_dynamics`` and the plant right-hand side: generation (tracing)
   plus compilation, timed inside the process (interpreter and imports
   reported apart);
+  ``ready_cpu_s`` is the same interval in the process's CPU time (on a
+  shared machine the wall time includes waiting for the core);
 * ``warm_s``: the same in another fresh process, cache now populated;
 * RHS cost: one evaluation of the plant right-hand side (forward dynamics) in
   a compiled loop, in this process, for the default backend and for the
@@ -47,14 +49,15 @@ import numpy as np
 from flexopt.model.dynamics import ArmModel
 sys.path.insert(0, %(bench_dir)r)
 from scaling_bench import arm_of
-t_import = time.perf_counter()
+t_import = time.perf_counter(); c_import = time.process_time()
 model = ArmModel(arm_of(%(n)d, %(m)d))
 N, n = model.N, model.n
 q = np.full(N, 0.1); qd = np.full(N, 0.2); u = np.ones(n)
 model.mass_matrix(q); model.bias(q, qd); model.forward_dynamics(q, qd, u)
 model.rhs(0.0, np.concatenate([q, qd]), u)
-t_ready = time.perf_counter()
-print(json.dumps({"import_s": t_import - t_start, "ready_s": t_ready - t_import, "backend": model.backend}))
+t_ready = time.perf_counter(); c_ready = time.process_time()
+print(json.dumps({"import_s": t_import - t_start, "ready_s": t_ready - t_import,
+                  "ready_cpu_s": c_ready - c_import, "backend": model.backend}))
 """
 
 
@@ -114,16 +117,17 @@ def _exponent(N, cost) -> float:
 
 
 def main():
-    ready, warm, rows = {}, {}, []
+    ready, ready_cpu, warm, rows = {}, {}, {}, []
     for n, m in STRUCTURES:
         key = f"{n}x{m}"
         with tempfile.TemporaryDirectory(prefix="flexopt-cold-") as cache:
             cold = fresh_process(n, m, cache)
             again = fresh_process(n, m, cache)
         ready[key] = round(cold["ready_s"], 2)
+        ready_cpu[key] = round(cold["ready_cpu_s"], 2)
         warm[key] = round(again["ready_s"], 2)
         print(f"{key}: backend {cold['backend']:9s} ready {cold['ready_s']:7.2f} s cold, "
-              f"{again['ready_s']:5.2f} s warm (imports {cold['import_s']:.2f} s, whole process "
+              f"{again['ready_s']:5.2f} s warm; cold CPU {cold['ready_cpu_s']:6.2f} s (imports {cold['import_s']:.2f} s, whole process "
               f"{cold['process_s']:.1f} s)", flush=True)
         rows.append((n, m, cold["backend"]))
     N, c_auto, c_gen = [], [], []
@@ -139,9 +143,12 @@ def main():
     p_auto, p_gen = _exponent(N, c_auto), _exponent(N, c_gen)
     print(f"fitted exponent of RHS cost vs N: {p_auto:.2f} (default backend), {p_gen:.2f} (generic kernels)")
     ok = ready["4x2"] <= 30 and ready["6x2"] <= 120 and max(p_auto, p_gen) <= 3
+    # on a shared machine the wall time includes waiting for the core; the CPU time is what one idle core pays
+    ok_cpu = ready_cpu["4x2"] <= 30 and ready_cpu["6x2"] <= 120 and max(p_auto, p_gen) <= 3
     print(json.dumps({
         "bench": "scaling",
         "ready_s": ready,
+        "ready_cpu_s": ready_cpu,
         "warm_ready_s": warm,
         "rhs_us": {f"{n}x{m}": round(c * 1e6, 3) for (n, m, _), c in zip(rows, c_auto)},
         "rhs_us_generic": {f"{n}x{m}": round(c * 1e6, 3) for (n, m, _), c in zip(rows, c_gen)},
@@ -151,6 +158,7 @@ def main():
         "rhs_exponent_generic": round(p_gen, 3),
         "targets": {"ready_4x2_s": 30, "ready_6x2_s": 120, "rhs_exponent": 3},
         "meets_target": bool(ok),
+        "meets_target_cpu": bool(ok_cpu),
     }))
 
 

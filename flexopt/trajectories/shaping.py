@@ -31,7 +31,9 @@ from typing import Callable
 
 import numpy as np
 from scipy.interpolate import PPoly
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import fsolve
+
+from ..numerics.bands import Band, tolerance_band
 
 from .base import JointTrajectory
 from .polynomial import quintic
@@ -212,47 +214,45 @@ def design_shaper(kind: str, omega: float, zeta: float = 0.0, **options) -> Shap
     return SHAPERS[key](omega, zeta, **options)
 
 
+def _scan(start: float, step: float, limit: float):
+    """start + k step (k = 1, 2, ...) up to ``limit`` (included), in the direction of ``limit``."""
+    direction = 1.0 if limit >= start else -1.0
+    k = 1
+    while True:
+        x = start + direction * k * step
+        if direction * (x - limit) >= 0:
+            yield limit
+            return
+        yield x
+        k += 1
+
+
 def insensitivity_band(shaper: Shaper, tol: float = 0.05, zeta: float | None = None,
                        ratio_max: float = 3.0, step: float = 1e-3) -> tuple[float, float]:
     """The continuous band (low, high) of frequency ratios around 1 where V(ratio, zeta) <= tol.
 
-    Scans outward from ratio 1 in ``step`` and refines each edge by
-    :func:`scipy.optimize.brentq` (V of :meth:`Shaper.residual_vibration`;
-    ``zeta`` the mode's damping, default the design value).  ``V <= tol`` is
-    read to a relative 1e-9, so that a shaper designed to V = tol at ratio 1
+    :func:`flexopt.numerics.bands.tolerance_band` (the one definition of a
+    band, shared with the simulated sensitivity curves of
+    :mod:`flexopt.simulation.robustness`) of V (:meth:`Shaper.residual_vibration`;
+    ``zeta`` the mode's damping, default the design value), scanned outward
+    from ratio 1 in ``step`` and refined at each edge by brentq.  ``V <= tol``
+    is read to a relative 1e-9, so that a shaper designed to V = tol at ratio 1
     (EI at its own v_tol) keeps its band.  (nan, nan) when V(1) > tol; the
     upper edge is capped at ``ratio_max``.
     """
     tol = float(tol)
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive fraction (0.05 = 5 %), got {tol!r}")
-    slack = tol * (1.0 + 1e-9)
-
-    def excess(r):
-        return shaper.residual_vibration(r, zeta) - slack
-
-    if excess(1.0) > 0:
-        return float("nan"), float("nan")
-
-    def edge(direction: float, limit: float) -> float:
-        r = 1.0
-        while True:
-            nxt = r + direction * step
-            if direction * (nxt - limit) >= 0:
-                nxt = limit
-            if excess(nxt) > 0:
-                return float(brentq(excess, min(r, nxt), max(r, nxt), xtol=1e-13, rtol=1e-13))
-            if nxt == limit:
-                return float(limit)
-            r = nxt
-
-    return edge(-1.0, 0.0), edge(1.0, float(ratio_max))
+    band = tolerance_band(lambda r: shaper.residual_vibration(r, zeta), tol, 1.0, _scan(1.0, step, 0.0),
+                          _scan(1.0, step, float(ratio_max)))
+    return band.as_tuple()
 
 
 def insensitivity_width(shaper: Shaper, tol: float = 0.05, zeta: float | None = None, **kw) -> float:
-    """Width (high - low) of :func:`insensitivity_band`, in units of the design frequency (0 when V(1) > tol)."""
+    """Width of :func:`insensitivity_band` (:attr:`flexopt.numerics.bands.Band.width`), in units of the design
+    frequency (0 when V(1) > tol)."""
     lo, hi = insensitivity_band(shaper, tol, zeta, **kw)
-    return 0.0 if np.isnan(lo) else hi - lo
+    return Band(lo, hi).width
 
 
 def _taylor_shift(a_desc: np.ndarray, delta: float) -> np.ndarray:

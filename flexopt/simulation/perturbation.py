@@ -3,9 +3,12 @@
 A :class:`Perturbation` bundles what separates the simulated plant from the
 planning model:
 
-* parameter errors: every tip mass scaled by ``m_tip_scale``, every EI by
-  ``EI_scale`` (:meth:`flexopt.model.links.Arm.perturbed`), optionally a
-  modal damping ratio ``plant_damping`` (Remark 2: the plan ignores it);
+* parameter errors: the tip masses scaled by ``m_tip_scale``, the tip
+  inertias by ``J_tip_scale``, the flexural rigidities by ``EI_scale`` (each
+  a number for every link, or one per link), the payload (the last link's tip
+  mass and tip inertia) scaled by ``payload_scale`` and increased by
+  ``payload_mass`` / ``payload_inertia``, optionally a modal damping ratio
+  ``plant_damping`` (Remark 2: the plan ignores it);
 * initial-state errors: the plant starts at rest at ``Theta_d(t0) + dtheta0``
   with elastic coordinates ``dq0`` instead of the planned rest state;
 * measurement noise: uniform on ``[-a, a]`` added to each sampled joint angle
@@ -26,7 +29,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -106,6 +109,22 @@ def _vector_or_scalar(name: str, v):
     return tuple(float(x) for x in a)
 
 
+def _scale(name: str, v):
+    """A positive factor, or a tuple of them (one per link)."""
+    out = _vector_or_scalar(name, v)
+    vals = out if isinstance(out, tuple) else (out,)
+    if isinstance(out, tuple) and not out:
+        raise OptionError(name, f"Perturbation.{name} must be a number or one number per link, got {v!r}")
+    if not all(x > 0 for x in vals):
+        raise OptionError(name, f"Perturbation.{name} must be > 0 (a number, or one per link), got {v!r}")
+    return out
+
+
+def _per_link(v, n: int) -> tuple[float, ...]:
+    """A scale for every link: a scalar repeated, or the tuple itself."""
+    return tuple(v) if isinstance(v, tuple) else (float(v),) * n
+
+
 @dataclass(frozen=True)
 class InitialError:
     """Initial-state error of the plant: joint angles (n,) (rad) and elastic coordinates (ne,)."""
@@ -128,8 +147,9 @@ class Perturbation:
 
     Parameters
     ----------
-    m_tip_scale, EI_scale : float
-        Factors (> 0) applied to every link's tip mass and flexural rigidity.
+    m_tip_scale, EI_scale : float or sequence of float
+        Factors (> 0) on the links' tip masses and flexural rigidities: one
+        number for every link, or one per link.
     dtheta0 : float or sequence of float
         Initial joint-angle error (rad): a scalar applies to every joint, a
         sequence gives one value per joint.
@@ -145,23 +165,43 @@ class Perturbation:
     plant_damping : float or None
         Modal damping ratio of the plant (every mode), or None to keep the
         arm's own value.
+    J_tip_scale : float or sequence of float
+        Factor (> 0) on the links' tip rotary inertias (one, or one per link).
+    payload_scale : float
+        Factor (>= 0) on the payload, the LAST link's tip mass and tip inertia
+        (applied after ``m_tip_scale`` and ``J_tip_scale``; 0 removes it).
+    payload_mass, payload_inertia : float
+        Mass (kg) and rotary inertia about the tip (kg m^2), >= 0, added to the
+        last link's tip load (after ``payload_scale``).
+
+    Notes
+    -----
+    The last link's tip load of the plant is
+    ``m = m_tip * m_tip_scale_n * payload_scale + payload_mass`` and
+    ``J = J_tip * J_tip_scale_n * payload_scale + payload_inertia``; the other
+    links' are ``m_tip * m_tip_scale_i`` and ``J_tip * J_tip_scale_i``.  The
+    plant's clamped modes are those of its own tip loads.  :meth:`as_dict` /
+    :meth:`from_dict` give the plain data (tasks carry perturbations that way).
     """
 
-    m_tip_scale: float = 1.0
-    EI_scale: float = 1.0
+    m_tip_scale: float | tuple[float, ...] = 1.0
+    EI_scale: float | tuple[float, ...] = 1.0
     dtheta0: float | tuple[float, ...] = 0.0
     dq0: float | tuple[float, ...] = 0.0
     noise_theta: float = 0.0
     noise_dtheta: float = 0.0
     seed: int = 0
     plant_damping: float | None = None
+    J_tip_scale: float | tuple[float, ...] = 1.0
+    payload_scale: float = 1.0
+    payload_mass: float = 0.0
+    payload_inertia: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("m_tip_scale", "EI_scale"):
-            v = float(getattr(self, name))
-            if not (np.isfinite(v) and v > 0):
-                raise OptionError(name, f"Perturbation.{name} must be a finite number > 0, got {v!r}")
-            object.__setattr__(self, name, v)
+        for name in ("m_tip_scale", "EI_scale", "J_tip_scale"):
+            object.__setattr__(self, name, _scale(name, getattr(self, name)))
+        for name in ("payload_scale", "payload_mass", "payload_inertia"):
+            object.__setattr__(self, name, _finite_nonneg(name, getattr(self, name)))
         for name in ("noise_theta", "noise_dtheta"):
             object.__setattr__(self, name, _finite_nonneg(name, getattr(self, name)))
         for name in ("dtheta0", "dq0"):
@@ -195,7 +235,10 @@ class Perturbation:
     @property
     def changes_parameters(self) -> bool:
         """True when the plant's physical parameters differ from the model's."""
-        return self.m_tip_scale != 1.0 or self.EI_scale != 1.0 or self.plant_damping is not None
+        scales = [v for name in ("m_tip_scale", "EI_scale", "J_tip_scale")
+                  for v in _per_link(getattr(self, name), 1)]
+        return (any(v != 1.0 for v in scales) or self.plant_damping is not None or self.payload_scale != 1.0
+                or self.payload_mass != 0.0 or self.payload_inertia != 0.0)
 
     @property
     def has_noise(self) -> bool:
@@ -206,10 +249,36 @@ class Perturbation:
         """Same perturbation with another noise seed."""
         return replace(self, seed=seed)
 
+    def as_dict(self) -> dict:
+        """Plain data (JSON types: tuples become lists); :meth:`from_dict` is the inverse."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Perturbation":
+        """The perturbation of :meth:`as_dict` data (lists become tuples); unknown keys are an OptionError."""
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(data) - names)
+        if bad:
+            raise OptionError(bad[0], f"Perturbation has no field {bad[0]!r}", "one of: " + ", ".join(sorted(names)))
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
     # ------------------------------------------------------------------ application
     def apply(self, arm: Arm) -> Arm:
-        """The perturbed arm: tip masses and EI scaled, plant damping set if given."""
-        out = arm.perturbed(m_tip_scale=self.m_tip_scale, EI_scale=self.EI_scale)
+        """The perturbed arm: tip loads and EI scaled, the payload changed, plant damping set if given."""
+        self.check_sizes(arm.n, None)
+        n = arm.n
+        ms, es, js = (_per_link(getattr(self, k), n) for k in ("m_tip_scale", "EI_scale", "J_tip_scale"))
+        links = []
+        for i, link in enumerate(arm.links):
+            m, J = link.m_tip * ms[i], link.J_tip * js[i]
+            if i == n - 1:
+                m, J = m * self.payload_scale + self.payload_mass, J * self.payload_scale + self.payload_inertia
+            links.append(replace(link, m_tip=m, J_tip=J, EI=link.EI * es[i]))
+        out = replace(arm, links=tuple(links))
         if self.plant_damping is not None:
             out = out.with_damping(self.plant_damping)
         if out != arm:
@@ -222,13 +291,18 @@ class Perturbation:
             return model
         return perturbed_model(model, self.apply(model.arm))
 
-    def check_sizes(self, n: int, ne: int) -> None:
-        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints, ne elastic
-        coordinates."""
+    def check_sizes(self, n: int, ne: int | None) -> None:
+        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints (links), ne elastic
+        coordinates (``ne`` None: not checked)."""
+        for name in ("m_tip_scale", "EI_scale", "J_tip_scale"):
+            v = getattr(self, name)
+            if isinstance(v, tuple) and len(v) != n:
+                raise OptionError(name, f"Perturbation.{name} has {len(v)} entries, the arm has {n} links",
+                                  f"one factor, or {n} factors (one per link)")
         if isinstance(self.dtheta0, tuple) and len(self.dtheta0) != n:
             raise OptionError("dtheta0", f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has "
                               f"{n} joints", f"{n} joint offsets (rad) or one number")
-        if isinstance(self.dq0, tuple) and len(self.dq0) != ne:
+        if ne is not None and isinstance(self.dq0, tuple) and len(self.dq0) != ne:
             raise OptionError("dq0", f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic "
                               "coordinates", f"{ne} elastic coordinates (n_e = {ne})")
 

@@ -443,14 +443,29 @@ class ScenarioSpec(Section):
 
     name: str = "nominal"
     preset: Literal[tuple(PERTURBATION_PRESETS)] = "nominal"
-    m_tip_scale: Pos | None = None
-    EI_scale: Pos | None = None
+    m_tip_scale: Any = None
+    """Factor on the tip masses: one number, or one per link."""
+    EI_scale: Any = None
+    """Factor on the flexural rigidities: one number, or one per link."""
+    J_tip_scale: Any = None
+    """Factor on the tip rotary inertias: one number, or one per link."""
+    payload_scale: NonNeg | None = None
+    """Factor on the payload (the last link's tip mass and inertia)."""
+    payload_mass: NonNeg | None = None
+    """Mass added at the last link's tip (kg)."""
+    payload_inertia: NonNeg | None = None
+    """Rotary inertia added at the last link's tip (kg m^2)."""
     dtheta0: Any = None
     dq0: Any = None
     dq0_first_mode: float | None = None
     noise: NonNeg | None = None
     plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
     seed: Annotated[int, Field(ge=0)] | None = None
+
+    @field_validator("m_tip_scale", "EI_scale", "J_tip_scale", mode="before")
+    @classmethod
+    def _scales(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
 
     @field_validator("dtheta0", mode="before")
     @classmethod

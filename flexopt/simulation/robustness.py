@@ -1,0 +1,939 @@
+"""How robust is a plan?  Sensitivity curves, insensitivity widths and Monte Carlo over uncertain plants.
+
+One plan (a :class:`~flexopt.simulation.prepared.ClosedLoop`) runs on many
+plants, each a :class:`~flexopt.simulation.perturbation.Perturbation` of the
+planning model; what is measured is the **residual vibration**: the peak and
+the RMS tip deflection over the residual window [t_f, t_f + t_after] (the
+largest over the links), in metres.
+
+Three analyses, each a result object of one contract (:class:`RobustnessResult`):
+
+* :class:`SensitivityCurve` (:func:`sensitivity_curve`): the residual against
+  one plant parameter over a range (default 0.6-1.4 with 41 points for the
+  scale factors), and its **insensitivity width**: the continuous band around
+  the nominal value where the residual stays within a tolerance
+  (:func:`flexopt.numerics.bands.sampled_band`, the one definition of a band,
+  shared with :func:`flexopt.trajectories.shaping.insensitivity_band`);
+* :class:`SensitivityMap` (:func:`sensitivity_map`): the same over a 2-D grid
+  (EI x tip mass by default);
+* :class:`MonteCarloResult` (:func:`monte_carlo`): N plants drawn from declared,
+  seeded distributions (:class:`Distribution`, :func:`draw_plants`), and the
+  distribution of the residual: median, p90, p99, max, the fraction above a
+  tolerance.
+
+**Percentage residual vibration.**  As in the input-shaping literature (the
+Singer-Seering V is the residual of the shaped command relative to that of the
+unshaped one), a residual is also given as a percentage of a *reference run*:
+the rigid computed-torque baseline (:func:`~flexopt.simulation.baselines.rigid_desired`)
+at the same t_f, **on the same plant** (at the same parameter value, or the
+same Monte Carlo draw).  ``percent = 100 * residual(plan, plant) /
+residual(reference, plant)``.  The relative tolerance (default 5 %) is read
+against that percentage, the absolute one (``tolerance_m``) against the
+residual itself.
+
+**Failed plants are counted, not dropped.**  A run that does not reach
+t_f + t_after (blow-up, integrator failure, skipped plan) has residual +inf:
+it is outside every tolerance, it ends a band, it sits at the top of the
+Monte Carlo distribution (quantiles are empirical, inverted CDF, no
+interpolation), and ``n_failed`` / ``outcomes`` count it.  Where the
+reference failed, the percentage is undefined (NaN) and the percentage
+statistics leave that plant out (``n_reference_failed`` counts it).
+
+Plant parameters (:data:`PARAMETER_KINDS`; a per-link kind takes ``[k]``,
+1-based: ``"m_tip_scale[2]"`` is the tip mass of link 2 only):
+
+=================  =========================================================
+``EI_scale``       factor on EI (per link: ``EI_scale[k]``)
+``m_tip_scale``    factor on the tip masses (``m_tip_scale[k]``)
+``J_tip_scale``    factor on the tip inertias (``J_tip_scale[k]``)
+``payload_scale``  factor on the payload: the last tip mass AND inertia
+``payload_mass``   kg added at the last tip;  ``payload_inertia``: kg m^2
+``plant_damping``  modal damping ratio of every mode
+``dtheta0``        initial joint errors (rad; Monte Carlo: one draw per joint)
+``dq0``            initial elastic coordinates (one draw per coordinate)
+``dq0_first_mode`` first mode of each link (one draw per link)
+``noise``          half-width of the angle and velocity noise (and
+                   ``noise_theta``, ``noise_dtheta`` separately)
+=================  =========================================================
+
+A value is the plant's own (the Perturbation field), not a factor on the
+base perturbation's.  The first seven are sensitivity parameters; all of them
+can be Monte Carlo parameters.  Every Monte Carlo plant has its own noise seed.
+"""
+
+from __future__ import annotations
+
+import re
+import zlib
+from dataclasses import dataclass, field, replace
+from typing import Callable, ClassVar, Literal, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy.special import ndtr, ndtri
+
+from ..diagnostics import OptionError, join_codes
+from ..model.dynamics import ArmModel
+from ..model.links import Arm
+from ..numerics.bands import Band, sampled_band
+from .closed_loop import RunSummary
+from .perturbation import Perturbation, _per_link
+from .prepared import ClosedLoop, run_plants
+
+__all__ = [
+    "ParameterKind", "PlantParameter", "PARAMETER_KINDS", "plant_parameter", "sensitivity_grid", "DEFAULT_RANGE",
+    "DEFAULT_POINTS", "DEFAULT_TOLERANCE_PCT", "Distribution", "DISTRIBUTIONS", "draw_plants", "curve_plants",
+    "map_plants", "plant_row", "PlantRuns", "RobustnessResult", "SensitivityCurve", "SensitivityMap",
+    "MonteCarloResult", "sensitivity_curve", "sensitivity_map", "monte_carlo", "empirical_quantile",
+    "RESIDUAL_MEASURES",
+]
+
+#: default range of a scale factor's sensitivity curve, and its number of points
+DEFAULT_RANGE = (0.6, 1.4)
+DEFAULT_POINTS = 41
+#: default relative tolerance: 5 % of the reference run's residual
+DEFAULT_TOLERANCE_PCT = 5.0
+#: the residual measures: peak and RMS tip deflection over the residual window (largest link)
+RESIDUAL_MEASURES = ("peak", "rms")
+
+
+# ============================================================================= plant parameters
+def _scale_setter(name: str):
+    def set_(pert: Perturbation, value, link: int | None, arm: Arm) -> Perturbation:
+        if link is None:
+            return replace(pert, **{name: float(value)})
+        vals = list(_per_link(getattr(pert, name), arm.n))
+        vals[link - 1] = float(value)
+        return replace(pert, **{name: tuple(vals)})
+    return set_
+
+
+def _scale_getter(name: str):
+    def get(pert: Perturbation, link: int | None, arm: Arm) -> float:
+        vals = _per_link(getattr(pert, name), arm.n)
+        if link is not None:
+            return float(vals[link - 1])
+        if len(set(vals)) > 1:
+            raise OptionError(name, f"the base plant has one {name} per link {vals}: name one link, "
+                              f"e.g. {name}[1]", f"{name}[k], k = 1..{arm.n}")
+        return float(vals[0])
+    return get
+
+
+def _field_setter(*names: str):
+    def set_(pert: Perturbation, value, link: int | None, arm: Arm) -> Perturbation:
+        return replace(pert, **{n: float(value) for n in names})
+    return set_
+
+
+def _field_getter(name: str):
+    def get(pert: Perturbation, link: int | None, arm: Arm) -> float:
+        return float(getattr(pert, name))
+    return get
+
+
+def _damping_getter(pert: Perturbation, link: int | None, arm: Arm) -> float:
+    return float(pert.plant_damping) if pert.plant_damping is not None else float(arm.links[0].damping_ratio)
+
+
+def _first_mode_offsets(arm: Arm) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(arm.modes)[:-1]]).astype(int)
+
+
+def _joint_vector(pert: Perturbation, arm: Arm) -> np.ndarray:
+    v = pert.dtheta0
+    return np.array(v, float) if isinstance(v, tuple) else np.full(arm.n, float(v))
+
+
+def _coordinate_vector(pert: Perturbation, arm: Arm) -> np.ndarray:
+    v = pert.dq0
+    if isinstance(v, tuple):
+        return np.array(v, float)
+    out = np.zeros(arm.n_elastic)
+    out[_first_mode_offsets(arm)] = float(v)
+    return out
+
+
+def _vector_setter(kind: str):
+    def set_(pert: Perturbation, value, link: int | None, arm: Arm) -> Perturbation:
+        value = np.atleast_1d(np.asarray(value, float))
+        if kind == "dtheta0":
+            vec = _joint_vector(pert, arm)
+            idx = np.arange(arm.n)
+        elif kind == "dq0":
+            vec = _coordinate_vector(pert, arm)
+            idx = np.arange(arm.n_elastic)
+        else:  # dq0_first_mode: the first mode of each link
+            vec = _coordinate_vector(pert, arm)
+            idx = _first_mode_offsets(arm)
+        if link is not None:
+            idx = idx[[link - 1]]
+        vec[idx] = value if value.size == idx.size else value[0]
+        name = "dtheta0" if kind == "dtheta0" else "dq0"
+        return replace(pert, **{name: tuple(float(x) for x in vec)})
+    return set_
+
+
+def _vector_getter(kind: str):
+    def get(pert: Perturbation, link: int | None, arm: Arm) -> float:
+        vec = _joint_vector(pert, arm) if kind == "dtheta0" else _coordinate_vector(pert, arm)
+        idx = np.arange(vec.size) if kind != "dq0_first_mode" else _first_mode_offsets(arm)
+        if link is not None:
+            return float(vec[idx[link - 1]])
+        vals = vec[idx]
+        if np.ptp(vals) > 0:
+            raise OptionError(kind, f"the base plant's {kind} differs between entries: name one, e.g. {kind}[1]")
+        return float(vals[0])
+    return get
+
+
+@dataclass(frozen=True)
+class ParameterKind:
+    """A kind of plant parameter: what it sets in a :class:`Perturbation`, its domain and its defaults.
+
+    Attributes
+    ----------
+    name, label, unit : str
+        Key (as in study files), axis label, unit ("" for factors).
+    index : {None, "links", "joints", "coordinates"}
+        What an index ``name[k]`` (1-based) names; None: the kind takes no index.
+    vector : bool
+        Without an index the value is a vector over ``index`` (``dtheta0``: one
+        per joint; a Monte Carlo draws each entry independently); otherwise one
+        number (a scale factor without an index applies to every link).
+    low, high : float
+        Domain; ``low_open``/``high_open`` exclude the end point.
+    default_range : tuple or None
+        Range of a sensitivity curve when the study gives none (None: the
+        range must be declared).
+    sensitivity : bool
+        Usable as a sensitivity-curve parameter.
+    """
+
+    name: str
+    label: str
+    unit: str
+    index: Literal["links", "joints", "coordinates"] | None
+    vector: bool
+    low: float
+    high: float
+    low_open: bool
+    high_open: bool
+    default_range: tuple[float, float] | None
+    sensitivity: bool
+    setter: Callable = field(repr=False, compare=False)
+    getter: Callable = field(repr=False, compare=False)
+
+    def contains(self, v: float) -> bool:
+        """Whether ``v`` is in the parameter's domain."""
+        v = float(v)
+        lo_ok = v > self.low if self.low_open else v >= self.low
+        hi_ok = v < self.high if self.high_open else v <= self.high
+        return bool(np.isfinite(v) and lo_ok and hi_ok)
+
+    def domain_text(self) -> str:
+        """The domain as text, e.g. "(0, inf)"."""
+        return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+def _kind(name, label, unit, index, vector, low, high, low_open, high_open, default_range, sensitivity,
+          setter, getter) -> ParameterKind:
+    return ParameterKind(name, label, unit, index, vector, low, high, low_open, high_open, default_range,
+                         sensitivity, setter, getter)
+
+
+_INF = float("inf")
+PARAMETER_KINDS: dict[str, ParameterKind] = {k.name: k for k in (
+    _kind("EI_scale", "EI scale", "", "links", False, 0.0, _INF, True, True, DEFAULT_RANGE, True,
+          _scale_setter("EI_scale"), _scale_getter("EI_scale")),
+    _kind("m_tip_scale", "tip-mass scale", "", "links", False, 0.0, _INF, True, True, DEFAULT_RANGE, True,
+          _scale_setter("m_tip_scale"), _scale_getter("m_tip_scale")),
+    _kind("J_tip_scale", "tip-inertia scale", "", "links", False, 0.0, _INF, True, True, DEFAULT_RANGE, True,
+          _scale_setter("J_tip_scale"), _scale_getter("J_tip_scale")),
+    _kind("payload_scale", "payload scale (last tip mass and inertia)", "", None, False, 0.0, _INF, False, True,
+          DEFAULT_RANGE, True, _field_setter("payload_scale"), _field_getter("payload_scale")),
+    _kind("payload_mass", "added payload mass", "kg", None, False, 0.0, _INF, False, True, None, True,
+          _field_setter("payload_mass"), _field_getter("payload_mass")),
+    _kind("payload_inertia", "added payload inertia", "kg m²", None, False, 0.0, _INF, False, True, None, True,
+          _field_setter("payload_inertia"), _field_getter("payload_inertia")),
+    _kind("plant_damping", "modal damping ratio", "", None, False, 0.0, 1.0, False, True, (0.0, 0.05), True,
+          _field_setter("plant_damping"), _damping_getter),
+    _kind("dtheta0", "initial joint error", "rad", "joints", True, -_INF, _INF, True, True, None, False,
+          _vector_setter("dtheta0"), _vector_getter("dtheta0")),
+    _kind("dq0", "initial elastic coordinate", "", "coordinates", True, -_INF, _INF, True, True, None, False,
+          _vector_setter("dq0"), _vector_getter("dq0")),
+    _kind("dq0_first_mode", "initial first-mode coordinate", "", "links", True, -_INF, _INF, True, True, None,
+          False, _vector_setter("dq0_first_mode"), _vector_getter("dq0_first_mode")),
+    _kind("noise", "measurement noise half-width", "rad, rad/s", None, False, 0.0, _INF, False, True, None,
+          False, _field_setter("noise_theta", "noise_dtheta"), _field_getter("noise_theta")),
+    _kind("noise_theta", "angle noise half-width", "rad", None, False, 0.0, _INF, False, True, None, False,
+          _field_setter("noise_theta"), _field_getter("noise_theta")),
+    _kind("noise_dtheta", "velocity noise half-width", "rad/s", None, False, 0.0, _INF, False, True, None, False,
+          _field_setter("noise_dtheta"), _field_getter("noise_dtheta")),
+)}
+"""The plant parameters of sensitivity curves and Monte Carlo draws (see the module docstring)."""
+
+_NAME = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+
+
+@dataclass(frozen=True)
+class PlantParameter:
+    """One plant parameter, resolved: its kind and, for a per-link kind, the link (joint, coordinate), 1-based."""
+
+    kind: ParameterKind
+    link: int | None = None
+
+    @property
+    def name(self) -> str:
+        """As written in study files and tables: ``"EI_scale"``, ``"m_tip_scale[2]"``."""
+        return self.kind.name + (f"[{self.link}]" if self.link is not None else "")
+
+    @property
+    def label(self) -> str:
+        """Axis label, with the link (joint, coordinate) and the unit."""
+        where = "" if self.link is None else f" ({self.kind.index[:-1]} {self.link})"
+        return self.kind.label + where + (f" [{self.kind.unit}]" if self.kind.unit else "")
+
+    def _count(self, arm: Arm) -> int:
+        return {"joints": arm.n, "links": arm.n, "coordinates": arm.n_elastic, None: 1}[self.kind.index]
+
+    @property
+    def scalar(self) -> bool:
+        """One number per plant (an indexed parameter, or a kind that is not a vector)."""
+        return self.link is not None or not self.kind.vector
+
+    def size(self, arm: Arm) -> int:
+        """Values per plant in a Monte Carlo draw."""
+        return 1 if self.scalar else self._count(arm)
+
+    def columns(self, arm: Arm) -> list[str]:
+        """Column names of its drawn values (``name``, or ``name[1]``, ``name[2]``, ... for a vector)."""
+        if self.scalar:
+            return [self.name]
+        return [f"{self.name}[{i}]" for i in range(1, self.size(arm) + 1)]
+
+    def check(self, arm: Arm) -> None:
+        """Raise OptionError when the index does not fit the arm."""
+        if self.link is None:
+            return
+        count = self._count(arm)
+        if not 1 <= self.link <= count:
+            what = {"joints": "joints", "links": "links", "coordinates": "elastic coordinates"}[self.kind.index]
+            raise OptionError(self.kind.name, f"{self.name}: the arm has {count} {what}",
+                              f"{self.kind.name}[k] with k = 1..{count}")
+
+    def nominal(self, base: Perturbation, arm: Arm) -> float:
+        """The base plant's value (a sensitivity curve's centre)."""
+        return self.kind.getter(base, self.link, arm)
+
+    def apply(self, base: Perturbation, value, arm: Arm) -> Perturbation:
+        """``base`` with this parameter set to ``value`` (one number, or ``size`` numbers for a vector)."""
+        vals = np.atleast_1d(np.asarray(value, float))
+        bad = [v for v in vals if not self.kind.contains(v)]
+        if bad:
+            raise OptionError(self.kind.name, f"{self.name} = {bad[0]!r} is outside its domain "
+                              f"{self.kind.domain_text()}", f"values in {self.kind.domain_text()}")
+        if self.scalar:
+            if vals.size != 1:
+                raise OptionError(self.kind.name, f"{self.name} takes one value per plant, got {vals.size}")
+            return self.kind.setter(base, float(vals[0]), self.link, arm)
+        return self.kind.setter(base, vals, None, arm)
+
+
+def plant_parameter(name: str, arm: Arm | None = None, sensitivity: bool = False) -> PlantParameter:
+    """Resolve a parameter name (``"EI_scale"``, ``"m_tip_scale[2]"``); OptionError naming it when unknown.
+
+    ``arm`` checks the index; ``sensitivity`` requires a sensitivity parameter.
+    """
+    _E = OptionError
+    m = _NAME.match(str(name))
+    kinds = [k for k, v in PARAMETER_KINDS.items() if v.sensitivity or not sensitivity]
+    if m is None or m.group(1) not in PARAMETER_KINDS:
+        import difflib
+
+        base = m.group(1) if m else str(name)
+        hint = difflib.get_close_matches(base, kinds, n=1, cutoff=0.6)
+        raise _E("parameter", f"unknown plant parameter {name!r}" + (f"; did you mean {hint[0]!r}?" if hint else ""),
+                 "one of: " + ", ".join(kinds) + " (per link: name[k])")
+    kind = PARAMETER_KINDS[m.group(1)]
+    if sensitivity and not kind.sensitivity:
+        raise _E("parameter", f"{kind.name} is not a sensitivity parameter (a Monte Carlo parameter only)",
+                 "one of: " + ", ".join(kinds))
+    link = int(m.group(2)) if m.group(2) is not None else None
+    if link is not None and kind.index is None:
+        raise _E("parameter", f"{kind.name} takes no index (it is one value for the plant)", kind.name)
+    p = PlantParameter(kind, link)
+    if arm is not None:
+        p.check(arm)
+    return p
+
+
+def sensitivity_grid(value_range: Sequence[float] = DEFAULT_RANGE, points: int = DEFAULT_POINTS,
+                     nominal: float | None = None) -> np.ndarray:
+    """``points`` equally spaced values over ``value_range`` (ends included), plus the nominal if it is not one.
+
+    The nominal must lie inside the range (the band grows from it).
+    """
+    lo, hi = (float(v) for v in value_range)
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise OptionError("range", f"a sensitivity range needs low < high, got {list(value_range)!r}")
+    if not (isinstance(points, (int, np.integer)) and points >= 3):
+        raise OptionError("points", f"a sensitivity curve needs at least 3 points, got {points!r}")
+    x = np.linspace(lo, hi, int(points))
+    if nominal is not None:
+        c = float(nominal)
+        if not lo <= c <= hi:
+            raise OptionError("range", f"the range [{lo:g}, {hi:g}] must contain the nominal value {c:g}",
+                              f"a range around {c:g}")
+        if np.min(np.abs(x - c)) > 1e-12 * max(1.0, abs(c)):
+            x = np.sort(np.append(x, c))
+        else:
+            x[np.argmin(np.abs(x - c))] = c
+    return x
+
+
+# ============================================================================= distributions
+DISTRIBUTIONS = ("uniform", "normal", "fixed")
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """A seeded distribution of one plant parameter in a Monte Carlo.
+
+    ``kind = "uniform"`` on [low, high]; ``"normal"`` (mean, std), truncated to
+    [low, high] when given and always to the parameter's domain (sampled by
+    the inverse CDF, so that the first plants do not change when N grows);
+    ``"fixed"``: every plant gets ``value``.
+    """
+
+    kind: Literal["uniform", "normal", "fixed"]
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: float | None = None
+    value: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in DISTRIBUTIONS:
+            raise OptionError("dist", f"distribution kind must be one of {DISTRIBUTIONS}, got {self.kind!r}")
+        need = {"uniform": ("low", "high"), "normal": ("mean", "std"), "fixed": ("value",)}[self.kind]
+        allowed = {"uniform": ("low", "high"), "normal": ("mean", "std", "low", "high"), "fixed": ("value",)}[self.kind]
+        for k in ("low", "high", "mean", "std", "value"):
+            v = getattr(self, k)
+            if k in need and v is None:
+                raise OptionError(k, f"a {self.kind} distribution needs {k!r}", f"{', '.join(need)}")
+            if v is not None and k not in allowed:
+                raise OptionError(k, f"a {self.kind} distribution takes no {k!r}", f"{', '.join(allowed)}")
+            if v is not None and not np.isfinite(float(v)):
+                raise OptionError(k, f"{k} must be finite, got {v!r}")
+        if self.low is not None and self.high is not None and not float(self.low) < float(self.high):
+            raise OptionError("high", f"need low < high, got low = {self.low!r}, high = {self.high!r}")
+        if self.kind == "normal" and not float(self.std) > 0:
+            raise OptionError("std", f"std must be > 0, got {self.std!r}")
+
+    def bounds(self, kind: ParameterKind) -> tuple[float, float]:
+        """The support: [low, high] (uniform) or the truncation, inside the parameter's domain."""
+        lo = kind.low if self.low is None else max(kind.low, float(self.low))
+        hi = kind.high if self.high is None else min(kind.high, float(self.high))
+        return lo, hi
+
+    def check(self, kind: ParameterKind) -> None:
+        """Raise OptionError when the distribution leaves the parameter's domain."""
+        if self.kind == "fixed":
+            if not kind.contains(self.value):
+                raise OptionError("value", f"{kind.name} = {self.value!r} is outside its domain {kind.domain_text()}")
+            return
+        if self.kind == "uniform":
+            if not (kind.low <= float(self.low) and float(self.high) <= kind.high):
+                raise OptionError("low", f"[{self.low:g}, {self.high:g}] leaves the domain {kind.domain_text()} "
+                                  f"of {kind.name}")
+            return
+        lo, hi = self.bounds(kind)
+        if not lo < hi:
+            raise OptionError("low", f"the truncation [{lo:g}, {hi:g}] of {kind.name} is empty")
+        a, b = ndtr((lo - self.mean) / self.std), ndtr((hi - self.mean) / self.std)
+        if not b - a > 1e-9:
+            raise OptionError("mean", f"the normal({self.mean:g}, {self.std:g}) has no mass inside "
+                              f"[{lo:g}, {hi:g}] (the domain of {kind.name})")
+
+    def sample(self, rng: np.random.Generator, shape, kind: ParameterKind) -> np.ndarray:
+        """Draw an array of ``shape`` (each entry independent)."""
+        if self.kind == "fixed":
+            return np.full(shape, float(self.value))
+        if self.kind == "uniform":
+            return rng.uniform(float(self.low), float(self.high), size=shape)
+        lo, hi = self.bounds(kind)
+        a, b = ndtr((lo - self.mean) / self.std), ndtr((hi - self.mean) / self.std)
+        u = a + (b - a) * rng.random(size=shape)
+        x = float(self.mean) + float(self.std) * ndtri(u)
+        return np.clip(x, np.nextafter(lo, hi) if kind.low_open else lo, np.nextafter(hi, lo) if kind.high_open else hi)
+
+
+def _stream(seed: int, label: str) -> np.random.Generator:
+    """An independent stream per parameter (its draws do not depend on the other parameters or their order)."""
+    return np.random.default_rng([int(seed), zlib.crc32(label.encode())])
+
+
+def draw_plants(distributions: Mapping[str, Distribution | float], n: int, seed: int, arm: Arm,
+                base: Perturbation | None = None) -> tuple[list[Perturbation], pd.DataFrame]:
+    """N Monte Carlo plants: ``base`` with each parameter drawn from its distribution; every plant its own noise seed.
+
+    Parameters
+    ----------
+    distributions : mapping
+        Parameter name (:func:`plant_parameter`) -> :class:`Distribution` (or a
+        number: fixed).  A vector parameter (``dtheta0``: one per joint, ...)
+        draws each entry independently.
+    n : int
+        Number of plants (>= 1).
+    seed : int
+        Seed of everything drawn (>= 0): plant i is the same whatever N, and
+        whatever the other parameters.
+    arm : Arm
+        The nominal arm (sizes, the first-mode layout).
+    base : Perturbation, optional
+        The plant the draws start from (default: nominal).
+
+    Returns
+    -------
+    (list of Perturbation, DataFrame)
+        The plants, and the drawn values (one row per plant: ``plant``, one
+        column per drawn value, ``seed`` the plant's noise seed).
+    """
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise OptionError("n", f"a Monte Carlo needs n >= 1 plants, got {n!r}")
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise OptionError("seed", f"the Monte Carlo seed must be an integer >= 0, got {seed!r}")
+    base = base if base is not None else Perturbation()
+    params = []
+    for name, dist in distributions.items():
+        p = plant_parameter(name, arm)
+        d = dist if isinstance(dist, Distribution) else Distribution("fixed", value=float(dist))
+        d.check(p.kind)
+        params.append((p, d))
+    cols: dict[str, np.ndarray] = {"plant": np.arange(int(n))}
+    values = []
+    for p, d in params:
+        k = p.size(arm)
+        v = d.sample(_stream(seed, p.name), (int(n), k), p.kind)
+        values.append(v)
+        for j, c in enumerate(p.columns(arm)):
+            cols[c] = v[:, j]
+    seeds = _stream(seed, "noise seed").integers(0, 2**31 - 1, size=int(n))
+    cols["seed"] = seeds
+    plants = []
+    for i in range(int(n)):
+        pert = replace(base, seed=int(seeds[i]))
+        for (p, _), v in zip(params, values):
+            pert = p.apply(pert, v[i] if v.shape[1] > 1 else v[i, 0], arm)
+        plants.append(pert)
+    return plants, pd.DataFrame(cols)
+
+
+def curve_plants(parameter: PlantParameter, values, arm: Arm, base: Perturbation | None = None) -> list[Perturbation]:
+    """The plants of a sensitivity curve: ``base`` with the parameter at each value."""
+    base = base if base is not None else Perturbation()
+    return [parameter.apply(base, float(v), arm) for v in np.asarray(values, float)]
+
+
+def map_plants(x: PlantParameter, y: PlantParameter, x_values, y_values, arm: Arm,
+               base: Perturbation | None = None) -> list[Perturbation]:
+    """The plants of a 2-D map, row-major: plant ``i * len(y_values) + j`` is (x_values[i], y_values[j])."""
+    base = base if base is not None else Perturbation()
+    return [y.apply(x.apply(base, float(a), arm), float(b), arm) for a in np.asarray(x_values, float)
+            for b in np.asarray(y_values, float)]
+
+
+# ============================================================================= runs
+def plant_row(summary: RunSummary) -> dict:
+    """One plant's run as plain data: status, the residuals (m) and the checks (the robustness tables' row)."""
+    m = summary.metrics
+    rms = m.residual_rms_tip
+    row = {"status": summary.status, "residual_peak_m": m.residual_peak,
+           "residual_rms_m": float(np.max(rms)) if rms.size and np.all(np.isfinite(rms)) else float("nan")}
+    for i, v in enumerate(m.residual_peak_tip, 1):
+        row[f"residual_peak_tip{i}_m"] = float(v)
+    row["final_error_rad"] = m.final_joint_error
+    row["sampled_spectral_radius"] = m.sampled_spectral_radius
+    row["blowup_time_s"] = summary.blowup_time
+    row["valid"] = bool(m.valid)
+    row["warning_codes"] = join_codes(m.warnings)
+    return row
+
+
+def _num(v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class PlantRuns:
+    """One plan's runs on a list of plants: a table with one :func:`plant_row` per plant, in plant order."""
+
+    table: pd.DataFrame
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[Mapping]) -> "PlantRuns":
+        """From :func:`plant_row` dicts (or their JSON: None for NaN)."""
+        df = pd.DataFrame([dict(r) for r in rows])
+        for c in df.columns:
+            if c not in ("status", "warning_codes", "valid"):
+                df[c] = [_num(v) for v in df[c]]
+        return cls(df.reset_index(drop=True))
+
+    @classmethod
+    def from_summaries(cls, summaries: Sequence[RunSummary]) -> "PlantRuns":
+        """From :class:`RunSummary` objects."""
+        return cls.from_rows([plant_row(s) for s in summaries])
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    @property
+    def status(self) -> np.ndarray:
+        """Each run's status (:data:`~flexopt.simulation.closed_loop.SIMULATION_STATUSES`)."""
+        return self.table["status"].to_numpy(dtype=object) if len(self) else np.zeros(0, dtype=object)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """True where the run did not succeed (its residual counts as +inf)."""
+        return self.status != "success"
+
+    def residual(self, measure: str = "peak") -> np.ndarray:
+        """The residual (m) of each plant: ``measure`` "peak" or "rms"; +inf where the run failed."""
+        if measure not in RESIDUAL_MEASURES:
+            raise ValueError(f"measure must be one of {RESIDUAL_MEASURES}, got {measure!r}")
+        if not len(self):
+            return np.zeros(0)
+        v = self.table[f"residual_{measure}_m"].to_numpy(dtype=float).copy()
+        v[self.failed | ~np.isfinite(v)] = np.inf
+        return v
+
+
+def empirical_quantile(values, q: float) -> float:
+    """The empirical q-quantile (inverted CDF: a sample, no interpolation; +inf samples allowed); NaN when empty."""
+    v = np.asarray(values, float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return float("nan")
+    return float(np.quantile(v, q, method="inverted_cdf"))
+
+
+@dataclass(frozen=True, eq=False)
+class RobustnessResult:
+    """The shared contract of the robustness results: one plan on many plants, against a reference.
+
+    Attributes
+    ----------
+    runs : PlantRuns
+        The plan's runs, one per plant.
+    reference : PlantRuns or None
+        The reference plan (the rigid computed torque at the same t_f) on the
+        SAME plants, for the percentage residual vibration.
+    tolerance_pct : float
+        Relative tolerance, % of the reference's residual on the same plant.
+    tolerance_m : float or None
+        Absolute tolerance on the residual (m).
+    labels : dict
+        What the runs are (planner, t_f, ...): the first columns of :meth:`to_frame`.
+
+    Every result has ``kind``, ``n_plants``, ``n_failed``, ``outcomes``,
+    :meth:`residual` and :meth:`percent` (per plant), :meth:`to_frame` (one
+    row per plant) and :meth:`summary` (one flat dict: the summary-table row).
+    """
+
+    runs: PlantRuns
+    reference: PlantRuns | None = None
+    tolerance_pct: float = DEFAULT_TOLERANCE_PCT
+    tolerance_m: float | None = None
+    labels: dict = field(default_factory=dict)
+
+    kind: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        if self.reference is not None and len(self.reference) != len(self.runs):
+            raise ValueError(f"the reference has {len(self.reference)} runs for {len(self.runs)} plants")
+        if not (np.isfinite(self.tolerance_pct) and self.tolerance_pct > 0):
+            raise OptionError("tolerance_pct", f"tolerance_pct must be > 0, got {self.tolerance_pct!r}")
+        if self.tolerance_m is not None and not (np.isfinite(self.tolerance_m) and self.tolerance_m > 0):
+            raise OptionError("tolerance_mm", f"the absolute tolerance must be > 0, got {self.tolerance_m!r}")
+
+    @property
+    def n_plants(self) -> int:
+        """Number of plants."""
+        return len(self.runs)
+
+    @property
+    def n_failed(self) -> int:
+        """Plants whose run did not succeed (counted, never dropped)."""
+        return int(np.sum(self.runs.failed))
+
+    @property
+    def outcomes(self) -> dict[str, int]:
+        """Number of runs per status."""
+        st = self.runs.status
+        return {s: int(np.sum(st == s)) for s in dict.fromkeys(st)}
+
+    def residual(self, measure: str = "peak") -> np.ndarray:
+        """The plan's residual per plant (m; +inf where it failed)."""
+        return self.runs.residual(measure)
+
+    def percent(self, measure: str = "peak") -> np.ndarray:
+        """100 x residual / the reference's residual on the same plant (NaN without a usable reference run)."""
+        r = self.runs.residual(measure)
+        if self.reference is None:
+            return np.full(r.shape, np.nan)
+        ref = self.reference.residual(measure)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pct = 100.0 * r / ref
+        pct[~np.isfinite(ref) | (ref <= 0)] = np.nan
+        pct[np.isinf(r) & np.isfinite(ref)] = np.inf
+        return pct
+
+    def plant_columns(self) -> pd.DataFrame:
+        """The plants' parameter values (one row per plant)."""
+        return pd.DataFrame(index=range(self.n_plants))
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per plant: the labels, the plant's parameters, the run's row, the reference's residuals and
+        the percentages."""
+        df = self.plant_columns().reset_index(drop=True)
+        for k, v in reversed(list(self.labels.items())):
+            df.insert(0, k, v)
+        df = pd.concat([df, self.runs.table.reset_index(drop=True)], axis=1)
+        df["reference_status"] = self.reference.status if self.reference is not None else None
+        for mea in RESIDUAL_MEASURES:
+            df[f"reference_{mea}_m"] = (self.reference.table[f"residual_{mea}_m"].to_numpy(float)
+                                        if self.reference is not None else np.nan)
+        for mea in RESIDUAL_MEASURES:
+            df[f"pct_{mea}"] = self.percent(mea)
+        return df
+
+    def _common(self) -> dict:
+        return {**self.labels, "analysis": self.kind, "n_plants": self.n_plants, "n_failed": self.n_failed,
+                "outcomes": ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
+                "tolerance_pct": self.tolerance_pct,
+                "tolerance_mm": None if self.tolerance_m is None else 1e3 * self.tolerance_m}
+
+    def summary(self) -> dict:
+        """One flat dict of the result's figures."""
+        return self._common()
+
+
+@dataclass(frozen=True, eq=False)
+class SensitivityCurve(RobustnessResult):
+    """The residual against one plant parameter (``values``, ascending), with its insensitivity bands.
+
+    :meth:`band` is :func:`flexopt.numerics.bands.sampled_band` of the
+    percentage (``relative=True``, tolerance ``tolerance_pct``) or of the
+    residual itself (tolerance ``tolerance_m``), around ``nominal``.
+    """
+
+    parameter: str = ""
+    values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    nominal: float = 1.0
+
+    kind: ClassVar[str] = "sensitivity"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "values", np.asarray(self.values, float).reshape(-1))
+        if self.values.size != self.n_plants:
+            raise ValueError(f"{self.values.size} values for {self.n_plants} runs")
+
+    def plant_columns(self) -> pd.DataFrame:
+        """``parameter`` (its name) and ``value``."""
+        return pd.DataFrame({"parameter": self.parameter, "value": self.values, "nominal": self.nominal})
+
+    def band(self, relative: bool = True, measure: str = "peak") -> Band:
+        """The insensitivity band around the nominal (relative: percentage <= tolerance_pct; else residual <=
+        tolerance_m, an empty band without an absolute tolerance)."""
+        if relative:
+            y, tol = self.percent(measure), self.tolerance_pct
+        else:
+            if self.tolerance_m is None:
+                return Band(float("nan"), float("nan"))
+            y, tol = self.residual(measure), self.tolerance_m
+        return sampled_band(self.values, y, tol, self.nominal)
+
+    def width(self, relative: bool = True, measure: str = "peak") -> float:
+        """Width of :meth:`band` (in the parameter's units; 0 when the nominal is out of tolerance)."""
+        return self.band(relative, measure).width
+
+    def at_nominal(self, measure: str = "peak") -> tuple[float, float]:
+        """(residual (m), percentage) at the nominal value."""
+        i = int(np.argmin(np.abs(self.values - self.nominal)))
+        return float(self.residual(measure)[i]), float(self.percent(measure)[i])
+
+    def summary(self) -> dict:
+        """Parameter, nominal, the residual there, and the relative and absolute bands (edges, width, clipped)."""
+        res, pct = self.at_nominal()
+        out = {**self._common(), "parameter": self.parameter, "nominal": self.nominal,
+               "range_low": float(self.values[0]), "range_high": float(self.values[-1]),
+               "residual_nominal_mm": 1e3 * res, "pct_nominal": pct}
+        for tag, relative in (("pct", True), ("abs", False)):
+            b = self.band(relative)
+            ok = not (tag == "abs" and self.tolerance_m is None)
+            out.update({f"band_{tag}_low": b.low if ok else None, f"band_{tag}_high": b.high if ok else None,
+                        f"width_{tag}": b.width if ok else None,
+                        f"clipped_{tag}": (b.low_clipped or b.high_clipped) if ok else None})
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class SensitivityMap(RobustnessResult):
+    """The residual over a 2-D grid of two plant parameters; plant ``i * len(y) + j`` is (x[i], y[j])."""
+
+    x_parameter: str = ""
+    y_parameter: str = ""
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    nominal: tuple[float, float] = (1.0, 1.0)
+
+    kind: ClassVar[str] = "map"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "x", np.asarray(self.x, float).reshape(-1))
+        object.__setattr__(self, "y", np.asarray(self.y, float).reshape(-1))
+        if self.x.size * self.y.size != self.n_plants:
+            raise ValueError(f"a {self.x.size} x {self.y.size} grid for {self.n_plants} runs")
+
+    def grid(self, values: np.ndarray) -> np.ndarray:
+        """Per-plant values as the (len(x), len(y)) grid."""
+        return np.asarray(values).reshape(self.x.size, self.y.size)
+
+    def plant_columns(self) -> pd.DataFrame:
+        """``x_parameter``, ``x``, ``y_parameter``, ``y``."""
+        X, Y = np.meshgrid(self.x, self.y, indexing="ij")
+        return pd.DataFrame({"x_parameter": self.x_parameter, "x": X.reshape(-1), "y_parameter": self.y_parameter,
+                             "y": Y.reshape(-1)})
+
+    def summary(self) -> dict:
+        """The residual at the nominal point and the fraction of the grid within each tolerance."""
+        r, p = self.residual(), self.percent()
+        i = int(np.argmin(np.abs(self.x - self.nominal[0])))
+        j = int(np.argmin(np.abs(self.y - self.nominal[1])))
+        k = i * self.y.size + j
+        return {**self._common(), "x_parameter": self.x_parameter, "y_parameter": self.y_parameter,
+                "grid": f"{self.x.size} x {self.y.size}", "residual_nominal_mm": 1e3 * float(r[k]),
+                "pct_nominal": float(p[k]), "fraction_within_pct": float(np.mean(p <= self.tolerance_pct)),
+                "fraction_within_abs": None if self.tolerance_m is None else float(np.mean(r <= self.tolerance_m))}
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult(RobustnessResult):
+    """The residual over N plants drawn from declared distributions (``draws``: one row per plant)."""
+
+    draws: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+    kind: ClassVar[str] = "monte_carlo"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if len(self.draws) != self.n_plants:
+            raise ValueError(f"{len(self.draws)} draws for {self.n_plants} runs")
+
+    def plant_columns(self) -> pd.DataFrame:
+        """The drawn values (``plant``, one column per drawn value, ``seed``)."""
+        return self.draws.reset_index(drop=True)
+
+    def statistics(self, measure: str = "peak", relative: bool = False) -> dict:
+        """median, p90, p99, max of the residual (m) or the percentage, and the fraction above its tolerance."""
+        v = self.percent(measure) if relative else self.residual(measure)
+        tol = self.tolerance_pct if relative else self.tolerance_m
+        used = v[~np.isnan(v)]
+        out = {q: empirical_quantile(used, x) for q, x in (("median", 0.5), ("p90", 0.9), ("p99", 0.99))}
+        out["max"] = float(np.max(used)) if used.size else float("nan")
+        out["fraction_above"] = (float(np.mean(used > tol)) if used.size else float("nan")) if tol is not None else None
+        return out
+
+    def summary(self) -> dict:
+        """N, failures, the quantiles of the residual (mm) and of the percentage, the fractions above tolerance."""
+        out = self._common()
+        a, p = self.statistics(), self.statistics(relative=True)
+        for q in ("median", "p90", "p99", "max"):
+            out[f"{q}_mm"] = 1e3 * a[q]
+        out["fraction_above_abs"] = a["fraction_above"]
+        for q in ("median", "p90", "p99", "max"):
+            out[f"{q}_pct"] = p[q]
+        out["fraction_above_pct"] = p["fraction_above"]
+        out["n_reference_failed"] = (int(np.sum(self.reference.failed)) if self.reference is not None else None)
+        return out
+
+
+# ============================================================================= running
+def _run(loop: ClosedLoop, plant: ArmModel, perts: list[Perturbation], mapper, chunk_size: int,
+         stability: bool) -> PlantRuns:
+    if mapper is None:
+        return PlantRuns.from_summaries(loop.summaries(plant, perts, stability))
+    return PlantRuns.from_summaries(run_plants(loop, plant.arm, perts, mapper=mapper, chunk_size=chunk_size,
+                                               stability=stability))
+
+
+def sensitivity_curve(loop: ClosedLoop, plant: ArmModel, parameter: str, values=None, *,
+                      reference: ClosedLoop | None = None, base: Perturbation | None = None,
+                      value_range: Sequence[float] | None = None, points: int = DEFAULT_POINTS,
+                      tolerance_pct: float = DEFAULT_TOLERANCE_PCT, tolerance_m: float | None = None,
+                      mapper: Callable | None = None, chunk_size: int = 50, stability: bool = True,
+                      labels: dict | None = None) -> SensitivityCurve:
+    """The plan ``loop`` (and the ``reference``) on ``base`` with ``parameter`` over ``values``.
+
+    ``values`` default: :func:`sensitivity_grid` of ``value_range`` (default
+    the parameter's, 0.6-1.4 for a scale) with ``points`` points and the
+    nominal.  ``mapper``: a ``map`` for chunks of plants (a process pool's;
+    default: serially in this process).
+    """
+    arm = plant.arm
+    p = plant_parameter(parameter, arm, sensitivity=True)
+    base = base if base is not None else Perturbation()
+    nominal = p.nominal(base, arm)
+    if values is None:
+        rng = value_range if value_range is not None else p.kind.default_range
+        if rng is None:
+            raise OptionError("range", f"{p.name} has no default range: give value_range ({p.kind.unit})")
+        values = sensitivity_grid(rng, points, nominal)
+    values = np.asarray(values, float)
+    perts = curve_plants(p, values, arm, base)
+    runs = _run(loop, plant, perts, mapper, chunk_size, stability)
+    ref = _run(reference, plant, perts, mapper, chunk_size, stability) if reference is not None else None
+    return SensitivityCurve(runs, ref, tolerance_pct, tolerance_m, dict(labels or {}), parameter=p.name,
+                            values=values, nominal=nominal)
+
+
+def sensitivity_map(loop: ClosedLoop, plant: ArmModel, x: str = "EI_scale", y: str = "m_tip_scale",
+                    x_values=None, y_values=None, *, reference: ClosedLoop | None = None,
+                    base: Perturbation | None = None, points: int = 9, tolerance_pct: float = DEFAULT_TOLERANCE_PCT,
+                    tolerance_m: float | None = None, mapper: Callable | None = None, chunk_size: int = 50,
+                    stability: bool = True, labels: dict | None = None) -> SensitivityMap:
+    """The plan on the grid ``x_values`` x ``y_values`` of two parameters (default each: its range, ``points``)."""
+    arm = plant.arm
+    base = base if base is not None else Perturbation()
+    px, py = plant_parameter(x, arm, sensitivity=True), plant_parameter(y, arm, sensitivity=True)
+    nx, ny = px.nominal(base, arm), py.nominal(base, arm)
+    for p, v in ((px, x_values), (py, y_values)):
+        if v is None and p.kind.default_range is None:
+            raise OptionError("range", f"{p.name} has no default range: give its values ({p.kind.unit})")
+    xs = sensitivity_grid(px.kind.default_range, points, nx) if x_values is None else x_values
+    ys = sensitivity_grid(py.kind.default_range, points, ny) if y_values is None else y_values
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    perts = map_plants(px, py, xs, ys, arm, base)
+    runs = _run(loop, plant, perts, mapper, chunk_size, stability)
+    ref = _run(reference, plant, perts, mapper, chunk_size, stability) if reference is not None else None
+    return SensitivityMap(runs, ref, tolerance_pct, tolerance_m, dict(labels or {}), x_parameter=px.name,
+                          y_parameter=py.name, x=xs, y=ys, nominal=(nx, ny))
+
+
+def monte_carlo(loop: ClosedLoop, plant: ArmModel, distributions: Mapping[str, Distribution | float], n: int,
+                seed: int = 0, *, reference: ClosedLoop | None = None, base: Perturbation | None = None,
+                tolerance_pct: float = DEFAULT_TOLERANCE_PCT, tolerance_m: float | None = None,
+                mapper: Callable | None = None, chunk_size: int = 25, stability: bool = True,
+                labels: dict | None = None) -> MonteCarloResult:
+    """The plan (and the ``reference``) on ``n`` plants drawn by :func:`draw_plants` (seeded)."""
+    perts, draws = draw_plants(distributions, n, seed, plant.arm, base)
+    runs = _run(loop, plant, perts, mapper, chunk_size, stability)
+    ref = _run(reference, plant, perts, mapper, chunk_size, stability) if reference is not None else None
+    return MonteCarloResult(runs, ref, tolerance_pct, tolerance_m, dict(labels or {}), draws=draws)

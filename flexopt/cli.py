@@ -32,6 +32,7 @@ app = typer.Typer(
            "  flexopt validate studies/*.toml\n\n"
            "  flexopt run studies/paper.toml\n\n"
            "  flexopt sweep studies/sweep.toml --tf 1:8:0.25\n\n"
+           "  flexopt robustness studies/paper.toml\n\n"
            "  flexopt report reports/paper --format html,pdf\n\n"
            "  flexopt arm table1 --theta 0,1.57 --modes 2",
     no_args_is_help=True,
@@ -119,7 +120,9 @@ class _RichProgress:
         self.bar.stop()
 
     def phase(self, name: str, total: int, reused: int) -> None:
-        label = {"plan": "planning", "run": "closed-loop runs", "sweep": "t_f sweep"}.get(name, name)
+        label = {"plan": "planning", "run": "closed-loop runs", "sweep": "t_f sweep",
+                 "robustness plans": "robustness: planning",
+                 "robustness": "robustness: plants"}.get(name, name)
         if reused:
             label += f" ({reused} cached)"
         self.tasks[name] = self.bar.add_task(label, total=total, completed=reused)
@@ -215,11 +218,13 @@ def _execute(loaded, out_dir: Path, parts, workers: int, quiet: bool, verbose: b
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
         no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
-    """Run everything in a study (planners x t_f x scenarios, the t_f sweep) and write the report."""
+    """Run everything in a study (planners x t_f x scenarios, the t_f sweep, the robustness analysis) and write
+    the report."""
     loaded = _load(study)
     fmts = _formats(format, loaded.study.report.formats)
     out_dir = _out_dir(out, loaded.name)
-    parts = ("runs", "sweep") if loaded.study.sweep is not None else ("runs",)
+    parts = ("runs",) + (("sweep",) if loaded.study.sweep is not None else ()) + (
+        ("robustness",) if loaded.study.robustness is not None else ())
     result = _execute(loaded, out_dir, parts, workers, quiet, verbose, backend=backend)
     if not quiet and not result.summary.empty:
         _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
@@ -255,6 +260,48 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     if not no_report:
         _render(out_dir, fmts, quiet)
     _finish(result, quiet)
+
+
+@app.command(epilog="Examples:\n\n  flexopt robustness studies/paper.toml\n\n"
+                    "  flexopt robustness studies/paper.toml -j 2 --no-report\n\n"
+                    "Resumable: each chunk of plants of one plan is a point; a re-run computes only the missing ones.")
+def robustness(study: Annotated[Path, typer.Argument(help="Study file (TOML) with a [robustness] section.")],
+               out: OutDir = None, workers: Workers = 2, backend: BackendName = None, format: Formats = None,
+               no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False) -> None:
+    """Run the study's [robustness] analysis only: sensitivity curves, the 2-D map, the Monte Carlo."""
+    loaded = _load(study)
+    if loaded.study.robustness is None:
+        raise _bad_input(f"{study}: no [robustness] section", ["  add [robustness] with [robustness.sensitivity], "
+                                                              "[robustness.map] or [robustness.monte_carlo]"])
+    fmts = _formats(format, loaded.study.report.formats)
+    out_dir = _out_dir(out, loaded.name)
+    result = _execute(loaded, out_dir, ("robustness",), workers, quiet, verbose, command="robustness",
+                      backend=backend)
+    if not quiet:
+        _out.print(_robustness_table(out_dir, loaded.name))
+    if not no_report:
+        _render(out_dir, fmts, quiet)
+    _finish(result, quiet)
+
+
+def _robustness_table(out_dir: Path, name: str) -> Table:
+    """Insensitivity widths and Monte Carlo percentiles per planner x t_f (robustness.csv)."""
+    from .studies.results import ROBUSTNESS, read_table
+
+    df = read_table(out_dir / ROBUSTNESS)
+    t = Table(title=f"{name}: robustness (widths: band where the residual stays within tolerance)")
+    if df.empty:
+        return t
+    cols = [("planner", "planner"), ("tf_s", "t_f [s]"), ("analysis", "analysis"), ("parameter", "parameter"),
+            ("residual_nominal_mm", "nominal [mm]"), ("width_pct", "width (% tol.)"), ("width_abs", "width (mm tol.)"),
+            ("median_mm", "median [mm]"), ("p90_mm", "p90 [mm]"), ("p99_mm", "p99 [mm]"), ("max_mm", "max [mm]"),
+            ("fraction_above_abs", "> tol [mm]"), ("n_failed", "failed")]
+    cols = [(c, h) for c, h in cols if c in df.columns]
+    for _, h in cols:
+        t.add_column(h, overflow="fold")
+    for _, row in df.iterrows():
+        t.add_row(*[_fmt(row[c]) for c, _ in cols])
+    return t
 
 
 @app.command(epilog="Examples:\n\n  flexopt compare studies/planners.toml\n\n"

@@ -7,7 +7,9 @@ sensitivity curves: :meth:`ClosedLoop.summaries`, :func:`run_plants`);
 :class:`Metrics` and :func:`metrics_table` summarise runs;
 :mod:`~flexopt.simulation.baselines` gives the desired sources compared
 (the method, rigid computed torque, input shaping) and
-:mod:`~flexopt.simulation.sweep` the t_f sweeps (Fig. 3).
+:mod:`~flexopt.simulation.sweep` the t_f sweeps (Fig. 3), and
+:mod:`~flexopt.simulation.robustness` the sensitivity curves, insensitivity
+widths and Monte Carlo over uncertain plants.
 """
 
 from .baselines import (
@@ -47,6 +49,20 @@ from .stability import (
 )
 from .metrics import Metrics, compute_metrics, metrics_table
 from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation, perturbed_model
+from .robustness import (
+    PARAMETER_KINDS,
+    Distribution,
+    MonteCarloResult,
+    PlantRuns,
+    RobustnessResult,
+    SensitivityCurve,
+    SensitivityMap,
+    draw_plants,
+    monte_carlo,
+    plant_parameter,
+    sensitivity_curve,
+    sensitivity_map,
+)
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -71,5 +87,7 @@ __all__ = [
     "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
     "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
     "sampled_loop_radii", "ClosedLoop", "RunSummary", "prepared_loop", "run_plants", "summarise_plants",
-    "summary_table", "perturbed_model",
+    "summary_table", "perturbed_model", "PARAMETER_KINDS", "Distribution", "MonteCarloResult", "PlantRuns",
+    "RobustnessResult", "SensitivityCurve", "SensitivityMap", "draw_plants", "monte_carlo", "plant_parameter",
+    "sensitivity_curve", "sensitivity_map",
 ]

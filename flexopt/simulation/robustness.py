@@ -579,6 +579,9 @@ class PlantRuns:
     def from_rows(cls, rows: Sequence[Mapping]) -> "PlantRuns":
         """From :func:`plant_row` dicts (or their JSON: None for NaN)."""
         df = pd.DataFrame([dict(r) for r in rows])
+        for c in ("status", "residual_peak_m", "residual_rms_m"):
+            if c not in df.columns:
+                df[c] = "failed" if c == "status" else float("nan")
         for c in df.columns:
             if c not in ("status", "warning_codes", "valid"):
                 df[c] = [_num(v) for v in df[c]]

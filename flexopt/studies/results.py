@@ -5,18 +5,25 @@ Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
     metadata.json          study sha256, versions, Ipopt version, seeds, timings, failures
     study.toml             copy of the study file that produced the results
     summary.csv            one row per planner x t_f x scenario (metrics of the closed loop)
-    timeseries.csv         long format: run, planner, scenario, tf_s, t, variable, index, value
+    timeseries.parquet     long format: run, planner, scenario, tf_s, t, variable, index, value (Parquet)
     sweep.csv              one row per (t_f, series): the Fig. 3 |e|^2 curve and closed-loop points
     plans.csv              planned joint trajectories (long format) of every planner (and the variants' other m)
     crosschecks.csv        collocation against its cross_check partner: J, J~, B and trajectory differences
+    sensitivity.csv        robustness: residual against each plant parameter, per planner x t_f
+    sensitivity_map.csv    robustness: the 2-D map (EI x tip mass)
+    monte_carlo.parquet    robustness: one row per planner x t_f x Monte Carlo plant (Parquet)
+    robustness.csv         robustness summary: insensitivity widths, Monte Carlo percentiles per planner x t_f
     points/plan/*.json     per-plan results   } cached by a hash of the task's configuration:
     points/run/*.json      per-run results    } a re-run recomputes only missing points
     sweep/points/*.json    per-sweep-point results
+    robustness/points/*.json  per chunk of plants of one plan
     index.html, report.pdf the report (written by flexopt.reports)
 
 Every file is written to a temporary file in the same directory and moved
 into place with :func:`os.replace`, so an interrupted run never leaves a
-half-written file behind.
+half-written file behind.  Large tables (the time series, the Monte Carlo
+plants) are Parquet (pyarrow); the small summaries stay CSV.  Results written
+before the Parquet switch (``timeseries.csv``) are still read.
 """
 
 from __future__ import annotations
@@ -37,16 +44,22 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "load_results", "to_jsonable",
-    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY", "atomic_write_parquet",
+    "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table",
 ]
 
 SUMMARY = "summary.csv"
-TIMESERIES = "timeseries.csv"
+TIMESERIES = "timeseries.parquet"
+_TIMESERIES_CSV = "timeseries.csv"  # results written before the Parquet switch
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
+SENSITIVITY = "sensitivity.csv"
+SENSITIVITY_MAP = "sensitivity_map.csv"
+MONTE_CARLO = "monte_carlo.parquet"
+ROBUSTNESS = "robustness.csv"
 
 
 class ResultsError(Exception):
@@ -123,6 +136,13 @@ def atomic_write_csv(path: str | Path, df: pd.DataFrame, float_format: str | Non
     return atomic_write_text(path, buf.getvalue())
 
 
+def atomic_write_parquet(path: str | Path, df: pd.DataFrame) -> Path:
+    """Parquet via pandas + pyarrow (no index), atomically."""
+    buf = io.BytesIO()
+    df.reset_index(drop=True).to_parquet(buf, engine="pyarrow", index=False)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 # ----------------------------------------------------------------------------- point cache
 _SAFE = re.compile(r"[^A-Za-z0-9_.+\-]")
 
@@ -174,6 +194,10 @@ class ResultStore:
         """Write a table ``name`` atomically."""
         return atomic_write_csv(self.path(name), df, float_format)
 
+    def write_parquet(self, name: str, df: pd.DataFrame) -> Path:
+        """Write a (large) table ``name`` as Parquet, atomically."""
+        return atomic_write_parquet(self.path(name), df)
+
     def write_json(self, name: str, obj: Any) -> Path:
         """Write JSON ``name`` atomically."""
         return atomic_write_json(self.path(name), obj)
@@ -196,6 +220,10 @@ class StudyResults:
     plans: pd.DataFrame
     study_text: str = ""
     crosschecks: pd.DataFrame = field(default_factory=pd.DataFrame)
+    sensitivity: pd.DataFrame = field(default_factory=pd.DataFrame)
+    sensitivity_map: pd.DataFrame = field(default_factory=pd.DataFrame)
+    monte_carlo: pd.DataFrame = field(default_factory=pd.DataFrame)
+    robustness: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     @property
     def name(self) -> str:
@@ -224,6 +252,21 @@ def _read_csv(path: Path) -> pd.DataFrame:
         raise ResultsError(f"{path}: cannot read ({exc})") from None
 
 
+def _read_parquet(path: Path) -> pd.DataFrame:
+    if not path.exists():
+        return pd.DataFrame()
+    try:
+        return pd.read_parquet(path, engine="pyarrow")
+    except (OSError, ValueError) as exc:
+        raise ResultsError(f"{path}: cannot read ({exc})") from None
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """A result table by its file name: Parquet (``.parquet``) or CSV; empty when the file is absent."""
+    path = Path(path)
+    return _read_parquet(path) if path.suffix == ".parquet" else _read_csv(path)
+
+
 def load_results(root: str | Path) -> StudyResults:
     """Read a results directory written by :func:`flexopt.studies.run_study`.
 
@@ -243,8 +286,12 @@ def load_results(root: str | Path) -> StudyResults:
     except (OSError, ValueError) as exc:
         raise ResultsError(f"{meta_path}: cannot read ({exc})") from None
     study_text = (root / STUDY_COPY).read_text("utf-8") if (root / STUDY_COPY).exists() else ""
+    ts = root / TIMESERIES
     return StudyResults(
-        root=root, metadata=meta, summary=_read_csv(root / SUMMARY), timeseries=_read_csv(root / TIMESERIES),
+        root=root, metadata=meta, summary=_read_csv(root / SUMMARY),
+        timeseries=read_table(ts if ts.exists() or not (root / _TIMESERIES_CSV).exists() else root / _TIMESERIES_CSV),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
-        crosschecks=_read_csv(root / CROSSCHECKS),
+        crosschecks=_read_csv(root / CROSSCHECKS), sensitivity=_read_csv(root / SENSITIVITY),
+        sensitivity_map=_read_csv(root / SENSITIVITY_MAP), monte_carlo=_read_parquet(root / MONTE_CARLO),
+        robustness=_read_csv(root / ROBUSTNESS),
     )

@@ -238,20 +238,20 @@ def _planner_meta(p) -> dict:
             "cross_check": getattr(p, "cross_check", None)}
 
 
+def _plan_job(p, q, tf: float, common: dict, variant: bool = False) -> _Job:
+    """The plan job of planner entry ``p`` (or its variant ``q``) at ``t_f``."""
+    pl = _planner_payload(q)
+    payload = {**common, "task": "plan", "tf": tf, **pl}
+    name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
+    key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
+               common["rtol"], common["atol"])
+    return _Job("points/plan", name, key, payload,
+                meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant})
+
+
 def _plan_jobs(study: Study, common: dict) -> list[_Job]:
-    jobs = []
-    for p in study.planners:
-        for tf in study.planner_tfs(p):
-            for q in [p, *p.variants()]:
-                variant = q is not p
-                pl = _planner_payload(q)
-                payload = {**common, "task": "plan", "tf": tf, **pl}
-                name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
-                key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
-                           common["rtol"], common["atol"])
-                jobs.append(_Job("points/plan", name, key, payload,
-                                 meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant}))
-    return jobs
+    return [_plan_job(p, q, tf, common, q is not p) for p in study.planners for tf in study.planner_tfs(p)
+            for q in [p, *p.variants()]]
 
 
 def _controller_data(study: Study, c) -> tuple[dict, dict]:
@@ -360,7 +360,7 @@ def _sweep_criterion(jobs: list[_Job], threshold: float | None, relative: bool) 
 
 
 # ----------------------------------------------------------------------------- entry point
-PARTS = ("runs", "sweep")
+PARTS = ("runs", "sweep", "robustness")
 
 
 def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | None = None,
@@ -376,9 +376,10 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         Results directory (created).
     backend : Backend, optional
         Where tasks run (default :class:`SerialBackend`).
-    parts : tuple of {"runs", "sweep"}
+    parts : tuple of {"runs", "sweep", "robustness"}
         ``runs``: every planner x t_f x scenario (summary, time series, plans);
-        ``sweep``: the t_f sweep (needs a ``[sweep]`` section or ``tf_grid``).
+        ``sweep``: the t_f sweep (needs a ``[sweep]`` section or ``tf_grid``);
+        ``robustness``: the ``[robustness]`` analyses (:mod:`flexopt.studies.robustness`).
     tf_grid : TfGrid, optional
         Override of the sweep grid (CLI ``--tf``); also used for the planner comparison.
     progress : Progress, optional
@@ -427,7 +428,8 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         timings["run_s"] = time.perf_counter() - t0
         summary = tables.summary_table(runs)
         store.write_csv(SUMMARY, summary)
-        store.write_csv(TIMESERIES, tables.timeseries_table(runs), float_format="%.7g")
+        store.write_parquet(TIMESERIES, tables.timeseries_table(runs))
+        store.path("timeseries.csv").unlink(missing_ok=True)  # the pre-Parquet file of an older run
         store.write_csv(PLANS, tables.plans_table(plans))
         store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
         files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
@@ -445,6 +447,17 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         critical = _sweep_criterion(sweeps, sw.e2_threshold if sw else None, sw.e2_relative if sw else True)
         store.write_csv(SWEEP, tables.sweep_table(sweeps, critical))
         files.append(SWEEP)
+    if "robustness" in parts:
+        if study.robustness is None:
+            raise ValueError("this study has no [robustness] section")
+        from .robustness import run_robustness
+
+        t0 = time.perf_counter()
+        part = run_robustness(study, common, store, backend, progress)
+        for group, jobs in part.jobs.items():
+            tally(group, jobs)
+        timings["robustness_s"] = time.perf_counter() - t0
+        files += part.files
     seconds = time.perf_counter() - t_start
     timings["total_s"] = seconds
     meta = _metadata(loaded, store, command, parts, counts, timings, failures, critical)

@@ -69,6 +69,7 @@ from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
+from .robustness_spec import RobustnessSpec, check_robustness
 from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LinkSpec, MotionSpec, Pos,
                     RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
 
@@ -174,6 +175,8 @@ class Study(Section):
     simulation: SimulationSpec = Field(default_factory=SimulationSpec)
     scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
     sweep: SweepSpec | None = None
+    robustness: RobustnessSpec | None = None
+    """``[robustness]``: sensitivity curves, a 2-D map, a Monte Carlo (:mod:`~flexopt.studies.robustness_spec`)."""
     report: ReportSpec = Field(default_factory=ReportSpec)
 
     @field_validator("controller", mode="before")
@@ -473,6 +476,7 @@ def check_study(study: Study) -> list[Issue]:
                                     f"{study.simulation.sample_period!r})", s.noise if s.noise is not None else MISSING,
                                     "noise = 0.0, or a numeric simulation.sample_period"))
     issues += _check_controllers(study, n, seen, names)
+    issues += check_robustness(study, n, ne)
     if study.sweep is not None:
         sw = study.sweep
         for j, name in enumerate(sw.planners):

@@ -1,6 +1,7 @@
 """The task functions of a study: plain JSON data in, plain JSON data out, runnable in any process.
 
-:func:`plan_task`, :func:`run_task` and :func:`sweep_task` (dispatched by
+:func:`plan_task`, :func:`run_task`, :func:`sweep_task` and
+:func:`robustness_task` (dispatched by
 :func:`execute_task` on ``task["task"]``) re-validate the specs they carry
 (:mod:`flexopt.studies.specs`, the planner registry) and call their
 ``build()`` / ``plan()``; the physics is in the layers below.  A task never
@@ -40,7 +41,7 @@ from .planners import PlanNotApplicable, PlanProblem, planner_from_data
 from .results import to_jsonable
 from .specs import ArmSpec, ScenarioSpec, SimulationSpec, controller_from_data
 
-__all__ = ["execute_task", "plan_task", "run_task", "sweep_task", "model_of", "trajectory_to_data",
+__all__ = ["execute_task", "plan_task", "run_task", "sweep_task", "robustness_task", "model_of", "trajectory_to_data",
            "trajectory_from_data", "plan_record", "TASK_STATUSES", "RUN_STATUS"]
 
 TASK_STATUSES = ("success", "unstable", "diverged", "skipped", "failed", "error")
@@ -232,11 +233,62 @@ def sweep_task(task: dict) -> dict:
         return {**_error(exc), "seconds": time.perf_counter() - start}
 
 
-_TASKS: dict[str, Callable[[dict], dict]] = {"plan": plan_task, "run": run_task, "sweep": sweep_task}
+# ============================================================================= task: robustness chunk
+@lru_cache(maxsize=16)
+def _robust_loop(key: str):
+    """(model, ClosedLoop, source status, message) of one plan: built once per process and plan."""
+    from ..simulation import ClosedLoop
+
+    d = json.loads(key)
+    spec = planner_from_data(d["planner"], d.get("planner_module"))
+    model = model_of(d["arm"])
+    traj = trajectory_from_data(d["trajectory"])
+    source = spec.desired_source(model, traj, float(d["rtol"]), float(d["atol"]))
+    sim = SimulationSpec.model_validate(d["simulation"])
+    opts = sim.build()
+    gain = controller_from_data(d["controller"]).build(model, source, opts.sample_period) if source.ok else None
+    return model, ClosedLoop(source, gain, opts), source.status, getattr(source, "message", "")
+
+
+def robustness_task(task: dict) -> dict:
+    """One chunk of plants for one plan: the plan's closed loop (Eq. 13) on each plant, residuals only.
+
+    ``task``: ``arm``, ``planner``, ``planner_module``, ``trajectory``,
+    ``controller``, ``simulation`` (with the controller's period), ``rtol``,
+    ``atol``, ``plants`` (:meth:`~flexopt.simulation.Perturbation.as_dict`
+    data, one per plant), ``stability`` (the sampled-loop check per plant).
+    The plan is prepared once per process (:class:`~flexopt.simulation.ClosedLoop`).
+    Returns ``status`` ("success"; "diverged"/"failed" when the plan's
+    desired source failed: every plant "skipped"), ``rows``
+    (:func:`~flexopt.simulation.robustness.plant_row` per plant) and timings.
+    """
+    start = time.perf_counter()
+    try:
+        from ..simulation import Perturbation
+        from ..simulation.robustness import plant_row
+
+        key = json.dumps({k: task.get(k) for k in ("arm", "planner", "planner_module", "trajectory", "controller",
+                                                    "simulation", "rtol", "atol")}, sort_keys=True)
+        model, loop, src_status, src_message = _robust_loop(key)
+        plants = [Perturbation.from_dict(d) for d in task["plants"]]
+        stability = bool(task.get("stability", True))
+        rows = [plant_row(loop.summary(model, p, stability)) for p in plants]
+        status, message = "success", ""
+        if not loop.ok:
+            status = "diverged" if src_status == "diverged" else "failed"
+            message = f"desired source {src_status}: {src_message}"
+        return to_jsonable({"status": status, "message": message, "rows": rows,
+                            "seconds": time.perf_counter() - start})
+    except Exception as exc:  # noqa: BLE001
+        return {**_error(exc), "seconds": time.perf_counter() - start}
+
+
+_TASKS: dict[str, Callable[[dict], dict]] = {"plan": plan_task, "run": run_task, "sweep": sweep_task,
+                                             "robustness": robustness_task}
 
 
 def execute_task(task: dict) -> dict:
-    """Dispatch a task by ``task["task"]`` ("plan", "run", "sweep"); never raises."""
+    """Dispatch a task by ``task["task"]`` ("plan", "run", "sweep", "robustness"); never raises."""
     try:
         fn = _TASKS[task["task"]]
     except KeyError:

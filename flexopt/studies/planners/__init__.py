@@ -7,7 +7,7 @@ kind               role      module
 ``optimal``        method    :mod:`.optimal` (Eq. 15-16 by shooting)
 ``collocation``    method    :mod:`.collocation` (Eq. 16 by pyomo.dae + Ipopt)
 ``rigid``          baseline  :mod:`.rigid` (rigid computed torque)
-``shaped``         baseline  :mod:`.shaped` (ZV/ZVD input shaping)
+``shaped``         baseline  :mod:`.shaped` (ZV/ZVD/EI input shaping)
 =================  ========  ====================================================
 
 A new kind is one module with one :func:`register_planner` class, imported here

@@ -538,3 +538,6 @@ def format_value(v) -> str:
         return str(int(v))
     s = str(v)
     return "-" if s in ("nan", "None", "") else s
+
+
+from . import robustness as _robustness  # noqa: E402,F401  (registers the robustness figures)

@@ -9,6 +9,7 @@ import jinja2
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
+from .robustness import robustness_tables
 from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, format_value,
                       run_label, summary_columns, warning_flag)
 
@@ -107,7 +108,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
         headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
-        xc_headers=xc_headers, xc_rows=xc_rows,
+        xc_headers=xc_headers, xc_rows=xc_rows, tables=robustness_tables(res.robustness),
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
     )

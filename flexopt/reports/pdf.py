@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
+from .robustness import DisplayTable, robustness_tables
 from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, run_label,
                       summary_columns, warning_flag)
 
@@ -125,6 +126,28 @@ def _crosscheck_page(res: StudyResults) -> Figure | None:
     return fig
 
 
+def _display_page(t: DisplayTable) -> Figure:
+    """A :class:`~flexopt.reports.robustness.DisplayTable` on one page (title, table, note)."""
+    fig = _page()
+    fig.text(0.03, 0.95, t.title, fontsize=12, weight="bold")
+    ax = fig.add_axes((0.02, 0.3, 0.96, 0.6))
+    ax.axis("off")
+    tab = ax.table(cellText=t.rows or [["-"] * len(t.headers)],
+                   colLabels=["\n".join(textwrap.wrap(h, 14)) for h in t.headers], loc="upper center",
+                   cellLoc="right")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(6.5)
+    tab.auto_set_column_width(list(range(len(t.headers))))
+    tab.scale(1.0, 1.5)
+    for (row, _), cell in tab.get_celld().items():
+        if row == 0:
+            cell.set_facecolor("#eeeeee")
+            cell.set_height(cell.get_height() * 2.2)
+    if t.note:
+        fig.text(0.03, 0.25, "\n".join(textwrap.wrap(t.note, 190)), fontsize=7, va="top")
+    return fig
+
+
 def _figure_page(f: ReportFigure) -> Figure:
     fig = f.figure
     fig.set_size_inches(_A4_LANDSCAPE[0] * 0.9, min(fig.get_size_inches()[1], _A4_LANDSCAPE[1]))
@@ -143,6 +166,8 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
         xc = _crosscheck_page(res)
         if xc is not None:
             pdf.savefig(xc)
+        for t in robustness_tables(res.robustness):
+            pdf.savefig(_display_page(t))
         for f in figures:
             pdf.savefig(_figure_page(f))
     atomic_write_bytes(path, buf.getvalue())

@@ -713,6 +713,8 @@ class RobustnessResult:
                                         if self.reference is not None else np.nan)
         for mea in RESIDUAL_MEASURES:
             df[f"pct_{mea}"] = self.percent(mea)
+        df["tolerance_pct"] = self.tolerance_pct
+        df["tolerance_mm"] = np.nan if self.tolerance_m is None else 1e3 * self.tolerance_m
         return df
 
     def _common(self) -> dict:
@@ -810,10 +812,10 @@ class SensitivityMap(RobustnessResult):
         return np.asarray(values).reshape(self.x.size, self.y.size)
 
     def plant_columns(self) -> pd.DataFrame:
-        """``x_parameter``, ``x``, ``y_parameter``, ``y``."""
+        """``x_parameter``, ``x``, ``y_parameter``, ``y``, and the nominal point ``x_nominal``, ``y_nominal``."""
         X, Y = np.meshgrid(self.x, self.y, indexing="ij")
         return pd.DataFrame({"x_parameter": self.x_parameter, "x": X.reshape(-1), "y_parameter": self.y_parameter,
-                             "y": Y.reshape(-1)})
+                             "y": Y.reshape(-1), "x_nominal": self.nominal[0], "y_nominal": self.nominal[1]})
 
     def summary(self) -> dict:
         """The residual at the nominal point and the fraction of the grid within each tolerance."""

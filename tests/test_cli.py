@@ -48,7 +48,7 @@ def _text(result) -> str:
 
 
 # ----------------------------------------------------------------------------- help, validate
-@pytest.mark.parametrize("cmd", ["run", "sweep", "compare", "report", "validate", "doctor", "arm"])
+@pytest.mark.parametrize("cmd", ["run", "sweep", "robustness", "compare", "report", "validate", "doctor", "arm"])
 def test_help_with_examples(cmd):
     r = invoke(cmd, "--help")
     assert r.exit_code == 0
@@ -234,7 +234,7 @@ def quick(tmp_path_factory, quick_results):
 
 
 def test_run_writes_tables_metadata_and_report(quick):
-    for name in ("summary.csv", "timeseries.csv", "sweep.csv", "plans.csv", "metadata.json", "study.toml",
+    for name in ("summary.csv", "timeseries.parquet", "sweep.csv", "plans.csv", "metadata.json", "study.toml",
                  "index.html", "report.pdf"):
         assert (quick / name).stat().st_size > 0, name
     assert not list(quick.rglob("*.tmp"))
@@ -252,7 +252,7 @@ def test_run_writes_tables_metadata_and_report(quick):
     assert {"numpy", "scipy", "numba", "pyomo", "flexopt"} <= set(meta["versions"])
     assert "ipopt_version" in meta and meta["seeds"]["scenarios"] == {"nominal": 1, "disturbed": 1}
     assert meta["timings"]["total_s"] > 0 and meta["failures"] == []
-    ts = pd.read_csv(quick / "timeseries.csv")
+    ts = pd.read_parquet(quick / "timeseries.parquet")
     assert {"theta", "theta_d", "tip", "tip_d", "u", "Kp", "Kd"} <= set(ts["variable"])
     assert set(ts["controller"]) == {"paper", "scheduled"}
     assert [c["name"] for c in meta["controllers"]] == ["paper", "scheduled"]

@@ -1,6 +1,6 @@
 """Report figures in the style of the paper, drawn from the saved result tables only.
 
-Every function takes tidy tables (``timeseries.csv``, ``sweep.csv``,
+Every function takes tidy tables (``timeseries.parquet``, ``sweep.csv``,
 ``plans.csv`` as pandas DataFrames) and returns :class:`ReportFigure` objects
 holding a matplotlib :class:`~matplotlib.figure.Figure` (no pyplot, no global
 state; PNG/PDF output goes through the Agg canvas).

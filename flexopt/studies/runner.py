@@ -364,7 +364,7 @@ PARTS = ("runs", "sweep", "robustness")
 
 
 def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | None = None,
-              parts: tuple[str, ...] = PARTS, tf_grid: TfGrid | None = None, progress: Progress | None = None,
+              parts: tuple[str, ...] | None = None, tf_grid: TfGrid | None = None, progress: Progress | None = None,
               command: str = "run") -> StudyRun:
     """Run (parts of) a study and write its result files under ``out_dir``.
 
@@ -380,6 +380,7 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         ``runs``: every planner x t_f x scenario (summary, time series, plans);
         ``sweep``: the t_f sweep (needs a ``[sweep]`` section or ``tf_grid``);
         ``robustness``: the ``[robustness]`` analyses (:mod:`flexopt.studies.robustness`).
+        Default: runs and sweep, and robustness when the study declares it.
     tf_grid : TfGrid, optional
         Override of the sweep grid (CLI ``--tf``); also used for the planner comparison.
     progress : Progress, optional
@@ -392,6 +393,8 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
     StudyRun
     """
     t_start = time.perf_counter()
+    if parts is None:
+        parts = ("runs", "sweep") + (("robustness",) if loaded.study.robustness is not None else ())
     bad = [p for p in parts if p not in PARTS]
     if bad:
         raise ValueError(f"parts must be among {PARTS}, got {bad}")

@@ -268,6 +268,8 @@ def _unwrap(ann):
             return "other", ann
         if origin in (list, tuple):
             return "list", typing.get_args(ann)[0]
+        if origin is dict:
+            return "dict", typing.get_args(ann)[1]
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             return "model", ann
         return "other", ann
@@ -314,6 +316,11 @@ def _walk(loc, data) -> tuple[list, list, Any, Any]:
             models += _model_of(ann, node)
             if models[-1] is not Study and issubclass(models[-1], PlannerSpec):
                 ann = models[-1]
+        elif kind == "dict" and isinstance(comp, str):  # a table of named entries (e.g. distributions)
+            parts.append(comp)
+            ann = payload
+            node = node.get(comp) if isinstance(node, dict) else None
+            models += _model_of(ann, node)
         else:
             parts.append(comp)
             ann = Any

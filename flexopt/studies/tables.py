@@ -1,15 +1,15 @@
 """The tidy result tables of a study, built from the stored points (presentation: not part of the cache key).
 
-=================  ===========================================================
-``summary.csv``    one row per closed-loop run (planner x t_f x scenario x
-                   controller): labels (``kind``, ``role``), plan and run
-                   statuses, J, the metrics, ``warning_codes`` and ``warnings``
-``timeseries.csv`` long format: run, planner, ..., t, variable, index, value
-``plans.csv``      planned joint trajectories (long format), ``role`` included
-``sweep.csv``      the Fig. 3 |e|^2 curve and the sweep's closed-loop points
-``crosschecks.csv`` collocation against its ``cross_check`` partner: J, J~,
-                   the B difference, the trajectory difference
-=================  ===========================================================
+======================  ===========================================================
+``summary.csv``         one row per closed-loop run (planner x t_f x scenario x
+                        controller): labels (``kind``, ``role``), plan and run
+                        statuses, J, the metrics, ``warning_codes`` and ``warnings``
+``timeseries.parquet``  long format: run, planner, ..., t, variable, index, value (Parquet)
+``plans.csv``           planned joint trajectories (long format), ``role`` included
+``sweep.csv``           the Fig. 3 |e|^2 curve and the sweep's closed-loop points
+``crosschecks.csv``     collocation against its ``cross_check`` partner: J, J~,
+                        the B difference, the trajectory difference
+======================  ===========================================================
 
 Each function takes the runner's jobs (objects with ``name``, ``meta`` and
 ``result``, the stored point) and returns a DataFrame.  Warnings are the

@@ -63,6 +63,7 @@ from .robustness import (
     sensitivity_curve,
     sensitivity_map,
 )
+from .replay import ReplayGain, ReplaySource
 from .sweep import (
     DEFAULT_TF_GRID,
     SweepPoint,
@@ -87,7 +88,7 @@ __all__ = [
     "sampled_closed_loop", "sampled_loop_spectral_radius", "DESIRED_SOURCES", "ROLES", "SHAPERS", "desired_source",
     "SIMULATION_STATUSES", "VELOCITY_ESTIMATES", "check_setup", "PRESETS",
     "sampled_loop_radii", "ClosedLoop", "RunSummary", "prepared_loop", "run_plants", "summarise_plants",
-    "summary_table", "perturbed_model", "PARAMETER_KINDS", "Distribution", "MonteCarloResult", "PlantRuns",
-    "RobustnessResult", "SensitivityCurve", "SensitivityMap", "draw_plants", "monte_carlo", "plant_parameter",
-    "sensitivity_curve", "sensitivity_map",
+    "summary_table", "perturbed_model", "ReplaySource", "ReplayGain", "PARAMETER_KINDS", "Distribution",
+    "MonteCarloResult", "PlantRuns", "RobustnessResult", "SensitivityCurve", "SensitivityMap", "draw_plants",
+    "monte_carlo", "plant_parameter", "sensitivity_curve", "sensitivity_map",
 ]

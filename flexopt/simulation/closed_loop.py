@@ -11,7 +11,8 @@ angles, Sec. 4.1), computes
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
 (:func:`flexopt.numerics.ode.dop853_hold`).  The whole sample loop runs in
-numba.  With ``sample_period=None`` the control is continuous in time and the
+numba (:mod:`flexopt.simulation.compiled`, compiled once and cached on disk).  With
+``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python
 callback (slow; for checks).
 
@@ -36,9 +37,11 @@ sampled loop (``Metrics.sampled_spectral_radius``) and warns when it is >=
 1.
 
 Like the paper, the plant starts from REST at Theta_d(t0) (Q = 0, zero
-velocities), plus the perturbation's initial errors, while the desired
-elastic trajectory starts at Q_d(t0) != 0: the joint feedback has to absorb
-that initial elastic error.
+velocities; under gravity Q at its own static equilibrium Q_eq(Theta)),
+plus the perturbation's initial errors, while the desired elastic
+trajectory starts at Q_d(t0) != Q_eq: the joint feedback has to absorb that
+initial elastic error.  Under gravity the residual vibration is measured
+from the plant's static sag at Theta_f.
 
 Desired sources: anything with ``t0``, ``tf`` and ``desired(t) -> DesiredMotion``
 (the control layer's :class:`~flexopt.control.recursion.RecursionResult`, or
@@ -51,21 +54,21 @@ planning model, for the desired tip deflection in metres).
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, fields, replace
 from typing import Literal, NamedTuple
 
-import numba
 import numpy as np
 import pandas as pd
 
 from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
                            ZOH_GAIN_BOUND, OptionError, WarningRecord)
 from ..model.dynamics import ArmModel
-from ..numerics.linalg import cholesky_solve
-from ..numerics.ode import STATUS_NAMES, dop853_hold
+from ..numerics.jitcache import njit
+from ..numerics.ode import STATUS_NAMES
 from ..trajectories.base import JointTrajectory, eval_ppoly
+from . import compiled
+from .compiled import filtered_difference
 from .metrics import Metrics, compute_metrics
 from .perturbation import Perturbation
 from .stability import filter_coefficient
@@ -391,29 +394,14 @@ class RunSummary:
 
 
 # ---------------------------------------------------------------------------- compiled loop
-@numba.njit
-def _measure_angle(theta, noise, step):
-    """Encoder reading: theta + noise, rounded to a multiple of ``step`` (rad) when step > 0."""
-    v = theta + noise
-    if step > 0.0:
-        v = step * math.floor(v / step + 0.5)
-    return v
-
-
-@numba.njit
-def _filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
-    """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
-    return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
-
-
-@numba.njit
+@njit
 def _estimate_series(theta_meas, alpha, Ts, out):
     ns, n = theta_meas.shape
     for j in range(n):
         v = 0.0
         prev = theta_meas[0, j]
         for k in range(ns):
-            v = _filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
+            v = filtered_difference(theta_meas[k, j], prev, v, alpha, Ts)
             prev = theta_meas[k, j]
             out[k, j] = v
 
@@ -441,47 +429,12 @@ def velocity_estimate(theta_measured, sample_period: float, cutoff_hz: float | N
     return out.reshape(raw.shape)
 
 
-_LOOP_LOCK = threading.Lock()
-_LOOPS: dict[str, object] = {}
-
-
-def _held_input_rhs(kern, n: int, N: int):
-    """Eq. (2) as x' = (q', M^-1 (W u - h - K q - D q')) for the sample loop: ``kern.plant_rhs`` on a workspace.
-
-    The same arithmetic as ``forward_dynamics``/``plant_rhs`` of
-    :mod:`flexopt.model.dynamics` (bit for bit: a test checks it), with the
-    arrays M, h, r, q, q' preallocated once per run (``args = (u, p, K, D, q,
-    qd, M, h, r)``) instead of three allocations per evaluation (a quarter of
-    its cost for the 2-link arm).
-    """
-    mass_matrix = kern.mass_matrix
-    bias = kern.bias
-
-    @numba.njit
-    def rhs(t, y, args, out):
-        u, p, K, D, q, qd, M, h, r = args
-        for i in range(N):
-            q[i] = y[i]
-            qd[i] = y[N + i]
-            out[i] = y[N + i]
-        mass_matrix(q, p, M)
-        bias(q, qd, p, h)
-        for i in range(N):
-            s = -h[i]
-            for j in range(N):
-                s -= K[i, j] * q[j] + D[i, j] * qd[j]
-            if i < n:
-                s += u[i]
-            r[i] = s
-        if not cholesky_solve(M, r, out[N:]):
-            for i in range(N, 2 * N):
-                out[i] = np.nan  # M not positive definite: let the integrator stop on non-finite values
-
-    return rhs
+_WARM: set[str] = set()
 
 
 def _zoh_loop(model: ArmModel):
-    """The numba sample loop for one arm structure (compiled once per process, memoised).
+    """The compiled sample loop for the model's structure (:func:`flexopt.simulation.compiled.zoh_loop`,
+    compiled once and cached on disk), loaded on a one-sample problem first so that run timings exclude it.
 
     Per sample k: measure (angles with noise and encoder rounding; velocity
     exact or the filtered difference, plus velocity noise), form u_k of
@@ -489,81 +442,14 @@ def _zoh_loop(model: ArmModel):
     :func:`~flexopt.numerics.ode.dop853_hold`: one 12-evaluation step per
     sample at 2 ms on the Table-1 arm; no allocation inside the loop).
     """
-    kern = model.kernels
-    key = kern.key
-    with _LOOP_LOCK:
-        if key in _LOOPS:
-            return _LOOPS[key]
+    mod = model.specialised(compiled)
+    if mod.__name__ not in _WARM:
         n, N = model.n, model.N
-        rhs = _held_input_rhs(kern, n, N)
-
-        @numba.njit
-        def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-                 p, K, D, rtol, atol, max_norm):
-            ns = thd.shape[0]
-            Y = np.empty((ns, 2 * N))
-            U = np.empty((ns, n))
-            TM = np.empty((ns, n))
-            VM = np.empty((ns, n))
-            u = np.zeros(n)
-            prev = np.zeros(n)
-            vf = np.zeros(n)
-            args = (u, p, K, D, np.empty(N), np.empty(N), np.empty((N, N)), np.empty(N), np.empty(N))
-            work = (np.empty((12, 2 * N)), np.empty(2 * N), np.empty(2 * N))  # hold_workspace(2 N)
-            y = y0.copy()
-            h = 0.0
-            status = 0
-            k_last = ns - 1
-            n_rhs = 0
-            n_steps = 0
-            n_sat = 0
-            for k in range(ns):
-                for i in range(2 * N):
-                    Y[k, i] = y[i]
-                for j in range(n):
-                    th_m = _measure_angle(y[j], nth[k, j], qstep[j])
-                    if difference:
-                        if k == 0:
-                            prev[j] = th_m  # the controller starts at rest
-                        vf[j] = _filtered_difference(th_m, prev[j], vf[j], alpha, Ts)
-                        prev[j] = th_m
-                        v_m = vf[j] + ndth[k, j]
-                    else:
-                        v_m = y[N + j] + ndth[k, j]
-                    TM[k, j] = th_m
-                    VM[k, j] = v_m
-                    v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
-                    if abs(v) > ulim[j]:
-                        v = ulim[j] if v > 0 else -ulim[j]
-                        n_sat += 1
-                    u[j] = v
-                    U[k, j] = v
-                if k == ns - 1:
-                    break
-                st, h, nr, nst = dop853_hold(rhs, t0 + k * Ts, t0 + (k + 1) * Ts, y, args, rtol, atol, h, work)
-                n_rhs += nr
-                n_steps += nst
-                if st != 0:
-                    status = 10 + st
-                    k_last = k
-                    break
-                big = 0.0
-                for i in range(2 * N):
-                    a = abs(y[i])
-                    if not (a <= big):  # NaN-safe max
-                        big = a
-                if not (big <= max_norm):
-                    status = 2
-                    k_last = k
-                    break
-            return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
-
-        # compile now on a one-sample problem (same argument types), so timings exclude the JIT
         one = np.zeros((1, n))
-        loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf), np.zeros(n),
-             False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
-        _LOOPS[key] = loop
-        return loop
+        mod.zoh_loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
+                     np.zeros(n), False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
+        _WARM.add(mod.__name__)
+    return mod.zoh_loop
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -742,7 +628,8 @@ def _run_metrics(plant, options, t, theta, U, tip, tip_d, theta_f, tf, e2, peak_
         t_after=options.t_after, e2=e2, peak_ratio_desired=peak_ratio_desired,
         threshold=options.validity_threshold, ok=stop.status == "success", n_steps=stats.n_steps,
         n_rhs=stats.n_rhs, seconds=stats.seconds,
-        extra_warnings=() if stop.warning is None else (stop.warning,))
+        extra_warnings=() if stop.warning is None else (stop.warning,),
+        tip_rest=plant.tip_deflection(plant.static_equilibrium(theta_f)) if plant.gravity_on else None)
     if stats.n_saturated:
         metrics = _with_warning(metrics, WarningRecord(TORQUE_SATURATED, stats.n_saturated, None,
                                                        f"torque saturated at {stats.n_saturated} joint samples"))
@@ -840,7 +727,7 @@ def _simulate_continuous(plant, source, gain, options, perturbation, err, t0, tf
 
     z0 = np.zeros(2 * N + 1)
     z0[:n] = np.asarray(source.desired(np.array([t0])).theta).reshape(-1) + err.dtheta0
-    z0[n:N] = err.dq0
+    z0[n:N] = plant.static_equilibrium(z0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
 
     def blow(t, z):
         return options.max_norm - np.max(np.abs(z[:-1]))

@@ -223,7 +223,7 @@ class ClosedLoop:
             nth = ndth = self._zeros
         y0 = np.zeros(2 * N)
         y0[:n] = self.theta_d[0] + err.dtheta0
-        y0[n:N] = err.dq0
+        y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
         loop = _zoh_loop(plant_p)
         start = time.perf_counter()
         code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(

@@ -121,7 +121,7 @@ def analyses_of(study) -> list[Analysis]:
 
 def run_robustness(study, common: dict, store: ResultStore, backend, progress) -> RobustnessPart:
     """Plan, run every chunk of plants of every plan (cached per point), build the results, write the tables."""
-    from .runner import _controller_data, _execute, _Job, _key, _plan_job, _planner_payload, _tf_label
+    from .runner import _controller_data, _execute, _Job, _key, _plan_job, _planner_payload, _run_cost, _tf_label
 
     rb = study.robustness
     ref = reference_planner(study)
@@ -130,7 +130,7 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
     for a in analyses:
         for p, tf in a.pairs + [(ref, tf) for tf in dict.fromkeys(tf for _, tf in a.pairs)]:
             if (p.label, tf) not in plans:
-                plans[(p.label, tf)] = _plan_job(p, p, tf, common)
+                plans[(p.label, tf)] = _plan_job(study, p, p, tf, common)
     _execute(list(plans.values()), store, backend, progress, "robustness plans")
 
     ctrl_spec = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
@@ -154,7 +154,7 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
                            common["rtol"], common["atol"], rb.stability)
                 chunks.append(_Job(ROBUSTNESS_GROUP, f"{a.name}-{label}-{_tf_label(tf)}-c{c:03d}", key, payload,
                                    meta={"analysis": a.name, "planner": label, "tf": tf, "start": start,
-                                         "count": len(part)}))
+                                         "count": len(part), "cost": len(part) * _run_cost(tf, sim)}))
     _execute(chunks, store, backend, progress, "robustness")
 
     results, missing = rtables.build_results(analyses, ref, plans, chunks, ctrl_spec.label)

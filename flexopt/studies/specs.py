@@ -10,6 +10,7 @@ spec                   ``build()`` returns
 controllers            an Eq. (13) gain: :class:`~flexopt.control.ConstantGain`, or
                        the :func:`~flexopt.control.schedule_gain` k(t) along the
                        desired source
+:class:`LimitsSpec`    :class:`~flexopt.control.limits.JointLimits` (``[limits]``)
 planners               see :mod:`flexopt.studies.planners` (``plan()``)
 =====================  =============================================================
 
@@ -42,13 +43,14 @@ from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "Named", "LinkSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
-    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec",
+    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
+    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
     "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
 MAX_MODES = 6
+MAX_LINKS = 6
 OUTPUT_PERIOD = 0.01  # s, default spacing of the stored time series (metrics use every sample)
 
 Pos = Annotated[float, Field(gt=0)]
@@ -161,16 +163,39 @@ class LinkSpec(Section):
     J_hub: NonNeg = 0.0
 
 
+class ActuatorSpec(Section):
+    """One ``[[arm.actuators]]`` entry: a joint's geared motor and friction (:class:`~flexopt.model.Actuator`).
+
+    The rotor appears on the joint as ``rotor_inertia * gear_ratio**2`` (in the
+    planning model and the plant); the friction acts in the plant only.
+    """
+
+    rotor_inertia: NonNeg = 0.0
+    gear_ratio: Pos = 1.0
+    viscous: NonNeg = 0.0
+    coulomb: NonNeg = 0.0
+    coulomb_velocity: Pos = 0.01
+
+    def build(self):
+        """The :class:`~flexopt.model.links.Actuator`."""
+        from ..model.links import Actuator
+
+        return Actuator(**self.model_dump())
+
+
 class ArmSpec(Section):
-    """``[arm]``: a preset name or explicit links, the modes per link, damping (Remark 2), gravity."""
+    """``[arm]``: a preset name or explicit links (1 to 6), the modes per link, damping (Remark 2), gravity
+    (default: the preset's, 0 for explicit links), and optional ``[[arm.actuators]]`` (one for every joint,
+    or one per joint)."""
 
     preset: str | None = None
-    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=4)
+    links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
     modes: Any = 2
     damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    gravity: NonNeg = 0.0
+    gravity: NonNeg | None = None
     boundary_loads: Literal["own", "distal"] = "own"
     name: str | None = None
+    actuators: list[ActuatorSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
 
     @field_validator("preset")
     @classmethod
@@ -224,8 +249,11 @@ class ArmSpec(Section):
         arm = arm.with_modes(self.modes_tuple())
         if self.damping:
             arm = arm.with_damping(self.damping)
-        return replace(arm, gravity=float(self.gravity), boundary_loads=self.boundary_loads,
-                       name=self.name or arm.name)
+        if self.actuators is not None:
+            acts = [a.build() for a in self.actuators]
+            arm = arm.with_actuators(acts[0] if len(acts) == 1 else tuple(acts))
+        gravity = arm.gravity if self.gravity is None else float(self.gravity)
+        return replace(arm, gravity=gravity, boundary_loads=self.boundary_loads, name=self.name or arm.name)
 
     def model(self):
         """The :class:`~flexopt.model.dynamics.ArmModel` of :meth:`build`."""
@@ -425,6 +453,48 @@ class SimulationSpec(Section):
             velocity_filter_hz=None if self.velocity_filter_hz is None else float(self.velocity_filter_hz),
             encoder_counts=tuple(counts) if isinstance(counts, list) else counts,
             u_limit=tuple(ulim) if isinstance(ulim, list) else ulim)
+
+
+# ----------------------------------------------------------------------------- [limits]
+class LimitsSpec(Section):
+    """``[limits]``: symmetric per-joint bounds of the plan (one number: every joint; a list: one per joint).
+
+    The rule is :class:`~flexopt.control.limits.JointLimits`' (declared there,
+    once); ``flexopt export`` checks every sample against it, and planners that
+    respect limits read the same section.
+    """
+
+    torque: Any = None
+    """|u_ff,i| <= torque_i (N m): the Eq. (10) feedforward torque (the exported effort)."""
+    velocity: Any = None
+    """|theta_d,i'| <= velocity_i (rad/s)."""
+    acceleration: Any = None
+    """|theta_d,i''| <= acceleration_i (rad/s^2)."""
+    jerk: Any = None
+    """|theta_d,i'''| <= jerk_i (rad/s^3)."""
+
+    @field_validator("torque", "velocity", "acceleration", "jerk", mode="before")
+    @classmethod
+    def _bounds(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc) from None
+        return self
+
+    def build(self):
+        """The :class:`~flexopt.control.limits.JointLimits` of this section."""
+        from ..control.limits import JointLimits
+
+        return JointLimits(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.model_dump().items()})
+
+    def check_sizes(self, n: int) -> None:
+        """Raise OptionError when a per-joint list does not fit n joints (the domain rule)."""
+        self.build().check_sizes(n)
 
 
 # ----------------------------------------------------------------------------- [[scenarios]]

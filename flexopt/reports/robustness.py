@@ -99,7 +99,7 @@ def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
         top.set_ylabel("residual tip [mm]")
         bottom.set_ylabel(f"% of {_ref_name(gt)}")
         bottom.set_xlabel(parameter)
-    axes[0, 0].legend(fontsize=7, loc="best")
+        top.legend(fontsize=7, loc="best")  # per t_f: a planner may run at one t_f only
     fig.suptitle(f"Sensitivity to {parameter}")
     tol_txt = (f"the shaded bands are the tolerances ({format_value(tol_mm)} mm absolute, "
                f"{format_value(tol_pct)} % of the reference)")

@@ -59,8 +59,8 @@ def build_results(analyses: list, ref, plans: dict, chunks: list, controller: st
             pj = plans[(label, tf)]
             pr = pj.result or {}
             if pr.get("status") != "success":
-                missing.append({"analysis": a.kind, "parameter": a.extra.get("parameter"), "planner": label, "tf_s": tf, "plan_status": pr.get("status"),
-                                "message": pr.get("message", "")})
+                missing.append({"analysis": a.kind, "parameter": a.extra.get("parameter"), "planner": label,
+                                "tf_s": tf, "plan_status": pr.get("status"), "message": pr.get("message", "")})
                 continue
             runs = _runs(chunks, a.name, label, tf, n)
             if runs is None:

@@ -84,6 +84,7 @@ from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
+from .robustness_spec import RobustnessSpec, check_robustness
 from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LimitsSpec, LinkSpec, MotionSpec,
                     Pos, RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
 
@@ -227,6 +228,8 @@ class Study(Section):
     simulation: SimulationSpec = Field(default_factory=SimulationSpec)
     scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
     sweep: SweepSpec | None = None
+    robustness: RobustnessSpec | None = None
+    """``[robustness]``: sensitivity curves, a 2-D map, a Monte Carlo (:mod:`~flexopt.studies.robustness_spec`)."""
     report: ReportSpec = Field(default_factory=ReportSpec)
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
     """``[limits]``: torque, velocity, acceleration and jerk bounds of the plan (checked by the export)."""
@@ -322,6 +325,8 @@ def _unwrap(ann):
             return "other", ann
         if origin in (list, tuple):
             return "list", typing.get_args(ann)[0]
+        if origin is dict:
+            return "dict", typing.get_args(ann)[1]
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             return "model", ann
         return "other", ann
@@ -368,6 +373,11 @@ def _walk(loc, data) -> tuple[list, list, Any, Any]:
             models += _model_of(ann, node)
             if models[-1] is not Study and issubclass(models[-1], PlannerSpec):
                 ann = models[-1]
+        elif kind == "dict" and isinstance(comp, str):  # a table of named entries (e.g. distributions)
+            parts.append(comp)
+            ann = payload
+            node = node.get(comp) if isinstance(node, dict) else None
+            models += _model_of(ann, node)
         else:
             parts.append(comp)
             ann = Any
@@ -538,6 +548,7 @@ def check_study(study: Study) -> list[Issue]:
                                     f"{study.simulation.sample_period!r})", s.noise if s.noise is not None else MISSING,
                                     "noise = 0.0, or a numeric simulation.sample_period"))
     issues += _check_controllers(study, n, seen, names)
+    issues += check_robustness(study, n, ne)
     if study.sweep is not None:
         sw = study.sweep
         for j, name in enumerate(sw.planners):

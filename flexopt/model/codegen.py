@@ -28,6 +28,7 @@ Generated functions (``q``, ``qd``: generalized coordinates/velocities,
 from __future__ import annotations
 
 import hashlib
+from functools import lru_cache
 import importlib.util
 import math
 import os
@@ -56,6 +57,7 @@ def cache_dir() -> Path:
     return path
 
 
+@lru_cache(maxsize=None)  # the generator's sources do not change within a process
 def _generator_hash() -> str:
     h = hashlib.sha256()
     for mod in (symbolic, sys.modules[__name__]):

@@ -17,6 +17,7 @@ module built on the terms is copied for that structure by
 from __future__ import annotations
 
 import hashlib
+from functools import lru_cache
 from pathlib import Path
 from types import ModuleType
 
@@ -42,6 +43,7 @@ from flexopt.numerics.jitcache import njit
 '''
 
 
+@lru_cache(maxsize=None)  # the generator's sources do not change within a process
 def _generator_hash() -> str:
     h = hashlib.sha256()
     for mod in (recursive, tape, layout):

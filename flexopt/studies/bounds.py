@@ -391,6 +391,33 @@ class _Context:
         return generation_seconds(self.arm)
 
 
+_ROBUSTNESS_KEYS = {"sensitivity": "robustness.sensitivity.points", "map": "robustness.map.points",
+                    "monte_carlo": "robustness.monte_carlo.n"}
+
+
+def _robustness_tasks(study, ctx, c_index) -> list[TaskEstimate]:
+    """The robustness part: per analysis and (planner, t_f), its plants' closed loops (one task per pair,
+    the samples of one closed loop times the plants; nothing stored per plant)."""
+    from dataclasses import replace
+
+    from .robustness import analyses_of, reference_planner
+
+    rb = study.robustness
+    c = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
+    sc = study.scenarios[0]
+    ref = reference_planner(study)
+    out = []
+    for a in analyses_of(study):
+        pairs = {(p.label, tf): (p, tf) for p, tf in [*a.pairs, *[(ref, tf) for _, tf in a.pairs]]}
+        n = len(a.plants)
+        for p, tf in pairs.values():
+            one = ctx.closed_loop(tf, "robustness.tf", sc, c, c_index(c), "", False, p.role == "method")
+            out.append(replace(one, what=f"robustness {a.name} of {p.label} at t_f = {tf:g} s ({n} plants)",
+                               samples=one.samples * n, key=_ROBUSTNESS_KEYS.get(a.kind, "robustness"), value=n,
+                               formula=f"{n} plants x ({one.formula})"))
+    return out
+
+
 def estimate(study, parts: tuple[str, ...] = ("runs", "sweep"), grid=None, planner_grid=None,
              workers: int = 1) -> StudyEstimate:
     """The resources the parts of a study need (the runner's tasks, from the study alone).
@@ -434,6 +461,8 @@ def estimate(study, parts: tuple[str, ...] = ("runs", "sweep"), grid=None, plann
                         p = study.planner(name)
                         tasks.append(ctx.closed_loop(tf, pg_key, sc, c, c_index(c),
                                                      f"sweep {name} at t_f = {tf:g} s", False, p.role == "method"))
+    if "robustness" in parts and getattr(study, "robustness", None) is not None:
+        tasks += _robustness_tasks(study, ctx, c_index)
     gen = ctx.generation()
     arm = ctx.arm
     modes = list(arm.modes)

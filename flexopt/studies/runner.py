@@ -45,8 +45,8 @@ from . import tables
 from .backend import Backend, SerialBackend
 from .bounds import Limits
 from .errors import StudyError
-from .results import (CROSSCHECKS, METADATA, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP, TABLES, TIMESERIES,
-                      OutputDirError, ResultStore, to_jsonable)
+from .results import (_TIMESERIES_CSV, CROSSCHECKS, METADATA, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
+                      TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
 
@@ -263,21 +263,21 @@ def _run_cost(tf: float, sim: dict) -> float:
     return 1.0 + (tf + float(sim.get("t_after", 0.0))) / Ts / SAMPLES_PER_RECURSION
 
 
+def _plan_job(study: Study, p, q, tf: float, common: dict, variant: bool = False) -> _Job:
+    """The plan job of planner entry ``p`` (or its variant ``q``) at ``t_f``."""
+    pl = _planner_payload(q)
+    payload = {**common, "task": "plan", "tf": tf, **pl}
+    name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
+    key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
+               common["rtol"], common["atol"])
+    return _Job("points/plan", name, key, payload,
+                meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
+                      "cost": q.cost_hint(*_sizes(study))})
+
+
 def _plan_jobs(study: Study, common: dict) -> list[_Job]:
-    jobs = []
-    for p in study.planners:
-        for tf in study.planner_tfs(p):
-            for q in [p, *p.variants()]:
-                variant = q is not p
-                pl = _planner_payload(q)
-                payload = {**common, "task": "plan", "tf": tf, **pl}
-                name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
-                key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
-                           common["rtol"], common["atol"])
-                jobs.append(_Job("points/plan", name, key, payload,
-                                 meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
-                                       "cost": q.cost_hint(*_sizes(study))}))
-    return jobs
+    return [_plan_job(study, p, q, tf, common, q is not p) for p in study.planners for tf in study.planner_tfs(p)
+            for q in [p, *p.variants()]]
 
 
 def _controller_data(study: Study, c) -> tuple[dict, dict]:
@@ -389,7 +389,7 @@ def _sweep_criterion(jobs: list[_Job], threshold: float | None, relative: bool) 
 
 
 # ----------------------------------------------------------------------------- entry point
-PARTS = ("runs", "sweep")
+PARTS = ("runs", "sweep", "robustness")
 
 
 def _now() -> str:
@@ -467,6 +467,8 @@ class _Run:
         if part == "runs":
             runs = self.jobs["run"] or self.run_names
             return self.jobs["plan"] + runs
+        if part == "robustness":  # its jobs are known when it has run (an interrupted one lists none)
+            return self.jobs.get("robustness_plan", []) + self.jobs.get("robustness", [])
         return self.jobs["sweep"]
 
     def _write_metadata(self, state: str, error: str | None = None) -> None:
@@ -522,7 +524,8 @@ class _Run:
             runs = [j for j in keep(self.jobs["run"]) if j.meta["plan"].result is not None]
             self.summary = tables.summary_table(runs)
             self.store.write_csv(SUMMARY, self.summary)
-            self.store.write_csv(TIMESERIES, tables.timeseries_table(runs), float_format="%.7g")
+            self.store.write_parquet(TIMESERIES, tables.timeseries_table(runs))
+            self.store.remove(_TIMESERIES_CSV)  # the pre-Parquet file of an older run
             self.store.write_csv(PLANS, tables.plans_table(plans))
             self.store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
             self.files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
@@ -568,6 +571,8 @@ def _grids(study: Study, parts, tf_grid: TfGrid | None) -> tuple[TfGrid | None, 
     bad = [p for p in parts if p not in PARTS]
     if bad:
         raise ValueError(f"parts must be among {PARTS}, got {bad}")
+    if "robustness" in parts and study.robustness is None:
+        raise ValueError("this study has no [robustness] section")
     if "sweep" not in parts:
         return None, None
     grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
@@ -600,7 +605,7 @@ def check_resources(loaded: LoadedStudy, parts: tuple[str, ...] = ("runs", "swee
 
 
 def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | None = None,
-              parts: tuple[str, ...] = PARTS, tf_grid: TfGrid | None = None, progress: Progress | None = None,
+              parts: tuple[str, ...] | None = None, tf_grid: TfGrid | None = None, progress: Progress | None = None,
               command: str = "run", limits: Limits | None = None,
               on_wait: Callable[[str], None] | None = None) -> StudyRun:
     """Run (parts of) a study and write its result files under ``out_dir``.
@@ -620,9 +625,11 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         Results directory (created).
     backend : Backend, optional
         Where tasks run (default :class:`SerialBackend`).
-    parts : tuple of {"runs", "sweep"}
+    parts : tuple of {"runs", "sweep", "robustness"}
         ``runs``: every planner x t_f x scenario (summary, time series, plans);
-        ``sweep``: the t_f sweep (needs a ``[sweep]`` section or ``tf_grid``).
+        ``sweep``: the t_f sweep (needs a ``[sweep]`` section or ``tf_grid``);
+        ``robustness``: the ``[robustness]`` analyses (:mod:`flexopt.studies.robustness`).
+        Default: runs and sweep, and robustness when the study declares it.
     tf_grid : TfGrid, optional
         Override of the sweep grid (CLI ``--tf``); also used for the planner comparison.
     progress : Progress, optional
@@ -645,6 +652,8 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
     OutputDirError
         The directory cannot be created, locked or written (``partial`` when points were computed).
     """
+    if parts is None:
+        parts = ("runs", "sweep") + (("robustness",) if loaded.study.robustness is not None else ())
     study = loaded.study
     backend = backend or SerialBackend()
     progress = progress or NullProgress()
@@ -681,6 +690,16 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
                 sw = study.sweep
                 run.critical = _sweep_criterion(sweeps, sw.e2_threshold if sw else None,
                                                 sw.e2_relative if sw else True)
+            if "robustness" in parts:
+                from .robustness import run_robustness
+
+                t0 = time.perf_counter()
+                part = run_robustness(study, common, store, backend, progress)  # writes its own tables
+                for group, jobs in part.jobs.items():
+                    run.jobs[group] = jobs
+                    run.tally(group, jobs)
+                run.timings["robustness_s"] = time.perf_counter() - t0
+                run.files += part.files
             return run.finish()
         except BaseException as exc:
             _interrupt_acknowledged()

@@ -397,23 +397,34 @@ _ROBUSTNESS_KEYS = {"sensitivity": "robustness.sensitivity.points", "map": "robu
 
 def _robustness_tasks(study, ctx, c_index) -> list[TaskEstimate]:
     """The robustness part: per analysis and (planner, t_f), its plants' closed loops (one task per pair,
-    the samples of one closed loop times the plants; nothing stored per plant)."""
+    the samples of one closed loop times the plants; nothing stored per plant).  The plants are counted
+    from the spec (a sensitivity curve's points and its nominal, the map's grid, the Monte Carlo's n),
+    not drawn."""
     from dataclasses import replace
 
-    from .robustness import analyses_of, reference_planner
+    from .robustness import _pairs, reference_planner
 
     rb = study.robustness
     c = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
     sc = study.scenarios[0]
     ref = reference_planner(study)
+    analyses = []
+    if rb.sensitivity is not None:
+        analyses += [("sensitivity", f"sensitivity-{name}", rb.sensitivity, rb.sensitivity.points + 1)
+                     for name in rb.sensitivity.parameters]
+    if rb.map is not None:
+        nx, ny = rb.map.shape
+        analyses.append(("map", "map", rb.map, nx * ny))
+    if rb.monte_carlo is not None:
+        analyses.append(("monte_carlo", "monte_carlo", rb.monte_carlo, rb.monte_carlo.n))
     out = []
-    for a in analyses_of(study):
-        pairs = {(p.label, tf): (p, tf) for p, tf in [*a.pairs, *[(ref, tf) for _, tf in a.pairs]]}
-        n = len(a.plants)
+    for kind, name, spec, n in analyses:
+        pairs = _pairs(study, spec)
+        pairs = {(p.label, tf): (p, tf) for p, tf in [*pairs, *[(ref, tf) for _, tf in pairs]]}
         for p, tf in pairs.values():
             one = ctx.closed_loop(tf, "robustness.tf", sc, c, c_index(c), "", False, p.role == "method")
-            out.append(replace(one, what=f"robustness {a.name} of {p.label} at t_f = {tf:g} s ({n} plants)",
-                               samples=one.samples * n, key=_ROBUSTNESS_KEYS.get(a.kind, "robustness"), value=n,
+            out.append(replace(one, what=f"robustness {name} of {p.label} at t_f = {tf:g} s ({n} plants)",
+                               samples=one.samples * n, key=_ROBUSTNESS_KEYS.get(kind, "robustness"), value=n,
                                formula=f"{n} plants x ({one.formula})"))
     return out
 

@@ -209,11 +209,23 @@ class ArmModel:
         Vg = float(self.kernels.gravity_potential(q, self.params)) if self.gravity_on else 0.0
         return Energy(float(T), float(Ve), Vg)
 
+    @cached_property
+    def tip_matrix(self) -> np.ndarray:
+        """(n, ne) matrix T with w(L) = T Q: row i holds phi_ij(L_i) in link i's elastic columns (Eq. 1 at x = L_i)."""
+        T = np.zeros((self.n, self.ne))
+        for i, (sl, ms) in enumerate(zip(self.elastic_slices, self.mode_shapes)):
+            T[i, sl.start - self.n: sl.stop - self.n] = ms.tip
+        T.setflags(write=False)
+        return T
+
     def tip_deflection(self, Q) -> np.ndarray:
-        """w_i(L_i) of every link (m) for elastic coordinates Q (..., ne)."""
-        Q = np.asarray(Q, float)
-        return np.stack([Q[..., sl.start - self.n: sl.stop - self.n] @ ms.tip
-                         for sl, ms in zip(self.elastic_slices, self.mode_shapes)], axis=-1)
+        """w_i(L_i) of every link (m) for elastic coordinates Q (..., ne): ``Q @ tip_matrix.T``."""
+        return np.asarray(Q, float) @ self.tip_matrix.T
+
+    @property
+    def link_lengths(self) -> np.ndarray:
+        """L_i of every link (m), shape (n,)."""
+        return np.array([link.length for link in self.arm.links])
 
     def tip_positions(self, q) -> np.ndarray:
         """Positions (n, 2) of each link tip in the base frame (m)."""

@@ -5,12 +5,37 @@
   minimised by Nelder-Mead (or L-BFGS-B, SLSQP, Gauss-Newton least squares);
 * :mod:`.collocation` -- the same problem by direct collocation (pyomo.dae + Ipopt), the cross-check;
 * :mod:`.free_trajectory` -- beyond the paper: the joint motion itself collocated
-  (jerk-driven), a lower bound for every polynomial planner.
+  (jerk-driven), a lower bound for every polynomial planner;
+* :mod:`.constraints` -- path constraints (torque, tip deflection, joint angle and
+  velocity, torque rate): declared once, transcribed for Pyomo, penalised for
+  shooting, checked on a fine grid by the numeric path;
+* :mod:`.min_time` -- the minimum-time rest-to-rest motion within those limits: collocation
+  with a free t_f, cross-checked by bisection with the Eq. (15) planner;
+* :mod:`.mesh` -- mesh refinement driven by the re-run's rest-to-rest error.
 """
 
 from .collocation import CollocationPlanProblem, CollocationResult, collocation_options
+from .constraints import (
+    CONSTRAINT_KINDS,
+    DEFAULT_CONSTRAINT_RTOL,
+    ConstraintReport,
+    ConstraintRow,
+    PathConstraints,
+    check_constraints,
+)
 from .free_trajectory import BoundGap, FreeTrajectoryProblem, FreeTrajectoryResult, hermite_trajectory
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
+from .mesh import MeshRefinement, MeshStep, refine_mesh
+from .min_time import (
+    DEFAULT_J_TOL,
+    BisectionStep,
+    MinTimeProblem,
+    MinTimeResult,
+    PolynomialMinTimeResult,
+    plan_min_time,
+    polynomial_min_time,
+    rest_to_rest_error,
+)
 from .shooting import METHODS, IterationInfo, OptimalPlanProblem, PlanResult, compare_m, plan_optimal, search_basis
 
 __all__ = [
@@ -33,4 +58,21 @@ __all__ = [
     "FreeTrajectoryResult",
     "BoundGap",
     "hermite_trajectory",
+    "CONSTRAINT_KINDS",
+    "DEFAULT_CONSTRAINT_RTOL",
+    "PathConstraints",
+    "ConstraintRow",
+    "ConstraintReport",
+    "check_constraints",
+    "DEFAULT_J_TOL",
+    "MinTimeProblem",
+    "MinTimeResult",
+    "plan_min_time",
+    "BisectionStep",
+    "PolynomialMinTimeResult",
+    "polynomial_min_time",
+    "rest_to_rest_error",
+    "MeshStep",
+    "MeshRefinement",
+    "refine_mesh",
 ]

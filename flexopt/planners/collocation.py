@@ -80,6 +80,8 @@ from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, P
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
 from ..trajectories import JointTrajectory, PolynomialFamily
+from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
+    check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
 from .shooting import search_basis
 
@@ -129,7 +131,10 @@ class CollocationResult(_SolveStatus):
     Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
     ``J_recursion``, ``J_tilde_recursion`` re-evaluate the returned B by one
     backward recursion (what the shooting planner would report for that B):
-    their gap is the discretisation error.
+    their gap is the discretisation error.  ``constraints`` is the fine-grid
+    check of the path constraints (:func:`~flexopt.planners.constraints.check_constraints`,
+    with the Ipopt multipliers), None without constraints; ``recursion`` the
+    backward recursion of the returned trajectory.
     """
 
     status: str
@@ -155,6 +160,8 @@ class CollocationResult(_SolveStatus):
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "collocation"
+    constraints: ConstraintReport | None = None
+    recursion: object = field(default=None, repr=False)
 
 
 
@@ -500,15 +507,19 @@ class CollocationPlanProblem:
         Weight of the Sec. 4.2 torque term (0: plain J).
     u_max : None, scalar or (n,)
         Maximal torques of the torque term (required when torque_weight > 0).
+    constraints : PathConstraints or None
+        Hard path constraints (torque, tip deflection, joint angle/velocity,
+        torque rate) in the transcription; checked on a fine grid after the solve.
     **options
         See :func:`collocation_options`: nfe, ncp, scheme, solver, tol,
         max_iter, ipopt_options, retry, rtol, tee.
     """
 
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
-                 torque_weight: float = 0.0, u_max=None, **options):
+                 torque_weight: float = 0.0, u_max=None, constraints: PathConstraints | None = None, **options):
         self.model = model
         self.family = PolynomialFamily(theta0, thetaf, tf, m)
+        self.constraints = constraints
         if self.family.n != model.n:
             raise ValueError(f"theta0 has {self.family.n} joints, the arm has {model.n}")
         if self.family.m < 1:
@@ -525,6 +536,11 @@ class CollocationPlanProblem:
     def with_torque(self) -> bool:
         """True when the Sec. 4.2 torque term is in the objective."""
         return self.torque_weight > 0
+
+    @property
+    def with_u(self) -> bool:
+        """True when the Eq. (10) torques are variables (torque term, torque or torque-rate limits)."""
+        return self.with_torque or (self.constraints is not None and self.constraints.needs_torque)
 
     @property
     def T(self) -> float:
@@ -596,13 +612,21 @@ class CollocationPlanProblem:
         m.B = pyo.Expression(m.Kb, m.Jb, rule=lambda m, k, j: sum(float(C[i, j]) * m.beta[k, i]
                                                                     for i in range(fam.m) if C[i, j] != 0.0))
         add_elastic_states(m, ne)
-        if self.with_torque:
+        if self.with_u:
             add_torque_vars(m, n)
+        if self.with_torque:
             add_quadrature_state(m, "z")
         discretize(m, opts.nfe, opts.ncp, opts.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
-        add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_torque)
+        add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_u)
         add_terminal_rest(m)
+        if self.constraints is not None:
+            def point(s):
+                th, dth, _ = fam.theta_expr(float(s), m.B)
+                return PointExpressions(th, dth, [m.Q[i, s] for i in range(ne)],
+                                        [m.u[k, s] for k in range(n)] if self.with_u else None)
+
+            add_path_constraints(m, model, self.constraints, self.T, point)
         cost = elastic_cost_expr(m, self.K1, self.K2)
         if self.with_torque:
             add_quadrature(m, "z", torque_integrand(self.u_max))
@@ -637,7 +661,13 @@ class CollocationPlanProblem:
         J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.with_torque else 0.0
         good = np.all(np.isfinite(B))
-        Jr, Jtr = self._costs(self.recursion(B)) if good else (float("inf"), float("inf"))
+        rec = self.recursion(B) if good else None
+        Jr, Jtr = self._costs(rec) if good else (float("inf"), float("inf"))
+        check = None
+        if self.constraints is not None and rec is not None:
+            check = check_constraints(self.model, rec, self.constraints)
+            if check is not None:
+                check = check.with_multipliers(constraint_multipliers(m, m.scale))
         traj = fam.trajectory(B if good else None, name=f"collocation(m={fam.m})")
         o = self.options
         return CollocationResult(
@@ -645,6 +675,7 @@ class CollocationPlanProblem:
             trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
             nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,
+            constraints=check, recursion=rec,
         )
 
 

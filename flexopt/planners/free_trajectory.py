@@ -12,14 +12,20 @@ Same mesh, scheme and elastic part as :mod:`flexopt.planners.collocation`
 (Eq. 11 at the collocation points, Eq. 12 at s = 1).  Free vector, in order:
 for every point of ``m.s``: ``th[k, s]``, ``dth[k, s]``, ``ddth[k, s]``
 (Theta, Theta', Theta'' in physical time) with their s-derivatives
-(chained ``DerivativeVar``), the jerk control ``jerk[k, s]``, then the elastic
+(chained ``DerivativeVar``), the jerk control ``jerk[k, s]`` = d^3 theta_k / ds^3
+(in normalised time, so that the regulariser below does not depend on t_f), then the elastic
 ``Q, dQ, dQds, ddQds``, then (torque term or bounds) ``u[k, s]``, then the
 quadrature states ``z`` (torque) and ``r`` (jerk).  Constraints, in order:
-``dth_ds == T dth``, ``ddth_ds == T ddth``, ``dddth_ds == T jerk`` at the
+``dth_ds == T dth``, ``ddth_ds == T ddth``, ``T^2 dddth_ds == jerk`` at the
 collocation points; the Eq. (11) rows; Eq. (12); the boundary conditions
 Eq. (6), (8): Theta(0) = Theta_0, Theta(t_f) = Theta_f, Theta' = Theta'' = 0
 at both ends; Eq. (10) into ``u`` with optional bounds |u_k| <= u_bound_k; the
-quadratures.
+optional path constraints (:mod:`flexopt.planners.constraints`); the quadratures.
+
+The joint part (:func:`add_joint_motion`, :func:`add_joint_kinematics`,
+:func:`add_joint_rest`) takes the duration T as a float or as a Pyomo
+variable: the minimum-time planner (:mod:`flexopt.planners.min_time`) uses it
+with a free t_f.
 
 Regularisation
 --------------
@@ -53,6 +59,8 @@ from scipy.interpolate import BPoly, PPoly
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome
 from ..trajectories import JointTrajectory, PolynomialFamily, quintic
+from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
+    check_constraints, constraint_multipliers
 from .collocation import (
     _SolveStatus,
     add_elastic_dynamics,
@@ -72,8 +80,10 @@ from .collocation import (
     torque_integrand,
 )
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
+from .warm import consistent_derivatives, load_snapshot, matching_snapshot, solution_snapshot
 
-__all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory"]
+__all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
+           "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,8 @@ class FreeTrajectoryResult(_SolveStatus):
     ``trajectory`` (a C2 piecewise quintic Hermite interpolant of the collocated
     Theta, Theta', Theta'' at the mesh points).  ``regularisation`` is R of the
     module docstring, ``objective`` = J~ + epsilon R (collocation values).
+    ``constraints`` is the fine-grid check of the path constraints (None
+    without constraints), ``recursion`` the backward recursion along ``trajectory``.
     """
 
     status: str
@@ -135,6 +147,9 @@ class FreeTrajectoryResult(_SolveStatus):
     Q: np.ndarray = field(repr=False)
     dQ: np.ndarray = field(repr=False)
     method: str = "free-collocation"
+    constraints: ConstraintReport | None = None
+    recursion: object = field(default=None, repr=False)
+    solution: dict | None = field(default=None, repr=False)
 
 
 def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTrajectory:
@@ -145,6 +160,93 @@ def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTr
         y = np.stack([theta[:, k], dtheta[:, k], ddtheta[:, k]], axis=1)
         cs.append(PPoly.from_bernstein_basis(BPoly.from_derivatives(t, y)).c)
     return JointTrajectory(PPoly(np.stack(cs, axis=-1), t), name=name)
+
+
+# ----------------------------------------------------------------------------- joint motion (shared)
+def add_joint_motion(m, n: int) -> None:
+    """Theta, Theta', Theta'' (physical time) on ``m.s`` with chained s-derivatives, and the jerk control
+    ``jerk`` = d^3 theta / ds^3 (declare before discretising)."""
+    m.Kq = pyo.RangeSet(0, n - 1)
+    m.th = pyo.Var(m.Kq, m.s, initialize=0.0)
+    m.dth = pyo.Var(m.Kq, m.s, initialize=0.0)
+    m.ddth = pyo.Var(m.Kq, m.s, initialize=0.0)
+    m.jerk = pyo.Var(m.Kq, m.s, initialize=0.0)
+    m.dth_ds = dae.DerivativeVar(m.th, wrt=m.s, initialize=0.0)
+    m.ddth_ds = dae.DerivativeVar(m.dth, wrt=m.s, initialize=0.0)
+    m.dddth_ds = dae.DerivativeVar(m.ddth, wrt=m.s, initialize=0.0)
+
+
+def add_joint_kinematics(m, T) -> None:
+    """d/ds = T d/dt at the collocation points: dth_ds = T dth, ddth_ds = T ddth, T^2 dddth_ds = jerk.
+
+    ``T`` is a float or a Pyomo variable (free t_f).  The derivative and jerk
+    values at non-collocation points are fixed (unused by the discretisation).
+    """
+    fix_unused_derivatives(m, m.dth_ds, m.ddth_ds, m.dddth_ds)
+    colloc = set(m.colloc)
+    for idx in m.jerk:
+        if idx[1] not in colloc:
+            m.jerk[idx].fix(0.0)
+    T2 = T * T
+    m.kin_th = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dth_ds[k, s] == T * m.dth[k, s])
+    m.kin_dth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.ddth_ds[k, s] == T * m.ddth[k, s])
+    m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: T2 * m.dddth_ds[k, s] == m.jerk[k, s])
+
+
+def add_joint_rest(m, theta0, thetaf) -> None:
+    """Eq. (6), (8): Theta(0) = Theta_0, Theta(t_f) = Theta_f, Theta' = Theta'' = 0 at both ends."""
+    m.bc = pyo.ConstraintList()
+    for k in range(len(theta0)):
+        m.bc.add(m.th[k, m.s_first] == float(theta0[k]))
+        m.bc.add(m.th[k, m.s_last] == float(thetaf[k]))
+        for v in (m.dth, m.ddth):
+            m.bc.add(v[k, m.s_first] == 0.0)
+            m.bc.add(v[k, m.s_last] == 0.0)
+
+
+def joint_point(m, n: int, ne: int, with_u: bool):
+    """``point(s)`` for :func:`~flexopt.planners.constraints.add_path_constraints` on the joint states."""
+    def point(s):
+        return PointExpressions([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
+                                [m.Q[i, s] for i in range(ne)], [m.u[k, s] for k in range(n)] if with_u else None)
+
+    return point
+
+
+def initialise_joint_motion(m, traj, T: float) -> np.ndarray:
+    """Joint states, their s-derivatives and the jerk from a trajectory's path, run in duration T.
+
+    The path is sampled at its own normalised times (``traj.t0 + s traj.duration``)
+    and its time derivatives rescaled to the duration T; returns d^3 theta/ds^3 (pts, n).
+    """
+    pts = np.array(sorted(m.s))
+    Tp = traj.duration
+    t = traj.t0 + Tp * pts
+    smp = traj.evaluate(t)
+    jerk_s = np.asarray(traj.jerk(t)) * Tp**3
+    c = Tp / T
+    for r, s in enumerate(pts):
+        for k in m.Kq:
+            vals = (smp.theta[r, k], c * smp.dtheta[r, k], c * c * smp.ddtheta[r, k])
+            for v, x in zip((m.th, m.dth, m.ddth), vals):
+                v[k, s].set_value(float(x))
+    # derivatives from the collocation polynomials of the sampled states (module warm), jerk = T^2 d(ddth)/ds
+    consistent_derivatives(m, m.dth_ds, m.ddth_ds, m.dddth_ds)
+    for r, s in enumerate(pts):
+        for k in m.Kq:
+            if not m.jerk[k, s].fixed:
+                jerk_s[r, k] = T * T * float(pyo.value(m.dddth_ds[k, s]))
+                m.jerk[k, s].set_value(jerk_s[r, k])
+    return jerk_s
+
+
+def joint_values(m, n: int):
+    """(pts, theta, theta', theta'') at the points of the discretised set."""
+    pts = np.array(sorted(m.s))
+    th = np.array([[pyo.value(m.th[k, s]) for k in range(n)] for s in pts])
+    dth = np.array([[pyo.value(m.dth[k, s]) for k in range(n)] for s in pts])
+    ddth = np.array([[pyo.value(m.ddth[k, s]) for k in range(n)] for s in pts])
+    return pts, th, dth, ddth
 
 
 class FreeTrajectoryProblem:
@@ -168,11 +270,15 @@ class FreeTrajectoryProblem:
         Regularisation relative to the quintic's J~ (> 0, default 1e-4).
     **options
         :func:`~flexopt.planners.collocation_options` (nfe, ncp, scheme, solver, tol, ...).
+    constraints : PathConstraints or None
+        Hard path constraints in the transcription, checked on a fine grid after the solve.
     """
 
     def __init__(self, model, theta0, thetaf, tf: float, K1=None, K2=None, torque_weight: float = 0.0,
-                 u_max=None, u_bound=None, jerk_weight: float = 1e-4, **options):
+                 u_max=None, u_bound=None, jerk_weight: float = 1e-4, constraints: PathConstraints | None = None,
+                 **options):
         self.model = model
+        self.constraints = constraints
         self.theta0 = np.atleast_1d(np.asarray(theta0, float))
         self.thetaf = np.atleast_1d(np.asarray(thetaf, float))
         if self.theta0.shape != (model.n,) or self.thetaf.shape != (model.n,):
@@ -199,8 +305,9 @@ class FreeTrajectoryProblem:
 
     @property
     def with_u(self) -> bool:
-        """True when the torques are variables (torque term or torque bounds)."""
-        return self.torque_weight > 0 or self.u_bound is not None
+        """True when the torques are variables (torque term, torque bounds, torque or torque-rate limits)."""
+        return (self.torque_weight > 0 or self.u_bound is not None
+                or (self.constraints is not None and self.constraints.needs_torque))
 
     # -- evaluation of a trajectory ---------------------------------------------
     def recursion(self, trajectory):
@@ -239,6 +346,8 @@ class FreeTrajectoryProblem:
         traj = getattr(init, "trajectory", None)
         if not isinstance(traj, JointTrajectory):
             raise ValueError("init must be None or a result with a JointTrajectory 'trajectory'")
+        if abs(traj.t0) > 1e-12 or abs(traj.tf - self.tf) > 1e-12 * self.tf:
+            traj = traj.time_scaled(0.0, self.tf)  # e.g. a plan of another duration: the same path, rescaled
         rec = getattr(init, "recursion", None)
         if rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj:
             rec = self.recursion(traj)
@@ -252,14 +361,7 @@ class FreeTrajectoryProblem:
         n, ne, T = model.n, model.ne, self.tf
         m = pyo.ConcreteModel(name="flexopt_free_trajectory")
         m.s = dae.ContinuousSet(bounds=(0.0, 1.0))
-        m.Kq = pyo.RangeSet(0, n - 1)
-        m.th = pyo.Var(m.Kq, m.s, initialize=0.0)
-        m.dth = pyo.Var(m.Kq, m.s, initialize=0.0)
-        m.ddth = pyo.Var(m.Kq, m.s, initialize=0.0)
-        m.jerk = pyo.Var(m.Kq, m.s, initialize=0.0)
-        m.dth_ds = dae.DerivativeVar(m.th, wrt=m.s, initialize=0.0)
-        m.ddth_ds = dae.DerivativeVar(m.dth, wrt=m.s, initialize=0.0)
-        m.dddth_ds = dae.DerivativeVar(m.ddth, wrt=m.s, initialize=0.0)
+        add_joint_motion(m, n)
         add_elastic_states(m, ne)
         if self.with_u:
             add_torque_vars(m, n, self.u_bound)
@@ -267,56 +369,32 @@ class FreeTrajectoryProblem:
             add_quadrature_state(m, "z")
         add_quadrature_state(m, "r")
         discretize(m, o.nfe, o.ncp, o.scheme)
-        dvars = [m.dth_ds, m.ddth_ds, m.dddth_ds, m.dQds, m.ddQds, m.drds] + ([m.dzds] if self.torque_weight > 0 else [])
-        fix_unused_derivatives(m, *dvars)
-        colloc = set(m.colloc)
-        for idx in m.jerk:
-            if idx[1] not in colloc:
-                m.jerk[idx].fix(0.0)
-        m.kin_th = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dth_ds[k, s] == T * m.dth[k, s])
-        m.kin_dth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.ddth_ds[k, s] == T * m.ddth[k, s])
-        m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dddth_ds[k, s] == T * m.jerk[k, s])
+        fix_unused_derivatives(m, m.dQds, m.ddQds, m.drds, *([m.dzds] if self.torque_weight > 0 else []))
+        add_joint_kinematics(m, T)
         add_elastic_dynamics(m, model, T, lambda s: ([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
                                                      [m.ddth[k, s] for k in range(n)]), self.with_u)
         add_terminal_rest(m)
-        m.bc = pyo.ConstraintList()
-        for k in range(n):
-            m.bc.add(m.th[k, m.s_first] == float(self.theta0[k]))
-            m.bc.add(m.th[k, m.s_last] == float(self.thetaf[k]))
-            for v in (m.dth, m.ddth):
-                m.bc.add(v[k, m.s_first] == 0.0)
-                m.bc.add(v[k, m.s_last] == 0.0)
-        T3 = T**3
+        add_joint_rest(m, self.theta0, self.thetaf)
+        if self.constraints is not None:
+            add_path_constraints(m, model, self.constraints, T, joint_point(m, n, ne, self.with_u))
         inv = 1.0 / self._jerk_norm
-        add_quadrature(m, "r", lambda m, s: inv * sum((T3 * m.jerk[k, s]) ** 2 for k in m.Kq))
+        add_quadrature(m, "r", lambda m, s: inv * sum(m.jerk[k, s] ** 2 for k in m.Kq))
         cost = elastic_cost_expr(m, self.K1, self.K2)
         if self.torque_weight > 0:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
         cost = cost + self.epsilon * m.r[m.s_last]
         self._initialise(m, traj, rec)
-        m.cost = pyo.Objective(expr=cost * (1.0 / max(self.J_tilde_quintic, 1e-12)))
+        load_snapshot(m, matching_snapshot(init, o, self.tf))
+        m.scale = max(self.J_tilde_quintic, 1e-12)
+        m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
 
     def _initialise(self, m, traj, rec) -> None:
         pts = np.array(sorted(m.s))
-        t = self.tf * pts
-        smp = traj.evaluate(t)
-        jerk = np.asarray(traj.jerk(t))
-        T = self.tf
-        for r, s in enumerate(pts):
-            for k in m.Kq:
-                vals = (smp.theta[r, k], smp.dtheta[r, k], smp.ddtheta[r, k])
-                for v, x in zip((m.th, m.dth, m.ddth), vals):
-                    v[k, s].set_value(float(x))
-                for dv, x in zip((m.dth_ds, m.ddth_ds, m.dddth_ds), (vals[1], vals[2], jerk[r, k])):
-                    if not dv[k, s].fixed:
-                        dv[k, s].set_value(float(T * x))
-                if not m.jerk[k, s].fixed:
-                    m.jerk[k, s].set_value(float(jerk[r, k]))
-        initialise_elastic(m, rec, 0.0, T, self.u_max if self.torque_weight > 0 else None)
-        g = np.sum((T**3 * jerk) ** 2, axis=1) / self._jerk_norm
-        initialise_quadrature(m, "r", pts, g)
+        jerk_s = initialise_joint_motion(m, traj, self.tf)
+        initialise_elastic(m, rec, 0.0, self.tf, self.u_max if self.torque_weight > 0 else None)
+        initialise_quadrature(m, "r", pts, np.sum(jerk_s**2, axis=1) / self._jerk_norm)
 
     # -- solve ------------------------------------------------------------------------
     def _retry_guess(self, init):
@@ -335,9 +413,7 @@ class FreeTrajectoryProblem:
     def _result(self, m, out, tb, ts, attempts, reference) -> FreeTrajectoryResult:
         n, ne = self.model.n, self.model.ne
         pts, Q, dQ = grid_values(m, ne)
-        th = np.array([[pyo.value(m.th[k, s]) for k in range(n)] for s in pts])
-        dth = np.array([[pyo.value(m.dth[k, s]) for k in range(n)] for s in pts])
-        ddth = np.array([[pyo.value(m.ddth[k, s]) for k in range(n)] for s in pts])
+        _, th, dth, ddth = joint_values(m, n)
         t = self.tf * pts
         finite = all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
         traj = hermite_trajectory(t, th, dth, ddth) if finite else self._quintic_traj
@@ -348,6 +424,11 @@ class FreeTrajectoryProblem:
         Jr, Jtr = self._costs(rec)
         umax = (np.array([max(abs(pyo.value(m.u[k, s])) for s in m.colloc) for k in range(n)])
                 if self.with_u else np.full(n, np.nan))
+        check = None
+        if self.constraints is not None:
+            check = check_constraints(self.model, rec, self.constraints)
+            if check is not None:
+                check = check.with_multipliers(constraint_multipliers(m, m.scale))
         o = self.options
         res = FreeTrajectoryResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
@@ -355,7 +436,7 @@ class FreeTrajectoryProblem:
             trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
             nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
-            ddtheta=ddth, Q=Q, dQ=dQ,
+            ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec, solution=solution_snapshot(m),
         )
         if reference is not None:
             res = replace(res, gap=self.gap(res, reference))

@@ -24,6 +24,19 @@ recursions each); ``"least-squares"`` (beyond the paper: J~ is half a sum of
 squares -- the weighted initial elastic state and the quadrature samples of
 the torque term -- so a Gauss-Newton trust region with a finite-difference
 Jacobian, :func:`scipy.optimize.least_squares`, applies).
+
+Constraint penalties
+--------------------
+With ``constraints`` (:class:`~flexopt.planners.constraints.PathConstraints`)
+the minimised cost is J~ + P with the exterior penalty
+
+    P = penalty_weight * (1/T) int sum_{kinds, i} v_i(t)^2 dt,
+
+v the relative violation of :func:`~flexopt.planners.constraints.constraint_violations`
+(0 inside the limits), sampled on ``n_penalty_points`` uniform times
+(trapezoid rule).  P is a sum of squares too, so least squares still
+applies.  The penalty is soft: the returned plan carries the fine-grid
+check (``PlanResult.constraints``) that says whether the limits hold.
 """
 
 from __future__ import annotations
@@ -37,6 +50,7 @@ import scipy.optimize as so
 
 from ..control.recursion import backward_recursion
 from ..trajectories import JointTrajectory, PolynomialFamily
+from .constraints import ConstraintReport, PathConstraints, check_constraints, constraint_violations
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
 __all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
@@ -64,7 +78,9 @@ class PlanResult:
     are the same costs for the quintic (B = 0).  ``status``: "converged"
     (the optimiser's own test), "target_reached" (J~ <= target),
     "max_iterations", or "failed".  ``history`` is (n_recursions, best J~) after
-    every recursion.
+    every recursion.  With constraints, ``penalty`` is P of the module
+    docstring at the optimum (the minimised cost is J~ + P) and
+    ``constraints`` the fine-grid check of the returned trajectory.
     """
 
     success: bool
@@ -84,6 +100,8 @@ class PlanResult:
     m: int
     torque_term: float
     history: np.ndarray = field(repr=False)
+    penalty: float = 0.0
+    constraints: ConstraintReport | None = None
 
     @property
     def x(self) -> np.ndarray:
@@ -140,11 +158,18 @@ class OptimalPlanProblem:
         Backward recursion tolerances (atol default rtol * 1e-2).
     n_torque_points : int
         Gauss-Legendre nodes of the torque quadrature.
+    constraints : PathConstraints or None
+        Path constraints, enforced by the exterior penalty of the module docstring.
+    penalty_weight : float
+        Weight of that penalty (> 0).
+    n_penalty_points : int
+        Uniform sample times of the penalty (>= 3).
     """
 
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
                  torque_weight: float = 0.0, u_max=None, rtol: float = 1e-8, atol: float | None = None,
-                 n_torque_points: int = 200):
+                 n_torque_points: int = 200, constraints: PathConstraints | None = None,
+                 penalty_weight: float = 1e3, n_penalty_points: int = 401):
         self.model = model
         self.family = PolynomialFamily(theta0, thetaf, tf, m)
         if self.family.n != model.n:
@@ -163,6 +188,18 @@ class OptimalPlanProblem:
         self.atol = float(rtol * 1e-2 if atol is None else atol)
         self._tq_t, w = torque_quadrature(self.family.t0, self.family.tf, n_torque_points)
         self._tq_w = w / self.family.T
+        self.constraints = constraints if constraints is not None and constraints.kinds else None
+        if not (np.isfinite(penalty_weight) and penalty_weight > 0):
+            raise ValueError(f"penalty_weight must be > 0, got {penalty_weight!r}")
+        if int(n_penalty_points) < 3:
+            raise ValueError(f"n_penalty_points must be >= 3, got {n_penalty_points!r}")
+        self.penalty_weight = float(penalty_weight)
+        self._pen_t = np.linspace(self.family.t0, self.family.tf, int(n_penalty_points))
+        pw = np.full(self._pen_t.size, 1.0 / (self._pen_t.size - 1))
+        pw[[0, -1]] *= 0.5
+        self._pen_w = pw  # trapezoid weights of (1/T) int dt
+        if self.constraints is not None:
+            self.constraints.bounds(model)  # shape errors now, not inside the optimiser
         self.C = self._search_basis()
         self.n_recursions = 0
         q = self.evaluate(np.zeros((self.family.n, self.family.m)))
@@ -193,32 +230,46 @@ class OptimalPlanProblem:
         rec = self.recursion(B)
         return self._residuals(rec)
 
+    def _penalty_samples(self, rec) -> np.ndarray:
+        """sqrt(2 w_P w_k) v(t_k) for every kind, joint and sample (P = 1/2 |.|^2); empty without constraints."""
+        if self.constraints is None:
+            return np.zeros(0)
+        v = constraint_violations(self.model, rec.desired(self._pen_t), self.constraints)
+        s = np.sqrt(2 * self.penalty_weight * self._pen_w)[:, None]
+        return np.concatenate([(s * a).ravel() for a in v.values()])
+
+    def _n_penalty(self) -> int:
+        return 0 if self.constraints is None else self._pen_t.size * self.model.n * len(self.constraints.kinds)
+
     def _residuals(self, rec) -> np.ndarray:
         n_tq = self._tq_t.size * self.model.n if self.torque_weight > 0 else 0
+        size = 2 * self.model.ne + n_tq + self._n_penalty()
         if not rec.ok:
-            r = np.full(2 * self.model.ne + n_tq, np.sqrt(2 * self.penalty / (2 * self.model.ne + n_tq)))
-            return r
+            return np.full(size, np.sqrt(2 * self.penalty / size))
         r = [self.L1.T @ rec.Q0, self.L2.T @ rec.dQ0]
         if n_tq:
             v = self._torque_samples(rec) * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]
             r.append(v.ravel())
+        r.append(self._penalty_samples(rec))
         return np.concatenate(r)
 
     def evaluate(self, B) -> "_Evaluation":
         """J, the torque term and J~ of B with their recursion (failed recursion: J~ = penalty)."""
         rec = self.recursion(B)
         if not rec.ok:
-            return _Evaluation(float("inf"), float("inf"), float("inf"), rec)
+            return _Evaluation(float("inf"), float("inf"), float("inf"), rec, float("inf"))
         J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
         tt = 0.0
         if self.torque_weight > 0:
             tt = float(np.sum(self._tq_w[:, None] * self._torque_samples(rec) ** 2))
-        return _Evaluation(J, tt, J + self.torque_weight * tt, rec)
+        p = self._penalty_samples(rec)
+        return _Evaluation(J, tt, J + self.torque_weight * tt, rec, 0.5 * float(p @ p))
 
     def cost(self, B) -> float:
-        """J~(B) by one backward recursion; a failed or diverged recursion gives a large finite penalty."""
+        """J~(B) + P(B) by one backward recursion; a failed or diverged recursion gives a large finite penalty."""
         e = self.evaluate(B)
-        return e.J_tilde if np.isfinite(e.J_tilde) else self.penalty
+        v = e.J_tilde + e.penalty
+        return v if np.isfinite(v) else self.penalty
 
     # -- search coordinates -------------------------------------------------
     def _search_basis(self) -> np.ndarray:
@@ -352,12 +403,13 @@ class OptimalPlanProblem:
         q = self.quintic
         if not e.recursion.ok:
             status, message = "failed", f"recursion at the best B: {e.recursion.message}"
+        check = check_constraints(self.model, e.recursion, self.constraints) if self.constraints is not None else None
         return PlanResult(
             success=status in ("converged", "target_reached"), status=status, message=message, B=B,
             J=e.J, J_tilde=e.J_tilde, J_quintic=q.J, J_tilde_quintic=q.J_tilde,
             trajectory=e.recursion.trajectory, recursion=e.recursion, iterations=state.iterations,
             n_recursions=n_rec, seconds=seconds, method=method, m=self.family.m, torque_term=e.torque_term,
-            history=np.array(state.history, dtype=float).reshape(-1, 2),
+            history=np.array(state.history, dtype=float).reshape(-1, 2), penalty=e.penalty, constraints=check,
         )
 
 
@@ -386,6 +438,7 @@ class _Evaluation:
     torque_term: float
     J_tilde: float
     recursion: object
+    penalty: float = 0.0
 
 
 class _State:
@@ -410,10 +463,11 @@ def plan_optimal(model, theta0, thetaf, tf: float, m: int = 5, method: str = "ne
     """One-line Eq. (16) solve: ``OptimalPlanProblem(model, ..., **kw).solve(method, B0, target=...)``.
 
     Keywords of :class:`OptimalPlanProblem` (K1, K2, torque_weight, u_max,
-    rtol, atol, n_torque_points) go to the problem, the others to
+    rtol, atol, n_torque_points, constraints, penalty_weight, n_penalty_points) go to the problem, the others to
     :meth:`OptimalPlanProblem.solve`.
     """
-    pkeys = {"K1", "K2", "torque_weight", "u_max", "rtol", "atol", "n_torque_points"}
+    pkeys = {"K1", "K2", "torque_weight", "u_max", "rtol", "atol", "n_torque_points", "constraints",
+             "penalty_weight", "n_penalty_points"}
     prob = OptimalPlanProblem(model, theta0, thetaf, tf, m, **{k: v for k, v in kw.items() if k in pkeys})
     return prob.solve(method=method, B0=B0, target=target, **{k: v for k, v in kw.items() if k not in pkeys})
 

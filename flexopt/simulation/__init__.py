@@ -28,7 +28,7 @@ from .closed_loop import (
     zoh_velocity_gain_limit,
 )
 from .stability import SampledLoop, check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
-from .metrics import Metrics, compute_metrics, metrics_table
+from .metrics import VALIDITY_THRESHOLD, Metrics, compute_metrics, metrics_table
 from .perturbation import InitialError, MeasurementNoise, Perturbation
 from .sweep import (
     DEFAULT_TF_GRID,
@@ -45,7 +45,7 @@ from .sweep import (
 )
 
 __all__ = [
-    "DEFAULT_TF_GRID", "InitialError", "MeasurementNoise", "Metrics", "PLANNERS", "Perturbation",
+    "DEFAULT_TF_GRID", "VALIDITY_THRESHOLD", "InitialError", "MeasurementNoise", "Metrics", "PLANNERS", "Perturbation",
     "RigidDesired", "SimulationOptions", "SimulationResult", "SimulationStats", "SweepPoint", "SweepResult",
     "closed_loop_point", "closed_loop_sweep", "compute_metrics", "critical_tf", "make_shaper",
     "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",

@@ -63,7 +63,7 @@ import pandas as pd
 from ..model.dynamics import ArmModel
 from ..numerics.ode import STATUS_NAMES, dop853_advance
 from ..trajectories.base import JointTrajectory, eval_ppoly
-from .metrics import Metrics, compute_metrics
+from .metrics import VALIDITY_THRESHOLD, Metrics, compute_metrics
 from .perturbation import Perturbation
 from .stability import check_sampled_loop, filter_coefficient
 
@@ -136,7 +136,7 @@ class SimulationOptions:
     rtol: float = 1e-8
     atol: float = 1e-10
     output_period: float | None = None
-    validity_threshold: float = 0.10
+    validity_threshold: float = VALIDITY_THRESHOLD
     u_limit: float | tuple[float, ...] | None = None
     max_norm: float = 1e4
     velocity: Literal["exact", "difference"] = "exact"

@@ -118,12 +118,16 @@ class Metrics:
         return row
 
 
+#: largest |w_i(L_i)| / L_i for which the small-deflection model is trusted (the validity flag, 10 %)
+VALIDITY_THRESHOLD = 0.10
+
+
 def _nan(n: int) -> np.ndarray:
     return np.full(n, np.nan)
 
 
 def compute_metrics(t, theta, u, tip, tip_d, theta_f, lengths, *, tf, t_after, e2=None,
-                    peak_ratio_desired=None, threshold=0.10, ok=True, n_steps=0, n_rhs=0,
+                    peak_ratio_desired=None, threshold=VALIDITY_THRESHOLD, ok=True, n_steps=0, n_rhs=0,
                     seconds=0.0, extra_warnings=()) -> Metrics:
     """Metrics from sampled arrays: t (k,), theta (k, n), u (k, n), tip and tip_d (k, n) in metres.
 

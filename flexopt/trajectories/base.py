@@ -141,6 +141,21 @@ class JointTrajectory:
             return np.zeros((self.n,) if t_arr.ndim == 0 else (t_arr.size, self.n))
         return self._eval(t, (self.ppoly, self.ppoly.derivative(3)))[1]
 
+    def time_scaled(self, t0: float, tf: float, name: str | None = None) -> "JointTrajectory":
+        """The same path on [t0, tf]: Theta_new(t) = Theta(self.t0 + (t - t0) / c), c = (tf - t0) / duration.
+
+        Velocities scale by 1/c, accelerations by 1/c^2 (a linear change of time).
+        """
+        T = float(tf) - float(t0)
+        if not (np.isfinite(T) and T > 0):
+            raise ValueError(f"time_scaled needs tf > t0, got t0={t0!r}, tf={tf!r}")
+        c = T / self.duration
+        k = self._c.shape[0]
+        powers = np.arange(k - 1, -1, -1, dtype=float)  # power of (t - x_i) carried by row r
+        coef = self._c / c ** powers[:, None, None]
+        x = float(t0) + (self._x - self._x[0]) * c
+        return JointTrajectory(PPoly(coef, x), name=name or self.name)
+
     def __repr__(self) -> str:
         return (f"JointTrajectory(name={self.name!r}, n={self.n}, t0={self.t0:g}, tf={self.tf:g}, "
                 f"intervals={self.n_intervals}, degree={self.degree})")

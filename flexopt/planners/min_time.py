@@ -1,0 +1,508 @@
+"""Minimum-time rest-to-rest motion within path constraints (beyond the paper).
+
+The paper fixes t_f and minimises the initial elastic error J (Eq. 14).  Here
+the question is turned around: the shortest t_f for which a rest-to-rest
+motion exists, elastic rest at BOTH ends (Eq. 7: Q = Q' = 0 at t0 and at
+t_f, so J = 0 exactly, not just small), within the limits of a
+:class:`~flexopt.planners.constraints.PathConstraints` (motor torques, the
+10 % small-deflection validity limit, joint angles and velocities, torque
+rate).  Two answers, which must agree in the right direction:
+
+* :class:`MinTimeProblem` -- direct collocation over scaled time (pyomo.dae,
+  Ipopt) with t_f a bounded variable, the change-of-variables pattern of
+  pyomo's ``examples/dae/car_example.py``: the ContinuousSet is s in [0, 1],
+  t = t_f s, and every d/dt is (1/t_f) d/ds.  The joint motion is free (the
+  jerk-driven states of :mod:`flexopt.planners.free_trajectory`).
+* :func:`polynomial_min_time` -- bisection over t_f with the paper's Eq. (15)
+  polynomial planner (shooting, least squares on J plus the constraint
+  penalty).  A t_f is feasible when the fine-grid check passes: J by
+  recursion <= ``J_tol`` and every constraint met.  Eq. (15) trajectories are
+  free joint motions, so the collocation's t_f,min must be <= the
+  polynomial's (up to discretisation error).
+
+Transcription of :class:`MinTimeProblem`
+---------------------------------------
+Free vector: ``tf`` (bounds ``tf_bounds``), then the free-trajectory vector
+(``th, dth, ddth, jerk`` with ``jerk`` = d^3 theta/ds^3, their s-derivatives,
+``Q, dQ, dQds, ddQds``, ``u`` when a torque limit is declared, the
+quadrature ``r``).  Constraints: the joint kinematics with ``T = tf``;
+Eq. (11) at the collocation points with d/dt = d/ds / tf; elastic rest at
+s = 0 (``Q = dQ = 0``) and at s = 1 (Eq. 12); Eq. (6), (8) for the joints;
+the path constraints (:func:`~flexopt.planners.constraints.add_path_constraints`,
+the torque rate with ``ds tf``); the quadrature.  Objective
+
+    tf / tf_ref + smoothness_weight * R,   R = int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum_k D_k^2),
+
+with ``tf_ref`` the warm start's duration.  R is measured in normalised time
+(R = 1 for the quintic whatever t_f), so it regularises the jerk without
+pulling t_f up or down; ``smoothness_weight`` (default 1e-3) keeps it a
+small fraction of the time term.
+
+Warm start and retry strategy
+-----------------------------
+1. ``init`` given (a plan with a ``trajectory``, e.g. the polynomial
+   planner's plan at its t_f,min, or a previous min-time result): start from
+   it, tf = its duration.
+2. Otherwise the fixed-t_f free-trajectory problem with the same constraints
+   is solved at ``tf_guess`` (default: the upper bound's midpoint-ish guess
+   ``min(tf_bounds[1], 1.5 x tf_bounds[0] + 1)``) and the min-time problem
+   starts from its optimum.  When that fixed-t_f problem is infeasible
+   (Ipopt's status), the guess is moved up by ``guess_growth`` (x1.3) until
+   the upper bound: at too short a t_f the limits cannot be met, which is a
+   finding, not an error.
+3. If the min-time solve itself fails (any non-optimal status) and
+   ``retry`` is on, it is solved once more from the fixed-t_f optimum at the
+   next larger guess.  The better of the two outcomes is kept (optimal
+   first); ``attempts`` counts the min-time solves.
+
+A failure is never raised: ``status`` is the Ipopt outcome
+(:func:`flexopt.solvers.solve`: optimal, infeasible, restoration_failure,
+max_iterations, error) with Ipopt's termination condition and EXIT message,
+and ``verified`` says whether the independent re-run vouches for the plan.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyomo.dae as dae
+import pyomo.environ as pyo
+
+from ..control.recursion import backward_recursion
+from ..solvers import SolveOutcome, solve
+from ..trajectories import JointTrajectory
+from .collocation import (
+    _SolveStatus,
+    add_elastic_dynamics,
+    add_elastic_states,
+    add_quadrature,
+    add_quadrature_state,
+    add_terminal_rest,
+    add_torque_vars,
+    collocation_options,
+    discretize,
+    fix_unused_derivatives,
+    grid_values,
+    initialise_elastic,
+    initialise_quadrature,
+    ipopt_options,
+)
+from .constraints import (
+    ConstraintReport,
+    ConstraintRow,
+    PathConstraints,
+    add_path_constraints,
+    check_constraints,
+    constraint_multipliers,
+)
+from .cost import initial_elastic_cost
+from .free_trajectory import (
+    FreeTrajectoryProblem,
+    add_joint_kinematics,
+    add_joint_motion,
+    add_joint_rest,
+    hermite_trajectory,
+    initialise_joint_motion,
+    joint_point,
+    joint_values,
+)
+from .shooting import OptimalPlanProblem, PlanResult
+from .warm import load_snapshot, matching_snapshot, solution_snapshot
+
+__all__ = [
+    "DEFAULT_J_TOL",
+    "MinTimeResult",
+    "MinTimeProblem",
+    "plan_min_time",
+    "BisectionStep",
+    "PolynomialMinTimeResult",
+    "polynomial_min_time",
+    "rest_to_rest_error",
+]
+
+#: J (Eq. 14) by recursion below which a plan counts as rest-to-rest (the paper's optimal plan at 3 s: 6.5e-7)
+DEFAULT_J_TOL = 1e-6
+
+
+def rest_to_rest_error(recursion) -> float:
+    """J of Eq. (14) (identity weights) at t0 of a backward recursion: the rest-to-rest error of a plan."""
+    if recursion is None or not recursion.ok:
+        return float("inf")
+    return initial_elastic_cost(recursion.Q0, recursion.dQ0)
+
+
+@dataclass(frozen=True)
+class MinTimeResult(_SolveStatus):
+    """Outcome of a minimum-time solve (a failure is a status, never raised).
+
+    ``tf`` is the collocation's t_f,min; ``trajectory`` the C2 Hermite
+    interpolant of the collocated joint motion on [0, tf];
+    ``J_recursion`` the rest-to-rest error of the independent re-run (Eq. 14
+    by backward recursion along ``trajectory``; the collocation's own J is 0
+    by construction); ``constraints`` the fine-grid check with the Ipopt
+    multipliers (sensitivity of tf to each limit, s per unit of the
+    quantity); ``binding`` the constraint that limits tf (largest
+    multiplier).  ``verified``: the solve is optimal, J_recursion <= J_tol and
+    the fine-grid check passes.  ``warm_start`` is the plan the solve started
+    from; ``seconds`` includes the warm start.  ``J`` and ``J_tilde`` follow
+    the planners' result contract (the re-run's J).
+    """
+
+    status: str
+    message: str
+    tf: float
+    objective: float
+    regularisation: float
+    trajectory: JointTrajectory
+    J_recursion: float
+    J_tol: float
+    constraints: ConstraintReport | None
+    binding: ConstraintRow | None
+    tf_at_bound: bool
+    iterations: int | None
+    build_seconds: float
+    solve_seconds: float
+    seconds: float
+    outcome: SolveOutcome
+    nfe: int
+    ncp: int
+    scheme: str
+    attempts: int
+    warm_start: object = field(repr=False)
+    recursion: object = field(repr=False)
+    t: np.ndarray = field(repr=False)
+    theta: np.ndarray = field(repr=False)
+    Q: np.ndarray = field(repr=False)
+    method: str = "min-time-collocation"
+    solution: dict | None = field(default=None, repr=False)
+
+    @property
+    def verified(self) -> bool:
+        """Optimal, rest-to-rest by the re-run (J_recursion <= J_tol) and inside the limits on the fine grid."""
+        return (self.success and self.J_recursion <= self.J_tol
+                and (self.constraints is None or self.constraints.satisfied))
+
+    @property
+    def J(self) -> float:
+        """The re-run's J (Eq. 14), as in the planners' result contract."""
+        return self.J_recursion
+
+    @property
+    def J_tilde(self) -> float:
+        """Same as :attr:`J` (no torque term in this problem)."""
+        return self.J_recursion
+
+    @property
+    def termination_condition(self) -> str:
+        """Ipopt's termination condition as Pyomo reports it."""
+        return self.outcome.termination_condition
+
+
+class MinTimeProblem:
+    """min t_f + eps R over free rest-to-rest joint motions within path constraints (module docstring).
+
+    Parameters
+    ----------
+    model : ArmModel
+        The planning model.
+    theta0, thetaf : array_like (n,)
+        Rest positions (Eq. 6).
+    constraints : PathConstraints or None
+        The limits (default: ``PathConstraints()``, the 10 % deflection limit alone).
+    tf_bounds : (float, float)
+        Bounds of the t_f variable (s).
+    tf_guess : float or None
+        Duration of the fixed-t_f warm start (see the module docstring).
+    smoothness_weight : float
+        eps of the objective (> 0).
+    J_tol : float
+        Rest-to-rest tolerance of the re-run (``verified``).
+    guess_growth : float
+        Factor (> 1) by which an infeasible warm-start guess is moved up.
+    **options
+        :func:`~flexopt.planners.collocation_options` (nfe, ncp, scheme, solver, tol, max_iter,
+        ipopt_options, retry, rtol, tee).
+    """
+
+    def __init__(self, model, theta0, thetaf, constraints: PathConstraints | None = None,
+                 tf_bounds=(0.5, 20.0), tf_guess: float | None = None, smoothness_weight: float = 1e-3,
+                 J_tol: float = DEFAULT_J_TOL, guess_growth: float = 1.3, **options):
+        self.model = model
+        self.theta0 = np.atleast_1d(np.asarray(theta0, float))
+        self.thetaf = np.atleast_1d(np.asarray(thetaf, float))
+        if self.theta0.shape != (model.n,) or self.thetaf.shape != (model.n,):
+            raise ValueError(f"theta0 and thetaf need {model.n} joint angles")
+        lo, hi = (float(v) for v in tf_bounds)
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+            raise ValueError(f"tf_bounds must be 0 < lower < upper, got {tf_bounds!r}")
+        self.tf_bounds = (lo, hi)
+        self.tf_guess = float(tf_guess) if tf_guess is not None else min(hi, 1.5 * lo + 1.0)
+        if not (lo <= self.tf_guess <= hi):
+            raise ValueError(f"tf_guess {self.tf_guess} must lie within tf_bounds {tf_bounds}")
+        self.constraints = PathConstraints() if constraints is None else constraints
+        self.constraints.bounds(model)  # shape errors now
+        self.smoothness_weight = float(smoothness_weight)
+        if not (np.isfinite(self.smoothness_weight) and self.smoothness_weight > 0):
+            raise ValueError(f"smoothness_weight must be > 0, got {smoothness_weight!r}")
+        self.J_tol = float(J_tol)
+        if not self.J_tol > 0:
+            raise ValueError(f"J_tol must be > 0, got {J_tol!r}")
+        if not guess_growth > 1:
+            raise ValueError(f"guess_growth must be > 1, got {guess_growth!r}")
+        self.guess_growth = float(guess_growth)
+        self.options = collocation_options()(options)
+        D = self.thetaf - self.theta0
+        self._jerk_norm = 720.0 * max(float(D @ D), 1e-12)
+
+    @property
+    def with_u(self) -> bool:
+        """True when the Eq. (10) torques are variables (a torque or torque-rate limit)."""
+        return self.constraints.needs_torque
+
+    def recursion(self, trajectory):
+        """Backward recursion (Eq. 11-12) along a joint trajectory, at the problem's tolerance."""
+        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
+
+    # -- warm start -------------------------------------------------------------
+    def fixed_tf_problem(self, tf: float) -> FreeTrajectoryProblem:
+        """The fixed-t_f warm-start problem: min J + eps R over free motions within the same constraints."""
+        o = dict(self.options)
+        return FreeTrajectoryProblem(self.model, self.theta0, self.thetaf, tf, constraints=self.constraints, **o)
+
+    def warm_start(self, tf: float | None = None):
+        """Solve :meth:`fixed_tf_problem` from ``tf`` (default ``tf_guess``) upward until it is optimal.
+
+        Returns (result, tried) with ``tried`` the list of (tf, status); the
+        result is the last one tried when none is optimal.
+        """
+        tf = self.tf_guess if tf is None else float(tf)
+        tried = []
+        res = None
+        while True:
+            res = self.fixed_tf_problem(tf).solve()
+            tried.append((tf, res.status))
+            if res.success or tf >= self.tf_bounds[1]:
+                return res, tried
+            tf = min(tf * self.guess_growth, self.tf_bounds[1])
+
+    # -- model ------------------------------------------------------------------
+    def _guess(self, init):
+        traj = getattr(init, "trajectory", None)
+        if not isinstance(traj, JointTrajectory):
+            raise ValueError("init must be a result with a JointTrajectory 'trajectory'")
+        rec = getattr(init, "recursion", None)
+        if rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj:
+            rec = self.recursion(traj)
+        return traj, rec
+
+    def build(self, init) -> pyo.ConcreteModel:
+        """The discretised Pyomo model (module docstring), initialised from a plan ``init`` (tf = its duration)."""
+        traj, rec = self._guess(init)
+        o = self.options
+        model = self.model
+        n, ne = model.n, model.ne
+        lo, hi = self.tf_bounds
+        T0 = float(np.clip(traj.duration, lo, hi))
+        m = pyo.ConcreteModel(name="flexopt_min_time")
+        m.s = dae.ContinuousSet(bounds=(0.0, 1.0))
+        m.tf = pyo.Var(bounds=(lo, hi), initialize=T0)
+        add_joint_motion(m, n)
+        add_elastic_states(m, ne)
+        if self.with_u:
+            add_torque_vars(m, n)
+        add_quadrature_state(m, "r")
+        discretize(m, o.nfe, o.ncp, o.scheme)
+        fix_unused_derivatives(m, m.dQds, m.ddQds, m.drds)
+        add_joint_kinematics(m, m.tf)
+        add_elastic_dynamics(m, model, m.tf, lambda s: ([m.th[k, s] for k in range(n)],
+                                                        [m.dth[k, s] for k in range(n)],
+                                                        [m.ddth[k, s] for k in range(n)]), self.with_u)
+        add_terminal_rest(m)
+        m.rest0 = pyo.ConstraintList()  # elastic rest at t0 (Eq. 7): J = 0 exactly
+        for i in m.I:
+            m.rest0.add(m.Q[i, m.s_first] == 0.0)
+            m.rest0.add(m.dQ[i, m.s_first] == 0.0)
+        add_joint_rest(m, self.theta0, self.thetaf)
+        add_path_constraints(m, model, self.constraints, m.tf, joint_point(m, n, ne, self.with_u))
+        inv = 1.0 / self._jerk_norm
+        add_quadrature(m, "r", lambda m, s: inv * sum(m.jerk[k, s] ** 2 for k in m.Kq))
+        pts = np.array(sorted(m.s))
+        jerk_s = initialise_joint_motion(m, traj, T0)
+        initialise_elastic(m, rec, rec.t0, rec.tf - rec.t0)
+        initialise_quadrature(m, "r", pts, np.sum(jerk_s**2, axis=1) / self._jerk_norm)
+        load_snapshot(m, matching_snapshot(init, o, T0))  # same mesh: the solved values themselves
+        m.scale = T0  # objective = (tf + eps T0 R) / T0
+        m.cost = pyo.Objective(expr=m.tf * (1.0 / T0) + self.smoothness_weight * m.r[m.s_last])
+        return m
+
+    # -- solve ------------------------------------------------------------------
+    def _attempt(self, init):
+        t0 = time.perf_counter()
+        m = self.build(init)
+        t1 = time.perf_counter()
+        out = solve(m, solver=self.options.solver, options=ipopt_options(self.options), tee=self.options.tee)
+        return m, out, t1 - t0, time.perf_counter() - t1
+
+    def solve(self, init=None) -> MinTimeResult:
+        """Solve from ``init`` or from a fixed-t_f warm start, with the retry strategy of the module docstring."""
+        start = time.perf_counter()
+        tried = []
+        if init is None:
+            init, tried = self.warm_start()
+        m, out, tb, ts = self._attempt(init)
+        attempts = 1
+        if not out.ok and self.options.retry:
+            T_next = min(float(init.trajectory.duration) * self.guess_growth, self.tf_bounds[1])
+            if T_next > init.trajectory.duration:
+                init2, more = self.warm_start(T_next)
+                tried += more
+                m2, out2, tb2, ts2 = self._attempt(init2)
+                attempts, tb, ts = 2, tb + tb2, ts + ts2
+                if out2.ok or out.status not in ("optimal", "max_iterations"):
+                    m, out, init = m2, out2, init2
+        return self._result(m, out, tb, ts, time.perf_counter() - start, attempts, init)
+
+    def _result(self, m, out, tb, ts, seconds, attempts, init) -> MinTimeResult:
+        n, ne = self.model.n, self.model.ne
+        pts, Q, dQ = grid_values(m, ne)
+        _, th, dth, ddth = joint_values(m, n)
+        T = float(pyo.value(m.tf))
+        finite = np.isfinite(T) and T > 0 and all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
+        if finite:
+            traj = hermite_trajectory(T * pts, th, dth, ddth, name="min-time")
+        else:
+            T = float(init.trajectory.duration)
+            traj = init.trajectory
+        rec = self.recursion(traj)
+        check = check_constraints(self.model, rec, self.constraints)
+        if check is not None:
+            check = check.with_multipliers(constraint_multipliers(m, m.scale))
+        lo, hi = self.tf_bounds
+        o = self.options
+        return MinTimeResult(
+            status=out.status, message=out.message, tf=T, objective=float(pyo.value(m.cost)) * m.scale,
+            regularisation=float(pyo.value(m.r[m.s_last])), trajectory=traj, J_recursion=rest_to_rest_error(rec),
+            J_tol=self.J_tol, constraints=check, binding=check.binding if check is not None else None,
+            tf_at_bound=bool(min(T - lo, hi - T) <= 1e-6 * hi), iterations=out.iterations, build_seconds=tb,
+            solve_seconds=ts, seconds=seconds, outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme,
+            attempts=attempts, warm_start=init, recursion=rec, t=T * pts, theta=th, Q=Q,
+            solution=solution_snapshot(m),
+        )
+
+
+def plan_min_time(model, theta0, thetaf, constraints: PathConstraints | None = None, init=None,
+                  **kw) -> MinTimeResult:
+    """One-line minimum-time solve: ``MinTimeProblem(model, theta0, thetaf, constraints, **kw).solve(init)``."""
+    return MinTimeProblem(model, theta0, thetaf, constraints, **kw).solve(init)
+
+
+# ----------------------------------------------------------------------------- polynomial cross-check
+@dataclass(frozen=True)
+class BisectionStep:
+    """One t_f tried by :func:`polynomial_min_time`: the plan's J (recursion), worst relative violation on the
+    fine grid, the optimiser's status and whether the point counts as feasible."""
+
+    tf: float
+    feasible: bool
+    J: float
+    worst_violation: float
+    status: str
+    n_recursions: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class PolynomialMinTimeResult:
+    """t_f,min of the Eq. (15) polynomial planner by bisection (see :func:`polynomial_min_time`).
+
+    ``tf`` is the smallest feasible t_f found (NaN when none is feasible up to
+    the bracket's top), ``tf_infeasible`` the largest infeasible one below it
+    (the bracket ``[tf_infeasible, tf]`` has width <= ``tf_tol`` on success);
+    ``plan`` the feasible plan at ``tf``.  ``status``: "converged",
+    "no_feasible_tf" or "feasible_at_lower_bound".
+    """
+
+    status: str
+    tf: float
+    tf_infeasible: float
+    plan: PlanResult | None
+    steps: tuple[BisectionStep, ...]
+    m: int
+    J_tol: float
+    seconds: float
+
+    @property
+    def success(self) -> bool:
+        """True when the bisection bracketed t_f,min to ``tf_tol``."""
+        return self.status == "converged"
+
+    @property
+    def constraints(self) -> ConstraintReport | None:
+        """The fine-grid check of the plan at t_f,min."""
+        return self.plan.constraints if self.plan is not None else None
+
+
+def polynomial_min_time(model, theta0, thetaf, constraints: PathConstraints | None = None, m: int = 5,
+                        tf_bracket=(2.0, 6.0), tf_tol: float = 0.01, J_tol: float = DEFAULT_J_TOL,
+                        method: str = "least-squares", penalty_weight: float = 1e3, maxiter: int | None = 60,
+                        max_expand: int = 4, **kw) -> PolynomialMinTimeResult:
+    """Bisection over t_f with the Eq. (15) planner: the smallest t_f whose optimal plan is feasible.
+
+    At every t_f the plan minimises J + P (constraint penalty,
+    :class:`~flexopt.planners.OptimalPlanProblem`) from the B of the nearest
+    feasible plan (B lives in normalised time).  Feasible: J by recursion <=
+    ``J_tol`` and the fine-grid check passes.  The upper end of
+    ``tf_bracket`` is moved up (x1.5, at most ``max_expand`` times) until it is
+    feasible; a feasible lower end ends the search there.  Other keywords go to
+    :class:`~flexopt.planners.OptimalPlanProblem`.
+    """
+    constraints = PathConstraints() if constraints is None else constraints
+    start = time.perf_counter()
+    lo, hi = (float(v) for v in tf_bracket)
+    if not (0 < lo < hi):
+        raise ValueError(f"tf_bracket must be 0 < lower < upper, got {tf_bracket!r}")
+    steps: list[BisectionStep] = []
+    B_best = None
+
+    def attempt(tf, B0):
+        t = time.perf_counter()
+        prob = OptimalPlanProblem(model, theta0, thetaf, tf, m, constraints=constraints,
+                                  penalty_weight=penalty_weight, **kw)
+        target = 0.1 * J_tol  # J + P this small: rest-to-rest and (almost) inside, the fine grid decides
+        plan = prob.solve(method, B0=B0, maxiter=maxiter, target=target)
+        if B0 is not None and plan.J > J_tol:  # a bad warm start? try from the quintic as well
+            p2 = prob.solve(method, maxiter=maxiter, target=target)
+            if p2.J + p2.penalty < plan.J + plan.penalty:
+                plan = p2
+        chk = plan.constraints
+        worst = chk.worst_violation if chk is not None else float("inf")
+        ok = plan.recursion.ok and plan.J <= J_tol and chk is not None and chk.satisfied
+        steps.append(BisectionStep(tf, bool(ok), plan.J, worst, plan.status, plan.n_recursions,
+                                   time.perf_counter() - t))
+        return ok, plan
+
+    ok_hi, plan_hi = attempt(hi, None)
+    expand = 0
+    while not ok_hi and expand < max_expand:
+        lo, hi = hi, hi * 1.5
+        ok_hi, plan_hi = attempt(hi, plan_hi.B)
+        expand += 1
+    if not ok_hi:
+        return PolynomialMinTimeResult("no_feasible_tf", float("nan"), hi, None, tuple(steps), m, J_tol,
+                                       time.perf_counter() - start)
+    B_best = plan_hi.B
+    ok_lo, plan_lo = attempt(lo, B_best)
+    if ok_lo:
+        return PolynomialMinTimeResult("feasible_at_lower_bound", lo, float("nan"), plan_lo, tuple(steps), m, J_tol,
+                                       time.perf_counter() - start)
+    best = plan_hi
+    while hi - lo > tf_tol:
+        mid = 0.5 * (lo + hi)
+        ok, plan = attempt(mid, B_best)
+        if ok:
+            hi, best, B_best = mid, plan, plan.B
+        else:
+            lo = mid
+    return PolynomialMinTimeResult("converged", hi, lo, best, tuple(steps), m, J_tol, time.perf_counter() - start)

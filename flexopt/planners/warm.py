@@ -1,0 +1,77 @@
+"""Warm starts of pyomo.dae transcriptions: solution snapshots and consistent derivative values.
+
+Two ways to start a collocation solve from an earlier plan:
+
+* on the SAME mesh and time scale (e.g. the minimum-time problem from the
+  fixed-t_f optimum it was built around): :func:`solution_snapshot` of the
+  solved model, :func:`load_snapshot` into the new one.  Every shared
+  variable starts at its solved value, so the first Ipopt iterate satisfies
+  the shared constraints to the old solve's tolerance;
+* from a trajectory (another mesh, a polynomial plan): the states are
+  sampled from it, and :func:`consistent_derivatives` then sets every
+  derivative variable from its own discretisation equation (the derivative
+  of the collocation polynomial through the sampled states), instead of the
+  trajectory's analytic derivative, which the discretisation cannot
+  represent exactly (a Hermite interpolant's jerk jumps at every mesh point).
+"""
+
+from __future__ import annotations
+
+import pyomo.environ as pyo
+from pyomo.util.calc_var_value import calculate_variable_from_constraint
+
+__all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot"]
+
+
+def solution_snapshot(m) -> dict:
+    """{(variable name, index): value} of every variable of a solved model (None values skipped)."""
+    snap = {}
+    for comp in m.component_objects(pyo.Var, descend_into=True):
+        name = comp.local_name
+        for idx, vd in comp.items():
+            if vd.value is not None:
+                snap[(name, idx)] = float(vd.value)
+    return snap
+
+
+def load_snapshot(m, snapshot: dict | None) -> int:
+    """Set every free variable of ``m`` found in ``snapshot``; returns how many were set."""
+    if not snapshot:
+        return 0
+    n = 0
+    for comp in m.component_objects(pyo.Var, descend_into=True):
+        name = comp.local_name
+        for idx, vd in comp.items():
+            v = snapshot.get((name, idx))
+            if v is not None and not vd.fixed:
+                lb, ub = vd.lb, vd.ub
+                if (lb is None or v >= lb) and (ub is None or v <= ub):
+                    vd.set_value(v)
+                    n += 1
+    return n
+
+
+def consistent_derivatives(m, *dvars) -> None:
+    """Set each free derivative variable from its ``<name>_disc_eq`` (the collocation polynomial's derivative)."""
+    for dv in dvars:
+        disc = m.find_component(f"{dv.local_name}_disc_eq")
+        if disc is None:
+            continue
+        for idx in disc:
+            var = dv[idx]
+            if not var.fixed:
+                calculate_variable_from_constraint(var, disc[idx])
+
+
+def matching_snapshot(init, options, duration: float) -> dict | None:
+    """``init.solution`` when ``init`` was solved on the same mesh (nfe, ncp, scheme) and duration, else None."""
+    snap = getattr(init, "solution", None)
+    if not snap:
+        return None
+    same = (getattr(init, "nfe", None) == options.nfe and getattr(init, "ncp", None) == options.ncp
+            and getattr(init, "scheme", None) == options.scheme)
+    traj = getattr(init, "trajectory", None)
+    T = getattr(traj, "duration", None)
+    if not same or T is None or abs(T - duration) > 1e-9 * max(1.0, duration):
+        return None
+    return snap

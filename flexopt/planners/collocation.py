@@ -40,7 +40,10 @@ s = 0 for Radau, all but the element boundaries for Legendre):
 4. with a torque term: ``u[k, s] == (M(q) [Theta''; Q''] + h(q, q'))_k``
    (Eq. 10, :meth:`ArmModel.algebraic_terms`), ``dzds[s] == sum_k (u_k / u_k,max)^2``
    and ``z[0] == 0``, so ``z[1] = (1/T) int sum_k (u_k/u_k,max)^2 dt``;
-5. the pyomo.dae discretisation (and, for Legendre, continuity) equations.
+5. with ``constraints`` (:class:`~flexopt.planners.constraints.PathConstraints`):
+   the path constraints of :func:`~flexopt.planners.constraints.add_path_constraints`
+   (the torque ones on ``u``, which then exists without a torque term);
+6. the pyomo.dae discretisation (and, for Legendre, continuity) equations.
 
 Objective: ``(J(Q[., 0], dQ[., 0]) + torque_weight * z[1]) / scale`` with
 ``scale`` the value of the same cost for the quintic (B = 0), so that Ipopt

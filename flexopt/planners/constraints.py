@@ -37,9 +37,11 @@ Three consumers, one declaration:
   peak, the activity (1 = on the limit) and the max violation.  This check,
   not the NLP, decides whether a plan meets its limits.
 
-``margin`` (a fraction of each limit, default 0) tightens the limits seen by
-the NLP and the penalty, never those of the check: a back-off that keeps the
-fine-grid values inside when the mesh only enforces them at its points.
+``margin`` (a fraction of each limit, default 0; one number, or one per
+kind) tightens the limits seen by the NLP and the penalty, never those of
+the check: a back-off that keeps the fine-grid values inside when the mesh
+only enforces them at its points (:func:`~flexopt.planners.mesh.refine_mesh`
+raises it for a kind that the fine grid finds violated).
 """
 
 from __future__ import annotations
@@ -101,9 +103,10 @@ class PathConstraints:
         |theta_i'(t)| <= dtheta_max_i (rad/s).
     du_max : None, float or sequence (n,)
         |u_i'(t)| <= du_max_i (N m/s), the optional torque-rate limit.
-    margin : float
-        Back-off in [0, 0.5): the NLP and the penalty use limits tightened by
-        ``margin`` times each limit's scale; the fine-grid check does not.
+    margin : float or dict
+        Back-off in [0, 0.5), for every kind or ``{kind: value}``: the NLP and
+        the penalty use limits tightened by ``margin`` times each limit's
+        scale; the fine-grid check does not.
     """
 
     u_max: float | tuple[float, ...] | None = None
@@ -112,7 +115,7 @@ class PathConstraints:
     theta_max: float | tuple[float, ...] | None = None
     dtheta_max: float | tuple[float, ...] | None = None
     du_max: float | tuple[float, ...] | None = None
-    margin: float = 0.0
+    margin: float | dict = 0.0
 
     def __post_init__(self) -> None:
         for name in ("u_max", "dtheta_max", "du_max"):
@@ -124,9 +127,16 @@ class PathConstraints:
             if not (np.isfinite(d) and d > 0):
                 raise ValueError(f"PathConstraints.deflection_ratio must be > 0, got {self.deflection_ratio!r}")
             object.__setattr__(self, "deflection_ratio", d)
-        mg = float(self.margin)
-        if not (np.isfinite(mg) and 0.0 <= mg < 0.5):
-            raise ValueError(f"PathConstraints.margin must be in [0, 0.5), got {self.margin!r}")
+        raw = self.margin if isinstance(self.margin, dict) else {k: self.margin for k in CONSTRAINT_KINDS}
+        unknown = set(raw) - set(CONSTRAINT_KINDS)
+        if unknown:
+            raise ValueError(f"PathConstraints.margin: unknown kind(s) {sorted(unknown)}; kinds: {CONSTRAINT_KINDS}")
+        mg = {}
+        for k in CONSTRAINT_KINDS:
+            v = float(raw.get(k, 0.0))
+            if not (np.isfinite(v) and 0.0 <= v < 0.5):
+                raise ValueError(f"PathConstraints.margin must be in [0, 0.5), got {self.margin!r}")
+            mg[k] = v
         object.__setattr__(self, "margin", mg)
 
     @classmethod
@@ -186,13 +196,17 @@ class PathConstraints:
     def nlp_bounds(self, model) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """:meth:`bounds` tightened by ``margin`` x :meth:`scales` (what the NLP and the penalty enforce)."""
         sc = self.scales(model)
-        return {k: (lo + self.margin * sc[k], hi - self.margin * sc[k]) for k, (lo, hi) in self.bounds(model).items()}
+        mg = self.margin
+        return {k: (lo + mg[k] * sc[k], hi - mg[k] * sc[k]) for k, (lo, hi) in self.bounds(model).items()}
 
-    def with_margin(self, margin: float) -> "PathConstraints":
-        """The same limits with another back-off."""
+    def with_margin(self, margin: float, kind: str | None = None) -> "PathConstraints":
+        """The same limits with another back-off (for every kind, or for one ``kind``)."""
         from dataclasses import replace
 
-        return replace(self, margin=margin)
+        mg = dict(self.margin)
+        for k in (CONSTRAINT_KINDS if kind is None else (kind,)):
+            mg[k] = margin
+        return replace(self, margin=mg)
 
 
 # ----------------------------------------------------------------------------- numeric side
@@ -374,15 +388,45 @@ class PointExpressions:
     u: list | None
 
 
-def add_path_constraints(m, model, constraints: PathConstraints, T, point, colloc=None) -> None:
+def _element_interpolation(m, dense: int, colloc: set):
+    """[(s, [(node, weight), ...]), ...]: ``dense`` extra points in every gap between mesh points, each with
+    the Lagrange weights of its element's collocation polynomial (nodes: the element start and the
+    element's collocation points, the basis of pyomo.dae's Legendre and Radau schemes)."""
+    fe = sorted(m.s.get_finite_elements())
+    pts = sorted(m.s)
+    out = []
+    for a, b in zip(fe[:-1], fe[1:]):
+        inner = [p for p in pts if a < p < b]
+        nodes = [a] + inner + ([b] if b in colloc else [])
+        if len(nodes) < 2:
+            nodes = [a, b]
+        grid = [a] + inner + [b]
+        for lo, hi in zip(grid[:-1], grid[1:]):
+            for k in range(1, dense + 1):
+                x = lo + (hi - lo) * k / (dense + 1)
+                w = []
+                for j, pj in enumerate(nodes):
+                    lj = 1.0
+                    for q, pq in enumerate(nodes):
+                        if q != j:
+                            lj *= (x - pq) / (pj - pq)
+                    w.append((pj, lj))
+                out.append((x, w))
+    return out
+
+
+def add_path_constraints(m, model, constraints: PathConstraints, T, point, colloc=None, dense: int = 2) -> None:
     """Ranged constraints ``lo <= g <= hi`` (the :meth:`PathConstraints.nlp_bounds`) on a discretised model.
 
     ``point(s)`` returns the :class:`PointExpressions` of mesh point ``s``;
     ``T`` is the motion duration (a float, or a Pyomo variable with free t_f);
     ``colloc`` the ordered collocation points (default ``m.colloc``).  theta,
-    theta' and the deflection are constrained at every point of ``m.s``, the
-    torque at the collocation points, the torque rate by the difference
-    quotient between consecutive collocation points.  The rows are recorded
+    theta' and the deflection are constrained at every point of ``m.s`` and
+    at ``dense`` points in every gap between them, where the states are the
+    element's collocation polynomial (a linear combination of its mesh
+    values: a peak between mesh points is seen); the torque at the
+    collocation points; the torque rate by the difference quotient between
+    consecutive collocation points.  The rows are recorded
     in ``m.path_rows`` ({(kind, i): [(constraint data, d rhs / d limit)]}) for
     :func:`constraint_multipliers`, and an IMPORT ``dual`` suffix is declared.
     """
@@ -408,18 +452,32 @@ def add_path_constraints(m, model, constraints: PathConstraints, T, point, collo
                 c = lists[kind].add(expr - rhs >= 0 if side == "lo" else expr - rhs <= 0)
                 rows.setdefault((kind, i), []).append((c, per))
 
-    for s in pts:
-        p = point(s)
-        for i in range(model.n):
-            if "theta" in bnd:
-                ranged("theta", i, p.theta[i])
-            if "dtheta" in bnd:
-                ranged("dtheta", i, p.dtheta[i])
+    state_kinds = [k for k in ("theta", "dtheta", "deflection") if k in bnd]
+    cache = {}
+
+    def state_exprs(s):
+        """kind -> n expressions of the state kinds at mesh point s."""
+        if s not in cache:
+            p = point(s)
+            e = {"theta": p.theta, "dtheta": p.dtheta}
             if "deflection" in bnd:
-                w = sum(float(tipM[i, j]) * p.Q[j] for j in range(model.ne) if tipM[i, j] != 0.0)
-                ranged("deflection", i, w)
+                e["deflection"] = [sum(float(tipM[i, j]) * p.Q[j] for j in range(model.ne) if tipM[i, j] != 0.0)
+                                   for i in range(model.n)]
+            cache[s] = (e, p)
+        return cache[s]
+
+    for s in pts:
+        e, p = state_exprs(s)
+        for i in range(model.n):
+            for kind in state_kinds:
+                ranged(kind, i, e[kind][i])
             if "torque" in bnd and s in cset:
                 ranged("torque", i, p.u[i])
+    if state_kinds and dense > 0:
+        for _, weights in _element_interpolation(m, int(dense), cset):
+            for kind in state_kinds:
+                for i in range(model.n):
+                    ranged(kind, i, sum(w * state_exprs(pj)[0][kind][i] for pj, w in weights))
     if "torque_rate" in bnd:
         us = [point(s).u for s in colloc]
         for a in range(len(colloc) - 1):

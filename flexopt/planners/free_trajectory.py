@@ -80,10 +80,10 @@ from .collocation import (
     torque_integrand,
 )
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
-from .warm import consistent_derivatives, load_snapshot, matching_snapshot, solution_snapshot
+from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same_model, solution_snapshot
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
-           "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values"]
+           "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values", "element_boundaries"]
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ class FreeTrajectoryResult(_SolveStatus):
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
     ``J_tilde_recursion`` come from a backward recursion along the returned
     ``trajectory`` (a C2 piecewise quintic Hermite interpolant of the collocated
-    Theta, Theta', Theta'' at the mesh points).  ``regularisation`` is R of the
+    Theta, Theta', Theta'' at the finite-element boundaries).  ``regularisation`` is R of the
     module docstring, ``objective`` = J~ + epsilon R (collocation values).
     ``constraints`` is the fine-grid check of the path constraints (None
     without constraints), ``recursion`` the backward recursion along ``trajectory``.
@@ -240,6 +240,11 @@ def initialise_joint_motion(m, traj, T: float) -> np.ndarray:
     return jerk_s
 
 
+def element_boundaries(m, pts) -> np.ndarray:
+    """Mask of the finite-element boundaries among the points ``pts`` of ``m.s``."""
+    return np.isin(pts, np.array(sorted(m.s.get_finite_elements())))
+
+
 def joint_values(m, n: int):
     """(pts, theta, theta', theta'') at the points of the discretised set."""
     pts = np.array(sorted(m.s))
@@ -349,7 +354,8 @@ class FreeTrajectoryProblem:
         if abs(traj.t0) > 1e-12 or abs(traj.tf - self.tf) > 1e-12 * self.tf:
             traj = traj.time_scaled(0.0, self.tf)  # e.g. a plan of another duration: the same path, rescaled
         rec = getattr(init, "recursion", None)
-        if rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj:
+        if (rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj
+                or not same_model(getattr(rec, "model", None), self.model)):
             rec = self.recursion(traj)
         return traj, rec
 
@@ -385,7 +391,7 @@ class FreeTrajectoryProblem:
             cost = cost + self.torque_weight * m.z[m.s_last]
         cost = cost + self.epsilon * m.r[m.s_last]
         self._initialise(m, traj, rec)
-        load_snapshot(m, matching_snapshot(init, o, self.tf))
+        load_snapshot(m, matching_snapshot(init, o, self.tf, model))
         m.scale = max(self.J_tilde_quintic, 1e-12)
         m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
@@ -416,7 +422,8 @@ class FreeTrajectoryProblem:
         _, th, dth, ddth = joint_values(m, n)
         t = self.tf * pts
         finite = all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
-        traj = hermite_trajectory(t, th, dth, ddth) if finite else self._quintic_traj
+        fe = element_boundaries(m, pts)  # C2 quintic between element ends: no wiggle between collocation points
+        traj = hermite_trajectory(t[fe], th[fe], dth[fe], ddth[fe]) if finite else self._quintic_traj
         J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.torque_weight > 0 else 0.0
         R = float(pyo.value(m.r[m.s_last]))

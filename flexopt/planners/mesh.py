@@ -10,11 +10,19 @@ Eq. (10) feedforward on a fine grid) measures what the mesh missed:
 * the fine-grid constraint violations (``result.constraints``).
 
 :func:`refine_mesh` solves on ``nfe`` elements, re-runs, and multiplies
-``nfe`` by ``factor`` (warm-starting each mesh from the previous solution)
+``nfe`` by ``factor`` (> 1, rounded up; warm-starting each mesh from the previous solution)
 until both meet their tolerances or ``max_nfe`` is reached.  Every mesh is
 recorded (:class:`MeshStep`) with the change of the result against the
 previous mesh (t_f for a minimum-time plan, J otherwise): the nfe vs 2 nfe
 error estimate.
+
+Back-off: when the re-run is rest-to-rest (the dynamics are resolved) but a
+limit is exceeded between mesh points (the torque rate is only a
+difference quotient in the NLP, the torque only holds at collocation
+points), refining would not help much; instead that kind's NLP limit is
+tightened (``PathConstraints.margin[kind] += backoff_gain x violation``) and
+the same mesh is solved again, at most ``max_backoff`` times.  The check
+always uses the declared limits.
 """
 
 from __future__ import annotations
@@ -35,7 +43,8 @@ class MeshStep:
     """One mesh of a refinement: its size, the solve's status, the re-run's errors and the change of the result.
 
     ``value`` is the result's t_f (minimum-time plans) or its collocation J;
-    ``change`` = |value - value on the previous mesh| (NaN on the first).
+    ``change`` = |value - value on the previous mesh| (NaN on the first);
+    ``margins`` the non-zero back-offs ((kind, margin), ...) of that solve.
     """
 
     nfe: int
@@ -47,6 +56,7 @@ class MeshStep:
     worst_violation: float
     accepted: bool
     seconds: float
+    margins: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -92,8 +102,9 @@ def _value(res) -> float:
 
 
 def refine_mesh(make_problem: Callable[[int], object], nfe: int = 10, J_tol: float = 1e-6,
-                constraint_rtol: float = DEFAULT_CONSTRAINT_RTOL, max_nfe: int = 160, factor: int = 2,
-                init=None, on_step: Callable[[MeshStep], None] | None = None) -> MeshRefinement:
+                constraint_rtol: float = DEFAULT_CONSTRAINT_RTOL, max_nfe: int = 160, factor: float = 2.0,
+                init=None, on_step: Callable[[MeshStep], None] | None = None, max_backoff: int = 3,
+                backoff_gain: float = 1.5) -> MeshRefinement:
     """Solve on meshes nfe, factor nfe, ... until the re-run vouches for the plan (module docstring).
 
     ``make_problem(nfe)`` returns a collocation problem whose ``solve(init)``
@@ -102,9 +113,11 @@ def refine_mesh(make_problem: Callable[[int], object], nfe: int = 10, J_tol: flo
     result (the first from ``init``).  A mesh is accepted when the solve is
     optimal, ``J_recursion <= J_tol`` and the fine-grid violations are <=
     ``constraint_rtol``.  A failed solve on a finer mesh keeps the previous
-    result as the warm start of the next one.
+    result as the warm start of the next one.  Back-off (module docstring):
+    needs a problem with a ``constraints`` attribute; ``max_backoff = 0``
+    turns it off.
     """
-    if int(nfe) < 1 or int(max_nfe) < int(nfe) or int(factor) < 2:
+    if int(nfe) < 1 or int(max_nfe) < int(nfe) or not factor > 1:
         raise ValueError(f"need 1 <= nfe <= max_nfe and factor >= 2, got nfe={nfe}, max_nfe={max_nfe}, factor={factor}")
     start = time.perf_counter()
     steps: list[MeshStep] = []
@@ -112,23 +125,41 @@ def refine_mesh(make_problem: Callable[[int], object], nfe: int = 10, J_tol: flo
     prev_value = np.nan
     res = None
     warm = init
+    override = None  # PathConstraints with back-off, once a back-off happened
+    backoffs = 0
     while True:
         t = time.perf_counter()
-        res = make_problem(k).solve(warm)
+        prob = make_problem(k)
+        if override is not None:
+            prob.constraints = override
+        cons = getattr(prob, "constraints", None)
+        res = prob.solve(warm)
         chk = getattr(res, "constraints", None)
         worst = chk.worst_violation if chk is not None else 0.0
         Jr = float(res.J_recursion)
-        ok = bool(res.success and Jr <= J_tol and worst <= constraint_rtol)
+        resolved = bool(res.success and Jr <= J_tol)
+        ok = resolved and worst <= constraint_rtol
         v = _value(res)
+        margins = tuple((kd, mg) for kd, mg in cons.margin.items() if mg > 0) if cons is not None else ()
         step = MeshStep(k, int(res.ncp), res.status, v, abs(v - prev_value) if np.isfinite(prev_value) else np.nan,
-                        Jr, worst, ok, time.perf_counter() - t)
+                        Jr, worst, ok, time.perf_counter() - t, margins)
         steps.append(step)
         if on_step is not None:
             on_step(step)
-        if ok or k * factor > max_nfe:
+        if ok:
+            break
+        if resolved and cons is not None and backoffs < max_backoff:
+            for kind, viol in chk.max_violation.items():
+                if viol > constraint_rtol:
+                    cons = cons.with_margin(min(cons.margin[kind] + backoff_gain * viol, 0.45), kind)
+            override, warm, prev_value = cons, res, v
+            backoffs += 1
+            continue  # same mesh, tighter NLP limits
+        k_next = int(np.ceil(k * factor))
+        if k_next > max_nfe:
             break
         if res.success:
             warm, prev_value = res, v
-        k *= factor
+        k = k_next
     return MeshRefinement(res, tuple(steps), steps[-1].accepted, float(J_tol), float(constraint_rtol),
                           time.perf_counter() - start)

@@ -34,26 +34,48 @@ the torque rate with ``ds tf``); the quadrature.  Objective
     tf / tf_ref + smoothness_weight * R,   R = int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum_k D_k^2),
 
 with ``tf_ref`` the warm start's duration.  R is measured in normalised time
-(R = 1 for the quintic whatever t_f), so it regularises the jerk without
-pulling t_f up or down; ``smoothness_weight`` (default 1e-3) keeps it a
-small fraction of the time term.
+(R = 1 for the quintic whatever t_f), so a time-scaled copy of a motion has
+the same R.  The smoothness term still trades against time: near t_f,min
+the limits force jerkier motions (R of a few hundred), and a smaller weight
+buys a shorter t_f.  Measured on the Table-1 arm (one mode per link, torque,
+torque-rate and 10 % deflection limits, 48 elements): t_f,min = 2.635,
+2.500, 2.42, 2.39 s for a weight of 1e-3, 1e-4, 1e-5, 1e-6 (R = 43, 212,
+1.5e3, 1.3e4).  Without a rate (bandwidth) limit the decrease does not
+settle: bang-bang jerk, which no mesh resolves.  The default 1e-4 keeps
+eps R ~ 2 % of the time term; the weight is part of the answer and every
+result reports it (``smoothness_weight``, ``regularisation``).
 
 Warm start and retry strategy
 -----------------------------
-1. ``init`` given (a plan with a ``trajectory``, e.g. the polynomial
-   planner's plan at its t_f,min, or a previous min-time result): start from
-   it, tf = its duration.
-2. Otherwise the fixed-t_f free-trajectory problem with the same constraints
-   is solved at ``tf_guess`` (default: the upper bound's midpoint-ish guess
-   ``min(tf_bounds[1], 1.5 x tf_bounds[0] + 1)``) and the min-time problem
-   starts from its optimum.  When that fixed-t_f problem is infeasible
-   (Ipopt's status), the guess is moved up by ``guess_growth`` (x1.3) until
-   the upper bound: at too short a t_f the limits cannot be met, which is a
-   finding, not an error.
-3. If the min-time solve itself fails (any non-optimal status) and
-   ``retry`` is on, it is solved once more from the fixed-t_f optimum at the
-   next larger guess.  The better of the two outcomes is kept (optimal
-   first); ``attempts`` counts the min-time solves.
+1. The start: ``init`` when given (a plan with a ``trajectory``, e.g. the
+   polynomial planner's plan at its t_f,min -- a fixed-t_f solution -- or a
+   previous min-time result: tf starts at its duration).  Otherwise the
+   fixed-t_f free-trajectory problem with the same constraints is solved at
+   ``tf_guess`` (default ``min(tf_bounds[1], 1.5 x tf_bounds[0] + 1)``);
+   when that is infeasible (Ipopt's status) the guess is moved up by
+   ``guess_growth`` (x1.3) until the upper bound: at too short a t_f the
+   limits cannot be met, which is a finding, not an error.
+2. Modal continuation (``modal_continuation``, on by default, for arms with
+   more than one mode on a link, unless ``init`` is already a min-time
+   result): the same minimum-time problem is first solved for the arm with
+   ONE mode per link, from the start above, and the full arm starts from
+   that solution.  Measured on the Table-1 arm with two modes: straight
+   from a fixed-t_f plan, Ipopt crawls (t_f moves by a few ms per
+   iteration: the locked modes at 32 and 93 rad/s make the time scaling very
+   nonlinear) and stops hundreds of iterations later, or at a local optimum
+   near the start; through the one-mode problem (28 iterations) the two-mode
+   problem needs ~25.  The first modes carry the physics of t_f,min (the
+   one-mode t_f,min is within a few per cent of the two-mode one).
+3. Retry: if the full solve is not optimal and ``retry`` is on, it is solved
+   once more from a fresh fixed-t_f optimum at ``guess_growth`` x the
+   duration it started from (a slower, easier start).  The better of the
+   two outcomes is kept (optimal first); ``attempts`` counts the solves of
+   the full problem.
+
+Defaults that differ from the fixed-t_f planners: ``tol = 1e-6`` (the time
+objective is O(1); below 1e-6 Ipopt only polishes multipliers) and Ipopt's
+``mu_strategy = adaptive`` (the monotone strategy needs 2-3x more iterations
+here).  Both can be overridden (``tol=...``, ``ipopt_options={...}``).
 
 A failure is never raised: ``status`` is the Ipopt outcome
 (:func:`flexopt.solvers.solve`: optimal, infeasible, restoration_failure,
@@ -103,13 +125,14 @@ from .free_trajectory import (
     add_joint_kinematics,
     add_joint_motion,
     add_joint_rest,
+    element_boundaries,
     hermite_trajectory,
     initialise_joint_motion,
     joint_point,
     joint_values,
 )
 from .shooting import OptimalPlanProblem, PlanResult
-from .warm import load_snapshot, matching_snapshot, solution_snapshot
+from .warm import load_snapshot, matching_snapshot, same_model, solution_snapshot
 
 __all__ = [
     "DEFAULT_J_TOL",
@@ -138,7 +161,7 @@ class MinTimeResult(_SolveStatus):
     """Outcome of a minimum-time solve (a failure is a status, never raised).
 
     ``tf`` is the collocation's t_f,min; ``trajectory`` the C2 Hermite
-    interpolant of the collocated joint motion on [0, tf];
+    interpolant of the collocated joint motion at the element boundaries, on [0, tf];
     ``J_recursion`` the rest-to-rest error of the independent re-run (Eq. 14
     by backward recursion along ``trajectory``; the collocation's own J is 0
     by construction); ``constraints`` the fine-grid check with the Ipopt
@@ -155,6 +178,7 @@ class MinTimeResult(_SolveStatus):
     tf: float
     objective: float
     regularisation: float
+    smoothness_weight: float
     trajectory: JointTrajectory
     J_recursion: float
     J_tol: float
@@ -221,14 +245,20 @@ class MinTimeProblem:
         Rest-to-rest tolerance of the re-run (``verified``).
     guess_growth : float
         Factor (> 1) by which an infeasible warm-start guess is moved up.
+    modal_continuation : bool
+        Solve the one-mode-per-link problem first (module docstring).
+    continuation_nfe : int or None
+        Finite elements of that first solve (default nfe // 2, at least 4: the
+        first modes need fewer elements than the locked high modes).
     **options
         :func:`~flexopt.planners.collocation_options` (nfe, ncp, scheme, solver, tol, max_iter,
         ipopt_options, retry, rtol, tee).
     """
 
     def __init__(self, model, theta0, thetaf, constraints: PathConstraints | None = None,
-                 tf_bounds=(0.5, 20.0), tf_guess: float | None = None, smoothness_weight: float = 1e-3,
-                 J_tol: float = DEFAULT_J_TOL, guess_growth: float = 1.3, **options):
+                 tf_bounds=(0.5, 20.0), tf_guess: float | None = None, smoothness_weight: float = 1e-4,
+                 J_tol: float = DEFAULT_J_TOL, guess_growth: float = 1.3, modal_continuation: bool = True,
+                 continuation_nfe: int | None = None, **options):
         self.model = model
         self.theta0 = np.atleast_1d(np.asarray(theta0, float))
         self.thetaf = np.atleast_1d(np.asarray(thetaf, float))
@@ -252,7 +282,15 @@ class MinTimeProblem:
         if not guess_growth > 1:
             raise ValueError(f"guess_growth must be > 1, got {guess_growth!r}")
         self.guess_growth = float(guess_growth)
+        self.modal_continuation = bool(modal_continuation)
+        self.continuation_nfe = None if continuation_nfe is None else int(continuation_nfe)
+        if self.continuation_nfe is not None and self.continuation_nfe < 1:
+            raise ValueError(f"continuation_nfe must be >= 1, got {continuation_nfe!r}")
+        options = dict(options)
+        options.setdefault("tol", 1e-6)
+        options["ipopt_options"] = {"mu_strategy": "adaptive", **(options.get("ipopt_options") or {})}
         self.options = collocation_options()(options)
+
         D = self.thetaf - self.theta0
         self._jerk_norm = 720.0 * max(float(D @ D), 1e-12)
 
@@ -293,7 +331,8 @@ class MinTimeProblem:
         if not isinstance(traj, JointTrajectory):
             raise ValueError("init must be a result with a JointTrajectory 'trajectory'")
         rec = getattr(init, "recursion", None)
-        if rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj:
+        if (rec is None or not getattr(rec, "ok", False) or rec.trajectory is not traj
+                or not same_model(getattr(rec, "model", None), self.model)):
             rec = self.recursion(traj)
         return traj, rec
 
@@ -332,7 +371,7 @@ class MinTimeProblem:
         jerk_s = initialise_joint_motion(m, traj, T0)
         initialise_elastic(m, rec, rec.t0, rec.tf - rec.t0)
         initialise_quadrature(m, "r", pts, np.sum(jerk_s**2, axis=1) / self._jerk_norm)
-        load_snapshot(m, matching_snapshot(init, o, T0))  # same mesh: the solved values themselves
+        load_snapshot(m, matching_snapshot(init, o, T0, model))  # same mesh: the solved values themselves
         m.scale = T0  # objective = (tf + eps T0 R) / T0
         m.cost = pyo.Objective(expr=m.tf * (1.0 / T0) + self.smoothness_weight * m.r[m.s_last])
         return m
@@ -345,23 +384,39 @@ class MinTimeProblem:
         out = solve(m, solver=self.options.solver, options=ipopt_options(self.options), tee=self.options.tee)
         return m, out, t1 - t0, time.perf_counter() - t1
 
+    def reduced_problem(self) -> "MinTimeProblem | None":
+        """The same problem for the arm with one mode per link (modal continuation), None if it is that arm."""
+        if all(k <= 1 for k in self.model.modes):
+            return None
+        from ..model.dynamics import ArmModel
+
+        reduced = ArmModel(self.model.arm.with_modes(1))
+        opts = dict(self.options)
+        opts["nfe"] = self.continuation_nfe or max(4, self.options.nfe // 2)
+        return MinTimeProblem(reduced, self.theta0, self.thetaf, self.constraints, tf_bounds=self.tf_bounds,
+                              tf_guess=self.tf_guess, smoothness_weight=self.smoothness_weight, J_tol=self.J_tol,
+                              guess_growth=self.guess_growth, modal_continuation=False, **opts)
+
     def solve(self, init=None) -> MinTimeResult:
-        """Solve from ``init`` or from a fixed-t_f warm start, with the retry strategy of the module docstring."""
+        """Solve from ``init`` or from a fixed-t_f warm start, with the strategy of the module docstring."""
         start = time.perf_counter()
-        tried = []
         if init is None:
-            init, tried = self.warm_start()
+            init, _ = self.warm_start()
+        start_plan = init
+        red = self.reduced_problem() if self.modal_continuation and not isinstance(init, MinTimeResult) else None
+        if red is not None:
+            sub = red.solve(init)
+            if sub.success:
+                init = sub
         m, out, tb, ts = self._attempt(init)
         attempts = 1
         if not out.ok and self.options.retry:
-            T_next = min(float(init.trajectory.duration) * self.guess_growth, self.tf_bounds[1])
-            if T_next > init.trajectory.duration:
-                init2, more = self.warm_start(T_next)
-                tried += more
-                m2, out2, tb2, ts2 = self._attempt(init2)
-                attempts, tb, ts = 2, tb + tb2, ts + ts2
-                if out2.ok or out.status not in ("optimal", "max_iterations"):
-                    m, out, init = m2, out2, init2
+            T_next = min(float(start_plan.trajectory.duration) * self.guess_growth, self.tf_bounds[1])
+            init2, _ = self.warm_start(T_next)
+            m2, out2, tb2, ts2 = self._attempt(init2)
+            attempts, tb, ts = 2, tb + tb2, ts + ts2
+            if out2.ok or out.status not in ("optimal", "max_iterations"):
+                m, out, init = m2, out2, init2
         return self._result(m, out, tb, ts, time.perf_counter() - start, attempts, init)
 
     def _result(self, m, out, tb, ts, seconds, attempts, init) -> MinTimeResult:
@@ -371,7 +426,8 @@ class MinTimeProblem:
         T = float(pyo.value(m.tf))
         finite = np.isfinite(T) and T > 0 and all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
         if finite:
-            traj = hermite_trajectory(T * pts, th, dth, ddth, name="min-time")
+            fe = element_boundaries(m, pts)
+            traj = hermite_trajectory(T * pts[fe], th[fe], dth[fe], ddth[fe], name="min-time")
         else:
             T = float(init.trajectory.duration)
             traj = init.trajectory
@@ -383,7 +439,7 @@ class MinTimeProblem:
         o = self.options
         return MinTimeResult(
             status=out.status, message=out.message, tf=T, objective=float(pyo.value(m.cost)) * m.scale,
-            regularisation=float(pyo.value(m.r[m.s_last])), trajectory=traj, J_recursion=rest_to_rest_error(rec),
+            regularisation=float(pyo.value(m.r[m.s_last])), smoothness_weight=self.smoothness_weight, trajectory=traj, J_recursion=rest_to_rest_error(rec),
             J_tol=self.J_tol, constraints=check, binding=check.binding if check is not None else None,
             tf_at_bound=bool(min(T - lo, hi - T) <= 1e-6 * hi), iterations=out.iterations, build_seconds=tb,
             solve_seconds=ts, seconds=seconds, outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme,
@@ -446,7 +502,7 @@ class PolynomialMinTimeResult:
 
 def polynomial_min_time(model, theta0, thetaf, constraints: PathConstraints | None = None, m: int = 5,
                         tf_bracket=(2.0, 6.0), tf_tol: float = 0.01, J_tol: float = DEFAULT_J_TOL,
-                        method: str = "least-squares", penalty_weight: float = 1e3, maxiter: int | None = 60,
+                        method: str = "least-squares", penalty_weight: float = 1e3, maxiter: int | None = 40,
                         max_expand: int = 4, **kw) -> PolynomialMinTimeResult:
     """Bisection over t_f with the Eq. (15) planner: the smallest t_f whose optimal plan is feasible.
 

@@ -169,7 +169,7 @@ class OptimalPlanProblem:
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
                  torque_weight: float = 0.0, u_max=None, rtol: float = 1e-8, atol: float | None = None,
                  n_torque_points: int = 200, constraints: PathConstraints | None = None,
-                 penalty_weight: float = 1e3, n_penalty_points: int = 401):
+                 penalty_weight: float = 1e3, n_penalty_points: int = 201):
         self.model = model
         self.family = PolynomialFamily(theta0, thetaf, tf, m)
         if self.family.n != model.n:

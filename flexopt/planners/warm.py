@@ -20,7 +20,7 @@ from __future__ import annotations
 import pyomo.environ as pyo
 from pyomo.util.calc_var_value import calculate_variable_from_constraint
 
-__all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot"]
+__all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot", "same_model"]
 
 
 def solution_snapshot(m) -> dict:
@@ -63,10 +63,23 @@ def consistent_derivatives(m, *dvars) -> None:
                 calculate_variable_from_constraint(var, disc[idx])
 
 
-def matching_snapshot(init, options, duration: float) -> dict | None:
-    """``init.solution`` when ``init`` was solved on the same mesh (nfe, ncp, scheme) and duration, else None."""
+def same_model(a, b) -> bool:
+    """True when two ArmModels have the same structure and parameters (modes, n, parameter vector)."""
+    if a is b:
+        return True
+    if a is None or b is None:
+        return False
+    return (a.n == b.n and tuple(a.modes) == tuple(b.modes) and a.params.shape == b.params.shape
+            and bool((a.params == b.params).all()))
+
+
+def matching_snapshot(init, options, duration: float, model) -> dict | None:
+    """``init.solution`` when ``init`` was solved for the same arm model, on the same mesh (nfe, ncp,
+    scheme) and with the same duration; else None."""
     snap = getattr(init, "solution", None)
     if not snap:
+        return None
+    if not same_model(getattr(getattr(init, "recursion", None), "model", None), model):
         return None
     same = (getattr(init, "nfe", None) == options.nfe and getattr(init, "ncp", None) == options.ncp
             and getattr(init, "scheme", None) == options.scheme)

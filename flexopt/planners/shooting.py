@@ -42,7 +42,7 @@ check (``PlanResult.constraints``) that says whether the limits hold.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -102,6 +102,7 @@ class PlanResult:
     history: np.ndarray = field(repr=False)
     penalty: float = 0.0
     constraints: ConstraintReport | None = None
+    penalty_weight: float = 0.0
 
     @property
     def x(self) -> np.ndarray:
@@ -293,14 +294,37 @@ class OptimalPlanProblem:
     def solve(self, method: str = "nelder-mead", B0=None, maxiter: int | None = None,
               fatol: float | None = None, xatol: float = 1e-10, target: float | None = None,
               initial_step: float = 0.1, on_iteration: Callable[[IterationInfo], None] | None = None,
-              restarts: int = 0) -> PlanResult:
-        """Minimise J~ from B0 (default: the quintic, B = 0) with ``method`` (see :data:`METHODS`).
+              restarts: int = 0, penalty_rounds: int = 2) -> PlanResult:
+        """Minimise J~ (+ P) from B0 (default: the quintic, B = 0) with ``method`` (see :data:`METHODS`).
 
-        ``target``: stop as soon as J~ <= target.  ``fatol``: Nelder-Mead
+        ``target``: stop as soon as J~ (+ P) <= target.  ``fatol``: Nelder-Mead
         function tolerance (default 1e-9 x J~ of the quintic).  ``restarts``:
         Nelder-Mead restarts from the best vertex with a fresh simplex, a
         classical cure of simplex collapse (Lagarias et al. 1998).
+        ``penalty_rounds``: with constraints, while the fine-grid check fails,
+        the penalty weight is multiplied by 10 and the search restarts from
+        the last optimum, at most this many times (a quadratic penalty leaves
+        a violation that shrinks with its weight); ``PlanResult.penalty_weight``
+        is the weight of the returned plan.
         """
+        w0 = self.penalty_weight
+        try:
+            res = self._solve_once(method, B0, maxiter, fatol, xatol, target, initial_step, on_iteration, restarts)
+            rounds = 0
+            while (self.constraints is not None and res.constraints is not None and not res.constraints.satisfied
+                   and res.recursion.ok and rounds < int(penalty_rounds)):
+                self.penalty_weight *= 10.0
+                rounds += 1
+                nxt = self._solve_once(method, res.B, maxiter, fatol, xatol, target, initial_step, on_iteration,
+                                       restarts)
+                res = replace(nxt, seconds=res.seconds + nxt.seconds, n_recursions=res.n_recursions + nxt.n_recursions,
+                              iterations=res.iterations + nxt.iterations)
+            return replace(res, penalty_weight=self.penalty_weight if self.constraints is not None else 0.0)
+        finally:
+            self.penalty_weight = w0
+
+    def _solve_once(self, method, B0, maxiter, fatol, xatol, target, initial_step, on_iteration,
+                    restarts) -> PlanResult:
         method = str(method).lower()
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")

@@ -124,7 +124,20 @@ BAD = [
     ("sweep-planner", GOOD + "[sweep]\ntf = [2.0, 3.0]\nplanners = ['quintc']\n", "did you mean 'quintic'"),
     ("report-format", GOOD + "[report]\nformats = ['docx']\n", "report.formats[0]"),
     ("bool-seed", GOOD + "[simulation]\nseed = true\n", "simulation.seed"),
-    ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n", "velocity = \"difference\""),
+    ("filter-needs-difference", GOOD + "[simulation]\nvelocity_filter_hz = 50.0\n",
+     "simulation.velocity_filter_hz: SimulationOptions.velocity_filter_hz filters the difference estimate"),
+    # rules declared by the domain objects, reported at their keys
+    ("continuous-difference", GOOD + "[simulation]\nsample_period = 'continuous'\nvelocity = 'difference'\n",
+     "simulation.velocity: SimulationOptions.velocity='difference' needs a sampled controller"),
+    ("controller-continuous-encoder", GOOD + "[simulation]\nencoder_counts = 2000\n[controller]\n"
+                                      "sample_period = 'continuous'\n", "controller.sample_period"),
+    ("dq0-twice", GOOD + "[[scenarios]]\nname = 'x'\ndq0 = [0.0, 0.0]\ndq0_first_mode = 1e-3\n",
+     "scenarios[0].dq0_first_mode: give dq0 or dq0_first_mode, not both"),
+    ("scenario-preset", GOOD + "[[scenarios]]\nname = 'x'\npreset = 'papr'\n", "did you mean 'paper'"),
+    ("cross-check-name", GOOD + "[[planners]]\nkind = 'collocation'\nm = 2\ncross_check = 'quintc'\n",
+     "planners[1].cross_check: no other planner of this name; did you mean 'quintic'"),
+    ("cross-check-problem", GOOD + "[[planners]]\nkind = 'optimal'\nm = 3\n[[planners]]\nkind = 'collocation'\n"
+                            "m = 2\ncross_check = 'optimal'\n", "does not plan the same Eq. (15) problem"),
     ("encoder-length", GOOD + "[simulation]\nencoder_counts = [14400, 2000, 100]\n", "simulation.encoder_counts"),
     # [[controllers]]
     ("controller-and-controllers", GOOD + "[controller]\nKp = [1.0, 1.0]\n" + CTRL, "not both"),
@@ -173,6 +186,7 @@ def test_bad_inputs_of_commands_exit_2(tmp_path):
              ("sweep", QUICK, "--tf", "1:2", "--out", out),
              ("sweep", QUICK, "--tf", "2:1:0.5", "--out", out),
              ("run", QUICK, "--format", "docx", "--out", out),
+             ("run", QUICK, "--backend", "dsak", "--out", out),
              ("compare", QUICK, "--scenario", "nominl", "--out", out),
              ("report", tmp_path / "nothing-here"),
              ("arm", "tabel1"),
@@ -205,10 +219,17 @@ def test_run_failure_exit_1_results_written(tmp_path):
 
 # ----------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
+def quick(tmp_path_factory, quick_results):
+    """The session's quick-study results run again through the CLI: every point comes from the cache, the CLI
+    writes the tables, the metadata and the report."""
+    import shutil
+
     out = tmp_path_factory.mktemp("quick") / "results"
+    shutil.copytree(quick_results, out)
     r = invoke("run", QUICK, "--out", out, "--quiet")
     assert r.exit_code == 0, _text(r)
+    counts = json.loads((out / "metadata.json").read_text())["counts"]
+    assert all(c["computed"] == 0 and c["reused"] > 0 for c in counts.values()), counts
     return out
 
 

@@ -38,11 +38,6 @@ THF = np.array([0.9, 0.4])
 
 
 @pytest.fixture(scope="module")
-def model():
-    return ArmModel(table1())
-
-
-@pytest.fixture(scope="module")
 def at_rest(model):
     """A zero motion (Theta0 -> Theta0): rigid computed torque is identically zero."""
     return rigid_desired(model, quintic(TH0, TH0, 1.0))
@@ -198,7 +193,8 @@ def test_torque_saturation(model):
     g = ConstantGain(Kp=[13.0, 10.0], Kd=[0.2, 0.1])
     res = simulate(model, src, g, SimulationOptions(t_after=0.2, u_limit=0.5))
     assert np.max(np.abs(res.u)) <= 0.5 and res.stats.n_saturated > 0
-    assert any("saturated" in w for w in res.metrics.warnings)
+    (w,) = [w for w in res.metrics.warnings if w.code == "torque_saturated"]
+    assert w.value == res.stats.n_saturated and "saturated" in w.text
 
 
 def test_zoh_velocity_gain_bound(model, at_rest):
@@ -222,7 +218,10 @@ def test_blow_up_is_reported_not_raised(model, at_rest):
     g = ConstantGain(Kp=[0.0, 0.0], Kd=[0.0, 0.5])  # ~2.8x the 5 ms bound on joint 2
     res = simulate(model, at_rest, g, SimulationOptions(sample_period=0.005, t_after=3.0, max_norm=10.0),
                    Perturbation(dq0=1e-3))
-    assert res.status.startswith("blow-up") and not res.ok
+    assert res.status == "blow_up" and not res.ok and "blow-up" in res.message
+    assert res.t[-1] < res.blowup_time <= res.t[-1] + 0.005 + 1e-12  # the sample after the last stored one
+    (w,) = [w for w in res.metrics.warnings if w.code == "blow_up"]
+    assert (w.value, w.threshold) == (res.blowup_time, 10.0)
     assert not res.metrics.valid and np.isnan(res.metrics.end_joint_error)
     assert res.t[-1] < res.tf + 3.0 and np.all(np.isfinite(res.theta))
 
@@ -232,7 +231,9 @@ def test_failed_recursion_is_skipped(model):
     rec = backward_recursion(damped, quintic(TH0, THF, 8.0))
     assert not rec.ok
     res = simulate(damped, rec, ConstantGain.paper())
-    assert res.status.startswith("skipped") and res.t.size == 0 and not res.metrics.valid
+    assert res.status == "skipped" and res.t.size == 0 and not res.metrics.valid
+    assert "diverged" in res.message and res.blowup_time is None
+    assert [w.code for w in res.metrics.warnings][:1] == ["source_failed"]
 
 
 def test_continuous_control_matches_fast_sampling(model):
@@ -259,9 +260,13 @@ def test_baseline_sources(model):
     omega1 = model.locked_frequencies(THF)[0]
     assert sh.shaper.transfer(omega1) < 1e-12  # ZVD nulls the tuned mode
     np.testing.assert_allclose(sh.trajectory(3.0), THF)
+    ei = shaped_desired(model, TH0, THF, 3.0, kind="ei", v_tol=0.1)
+    assert ei.name == "EI-shaped" and ei.shaper.transfer(omega1) == pytest.approx(0.1)  # EI keeps v_tol there
+    assert ei.shaper.duration == pytest.approx(sh.shaper.duration) and ei.tf == pytest.approx(3.0)
     rows = closed_loop_point(model, model, TH0, THF, 1.0, options=SimulationOptions(t_after=0.1))
     status = {r["planner"]: r["status"] for r in rows}
-    assert status["zvd"].startswith("skipped")  # the shaper is longer than the 1 s motion
+    assert status["zvd"] == "skipped"  # the shaper is longer than the 1 s motion
+    assert "shaper" in next(r["message"] for r in rows if r["planner"] == "zvd")
     assert status["rigid"] == "success"
 
 
@@ -357,10 +362,11 @@ def test_sampled_spectral_radius_predicts_simulated_energy_growth(model, Ts, vel
     print(f"Ts={Ts} {velocity} fc={fc}: rho={loop.spectral_radius:.7f}, E_end/E_0={E[-1] / E[0]:.3g}")
     if loop.stable:
         assert E[-1] < 0.8 * E[0] and np.max(E[res.t > 0.5]) < E[0]
-        assert not any("unstable" in w for w in res.metrics.warnings)
+        assert "sampled_loop_unstable" not in {w.code for w in res.metrics.warnings}
     else:
         assert E[-1] > 1e3 * E[0]
-        assert any("unstable" in w for w in res.metrics.warnings)
+        (w,) = [w for w in res.metrics.warnings if w.code == "sampled_loop_unstable"]
+        assert w.value == res.metrics.sampled_spectral_radius >= w.threshold == 1.0 and "unstable" in w.text
         # while the perturbation is still small (linear regime), log E grows at twice the predicted rate:
         # fit the second half of that regime (the faster, decaying components are gone by then)
         t_lin = res.t[np.argmax(E > 1e8 * E[0])] if np.any(E > 1e8 * E[0]) else res.t[-1]
@@ -381,14 +387,39 @@ def test_check_sampled_loop_along_a_motion(model):
     assert chk.loops[0].matrix.shape == (2 * model.N + 4, 2 * model.N + 4)  # plant + theta_{k-1} + filter
 
 
-def test_public_api_is_documented():
-    import flexopt.simulation.closed_loop as cl
-    import flexopt.simulation.stability as st
+# ----------------------------------------------------------------------------- gravity
+VERTICAL_GAIN = ConstantGain(Kp=[400.0, 40.0], Kd=[15.0, 0.4])
 
-    for mod in (cl, st):
-        for name in mod.__all__:
-            obj = getattr(mod, name)
-            if callable(obj):
-                assert obj.__doc__ and obj.__doc__.strip(), f"{mod.__name__}.{name} has no docstring"
-    for fn in (cl.simulate, st.sampled_closed_loop):
-        assert "Eq." in fn.__doc__ and "Returns" in fn.__doc__
+
+@pytest.fixture(scope="module")
+def vertical():
+    from flexopt.model import table1_vertical
+
+    return ArmModel(table1_vertical())
+
+
+def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
+    """The plant starts at its own equilibrium; with the recursion's feedforward (the gravity torque) it does not move."""
+    th = np.array([0.4, -0.3])
+    rec = backward_recursion(vertical, quintic(th, th, 1.0))
+    res = simulate(vertical, rec, VERTICAL_GAIN, SimulationOptions(t_after=0.5))
+    assert res.ok
+    Q_eq = vertical.static_equilibrium(th)
+    np.testing.assert_allclose(res.Q[0], Q_eq, rtol=0, atol=0)  # the start is the rest state, not Q = 0
+    assert np.abs(res.Q - Q_eq).max() < 1e-8 and np.abs(res.theta - th).max() < 1e-8
+    assert res.metrics.residual_peak < 1e-8  # measured from the static sag
+    assert np.abs(res.tip[0]).max() > 1e-3  # which is there
+
+
+def test_slow_motion_under_gravity_leaves_small_residual_vibration(vertical):
+    """Raise the vertical arm in 5 s: the tips end near rest (residual << the static sag), better than the rigid plan."""
+    traj = quintic([0.0, 0.0], [np.pi / 2, np.pi / 2], 5.0)
+    opts = SimulationOptions(t_after=1.0)
+    res = simulate(vertical, backward_recursion(vertical, traj), VERTICAL_GAIN, opts)
+    rigid = simulate(vertical, rigid_desired(vertical, traj), VERTICAL_GAIN, opts)
+    assert res.ok and rigid.ok
+    sag0 = np.abs(vertical.tip_deflection(vertical.static_equilibrium([0.0, 0.0]))).max()
+    print(f"residual {res.metrics.residual_peak_tip} m (rigid {rigid.metrics.residual_peak_tip}), sag {sag0:.3g} m")
+    assert res.metrics.residual_peak < 0.03 * sag0
+    assert res.metrics.residual_peak < 0.5 * rigid.metrics.residual_peak
+    assert res.metrics.final_joint_error < 5e-3

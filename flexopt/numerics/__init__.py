@@ -1,5 +1,8 @@
-"""Generic compiled numerics (no physics): numba DOP853 integrator with dense output."""
+"""Generic compiled numerics (no physics): numba DOP853 integrator with dense output, the on-disk
+kernel cache (:mod:`~flexopt.numerics.jitcache`, imported first so that every flexopt kernel uses it)
+and per-structure kernel modules (:mod:`~flexopt.numerics.specialise`)."""
 
+from flexopt.numerics import jitcache  # noqa: F401  (installs the cache locator before any kernel is defined)
 from flexopt.numerics.ode import (
     STATUS_BLOW_UP,
     STATUS_MAX_STEPS,
@@ -11,7 +14,9 @@ from flexopt.numerics.ode import (
     dense_eval,
     dense_eval_many,
     dop853_advance,
+    dop853_hold,
     dop853_solve,
+    hold_workspace,
     integrate,
 )
 
@@ -26,6 +31,8 @@ __all__ = [
     "dense_eval",
     "dense_eval_many",
     "dop853_advance",
+    "dop853_hold",
     "dop853_solve",
+    "hold_workspace",
     "integrate",
 ]

@@ -86,6 +86,7 @@ from ..trajectories import JointTrajectory, PolynomialFamily
 from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+from .result import PlannerResult
 from .shooting import search_basis
 
 __all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
@@ -106,29 +107,14 @@ def collocation_options() -> ConfigDict:
     c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
     c.declare("retry", ConfigValue(default=True, domain=bool, description="retry once from another guess on failure"))
     c.declare("rtol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="recursion rtol (guess, check)"))
+    c.declare("atol", ConfigValue(default=None, description="recursion atol (None: rtol * 1e-2)"))
     c.declare("tee", ConfigValue(default=False, domain=bool, description="stream the Ipopt log"))
     return c
 
 
-class _SolveStatus:
-    """``success``/``ok`` of a result whose ``status`` is the solver's (see flexopt.solvers.SolveOutcome)."""
-
-    status: str
-
-    @property
-    def success(self) -> bool:
-        """True when Ipopt reported an optimal solution."""
-        return self.status == "optimal"
-
-    @property
-    def ok(self) -> bool:
-        """Same as :attr:`success`."""
-        return self.success
-
-
 @dataclass(frozen=True)
-class CollocationResult(_SolveStatus):
-    """Outcome of a collocation solve (never raised: a failure is a status).
+class CollocationResult(PlannerResult):
+    """Outcome of a collocation solve (never raised: a failure is a status; the PlannerResult contract).
 
     ``J``, ``J_tilde`` are the collocation's own values (Eq. 14 on its Q(t0),
     Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
@@ -140,13 +126,7 @@ class CollocationResult(_SolveStatus):
     backward recursion of the returned trajectory.
     """
 
-    status: str
-    message: str
-    J: float
-    J_tilde: float
     B: np.ndarray
-    trajectory: JointTrajectory
-    iterations: int | None
     build_seconds: float
     solve_seconds: float
     outcome: SolveOutcome
@@ -366,11 +346,11 @@ def add_elastic_dynamics(m, model, T: float, theta_at, with_torque: bool) -> Non
             m.dyn.add(e == 0.0)
 
 
-def add_terminal_rest(m) -> None:
-    """Eq. (12): Q_d(tf) = 0, Q_d'(tf) = 0."""
+def add_terminal_rest(m, Q_rest=None) -> None:
+    """Eq. (12): Q_d(tf) = Q_rest (the static equilibrium Q_eq(Theta_f); 0 without gravity), Q_d'(tf) = 0."""
     m.rest = pyo.ConstraintList()
     for i in m.I:
-        m.rest.add(m.Q[i, m.s_last] == 0.0)
+        m.rest.add(m.Q[i, m.s_last] == (0.0 if Q_rest is None else float(Q_rest[i])))
         m.rest.add(m.dQ[i, m.s_last] == 0.0)
 
 
@@ -401,15 +381,17 @@ def torque_integrand(umax: np.ndarray):
     return lambda m, s: sum(inv[k] * m.u[k, s] ** 2 for k in m.Kj)
 
 
-def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray):
-    """Eq. (14) on the states at s = 0, as a Pyomo expression."""
+def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray, Q_rest=None):
+    """Eq. (14) on the states at s = 0 (Q measured from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
     s0 = m.s_first
     ne = K1.shape[0]
+    z = np.zeros(ne) if Q_rest is None else np.asarray(Q_rest, float)
+    dq = [m.Q[i, s0] - float(z[i]) if z[i] != 0.0 else m.Q[i, s0] for i in range(ne)]
     e = 0.0
     for i in range(ne):
         for j in range(ne):
             if K1[i, j] != 0.0:
-                e = e + 0.5 * float(K1[i, j]) * m.Q[i, s0] * m.Q[j, s0]
+                e = e + 0.5 * float(K1[i, j]) * dq[i] * dq[j]
             if K2[i, j] != 0.0:
                 e = e + 0.5 * float(K2[i, j]) * m.dQ[i, s0] * m.dQ[j, s0]
     return e
@@ -457,6 +439,11 @@ def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Q = np.array([[pyo.value(m.Q[i, s]) for i in range(ne)] for s in pts])
     dQ = np.array([[pyo.value(m.dQ[i, s]) for i in range(ne)] for s in pts])
     return pts, Q, dQ
+
+
+def recursion_atol(options) -> float:
+    """The backward recursion's atol of the declared options (default rtol * 1e-2)."""
+    return options.rtol * 1e-2 if options.atol is None else float(options.atol)
 
 
 def ipopt_options(options) -> dict:
@@ -550,16 +537,22 @@ class CollocationPlanProblem:
         """Motion duration t_f - t_0 (the time scale of s)."""
         return self.family.T
 
+    @property
+    def rest_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Q_eq(Theta_0), Q_eq(Theta_f): the elastic rest states (static equilibria; 0 without gravity)."""
+        fam = self.family
+        return self.model.static_equilibrium(fam.theta0), self.model.static_equilibrium(fam.thetaf)
+
     # -- costs of a trajectory by recursion --------------------------------
     def recursion(self, B):
         """Backward recursion (Eq. 11-12) along the Eq. (15) trajectory of B."""
         return backward_recursion(self.model, self.family.trajectory(B), rtol=self.options.rtol,
-                                  atol=self.options.rtol * 1e-2)
+                                  atol=recursion_atol(self.options))
 
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
             return float("inf"), float("inf")
-        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        J = initial_elastic_cost(*rec.elastic_error, self.K1, self.K2)
         if not self.with_torque:
             return J, J
         return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
@@ -622,7 +615,8 @@ class CollocationPlanProblem:
         discretize(m, opts.nfe, opts.ncp, opts.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
         add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_u)
-        add_terminal_rest(m)
+        rest0, restf = self.rest_states
+        add_terminal_rest(m, restf)
         if self.constraints is not None:
             def point(s):
                 th, dth, _ = fam.theta_expr(float(s), m.B)
@@ -630,7 +624,7 @@ class CollocationPlanProblem:
                                         [m.u[k, s] for k in range(n)] if self.with_u else None)
 
             add_path_constraints(m, model, self.constraints, self.T, point)
-        cost = elastic_cost_expr(m, self.K1, self.K2)
+        cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.with_torque:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
@@ -661,7 +655,7 @@ class CollocationPlanProblem:
         fam, ne = self.family, self.model.ne
         B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
         s, Q, dQ = grid_values(m, ne)
-        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        J = initial_elastic_cost(Q[0] - self.rest_states[0], dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.with_torque else 0.0
         good = np.all(np.isfinite(B))
         rec = self.recursion(B) if good else None
@@ -675,8 +669,8 @@ class CollocationPlanProblem:
         o = self.options
         return CollocationResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, B=B,
-            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
-            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
+            outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,
             constraints=check, recursion=rec,
         )

@@ -62,7 +62,6 @@ from ..trajectories import JointTrajectory, PolynomialFamily, quintic
 from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .collocation import (
-    _SolveStatus,
     add_elastic_dynamics,
     add_elastic_states,
     add_quadrature,
@@ -76,11 +75,13 @@ from .collocation import (
     grid_values,
     initialise_elastic,
     initialise_quadrature,
+    recursion_atol,
     solve_with_retry,
     torque_integrand,
 )
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
 from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same_model, solution_snapshot
+from .result import PlannerResult
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
            "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values", "element_boundaries"]
@@ -105,8 +106,8 @@ class BoundGap:
 
 
 @dataclass(frozen=True)
-class FreeTrajectoryResult(_SolveStatus):
-    """Outcome of a free-trajectory solve (a failure is a status, never raised).
+class FreeTrajectoryResult(PlannerResult):
+    """Outcome of a free-trajectory solve (a failure is a status, never raised; the PlannerResult contract).
 
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
     ``J_tilde_recursion`` come from a backward recursion along the returned
@@ -117,16 +118,10 @@ class FreeTrajectoryResult(_SolveStatus):
     without constraints), ``recursion`` the backward recursion along ``trajectory``.
     """
 
-    status: str
-    message: str
-    J: float
-    J_tilde: float
     torque_term: float
     regularisation: float
     epsilon: float
     objective: float
-    trajectory: JointTrajectory
-    iterations: int | None
     build_seconds: float
     solve_seconds: float
     outcome: SolveOutcome
@@ -317,12 +312,12 @@ class FreeTrajectoryProblem:
     # -- evaluation of a trajectory ---------------------------------------------
     def recursion(self, trajectory):
         """Backward recursion (Eq. 11-12) along a joint trajectory, at the problem's tolerance."""
-        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
+        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=recursion_atol(self.options))
 
     def _costs(self, rec) -> tuple[float, float]:
         if not rec.ok:
             return float("inf"), float("inf")
-        J = initial_elastic_cost(rec.Q0, rec.dQ0, self.K1, self.K2)
+        J = initial_elastic_cost(*rec.elastic_error, self.K1, self.K2)
         if self.torque_weight == 0:
             return J, J
         return J, J + self.torque_weight * torque_cost(self.model, rec.trajectory, rec, self.u_max)
@@ -379,13 +374,14 @@ class FreeTrajectoryProblem:
         add_joint_kinematics(m, T)
         add_elastic_dynamics(m, model, T, lambda s: ([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
                                                      [m.ddth[k, s] for k in range(n)]), self.with_u)
-        add_terminal_rest(m)
+        rest0, restf = self.model.static_equilibrium(self.theta0), self.model.static_equilibrium(self.thetaf)
+        add_terminal_rest(m, restf)
         add_joint_rest(m, self.theta0, self.thetaf)
         if self.constraints is not None:
             add_path_constraints(m, model, self.constraints, T, joint_point(m, n, ne, self.with_u))
         inv = 1.0 / self._jerk_norm
         add_quadrature(m, "r", lambda m, s: inv * sum(m.jerk[k, s] ** 2 for k in m.Kq))
-        cost = elastic_cost_expr(m, self.K1, self.K2)
+        cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.torque_weight > 0:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
@@ -424,7 +420,7 @@ class FreeTrajectoryProblem:
         finite = all(np.all(np.isfinite(a)) for a in (th, dth, ddth))
         fe = element_boundaries(m, pts)  # C2 quintic between element ends: no wiggle between collocation points
         traj = hermite_trajectory(t[fe], th[fe], dth[fe], ddth[fe]) if finite else self._quintic_traj
-        J = initial_elastic_cost(Q[0], dQ[0], self.K1, self.K2)
+        J = initial_elastic_cost(Q[0] - self.model.static_equilibrium(self.theta0), dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.torque_weight > 0 else 0.0
         R = float(pyo.value(m.r[m.s_last]))
         rec = self.recursion(traj)
@@ -440,8 +436,8 @@ class FreeTrajectoryProblem:
         res = FreeTrajectoryResult(
             status=out.status, message=out.message, J=J, J_tilde=J + self.torque_weight * tt, torque_term=tt,
             regularisation=R, epsilon=self.epsilon, objective=J + self.torque_weight * tt + self.epsilon * R,
-            trajectory=traj, iterations=out.iterations, build_seconds=tb, solve_seconds=ts, outcome=out,
-            nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
+            trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
+            outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
             ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec, solution=solution_snapshot(m),
         )

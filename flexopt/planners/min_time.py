@@ -96,7 +96,6 @@ from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
 from ..trajectories import JointTrajectory
 from .collocation import (
-    _SolveStatus,
     add_elastic_dynamics,
     add_elastic_states,
     add_quadrature,
@@ -110,6 +109,7 @@ from .collocation import (
     initialise_elastic,
     initialise_quadrature,
     ipopt_options,
+    recursion_atol,
 )
 from .constraints import (
     ConstraintReport,
@@ -131,6 +131,7 @@ from .free_trajectory import (
     joint_point,
     joint_values,
 )
+from .result import PlannerResult
 from .shooting import OptimalPlanProblem, PlanResult
 from .warm import load_snapshot, matching_snapshot, same_model, solution_snapshot
 
@@ -153,11 +154,11 @@ def rest_to_rest_error(recursion) -> float:
     """J of Eq. (14) (identity weights) at t0 of a backward recursion: the rest-to-rest error of a plan."""
     if recursion is None or not recursion.ok:
         return float("inf")
-    return initial_elastic_cost(recursion.Q0, recursion.dQ0)
+    return initial_elastic_cost(*recursion.elastic_error)
 
 
 @dataclass(frozen=True)
-class MinTimeResult(_SolveStatus):
+class MinTimeResult(PlannerResult):
     """Outcome of a minimum-time solve (a failure is a status, never raised).
 
     ``tf`` is the collocation's t_f,min; ``trajectory`` the C2 Hermite
@@ -169,26 +170,21 @@ class MinTimeResult(_SolveStatus):
     quantity); ``binding`` the constraint that limits tf (largest
     multiplier).  ``verified``: the solve is optimal, J_recursion <= J_tol and
     the fine-grid check passes.  ``warm_start`` is the plan the solve started
-    from; ``seconds`` includes the warm start.  ``J`` and ``J_tilde`` follow
-    the planners' result contract (the re-run's J).
+    from; ``seconds`` includes the warm start.  ``J`` and ``J_tilde`` (the
+    :class:`~flexopt.planners.result.PlannerResult` contract) are the re-run's J.
     """
 
-    status: str
-    message: str
     tf: float
     objective: float
     regularisation: float
     smoothness_weight: float
-    trajectory: JointTrajectory
     J_recursion: float
     J_tol: float
     constraints: ConstraintReport | None
     binding: ConstraintRow | None
     tf_at_bound: bool
-    iterations: int | None
     build_seconds: float
     solve_seconds: float
-    seconds: float
     outcome: SolveOutcome
     nfe: int
     ncp: int
@@ -207,16 +203,6 @@ class MinTimeResult(_SolveStatus):
         """Optimal, rest-to-rest by the re-run (J_recursion <= J_tol) and inside the limits on the fine grid."""
         return (self.success and self.J_recursion <= self.J_tol
                 and (self.constraints is None or self.constraints.satisfied))
-
-    @property
-    def J(self) -> float:
-        """The re-run's J (Eq. 14), as in the planners' result contract."""
-        return self.J_recursion
-
-    @property
-    def J_tilde(self) -> float:
-        """Same as :attr:`J` (no torque term in this problem)."""
-        return self.J_recursion
 
     @property
     def termination_condition(self) -> str:
@@ -301,7 +287,7 @@ class MinTimeProblem:
 
     def recursion(self, trajectory):
         """Backward recursion (Eq. 11-12) along a joint trajectory, at the problem's tolerance."""
-        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=self.options.rtol * 1e-2)
+        return backward_recursion(self.model, trajectory, rtol=self.options.rtol, atol=recursion_atol(self.options))
 
     # -- warm start -------------------------------------------------------------
     def fixed_tf_problem(self, tf: float) -> FreeTrajectoryProblem:
@@ -358,10 +344,11 @@ class MinTimeProblem:
         add_elastic_dynamics(m, model, m.tf, lambda s: ([m.th[k, s] for k in range(n)],
                                                         [m.dth[k, s] for k in range(n)],
                                                         [m.ddth[k, s] for k in range(n)]), self.with_u)
-        add_terminal_rest(m)
-        m.rest0 = pyo.ConstraintList()  # elastic rest at t0 (Eq. 7): J = 0 exactly
+        rest0 = model.static_equilibrium(self.theta0)
+        add_terminal_rest(m, model.static_equilibrium(self.thetaf))
+        m.rest0 = pyo.ConstraintList()  # elastic rest at t0 (Eq. 7, at the static equilibrium): J = 0 exactly
         for i in m.I:
-            m.rest0.add(m.Q[i, m.s_first] == 0.0)
+            m.rest0.add(m.Q[i, m.s_first] == float(rest0[i]))
             m.rest0.add(m.dQ[i, m.s_first] == 0.0)
         add_joint_rest(m, self.theta0, self.thetaf)
         add_path_constraints(m, model, self.constraints, m.tf, joint_point(m, n, ne, self.with_u))
@@ -438,7 +425,7 @@ class MinTimeProblem:
         lo, hi = self.tf_bounds
         o = self.options
         return MinTimeResult(
-            status=out.status, message=out.message, tf=T, objective=float(pyo.value(m.cost)) * m.scale,
+            status=out.status, message=out.message, J=rest_to_rest_error(rec), J_tilde=rest_to_rest_error(rec), tf=T, objective=float(pyo.value(m.cost)) * m.scale,
             regularisation=float(pyo.value(m.r[m.s_last])), smoothness_weight=self.smoothness_weight, trajectory=traj, J_recursion=rest_to_rest_error(rec),
             J_tol=self.J_tol, constraints=check, binding=check.binding if check is not None else None,
             tf_at_bound=bool(min(T - lo, hi - T) <= 1e-6 * hi), iterations=out.iterations, build_seconds=tb,

@@ -9,9 +9,15 @@ loop adds the same joint PD of Eq. (13) to each.
   :class:`~flexopt.control.recursion.RecursionResult`.
 * :func:`rigid_desired`: rigid computed torque, Eq. (10) with Q_d = 0
   (the "rigid" feedforward of the input-shaping literature, ref. [15]).
-* :func:`shaped_desired`: a ZV/ZVD input-shaped quintic tuned to the first
+* :func:`shaped_desired`: a ZV/ZVD/EI input-shaped quintic tuned to the first
   locked mode at Theta_f, finishing at the same t_f, with the rigid computed
-  torque (refs. [4], [15]).
+  torque (refs. [4], [15]; the shapers of :data:`~flexopt.trajectories.shaping.SHAPERS`).
+
+Roles.  A desired source is built from a planned joint trajectory by one of
+two rules, :data:`DESIRED_SOURCES` (``role -> builder``): a ``"method"``
+goes through the backward recursion and Eq. (10), a ``"baseline"`` gets the
+rigid computed torque.  :func:`desired_source` applies the rule of a role;
+the study layer's planner registry and :data:`PLANNERS` below both use it.
 
 The ``*_planner`` functions are the same with the signature
 ``planner(model, theta0, thetaf, tf)`` used by
@@ -28,8 +34,8 @@ import numpy as np
 from ..control.feedforward import rigid_computed_torque
 from ..control.recursion import DesiredMotion, RecursionResult, backward_recursion
 from ..model.dynamics import ArmModel
-from ..trajectories import JointTrajectory, quintic, shaped_quintic, zv_shaper, zvd_shaper
-from ..trajectories.shaping import Shaper
+from ..trajectories import JointTrajectory, quintic, shaped_quintic
+from ..trajectories.shaping import SHAPERS, Shaper, design_shaper
 
 __all__ = [
     "RigidDesired",
@@ -40,11 +46,12 @@ __all__ = [
     "method_planner",
     "rigid_planner",
     "shaped_planner",
+    "desired_source",
+    "DESIRED_SOURCES",
+    "ROLES",
+    "SHAPERS",
     "PLANNERS",
 ]
-
-_SHAPERS = {"zv": zv_shaper, "zvd": zvd_shaper}
-
 
 @dataclass(frozen=True, eq=False)
 class RigidDesired:
@@ -108,33 +115,53 @@ def rigid_desired(model: ArmModel, trajectory: JointTrajectory) -> RigidDesired:
     return RigidDesired(model, trajectory, name="rigid")
 
 
-def make_shaper(model: ArmModel, thetaf, kind: str = "zvd") -> Shaper:
-    """ZV or ZVD shaper tuned to the first locked linearised mode at Theta_f (undamped design)."""
-    key = str(kind).lower()
-    if key not in _SHAPERS:
-        raise ValueError(f"shaper kind must be one of {sorted(_SHAPERS)}, got {kind!r}")
+def make_shaper(model: ArmModel, thetaf, kind: str = "zvd", **options) -> Shaper:
+    """ZV, ZVD or EI shaper (:data:`~flexopt.trajectories.shaping.SHAPERS`) tuned to the first locked
+    linearised mode at Theta_f (undamped design); ``options``: the kind's own (EI: ``v_tol``, default 0.05)."""
     omega = float(model.locked_frequencies(np.asarray(thetaf, float))[0])
-    return _SHAPERS[key](omega)
+    return design_shaper(kind, omega, **options)
 
 
 def shaped_desired(model: ArmModel, theta0, thetaf, tf: float, kind: str = "zvd",
-                   t0: float = 0.0) -> RigidDesired:
-    """Input-shaped quintic (ZV/ZVD on the first locked mode at Theta_f) ending at ``tf``,
-    with rigid computed torque.  Raises ValueError when the shaper is longer than the motion."""
-    shaper = make_shaper(model, thetaf, kind)
+                   t0: float = 0.0, **options) -> RigidDesired:
+    """Input-shaped quintic (ZV/ZVD/EI on the first locked mode at Theta_f) ending at ``tf``,
+    with rigid computed torque; ``options`` go to the shaper (EI: ``v_tol``).  Raises ValueError
+    when the shaper is longer than the motion."""
+    shaper = make_shaper(model, thetaf, kind, **options)
     traj = shaped_quintic(theta0, thetaf, tf, shaper, t0=t0)
     return RigidDesired(model, traj, name=f"{shaper.name}-shaped", shaper=shaper)
+
+
+# ---------------------------------------------------------------------------- roles
+def _baseline_desired(model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,
+                      atol: float = 1e-10) -> RigidDesired:
+    return rigid_desired(model, trajectory)
+
+
+DESIRED_SOURCES = {"method": method_desired, "baseline": _baseline_desired}
+"""``role -> builder(model, trajectory, rtol, atol)``: how a planned joint trajectory becomes a desired source."""
+
+ROLES = tuple(DESIRED_SOURCES)
+"""The planner roles: ``"method"`` (backward recursion + Eq. 10) and ``"baseline"`` (rigid computed torque)."""
+
+
+def desired_source(role: str, model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,
+                   atol: float = 1e-10):
+    """The desired source of ``trajectory`` for a planner of ``role`` (see :data:`DESIRED_SOURCES`)."""
+    if role not in DESIRED_SOURCES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    return DESIRED_SOURCES[role](model, trajectory, rtol=rtol, atol=atol)
 
 
 # ---------------------------------------------------------------------------- planners
 def method_planner(model: ArmModel, theta0, thetaf, tf: float):
     """Quintic (Sec. 3.2) + backward recursion: the paper's method for slow motion."""
-    return method_desired(model, quintic(theta0, thetaf, tf))
+    return desired_source("method", model, quintic(theta0, thetaf, tf))
 
 
 def rigid_planner(model: ArmModel, theta0, thetaf, tf: float):
     """Quintic + rigid computed torque."""
-    return rigid_desired(model, quintic(theta0, thetaf, tf))
+    return desired_source("baseline", model, quintic(theta0, thetaf, tf))
 
 
 def shaped_planner(model: ArmModel, theta0, thetaf, tf: float):

@@ -13,24 +13,83 @@ planning model:
   ``numpy.random.default_rng(seed)`` so runs are reproducible.
 
 The paper's case is :meth:`Perturbation.paper`.
+
+Perturbed plants are memoised per process (:func:`perturbed_model`, keyed by
+the perturbed :class:`~flexopt.model.links.Arm`), and a plant that differs
+from a known one only in EI or damping reuses its mode shapes
+(:meth:`~flexopt.model.dynamics.ArmModel.with_rigidity`): a run on the
+paper's disturbed plant, or an EI sensitivity curve, builds no mode shapes
+after the first point.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "perturbed_model"]
+
+_MODELS_LOCK = threading.Lock()
+_MODELS: OrderedDict[Arm, ArmModel] = OrderedDict()
+_MODELS_MAX = 64
+
+
+def _remember(arm: Arm, model: ArmModel) -> ArmModel:
+    with _MODELS_LOCK:
+        _MODELS[arm] = model
+        _MODELS.move_to_end(arm)
+        while len(_MODELS) > _MODELS_MAX:
+            _MODELS.popitem(last=False)
+    return model
+
+
+def _recall(arm: Arm) -> ArmModel | None:
+    with _MODELS_LOCK:
+        model = _MODELS.get(arm)
+        if model is not None:
+            _MODELS.move_to_end(arm)
+        return model
+
+
+def perturbed_model(model: ArmModel, arm: Arm) -> ArmModel:
+    """ArmModel of ``arm`` (a perturbed ``model.arm``), memoised per process (last 64 arms).
+
+    When ``arm`` differs from ``model.arm`` (or from an arm already built) only
+    in EI and damping, the model is derived from that one by
+    :meth:`~flexopt.model.dynamics.ArmModel.with_rigidity` (no mode-shape
+    computation); otherwise the mode shapes of the arm with the base EI and
+    damping are built once and the rigidity applied to them.
+    """
+    if arm == model.arm:
+        return model
+    hit = _recall(arm)
+    if hit is not None:
+        return hit
+    if arm.modes != model.arm.modes:
+        return _remember(arm, ArmModel(arm))
+    base_links = tuple(replace(new, EI=old.EI, damping_ratio=old.damping_ratio)
+                       for new, old in zip(arm.links, model.arm.links))
+    base_arm = replace(arm, links=base_links, name=model.arm.name)
+    if base_arm == model.arm:
+        base = model
+    else:
+        base = _recall(base_arm) or _remember(base_arm, ArmModel(base_arm))
+    if base_arm == arm:
+        return base
+    return _remember(arm, base.with_rigidity(arm))
 
 
 def _finite_nonneg(name: str, v: float) -> float:
     v = float(v)
     if not (np.isfinite(v) and v >= 0):
-        raise ValueError(f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
+        raise OptionError(name, f"Perturbation.{name} must be a finite number >= 0, got {v!r}")
     return v
 
 
@@ -39,9 +98,9 @@ def _vector_or_scalar(name: str, v):
         return None
     a = np.asarray(v, dtype=float)
     if a.ndim > 1:
-        raise ValueError(f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
+        raise OptionError(name, f"Perturbation.{name} must be a scalar or a 1-D array, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"Perturbation.{name} must be finite, got {v!r}")
+        raise OptionError(name, f"Perturbation.{name} must be finite, got {v!r}")
     if a.ndim == 0:
         return float(a)
     return tuple(float(x) for x in a)
@@ -101,18 +160,18 @@ class Perturbation:
         for name in ("m_tip_scale", "EI_scale"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"Perturbation.{name} must be a finite number > 0, got {v!r}")
+                raise OptionError(name, f"Perturbation.{name} must be a finite number > 0, got {v!r}")
             object.__setattr__(self, name, v)
         for name in ("noise_theta", "noise_dtheta"):
             object.__setattr__(self, name, _finite_nonneg(name, getattr(self, name)))
         for name in ("dtheta0", "dq0"):
             object.__setattr__(self, name, _vector_or_scalar(name, getattr(self, name)))
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
+            raise OptionError("seed", f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
         if self.plant_damping is not None:
             z = float(self.plant_damping)
             if not (np.isfinite(z) and 0 <= z < 1):
-                raise ValueError(f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
+                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
             object.__setattr__(self, "plant_damping", z)
 
     # ------------------------------------------------------------------ presets
@@ -158,23 +217,30 @@ class Perturbation:
         return out
 
     def plant(self, model: ArmModel) -> ArmModel:
-        """ArmModel of the perturbed arm (``model`` itself when nothing changes)."""
+        """ArmModel of the perturbed arm (``model`` itself when nothing changes); see :func:`perturbed_model`."""
         if not self.changes_parameters:
             return model
-        return ArmModel(self.apply(model.arm))
+        return perturbed_model(model, self.apply(model.arm))
+
+    def check_sizes(self, n: int, ne: int) -> None:
+        """Raise :class:`~flexopt.diagnostics.OptionError` when a vector does not fit n joints, ne elastic
+        coordinates."""
+        if isinstance(self.dtheta0, tuple) and len(self.dtheta0) != n:
+            raise OptionError("dtheta0", f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has "
+                              f"{n} joints", f"{n} joint offsets (rad) or one number")
+        if isinstance(self.dq0, tuple) and len(self.dq0) != ne:
+            raise OptionError("dq0", f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic "
+                              "coordinates", f"{ne} elastic coordinates (n_e = {ne})")
 
     def initial_error(self, model: ArmModel) -> InitialError:
         """Initial joint and elastic errors resolved for ``model``'s sizes (n,), (ne,)."""
         n, ne = model.n, model.ne
+        self.check_sizes(n, ne)
         if isinstance(self.dtheta0, tuple):
-            if len(self.dtheta0) != n:
-                raise ValueError(f"Perturbation.dtheta0 has {len(self.dtheta0)} entries, the arm has {n} joints")
             dth = np.array(self.dtheta0)
         else:
             dth = np.full(n, float(self.dtheta0))
         if isinstance(self.dq0, tuple):
-            if len(self.dq0) != ne:
-                raise ValueError(f"Perturbation.dq0 has {len(self.dq0)} entries, the arm has {ne} elastic coordinates")
             dq = np.array(self.dq0)
         else:
             dq = np.zeros(ne)
@@ -188,3 +254,7 @@ class Perturbation:
         a = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_theta
         b = rng.uniform(-1.0, 1.0, size=(n_samples, n)) * self.noise_dtheta
         return MeasurementNoise(a, b)
+
+
+PRESETS = {"nominal": lambda seed=0: Perturbation(seed=seed), "paper": lambda seed=0: Perturbation.paper(seed=seed)}
+"""Named perturbations (``preset -> factory(seed)``): the nominal plant and the paper's disturbed plant (Sec. 4.2)."""

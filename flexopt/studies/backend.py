@@ -1,10 +1,23 @@
-"""Execution backends: run independent study tasks serially or in worker processes.
+"""Execution backends: run independent study tasks serially, in worker processes, or anywhere else.
 
-A task is a top-level (picklable) function of plain data returning plain data,
-so any executor can run it; a Dask or MPI backend only has to implement
-:class:`Backend`.  ``on_done(index, result)`` is called in the calling process
-as each task finishes (in completion order), which is where the runner
-stores per-point results atomically and advances progress bars.
+A task is a top-level (picklable) function of plain data returning plain data
+(:func:`flexopt.studies.tasks.execute_task`), so any executor can run it.  A
+backend implements :class:`Backend` (``map``, ``close``, context manager) and is
+registered once, by name, with :func:`register_backend`; ``make_backend`` and
+the CLI's ``--backend`` option list the registered names.  ``on_done(index,
+result)`` is called in the calling process as each task finishes (in
+completion order), which is where the runner stores per-point results
+atomically and advances progress bars.
+
+A task whose planner kind is registered in a module the worker has not imported
+carries that module's name (``planner_module``) and imports it: workers that do
+not fork from the study's process (spawn, Dask) find the kind too, provided the
+module is importable there.
+
+A backend that cannot start (e.g. an unreachable Dask scheduler) raises
+:class:`BackendUnavailable` from ``__enter__``, before any task runs or any
+file is written; the CLI turns it into exit code 2.  Factories may accept
+keyword options (``make_backend(..., scheduler=...)``).
 """
 
 from __future__ import annotations
@@ -15,15 +28,31 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
-__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend"]
+__all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
+           "BackendUnavailable"]
 
 OnDone = Callable[[int, Any], None]
 
 
+class BackendUnavailable(RuntimeError):
+    """A backend could not start (missing optional dependency, unreachable scheduler): nothing was run."""
+
+
 class Backend(Protocol):
-    """Maps a picklable function over items; results in input order."""
+    """Maps a picklable function over items; results in input order.  Used as a context manager."""
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any], on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]`` in input order; ``on_done(i, result)`` as each finishes."""
+        ...
+
+    def close(self, cancel: bool = False) -> None:
+        """Release the workers (``cancel``: drop queued tasks)."""
+        ...
+
+    def __enter__(self) -> "Backend":
+        ...
+
+    def __exit__(self, *exc) -> None:
         ...
 
 
@@ -32,6 +61,7 @@ class SerialBackend:
     """Run tasks one after the other in this process (debugging, tiny studies)."""
 
     def close(self, cancel: bool = False) -> None:
+        """Nothing to release."""
         pass
 
     def __enter__(self) -> "SerialBackend":
@@ -41,6 +71,7 @@ class SerialBackend:
         pass
 
     def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]``, one after the other; ``on_done(i, result)`` after each."""
         out = []
         for i, item in enumerate(items):
             r = fn(item)
@@ -55,9 +86,11 @@ class ProcessBackend:
 
     Compiled numba code is the expensive part of a fresh worker (several
     seconds per kernel, per process).  With the ``fork`` start method and
-    ``warmup=True`` (the default on Linux) the first task of every :meth:`map`
-    runs in the calling process, which compiles what the tasks need, and the
-    pool is forked afterwards so that the workers inherit the compiled code.
+    ``warmup=True`` (the default on Linux) the calling process compiles what
+    the tasks need before the pool is forked, so that the workers inherit the
+    compiled code: study tasks (items that carry an ``arm``) are warmed by
+    :func:`flexopt.studies.warm.warm_up` once per arm structure, other items
+    by running the first one here.
     With ``spawn`` each worker compiles (or loads from numba's disk cache) once
     and the pool is reused across calls until :meth:`close`.
 
@@ -68,7 +101,7 @@ class ProcessBackend:
     start_method : {"fork", "spawn", "forkserver"}, optional
         Default: ``fork`` where available, else ``spawn``.
     warmup : bool
-        Run the first task of each map in this process before starting the pool.
+        Compile in this process before the pool forks (study warm-up, or the first task).
     """
 
     def __init__(self, workers: int = 2, start_method: str | None = None, warmup: bool = True):
@@ -83,6 +116,7 @@ class ProcessBackend:
         self.start_method = start_method
         self.warmup = bool(warmup)
         self._pool: ProcessPoolExecutor | None = None
+        self._warmed: set[str] = set()
 
     def __repr__(self) -> str:
         return f"ProcessBackend(workers={self.workers}, start_method={self.start_method!r}, warmup={self.warmup})"
@@ -98,10 +132,11 @@ class ProcessBackend:
         return self._pool
 
     def map(self, fn, items, on_done: OnDone | None = None) -> list:
+        """``[fn(x) for x in items]`` on the worker processes, in input order; ``on_done`` in completion order."""
         items = list(items)
         results: list = [None] * len(items)
         first = 0
-        if items and self.warmup and self._forking:
+        if items and self.warmup and self._forking and not self._warm_study(items):
             results[0] = fn(items[0])  # compiles here; the forked workers inherit it
             if on_done is not None:
                 on_done(0, results[0])
@@ -135,6 +170,20 @@ class ProcessBackend:
             self.close()  # fork afresh next time, after the next warm-up
         return results
 
+    def _warm_study(self, items) -> bool:
+        """Warm this process for the arm structures among study task items; False when there are none."""
+        from .warm import study_warmups, warm_up
+
+        arms = study_warmups(items)
+        for key, arm in arms.items():
+            if key not in self._warmed:
+                try:
+                    warm_up(arm)
+                except Exception:  # noqa: BLE001 - the tasks report their own errors
+                    pass
+                self._warmed.add(key)
+        return bool(arms)
+
     def close(self, cancel: bool = False) -> None:
         """Shut the worker pool down (``cancel``: drop queued tasks)."""
         if self._pool is not None:
@@ -148,13 +197,45 @@ class ProcessBackend:
         self.close(cancel=exc[0] is not None)
 
 
-def make_backend(workers: int | None) -> Backend:
-    """``workers`` <= 1: :class:`SerialBackend`; otherwise a :class:`ProcessBackend`.
+BACKENDS: dict[str, Callable[..., Backend]] = {}
+"""Registered backends: ``name -> factory(workers, **options) -> Backend``."""
 
-    ``None`` means ``min(2, os.cpu_count())``.
+
+def register_backend(name: str) -> Callable:
+    """Decorator: register ``factory(workers: int, **options) -> Backend`` under ``name`` (replacing an earlier one)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a backend name must be an identifier, got {name!r}")
+
+    def deco(factory: Callable[[int], Backend]) -> Callable[[int], Backend]:
+        BACKENDS[name] = factory
+        return factory
+
+    return deco
+
+
+@register_backend("serial")
+def _serial(workers: int) -> Backend:
+    return SerialBackend()
+
+
+@register_backend("process")
+def _process(workers: int) -> Backend:
+    return ProcessBackend(workers=max(1, workers))
+
+
+def make_backend(workers: int | None = None, name: str | None = None, **options) -> Backend:
+    """The backend ``name`` (see :data:`BACKENDS`) with ``workers`` workers.
+
+    Without a name: ``workers`` <= 1 gives :class:`SerialBackend`, otherwise a
+    :class:`ProcessBackend`.  ``workers=None`` means ``min(2, os.cpu_count())``.
+    ``options`` go to the factory (e.g. ``scheduler=`` for ``"dask"``).
     """
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
     if workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
-    return SerialBackend() if workers <= 1 else ProcessBackend(workers=workers)
+    if name is None:
+        name = "serial" if workers <= 1 else "process"
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; registered: {', '.join(BACKENDS)}")
+    return BACKENDS[name](workers, **options)

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from scipy.interpolate import PPoly
+
+from ..numerics.jitcache import njit
 
 __all__ = ["TrajectorySample", "JointTrajectory", "eval_ppoly"]
 
@@ -77,14 +78,17 @@ class JointTrajectory:
     # ------------------------------------------------------------------ properties
     @property
     def t0(self) -> float:
+        """Start of the motion (s)."""
         return float(self._x[0])
 
     @property
     def tf(self) -> float:
+        """End of the motion (s)."""
         return float(self._x[-1])
 
     @property
     def duration(self) -> float:
+        """t_f - t_0 (s)."""
         return self.tf - self.t0
 
     @property
@@ -94,10 +98,12 @@ class JointTrajectory:
 
     @property
     def degree(self) -> int:
+        """Polynomial degree of the pieces."""
         return int(self._c.shape[0]) - 1
 
     @property
     def n_intervals(self) -> int:
+        """Number of polynomial pieces."""
         return int(self._c.shape[1])
 
     @property
@@ -161,7 +167,7 @@ class JointTrajectory:
                 f"intervals={self.n_intervals}, degree={self.degree})")
 
 
-@numba.njit(cache=True)
+@njit
 def eval_ppoly(x, c, t, out_theta, out_dtheta, out_ddtheta):
     """Eq. (9) in compiled code: theta, theta', theta'' of a scipy-layout PPoly at scalar ``t``.
 

@@ -28,7 +28,7 @@ __all__ = [
     "WarningCode", "WarningRecord", "OptionError", "WARNING_CODES", "join_codes", "join_text", "split_codes",
     "DEFLECTION_DESIRED", "DEFLECTION_SIMULATED", "STOPPED_BEFORE_TF", "STOPPED_BEFORE_END", "TORQUE_SATURATED",
     "SAMPLED_LOOP_UNSTABLE", "ZOH_GAIN_BOUND", "BLOW_UP", "INTEGRATOR_FAILED", "SOURCE_FAILED", "NOT_CONVERGED",
-    "RECURSION_DIVERGED", "RECURSION_FAILED",
+    "RECURSION_DIVERGED", "RECURSION_FAILED", "LIMITS_VIOLATED", "NOT_REST_TO_REST", "TF_AT_BOUND",
 ]
 
 
@@ -77,6 +77,12 @@ SOURCE_FAILED = _declare("source_failed", "no plan", "the desired source is not 
 NOT_CONVERGED = _declare("not_converged", "no conv.", "the planner's optimiser did not converge", "iterations")
 RECURSION_DIVERGED = _declare("recursion_diverged", "diverged", "the backward recursion diverged (Remark 2)")
 RECURSION_FAILED = _declare("recursion_failed", "recursion", "the backward recursion failed")
+LIMITS_VIOLATED = _declare("limits_violated", "limits", "the plan leaves a path constraint on the fine-grid check",
+                           "largest relative violation", "tolerated relative violation")
+NOT_REST_TO_REST = _declare("not_rest_to_rest", "J > tol", "the re-run of the plan is not rest-to-rest",
+                            "J (Eq. 14) by backward recursion", "J tolerance")
+TF_AT_BOUND = _declare("tf_at_bound", "t_f bound", "the minimum t_f lies on a bound of its search range",
+                       "t_f (s)", "bound (s)")
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,11 @@ def test_polynomial_penalty_meets_the_deflection_limit(arm1):
     assert not check_constraints(arm1, plain.recursion, pc).satisfied
     pen = OptimalPlanProblem(arm1, TH0, THF, 3.0, 2, constraints=pc).solve("least-squares")
     assert pen.constraints.satisfied, pen.constraints.records()
-    assert pen.penalty < 1e-6 and pen.J < 1e-2 * pen.J_quintic
+    # the quadratic penalty leaves a violation that shrinks with its weight: the rounds raised it until the
+    # fine grid was inside (within its 0.5 % tolerance), and the plan is still far better than the quintic
+    assert pen.penalty_weight >= 1e3 and pen.penalty < 1e-3
+    assert pen.J < 1e-2 * pen.J_quintic
+    assert pen.J >= plain.J  # a binding limit costs
 
 
 # ----------------------------------------------------------------------------- solver outcomes
@@ -122,6 +126,16 @@ def test_infeasible_limits_are_a_status_not_an_error(arm1):
     assert c.status == "infeasible" and not c.success
     assert c.outcome.termination_condition == "infeasible"
     assert "infeasib" in c.message.lower()
+
+
+def test_polynomial_without_a_feasible_tf_is_the_infeasible_status(arm1):
+    """Limits no t_f of the bracket can meet: status 'infeasible' (a value), the search outcome beside it."""
+    pc = PathConstraints(u_max=(0.5, 0.05), deflection_ratio=None)
+    p = polynomial_min_time(arm1, TH0, THF, pc, m=1, tf_bracket=(2.0, 3.0), max_expand=0, maxiter=10)
+    assert p.status == "infeasible" and not p.success and p.search == "no_feasible_tf"
+    assert np.isnan(p.tf) and p.tf_infeasible == 3.0
+    assert [st.feasible for st in p.steps] == [False]
+    assert p.warnings and p.warnings[0].code == "not_converged"
 
 
 def test_max_iterations_and_solver_errors_are_statuses(arm1):
@@ -178,3 +192,99 @@ def test_min_time_collocation_beats_the_polynomial_and_is_verified(arm1, limits,
         np.testing.assert_allclose(s.dtheta, 0.0, atol=1e-8)
     # the mesh record: J by re-run is what stopped the refinement, the mesh used is reported
     assert ref.steps[-1].accepted and ref.nfe == ref.steps[-1].nfe and "LEGENDRE" in ref.mesh
+
+
+# ----------------------------------------------------------------------------- the study layer
+STUDY = """
+name = "min-time-tiny"
+[arm]
+preset = "table1"
+modes = 1
+[motion]
+theta0 = [0.0, 0.0]
+thetaf = [1.5707963267948966, 1.5707963267948966]
+tf = 3.5
+[limits]
+torque = [25.0, 2.5]
+[[planners]]
+name = "min-time"
+kind = "min_time"
+nfe = 8
+max_nfe = 16
+tf_lower = 1.0
+tf_upper = 6.0
+[[planners]]
+name = "limited-3s"
+kind = "collocation"
+free = true
+tf = 3.0
+nfe = 6
+within_limits = true
+deflection_ratio = 0.001
+[[controllers]]
+name = "paper"
+kind = "constant"
+[simulation]
+sample_period = 0.001
+t_after = 0.5
+[[scenarios]]
+name = "nominal"
+[[scenarios]]
+name = "disturbed"
+preset = "paper"
+"""
+
+
+def test_study_min_time_within_the_limits_section(tmp_path):
+    """kind = "min_time" through the registry: [limits] is the planner's torque bound, t_f,min in mintime.csv,
+    the closed loop on both plants runs the min-time plan, the limits are lines on the figures."""
+    from flexopt.reports.figures import build_figures
+    from flexopt.reports.html import html_text
+    from flexopt.studies import SerialBackend, load_results, parse_study, run_study
+
+    ld = parse_study(STUDY, "min-time-tiny.toml")
+    run = run_study(ld, tmp_path / "res", backend=SerialBackend())
+    res = load_results(tmp_path / "res")
+    mt = res.mintime
+    assert list(mt["planner"]) == ["min-time"]
+    row = mt.iloc[0]
+    assert row["status"] == "optimal" and bool(row["verified"]), row.to_dict()
+    assert 1.0 < row["tf_min_s"] < 3.5 and bool(row["constraints_satisfied"])
+    # the [limits] torque is the constraint the planner met (activity <= 1 on the fine grid), and something binds
+    assert row["activity_torque_1"] <= 1 + 5e-3 and abs(row["peak_torque_1"]) <= 25.0 * (1 + 5e-3)
+    assert row["binding_activity"] > 0.98 and isinstance(row["binding_constraint"], str)
+    # closed loop of the min-time plan on the nominal and the disturbed plant
+    s = res.summary
+    mine = s[s["planner"] == "min-time"]
+    assert set(mine["scenario"]) == {"nominal", "disturbed"} and set(mine["status"]) == {"success"}
+    np.testing.assert_allclose(mine["motion_tf_s"], row["tf_min_s"], rtol=1e-9)
+    # infeasible limits at a fixed t_f: a status in the results, not an error of the run
+    lim = s[s["planner"] == "limited-3s"]
+    assert lim.empty or set(lim["solver_status"]) <= {"infeasible", "restoration_failure"}
+    assert not any("limited-3s" in f and "error" in f for f in run.failures)
+    # limits as lines: metadata carries them, the torque and tip figures draw them
+    lm = res.metadata["limits"]
+    assert lm["torque_Nm"] == [25.0, 2.5] and lm["deflection_ratio"] == pytest.approx(0.10)
+    np.testing.assert_allclose(lm["tip_deflection_m"], [0.1005, 0.052])
+    figs = {f.key: f for f in build_figures(res)}
+    torque = next(f for k, f in figs.items() if k.startswith("torques-"))
+    levels = {round(abs(line.get_ydata()[0]), 9) for line in torque.figure.axes[0].get_lines()
+              if line.get_linestyle() == "-."}
+    assert levels == {25.0}
+    tips = next(f for k, f in figs.items() if k.startswith("tips-"))
+    levels = {round(abs(line.get_ydata()[0]), 6) for line in tips.figure.axes[1].get_lines()
+              if line.get_linestyle() == "-."}
+    assert levels == {52.0}  # mm: 10 % of L_2 = 0.52 m
+    html = html_text(res, figures=list(figs.values()))
+    assert "t_f,min within the limits" in html
+
+
+def test_study_min_time_keys_are_checked():
+    from flexopt.studies import StudyError, parse_study
+
+    bad = STUDY.replace("tf_upper = 6.0", "tf_upper = 0.5")
+    with pytest.raises(StudyError, match="tf_lower"):
+        parse_study(bad, "bad.toml")
+    bad = STUDY.replace("within_limits = true", "within_limits = true\ntorque_rate = [1.0, 2.0, 3.0]")
+    with pytest.raises(StudyError, match="torque_rate"):
+        parse_study(bad, "bad.toml")

@@ -65,6 +65,7 @@ __all__ = [
     "check_constraints",
     "add_path_constraints",
     "constraint_multipliers",
+    "unenforced_limit_kinds",
 ]
 
 #: the constraint kinds, in the order of every table
@@ -138,6 +139,24 @@ class PathConstraints:
                 raise ValueError(f"PathConstraints.margin must be in [0, 0.5), got {self.margin!r}")
             mg[k] = v
         object.__setattr__(self, "margin", mg)
+
+    @classmethod
+    def from_limits(cls, limits=None, *, deflection_ratio: float | None = VALIDITY_THRESHOLD, du_max=None,
+                    theta_min=None, theta_max=None, margin: float | dict = 0.0) -> "PathConstraints":
+        """The path constraints of a study's ``[limits]`` (a :class:`~flexopt.control.limits.JointLimits`).
+
+        ``limits.torque`` -> ``u_max``, ``limits.velocity`` -> ``dtheta_max``: the
+        same declaration the export checks, so a plan and its export obey one set
+        of numbers.  The model-validity limit (``deflection_ratio``), the torque
+        rate and the joint-angle range are planner keys (they have no export
+        check).  ``limits.acceleration`` and ``limits.jerk`` are not path
+        constraints of the planners (the export checks them); see
+        :func:`unenforced_limit_kinds`.
+        """
+        u = getattr(limits, "torque", None) if limits is not None else None
+        v = getattr(limits, "velocity", None) if limits is not None else None
+        return cls(u_max=u, deflection_ratio=deflection_ratio, theta_min=theta_min, theta_max=theta_max,
+                   dtheta_max=v, du_max=du_max, margin=margin)
 
     @classmethod
     def none(cls) -> "PathConstraints":
@@ -335,6 +354,19 @@ class ConstraintReport:
                  "violation": r.violation, "relative_violation": r.relative_violation, "multiplier": r.multiplier}
                 for r in self.rows]
 
+    def summary(self) -> dict:
+        """Flat scalars for a table row: ``constraints_satisfied``, ``worst_violation``, the binding row
+        (``binding_constraint``, ``binding_activity``, ``binding_multiplier``) and ``activity_<kind>_<i>`` per row."""
+        b = self.binding
+        out = {"constraints_satisfied": bool(self.satisfied), "worst_violation": float(self.worst_violation),
+               "binding_constraint": b.name if b is not None else None,
+               "binding_activity": float(b.activity) if b is not None else None,
+               "binding_multiplier": (float(b.multiplier) if b is not None and b.multiplier is not None else None)}
+        for r in self.rows:
+            out[f"activity_{r.kind}_{r.index + 1}"] = float(r.activity)
+            out[f"peak_{r.kind}_{r.index + 1}"] = float(r.peak)
+        return out
+
     def with_multipliers(self, multipliers: dict | None) -> "ConstraintReport":
         """The same report with ``multiplier`` filled from ``{(kind, index): value}``."""
         if not multipliers:
@@ -509,3 +541,11 @@ def constraint_multipliers(m, objective_scale: float = 1.0) -> dict[tuple[str, i
             tot += abs(dual.get(c, 0.0) or 0.0) * abs(float(pyo.value(per)))
         out[key] = float(objective_scale) * tot
     return out
+
+
+def unenforced_limit_kinds(limits) -> tuple[str, ...]:
+    """The kinds of a :class:`~flexopt.control.limits.JointLimits` that :meth:`PathConstraints.from_limits` does not
+    turn into path constraints (acceleration, jerk): the export checks them, the planners do not."""
+    if limits is None:
+        return ()
+    return tuple(k for k in limits.kinds if k not in ("torque", "velocity"))

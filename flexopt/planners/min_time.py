@@ -142,6 +142,7 @@ __all__ = [
     "plan_min_time",
     "BisectionStep",
     "PolynomialMinTimeResult",
+    "BISECTION_OUTCOMES",
     "polynomial_min_time",
     "rest_to_rest_error",
 ]
@@ -203,6 +204,31 @@ class MinTimeResult(PlannerResult):
         """Optimal, rest-to-rest by the re-run (J_recursion <= J_tol) and inside the limits on the fine grid."""
         return (self.success and self.J_recursion <= self.J_tol
                 and (self.constraints is None or self.constraints.satisfied))
+
+    def record(self) -> dict:
+        """Scalars for the study tables: t_f,min, the verdict, the mesh, the fine-grid check's summary."""
+        out = {"tf_min": self.tf, "verified": self.verified, "mesh": f"{self.nfe} x {self.ncp} {self.scheme}"}
+        out.update(super().record())
+        return out
+
+    @property
+    def warnings(self):
+        """``not_converged`` (Ipopt), ``not_rest_to_rest`` (the re-run's J above J_tol), ``limits_violated``
+        (the fine-grid check), ``tf_at_bound`` (t_f on a bound of ``tf_bounds``): values, not prose."""
+        from ..diagnostics import LIMITS_VIOLATED, NOT_REST_TO_REST, TF_AT_BOUND, WarningRecord
+
+        w = list(super().warnings)
+        if not self.J_recursion <= self.J_tol:
+            w.append(WarningRecord(NOT_REST_TO_REST, self.J_recursion if np.isfinite(self.J_recursion) else None,
+                                   self.J_tol, f"re-run J = {self.J_recursion:.3g} > {self.J_tol:g}"))
+        c = self.constraints
+        if c is not None and not c.satisfied:
+            w.append(WarningRecord(LIMITS_VIOLATED, c.worst_violation, c.rtol,
+                                   f"fine-grid check: {c.binding.name if c.binding else '?'} violated by "
+                                   f"{100 * c.worst_violation:.2g} % of its limit"))
+        if self.tf_at_bound:
+            w.append(WarningRecord(TF_AT_BOUND, self.tf, None, f"t_f = {self.tf:g} s is on a bound of tf_bounds"))
+        return tuple(w)
 
     @property
     def termination_condition(self) -> str:
@@ -456,35 +482,82 @@ class BisectionStep:
     seconds: float
 
 
+#: how the bisection ended (``PolynomialMinTimeResult.search``) and the planner status it maps to
+BISECTION_OUTCOMES = {"bracketed": "converged", "feasible_at_lower_bound": "converged", "no_feasible_tf": "infeasible"}
+
+
 @dataclass(frozen=True)
-class PolynomialMinTimeResult:
+class PolynomialMinTimeResult(PlannerResult):
     """t_f,min of the Eq. (15) polynomial planner by bisection (see :func:`polynomial_min_time`).
 
     ``tf`` is the smallest feasible t_f found (NaN when none is feasible up to
     the bracket's top), ``tf_infeasible`` the largest infeasible one below it
-    (the bracket ``[tf_infeasible, tf]`` has width <= ``tf_tol`` on success);
-    ``plan`` the feasible plan at ``tf``.  ``status``: "converged",
-    "no_feasible_tf" or "feasible_at_lower_bound".
+    (the bracket ``[tf_infeasible, tf]`` has width <= ``tf_tol`` when
+    bracketed); ``plan`` the feasible plan at ``tf`` (the last plan tried when
+    none is feasible).  ``search`` (a value of :data:`BISECTION_OUTCOMES`):
+    "bracketed", "feasible_at_lower_bound" (t_f,min <= the bracket's lower end)
+    or "no_feasible_tf"; ``status`` is "converged" for the first two, "infeasible"
+    for the last (the limits cannot be met up to the top of the bracket: a
+    finding, not an error).  ``J``, ``trajectory``: those of ``plan``.
     """
 
-    status: str
+    search: str
     tf: float
     tf_infeasible: float
-    plan: PlanResult | None
-    steps: tuple[BisectionStep, ...]
+    plan: PlanResult | None = field(repr=False)
+    steps: tuple[BisectionStep, ...] = field(repr=False)
     m: int
     J_tol: float
-    seconds: float
+    method: str = "min-time-polynomial"
 
     @property
     def success(self) -> bool:
-        """True when the bisection bracketed t_f,min to ``tf_tol``."""
+        """True when a feasible t_f was found (bracketed, or feasible at the lower end)."""
         return self.status == "converged"
+
+    @property
+    def verified(self) -> bool:
+        """A feasible plan: J by recursion <= J_tol and the fine-grid check passes (how the bisection decides)."""
+        return self.success and self.plan is not None
 
     @property
     def constraints(self) -> ConstraintReport | None:
         """The fine-grid check of the plan at t_f,min."""
         return self.plan.constraints if self.plan is not None else None
+
+    @property
+    def recursion(self):
+        """The backward recursion of the plan at t_f,min."""
+        return self.plan.recursion if self.plan is not None else None
+
+    def record(self) -> dict:
+        """Scalars for the study tables: t_f,min, the bracket, the fine-grid check's summary."""
+        out = {"tf_min": self.tf, "tf_infeasible": self.tf_infeasible, "verified": self.verified,
+               "n_bisection_steps": len(self.steps)}
+        out.update(super().record())
+        return out
+
+    @property
+    def warnings(self):
+        """``not_converged`` when no feasible t_f was found, ``tf_at_bound`` when t_f,min is at the bracket's lower end."""
+        from ..diagnostics import TF_AT_BOUND, WarningRecord
+
+        w = tuple(super().warnings)
+        if self.search == "feasible_at_lower_bound":
+            w += (WarningRecord(TF_AT_BOUND, self.tf, self.tf,
+                                f"feasible at the bracket's lower end t_f = {self.tf:g} s: t_f,min may be lower"),)
+        return w
+
+
+def _poly_result(search, tf, tf_inf, plan, steps, m, J_tol, seconds) -> PolynomialMinTimeResult:
+    status = BISECTION_OUTCOMES[search]
+    msg = {"bracketed": f"t_f,min in ({tf_inf:.6g}, {tf:.6g}] s",
+           "feasible_at_lower_bound": f"feasible at the lower end t_f = {tf:.6g} s",
+           "no_feasible_tf": f"no feasible t_f up to {tf_inf:.6g} s"}[search]
+    J = float(plan.J) if plan is not None else float("nan")
+    return PolynomialMinTimeResult(status, msg, J, J, plan.trajectory if plan is not None else None,
+                                   sum(st_.n_recursions for st_ in steps), float(seconds), search, float(tf),
+                                   float(tf_inf), plan, tuple(steps), int(m), float(J_tol))
 
 
 def polynomial_min_time(model, theta0, thetaf, constraints: PathConstraints | None = None, m: int = 5,
@@ -533,13 +606,12 @@ def polynomial_min_time(model, theta0, thetaf, constraints: PathConstraints | No
         ok_hi, plan_hi = attempt(hi, plan_hi.B)
         expand += 1
     if not ok_hi:
-        return PolynomialMinTimeResult("no_feasible_tf", float("nan"), hi, None, tuple(steps), m, J_tol,
-                                       time.perf_counter() - start)
+        return _poly_result("no_feasible_tf", float("nan"), hi, plan_hi, steps, m, J_tol, time.perf_counter() - start)
     B_best = plan_hi.B
     ok_lo, plan_lo = attempt(lo, B_best)
     if ok_lo:
-        return PolynomialMinTimeResult("feasible_at_lower_bound", lo, float("nan"), plan_lo, tuple(steps), m, J_tol,
-                                       time.perf_counter() - start)
+        return _poly_result("feasible_at_lower_bound", lo, float("nan"), plan_lo, steps, m, J_tol,
+                            time.perf_counter() - start)
     best = plan_hi
     while hi - lo > tf_tol:
         mid = 0.5 * (lo + hi)
@@ -548,4 +620,4 @@ def polynomial_min_time(model, theta0, thetaf, constraints: PathConstraints | No
             hi, best, B_best = mid, plan, plan.B
         else:
             lo = mid
-    return PolynomialMinTimeResult("converged", hi, lo, best, tuple(steps), m, J_tol, time.perf_counter() - start)
+    return _poly_result("bracketed", hi, lo, best, steps, m, J_tol, time.perf_counter() - start)

@@ -81,6 +81,12 @@ class PlannerResult:
         """Same as :attr:`success`."""
         return self.success
 
+    def record(self) -> dict:
+        """Further plain scalars of this result for the study tables: the fine-grid check's summary
+        (:meth:`~flexopt.planners.constraints.ConstraintReport.summary`) when the result has ``constraints``."""
+        c = getattr(self, "constraints", None)
+        return c.summary() if c is not None and hasattr(c, "summary") else {}
+
     @property
     def warnings(self) -> tuple[WarningRecord, ...]:
         """The plan's warnings: ``not_converged`` when the optimiser found no usable optimum."""

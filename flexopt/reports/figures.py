@@ -34,7 +34,7 @@ from ..studies.results import StudyResults
 
 __all__ = ["ReportFigure", "build_figures", "report_figure", "FIGURES", "joint_motion_figure", "tip_deflection_figure",
            "torque_figure", "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "crosscheck_figure",
-           "figure_png", "summary_columns", "crosscheck_columns", "format_value", "warning_flag", "line_labels",
+           "figure_png", "summary_columns", "crosscheck_columns", "min_time_columns", "format_value", "warning_flag", "line_labels",
            "run_label", "cell_text"]
 
 _STYLE = {"font.size": 9}
@@ -122,8 +122,24 @@ def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigu
                         "Desired (continuous) and actual (dashed) joint angles; the dotted line marks t_f.", fig)
 
 
-def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
-    """Simulated (continuous) and desired (dotted) tip deflection w_i(L_i) of every link (Figs. 7-8, 21-22)."""
+def _limit_lines(ax, bound, scale: float = 1.0, label: str = "limit") -> None:
+    """+-bound as red dash-dotted lines (a declared limit), nothing when the bound is None or not finite."""
+    if bound is None or not math.isfinite(float(bound)):
+        return
+    for sgn in (1.0, -1.0):
+        ax.axhline(sgn * scale * float(bound), color="#b22222", lw=0.9, ls="-.", label=label if sgn > 0 else None)
+
+
+def _limit(limits: dict | None, key: str, i: int):
+    v = (limits or {}).get(key)
+    return None if v is None or i >= len(v) else v[i]
+
+
+def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None) -> ReportFigure:
+    """Simulated (continuous) and desired (dotted) tip deflection w_i(L_i) of every link (Figs. 7-8, 21-22).
+
+    ``limits`` (the results' ``metadata["limits"]``): ``tip_deflection_m`` per link drawn as +-lines.
+    """
     n = _n_joints(g)
     fig, axes = _fig(n)
     g = _lined(g)
@@ -136,6 +152,9 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFi
             d = _series(gp, "tip_d", i + 1)
             if not d.empty and np.any(np.abs(d["value"].to_numpy()) > 0):
                 ax.plot(d["t"], 1e3 * d["value"], color=colors[planner], lw=0.9, ls=":")
+        delta = (limits or {}).get("deflection_ratio")
+        _limit_lines(ax, _limit(limits, "tip_deflection_m", i), 1e3,
+                     f"±{100 * delta:g} % L (validity limit)" if delta else "limit")
         _tf_line(ax, tf)
         ax.set_ylabel(f"w{i + 1}(L{i + 1}) [mm]")
         ax.grid(alpha=0.3)
@@ -144,11 +163,13 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFi
     fig.suptitle(f"Tip deflection, {_case(tf, scenario)}")
     return ReportFigure(f"tips-tf{tf:g}-{scenario}", f"Tip deflection ({_case(tf, scenario)})",
                         "Simulated tip deflection of each link (continuous) and the desired one from the backward "
-                        "recursion (dotted); after t_f the residual vibration.", fig)
+                        "recursion (dotted); after t_f the residual vibration."
+                        + (" Dash-dotted: the declared deflection limit ±δ L_i." if _limit(limits, "tip_deflection_m", 0)
+                           is not None else ""), fig)
 
 
-def torque_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
-    """Applied closed-loop joint torques (Figs. 9-10, 23-24)."""
+def torque_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None) -> ReportFigure:
+    """Applied closed-loop joint torques (Figs. 9-10, 23-24); ``limits["torque_Nm"]`` drawn as +-lines."""
     n = _n_joints(g)
     fig, axes = _fig(n)
     g = _lined(g)
@@ -158,6 +179,7 @@ def torque_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
         for planner, gp in g.groupby("line", sort=False):
             a = _series(gp, "u", i + 1)
             ax.plot(a["t"], a["value"], color=colors[planner], lw=1.1, label=planner)
+        _limit_lines(ax, _limit(limits, "torque_Nm", i), 1.0, "[limits] torque")
         _tf_line(ax, tf)
         ax.set_ylabel(f"u{i + 1} [N m]")
         ax.grid(alpha=0.3)
@@ -165,7 +187,9 @@ def torque_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"Closed-loop torques, {_case(tf, scenario)}")
     return ReportFigure(f"torques-tf{tf:g}-{scenario}", f"Closed-loop torques ({_case(tf, scenario)})",
-                        "u = u_ff + K(t) e (Eq. 13), sampled with zero-order hold.", fig)
+                        "u = u_ff + K(t) e (Eq. 13), sampled with zero-order hold."
+                        + (" Dash-dotted: the declared torque limit ([limits] torque, the planners' bound on u_ff)."
+                           if _limit(limits, "torque_Nm", 0) is not None else ""), fig)
 
 
 def _scheduled_runs(ts: pd.DataFrame, summary: pd.DataFrame | None) -> set:
@@ -404,9 +428,11 @@ def _run_figures(res: StudyResults) -> list[ReportFigure]:
         return []
     ts = ts.assign(line=line_labels(ts))
     out = []
+    limits = res.metadata.get("limits")
     for (tf, scenario), g in ts.groupby(["tf_s", "scenario"], sort=False):
-        out += [joint_motion_figure(g, float(tf), str(scenario)), tip_deflection_figure(g, float(tf), str(scenario)),
-                torque_figure(g, float(tf), str(scenario))]
+        out += [joint_motion_figure(g, float(tf), str(scenario)),
+                tip_deflection_figure(g, float(tf), str(scenario), limits),
+                torque_figure(g, float(tf), str(scenario), limits)]
     return out
 
 
@@ -491,6 +517,16 @@ def warning_flag(rec: dict) -> str:
         if tag not in tags:
             tags.append(tag)
     return "⚠ " + ", ".join(tags)
+
+
+def min_time_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """(column, header) pairs of the report's t_f,min table (``mintime.csv``), those present in ``df``."""
+    cols = [("planner", "planner"), ("method", "method"), ("status", "status"), ("verified", "verified"),
+            ("tf_min_s", "t_f,min [s]"), ("tf_infeasible_s", "infeasible at [s]"),
+            ("binding_constraint", "binding"), ("binding_activity", "activity"),
+            ("binding_multiplier", "multiplier [s/unit]"), ("worst_violation", "worst rel. violation"),
+            ("J", "J (re-run)"), ("mesh", "mesh"), ("warning_codes", "warnings"), ("plan_seconds", "plan [s]")]
+    return [(c, h) for c, h in cols if c in df.columns]
 
 
 def crosscheck_columns(df: pd.DataFrame) -> list[tuple[str, str]]:

@@ -9,7 +9,7 @@ import jinja2
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
-from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, format_value,
+from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, min_time_columns, format_value,
                       run_label, summary_columns, warning_flag)
 
 __all__ = ["render_html", "html_text"]
@@ -67,6 +67,19 @@ def _crosscheck_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
     return headers, rows
 
 
+def _min_time_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
+    """Headers and rows of the t_f,min table (mintime.csv)."""
+    df = res.mintime
+    if df.empty:
+        return [], []
+    cols = min_time_columns(df)
+    text = {"planner", "method", "status", "binding_constraint", "mesh", "warning_codes"}
+    headers = [{"label": h, "text": c in text} for c, h in cols]
+    rows = [[{"text": cell_text(rec, c), "css": "text" if c in text else ""} for c, _ in cols]
+            for rec in df.to_dict("records")]
+    return headers, rows
+
+
 def _info(res: StudyResults) -> list[tuple[str, str]]:
     m = res.metadata
     out = [("study", m.get("study", {}).get("name", "")), ("study file", m.get("study", {}).get("file", "")),
@@ -98,6 +111,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
     figures = build_figures(res) if figures is None else figures
     headers, rows, warnings = _rows(res)
     xc_headers, xc_rows = _crosscheck_rows(res)
+    mt_headers, mt_rows = _min_time_rows(res)
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
@@ -107,7 +121,8 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
         headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
-        xc_headers=xc_headers, xc_rows=xc_rows,
+        xc_headers=xc_headers, xc_rows=xc_rows, mt_headers=mt_headers, mt_rows=mt_rows,
+        limits=m.get("limits"),
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
     )

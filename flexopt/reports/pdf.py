@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
-from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, run_label,
+from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, min_time_columns, run_label,
                       summary_columns, warning_flag)
 
 __all__ = ["render_pdf"]
@@ -125,6 +125,28 @@ def _crosscheck_page(res: StudyResults) -> Figure | None:
     return fig
 
 
+def _min_time_page(res: StudyResults) -> Figure | None:
+    """The t_f,min table (mintime.csv) on one page."""
+    df = res.mintime
+    if df.empty:
+        return None
+    cols = min_time_columns(df)
+    fig = _page()
+    fig.text(0.03, 0.95, "Minimum time: t_f,min within the limits", fontsize=12, weight="bold")
+    ax = fig.add_axes((0.02, 0.45, 0.96, 0.45))
+    ax.axis("off")
+    cells = [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")]
+    tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols], loc="upper center",
+                   cellLoc="right")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(6.5)
+    tab.auto_set_column_width(list(range(len(cols))))
+    tab.scale(1.0, 1.6)
+    fig.text(0.03, 0.4, "verified: optimal, the re-run (backward recursion) rest-to-rest and every limit met on the "
+             "fine grid; binding: largest Ipopt multiplier (polynomial: largest activity).", fontsize=7, wrap=True)
+    return fig
+
+
 def _figure_page(f: ReportFigure) -> Figure:
     fig = f.figure
     fig.set_size_inches(_A4_LANDSCAPE[0] * 0.9, min(fig.get_size_inches()[1], _A4_LANDSCAPE[1]))
@@ -143,6 +165,9 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
         xc = _crosscheck_page(res)
         if xc is not None:
             pdf.savefig(xc)
+        mt = _min_time_page(res)
+        if mt is not None:
+            pdf.savefig(mt)
         for f in figures:
             pdf.savefig(_figure_page(f))
     atomic_write_bytes(path, buf.getvalue())

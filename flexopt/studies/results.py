@@ -9,6 +9,7 @@ Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
     sweep.csv              one row per (t_f, series): the Fig. 3 |e|^2 curve and closed-loop points
     plans.csv              planned joint trajectories (long format) of every planner (and the variants' other m)
     crosschecks.csv        collocation against its cross_check partner: J, J~, B and trajectory differences
+    mintime.csv            one row per minimum-time plan: t_f,min, status, binding constraint, fine-grid check
     points/plan/*.json     per-plan results   } cached by a hash of the task's configuration:
     points/run/*.json      per-run results    } a re-run recomputes only missing points
     sweep/points/*.json    per-sweep-point results
@@ -37,7 +38,7 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "load_results", "to_jsonable",
-    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "METADATA", "STUDY_COPY",
 ]
 
 SUMMARY = "summary.csv"
@@ -45,6 +46,7 @@ TIMESERIES = "timeseries.csv"
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
+MINTIME = "mintime.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 
@@ -196,6 +198,7 @@ class StudyResults:
     plans: pd.DataFrame
     study_text: str = ""
     crosschecks: pd.DataFrame = field(default_factory=pd.DataFrame)
+    mintime: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     @property
     def name(self) -> str:
@@ -246,5 +249,5 @@ def load_results(root: str | Path) -> StudyResults:
     return StudyResults(
         root=root, metadata=meta, summary=_read_csv(root / SUMMARY), timeseries=_read_csv(root / TIMESERIES),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
-        crosschecks=_read_csv(root / CROSSCHECKS),
+        crosschecks=_read_csv(root / CROSSCHECKS), mintime=_read_csv(root / MINTIME),
     )

@@ -41,7 +41,7 @@ import pandas as pd
 from .. import __version__
 from . import tables
 from .backend import Backend, SerialBackend
-from .results import CROSSCHECKS, METADATA, PLANS, STUDY_COPY, SUMMARY, SWEEP, TIMESERIES, ResultStore, to_jsonable
+from .results import CROSSCHECKS, METADATA, MINTIME, PLANS, STUDY_COPY, SUMMARY, SWEEP, TIMESERIES, ResultStore, to_jsonable
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
 
@@ -151,7 +151,8 @@ class _Job:
 
 def _common(study: Study) -> dict:
     return {"arm": study.arm.model_dump(mode="json"), "theta0": list(study.motion.theta0),
-            "thetaf": list(study.motion.thetaf), "rtol": study.simulation.rtol, "atol": study.simulation.atol}
+            "thetaf": list(study.motion.thetaf), "rtol": study.simulation.rtol, "atol": study.simulation.atol,
+            "limits": study.limits.model_dump(mode="json")}
 
 
 @lru_cache(maxsize=4)
@@ -265,7 +266,7 @@ def _plan_jobs(study: Study, common: dict) -> list[_Job]:
                 payload = {**common, "task": "plan", "tf": tf, **pl}
                 name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
                 key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
-                           common["rtol"], common["atol"])
+                           common["rtol"], common["atol"], *([common["limits"]] if q.uses_limits else []))
                 jobs.append(_Job("points/plan", name, key, payload,
                                  meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
                                        "cost": q.cost_hint(*_sizes(study))}))
@@ -338,7 +339,7 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
             payload = {**common, "task": "sweep", "what": "closed_loop", "tf": tf, **pl,
                        "controller": ctrl, "simulation": sim, "scenario": scd}
             key = _key("sweep-cl", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"], ctrl, sim,
-                       scd, common["rtol"], common["atol"])
+                       scd, common["rtol"], common["atol"], *([common["limits"]] if p.uses_limits else []))
             jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
                              meta={"tf": tf, "series": name, "kind": p.kind, "role": p.role, "scenario": sc.name,
                                    **_controller_meta(c, sim),
@@ -451,6 +452,10 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         store.write_csv(TIMESERIES, tables.timeseries_table(runs), float_format="%.7g")
         store.write_csv(PLANS, tables.plans_table(plans))
         store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
+        mt = tables.min_time_table(plans)
+        if not mt.empty:
+            store.write_csv(MINTIME, mt)
+            files.append(MINTIME)
         files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
     if "sweep" in parts:
         grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
@@ -476,6 +481,20 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
                     critical_tf=critical.get("critical_tf"), files=tuple(files), summary=summary)
 
 
+def _limits_meta(study: Study) -> dict:
+    """The limits the report draws as lines: ``[limits]`` torque per joint (N m) and the smallest tip-deflection
+    bound delta L_i (m) of the planners that plan within limits (None when not declared)."""
+    n = len(study.motion.theta0)
+    lim = study.limits.build()
+    torque = lim.vector("torque", n) if lim.torque is not None else None
+    ratios = [float(p.deflection_ratio) for p in study.planners
+              if getattr(p, "constrained", False) and getattr(p, "deflection_ratio", None) is not None]
+    lengths = [float(link.length) for link in study.arm.build().links]
+    delta = min(ratios) if ratios else None
+    return {"torque_Nm": None if torque is None else [float(x) for x in torque], "deflection_ratio": delta,
+            "tip_deflection_m": None if delta is None else [delta * L for L in lengths]}
+
+
 def _metadata(loaded: LoadedStudy, store: ResultStore, command, parts, counts, timings, failures, critical) -> dict:
     import json
 
@@ -497,6 +516,7 @@ def _metadata(loaded: LoadedStudy, store: ResultStore, command, parts, counts, t
         "versions": _versions(),
         "code_hash": code_hash(),
         "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
+        "limits": _limits_meta(study),
         "ipopt_version": _ipopt_version(),
         "platform": platform.platform(),
         "seeds": {"simulation": study.simulation.seed,

@@ -10,6 +10,8 @@
 ``sweep.csv``      the Fig. 3 |e|^2 curve and the sweep's closed-loop points
 ``crosschecks.csv`` collocation against its ``cross_check`` partner: J, J~,
                    the B difference, the trajectory difference
+``mintime.csv``    one row per minimum-time plan: t_f,min, status, the
+                   binding constraint, the fine-grid check, the mesh
 =================  ===========================================================
 
 Each function takes the runner's jobs (objects with ``name``, ``meta`` and
@@ -30,7 +32,7 @@ import pandas as pd
 from ..diagnostics import WarningRecord, join_codes, join_text
 from .tasks import trajectory_from_data
 
-__all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table",
+__all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table",
            "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
 
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
@@ -69,6 +71,7 @@ def summary_table(runs: list) -> pd.DataFrame:
             "point_key": j.key or None,
         }
         metrics = dict(r["metrics"] or {})
+        row["motion_tf_s"] = metrics.get("tf_s")  # the plan's own duration (t_f,min for a min_time plan)
         for key in ("tf_s", "warnings", "warning_codes"):
             metrics.pop(key, None)
         row.update(metrics)
@@ -133,6 +136,37 @@ def plans_table(plans: list) -> pd.DataFrame:
     if not parts:
         return pd.DataFrame(columns=_PLAN_COLUMNS)
     return pd.concat(parts, ignore_index=True)
+
+
+_MT_COLUMNS = ["planner", "method", "tf_s", "status", "verified", "tf_min_s", "tf_infeasible_s", "binding_constraint",
+               "binding_activity", "binding_multiplier", "constraints_satisfied", "worst_violation", "J", "mesh",
+               "iterations", "warning_codes", "plan_seconds"]
+
+
+def min_time_table(plans: list) -> pd.DataFrame:
+    """One row per plan with a ``tf_min`` (the ``min_time`` planners): the t_f,min table of the report.
+
+    ``tf_s`` is the entry's t_f (the warm start, or the top of the bisection bracket), ``tf_min_s`` the result;
+    ``tf_infeasible_s`` the largest t_f found infeasible (bisection); ``activity_<kind>_<i>`` (1 = on the
+    limit) and ``peak_<kind>_<i>`` come from the fine-grid check.
+    """
+    rows = []
+    for j in plans:
+        r = _point(j.result)
+        if r["tf_min"] is None and j.meta["kind"] != "min_time":
+            continue
+        row = {"planner": j.meta["planner"], "method": r["method"], "tf_s": j.meta["tf"],
+               "status": r["solver_status"] or r["status"], "verified": r["verified"], "tf_min_s": r["tf_min"],
+               "tf_infeasible_s": r["tf_infeasible"], "binding_constraint": r["binding_constraint"],
+               "binding_activity": r["binding_activity"], "binding_multiplier": r["binding_multiplier"],
+               "constraints_satisfied": r["constraints_satisfied"], "worst_violation": r["worst_violation"],
+               "J": r["J"], "mesh": r["mesh"], "iterations": r["iterations"],
+               "warning_codes": join_codes(_warnings(r)), "plan_seconds": r["seconds"]}
+        row.update({k: v for k, v in r.items() if k.startswith(("activity_", "peak_"))})
+        rows.append(row)
+    if not rows:
+        return pd.DataFrame(columns=_MT_COLUMNS)
+    return pd.DataFrame(rows)
 
 
 _XC_COLUMNS = ["planner", "partner", "kind", "partner_kind", "tf_s", "m", "status", "partner_status", "J", "partner_J",

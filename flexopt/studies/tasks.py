@@ -142,6 +142,9 @@ def plan_record(result) -> dict:
         v = getattr(result, f.name)
         if f.name not in out and f.name not in ("status", "message", "seconds") and _scalar(v):
             out[f.name] = v
+    for k, v in result.record().items():
+        if k not in out and (v is None or _scalar(v)):
+            out[k] = v
     return out
 
 
@@ -160,8 +163,13 @@ def plan_task(task: dict) -> dict:
         spec = planner_from_data(task["planner"], task.get("planner_module"))
         model = model_of(task["arm"])
         rtol, atol = float(task["rtol"]), float(task["atol"])
+        limits = None
+        if spec.uses_limits and task.get("limits") is not None:
+            from ..control.limits import JointLimits
+
+            limits = JointLimits(**{k: tuple(v) if isinstance(v, list) else v for k, v in task["limits"].items()})
         problem = PlanProblem(model, np.asarray(task["theta0"], float), np.asarray(task["thetaf"], float),
-                              float(task["tf"]), rtol, atol)
+                              float(task["tf"]), rtol, atol, limits)
         head = {"kind": spec.kind, "role": spec.role}
         try:
             result = spec.plan(problem)

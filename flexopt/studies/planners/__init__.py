@@ -8,6 +8,7 @@ kind               role      module
 ``collocation``    method    :mod:`.collocation` (Eq. 16 by pyomo.dae + Ipopt)
 ``rigid``          baseline  :mod:`.rigid` (rigid computed torque)
 ``shaped``         baseline  :mod:`.shaped` (ZV/ZVD input shaping)
+``min_time``       method    :mod:`.min_time` (shortest t_f within [limits], issue 12)
 =================  ========  ====================================================
 
 A new kind is one module with one :func:`register_planner` class, imported here
@@ -16,8 +17,10 @@ A new kind is one module with one :func:`register_planner` class, imported here
 
 from .base import (ROLES, PlannerEntry, PlannerSpec, PlanNotApplicable, PlanProblem, planner_class,
                    planner_from_data, planner_kinds, register_planner)
-from . import quintic, optimal, collocation, rigid, shaped  # noqa: E402,F401  (registration order = docs order)
+from . import quintic, optimal, collocation, rigid, shaped, min_time  # noqa: E402,F401  (registration order = docs order)
 from .collocation import CollocationPlanner
+from .limits import LimitsKeys
+from .min_time import MinTimePlanner
 from .optimal import OptimalPlanner
 from .quintic import QuinticPlanner
 from .rigid import RigidPlanner
@@ -26,5 +29,5 @@ from .shaped import ShapedPlan, ShapedPlanner
 __all__ = [
     "ROLES", "PlannerEntry", "PlannerSpec", "PlanNotApplicable", "PlanProblem", "planner_class", "planner_from_data",
     "planner_kinds", "register_planner", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner", "RigidPlanner",
-    "ShapedPlanner", "ShapedPlan",
+    "ShapedPlanner", "ShapedPlan", "MinTimePlanner", "LimitsKeys",
 ]

@@ -54,6 +54,8 @@ class PlanProblem:
 
     ``rtol``, ``atol`` are the backward recursion's tolerances of the study
     (``[simulation]``); a planner that integrates Eq. (11) uses them.
+    ``limits`` is the study's ``[limits]`` (a :class:`~flexopt.control.limits.JointLimits`)
+    for a planner that plans within limits (:attr:`PlannerSpec.uses_limits`), else None.
     """
 
     model: ArmModel
@@ -62,6 +64,7 @@ class PlanProblem:
     tf: float
     rtol: float
     atol: float
+    limits: Any = None
 
 
 class PlanNotApplicable(Exception):
@@ -93,6 +96,11 @@ class PlannerSpec(Named):
         Raise :class:`PlanNotApplicable` when the planner does not apply.
         """
         raise NotImplementedError(f"{type(self).__name__}.plan")
+
+    @property
+    def uses_limits(self) -> bool:
+        """True when the plan depends on the study's ``[limits]`` (then part of the plan's task and cache key)."""
+        return bool(getattr(self, "constrained", False))
 
     def physics(self) -> dict:
         """The plain data that determines the plan (``kind`` included, :attr:`bookkeeping` left out)."""

@@ -18,13 +18,19 @@ from ..errors import Issue, did_you_mean
 from ..specs import Pos, float_list
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
+from .limits import LimitsKeys
 
 __all__ = ["CollocationPlanner"]
 
 
 @register_planner(role="method")
-class CollocationPlanner(PlannerSpec, CostSpec):
-    """Eq. (16) by direct collocation (pyomo.dae + Ipopt); ``free = true``: free joint trajectory."""
+class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
+    """Eq. (16) by direct collocation (pyomo.dae + Ipopt); ``free = true``: free joint trajectory.
+
+    ``within_limits = true``: hard path constraints (``[limits]`` torque and velocity,
+    ``deflection_ratio``, ``torque_rate``, joint range) in the transcription, checked on the
+    fine grid after the solve.
+    """
 
     bookkeeping: ClassVar[frozenset[str]] = PlannerSpec.bookkeeping | {"cross_check"}
 
@@ -62,6 +68,9 @@ class CollocationPlanner(PlannerSpec, CostSpec):
         if self.scheme:
             opts["scheme"] = self.scheme
         common = self.cost_options()
+        pc = self.path_constraints(p.limits)
+        if pc is not None:
+            common["constraints"] = pc
         if self.free:
             from ...planners.free_trajectory import FreeTrajectoryProblem
 
@@ -84,7 +93,7 @@ class CollocationPlanner(PlannerSpec, CostSpec):
 
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """K1, K2, u_max against the arm; ``cross_check`` names a planner of the same problem and a common t_f."""
-        issues = self.cost_issues(n, ne)
+        issues = self.cost_issues(n, ne) + self.limits_issues(study, n)
         if self.cross_check is None:
             return issues
         names = [q.label for q in study.planners]

@@ -10,13 +10,18 @@ from pydantic import Field
 from ...planners.shooting import METHODS, OptimalPlanProblem, PlanResult
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
+from .limits import LimitsKeys
 
 __all__ = ["OptimalPlanner"]
 
 
 @register_planner(role="method")
-class OptimalPlanner(PlannerSpec, CostSpec):
-    """Eq. (15)-(16): polynomial with m free coefficients per joint minimising Eq. (14) (shooting)."""
+class OptimalPlanner(PlannerSpec, CostSpec, LimitsKeys):
+    """Eq. (15)-(16): polynomial with m free coefficients per joint minimising Eq. (14) (shooting).
+
+    ``within_limits = true``: the best motion at this t_f within ``[limits]`` and the
+    validity limit, by an exterior penalty (``penalty_weight``) verified on the fine grid.
+    """
 
     bookkeeping: ClassVar[frozenset[str]] = PlannerSpec.bookkeeping | {"compare_m"}
 
@@ -28,11 +33,15 @@ class OptimalPlanner(PlannerSpec, CostSpec):
     """Stop as soon as J~ <= target_ratio x J~ of the quintic (e.g. 1e-6)."""
     compare_m: list[Annotated[int, Field(ge=1, le=12)]] = Field(default_factory=list, max_length=8)
     """Further m values planned (no simulation) for the Fig. 18 comparison."""
+    penalty_weight: Annotated[float, Field(gt=0)] = 1e3
+    """``within_limits`` only: weight of the constraint penalty (raised x10 while the fine-grid check fails)."""
 
     def problem(self, p: PlanProblem) -> OptimalPlanProblem:
         """The :class:`~flexopt.planners.OptimalPlanProblem` of this entry at the study's tolerances."""
+        pc = self.path_constraints(p.limits)
+        extra = {} if pc is None else {"constraints": pc, "penalty_weight": float(self.penalty_weight)}
         return OptimalPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=self.m, rtol=p.rtol, atol=p.atol,
-                                  **self.cost_options())
+                                  **self.cost_options(), **extra)
 
     def plan(self, problem: PlanProblem) -> PlanResult:
         """Minimise J~ from the quintic with the entry's optimiser (stopping at the target when given)."""
@@ -63,5 +72,5 @@ class OptimalPlanner(PlannerSpec, CostSpec):
         return [self.model_copy(update={"m": int(m)}) for m in self.compare_m if m != self.m]
 
     def check(self, study, n: int, ne: int):
-        """K1, K2, u_max against the arm (the planner's own checks)."""
-        return self.cost_issues(n, ne)
+        """K1, K2, u_max against the arm (the planner's own checks), the limit keys."""
+        return self.cost_issues(n, ne) + self.limits_issues(study, n)

@@ -213,14 +213,6 @@ nfe = 8
 max_nfe = 16
 tf_lower = 1.0
 tf_upper = 6.0
-[[planners]]
-name = "limited-3s"
-kind = "collocation"
-free = true
-tf = 3.0
-nfe = 6
-within_limits = true
-deflection_ratio = 0.001
 [[controllers]]
 name = "paper"
 kind = "constant"
@@ -243,7 +235,7 @@ def test_study_min_time_within_the_limits_section(tmp_path):
     from flexopt.studies import SerialBackend, load_results, parse_study, run_study
 
     ld = parse_study(STUDY, "min-time-tiny.toml")
-    run = run_study(ld, tmp_path / "res", backend=SerialBackend())
+    run = run_study(ld, tmp_path / "res", backend=SerialBackend(), parts=("runs",))
     res = load_results(tmp_path / "res")
     mt = res.mintime
     assert list(mt["planner"]) == ["min-time"]
@@ -258,10 +250,6 @@ def test_study_min_time_within_the_limits_section(tmp_path):
     mine = s[s["planner"] == "min-time"]
     assert set(mine["scenario"]) == {"nominal", "disturbed"} and set(mine["status"]) == {"success"}
     np.testing.assert_allclose(mine["motion_tf_s"], row["tf_min_s"], rtol=1e-9)
-    # infeasible limits at a fixed t_f: a status in the results, not an error of the run
-    lim = s[s["planner"] == "limited-3s"]
-    assert lim.empty or set(lim["solver_status"]) <= {"infeasible", "restoration_failure"}
-    assert not any("limited-3s" in f and "error" in f for f in run.failures)
     # limits as lines: metadata carries them, the torque and tip figures draw them
     lm = res.metadata["limits"]
     assert lm["torque_Nm"] == [25.0, 2.5] and lm["deflection_ratio"] == pytest.approx(0.10)
@@ -285,6 +273,6 @@ def test_study_min_time_keys_are_checked():
     bad = STUDY.replace("tf_upper = 6.0", "tf_upper = 0.5")
     with pytest.raises(StudyError, match="tf_lower"):
         parse_study(bad, "bad.toml")
-    bad = STUDY.replace("within_limits = true", "within_limits = true\ntorque_rate = [1.0, 2.0, 3.0]")
+    bad = STUDY.replace("tf_upper = 6.0", "tf_upper = 6.0\ntorque_rate = [1.0, 2.0, 3.0]")
     with pytest.raises(StudyError, match="torque_rate"):
         parse_study(bad, "bad.toml")

@@ -13,10 +13,11 @@ Same mesh, scheme and elastic part as :mod:`flexopt.planners.collocation`
 for every point of ``m.s``: ``th[k, s]``, ``dth[k, s]``, ``ddth[k, s]``
 (Theta, Theta', Theta'' in physical time) with their s-derivatives
 (chained ``DerivativeVar``), the jerk control ``jerk[k, s]`` = d^3 theta_k / ds^3
-(in normalised time, so that the regulariser below does not depend on t_f), then the elastic
+(the physical d^3 theta_k/dt^3 here, the normalised d^3 theta_k/ds^3 in the minimum-time problem;
+solution snapshots always hold the normalised one), then the elastic
 ``Q, dQ, dQds, ddQds``, then (torque term or bounds) ``u[k, s]``, then the
 quadrature states ``z`` (torque) and ``r`` (jerk).  Constraints, in order:
-``dth_ds == T dth``, ``ddth_ds == T ddth``, ``T^2 dddth_ds == jerk`` at the
+``dth_ds == T dth``, ``ddth_ds == T ddth``, ``dddth_ds == T jerk`` at the
 collocation points; the Eq. (11) rows; Eq. (12); the boundary conditions
 Eq. (6), (8): Theta(0) = Theta_0, Theta(t_f) = Theta_f, Theta' = Theta'' = 0
 at both ends; Eq. (10) into ``u`` with optional bounds |u_k| <= u_bound_k; the
@@ -80,7 +81,8 @@ from .collocation import (
     torque_integrand,
 )
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
-from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same_model, solution_snapshot
+from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same_model, scaled_snapshot, \
+    solution_snapshot
 from .result import PlannerResult
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
@@ -171,11 +173,15 @@ def add_joint_motion(m, n: int) -> None:
     m.dddth_ds = dae.DerivativeVar(m.ddth, wrt=m.s, initialize=0.0)
 
 
-def add_joint_kinematics(m, T) -> None:
-    """d/ds = T d/dt at the collocation points: dth_ds = T dth, ddth_ds = T ddth, T^2 dddth_ds = jerk.
+def add_joint_kinematics(m, T, normalised: bool = True) -> None:
+    """d/ds = T d/dt at the collocation points: dth_ds = T dth, ddth_ds = T ddth, and for the jerk control
+    ``T^2 dddth_ds = jerk`` (``normalised``: jerk = d^3 theta/ds^3) or ``dddth_ds = T jerk`` (jerk = d^3 theta/dt^3).
 
-    ``T`` is a float or a Pyomo variable (free t_f).  The derivative and jerk
-    values at non-collocation points are fixed (unused by the discretisation).
+    ``T`` is a float or a Pyomo variable (free t_f: use the normalised jerk, whose regulariser does not
+    depend on t_f).  At a fixed T the physical jerk is the better scaled variable for Ipopt (measured on the
+    Table-1 arm at t_f = 3 s, 10 elements, torque term: 20 iterations against > 500 with the normalised one,
+    27 x larger).  The derivative and jerk values at non-collocation points are fixed (unused by the
+    discretisation).
     """
     fix_unused_derivatives(m, m.dth_ds, m.ddth_ds, m.dddth_ds)
     colloc = set(m.colloc)
@@ -185,7 +191,10 @@ def add_joint_kinematics(m, T) -> None:
     T2 = T * T
     m.kin_th = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dth_ds[k, s] == T * m.dth[k, s])
     m.kin_dth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.ddth_ds[k, s] == T * m.ddth[k, s])
-    m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: T2 * m.dddth_ds[k, s] == m.jerk[k, s])
+    if normalised:
+        m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: T2 * m.dddth_ds[k, s] == m.jerk[k, s])
+    else:
+        m.kin_ddth = pyo.Constraint(m.Kq, m.colloc, rule=lambda m, k, s: m.dddth_ds[k, s] == T * m.jerk[k, s])
 
 
 def add_joint_rest(m, theta0, thetaf) -> None:
@@ -371,7 +380,7 @@ class FreeTrajectoryProblem:
         add_quadrature_state(m, "r")
         discretize(m, o.nfe, o.ncp, o.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, m.drds, *([m.dzds] if self.torque_weight > 0 else []))
-        add_joint_kinematics(m, T)
+        add_joint_kinematics(m, T, normalised=False)  # jerk = d^3 theta/dt^3 here (see add_joint_kinematics)
         add_elastic_dynamics(m, model, T, lambda s: ([m.th[k, s] for k in range(n)], [m.dth[k, s] for k in range(n)],
                                                      [m.ddth[k, s] for k in range(n)]), self.with_u)
         rest0, restf = self.model.static_equilibrium(self.theta0), self.model.static_equilibrium(self.thetaf)
@@ -380,14 +389,16 @@ class FreeTrajectoryProblem:
         if self.constraints is not None:
             add_path_constraints(m, model, self.constraints, T, joint_point(m, n, ne, self.with_u))
         inv = 1.0 / self._jerk_norm
-        add_quadrature(m, "r", lambda m, s: inv * sum(m.jerk[k, s] ** 2 for k in m.Kq))
+        T3 = T**3
+        add_quadrature(m, "r", lambda m, s: inv * sum((T3 * m.jerk[k, s]) ** 2 for k in m.Kq))
         cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.torque_weight > 0:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
         cost = cost + self.epsilon * m.r[m.s_last]
         self._initialise(m, traj, rec)
-        load_snapshot(m, matching_snapshot(init, o, self.tf, model))
+        # snapshots hold the normalised jerk d^3 theta/ds^3 (shared with the min-time problem): to d^3 theta/dt^3
+        load_snapshot(m, scaled_snapshot(matching_snapshot(init, o, self.tf, model), "jerk", T**-3))
         m.scale = max(self.J_tilde_quintic, 1e-12)
         m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
@@ -395,6 +406,9 @@ class FreeTrajectoryProblem:
     def _initialise(self, m, traj, rec) -> None:
         pts = np.array(sorted(m.s))
         jerk_s = initialise_joint_motion(m, traj, self.tf)
+        for idx in m.jerk:  # the normalised jerk set above -> d^3 theta/dt^3 (this problem's variable)
+            if not m.jerk[idx].fixed:
+                m.jerk[idx].set_value(float(m.jerk[idx].value) / self.tf**3)
         initialise_elastic(m, rec, 0.0, self.tf, self.u_max if self.torque_weight > 0 else None)
         initialise_quadrature(m, "r", pts, np.sum(jerk_s**2, axis=1) / self._jerk_norm)
 
@@ -439,7 +453,7 @@ class FreeTrajectoryProblem:
             trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
             outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
-            ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec, solution=solution_snapshot(m),
+            ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec, solution=scaled_snapshot(solution_snapshot(m), "jerk", self.tf**3),
         )
         if reference is not None:
             res = replace(res, gap=self.gap(res, reference))

@@ -20,7 +20,8 @@ from __future__ import annotations
 import pyomo.environ as pyo
 from pyomo.util.calc_var_value import calculate_variable_from_constraint
 
-__all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot", "same_model"]
+__all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot", "same_model",
+           "scaled_snapshot"]
 
 
 def solution_snapshot(m) -> dict:
@@ -32,6 +33,13 @@ def solution_snapshot(m) -> dict:
             if vd.value is not None:
                 snap[(name, idx)] = float(vd.value)
     return snap
+
+
+def scaled_snapshot(snapshot: dict | None, name: str, factor: float) -> dict | None:
+    """A copy of ``snapshot`` with every value of variable ``name`` multiplied by ``factor`` (a change of units)."""
+    if not snapshot:
+        return snapshot
+    return {k: (v * factor if k[0] == name else v) for k, v in snapshot.items()}
 
 
 def load_snapshot(m, snapshot: dict | None) -> int:

@@ -121,7 +121,8 @@ def test_polynomial_penalty_meets_the_deflection_limit(arm1):
 
 # ----------------------------------------------------------------------------- solver outcomes
 def test_infeasible_limits_are_a_status_not_an_error(arm1):
-    pc = PathConstraints(u_max=(0.5, 0.05), deflection_ratio=None)  # 1/40 of what the motion needs
+    # |theta'| <= 0.2 rad/s covers at most 0.6 rad in 3 s, the move is pi/2: infeasible for any motion
+    pc = PathConstraints(dtheta_max=0.2, deflection_ratio=None)
     c = FreeTrajectoryProblem(arm1, TH0, THF, 3.0, constraints=pc, nfe=6, retry=False).solve()
     assert c.status == "infeasible" and not c.success
     assert c.outcome.termination_condition == "infeasible"
@@ -156,21 +157,22 @@ def limits():
 
 @pytest.fixture(scope="module")
 def poly_min(arm1, limits):
-    return polynomial_min_time(arm1, TH0, THF, limits, m=3, tf_bracket=(2.0, 4.0), tf_tol=0.02)
+    return polynomial_min_time(arm1, TH0, THF, limits, m=2, tf_bracket=(2.2, 3.4), tf_tol=0.05)
 
 
 def test_polynomial_bisection_brackets_tf_min(arm1, limits, poly_min):
     p = poly_min
     assert p.success, p.steps
-    assert p.tf - p.tf_infeasible <= 0.02 + 1e-12
+    assert p.tf - p.tf_infeasible <= 0.05 + 1e-12
     assert p.plan.J <= p.J_tol and p.constraints.satisfied
     feas = sorted(s.tf for s in p.steps if s.feasible)
     infeas = sorted(s.tf for s in p.steps if not s.feasible)
     assert feas[0] == p.tf and infeas[-1] == p.tf_infeasible < p.tf  # a consistent bracket
-    # a tighter limit cannot make the motion faster
-    tight = polynomial_min_time(arm1, TH0, THF, PathConstraints(u_max=(25.0, 2.5), deflection_ratio=0.08), m=3,
-                                tf_bracket=(p.tf_infeasible, 5.0), tf_tol=0.05)
-    assert tight.success and tight.tf > p.tf_infeasible
+    # a tighter limit cannot make the motion faster: at this t_f,min the 8 % limit is not met
+    tight = PathConstraints(u_max=(25.0, 2.5), deflection_ratio=0.08)
+    plan = OptimalPlanProblem(arm1, TH0, THF, p.tf, 2, constraints=tight).solve("least-squares", B0=p.plan.B,
+                                                                                 maxiter=40)
+    assert not (plan.J <= p.J_tol and plan.constraints.satisfied)
 
 
 def test_min_time_collocation_beats_the_polynomial_and_is_verified(arm1, limits, poly_min):

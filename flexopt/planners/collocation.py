@@ -40,7 +40,10 @@ s = 0 for Radau, all but the element boundaries for Legendre):
 4. with a torque term: ``u[k, s] == (M(q) [Theta''; Q''] + h(q, q'))_k``
    (Eq. 10, :meth:`ArmModel.algebraic_terms`), ``dzds[s] == sum_k (u_k / u_k,max)^2``
    and ``z[0] == 0``, so ``z[1] = (1/T) int sum_k (u_k/u_k,max)^2 dt``;
-5. the pyomo.dae discretisation (and, for Legendre, continuity) equations.
+5. with ``constraints`` (:class:`~flexopt.planners.constraints.PathConstraints`):
+   the path constraints of :func:`~flexopt.planners.constraints.add_path_constraints`
+   (the torque ones on ``u``, which then exists without a torque term);
+6. the pyomo.dae discretisation (and, for Legendre, continuity) equations.
 
 Objective: ``(J(Q[., 0], dQ[., 0]) + torque_weight * z[1]) / scale`` with
 ``scale`` the value of the same cost for the quintic (B = 0), so that Ipopt
@@ -80,6 +83,8 @@ from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, P
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
 from ..trajectories import JointTrajectory, PolynomialFamily
+from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
+    check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
 from .result import PlannerResult
 from .shooting import search_basis
@@ -121,7 +126,10 @@ class CollocationResult(PlannerResult):
     Q'(t0); plus ``torque_weight`` times its quadrature of the Sec. 4.2 term);
     ``J_recursion``, ``J_tilde_recursion`` re-evaluate the returned B by one
     backward recursion (what the shooting planner would report for that B):
-    their gap is the discretisation error.
+    their gap is the discretisation error.  ``constraints`` is the fine-grid
+    check of the path constraints (:func:`~flexopt.planners.constraints.check_constraints`,
+    with the Ipopt multipliers), None without constraints; ``recursion`` the
+    backward recursion of the returned trajectory.
     """
 
     B: np.ndarray
@@ -143,6 +151,8 @@ class CollocationResult(PlannerResult):
     method: str = "collocation"
     solver_exit: str = ""
     termination_condition: str = ""
+    constraints: ConstraintReport | None = None
+    recursion: object = field(default=None, repr=False)
 
 
 
@@ -502,15 +512,19 @@ class CollocationPlanProblem:
         Weight of the Sec. 4.2 torque term (0: plain J).
     u_max : None, scalar or (n,)
         Maximal torques of the torque term (required when torque_weight > 0).
+    constraints : PathConstraints or None
+        Hard path constraints (torque, tip deflection, joint angle/velocity,
+        torque rate) in the transcription; checked on a fine grid after the solve.
     **options
         See :func:`collocation_options`: nfe, ncp, scheme, solver, tol,
         max_iter, ipopt_options, retry, rtol, tee.
     """
 
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
-                 torque_weight: float = 0.0, u_max=None, **options):
+                 torque_weight: float = 0.0, u_max=None, constraints: PathConstraints | None = None, **options):
         self.model = model
         self.family = PolynomialFamily(theta0, thetaf, tf, m)
+        self.constraints = constraints
         if self.family.n != model.n:
             raise ValueError(f"theta0 has {self.family.n} joints, the arm has {model.n}")
         if self.family.m < 1:
@@ -527,6 +541,11 @@ class CollocationPlanProblem:
     def with_torque(self) -> bool:
         """True when the Sec. 4.2 torque term is in the objective."""
         return self.torque_weight > 0
+
+    @property
+    def with_u(self) -> bool:
+        """True when the Eq. (10) torques are variables (torque term, torque or torque-rate limits)."""
+        return self.with_torque or (self.constraints is not None and self.constraints.needs_torque)
 
     @property
     def T(self) -> float:
@@ -604,14 +623,22 @@ class CollocationPlanProblem:
         m.B = pyo.Expression(m.Kb, m.Jb, rule=lambda m, k, j: sum(float(C[i, j]) * m.beta[k, i]
                                                                     for i in range(fam.m) if C[i, j] != 0.0))
         add_elastic_states(m, ne)
-        if self.with_torque:
+        if self.with_u:
             add_torque_vars(m, n)
+        if self.with_torque:
             add_quadrature_state(m, "z")
         discretize(m, opts.nfe, opts.ncp, opts.scheme)
         fix_unused_derivatives(m, m.dQds, m.ddQds, *((m.dzds,) if self.with_torque else ()))
-        add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_torque)
+        add_elastic_dynamics(m, model, self.T, lambda s: fam.theta_expr(float(s), m.B), self.with_u)
         rest0, restf = self.rest_states
         add_terminal_rest(m, restf)
+        if self.constraints is not None:
+            def point(s):
+                th, dth, _ = fam.theta_expr(float(s), m.B)
+                return PointExpressions(th, dth, [m.Q[i, s] for i in range(ne)],
+                                        [m.u[k, s] for k in range(n)] if self.with_u else None)
+
+            add_path_constraints(m, model, self.constraints, self.T, point)
         cost = elastic_cost_expr(m, self.K1, self.K2, rest0)
         if self.with_torque:
             add_quadrature(m, "z", torque_integrand(self.u_max))
@@ -646,7 +673,13 @@ class CollocationPlanProblem:
         J = initial_elastic_cost(Q[0] - self.rest_states[0], dQ[0], self.K1, self.K2)
         tt = float(pyo.value(m.z[m.s_last])) if self.with_torque else 0.0
         good = np.all(np.isfinite(B))
-        Jr, Jtr = self._costs(self.recursion(B)) if good else (float("inf"), float("inf"))
+        rec = self.recursion(B) if good else None
+        Jr, Jtr = self._costs(rec) if good else (float("inf"), float("inf"))
+        check = None
+        if self.constraints is not None and rec is not None:
+            check = check_constraints(self.model, rec, self.constraints)
+            if check is not None:
+                check = check.with_multipliers(constraint_multipliers(m, m.scale))
         traj = fam.trajectory(B if good else None, name=f"collocation(m={fam.m})")
         o = self.options
         return CollocationResult(
@@ -654,6 +687,7 @@ class CollocationPlanProblem:
             trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
             outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             torque_term=tt, J_recursion=Jr, J_tilde_recursion=Jtr, t=fam.t0 + self.T * s, Q=Q, dQ=dQ,
+            constraints=check, recursion=rec,
         )
 
 

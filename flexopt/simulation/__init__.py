@@ -47,7 +47,7 @@ from .stability import (
     sampled_loop_radii,
     sampled_loop_spectral_radius,
 )
-from .metrics import Metrics, compute_metrics, metrics_table
+from .metrics import VALIDITY_THRESHOLD, Metrics, compute_metrics, metrics_table
 from .perturbation import PRESETS, InitialError, MeasurementNoise, Perturbation, perturbed_model
 from .robustness import (
     PARAMETER_KINDS,
@@ -79,7 +79,7 @@ from .sweep import (
 )
 
 __all__ = [
-    "DEFAULT_TF_GRID", "InitialError", "MeasurementNoise", "Metrics", "PLANNERS", "Perturbation",
+    "DEFAULT_TF_GRID", "VALIDITY_THRESHOLD", "InitialError", "MeasurementNoise", "Metrics", "PLANNERS", "Perturbation",
     "RigidDesired", "SimulationOptions", "SimulationResult", "SimulationStats", "SweepPoint", "SweepResult",
     "closed_loop_point", "closed_loop_sweep", "compute_metrics", "critical_tf", "make_shaper",
     "method_desired", "method_planner", "metrics_table", "paper_gain", "rigid_desired", "rigid_planner",

@@ -69,7 +69,7 @@ from ..numerics.ode import STATUS_NAMES
 from ..trajectories.base import JointTrajectory, eval_ppoly
 from . import compiled
 from .compiled import filtered_difference
-from .metrics import Metrics, compute_metrics
+from .metrics import VALIDITY_THRESHOLD, Metrics, compute_metrics
 from .perturbation import Perturbation
 from .stability import filter_coefficient
 
@@ -148,7 +148,7 @@ class SimulationOptions:
     rtol: float = 1e-8
     atol: float = 1e-10
     output_period: float | None = None
-    validity_threshold: float = 0.10
+    validity_threshold: float = VALIDITY_THRESHOLD
     u_limit: float | tuple[float, ...] | None = None
     max_norm: float = 1e4
     velocity: Literal["exact", "difference"] = "exact"

@@ -15,6 +15,7 @@ Layout of ``reports/<study-name>/`` (or ``--out DIR``)::
     sensitivity_map.csv    robustness: the 2-D map (EI x tip mass)
     monte_carlo.parquet    robustness: one row per planner x t_f x Monte Carlo plant (Parquet)
     robustness.csv         robustness summary: insensitivity widths, Monte Carlo percentiles per planner x t_f
+    mintime.csv            one row per minimum-time plan: t_f,min, status, binding constraint, fine-grid check
     points/plan/*.json     per-plan results   } cached by a hash of the task's configuration:
     points/run/*.json      per-run results    } a re-run recomputes only missing points
     sweep/points/*.json    per-sweep-point results
@@ -56,7 +57,7 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "OutputDirError", "load_results", "to_jsonable",
-    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "METADATA", "STUDY_COPY",
     "LOCK", "REPORT_FILES", "TABLES", "MAX_NAME", "atomic_write_parquet",
     "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table",
 ]
@@ -67,6 +68,7 @@ _TIMESERIES_CSV = "timeseries.csv"  # results written before the Parquet switch
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
+MINTIME = "mintime.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 SENSITIVITY = "sensitivity.csv"
@@ -75,7 +77,7 @@ MONTE_CARLO = "monte_carlo.parquet"
 ROBUSTNESS = "robustness.csv"
 LOCK = ".flexopt.lock"
 REPORT_FILES = ("index.html", "report.pdf")
-TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS), "sweep": (SWEEP,),
+TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS, MINTIME), "sweep": (SWEEP,),
           "robustness": (SENSITIVITY, SENSITIVITY_MAP, MONTE_CARLO, ROBUSTNESS)}
 """The tables each part of a study writes."""
 MAX_NAME = 96
@@ -445,6 +447,7 @@ class StudyResults:
     sensitivity_map: pd.DataFrame = field(default_factory=pd.DataFrame)
     monte_carlo: pd.DataFrame = field(default_factory=pd.DataFrame)
     robustness: pd.DataFrame = field(default_factory=pd.DataFrame)
+    mintime: pd.DataFrame = field(default_factory=pd.DataFrame)
     missing: tuple[str, ...] = ()
     """The points of an incomplete run that are not on disk (``"group name"``)."""
 
@@ -535,5 +538,5 @@ def load_results(root: str | Path) -> StudyResults:
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
         crosschecks=_read_csv(root / CROSSCHECKS), missing=tuple(missing), sensitivity=_read_csv(root / SENSITIVITY),
         sensitivity_map=_read_csv(root / SENSITIVITY_MAP), monte_carlo=_read_parquet(root / MONTE_CARLO),
-        robustness=_read_csv(root / ROBUSTNESS),
+        robustness=_read_csv(root / ROBUSTNESS), mintime=_read_csv(root / MINTIME),
     )

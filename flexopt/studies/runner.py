@@ -45,7 +45,7 @@ from . import tables
 from .backend import Backend, SerialBackend
 from .bounds import Limits
 from .errors import StudyError
-from .results import (_TIMESERIES_CSV, CROSSCHECKS, METADATA, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
+from .results import (_TIMESERIES_CSV, CROSSCHECKS, METADATA, MINTIME, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
                       TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
@@ -157,7 +157,8 @@ class _Job:
 
 def _common(study: Study) -> dict:
     return {"arm": study.arm.model_dump(mode="json"), "theta0": list(study.motion.theta0),
-            "thetaf": list(study.motion.thetaf), "rtol": study.simulation.rtol, "atol": study.simulation.atol}
+            "thetaf": list(study.motion.thetaf), "rtol": study.simulation.rtol, "atol": study.simulation.atol,
+            "limits": study.limits.model_dump(mode="json")}
 
 
 @lru_cache(maxsize=4)
@@ -263,13 +264,27 @@ def _run_cost(tf: float, sim: dict) -> float:
     return 1.0 + (tf + float(sim.get("t_after", 0.0))) / Ts / SAMPLES_PER_RECURSION
 
 
+def _limits_meta(study: Study) -> dict:
+    """The limits the report draws as lines: ``[limits]`` torque per joint (N m) and the smallest tip-deflection
+    bound delta L_i (m) of the planners that plan within limits (None when not declared)."""
+    n = len(study.motion.theta0)
+    lim = study.limits.build()
+    torque = lim.vector("torque", n) if lim.torque is not None else None
+    ratios = [float(p.deflection_ratio) for p in study.planners
+              if getattr(p, "constrained", False) and getattr(p, "deflection_ratio", None) is not None]
+    lengths = [float(link.length) for link in study.arm.build().links]
+    delta = min(ratios) if ratios else None
+    return {"torque_Nm": None if torque is None else [float(x) for x in torque], "deflection_ratio": delta,
+            "tip_deflection_m": None if delta is None else [delta * L for L in lengths]}
+
+
 def _plan_job(study: Study, p, q, tf: float, common: dict, variant: bool = False) -> _Job:
     """The plan job of planner entry ``p`` (or its variant ``q``) at ``t_f``."""
     pl = _planner_payload(q)
     payload = {**common, "task": "plan", "tf": tf, **pl}
     name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
     key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
-               common["rtol"], common["atol"])
+               common["rtol"], common["atol"], *([common["limits"]] if q.uses_limits else []))
     return _Job("points/plan", name, key, payload,
                 meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
                       "cost": q.cost_hint(*_sizes(study))})
@@ -346,7 +361,7 @@ def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid |
             payload = {**common, "task": "sweep", "what": "closed_loop", "tf": tf, **pl,
                        "controller": ctrl, "simulation": sim, "scenario": scd}
             key = _key("sweep-cl", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"], ctrl, sim,
-                       scd, common["rtol"], common["atol"])
+                       scd, common["rtol"], common["atol"], *([common["limits"]] if p.uses_limits else []))
             jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
                              meta={"tf": tf, "series": name, "kind": p.kind, "role": p.role, "scenario": sc.name,
                                    **_controller_meta(c, sim),
@@ -439,6 +454,7 @@ class _Run:
             "versions": _versions(),
             "code_hash": code_hash(),
             "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
+            "limits": _limits_meta(study),
             "ipopt_version": ipopt.get("version") if ipopt.get("working") else None,
             "ipopt": ipopt,
             "platform": platform.platform(),
@@ -529,6 +545,10 @@ class _Run:
             self.store.write_csv(PLANS, tables.plans_table(plans))
             self.store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
             self.files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
+            mt = tables.min_time_table(plans)
+            if not mt.empty:
+                self.store.write_csv(MINTIME, mt)
+                self.files.append(MINTIME)
         if "sweep" in self.parts:
             self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))
             self.files.append(SWEEP)

@@ -485,10 +485,16 @@ def _usable(out: SolveOutcome) -> bool:
     return out.status in ("optimal", "max_iterations")
 
 
+#: Ipopt outcomes that are findings about the problem (the limits cannot be met), kept as the plan's status;
+#: every other non-optimal outcome (iteration budget, error, no solver) is ``solver_failed``.
+FINDING_STATUSES = ("infeasible", "restoration_failure")
+
+
 def plan_status(out: SolveOutcome) -> dict:
-    """The PlannerResult fields of an Ipopt outcome: ``status`` ("optimal" or "solver_failed"),
-    ``solver_exit`` (the outcome's status) and ``termination_condition`` (Ipopt's, or the exit)."""
-    return {"status": "optimal" if out.ok else "solver_failed", "solver_exit": out.status,
+    """The PlannerResult fields of an Ipopt outcome: ``status`` ("optimal", "infeasible", "restoration_failure" or
+    "solver_failed"), ``solver_exit`` (the outcome's status) and ``termination_condition`` (Ipopt's, or the exit)."""
+    status = "optimal" if out.ok else (out.status if out.status in FINDING_STATUSES else "solver_failed")
+    return {"status": status, "solver_exit": out.status,
             "termination_condition": out.termination_condition or out.status}
 
 

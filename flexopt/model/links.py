@@ -73,6 +73,55 @@ class Link:
 
 
 @dataclass(frozen=True)
+class Actuator:
+    """The drive of one joint: a geared motor and the joint's friction.
+
+    Parameters
+    ----------
+    rotor_inertia : float
+        Motor rotor inertia J_m (kg m^2), >= 0, on the motor side of the gear.
+    gear_ratio : float
+        Reduction N (motor turns per joint turn), > 0.  The rotor appears on the
+        joint coordinate as J_m N^2 (the usual reflected inertia; the rotor's
+        gyroscopic coupling with the link before it, of order J_m N, is left out).
+    viscous : float
+        Viscous joint friction b (N m s/rad), >= 0: torque -b theta'.
+    coulomb : float
+        Coulomb joint friction tau_c (N m), >= 0: torque -tau_c tanh(theta'/v_c).
+    coulomb_velocity : float
+        Smoothing velocity v_c (rad/s), > 0, of the Coulomb term (a smooth sign, so
+        that the adaptive integrator does not chatter at theta' = 0).
+
+    Friction acts in the plant's forward dynamics only: the backward recursion and
+    the feedforward (Eq. 10-11) never see it, like the paper's planning model.
+    """
+
+    rotor_inertia: float = 0.0
+    gear_ratio: float = 1.0
+    viscous: float = 0.0
+    coulomb: float = 0.0
+    coulomb_velocity: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("rotor_inertia", "viscous", "coulomb"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v >= 0, f"Actuator.{name} must be >= 0, got {v!r}")
+        for name in ("gear_ratio", "coulomb_velocity"):
+            v = getattr(self, name)
+            _require(np.isfinite(v) and v > 0, f"Actuator.{name} must be a positive number, got {v!r}")
+
+    @property
+    def reflected_inertia(self) -> float:
+        """J_m N^2 (kg m^2): the rotor inertia seen on the joint coordinate."""
+        return self.rotor_inertia * self.gear_ratio**2
+
+    @property
+    def has_friction(self) -> bool:
+        """True when the joint has viscous or Coulomb friction."""
+        return self.viscous > 0 or self.coulomb > 0
+
+
+@dataclass(frozen=True)
 class Arm:
     """A planar arm of flexible links.
 
@@ -93,12 +142,16 @@ class Arm:
         full; this choice only changes the basis functions.
     name : str
         Label used in reports.
+    actuators : tuple of Actuator
+        One drive per joint (rotor inertia through the gear, joint friction), or
+        empty for none (the paper's Table 1 has only hub inertias).
     """
 
     links: tuple[Link, ...]
     gravity: float = 0.0
     boundary_loads: BoundaryLoads = "own"
     name: str = "arm"
+    actuators: tuple[Actuator, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "links", tuple(self.links))
@@ -107,6 +160,11 @@ class Arm:
         _require(np.isfinite(self.gravity) and self.gravity >= 0, f"Arm.gravity must be >= 0, got {self.gravity!r}")
         _require(self.boundary_loads in ("own", "distal"),
                  f"Arm.boundary_loads must be 'own' or 'distal', got {self.boundary_loads!r}")
+        object.__setattr__(self, "actuators", tuple(self.actuators))
+        _require(len(self.actuators) in (0, len(self.links)),
+                 f"Arm.actuators needs one Actuator per joint ({len(self.links)}) or none, "
+                 f"got {len(self.actuators)}")
+        _require(all(isinstance(a, Actuator) for a in self.actuators), "Arm.actuators must be Actuator objects")
 
     @property
     def n(self) -> int:
@@ -137,6 +195,21 @@ class Arm:
         _require(len(ratio) == self.n, f"need {self.n} damping ratios, got {len(ratio)}")
         return replace(self, links=tuple(replace(l, damping_ratio=float(z)) for l, z in zip(self.links, ratio)))
 
+    def with_actuators(self, actuators: "Actuator | tuple[Actuator, ...]") -> "Arm":
+        """Same arm with these joint drives (one for all joints, or one per joint)."""
+        if isinstance(actuators, Actuator):
+            actuators = (actuators,) * self.n
+        return replace(self, actuators=tuple(actuators))
+
+    def without_friction(self) -> "Arm":
+        """Same arm with the joint friction removed (rotor inertias kept)."""
+        return replace(self, actuators=tuple(replace(a, viscous=0.0, coulomb=0.0) for a in self.actuators))
+
+    @property
+    def has_friction(self) -> bool:
+        """True when some joint has friction."""
+        return any(a.has_friction for a in self.actuators)
+
     def perturbed(self, m_tip_scale: float = 1.0, EI_scale: float = 1.0) -> "Arm":
         """The arm with every tip mass and every EI scaled (paper Sec. 4.2 disturbances)."""
         return replace(
@@ -157,7 +230,57 @@ def table1(modes: int | tuple[int, ...] = 2) -> Arm:
     return arm.with_modes(modes)
 
 
-PRESETS = {"table1": table1}
+#: steel (E, density) used to read Table 1 as strips and to derive the presets below
+_E_STEEL, _RHO_STEEL = 210e9, 7850.0
+_E_ALU, _RHO_ALU = 70e9, 2700.0
+
+
+def _strip(length: float, width: float, thickness: float, E: float, density: float, **kw) -> Link:
+    """A link cut from a rectangular strip: rho = density b d, EI = E b d^3 / 12."""
+    return Link(length=length, rho=density * width * thickness, EI=E * width * thickness**3 / 12.0, **kw)
+
+
+def three_link(modes: int | tuple[int, ...] = 2) -> Arm:
+    """A three-link planar arm in the horizontal plane, in the spirit of the Table-1 testbed.
+
+    Aluminium strips (E = 70 GPa, 2700 kg/m^3), 0.6 / 0.5 / 0.4 m long, 50 x 4,
+    40 x 3 and 30 x 2 mm in section (so rho = 0.54 / 0.32 / 0.16 kg/m and
+    EI = 18.7 / 6.3 / 1.4 N m^2, the same decreasing stiffness towards the tip
+    as Table 1).  The tip loads are the next joints' geared DC motors with
+    their hubs (1.2 kg, 1e-3 kg m^2 and 0.6 kg, 3e-4 kg m^2: small servo motors
+    with gearheads) and a 0.2 kg payload; hub inertias 2e-3, 6e-4 and 1.5e-4
+    kg m^2 as in Table 1's range.  Clamped first modes 2-3 Hz, as the testbed's.
+    """
+    links = (
+        _strip(0.6, 0.050, 0.004, _E_ALU, _RHO_ALU, m_tip=1.2, J_tip=1e-3, J_hub=2e-3),
+        _strip(0.5, 0.040, 0.003, _E_ALU, _RHO_ALU, m_tip=0.6, J_tip=3e-4, J_hub=6e-4),
+        _strip(0.4, 0.030, 0.002, _E_ALU, _RHO_ALU, m_tip=0.2, J_tip=5e-5, J_hub=1.5e-4),
+    )
+    return Arm(links=links, name="three_link").with_modes(modes)
+
+
+def table1_vertical(modes: int | tuple[int, ...] = 2) -> Arm:
+    """The Table-1 arm rebuilt to move in a VERTICAL plane (gravity 9.81 m/s^2 along -y).
+
+    Table 1's links read as steel strips (E = 210 GPa, 7850 kg/m^3) are 86 and
+    90 mm wide (from rho = 2.032 / 0.706 kg/m at d = 3 / 1 mm; their EI then
+    come out at 41 and 1.6 N m^2 against Table 1's 47 and 1.7).  Under gravity
+    those links would sag by some 0.6 m, far outside a small-deflection model,
+    so this preset keeps the lengths, widths, tip loads and hubs of Table 1 and
+    thickens the strips to 10 and 4 mm: rho = 6.75 / 2.83 kg/m, EI = 1505 /
+    101 N m^2, and the static sag at the horizontal is about 2.7 % and 1 % of
+    the link lengths.
+    """
+    t1 = table1()
+    l1, l2 = t1.links
+    links = (
+        _strip(l1.length, 0.086, 0.010, _E_STEEL, _RHO_STEEL, m_tip=l1.m_tip, J_tip=l1.J_tip, J_hub=l1.J_hub),
+        _strip(l2.length, 0.090, 0.004, _E_STEEL, _RHO_STEEL, m_tip=l2.m_tip, J_tip=l2.J_tip, J_hub=l2.J_hub),
+    )
+    return Arm(links=links, gravity=9.81, name="table1_vertical").with_modes(modes)
+
+
+PRESETS = {"table1": table1, "three_link": three_link, "table1_vertical": table1_vertical}
 
 
 def preset(name: str, modes: int | tuple[int, ...] = 2) -> Arm:

@@ -1,0 +1,187 @@
+"""Run-to-run adaptation: run, identify the plant, re-plan on the identified model, repeat (issue 11, part 2).
+
+The paper points to "an adaptive version of this scheme" for large
+disturbances.  One iteration of :func:`adapt`:
+
+1. plan on the current model: the optimal Eq. (15) trajectory (Eq. 16,
+   shooting) and its backward recursion (Eq. 11-12), i.e. the feedforward of
+   Eq. (10) on that model -- re-planning re-optimises the trajectory, it does
+   not only redo the recursion (on the disturbed plant the nominal optimum
+   leaves 13 mm even with the recursion redone);
+2. execute it on the true plant under Eq. (13) (:class:`~flexopt.simulation.ClosedLoop`):
+   the residual tip is measured;
+3. record the run's sensors (:func:`~flexopt.simulation.identification.record_run`:
+   noisy quantised angles, commanded torques, strain gauges) and identify the
+   plant's scales by output-error least squares with confidence intervals
+   (:func:`~flexopt.simulation.identification.identify`); the identified
+   model is the next iteration's planning model.
+
+Iteration 0 plans on the nominal model (the paper's method); iteration k >= 1
+on the model identified from run k - 1.  Each :class:`AdaptIteration` holds the
+identified values against the truth and the residual of its run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..model.dynamics import ArmModel
+from ..simulation.closed_loop import SimulationOptions
+from ..simulation.identification import IdentificationResult, identify, record_run, true_parameters
+from ..simulation.perturbation import Perturbation, perturbed_model
+from ..simulation.prepared import ClosedLoop
+from .result import PlannerResult
+from .shooting import OptimalPlanProblem
+
+__all__ = ["AdaptIteration", "AdaptResult", "optimal_replanner", "adapt"]
+
+
+def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "least-squares",
+                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10,
+                      **cost) -> Callable[[ArmModel], PlannerResult]:
+    """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic)."""
+
+    def plan(model: ArmModel) -> PlannerResult:
+        prob = OptimalPlanProblem(model, theta0, thetaf, tf, m=m, rtol=rtol, atol=atol, **cost)
+        target = float(target_ratio) * float(prob.quintic.J_tilde) if target_ratio else None
+        return prob.solve(method=method, target=target)
+
+    return plan
+
+
+@dataclass(frozen=True)
+class AdaptIteration:
+    """One run of the adaptation loop.
+
+    ``planned_on`` names the planning model's parameter values (nominal scales at
+    iteration 0); ``residual_mm`` is the run's largest residual tip deflection on
+    the true plant (mm); ``nominal_residual_mm`` the same plan on the nominal
+    plant without errors (None when not asked for); ``identified`` the
+    identification from this run's record (None after the last run when
+    ``identify_last`` is False).
+    """
+
+    iteration: int
+    planned_on: dict
+    plan: PlannerResult
+    residual_mm: float
+    peak_u: np.ndarray
+    run_status: str
+    nominal_residual_mm: float | None
+    identified: IdentificationResult | None
+    truth: np.ndarray
+    seconds: float
+
+    def as_row(self) -> dict:
+        """One plain row: iteration, residuals, plan status, identified values, their CI and the truth."""
+        row = {"iteration": self.iteration, "residual_mm": self.residual_mm,
+               "nominal_residual_mm": self.nominal_residual_mm, "run_status": self.run_status,
+               "plan_status": self.plan.status, "plan_J": float(self.plan.J), "seconds": self.seconds}
+        for k, v in self.planned_on.items():
+            row[f"planned_{k}"] = v
+        for i, u in enumerate(self.peak_u, 1):
+            row[f"peak_u{i}"] = float(u)
+        if self.identified is not None:
+            for r in self.identified.as_rows(self.truth):
+                p = r["parameter"]
+                row[f"{p}"] = r["value"]
+                row[f"{p}_ci95"] = r["ci95"]
+                row[f"{p}_truth"] = r["truth"]
+                row[f"{p}_rel_error"] = r["rel_error"]
+            row["id_status"] = self.identified.status
+            row["id_reduced_chi2"] = self.identified.reduced_chi2
+        return row
+
+
+@dataclass(frozen=True)
+class AdaptResult:
+    """The iterations of :func:`adapt` (iteration 0 is the nominal plan)."""
+
+    iterations: tuple[AdaptIteration, ...]
+    seconds: float
+
+    @property
+    def final(self) -> AdaptIteration:
+        """The last run."""
+        return self.iterations[-1]
+
+    def table(self):
+        """One row per iteration (pandas DataFrame)."""
+        import pandas as pd
+
+        return pd.DataFrame([it.as_row() for it in self.iterations])
+
+    @property
+    def identified_rel_err(self) -> float:
+        """Largest relative error of the scales identified from the FIRST run (the nominal plan's)."""
+        first = self.iterations[0].identified
+        if first is None:
+            return float("nan")
+        return float(np.max(first.relative_errors(self.iterations[0].truth)))
+
+
+def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions,
+          replan: Callable[[ArmModel], PlannerResult], iterations: int = 2,
+          kinds: Sequence[str] = ("m_tip", "EI"), per_link: bool = False, tip_noise: float = 1e-4,
+          seed: int = 0, nominal_check: bool = True, identify_last: bool = False, max_nfev: int = 30,
+          on_iteration: Callable[[AdaptIteration], None] | None = None) -> AdaptResult:
+    """Run-to-run adaptation: ``iterations`` re-plans after the nominal run (``iterations + 1`` runs).
+
+    Parameters
+    ----------
+    model : ArmModel
+        The nominal model (iteration 0 plans on it; the scales are relative to it).
+    plant : Perturbation
+        The true plant (parameter errors, initial errors, noise): every run is on it.
+    gain, options
+        The Eq. (13) controller and the sampled loop (the run is recorded at every sample).
+    replan : callable
+        ``model -> PlannerResult`` with a ``recursion`` (e.g. :func:`optimal_replanner`).
+    kinds, per_link
+        What is identified (:data:`~flexopt.simulation.identification.IDENTIFIABLE`).
+    tip_noise : float
+        Half-width (m) of the strain gauges' uniform noise.
+    nominal_check : bool
+        Also run each plan on the nominal plant without errors (the "stays good on the
+        nominal plant" check).
+    """
+    if int(iterations) < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations!r}")
+    start = time.perf_counter()
+    opts = replace(options, output_period=None)  # every sample (record_run needs them)
+    current = model
+    x_prev = None
+    out: list[AdaptIteration] = []
+    true_arm = plant.apply(model.arm)
+    for k in range(int(iterations) + 1):
+        t_it = time.perf_counter()
+        plan = replan(current)
+        rec = getattr(plan, "recursion", None)
+        if rec is None:
+            raise ValueError("replan must return a plan with its backward recursion (e.g. optimal_replanner)")
+        loop = ClosedLoop(rec, gain, opts)
+        run = loop.simulate(model, replace(plant, seed=int(plant.seed) + k))
+        residual = float(run.metrics.residual_peak) * 1e3
+        nominal = None
+        if nominal_check:
+            nominal = float(loop.summary(model, Perturbation(), stability=False).metrics.residual_peak) * 1e3
+        ident = None
+        specs_truth = np.array([])
+        if k < int(iterations) or identify_last:
+            record = record_run(run, tip_noise=tip_noise, seed=int(seed) + 1000 + k)
+            ident = identify(model, record, kinds=kinds, per_link=per_link, x0=x_prev, max_nfev=max_nfev)
+            specs_truth = true_parameters(model.arm, true_arm, ident.specs)
+        planned_on = ({} if x_prev is None else dict(zip(out[-1].identified.names, map(float, x_prev))))
+        it = AdaptIteration(k, planned_on, plan, residual, np.asarray(run.metrics.peak_u, float), run.status,
+                            nominal, ident, specs_truth, time.perf_counter() - t_it)
+        out.append(it)
+        if on_iteration is not None:
+            on_iteration(it)
+        if ident is not None:
+            x_prev = ident.values.copy()
+            current = perturbed_model(model, ident.arm)
+    return AdaptResult(tuple(out), time.perf_counter() - start)

@@ -306,6 +306,24 @@ class ClosedLoop:
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)
 
+    def tip_error(self, plant: ArmModel, perturbation: Perturbation | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, str]:
+        """One run's tip-deflection error only: (t (k,), tip - tip_d (k, n), status) on every sample.
+
+        The cheapest run (no metrics, no stability check): what a closed-loop
+        objective over many plants needs (:mod:`flexopt.planners.robust`).
+        ``status`` is "success", "blow_up" or "integrator_failed"; a run that
+        stops early returns its samples so far.
+        """
+        pert = perturbation if perturbation is not None else Perturbation()
+        plant_p = pert.plant(plant)
+        if not self.ok:
+            return np.zeros(0), np.zeros((0, plant.n)), "skipped"
+        Y, _, _, _, stop, _, stats = self._integrate(plant_p, pert)
+        m = stats.n_samples
+        tip = plant_p.tip_deflection(Y[:, plant_p.n:plant_p.N])
+        return self.t[:m], tip - self._tip_desired(plant_p, m), stop.status
+
     def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
                   stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
                   ) -> list[RunSummary]:

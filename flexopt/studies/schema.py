@@ -81,17 +81,19 @@ import numpy as np
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from ..diagnostics import OptionError
+from ..simulation.identification import IDENTIFIABLE
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
 from .specs import (CONTROLLER_KINDS, ArmSpec, ConstantController, ControllerSpec, LimitsSpec, LinkSpec, MotionSpec,
-                    Pos, RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name)
+                    NonNeg, Pos, RunSelector, ScenarioSpec, ScheduledController, Section, SimulationSpec, check_name,
+                    tf_values)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
     "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
     "RunSelector", "CONTROLLER_KINDS",
-    "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "LimitsSpec", "ExportSpec", "Study",
+    "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "LimitsSpec", "ExportSpec", "AdaptSpec", "Study",
     "LoadedStudy",
     "load_study", "parse_study", "check_study", "parse_tf_grid", "spec_hash",
 ]
@@ -210,6 +212,37 @@ class ExportSpec(Section):
         return list(self.joint_names) if self.joint_names is not None else [f"joint{i + 1}" for i in range(n)]
 
 
+# ----------------------------------------------------------------------------- [adapt]
+class AdaptSpec(Section):
+    """``[adapt]``: run-to-run identification and re-planning (flexopt.planners.adaptive).
+
+    Iteration 0 runs the nominal optimal plan on the true plant (``scenario``), each
+    further iteration identifies the plant's scales from the last run's sensors and
+    re-plans (recursion and Eq. 16) on the identified model.
+    """
+
+    iterations: Annotated[int, Field(ge=1, le=10)] = 2
+    """Re-plans after the nominal run (runs = iterations + 1)."""
+    scenario: str | None = None
+    """The true plant (a scenario name); default: the first scenario that changes the parameters."""
+    planner: str | None = None
+    """An ``optimal`` planner whose m, optimizer and cost re-plan; default m = 5 by least squares."""
+    controller: str | None = None
+    """The controller of the runs (default: the first of the study)."""
+    tf: Any = None
+    """Motion times (default: motion.tf)."""
+    identify: list[Literal[IDENTIFIABLE]] = Field(default_factory=lambda: ["m_tip", "EI"], min_length=1)
+    """What is identified (one scale per kind for all links unless per_link)."""
+    per_link: bool = False
+    strain_gauge_noise: NonNeg = 1e-4
+    """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return tf_values(v, "tf")
+
+
 # ----------------------------------------------------------------------------- root
 class Study(Section):
     """A whole study file."""
@@ -232,6 +265,8 @@ class Study(Section):
     """``[limits]``: torque, velocity, acceleration and jerk bounds of the plan (checked by the export)."""
     export: ExportSpec = Field(default_factory=ExportSpec)
     """``[export]``: joint names, default rate, ROS frame of ``flexopt export``."""
+    adapt: AdaptSpec | None = None
+    """``[adapt]``: run-to-run identification and re-planning."""
 
     @field_validator("controller", mode="before")
     @classmethod
@@ -557,6 +592,29 @@ def check_study(study: Study) -> list[Issue]:
             issues.append(Issue("sweep.controller", "no controller of this name"
                                 + (f"; did you mean {hint!r}?" if hint else ""), sw.controller,
                                 "one of: " + ", ".join(labels)))
+    issues += _check_adapt(study, seen, names)
+    return issues
+
+
+def _check_adapt(study: Study, planners: dict, scenarios: dict) -> list[Issue]:
+    """[adapt]: its planner (an ``optimal`` one), scenario and controller exist."""
+    a = study.adapt
+    if a is None:
+        return []
+    issues: list[Issue] = []
+    labels = [c.label for c in study.controller_specs]
+    for key, name, known in (("planner", a.planner, planners), ("scenario", a.scenario, scenarios),
+                             ("controller", a.controller, labels)):
+        if name is not None and name not in known:
+            hint = did_you_mean(name, known)
+            issues.append(Issue(f"adapt.{key}", f"no {key} of this name" + (f"; did you mean {hint!r}?" if hint else ""),
+                                name, "one of: " + ", ".join(known)))
+    if a.planner is not None and a.planner in planners and study.planner(a.planner).kind != "optimal":
+        issues.append(Issue("adapt.planner", f"re-planning needs an `optimal` planner, {a.planner!r} is "
+                            f"{study.planner(a.planner).kind!r}", a.planner, "the name of a kind = \"optimal\" planner"))
+    if a.scenario is None and not any(s.build(0).changes_parameters for s in study.scenarios):
+        issues.append(Issue("adapt.scenario", "no scenario changes the plant's parameters: nothing to identify",
+                            MISSING, "a scenario with m_tip_scale / EI_scale (e.g. preset = \"paper\")"))
     return issues
 
 

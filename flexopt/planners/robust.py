@@ -1,0 +1,370 @@
+"""Robust (ensemble) planning: Eq. (15) shaped for the closed loop over an ensemble of plants (issue 11, part 1).
+
+The paper's plan minimises the initial elastic state of the backward recursion
+on ONE model (Eq. 14).  On a plant that differs from the model the feedforward
+of Eq. (10) is wrong and the weak joint PD of Eq. (13) does not hold the joints
+on Theta_d: the residual vibration grows 10-100x.  The robust plan keeps the
+paper's structure -- the Eq. (15) polynomial, its backward recursion on the
+planning model, the feedforward of Eq. (10), the study's controller -- and
+chooses B for the CLOSED LOOP over an ensemble of plants:
+
+    J_R(B) = S_k [ (1/W) int_{t_f}^{t_f + t_w} |tip_k(t) - tip_d(t)|^2 dt / (1 mm)^2 ]
+             + torque_weight (1/t_f) int sum_i (u_ff,i / u_max,i)^2 dt
+
+where tip_k is the tip deflection of plant k (:class:`Ensemble`, corner points
+or Gauss-Hermite nodes of declared parameter ranges, with weights) under the
+sampled closed loop (:meth:`~flexopt.simulation.ClosedLoop.tip_error`), the
+residual window is the simulation's ``t_after`` and S is the weighted mean
+(``statistic="mean"``) or the worst case (``"worst"``).
+
+Shooting over Eq. (15) in the orthonormalised coordinates of
+:func:`~flexopt.planners.shooting.search_basis`, started from the nominal
+optimal plan (Eq. 16).  "mean": J_R is half a sum of squares, solved by
+Gauss-Newton (:func:`scipy.optimize.least_squares`, trust region); "worst":
+the epigraph form min s subject to J_k(B) <= s, solved by SLSQP.  Gradients
+are forward differences of the residual vector (one closed loop per plant and
+coefficient; no adjoint yet).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field, replace
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.optimize as so
+
+from ..control.recursion import backward_recursion
+from ..diagnostics import OptionError
+from ..model.dynamics import ArmModel
+from ..simulation.closed_loop import SimulationOptions
+from ..simulation.perturbation import Perturbation, perturbed_model
+from ..simulation.prepared import ClosedLoop
+from .cost import initial_elastic_cost, torque_quadrature, torque_scale
+from .result import PlannerResult
+from .shooting import OptimalPlanProblem
+
+__all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "Ensemble", "RobustPlanProblem",
+           "RobustPlanResult"]
+
+ENSEMBLE_RULES = ("corners", "gauss-hermite")
+"""How the plants of an ensemble are placed in the declared ranges."""
+
+STATISTICS = ("mean", "worst")
+"""The statistic of the per-plant residuals that the robust plan minimises."""
+
+ENSEMBLE_PARAMETERS = ("m_tip_scale", "EI_scale", "plant_damping")
+"""The plant parameters an ensemble may vary (fields of :class:`~flexopt.simulation.Perturbation`)."""
+
+
+@dataclass(frozen=True)
+class Ensemble:
+    """Plants (parameter perturbations, no initial errors, no noise) with weights summing to 1."""
+
+    plants: tuple[Perturbation, ...]
+    weights: np.ndarray
+    rule: str = "corners"
+
+    def __post_init__(self) -> None:
+        w = np.asarray(self.weights, float)
+        if w.shape != (len(self.plants),) or not np.all(w >= 0) or w.sum() <= 0:
+            raise OptionError("weights", f"Ensemble needs one weight >= 0 per plant, got {self.weights!r}")
+        object.__setattr__(self, "weights", w / w.sum())
+
+    @property
+    def size(self) -> int:
+        """Number of plants."""
+        return len(self.plants)
+
+    @classmethod
+    def from_ranges(cls, ranges: Mapping[str, Sequence[float]], rule: str = "corners", order: int = 3,
+                    center: bool = True) -> "Ensemble":
+        """Plants at the corners (plus the centre) or Gauss-Hermite nodes of ``ranges``.
+
+        ``ranges`` maps parameters of :data:`ENSEMBLE_PARAMETERS` to ``[low, high]``.
+        "corners": the 2^d corners, equal weights, and the centre (weight as one
+        corner) when ``center``.  "gauss-hermite": the range is read as mean +- 2
+        standard deviations of a normal law; ``order`` nodes per parameter
+        (probabilists' Hermite), tensor product, the product weights.
+        """
+        if rule not in ENSEMBLE_RULES:
+            raise OptionError("rule", f"ensemble rule must be one of {ENSEMBLE_RULES}, got {rule!r}",
+                              " or ".join(ENSEMBLE_RULES))
+        if not ranges:
+            raise OptionError("ranges", "an ensemble needs at least one parameter range",
+                              f"ranges of some of {', '.join(ENSEMBLE_PARAMETERS)}")
+        names, lohi = [], []
+        for name, r in ranges.items():
+            if name not in ENSEMBLE_PARAMETERS:
+                raise OptionError(name, f"unknown ensemble parameter {name!r}", "one of " + ", ".join(ENSEMBLE_PARAMETERS))
+            r = np.asarray(r, float)
+            if r.shape != (2,) or not np.all(np.isfinite(r)) or r[0] > r[1]:
+                raise OptionError(name, f"range of {name} must be [low, high] with low <= high, got {r.tolist()!r}",
+                                  "[low, high]")
+            lo_ok = r[0] > 0 if name != "plant_damping" else (r[0] >= 0 and r[1] < 1)
+            if not lo_ok:
+                raise OptionError(name, f"range of {name} is outside the parameter's domain: {r.tolist()!r}",
+                                  "scales > 0, damping in [0, 1)")
+            names.append(name)
+            lohi.append(r)
+        if rule == "corners":
+            pts = [np.array(c) for c in itertools.product(*[(lo, hi) for lo, hi in lohi])]
+            if center:
+                pts.append(np.array([(lo + hi) / 2 for lo, hi in lohi]))
+            w = np.ones(len(pts))
+        else:
+            if int(order) < 1:
+                raise OptionError("order", f"Gauss-Hermite order must be >= 1, got {order!r}", "an integer >= 1")
+            x, wx = np.polynomial.hermite_e.hermegauss(int(order))
+            wx = wx / wx.sum()
+            pts, w = [], []
+            for idx in itertools.product(range(int(order)), repeat=len(names)):
+                pts.append(np.array([(lo + hi) / 2 + (hi - lo) / 4 * x[i] for (lo, hi), i in zip(lohi, idx)]))
+                w.append(float(np.prod([wx[i] for i in idx])))
+            w = np.array(w)
+        plants = []
+        for p in pts:
+            kw = dict(zip(names, map(float, p)))
+            if "plant_damping" in kw:
+                kw["plant_damping"] = min(max(kw["plant_damping"], 0.0), 0.999)
+            for k in ("m_tip_scale", "EI_scale"):
+                if k in kw and kw[k] <= 0:
+                    raise OptionError(k, f"a Gauss-Hermite node of {k} is <= 0 ({kw[k]:g}): narrow the range",
+                                      "a range well inside (0, inf)")
+            plants.append(Perturbation(**kw))
+        return cls(tuple(plants), w, rule)
+
+    def mean_plant(self) -> Perturbation:
+        """The weighted mean of the plants' parameters (a robust planning model)."""
+        kw = {}
+        for k in ("m_tip_scale", "EI_scale"):
+            kw[k] = float(np.dot(self.weights, [getattr(p, k) for p in self.plants]))
+        d = [p.plant_damping for p in self.plants]
+        if all(v is not None for v in d):
+            kw["plant_damping"] = float(np.dot(self.weights, d))
+        return Perturbation(**kw)
+
+
+@dataclass(frozen=True)
+class RobustPlanResult(PlannerResult):
+    """Robust Eq. (15) plan (the :class:`~flexopt.planners.result.PlannerResult` contract).
+
+    ``J`` is Eq. (14) of the plan on its planning model; ``J_robust`` the
+    minimised statistic (mm^2) and ``J_robust_start`` the same at the start
+    (the nominal optimal plan); ``per_plant_mm`` the RMS residual tip (mm) of
+    each ensemble plant at the optimum, ``per_plant_start_mm`` at the start.
+    """
+
+    B: np.ndarray = None
+    recursion: object = None
+    statistic: str = "mean"
+    J_robust: float = float("nan")
+    J_robust_start: float = float("nan")
+    per_plant_mm: np.ndarray = field(default=None, repr=False)
+    per_plant_start_mm: np.ndarray = field(default=None, repr=False)
+    n_recursions: int = 0
+    n_closed_loops: int = 0
+    start_seconds: float = 0.0
+    m: int = 5
+
+
+class RobustPlanProblem:
+    """min over B of the ensemble statistic of the closed-loop residual (module docstring).
+
+    Parameters
+    ----------
+    model : ArmModel
+        The nominal model: the ensemble's plants perturb it.
+    theta0, thetaf, tf, m
+        The motion and the Eq. (15) family.
+    ensemble : Ensemble
+        The plants and their weights.
+    gain, options
+        The study's Eq. (13) controller and sampled loop (``options.t_after`` is
+        the residual window).
+    statistic : {"mean", "worst"}
+    feedforward : {"nominal", "mean"}
+        The planning model of the recursion and feedforward: the nominal model
+        or the ensemble's mean plant.
+    torque_weight, u_max
+        The torque penalty (as Sec. 4.2's term, on u_ff).
+    stride : int
+        Residual-window samples used (every ``stride``-th).
+    """
+
+    def __init__(self, model: ArmModel, theta0, thetaf, tf: float, m: int, ensemble: Ensemble, gain,
+                 options: SimulationOptions = SimulationOptions(), statistic: str = "mean",
+                 feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, stride: int = 5,
+                 rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
+        if statistic not in STATISTICS:
+            raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
+                              " or ".join(STATISTICS))
+        if feedforward not in ("nominal", "mean"):
+            raise OptionError("feedforward", f"feedforward must be 'nominal' or 'mean', got {feedforward!r}",
+                              "nominal or mean")
+        if options.sample_period is None:
+            raise OptionError("sample_period", "robust planning runs the sampled closed loop: set a sample period")
+        self.model = model
+        self.ensemble = ensemble
+        self.gain = gain
+        self.options = replace(options, output_period=None)
+        self.statistic = statistic
+        self.feedforward = feedforward
+        self.plan_model = (model if feedforward == "nominal"
+                           else ensemble.mean_plant().plant(model))
+        self.stride = max(1, int(stride))
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.torque_weight = float(torque_weight)
+        self.u_max = torque_scale(u_max, model.n, self.torque_weight)
+        self.shooting = OptimalPlanProblem(self.plan_model, theta0, thetaf, tf, m, rtol=rtol, atol=atol)
+        self.family = self.shooting.family
+        self._tq_t, w = torque_quadrature(self.family.t0, self.family.tf, n_torque_points)
+        self._tq_w = w / self.family.T
+        self._plants = [(p, perturbed_model(model, p.apply(model.arm)) if p.changes_parameters else model)
+                        for p in ensemble.plants]
+        self.n_recursions = 0
+        self.n_closed_loops = 0
+        self._memo: dict = {}
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Shape (n, m) of B."""
+        return self.shooting.shape
+
+    # -- evaluation ---------------------------------------------------------------
+    def _runs(self, B):
+        key = np.asarray(B, float).tobytes()
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        self.n_recursions += 1
+        rec = backward_recursion(self.plan_model, self.shooting.trajectory(B), rtol=self.rtol, atol=self.atol)
+        per, ok = [], bool(rec.ok)
+        if ok:
+            loop = ClosedLoop(rec, self.gain, self.options)
+            for pert, _ in self._plants:
+                t, e, status = loop.tip_error(self.model, pert)
+                self.n_closed_loops += 1
+                if status != "success":
+                    ok = False
+                    break
+                win = e[t >= self.family.tf - 1e-12][::self.stride]
+                per.append(win.ravel() * (1e3 / np.sqrt(max(win.shape[0], 1))))
+        torque = None
+        if ok and self.torque_weight > 0:
+            u = np.asarray(rec.desired(self._tq_t).u_ff, float) / self.u_max[None, :]
+            torque = (u * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]).ravel()
+        out = (rec, ok, per, torque)
+        if len(self._memo) > 64:
+            self._memo.clear()
+        self._memo[key] = out
+        return out
+
+    def per_plant(self, B) -> np.ndarray:
+        """J_k (mm^2): the mean-square residual tip of each plant (inf where a run failed)."""
+        _, ok, per, _ = self._runs(B)
+        if not ok:
+            return np.full(self.ensemble.size, np.inf)
+        return np.array([float(r @ r) for r in per])
+
+    def torque_term(self, B) -> float:
+        """torque_weight x (1/t_f) int sum (u_ff/u_max)^2 dt (0 without a torque penalty)."""
+        _, ok, _, tq = self._runs(B)
+        return 0.0 if tq is None else 0.5 * float(tq @ tq)
+
+    def cost(self, B) -> float:
+        """The statistic of :meth:`per_plant` plus the torque term."""
+        J = self.per_plant(B)
+        if not np.all(np.isfinite(J)):
+            return 1e12
+        s = float(np.dot(self.ensemble.weights, J)) if self.statistic == "mean" else float(np.max(J))
+        return s + self.torque_term(B)
+
+    def residuals(self, B) -> np.ndarray:
+        """r with (mean statistic + torque term) = 1/2 |r|^2 (large finite on a failed run)."""
+        _, ok, per, tq = self._runs(B)
+        size = sum(self._window_size() for _ in self._plants) + (0 if self.torque_weight == 0 else self._tq_t.size * self.model.n)
+        if not ok:
+            return np.full(size, 1e3)
+        parts = [np.sqrt(2 * w) * r for w, r in zip(self.ensemble.weights, per)]
+        if tq is not None:
+            parts.append(tq)
+        return np.concatenate(parts)
+
+    def _window_size(self) -> int:
+        Ts = self.options.sample_period
+        k = int(np.floor(self.options.t_after / Ts + 1e-9)) + 1
+        return ((k + self.stride - 1) // self.stride) * self.model.n
+
+    # -- solve ---------------------------------------------------------------
+    def solve(self, B0=None, maxiter: int = 20, start_target_ratio: float = 1e-6) -> RobustPlanResult:
+        """From B0 (default: the nominal optimal plan, Eq. 16 by least squares) minimise the statistic."""
+        start = time.perf_counter()
+        if B0 is None:
+            q = self.shooting.quintic.J_tilde
+            B0 = self.shooting.solve(method="least-squares", target=start_target_ratio * q).B
+            self.n_recursions += self.shooting.n_recursions
+        t_start = time.perf_counter() - start
+        C = self.shooting
+        beta0 = C.to_beta(B0).ravel()
+        J0 = self.per_plant(B0)
+        s0 = self.cost(B0)
+        h = 1e-6 * C.accel_scale
+        status, message = "failed", ""
+        if self.statistic == "mean":
+            fun = lambda b: self.residuals(C.to_B(b))  # noqa: E731
+
+            def jac(b):
+                r0 = fun(b)
+                cols = []
+                for i in range(b.size):
+                    bi = np.array(b, float)
+                    bi[i] += h
+                    cols.append((fun(bi) - r0) / h)
+                return np.stack(cols, axis=1)
+
+            r = so.least_squares(fun, beta0, jac=jac, method="trf", x_scale=C.accel_scale, xtol=1e-8, ftol=1e-6,
+                                 gtol=1e-10, max_nfev=int(maxiter))
+            beta = r.x
+            status = "converged" if r.status > 0 else "max_iterations"
+            message, iters = str(r.message), int(r.nfev)
+        else:
+            dim = beta0.size
+
+            def Jvec(b):
+                return self.per_plant(C.to_B(b)) + self.torque_term(C.to_B(b))
+
+            def Jjac(b):
+                J0_ = Jvec(b)
+                cols = []
+                for i in range(dim):
+                    bi = np.array(b, float)
+                    bi[i] += h
+                    cols.append((Jvec(bi) - J0_) / h)
+                return np.stack(cols, axis=1)
+
+            x0 = np.concatenate([beta0, [float(np.max(Jvec(beta0)))]])
+            cons = {"type": "ineq", "fun": lambda x: x[-1] - Jvec(x[:-1]),
+                    "jac": lambda x: np.hstack([-Jjac(x[:-1]), np.ones((self.ensemble.size, 1))])}
+            r = so.minimize(lambda x: x[-1], x0, jac=lambda x: np.r_[np.zeros(dim), 1.0], constraints=[cons],
+                            method="SLSQP", options={"maxiter": int(maxiter), "ftol": 1e-6 * max(x0[-1], 1e-9)})
+            beta = r.x[:-1]
+            status = "converged" if r.success else ("max_iterations" if r.nit >= int(maxiter) else "failed")
+            message, iters = str(r.message), int(r.nit)
+        B = C.to_B(beta)
+        if self.cost(B) > s0:  # never worse than the start
+            B, message = np.asarray(B0, float), message + " (kept the start: no improvement)"
+        rec, ok, _, _ = self._runs(B)
+        J_plants = self.per_plant(B)
+        eQ, edQ = rec.elastic_error if rec.ok else (np.full(self.model.ne, np.nan),) * 2
+        J14 = initial_elastic_cost(eQ, edQ, np.eye(self.model.ne), np.eye(self.model.ne)) if rec.ok else float("nan")
+        if not ok:
+            status, message = "failed", "the closed loop failed at the best B"
+        return RobustPlanResult(
+            status=status, message=message, J=float(J14), J_tilde=float(J14), trajectory=rec.trajectory,
+            iterations=iters, seconds=time.perf_counter() - start, B=B, recursion=rec, statistic=self.statistic,
+            J_robust=self.cost(B), J_robust_start=s0, per_plant_mm=np.sqrt(J_plants),
+            per_plant_start_mm=np.sqrt(J0), n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
+            start_seconds=t_start, m=self.family.m)

@@ -138,7 +138,8 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
     plant : Perturbation
         The true plant (parameter errors, initial errors, noise): every run is on it.
     gain, options
-        The Eq. (13) controller and the sampled loop (the run is recorded at every sample).
+        The Eq. (13) controller (a gain, or ``(planning model, recursion) -> gain`` for a gain built
+        along each plan) and the sampled loop (the run is recorded at every sample).
     replan : callable
         ``model -> PlannerResult`` with a ``recursion`` (e.g. :func:`optimal_replanner`).
     kinds, per_link
@@ -163,7 +164,8 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
         rec = getattr(plan, "recursion", None)
         if rec is None:
             raise ValueError("replan must return a plan with its backward recursion (e.g. optimal_replanner)")
-        loop = ClosedLoop(rec, gain, opts)
+        g = gain if hasattr(gain, "sample") else gain(current, rec)
+        loop = ClosedLoop(rec, g, opts)
         run = loop.simulate(model, replace(plant, seed=int(plant.seed) + k))
         residual = float(run.metrics.residual_peak) * 1e3
         nominal = None

@@ -154,6 +154,11 @@ class RunRecord:
         """Sample times (s)."""
         return self.t0 + self.sample_period * np.arange(self.n_samples)
 
+    def head(self, k: int) -> "RunRecord":
+        """The first ``k`` samples of the record (the start of the motion)."""
+        k = int(min(max(k, 1), self.n_samples))
+        return RunRecord(self.t0, self.sample_period, self.theta[:k], self.u[:k], self.tip[:k], self.sensors)
+
 
 def record_run(result: SimulationResult, tip_noise: float = 1e-4, seed: int = 0) -> RunRecord:
     """What the sensors of one run measured: the controller's angles, its torques, noisy strain gauges.
@@ -381,6 +386,7 @@ class IdentificationProblem:
         self._sig_th = [1.0 / r.sensors.sigma_theta(n) for r in self.records]
         self._sig_tip = [1.0 / r.sensors.sigma_tip(n) for r in self.records]
         self._zeros = {}
+        self._use = self.records  # the records (or their heads) the residuals compare with
         self.n_simulations = 0
         self._last: dict = {}
 
@@ -430,7 +436,7 @@ class IdentificationProblem:
         """Normalised residuals: per record, (theta_pred - theta_meas) / sigma_theta and the same for the tips."""
         values, states = self._split(x)
         parts = []
-        for rec, s0, wth, wtip in zip(self.records, states, self._sig_th, self._sig_tip):
+        for rec, s0, wth, wtip in zip(self._use, states, self._sig_th, self._sig_tip):
             th, tip, ok = self.predict(values, rec, s0)
             k = th.shape[0]
             sl = slice(None, None, self.stride)
@@ -484,11 +490,35 @@ class IdentificationProblem:
             parts += [rec.theta[0], q0]
         return np.concatenate(parts)
 
-    def solve(self, max_nfev: int = 40) -> IdentificationResult:
-        """Fit the parameters and the initial states; the confidence intervals from the final Jacobian."""
+    def solve(self, max_nfev: int = 40, horizons: Sequence[float] = (0.25, 0.5, 1.0)) -> IdentificationResult:
+        """Fit the parameters and the initial states; the confidence intervals from the final Jacobian.
+
+        The fit grows its horizon: it is solved on the first ``horizons[0]`` of every
+        record, then warm-started on longer heads, the last on the whole record.  An
+        oscillatory output error has local minima once a trial frequency drifts by half
+        a period over the record; on a short head it does not (10-20 % off in EI is
+        well inside the basin), and each longer head starts near its optimum.
+        ``max_nfev`` bounds each stage.
+        """
         start = time.perf_counter()
         self.n_simulations = 0
-        x0 = self.initial_guess()
+        fr = sorted({float(f) for f in horizons} | {1.0})
+        if fr[0] <= 0 or fr[-1] > 1:
+            raise ValueError(f"horizons must be fractions in (0, 1], got {horizons!r}")
+        x = self.initial_guess()
+        n_total = 0
+        for f in fr[:-1]:
+            self._use = tuple(r.head(int(np.ceil(f * r.n_samples))) for r in self.records)
+            x, _, _, _, _, k = self._fit(x, max_nfev)
+            n_total += k
+        self._use = self.records
+        x, r, J, status, message, k = self._fit(x, max_nfev)
+        return self._result(x, r, J, status, message, n_total + k, time.perf_counter() - start)
+
+    def _fit(self, x0, max_nfev):
+        """One trust-region least-squares fit from x0 on the records in use: (x, r, J, status, message, nfev)."""
+        x0 = np.array(x0, float)
+        self._last = {}  # the cached base residual belongs to another horizon
         lower = np.full(x0.size, -np.inf)
         upper = np.full(x0.size, np.inf)
         for i, s in enumerate(self.specs):
@@ -510,7 +540,7 @@ class IdentificationProblem:
             x, message, status = x0, f"{type(exc).__name__}: {exc}", "failed"
             r = self.residuals(x)
             J = self.jacobian(x)
-        return self._result(x, r, J, status, message, n_eval["n"], time.perf_counter() - start)
+        return x, r, J, status, message, n_eval["n"]
 
     def _result(self, x, r, J, status, message, n_eval, seconds) -> IdentificationResult:
         m, q = r.size, x.size
@@ -540,7 +570,8 @@ class IdentificationProblem:
 
 
 def identify(model: ArmModel, records: RunRecord | Sequence[RunRecord], kinds: Sequence[str] = ("m_tip", "EI"),
-             per_link: bool = True, x0=None, max_nfev: int = 40, **kw) -> IdentificationResult:
-    """One-line identification: ``IdentificationProblem(model, records, kinds, per_link, x0, **kw).solve(max_nfev)``."""
+             per_link: bool = True, x0=None, max_nfev: int = 40, horizons: Sequence[float] = (0.25, 0.5, 1.0),
+             **kw) -> IdentificationResult:
+    """One-line identification: ``IdentificationProblem(model, records, kinds, per_link, x0, **kw).solve(...)``."""
     recs = [records] if isinstance(records, RunRecord) else list(records)
-    return IdentificationProblem(model, recs, kinds, per_link, x0, **kw).solve(max_nfev)
+    return IdentificationProblem(model, recs, kinds, per_link, x0, **kw).solve(max_nfev, horizons)

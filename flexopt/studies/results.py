@@ -37,7 +37,7 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "load_results", "to_jsonable",
-    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "METADATA", "STUDY_COPY",
+    "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "ADAPT", "METADATA", "STUDY_COPY",
 ]
 
 SUMMARY = "summary.csv"
@@ -45,6 +45,7 @@ TIMESERIES = "timeseries.csv"
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
+ADAPT = "adapt.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 

@@ -41,7 +41,7 @@ import pandas as pd
 from .. import __version__
 from . import tables
 from .backend import Backend, SerialBackend
-from .results import CROSSCHECKS, METADATA, PLANS, STUDY_COPY, SUMMARY, SWEEP, TIMESERIES, ResultStore, to_jsonable
+from .results import ADAPT, CROSSCHECKS, METADATA, PLANS, STUDY_COPY, SUMMARY, SWEEP, TIMESERIES, ResultStore, to_jsonable
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
 
@@ -317,6 +317,44 @@ def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
     return jobs
 
 
+def adapt_setup(study: Study) -> tuple:
+    """(scenario, controller, re-planning planner or None, t_f list) of the study's ``[adapt]`` section."""
+    a = study.adapt
+    sc = (next(s for s in study.scenarios if s.name == a.scenario) if a.scenario is not None
+          else next(s for s in study.scenarios if s.build(0).changes_parameters))
+    c = study.controller_named(a.controller) if a.controller is not None else study.controller_specs[0]
+    p = study.planner(a.planner) if a.planner is not None else None
+    return sc, c, p, (list(a.tf) if a.tf is not None else study.motion.tf_list)
+
+
+def _adapt_jobs(study: Study, common: dict) -> list[_Job]:
+    """One ``adapt`` task per t_f of ``[adapt]``."""
+    sc, c, p, tfs = adapt_setup(study)
+    ctrl, sim = _controller_data(study, c)
+    jobs = []
+    for tf in tfs:
+        pl = _planner_payload(p) if p is not None else {"planner": None, "planner_module": None}
+        payload = {**common, "task": "adapt", "tf": float(tf), "adapt": study.adapt.model_dump(mode="json"),
+                   **pl, "controller": ctrl, "simulation": sim, "scenario": sc.physics()}
+        key = _key("adapt", common["arm"], float(tf), study.adapt.model_dump(mode="json"), pl["planner"], ctrl,
+                   sim, sc.physics(), common["rtol"], common["atol"], common["theta0"], common["thetaf"])
+        meta = {"tf": float(tf), "scenario": sc.name, "controller": c.label, "cost": 50.0 * _run_cost(tf, sim)}
+        jobs.append(_Job("points/adapt", f"adapt-{_tf_label(tf)}-{sc.name}", key, payload, meta=meta))
+    return jobs
+
+
+def _adapt_table(jobs: list[_Job]) -> pd.DataFrame:
+    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth."""
+    rows = []
+    for j in jobs:
+        res = j.result or {}
+        base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
+                "status": res.get("status"), "message": res.get("message", "")}
+        for r in res.get("rows") or [{}]:
+            rows.append({**base, **r})
+    return pd.DataFrame(rows)
+
+
 def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid | None) -> list[_Job]:
     sw = study.sweep
     jobs = []
@@ -452,6 +490,14 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         store.write_csv(PLANS, tables.plans_table(plans))
         store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
         files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
+        if study.adapt is not None:
+            t0 = time.perf_counter()
+            adapts = _adapt_jobs(study, common)
+            _execute(adapts, store, backend, progress, "adapt")
+            tally("adapt", adapts)
+            timings["adapt_s"] = time.perf_counter() - t0
+            store.write_csv(ADAPT, _adapt_table(adapts))
+            files.append(ADAPT)
     if "sweep" in parts:
         grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
         if grid is None:

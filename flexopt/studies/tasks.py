@@ -273,7 +273,45 @@ def sweep_task(task: dict) -> dict:
         return {**_error(exc), "seconds": time.perf_counter() - start}
 
 
-_TASKS: dict[str, Callable[[dict], dict]] = {"plan": plan_task, "run": run_task, "sweep": sweep_task}
+# ============================================================================= task: adaptation
+def adapt_task(task: dict) -> dict:
+    """The ``[adapt]`` loop at one t_f (:func:`flexopt.planners.adaptive.adapt`): one row per iteration.
+
+    ``task``: ``arm``, ``theta0``, ``thetaf``, ``tf``, ``adapt`` (AdaptSpec data),
+    ``planner`` (the re-planning ``optimal`` entry's data, or None), ``controller``,
+    ``simulation``, ``scenario``, ``rtol``, ``atol``.
+    """
+    start = time.perf_counter()
+    try:
+        from ..planners.adaptive import adapt, optimal_replanner
+        from .schema import AdaptSpec
+
+        spec = AdaptSpec.model_validate(task["adapt"])
+        model = model_of(task["arm"])
+        rtol, atol = float(task["rtol"]), float(task["atol"])
+        kw: dict = {"m": 5, "method": "least-squares", "target_ratio": 1e-6}
+        if task.get("planner"):
+            p = planner_from_data(task["planner"], task.get("planner_module"))
+            kw = {"m": p.m, "method": p.optimizer, "target_ratio": p.target_ratio or 1e-6, **p.cost_options()}
+        replan = optimal_replanner(task["theta0"], task["thetaf"], float(task["tf"]), rtol=rtol, atol=atol, **kw)
+        sim = SimulationSpec.model_validate(task["simulation"])
+        opts = sim.build()
+        ctrl = controller_from_data(task["controller"])
+        pert = ScenarioSpec.model_validate(task["scenario"]).build(sim.seed)
+        res = adapt(model, pert, lambda m, src: ctrl.build(m, src, opts.sample_period), opts, replan,
+                    iterations=spec.iterations, kinds=tuple(spec.identify), per_link=spec.per_link,
+                    tip_noise=spec.strain_gauge_noise, seed=sim.seed)
+        rows = [it.as_row() for it in res.iterations]
+        ok = all(r["run_status"] == "success" for r in rows)
+        return to_jsonable({"status": "success" if ok else "failed",
+                            "message": "" if ok else "a run of the adaptation failed", "rows": rows,
+                            "seconds": time.perf_counter() - start})
+    except Exception as exc:  # noqa: BLE001
+        return {**_error(exc), "seconds": time.perf_counter() - start}
+
+
+_TASKS: dict[str, Callable[[dict], dict]] = {"plan": plan_task, "run": run_task, "sweep": sweep_task,
+                                             "adapt": adapt_task}
 
 
 def execute_task(task: dict) -> dict:

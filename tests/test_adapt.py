@@ -1,0 +1,194 @@
+"""Issue 11: run-to-run identification, the adaptation loop, [adapt] in studies, robust (ensemble) planning.
+
+Short runs (t_f = 3 s, a short residual window) on the Table-1 arm: identification
+must recover known scales from a synthetic run (tight without noise, inside its
+95 % interval with the paper's noise), one re-plan on the identified model must
+cut the residual of the disturbed plant, the robust plan must lower its own
+ensemble objective, and schema errors must name the key.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from flexopt.control import ConstantGain, backward_recursion
+from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions
+from flexopt.simulation.identification import identify, record_run, true_parameters
+from flexopt.studies import StudyError, parse_study
+from flexopt.trajectories import quintic
+
+TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
+OPTS = SimulationOptions(t_after=0.5)
+
+
+@pytest.fixture(scope="module")
+def quintic3(model):
+    """The quintic at t_f = 3 s and its backward recursion on the nominal model."""
+    return backward_recursion(model, quintic(TH0, THF, 3.0))
+
+
+def _record(model, source, pert, tip_noise, seed=3):
+    run = ClosedLoop(source, ConstantGain.paper(), OPTS).simulate(model, pert)
+    assert run.ok
+    return record_run(run, tip_noise=tip_noise, seed=seed)
+
+
+def test_identification_noise_free_is_tight(model, quintic3):
+    plant = Perturbation(m_tip_scale=1.1, EI_scale=0.8)
+    rec = _record(model, quintic3, plant, tip_noise=1e-8)
+    res = identify(model, rec, kinds=("m_tip", "EI"), per_link=False)
+    truth = true_parameters(model.arm, plant.apply(model.arm), res.specs)
+    assert res.success, res.message
+    np.testing.assert_allclose(truth, [1.1, 0.8])
+    assert np.max(res.relative_errors(truth)) < 1e-5
+    assert np.all(res.ci95 < 1e-4)
+    # the fit started from the nominal scales: it moved by the whole error
+    assert abs(res.value("EI_scale") - 1.0) > 0.19
+
+
+def test_identification_noisy_within_ci(model, quintic3):
+    plant = Perturbation.paper(seed=5)  # the paper's parameter errors, initial errors and angle noise
+    rec = _record(model, quintic3, plant, tip_noise=1e-4)
+    res = identify(model, rec, kinds=("m_tip", "EI"), per_link=False)
+    truth = true_parameters(model.arm, plant.apply(model.arm), res.specs)
+    assert res.success, res.message
+    assert np.max(res.relative_errors(truth)) < 0.02  # the issue's 2 %
+    assert np.all(res.covers(truth)), (res.values, res.ci95, truth)
+    assert np.all(res.ci95 > 0)
+    assert 0.7 < res.reduced_chi2 < 1.3  # the declared noise explains the misfit
+    # the unknown initial joint errors are found too (1e-2 rad per joint)
+    np.testing.assert_allclose(res.initial_states[0][:2], quintic3.desired(np.array([0.0])).theta[0] + 1e-2,
+                               atol=1e-4)
+
+
+def test_identification_damping_kind(model, quintic3):
+    plant = Perturbation(EI_scale=0.9, plant_damping=0.02)
+    rec = _record(model, quintic3, plant, tip_noise=1e-6)
+    res = identify(model, rec, kinds=("EI", "damping"), per_link=False)
+    truth = true_parameters(model.arm, plant.apply(model.arm), res.specs)
+    assert res.names == ("EI_scale", "damping")
+    np.testing.assert_allclose(res.values, truth, rtol=1e-3, atol=2e-4)
+
+
+STUDY = """
+name = "adapt-test"
+[arm]
+preset = "table1"
+
+[motion]
+theta0 = [0.0, 0.0]
+thetaf = [1.5707963267948966, 1.5707963267948966]
+tf = 3.0
+
+[[planners]]
+kind = "quintic"
+
+[[planners]]
+name = "opt"
+kind = "optimal"
+m = 5
+optimizer = "least-squares"
+target_ratio = 1e-6
+
+[controller]
+Kp = [13.0, 10.0]
+Kd = [0.2, 0.2]
+
+[simulation]
+t_after = 0.5
+
+[[scenarios]]
+name = "nominal"
+
+[[scenarios]]
+name = "params"
+m_tip_scale = 1.1
+EI_scale = 0.8
+"""
+
+
+def test_adapt_study_lowers_the_residual(tmp_path):
+    from flexopt.studies import run_study
+    from flexopt.studies.results import ADAPT
+
+    ld = parse_study(STUDY + "\n[adapt]\niterations = 1\nplanner = \"opt\"\n", "adapt-test.toml")
+    run = run_study(ld, tmp_path / "out")
+    assert run.ok, run.failures
+    tab = pd.read_csv(tmp_path / "out" / ADAPT)
+    assert list(tab["iteration"]) == [0, 1]
+    assert (tab["status"] == "success").all()
+    before, after = tab["residual_mm"]
+    assert after < 0.1 * before, (before, after)  # 16 mm -> 0.2 mm measured
+    assert after < 0.5
+    first = tab.iloc[0]
+    assert abs(first["EI_scale"] - 0.8) < 1e-3 and abs(first["m_tip_scale"] - 1.1) < 1e-3
+    assert first["EI_scale_truth"] == pytest.approx(0.8)
+    # iteration 1 planned on the identified model
+    assert tab.iloc[1]["planned_EI_scale"] == pytest.approx(first["EI_scale"])
+    # the adapted plan's torques stay within 1.5x the nominal plan's
+    assert tab["peak_u1"].iloc[1] < 1.5 * tab["peak_u1"].iloc[0]
+
+
+@pytest.mark.parametrize("extra, key, words", [
+    ("[adapt]\niterations = 0\n", "adapt.iterations", ">= 1"),
+    ("[adapt]\niteration = 2\n", "adapt.iteration", "did you mean 'iterations'"),
+    ("[adapt]\nscenario = \"param\"\n", "adapt.scenario", "did you mean 'params'"),
+    ("[adapt]\nplanner = \"quintic\"\n", "adapt.planner", "optimal"),
+    ("[adapt]\ncontroller = \"pd\"\n", "adapt.controller", "no controller"),
+    ("[adapt]\nidentify = [\"EI\", \"mass\"]\n", "adapt.identify[1]", "not an allowed value"),
+    ("[adapt]\nstrain_gauge_noise = -1.0\n", "adapt.strain_gauge_noise", ">= 0"),
+])
+def test_adapt_schema_errors_name_the_key(extra, key, words):
+    with pytest.raises(StudyError) as info:
+        parse_study(STUDY + "\n" + extra, "bad.toml")
+    msg = str(info.value)
+    assert f"{key}:" in msg and words in msg, msg
+
+
+def test_adapt_needs_a_parameter_scenario():
+    text = STUDY.split("[[scenarios]]\nname = \"params\"")[0] + "\n[adapt]\n"
+    with pytest.raises(StudyError) as info:
+        parse_study(text, "bad.toml")
+    assert "adapt.scenario:" in str(info.value)
+
+
+# ----------------------------------------------------------------------------- robust planning
+def test_ensemble_rules():
+    from flexopt.planners.robust import Ensemble
+
+    c = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
+    assert c.size == 5 and np.isclose(c.weights.sum(), 1.0)
+    assert {(p.m_tip_scale, p.EI_scale) for p in c.plants} >= {(1.0, 0.8), (1.2, 1.0), (1.0, 1.0), (1.2, 0.8)}
+    g = Ensemble.from_ranges({"EI_scale": [0.8, 1.2]}, "gauss-hermite", order=3)
+    x = np.array([p.EI_scale for p in g.plants])
+    # Gauss-Hermite of N(1.0, 0.1^2): exact mean and variance
+    assert np.dot(g.weights, x) == pytest.approx(1.0)
+    assert np.dot(g.weights, (x - 1.0) ** 2) == pytest.approx(0.01)
+    assert g.mean_plant().EI_scale == pytest.approx(1.0)
+    from flexopt.diagnostics import OptionError
+
+    with pytest.raises(OptionError, match="unknown ensemble parameter"):
+        Ensemble.from_ranges({"EI": [0.8, 1.0]})
+    with pytest.raises(OptionError, match="low <= high"):
+        Ensemble.from_ranges({"EI_scale": [1.0, 0.8]})
+
+
+def test_robust_plan_lowers_its_ensemble_objective(model):
+    from flexopt.planners.robust import Ensemble, RobustPlanProblem
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.8, 1.0]}, "corners")
+    prob = RobustPlanProblem(model, TH0, THF, 3.0, 2, ens, ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4])),
+                             SimulationOptions(t_after=0.5), stride=5)
+    res = prob.solve(maxiter=4)
+    assert res.status in ("converged", "max_iterations")
+    assert res.J_robust < 0.8 * res.J_robust_start, (res.J_robust_start, res.J_robust)
+    # the objective is what an independent closed loop measures: the RMS residual of each plant
+    loop = ClosedLoop(res.recursion, prob.gain, prob.options)
+    t, e, status = loop.tip_error(model, ens.plants[0])
+    win = e[t >= 3.0 - 1e-12]
+    assert status == "success"
+    assert np.sqrt(np.mean(np.sum(win ** 2, axis=1))) * 1e3 == pytest.approx(res.per_plant_mm[0], rel=0.05)

@@ -190,13 +190,18 @@ class RobustPlanProblem:
         or the ensemble's mean plant.
     torque_weight, u_max
         The torque penalty (as Sec. 4.2's term, on u_ff).
+    u_limit : None, scalar or (n,)
+        Soft bound on the feedforward torque |u_ff,i(t)| <= u_limit_i (N m): the
+        squared excess (|u_ff,i| / u_limit_i - 1)_+ at the quadrature nodes is
+        penalised with ``limit_weight`` (keeps the peak torques near the method's).
     stride : int
         Residual-window samples used (every ``stride``-th).
     """
 
     def __init__(self, model: ArmModel, theta0, thetaf, tf: float, m: int, ensemble: Ensemble, gain,
                  options: SimulationOptions = SimulationOptions(), statistic: str = "mean",
-                 feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, stride: int = 5,
+                 feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, u_limit=None,
+                 limit_weight: float = 1e3, stride: int = 5,
                  rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
@@ -218,6 +223,10 @@ class RobustPlanProblem:
         self.rtol, self.atol = float(rtol), float(atol)
         self.torque_weight = float(torque_weight)
         self.u_max = torque_scale(u_max, model.n, self.torque_weight)
+        self.u_limit = None if u_limit is None else np.broadcast_to(np.asarray(u_limit, float), (model.n,)).copy()
+        if self.u_limit is not None and not np.all(self.u_limit > 0):
+            raise OptionError("u_limit", f"u_limit must be positive torques, got {u_limit!r}", "torques > 0 (N m)")
+        self.limit_weight = float(limit_weight)
         self.shooting = OptimalPlanProblem(self.plan_model, theta0, thetaf, tf, m, rtol=rtol, atol=atol)
         self.family = self.shooting.family
         self._tq_t, w = torque_quadrature(self.family.t0, self.family.tf, n_torque_points)
@@ -253,9 +262,15 @@ class RobustPlanProblem:
                 win = e[t >= self.family.tf - 1e-12][::self.stride]
                 per.append(win.ravel() * (1e3 / np.sqrt(max(win.shape[0], 1))))
         torque = None
-        if ok and self.torque_weight > 0:
-            u = np.asarray(rec.desired(self._tq_t).u_ff, float) / self.u_max[None, :]
-            torque = (u * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]).ravel()
+        if ok and (self.torque_weight > 0 or self.u_limit is not None):
+            uff = np.asarray(rec.desired(self._tq_t).u_ff, float)
+            parts = []
+            if self.torque_weight > 0:
+                parts.append((uff / self.u_max[None, :] * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]).ravel())
+            if self.u_limit is not None:
+                over = np.maximum(np.abs(uff) / self.u_limit[None, :] - 1.0, 0.0)
+                parts.append((over * np.sqrt(2 * self.limit_weight * self._tq_w)[:, None]).ravel())
+            torque = np.concatenate(parts)
         out = (rec, ok, per, torque)
         if len(self._memo) > 64:
             self._memo.clear()
@@ -270,7 +285,7 @@ class RobustPlanProblem:
         return np.array([float(r @ r) for r in per])
 
     def torque_term(self, B) -> float:
-        """torque_weight x (1/t_f) int sum (u_ff/u_max)^2 dt (0 without a torque penalty)."""
+        """torque_weight x (1/t_f) int sum (u_ff/u_max)^2 dt plus the soft torque bound's penalty (0 without)."""
         _, ok, _, tq = self._runs(B)
         return 0.0 if tq is None else 0.5 * float(tq @ tq)
 
@@ -285,7 +300,8 @@ class RobustPlanProblem:
     def residuals(self, B) -> np.ndarray:
         """r with (mean statistic + torque term) = 1/2 |r|^2 (large finite on a failed run)."""
         _, ok, per, tq = self._runs(B)
-        size = sum(self._window_size() for _ in self._plants) + (0 if self.torque_weight == 0 else self._tq_t.size * self.model.n)
+        n_tq = self._tq_t.size * self.model.n * ((self.torque_weight > 0) + (self.u_limit is not None))
+        size = sum(self._window_size() for _ in self._plants) + n_tq
         if not ok:
             return np.full(size, 1e3)
         parts = [np.sqrt(2 * w) * r for w, r in zip(self.ensemble.weights, per)]

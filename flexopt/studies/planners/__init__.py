@@ -6,6 +6,7 @@ kind               role      module
 ``quintic``        method    :mod:`.quintic` (Sec. 3.2 + backward recursion)
 ``optimal``        method    :mod:`.optimal` (Eq. 15-16 by shooting)
 ``collocation``    method    :mod:`.collocation` (Eq. 16 by pyomo.dae + Ipopt)
+``robust``         method    :mod:`.robust` (Eq. 15 over an ensemble of closed loops)
 ``rigid``          baseline  :mod:`.rigid` (rigid computed torque)
 ``shaped``         baseline  :mod:`.shaped` (ZV/ZVD input shaping)
 =================  ========  ====================================================
@@ -16,15 +17,16 @@ A new kind is one module with one :func:`register_planner` class, imported here
 
 from .base import (ROLES, PlannerEntry, PlannerSpec, PlanNotApplicable, PlanProblem, planner_class,
                    planner_from_data, planner_kinds, register_planner)
-from . import quintic, optimal, collocation, rigid, shaped  # noqa: E402,F401  (registration order = docs order)
+from . import quintic, optimal, collocation, robust, rigid, shaped  # noqa: E402,F401  (registration order = docs order)
 from .collocation import CollocationPlanner
 from .optimal import OptimalPlanner
 from .quintic import QuinticPlanner
 from .rigid import RigidPlanner
+from .robust import RobustPlanner
 from .shaped import ShapedPlan, ShapedPlanner
 
 __all__ = [
     "ROLES", "PlannerEntry", "PlannerSpec", "PlanNotApplicable", "PlanProblem", "planner_class", "planner_from_data",
     "planner_kinds", "register_planner", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner", "RigidPlanner",
-    "ShapedPlanner", "ShapedPlan",
+    "ShapedPlanner", "ShapedPlan", "RobustPlanner",
 ]

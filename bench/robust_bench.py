@@ -1,0 +1,180 @@
+"""Benchmark: plans that survive the real plant (issue 11) -- run-to-run adaptation and robust planning.
+
+The paper's Table-1 arm, Theta (0, 0) -> (pi/2, pi/2), t_f = 5 s and 3 s, a 2 ms
+zero-order hold, t_after = 2 s.  Plants:
+
+* nominal: the planning model, no errors;
+* params only: the paper's disturbed parameters (m_tip +10 %, EI -20 %), no
+  initial errors, no noise;
+* disturbed: the paper's disturbed plant (parameters, delta theta(t0) = 1e-2,
+  delta q_i1(t0) = 1e-3, uniform noise 1.6e-5 on angles and velocities);
+* Monte Carlo: MC_N plants, EI x U(0.8, 1.2), tip masses x U(0.9, 1.2), joint
+  errors U(-0.01, 0.01), the paper's dq0 and noise (one seed each): p90 of the
+  residual tip.
+
+Remedies:
+
+* the method (baseline): the optimal m = 5 plan (Eq. 16, least squares to
+  J <= 1e-6 J_quintic) on the nominal model, its recursion and feedforward;
+* adaptive (``flexopt.planners.adaptive.adapt``): run, identify the tip-mass and
+  EI scales from the run's sensors (noisy angles, commanded torques, strain
+  gauges with +-0.1 mm uniform noise), re-plan (recursion + Eq. 16) on the
+  identified model; ITER re-plans.  Controller: Kp = (13, 10), Kd = (0.4, 0.4),
+  inside joint 2's sampled-loop bound at 2 ms; the paper's gains (Kd = 0.2)
+  reported next to it.  ``nominal_residual_mm``: the same loop on the nominal plant;
+* robust (``flexopt.planners.robust``): mean closed-loop residual over the 4
+  corners + centre of m_tip x [1.0, 1.2], EI x [0.8, 1.0], feedforward on the
+  nominal model, the Kd = 0.4 controller, the feedforward torque softly bounded by
+  1.4x the method's peak; shooting over Eq. (15) (m = 5) from the method's plan,
+  Gauss-Newton with forward differences, ROBUST_ITER evaluations.
+
+Absolute times depend on the machine's load (CPU time of this process is printed
+beside the wall time); the residuals do not.  The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from flexopt.control import ConstantGain  # noqa: E402
+from flexopt.model.dynamics import ArmModel  # noqa: E402
+from flexopt.model.links import table1  # noqa: E402
+from flexopt.planners.adaptive import adapt, optimal_replanner  # noqa: E402
+from flexopt.planners.robust import Ensemble, RobustPlanProblem  # noqa: E402
+from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions  # noqa: E402
+from flexopt.simulation.closed_loop import zoh_velocity_gain_limit  # noqa: E402
+
+TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
+PAPER = ConstantGain(np.array([13.0, 10.0]), np.array([0.2, 0.2]))
+STIFF = ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4]))
+PARAMS = Perturbation(m_tip_scale=1.10, EI_scale=0.80)
+TARGETS = {"params_only_mm": 0.5, "disturbed_mm": 2.0, "robust_disturbed_mm": 5.0, "nominal_mm": 1.5,
+           "identified_rel_err": 0.02, "robust_plan_s": 60.0, "peak_u_ratio": 1.5}
+
+
+def mc_plants(n: int, seed: int = 11) -> list[Perturbation]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        out.append(Perturbation(m_tip_scale=float(rng.uniform(0.9, 1.2)), EI_scale=float(rng.uniform(0.8, 1.2)),
+                                dtheta0=tuple(rng.uniform(-0.01, 0.01, 2)), dq0=1e-3, noise_theta=1.6e-5,
+                                noise_dtheta=1.6e-5, seed=100 + i))
+    return out
+
+
+def residual(loop: ClosedLoop, model: ArmModel, pert: Perturbation):
+    s = loop.summary(model, pert)
+    return float(s.metrics.residual_peak) * 1e3, np.asarray(s.metrics.peak_u, float), s.metrics.sampled_spectral_radius
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
+    ap.add_argument("--robust-iter", type=int, default=8, help="Gauss-Newton evaluations of the robust plan")
+    ap.add_argument("--mc", type=int, default=40, help="Monte Carlo plants")
+    ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
+    args = ap.parse_args()
+    model = ArmModel(table1(2))
+    opts = SimulationOptions()
+    Ts = opts.sample_period
+    bound = zoh_velocity_gain_limit(model, Ts, np.asarray(TH0))
+    print(f"sampled-loop velocity-gain bound at Ts = {Ts * 1e3:g} ms: Kd < {np.round(bound, 3).tolist()} N m s/rad "
+          f"(paper's Kd = {PAPER.Kd.tolist()}, remedy's Kd = {STIFF.Kd.tolist()})")
+    mc = mc_plants(args.mc)
+    out: dict = {k: {} for k in ("params_only_residual_mm", "disturbed_residual_mm", "nominal_residual_mm",
+                                 "disturbed_residual_paper_gains_mm", "method_disturbed_residual_mm",
+                                 "method_nominal_residual_mm", "method_disturbed_kd04_residual_mm", "method_params_only_residual_mm",
+                                 "robust_disturbed_residual_mm", "robust_nominal_residual_mm",
+                                 "robust_params_only_residual_mm", "robust_mc_p90_mm", "method_mc_p90_mm",
+                                 "adaptive_after_1_mm", "adaptive_peak_u_ratio", "robust_peak_u_ratio",
+                                 "spectral_radius_remedy", "spectral_radius_paper")}
+    rel_errs = []
+    robust_plan_s = {}
+    robust_cpu_s = {}
+    for tf in args.tf:
+        key = f"{tf:g}"
+        replan = optimal_replanner(TH0, THF, tf)
+        # ------------------------------------------------------------ the method (baseline)
+        t0 = time.perf_counter()
+        plan = replan(model)
+        loop_m = ClosedLoop(plan.recursion, STIFF, opts)
+        loop_p = ClosedLoop(plan.recursion, PAPER, opts)
+        _, _, rho_s = residual(loop_m, model, Perturbation())
+        nom_m, u_m, rho_p = residual(loop_p, model, Perturbation())  # the method: the paper's gains
+        out["method_nominal_residual_mm"][key] = nom_m
+        out["method_params_only_residual_mm"][key] = residual(loop_p, model, PARAMS)[0]
+        out["method_disturbed_residual_mm"][key] = residual(loop_p, model, Perturbation.paper())[0]
+        out["method_disturbed_kd04_residual_mm"][key] = residual(loop_m, model, Perturbation.paper())[0]
+        out["method_mc_p90_mm"][key] = float(np.percentile([residual(loop_p, model, p)[0] for p in mc], 90))
+        out["spectral_radius_remedy"][key] = rho_s
+        out["spectral_radius_paper"][key] = rho_p
+        print(f"\n== t_f = {tf:g} s: the method (nominal optimal plan, paper's gains): nominal {nom_m:.3f} mm, params only "
+              f"{out['method_params_only_residual_mm'][key]:.2f} mm, disturbed {out['method_disturbed_residual_mm'][key]:.2f}"
+              f" mm (Kd 0.4: {out['method_disturbed_kd04_residual_mm'][key]:.2f} mm), MC p90 {out['method_mc_p90_mm'][key]:.2f} mm; peak u {np.round(u_m, 2).tolist()} N m "
+              f"(planned in {time.perf_counter() - t0:.1f} s); sampled-loop radius with Kd 0.4 {rho_s:.4f} (paper's "
+              f"gains {rho_p:.4f})", flush=True)
+        # ------------------------------------------------------------ adaptive
+        runs = {}
+        for label, plant, gain in (("params_only", PARAMS, PAPER), ("disturbed", Perturbation.paper(), STIFF),
+                                   ("disturbed_paper_gains", Perturbation.paper(), PAPER),
+                                   ("nominal", Perturbation(), STIFF)):
+            t0 = time.perf_counter()
+            res = adapt(model, plant, gain, opts, replan, iterations=args.iterations, nominal_check=False)
+            runs[label] = res
+            tab = res.table()
+            cols = [c for c in ("iteration", "residual_mm", "m_tip_scale", "m_tip_scale_ci95", "EI_scale",
+                                "EI_scale_ci95", "id_reduced_chi2", "peak_u1", "peak_u2") if c in tab]
+            print(f"-- adaptive, {label} (Kd {gain.Kd[0]:g}), {time.perf_counter() - t0:.0f} s:")
+            print(tab[cols].to_string(index=False, float_format=lambda v: f"{v:.6g}"), flush=True)
+        out["params_only_residual_mm"][key] = runs["params_only"].final.residual_mm
+        out["disturbed_residual_mm"][key] = runs["disturbed"].final.residual_mm
+        out["disturbed_residual_paper_gains_mm"][key] = runs["disturbed_paper_gains"].final.residual_mm
+        out["nominal_residual_mm"][key] = runs["nominal"].final.residual_mm
+        out["adaptive_after_1_mm"][key] = runs["disturbed"].iterations[1].residual_mm if args.iterations >= 1 else None
+        out["adaptive_peak_u_ratio"][key] = float(np.max(runs["disturbed"].final.peak_u / u_m))
+        rel_errs.append(runs["disturbed"].identified_rel_err)
+        rel_errs.append(runs["disturbed_paper_gains"].identified_rel_err)
+        # ------------------------------------------------------------ robust
+        ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
+        t0, c0 = time.perf_counter(), time.process_time()
+        prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0), statistic="mean",
+                                 stride=5, u_limit=1.4 * u_m)
+        rp = prob.solve(maxiter=args.robust_iter)
+        robust_plan_s[key] = time.perf_counter() - t0
+        robust_cpu_s[key] = time.process_time() - c0
+        loop_r = ClosedLoop(rp.recursion, STIFF, opts)
+        out["robust_nominal_residual_mm"][key], u_r, _ = residual(loop_r, model, Perturbation())
+        out["robust_params_only_residual_mm"][key] = residual(loop_r, model, PARAMS)[0]
+        out["robust_disturbed_residual_mm"][key] = residual(loop_r, model, Perturbation.paper())[0]
+        out["robust_mc_p90_mm"][key] = float(np.percentile([residual(loop_r, model, p)[0] for p in mc], 90))
+        out["robust_peak_u_ratio"][key] = float(np.max(u_r / u_m))
+        print(f"-- robust (mean over {ens.size} plants, {rp.n_closed_loops} closed loops, {rp.status}): planned in "
+              f"{robust_plan_s[key]:.1f} s wall, {robust_cpu_s[key]:.1f} s CPU (start plan {rp.start_seconds:.1f} s); "
+              f"per-plant RMS {np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()} mm;"
+              f" nominal {out['robust_nominal_residual_mm'][key]:.3f} mm, params only "
+              f"{out['robust_params_only_residual_mm'][key]:.2f} mm, disturbed "
+              f"{out['robust_disturbed_residual_mm'][key]:.2f} mm, MC p90 {out['robust_mc_p90_mm'][key]:.2f} mm, "
+              f"peak u x{out['robust_peak_u_ratio'][key]:.2f} of the method's", flush=True)
+    out["identified_rel_err"] = float(np.max(rel_errs))
+    out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values()))
+    out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values()))
+    out["kd_bound"] = [float(v) for v in bound]
+    out["targets"] = TARGETS
+    out["mc_plants"] = args.mc
+    print("\n(absolute times on a shared, loaded machine)")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""``kind = "robust"``: Eq. (15) shaped for the closed loop over an ensemble of plants (flexopt.planners.robust).
+
+The entry declares the ensemble (``ranges`` of m_tip_scale, EI_scale, plant_damping;
+``rule`` corners or Gauss-Hermite nodes), the statistic (mean or worst case), the
+closed loop the objective runs (``Kp``, ``Kd``, ``sample_period``: the controller
+the plan will be executed with) and the torque penalty.  The ensemble's rules are
+:class:`~flexopt.planners.robust.Ensemble`'s (checked by building it, errors at
+the entry's key).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from ...control.feedback import ConstantGain
+from ...diagnostics import OptionError
+from ...planners.robust import ENSEMBLE_RULES, STATISTICS, Ensemble, RobustPlanProblem, RobustPlanResult
+from ...simulation.baselines import desired_source
+from ...simulation.closed_loop import SimulationOptions
+from ..errors import Issue
+from ..specs import NonNeg, Pos, float_list
+from .base import PlannerSpec, PlanProblem, register_planner
+
+__all__ = ["RobustPlanner"]
+
+
+@register_planner(role="method")
+class RobustPlanner(PlannerSpec):
+    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting)."""
+
+    kind: Literal["robust"]
+    m: Annotated[int, Field(ge=1, le=12)] = 5
+    ranges: dict[str, list[float]] = Field(default_factory=lambda: {"m_tip_scale": [1.0, 1.2],
+                                                                     "EI_scale": [0.8, 1.0]})
+    """Parameter ranges [low, high] of the ensemble (m_tip_scale, EI_scale, plant_damping)."""
+    rule: Literal[ENSEMBLE_RULES] = "corners"
+    order: Annotated[int, Field(ge=1, le=7)] = 3
+    """Gauss-Hermite nodes per parameter (rule = "gauss-hermite")."""
+    statistic: Literal[STATISTICS] = "mean"
+    feedforward: Literal["nominal", "mean"] = "nominal"
+    """Planning model of the recursion and feedforward: the nominal model or the ensemble's mean plant."""
+    Kp: Any = None
+    Kd: Any = None
+    """The closed loop's joint gains (default: the paper's 13, 10 and 0.2, 0.2)."""
+    sample_period: Pos = 0.002
+    window: Pos = 1.0
+    """Residual window after t_f (s) of the objective."""
+    torque_weight: NonNeg = 0.0
+    u_max: Any = None
+    u_limit: Any = None
+    """Soft bound on the feedforward torques (N m per joint)."""
+    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
+
+    @field_validator("Kp", "Kd", mode="before")
+    @classmethod
+    def _gains(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, nonneg=True)
+
+    @field_validator("u_max", "u_limit", mode="before")
+    @classmethod
+    def _torques(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, positive=True)
+
+    def ensemble(self) -> Ensemble:
+        """The declared ensemble (:meth:`~flexopt.planners.robust.Ensemble.from_ranges`)."""
+        return Ensemble.from_ranges(self.ranges, self.rule, self.order)
+
+    def gain(self) -> ConstantGain:
+        """The closed loop's constant gains."""
+        paper = ConstantGain.paper()
+        return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
+                            np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
+
+    def problem(self, p: PlanProblem) -> RobustPlanProblem:
+        """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
+        opts = SimulationOptions(sample_period=self.sample_period, t_after=self.window, rtol=p.rtol, atol=p.atol)
+        return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
+                                 statistic=self.statistic, feedforward=self.feedforward,
+                                 torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
+                                 rtol=p.rtol, atol=p.atol)
+
+    def plan(self, problem: PlanProblem) -> RobustPlanResult:
+        """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
+        return self.problem(problem).solve(maxiter=self.maxiter)
+
+    def desired_source(self, model, trajectory, rtol: float, atol: float):
+        """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
+        if self.feedforward == "mean":
+            model = self.ensemble().mean_plant().plant(model)
+        return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
+
+    def cost_hint(self, n: int, ne: int) -> float:
+        """Closed loops of the search, in recursions (orders tasks only)."""
+        return 1.0 + 60.0 * n * self.m + 50.0 * self.maxiter * (n * self.m + 1) * 3
+
+    def check(self, study, n: int, ne: int) -> list[Issue]:
+        """The ensemble's rules (ranges, rule) and the vector lengths against n."""
+        issues = []
+        try:
+            self.ensemble()
+        except OptionError as exc:
+            key = f"ranges.{exc.option}" if exc.option in self.ranges else exc.option
+            issues.append(Issue(key, str(exc), self.ranges.get(exc.option, self.ranges), exc.expected))
+        for key in ("Kp", "Kd", "u_max", "u_limit"):
+            v = getattr(self, key)
+            if v is not None and len(v) != n:
+                issues.append(Issue(key, f"has {len(v)} entries but the arm has {n} joints", v, f"{n} values"))
+        if self.torque_weight > 0 and self.u_max is None:
+            issues.append(Issue("u_max", "torque_weight > 0 needs u_max", None, f"{n} positive torques (N m)"))
+        return issues

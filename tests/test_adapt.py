@@ -116,7 +116,7 @@ def test_adapt_study_lowers_the_residual(tmp_path):
     from flexopt.studies.results import ADAPT
 
     ld = parse_study(STUDY + "\n[adapt]\niterations = 1\nplanner = \"opt\"\n", "adapt-test.toml")
-    run = run_study(ld, tmp_path / "out")
+    run = run_study(ld, tmp_path / "out", parts=("runs",))
     assert run.ok, run.failures
     tab = pd.read_csv(tmp_path / "out" / ADAPT)
     assert list(tab["iteration"]) == [0, 1]

@@ -81,7 +81,7 @@ def residual(loop: ClosedLoop, model: ArmModel, pert: Perturbation):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
-    ap.add_argument("--robust-iter", type=int, default=8, help="Gauss-Newton evaluations of the robust plan")
+    ap.add_argument("--robust-iter", type=int, default=12, help="Gauss-Newton evaluations of the robust plan")
     ap.add_argument("--mc", type=int, default=40, help="Monte Carlo plants")
     ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
     args = ap.parse_args()
@@ -98,7 +98,8 @@ def main() -> None:
                                  "robust_disturbed_residual_mm", "robust_nominal_residual_mm",
                                  "robust_params_only_residual_mm", "robust_mc_p90_mm", "method_mc_p90_mm",
                                  "adaptive_after_1_mm", "adaptive_peak_u_ratio", "robust_peak_u_ratio",
-                                 "spectral_radius_remedy", "spectral_radius_paper")}
+                                 "spectral_radius_remedy", "spectral_radius_paper",
+                                 "robust_variants", "robust_feedforward")}
     rel_errs = []
     robust_plan_s = {}
     robust_cpu_s = {}
@@ -145,27 +146,40 @@ def main() -> None:
         out["adaptive_peak_u_ratio"][key] = float(np.max(runs["disturbed"].final.peak_u / u_m))
         rel_errs.append(runs["disturbed"].identified_rel_err)
         rel_errs.append(runs["disturbed_paper_gains"].identified_rel_err)
-        # ------------------------------------------------------------ robust
+        # ------------------------------------------------------------ robust (feedforward on the nominal / mean model)
         ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
-        t0, c0 = time.perf_counter(), time.process_time()
-        prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0), statistic="mean",
-                                 stride=5, u_limit=1.4 * u_m)
-        rp = prob.solve(maxiter=args.robust_iter)
-        robust_plan_s[key] = time.perf_counter() - t0
-        robust_cpu_s[key] = time.process_time() - c0
-        loop_r = ClosedLoop(rp.recursion, STIFF, opts)
-        out["robust_nominal_residual_mm"][key], u_r, _ = residual(loop_r, model, Perturbation())
-        out["robust_params_only_residual_mm"][key] = residual(loop_r, model, PARAMS)[0]
-        out["robust_disturbed_residual_mm"][key] = residual(loop_r, model, Perturbation.paper())[0]
-        out["robust_mc_p90_mm"][key] = float(np.percentile([residual(loop_r, model, p)[0] for p in mc], 90))
-        out["robust_peak_u_ratio"][key] = float(np.max(u_r / u_m))
-        print(f"-- robust (mean over {ens.size} plants, {rp.n_closed_loops} closed loops, {rp.status}): planned in "
-              f"{robust_plan_s[key]:.1f} s wall, {robust_cpu_s[key]:.1f} s CPU (start plan {rp.start_seconds:.1f} s); "
-              f"per-plant RMS {np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()} mm;"
-              f" nominal {out['robust_nominal_residual_mm'][key]:.3f} mm, params only "
-              f"{out['robust_params_only_residual_mm'][key]:.2f} mm, disturbed "
-              f"{out['robust_disturbed_residual_mm'][key]:.2f} mm, MC p90 {out['robust_mc_p90_mm'][key]:.2f} mm, "
-              f"peak u x{out['robust_peak_u_ratio'][key]:.2f} of the method's", flush=True)
+        best = None
+        for ff in ("nominal", "mean"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0),
+                                     statistic="mean", feedforward=ff, stride=5, u_limit_ratio=1.4)
+            rp = prob.solve(maxiter=args.robust_iter)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            loop_r = ClosedLoop(rp.recursion, STIFF, opts)
+            row = {"ff": ff, "wall": wall, "cpu": cpu, "J": rp.J_robust}
+            row["nominal"], u_r, _ = residual(loop_r, model, Perturbation())
+            row["params"] = residual(loop_r, model, PARAMS)[0]
+            row["disturbed"] = residual(loop_r, model, Perturbation.paper())[0]
+            row["p90"] = float(np.percentile([residual(loop_r, model, p)[0] for p in mc], 90))
+            row["u_ratio"] = float(np.max(u_r / u_m))
+            print(f"-- robust, feedforward on the {ff} model (mean over {ens.size} plants, {rp.n_closed_loops} closed "
+                  f"loops, {rp.status}): planned in {wall:.1f} s wall, {cpu:.1f} s CPU (start plan "
+                  f"{rp.start_seconds:.1f} s); ensemble objective {rp.J_robust_start:.3g} -> {rp.J_robust:.3g} mm^2, "
+                  f"per-plant RMS {np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()}"
+                  f" mm; nominal {row['nominal']:.3f} mm, params only {row['params']:.2f} mm, disturbed "
+                  f"{row['disturbed']:.2f} mm, MC p90 {row['p90']:.2f} mm, peak u x{row['u_ratio']:.2f} of the "
+                  f"method's", flush=True)
+            out["robust_variants"].setdefault(key, []).append(row)
+            if best is None or row["J"] < best["J"]:  # chosen by its own objective, not by the test plants
+                best = row
+        out["robust_feedforward"][key] = best["ff"]
+        out["robust_nominal_residual_mm"][key] = best["nominal"]
+        out["robust_params_only_residual_mm"][key] = best["params"]
+        out["robust_disturbed_residual_mm"][key] = best["disturbed"]
+        out["robust_mc_p90_mm"][key] = best["p90"]
+        out["robust_peak_u_ratio"][key] = best["u_ratio"]
+        robust_plan_s[key] = best["wall"]
+        robust_cpu_s[key] = best["cpu"]
     out["identified_rel_err"] = float(np.max(rel_errs))
     out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values()))
     out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values()))

@@ -192,3 +192,15 @@ def test_robust_plan_lowers_its_ensemble_objective(model):
     win = e[t >= 3.0 - 1e-12]
     assert status == "success"
     assert np.sqrt(np.mean(np.sum(win ** 2, axis=1))) * 1e3 == pytest.approx(res.per_plant_mm[0], rel=0.05)
+
+
+def test_robust_worst_case_statistic_runs_and_does_not_worsen(model):
+    from flexopt.planners.robust import Ensemble, RobustPlanProblem
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.85, 1.0]}, "corners", center=False)
+    prob = RobustPlanProblem(model, TH0, THF, 3.0, 1, ens, ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4])),
+                             SimulationOptions(t_after=0.3), statistic="worst", stride=10, u_limit_ratio=1.5)
+    res = prob.solve(maxiter=3)
+    assert res.statistic == "worst"
+    assert res.J_robust <= res.J_robust_start
+    assert res.J_robust == pytest.approx(float(np.max(res.per_plant_mm ** 2)) + prob.torque_term(res.B), rel=1e-9)

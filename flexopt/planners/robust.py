@@ -194,6 +194,9 @@ class RobustPlanProblem:
         Soft bound on the feedforward torque |u_ff,i(t)| <= u_limit_i (N m): the
         squared excess (|u_ff,i| / u_limit_i - 1)_+ at the quadrature nodes is
         penalised with ``limit_weight`` (keeps the peak torques near the method's).
+    u_limit_ratio : float or None
+        Instead of ``u_limit``: the bound is this factor on the start plan's peak
+        feedforward torques (e.g. 1.4: at most 1.4x the method's peaks).
     stride : int
         Residual-window samples used (every ``stride``-th).
     """
@@ -201,7 +204,7 @@ class RobustPlanProblem:
     def __init__(self, model: ArmModel, theta0, thetaf, tf: float, m: int, ensemble: Ensemble, gain,
                  options: SimulationOptions = SimulationOptions(), statistic: str = "mean",
                  feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, u_limit=None,
-                 limit_weight: float = 1e3, stride: int = 5,
+                 u_limit_ratio: float | None = None, limit_weight: float = 1e3, stride: int = 5,
                  rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
@@ -227,6 +230,9 @@ class RobustPlanProblem:
         if self.u_limit is not None and not np.all(self.u_limit > 0):
             raise OptionError("u_limit", f"u_limit must be positive torques, got {u_limit!r}", "torques > 0 (N m)")
         self.limit_weight = float(limit_weight)
+        if u_limit_ratio is not None and not (float(u_limit_ratio) > 0):
+            raise OptionError("u_limit_ratio", f"u_limit_ratio must be > 0, got {u_limit_ratio!r}", "a factor > 0")
+        self.u_limit_ratio = None if u_limit_ratio is None else float(u_limit_ratio)
         self.shooting = OptimalPlanProblem(self.plan_model, theta0, thetaf, tf, m, rtol=rtol, atol=atol)
         self.family = self.shooting.family
         self._tq_t, w = torque_quadrature(self.family.t0, self.family.tf, n_torque_points)
@@ -323,6 +329,11 @@ class RobustPlanProblem:
             B0 = self.shooting.solve(method="least-squares", target=start_target_ratio * q).B
             self.n_recursions += self.shooting.n_recursions
         t_start = time.perf_counter() - start
+        if self.u_limit_ratio is not None:
+            rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
+            peak = np.max(np.abs(np.asarray(rec0.desired(self._tq_t).u_ff, float)), axis=0)
+            self.u_limit = self.u_limit_ratio * np.maximum(peak, 1e-9)
+            self._memo.clear()
         C = self.shooting
         beta0 = C.to_beta(B0).ravel()
         J0 = self.per_plant(B0)

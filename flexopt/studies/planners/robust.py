@@ -52,6 +52,8 @@ class RobustPlanner(PlannerSpec):
     u_max: Any = None
     u_limit: Any = None
     """Soft bound on the feedforward torques (N m per joint)."""
+    u_limit_ratio: Pos | None = None
+    """Instead of u_limit: the bound as a factor on the method's (the start plan's) peak feedforward torques."""
     maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
 
     @field_validator("Kp", "Kd", mode="before")
@@ -80,6 +82,7 @@ class RobustPlanner(PlannerSpec):
         return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
                                  statistic=self.statistic, feedforward=self.feedforward,
                                  torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
+                                 u_limit_ratio=self.u_limit_ratio,
                                  rtol=p.rtol, atol=p.atol)
 
     def plan(self, problem: PlanProblem) -> RobustPlanResult:

@@ -41,14 +41,24 @@ __all__ = ["AdaptIteration", "AdaptResult", "optimal_replanner", "adapt"]
 
 
 def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "least-squares",
-                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10,
+                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10, warm_start: bool = True,
                       **cost) -> Callable[[ArmModel], PlannerResult]:
-    """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic)."""
+    """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic).
+
+    With ``warm_start`` each re-plan starts from the previous plan's B (the first from
+    the quintic): for m >= 4 the optimum J ~ 0 is a whole family, and starting from the
+    last plan keeps the re-plan near it (torques like the method's) instead of landing
+    anywhere on the family.
+    """
+    last: dict = {}
 
     def plan(model: ArmModel) -> PlannerResult:
         prob = OptimalPlanProblem(model, theta0, thetaf, tf, m=m, rtol=rtol, atol=atol, **cost)
         target = float(target_ratio) * float(prob.quintic.J_tilde) if target_ratio else None
-        return prob.solve(method=method, target=target)
+        res = prob.solve(method=method, target=target, B0=last.get("B") if warm_start else None)
+        if res.success:
+            last["B"] = np.asarray(res.B, float).copy()
+        return res
 
     return plan
 

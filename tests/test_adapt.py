@@ -131,6 +131,12 @@ def test_adapt_study_lowers_the_residual(tmp_path):
     assert tab.iloc[1]["planned_EI_scale"] == pytest.approx(first["EI_scale"])
     # the adapted plan's torques stay within 1.5x the nominal plan's
     assert tab["peak_u1"].iloc[1] < 1.5 * tab["peak_u1"].iloc[0]
+    # the HTML report shows the table (identified against truth per iteration)
+    from flexopt.reports.html import html_text
+    from flexopt.studies.results import load_results
+
+    html = html_text(load_results(tmp_path / "out"), figures=[])
+    assert 'id="adapt"' in html and "EI_scale identified" in html
 
 
 @pytest.mark.parametrize("extra, key, words", [

@@ -6,6 +6,7 @@ import base64
 from pathlib import Path
 
 import jinja2
+import pandas as pd
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
@@ -67,6 +68,30 @@ def _crosscheck_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
     return headers, rows
 
 
+def _adapt_rows(res: StudyResults) -> tuple[list[str], list[list[str]]]:
+    """Headers and rows of the [adapt] table (adapt.csv): per t_f and iteration, the residual and the
+    identified scales against the truth."""
+    df = res.adapt
+    if df.empty or "iteration" not in df:
+        return [], []
+    params = [c[:-len("_truth")] for c in df.columns if c.endswith("_truth")]
+    headers = ["t_f (s)", "iteration", "scenario", "residual tip (mm)", "peak |u| (N m)"]
+    for p in params:
+        headers += [f"{p} identified", f"± 95 %", "truth"]
+    rows = []
+    for rec in df.to_dict("records"):
+        pu = [rec.get(c) for c in df.columns if c.startswith("peak_u")]
+        row = [f"{rec['tf']:g}", str(int(rec["iteration"])), str(rec.get("scenario", "")),
+               f"{rec['residual_mm']:.3g}" if pd.notna(rec.get("residual_mm")) else "-",
+               ", ".join(f"{v:.3g}" for v in pu if pd.notna(v))]
+        for p in params:
+            v, ci, tr = rec.get(p), rec.get(f"{p}_ci95"), rec.get(f"{p}_truth")
+            row += [f"{v:.6g}" if pd.notna(v) else "-", f"{ci:.2g}" if pd.notna(ci) else "-",
+                    f"{tr:.6g}" if pd.notna(tr) else "-"]
+        rows.append(row)
+    return headers, rows
+
+
 def _info(res: StudyResults) -> list[tuple[str, str]]:
     m = res.metadata
     out = [("study", m.get("study", {}).get("name", "")), ("study file", m.get("study", {}).get("file", "")),
@@ -98,6 +123,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
     figures = build_figures(res) if figures is None else figures
     headers, rows, warnings = _rows(res)
     xc_headers, xc_rows = _crosscheck_rows(res)
+    ad_headers, ad_rows = _adapt_rows(res)
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
@@ -107,7 +133,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
         headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
-        xc_headers=xc_headers, xc_rows=xc_rows,
+        xc_headers=xc_headers, xc_rows=xc_rows, ad_headers=ad_headers, ad_rows=ad_rows,
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
     )

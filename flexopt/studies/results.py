@@ -197,6 +197,7 @@ class StudyResults:
     plans: pd.DataFrame
     study_text: str = ""
     crosschecks: pd.DataFrame = field(default_factory=pd.DataFrame)
+    adapt: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     @property
     def name(self) -> str:
@@ -247,5 +248,5 @@ def load_results(root: str | Path) -> StudyResults:
     return StudyResults(
         root=root, metadata=meta, summary=_read_csv(root / SUMMARY), timeseries=_read_csv(root / TIMESERIES),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
-        crosschecks=_read_csv(root / CROSSCHECKS),
+        crosschecks=_read_csv(root / CROSSCHECKS), adapt=_read_csv(root / ADAPT),
     )

@@ -41,14 +41,16 @@ __all__ = ["AdaptIteration", "AdaptResult", "optimal_replanner", "adapt"]
 
 
 def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "least-squares",
-                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10, warm_start: bool = True,
+                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10, warm_start: bool = False,
                       **cost) -> Callable[[ArmModel], PlannerResult]:
     """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic).
 
-    With ``warm_start`` each re-plan starts from the previous plan's B (the first from
-    the quintic): for m >= 4 the optimum J ~ 0 is a whole family, and starting from the
-    last plan keeps the re-plan near it (torques like the method's) instead of landing
-    anywhere on the family.
+    Default: every plan starts from the quintic (B = 0), so the nominal plan of iteration 0
+    is the method's whatever ran before.  ``warm_start=True`` starts each plan from the
+    previous one's B (for m >= 4 the optimum J ~ 0 is a whole family); the closure then
+    carries state: make one replanner per adaptation loop.  Measured on the paper's plant
+    it does not keep the torques nearer the method's (t_f = 5 s, params only: peak u_1
+    18.8 N m warm against 11.6 N m cold), so it is off by default.
     """
     last: dict = {}
 

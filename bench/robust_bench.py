@@ -97,7 +97,7 @@ def main() -> None:
                                  "method_nominal_residual_mm", "method_disturbed_kd04_residual_mm", "method_params_only_residual_mm",
                                  "robust_disturbed_residual_mm", "robust_nominal_residual_mm",
                                  "robust_params_only_residual_mm", "robust_mc_p90_mm", "method_mc_p90_mm",
-                                 "adaptive_after_1_mm", "adaptive_peak_u_ratio", "robust_peak_u_ratio",
+                                 "adaptive_after_1_mm", "adaptive_peak_u_ratio", "adaptive_nominal_peak_u_ratio", "robust_peak_u_ratio",
                                  "spectral_radius_remedy", "spectral_radius_paper",
                                  "robust_variants", "robust_feedforward")}
     rel_errs = []
@@ -131,7 +131,8 @@ def main() -> None:
                                    ("disturbed_paper_gains", Perturbation.paper(), PAPER),
                                    ("nominal", Perturbation(), STIFF)):
             t0 = time.perf_counter()
-            res = adapt(model, plant, gain, opts, replan, iterations=args.iterations, nominal_check=False)
+            res = adapt(model, plant, gain, opts, optimal_replanner(TH0, THF, tf), iterations=args.iterations,
+                        nominal_check=False)
             runs[label] = res
             tab = res.table()
             cols = [c for c in ("iteration", "residual_mm", "m_tip_scale", "m_tip_scale_ci95", "EI_scale",
@@ -144,6 +145,7 @@ def main() -> None:
         out["nominal_residual_mm"][key] = runs["nominal"].final.residual_mm
         out["adaptive_after_1_mm"][key] = runs["disturbed"].iterations[1].residual_mm if args.iterations >= 1 else None
         out["adaptive_peak_u_ratio"][key] = float(np.max(runs["disturbed"].final.peak_u / u_m))
+        out["adaptive_nominal_peak_u_ratio"][key] = float(np.max(runs["nominal"].final.peak_u / u_m))
         rel_errs.append(runs["disturbed"].identified_rel_err)
         rel_errs.append(runs["disturbed_paper_gains"].identified_rel_err)
         # ------------------------------------------------------------ robust (feedforward on the nominal / mean model)

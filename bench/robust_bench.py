@@ -84,6 +84,9 @@ def main() -> None:
     ap.add_argument("--robust-iter", type=int, default=12, help="Gauss-Newton evaluations of the robust plan")
     ap.add_argument("--mc", type=int, default=40, help="Monte Carlo plants")
     ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
+    ap.add_argument("--replan-torque-weight", type=float, default=0.0,
+                    help="re-plan on J~ = J + w (1/t_f) int sum (u/u_max)^2, u_max = (20, 2) N m (0: on J, to 1e-6 J_quintic)")
+    ap.add_argument("--skip-robust", action="store_true", help="the adaptive remedy only")
     args = ap.parse_args()
     model = ArmModel(table1(2))
     opts = SimulationOptions()
@@ -92,6 +95,18 @@ def main() -> None:
     print(f"sampled-loop velocity-gain bound at Ts = {Ts * 1e3:g} ms: Kd < {np.round(bound, 3).tolist()} N m s/rad "
           f"(paper's Kd = {PAPER.Kd.tolist()}, remedy's Kd = {STIFF.Kd.tolist()})")
     mc = mc_plants(args.mc)
+    w = float(args.replan_torque_weight)
+
+    def adaptive_replanner(tf):
+        """The adaptive remedy's re-planner: Eq. (16) on J (to 1e-6 J_quintic), or on J~ with the torque term."""
+        if w > 0:
+            return optimal_replanner(TH0, THF, tf, target_ratio=None, torque_weight=w, u_max=[20.0, 2.0],
+                                     maxiter=60)
+        return optimal_replanner(TH0, THF, tf)
+
+    def p90(loop):
+        return float(np.percentile([residual(loop, model, p)[0] for p in mc], 90)) if mc else None
+
     out: dict = {k: {} for k in ("params_only_residual_mm", "disturbed_residual_mm", "nominal_residual_mm",
                                  "disturbed_residual_paper_gains_mm", "method_disturbed_residual_mm",
                                  "method_nominal_residual_mm", "method_disturbed_kd04_residual_mm", "method_params_only_residual_mm",
@@ -117,12 +132,12 @@ def main() -> None:
         out["method_params_only_residual_mm"][key] = residual(loop_p, model, PARAMS)[0]
         out["method_disturbed_residual_mm"][key] = residual(loop_p, model, Perturbation.paper())[0]
         out["method_disturbed_kd04_residual_mm"][key] = residual(loop_m, model, Perturbation.paper())[0]
-        out["method_mc_p90_mm"][key] = float(np.percentile([residual(loop_p, model, p)[0] for p in mc], 90))
+        out["method_mc_p90_mm"][key] = p90(loop_p)
         out["spectral_radius_remedy"][key] = rho_s
         out["spectral_radius_paper"][key] = rho_p
         print(f"\n== t_f = {tf:g} s: the method (nominal optimal plan, paper's gains): nominal {nom_m:.3f} mm, params only "
               f"{out['method_params_only_residual_mm'][key]:.2f} mm, disturbed {out['method_disturbed_residual_mm'][key]:.2f}"
-              f" mm (Kd 0.4: {out['method_disturbed_kd04_residual_mm'][key]:.2f} mm), MC p90 {out['method_mc_p90_mm'][key]:.2f} mm; peak u {np.round(u_m, 2).tolist()} N m "
+              f" mm (Kd 0.4: {out['method_disturbed_kd04_residual_mm'][key]:.2f} mm), MC p90 {out['method_mc_p90_mm'][key]} mm; peak u {np.round(u_m, 2).tolist()} N m "
               f"(planned in {time.perf_counter() - t0:.1f} s); sampled-loop radius with Kd 0.4 {rho_s:.4f} (paper's "
               f"gains {rho_p:.4f})", flush=True)
         # ------------------------------------------------------------ adaptive
@@ -131,7 +146,7 @@ def main() -> None:
                                    ("disturbed_paper_gains", Perturbation.paper(), PAPER),
                                    ("nominal", Perturbation(), STIFF)):
             t0 = time.perf_counter()
-            res = adapt(model, plant, gain, opts, optimal_replanner(TH0, THF, tf), iterations=args.iterations,
+            res = adapt(model, plant, gain, opts, adaptive_replanner(tf), iterations=args.iterations,
                         nominal_check=False)
             runs[label] = res
             tab = res.table()
@@ -148,6 +163,8 @@ def main() -> None:
         out["adaptive_nominal_peak_u_ratio"][key] = float(np.max(runs["nominal"].final.peak_u / u_m))
         rel_errs.append(runs["disturbed"].identified_rel_err)
         rel_errs.append(runs["disturbed_paper_gains"].identified_rel_err)
+        if args.skip_robust:
+            continue
         # ------------------------------------------------------------ robust (feedforward on the nominal / mean model)
         ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
         best = None
@@ -162,14 +179,14 @@ def main() -> None:
             row["nominal"], u_r, _ = residual(loop_r, model, Perturbation())
             row["params"] = residual(loop_r, model, PARAMS)[0]
             row["disturbed"] = residual(loop_r, model, Perturbation.paper())[0]
-            row["p90"] = float(np.percentile([residual(loop_r, model, p)[0] for p in mc], 90))
+            row["p90"] = p90(loop_r)
             row["u_ratio"] = float(np.max(u_r / u_m))
             print(f"-- robust, feedforward on the {ff} model (mean over {ens.size} plants, {rp.n_closed_loops} closed "
                   f"loops, {rp.status}): planned in {wall:.1f} s wall, {cpu:.1f} s CPU (start plan "
                   f"{rp.start_seconds:.1f} s); ensemble objective {rp.J_robust_start:.3g} -> {rp.J_robust:.3g} mm^2, "
                   f"per-plant RMS {np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()}"
                   f" mm; nominal {row['nominal']:.3f} mm, params only {row['params']:.2f} mm, disturbed "
-                  f"{row['disturbed']:.2f} mm, MC p90 {row['p90']:.2f} mm, peak u x{row['u_ratio']:.2f} of the "
+                  f"{row['disturbed']:.2f} mm, MC p90 {row['p90']} mm, peak u x{row['u_ratio']:.2f} of the "
                   f"method's", flush=True)
             out["robust_variants"].setdefault(key, []).append(row)
             if best is None or row["J"] < best["J"]:  # chosen by its own objective, not by the test plants
@@ -183,8 +200,9 @@ def main() -> None:
         robust_plan_s[key] = best["wall"]
         robust_cpu_s[key] = best["cpu"]
     out["identified_rel_err"] = float(np.max(rel_errs))
-    out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values()))
-    out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values()))
+    out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values(), default=None))
+    out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values(), default=None))
+    out["replan_torque_weight"] = w
     out["kd_bound"] = [float(v) for v in bound]
     out["targets"] = TARGETS
     out["mc_plants"] = args.mc

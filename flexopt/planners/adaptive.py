@@ -41,10 +41,12 @@ __all__ = ["AdaptIteration", "AdaptResult", "optimal_replanner", "adapt"]
 
 
 def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "least-squares",
-                      target_ratio: float = 1e-6, rtol: float = 1e-8, atol: float = 1e-10, warm_start: bool = False,
-                      **cost) -> Callable[[ArmModel], PlannerResult]:
+                      target_ratio: float | None = 1e-6, rtol: float = 1e-8, atol: float = 1e-10,
+                      warm_start: bool = False, maxiter: int | None = None, **cost) -> Callable[[ArmModel], PlannerResult]:
     """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic).
 
+    ``cost`` (K1, K2, torque_weight, u_max) goes to the problem: with a torque term the
+    optimum is isolated (``target_ratio=None``: run to convergence, at most ``maxiter``).
     Default: every plan starts from the quintic (B = 0), so the nominal plan of iteration 0
     is the method's whatever ran before.  ``warm_start=True`` starts each plan from the
     previous one's B (for m >= 4 the optimum J ~ 0 is a whole family); the closure then
@@ -57,7 +59,7 @@ def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "leas
     def plan(model: ArmModel) -> PlannerResult:
         prob = OptimalPlanProblem(model, theta0, thetaf, tf, m=m, rtol=rtol, atol=atol, **cost)
         target = float(target_ratio) * float(prob.quintic.J_tilde) if target_ratio else None
-        res = prob.solve(method=method, target=target, B0=last.get("B") if warm_start else None)
+        res = prob.solve(method=method, target=target, B0=last.get("B") if warm_start else None, maxiter=maxiter)
         if res.success:
             last["B"] = np.asarray(res.B, float).copy()
         return res

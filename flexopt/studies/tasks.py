@@ -292,7 +292,8 @@ def adapt_task(task: dict) -> dict:
         kw: dict = {"m": 5, "method": "least-squares", "target_ratio": 1e-6}
         if task.get("planner"):
             p = planner_from_data(task["planner"], task.get("planner_module"))
-            kw = {"m": p.m, "method": p.optimizer, "target_ratio": p.target_ratio or 1e-6, **p.cost_options()}
+            target = p.target_ratio if p.target_ratio else (None if p.torque_weight > 0 else 1e-6)
+            kw = {"m": p.m, "method": p.optimizer, "target_ratio": target, "maxiter": p.maxiter, **p.cost_options()}
         replan = optimal_replanner(task["theta0"], task["thetaf"], float(task["tf"]), rtol=rtol, atol=atol, **kw)
         sim = SimulationSpec.model_validate(task["simulation"])
         opts = sim.build()

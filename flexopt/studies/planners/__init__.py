@@ -8,7 +8,7 @@ kind               role      module
 ``collocation``    method    :mod:`.collocation` (Eq. 16 by pyomo.dae + Ipopt)
 ``robust``         method    :mod:`.robust` (Eq. 15 over an ensemble of closed loops)
 ``rigid``          baseline  :mod:`.rigid` (rigid computed torque)
-``shaped``         baseline  :mod:`.shaped` (ZV/ZVD input shaping)
+``shaped``         baseline  :mod:`.shaped` (ZV/ZVD/EI input shaping)
 =================  ========  ====================================================
 
 A new kind is one module with one :func:`register_planner` class, imported here

@@ -57,7 +57,7 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "OutputDirError", "load_results", "to_jsonable",
-    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "METADATA", "STUDY_COPY",
+    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "ADAPT", "METADATA", "STUDY_COPY",
     "LOCK", "REPORT_FILES", "TABLES", "MAX_NAME", "atomic_write_parquet",
     "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table",
 ]
@@ -69,6 +69,7 @@ SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
 MINTIME = "mintime.csv"
+ADAPT = "adapt.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 SENSITIVITY = "sensitivity.csv"
@@ -77,7 +78,7 @@ MONTE_CARLO = "monte_carlo.parquet"
 ROBUSTNESS = "robustness.csv"
 LOCK = ".flexopt.lock"
 REPORT_FILES = ("index.html", "report.pdf")
-TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS, MINTIME), "sweep": (SWEEP,),
+TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS, MINTIME, ADAPT), "sweep": (SWEEP,),
           "robustness": (SENSITIVITY, SENSITIVITY_MAP, MONTE_CARLO, ROBUSTNESS)}
 """The tables each part of a study writes."""
 MAX_NAME = 96
@@ -448,6 +449,7 @@ class StudyResults:
     monte_carlo: pd.DataFrame = field(default_factory=pd.DataFrame)
     robustness: pd.DataFrame = field(default_factory=pd.DataFrame)
     mintime: pd.DataFrame = field(default_factory=pd.DataFrame)
+    adapt: pd.DataFrame = field(default_factory=pd.DataFrame)
     missing: tuple[str, ...] = ()
     """The points of an incomplete run that are not on disk (``"group name"``)."""
 
@@ -538,5 +540,5 @@ def load_results(root: str | Path) -> StudyResults:
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
         crosschecks=_read_csv(root / CROSSCHECKS), missing=tuple(missing), sensitivity=_read_csv(root / SENSITIVITY),
         sensitivity_map=_read_csv(root / SENSITIVITY_MAP), monte_carlo=_read_parquet(root / MONTE_CARLO),
-        robustness=_read_csv(root / ROBUSTNESS), mintime=_read_csv(root / MINTIME),
+        robustness=_read_csv(root / ROBUSTNESS), mintime=_read_csv(root / MINTIME), adapt=_read_csv(root / ADAPT),
     )

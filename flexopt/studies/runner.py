@@ -45,7 +45,7 @@ from . import tables
 from .backend import Backend, SerialBackend
 from .bounds import Limits
 from .errors import StudyError
-from .results import (_TIMESERIES_CSV, CROSSCHECKS, METADATA, MINTIME, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
+from .results import (_TIMESERIES_CSV, ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
                       TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
@@ -340,6 +340,44 @@ def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
     return jobs
 
 
+def adapt_setup(study: Study) -> tuple:
+    """(scenario, controller, re-planning planner or None, t_f list) of the study's ``[adapt]`` section."""
+    a = study.adapt
+    sc = (next(s for s in study.scenarios if s.name == a.scenario) if a.scenario is not None
+          else next(s for s in study.scenarios if s.build(0).changes_parameters))
+    c = study.controller_named(a.controller) if a.controller is not None else study.controller_specs[0]
+    p = study.planner(a.planner) if a.planner is not None else None
+    return sc, c, p, (list(a.tf) if a.tf is not None else study.motion.tf_list)
+
+
+def _adapt_jobs(study: Study, common: dict) -> list[_Job]:
+    """One ``adapt`` task per t_f of ``[adapt]``."""
+    sc, c, p, tfs = adapt_setup(study)
+    ctrl, sim = _controller_data(study, c)
+    jobs = []
+    for tf in tfs:
+        pl = _planner_payload(p) if p is not None else {"planner": None, "planner_module": None}
+        payload = {**common, "task": "adapt", "tf": float(tf), "adapt": study.adapt.model_dump(mode="json"),
+                   **pl, "controller": ctrl, "simulation": sim, "scenario": sc.physics()}
+        key = _key("adapt", common["arm"], float(tf), study.adapt.model_dump(mode="json"), pl["planner"], ctrl,
+                   sim, sc.physics(), common["rtol"], common["atol"], common["theta0"], common["thetaf"])
+        meta = {"tf": float(tf), "scenario": sc.name, "controller": c.label, "cost": 50.0 * _run_cost(tf, sim)}
+        jobs.append(_Job("points/adapt", f"adapt-{_tf_label(tf)}-{sc.name}", key, payload, meta=meta))
+    return jobs
+
+
+def _adapt_table(jobs: list[_Job]) -> pd.DataFrame:
+    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth."""
+    rows = []
+    for j in jobs:
+        res = j.result or {}
+        base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
+                "status": res.get("status"), "message": res.get("message", "")}
+        for r in res.get("rows") or [{}]:
+            rows.append({**base, **r})
+    return pd.DataFrame(rows)
+
+
 def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid | None) -> list[_Job]:
     sw = study.sweep
     jobs = []
@@ -482,7 +520,7 @@ class _Run:
     def _part_jobs(self, part: str) -> list[_Job]:
         if part == "runs":
             runs = self.jobs["run"] or self.run_names
-            return self.jobs["plan"] + runs
+            return self.jobs["plan"] + runs + self.jobs.get("adapt", [])
         if part == "robustness":  # its jobs are known when it has run (an interrupted one lists none)
             return self.jobs.get("robustness_plan", []) + self.jobs.get("robustness", [])
         return self.jobs["sweep"]
@@ -549,6 +587,9 @@ class _Run:
             if not mt.empty:
                 self.store.write_csv(MINTIME, mt)
                 self.files.append(MINTIME)
+            if self.jobs.get("adapt"):
+                self.store.write_csv(ADAPT, _adapt_table(keep(self.jobs["adapt"])))
+                self.files.append(ADAPT)
         if "sweep" in self.parts:
             self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))
             self.files.append(SWEEP)
@@ -702,6 +743,13 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
                 _execute([j for j in runs if j.key], store, backend, progress, "run")
                 run.tally("run", runs)
                 run.timings["run_s"] = time.perf_counter() - t0
+                if study.adapt is not None:  # [adapt]: run-to-run identification and re-planning
+                    t0 = time.perf_counter()
+                    adapts = _adapt_jobs(study, common)
+                    run.jobs["adapt"] = adapts
+                    _execute(adapts, store, backend, progress, "adapt")
+                    run.tally("adapt", adapts)
+                    run.timings["adapt_s"] = time.perf_counter() - t0
             if "sweep" in parts:
                 t0 = time.perf_counter()
                 _execute(sweeps, store, backend, progress, "sweep")

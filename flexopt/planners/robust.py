@@ -28,6 +28,7 @@ coefficient; no adjoint yet).
 
 from __future__ import annotations
 
+import difflib
 import itertools
 import time
 from dataclasses import dataclass, field, replace
@@ -98,7 +99,10 @@ class Ensemble:
         names, lohi = [], []
         for name, r in ranges.items():
             if name not in ENSEMBLE_PARAMETERS:
-                raise OptionError(name, f"unknown ensemble parameter {name!r}", "one of " + ", ".join(ENSEMBLE_PARAMETERS))
+                close = difflib.get_close_matches(str(name), ENSEMBLE_PARAMETERS, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise OptionError(name, f"unknown ensemble parameter {name!r}{hint}",
+                                  "one of " + ", ".join(ENSEMBLE_PARAMETERS))
             r = np.asarray(r, float)
             if r.shape != (2,) or not np.all(np.isfinite(r)) or r[0] > r[1]:
                 raise OptionError(name, f"range of {name} must be [low, high] with low <= high, got {r.tolist()!r}",

@@ -102,34 +102,6 @@ def _table_pages(res: StudyResults) -> list[Figure]:
     return pages
 
 
-def _crosscheck_page(res: StudyResults) -> Figure | None:
-    """The cross-check table (crosschecks.csv) on one page."""
-    df = res.crosschecks
-    if df.empty:
-        return None
-    cols = crosscheck_columns(df)
-    fig = _page()
-    fig.text(0.03, 0.95, "Cross-checks: the same problem by shooting and by collocation", fontsize=12, weight="bold")
-    ax = fig.add_axes((0.02, 0.45, 0.96, 0.45))
-    ax.axis("off")
-    cells = [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")]
-    tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols], loc="upper center",
-                   cellLoc="right")
-    tab.auto_set_font_size(False)
-    tab.set_fontsize(6.5)
-    tab.auto_set_column_width(list(range(len(cols))))
-    tab.scale(1.0, 1.6)
-    for (row, _), cell in tab.get_celld().items():
-        if row == 0:
-            cell.set_facecolor("#eeeeee")
-            cell.set_height(cell.get_height() * 1.8)
-    fig.text(0.03, 0.4, "J, J~: each planner's own values; \"J~ of its B by recursion\": the collocation's B "
-             "re-evaluated by one backward recursion; B rel. diff.: max |ΔB| / max |B| (raw, and in the "
-             "acceleration-orthonormal search coordinates); max |Δθ|: largest joint-trajectory difference.",
-             fontsize=7, wrap=True)
-    return fig
-
-
 def _display_page(t: DisplayTable) -> Figure:
     """A :class:`~flexopt.reports.robustness.DisplayTable` on one page (title, table, note)."""
     fig = _page()
@@ -152,26 +124,31 @@ def _display_page(t: DisplayTable) -> Figure:
     return fig
 
 
+def _crosscheck_page(res: StudyResults) -> Figure | None:
+    """The cross-check table (crosschecks.csv) on one page."""
+    df = res.crosschecks
+    if df.empty:
+        return None
+    cols = crosscheck_columns(df)
+    return _display_page(DisplayTable(
+        "crosschecks", "Cross-checks: the same problem by shooting and by collocation", [h for _, h in cols],
+        [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")],
+        "J, J~: each planner's own values; \"J~ of its B by recursion\": the collocation's B re-evaluated by one "
+        "backward recursion; B rel. diff.: max |ΔB| / max |B| (raw, and in the acceleration-orthonormal search "
+        "coordinates); max |Δθ|: largest joint-trajectory difference."))
+
+
 def _min_time_page(res: StudyResults) -> Figure | None:
     """The t_f,min table (mintime.csv) on one page."""
     df = res.mintime
     if df.empty:
         return None
     cols = min_time_columns(df)
-    fig = _page()
-    fig.text(0.03, 0.95, "Minimum time: t_f,min within the limits", fontsize=12, weight="bold")
-    ax = fig.add_axes((0.02, 0.45, 0.96, 0.45))
-    ax.axis("off")
-    cells = [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")]
-    tab = ax.table(cellText=cells, colLabels=["\n".join(textwrap.wrap(h, 12)) for _, h in cols], loc="upper center",
-                   cellLoc="right")
-    tab.auto_set_font_size(False)
-    tab.set_fontsize(6.5)
-    tab.auto_set_column_width(list(range(len(cols))))
-    tab.scale(1.0, 1.6)
-    fig.text(0.03, 0.4, "verified: optimal, the re-run (backward recursion) rest-to-rest and every limit met on the "
-             "fine grid; binding: largest Ipopt multiplier (polynomial: largest activity).", fontsize=7, wrap=True)
-    return fig
+    return _display_page(DisplayTable(
+        "mintime", "Minimum time: t_f,min within the limits", [h for _, h in cols],
+        [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")],
+        "verified: optimal, the re-run (backward recursion) rest-to-rest and every limit met on the fine grid; "
+        "binding: largest Ipopt multiplier (polynomial: largest activity)."))
 
 
 def _figure_page(f: ReportFigure) -> Figure:

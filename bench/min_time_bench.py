@@ -148,7 +148,7 @@ def main():
           f"the limits; min-time / paper t_f = {r.tf / PAPER_TF:.3f}")
     print(f"collocation {coll_s:.1f} s wall / {coll_cpu:.1f} s CPU (last mesh {col_last_s:.1f} s) vs polynomial "
           f"bisection {poly_s:.1f} s wall / {poly_cpu:.1f} s CPU: ratio {coll_s / poly_s:.2f} "
-          f"(absolute figures: loaded, ~3x slower machine)")
+          f"(wall above CPU means a shared machine)")
     print(json.dumps({
         "tf_min_collocation": r.tf, "tf_min_polynomial": poly.tf, "tf_gap": poly.tf - r.tf,
         "tf_polynomial_infeasible": poly.tf_infeasible, "collocation_verified": bool(r.verified),

@@ -421,6 +421,29 @@ def _dense_coeffs_step(rhs, t, y, y_new, h, args, K, ytmp, out):
 
 
 @njit
+def _step_control(err, h_abs, h_prop, rejected, clipped):
+    """The step-size controller shared by every DOP853 loop: (next |h|, accepted) after an attempt of error ``err``.
+
+    Accepted (err < 1): grow by SAFETY err^(-1/8) up to MAX_FACTOR (not at all right after a rejection); a step
+    shortened to reach the interval's end (``clipped``) says nothing against the proposal ``h_prop``.
+    Rejected: shrink, at most by MIN_FACTOR (by MIN_FACTOR when err is not finite)."""
+    if np.isfinite(err) and err < 1.0:
+        if err == 0.0:
+            factor = _MAX_FACTOR
+        else:
+            factor = min(_MAX_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
+        if rejected:
+            factor = min(1.0, factor)
+        h_abs *= factor
+        if clipped and not rejected:
+            h_abs = max(h_abs, h_prop)
+        return h_abs, True
+    if np.isfinite(err):
+        return h_abs * max(_MIN_FACTOR, _SAFETY * err**_ERROR_EXPONENT), False
+    return h_abs * _MIN_FACTOR, False
+
+
+@njit
 def _all_finite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -547,20 +570,8 @@ def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_s
                     err = _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
                     n_rhs += _N_STAGES
                     n_attempts += 1
-                    if np.isfinite(err) and err < 1.0:
-                        if err == 0.0:
-                            factor = _MAX_FACTOR
-                        else:
-                            factor = min(_MAX_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                        if rejected:
-                            factor = min(1.0, factor)
-                        h_abs *= factor
-                        accepted = True
-                    else:
-                        if np.isfinite(err):
-                            h_abs *= max(_MIN_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                        else:
-                            h_abs *= _MIN_FACTOR
+                    h_abs, accepted = _step_control(err, h_abs, 0.0, rejected, False)
+                    if not accepted:
                         rejected = True
                         n_rejected += 1
                 if not accepted:
@@ -710,23 +721,8 @@ def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
             err = _rk_step(rhs, t, yc, h, args, K, ytmp, y_new, rtol, atol)
             n_rhs += _N_STAGES
             n_attempts += 1
-            if np.isfinite(err) and err < 1.0:
-                if err == 0.0:
-                    factor = _MAX_FACTOR
-                else:
-                    factor = min(_MAX_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                if rejected:
-                    factor = min(1.0, factor)
-                h_abs *= factor
-                if clipped and not rejected:
-                    # the shortened step says nothing against the proposal
-                    h_abs = max(h_abs, h_prop)
-                accepted = True
-            else:
-                if np.isfinite(err):
-                    h_abs *= max(_MIN_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                else:
-                    h_abs *= _MIN_FACTOR
+            h_abs, accepted = _step_control(err, h_abs, h_prop, rejected, clipped)
+            if not accepted:
                 rejected = True
         if not accepted:
             break
@@ -842,22 +838,8 @@ def dop853_hold(rhs, t, t_end, y, args, rtol, atol, h_guess, work):
             err = _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
             n_rhs += _N_STAGES - 1
             n_attempts += 1
-            if np.isfinite(err) and err < 1.0:
-                if err == 0.0:
-                    factor = _MAX_FACTOR
-                else:
-                    factor = min(_MAX_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                if rejected:
-                    factor = min(1.0, factor)
-                h_abs *= factor
-                if clipped and not rejected:
-                    h_abs = max(h_abs, h_prop)
-                accepted = True
-            else:
-                if np.isfinite(err):
-                    h_abs *= max(_MIN_FACTOR, _SAFETY * err**_ERROR_EXPONENT)
-                else:
-                    h_abs *= _MIN_FACTOR
+            h_abs, accepted = _step_control(err, h_abs, h_prop, rejected, clipped)
+            if not accepted:
                 rejected = True
         if not accepted:
             break

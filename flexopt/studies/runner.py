@@ -366,18 +366,6 @@ def _adapt_jobs(study: Study, common: dict) -> list[_Job]:
     return jobs
 
 
-def _adapt_table(jobs: list[_Job]) -> pd.DataFrame:
-    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth."""
-    rows = []
-    for j in jobs:
-        res = j.result or {}
-        base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
-                "status": res.get("status"), "message": res.get("message", "")}
-        for r in res.get("rows") or [{}]:
-            rows.append({**base, **r})
-    return pd.DataFrame(rows)
-
-
 def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid | None) -> list[_Job]:
     sw = study.sweep
     jobs = []
@@ -588,7 +576,7 @@ class _Run:
                 self.store.write_csv(MINTIME, mt)
                 self.files.append(MINTIME)
             if self.jobs.get("adapt"):
-                self.store.write_csv(ADAPT, _adapt_table(keep(self.jobs["adapt"])))
+                self.store.write_csv(ADAPT, tables.adapt_table(keep(self.jobs["adapt"])))
                 self.files.append(ADAPT)
         if "sweep" in self.parts:
             self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))

@@ -12,6 +12,8 @@
                         the B difference, the trajectory difference
 ``mintime.csv``         one row per minimum-time plan: t_f,min, status, the
                         binding constraint, the fine-grid check, the mesh
+``adapt.csv``           one row per [adapt] t_f x iteration: residual, identified
+                        values with their 95 % intervals, the truth
 ======================  ===========================================================
 
 Each function takes the runner's jobs (objects with ``name``, ``meta`` and
@@ -32,7 +34,7 @@ import pandas as pd
 from ..diagnostics import WarningRecord, join_codes, join_text
 from .tasks import trajectory_from_data
 
-__all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table",
+__all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table", "adapt_table",
            "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
 
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
@@ -253,3 +255,15 @@ def sweep_curve(jobs: list) -> tuple[np.ndarray, np.ndarray]:
     tf = np.array([j.meta["tf"] for j in e2_jobs], float)
     e2 = np.array([np.nan if _point(j.result)["e2"] is None else _point(j.result)["e2"] for j in e2_jobs], float)
     return tf, e2
+
+
+def adapt_table(jobs) -> pd.DataFrame:
+    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth."""
+    rows = []
+    for j in jobs:
+        res = j.result or {}
+        base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
+                "status": res.get("status"), "message": res.get("message", "")}
+        for r in res.get("rows") or [{}]:
+            rows.append({**base, **r})
+    return pd.DataFrame(rows)

@@ -210,3 +210,87 @@ def test_robust_worst_case_statistic_runs_and_does_not_worsen(model):
     assert res.statistic == "worst"
     assert res.J_robust <= res.J_robust_start
     assert res.J_robust == pytest.approx(float(np.max(res.per_plant_mm ** 2)) + prob.torque_term(res.B), rel=1e-9)
+    assert np.all(np.isnan(res.per_plant_joint_mrad))  # no joint term
+
+
+def test_secant_jacobian_is_exact_on_a_linear_map_and_meets_the_secant_condition():
+    from flexopt.planners.robust import SecantJacobian
+
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((6, 3))
+    lin = SecantJacobian(lambda x: A @ x + 1.0, h=1e-6, refresh=3)
+    xs = [rng.standard_normal(3) for _ in range(7)]
+    for x in xs:  # forward differences and Broyden updates both reproduce a linear map's Jacobian
+        assert np.allclose(lin(x), A, atol=1e-6)
+    assert (lin.n_fd, lin.n_secant) == (3, 4)  # calls 1, 4, 7 by differences, the others by updates
+
+    f = lambda x: np.array([np.sin(x[0]) * x[1], x[0] ** 2 + np.exp(x[1]), x[0] * x[1] ** 3])  # noqa: E731
+    jac = SecantJacobian(f, h=1e-7, refresh=10)
+    x0, x1 = np.array([0.3, -0.2]), np.array([0.35, -0.1])
+    J0 = jac(x0)
+    exact0 = np.array([[np.cos(0.3) * -0.2, np.sin(0.3)], [0.6, np.exp(-0.2)], [(-0.2) ** 3, 3 * 0.3 * 0.04]])
+    assert np.allclose(J0, exact0, atol=1e-5)
+    J1 = jac(x1)
+    assert np.allclose(J1 @ (x1 - x0), f(x1) - f(x0), atol=1e-12)  # the secant condition
+    assert jac.n_secant == 1 and not np.allclose(J1, J0)
+
+
+# ----------------------------------------------------------------------------- robustness-aware PD design
+def test_design_gains_picks_the_best_feasible_candidate_inside_the_bound(model, quintic3):
+    from flexopt.planners.robust import Ensemble, design_gains
+    from flexopt.simulation.closed_loop import zoh_velocity_gain_limit
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.8, 1.0]}, "corners", center=False)
+    opts = SimulationOptions(t_after=0.6)
+    d = design_gains(model, quintic3, ens, opts, kp_scales=(0.1, 1.0), kd_fractions=(0.25, 0.9), joint_tol=0.05)
+    assert d.status == "designed" and len(d.candidates) == 4
+    lim = min(float(np.min(zoh_velocity_gain_limit(p.plant(model), opts.sample_period, th) / d.kd_bound))
+              for p in ens.plants for th in (TH0, THF))
+    assert lim >= 1.0 - 1e-12  # the bound is the smallest over the motion's points (ends included)
+    for c in d.candidates:
+        assert np.all(c.Kd < d.kd_bound)  # inside the sampled-loop bound
+        assert c.feasible == (c.spectral_radius < 1.0 and c.end_joint_error <= 0.05)
+    feas = [c for c in d.candidates if c.feasible]
+    assert d.best.residual_mm == min(c.residual_mm for c in feas)
+    np.testing.assert_array_equal(d.gain.Kd, d.best.Kd)
+    # the candidates' figures are what an independent closed loop measures
+    run = ClosedLoop(quintic3, d.gain, opts).summary(model, ens.plants[0])
+    peaks = [ClosedLoop(quintic3, d.gain, opts).summary(model, p).metrics.residual_peak * 1e3 for p in ens.plants]
+    assert run.status == "success"
+    assert d.best.residual_mm == pytest.approx(float(np.dot(ens.weights, peaks)), rel=1e-9)
+    # an impossible joint tolerance: nothing is feasible, the base gain is kept
+    d0 = design_gains(model, quintic3, ens, opts, kp_scales=(1.0,), kd_fractions=(0.5,), joint_tol=1e-12)
+    assert d0.status == "no_feasible_gain" and d0.best is None
+    np.testing.assert_array_equal(d0.gain.Kp, ConstantGain.paper().Kp)
+
+
+def test_robust_plan_with_designed_gains_and_joint_term(model):
+    from flexopt.planners.robust import Ensemble, RobustPlanProblem
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.85, 1.0]}, "corners", center=False)
+    prob = RobustPlanProblem(model, TH0, THF, 3.0, 1, ens, ConstantGain.paper(), SimulationOptions(t_after=0.4),
+                             stride=10, joint_weight=1.0,
+                             gain_design={"kp_scales": (0.25, 1.0), "kd_fractions": (0.5,), "joint_tol": 0.1})
+    res = prob.solve(maxiter=3, refresh=2)
+    assert res.gain_status == "designed"
+    np.testing.assert_array_equal(res.Kd, prob.design.gain.Kd)
+    assert res.J_robust <= res.J_robust_start + 1e-12 or res.J_robust <= prob.cost(res.B)
+    # J_k = tip MS + w x joint MS: the objective's parts are the RMS figures of the result
+    J = prob.per_plant(res.B)
+    np.testing.assert_allclose(J, res.per_plant_mm ** 2 + res.per_plant_joint_mrad ** 2, rtol=1e-9)
+    assert np.all(res.per_plant_joint_mrad > 0)
+
+
+@pytest.mark.parametrize("extra, key, words", [
+    ('kd_fractions = [0.5, 1.0]', "controllers[0].kd_fractions[1]", "must be < 1"),
+    ('joint_tol = 0.0', "controllers[0].joint_tol", "must be > 0"),
+    ('ranges = { EI = [0.8, 1.0] }', "controllers[0]", "unknown ensemble parameter 'EI'"),
+])
+def test_designed_controller_schema_errors_name_the_key(extra, key, words):
+    text = STUDY.replace("[controller]\nKp = [13.0, 10.0]\nKd = [0.2, 0.2]\n",
+                         f'[[controllers]]\nname = "designed"\nkind = "designed"\n{extra}\n', 1)
+    assert "[controller]" not in text
+    with pytest.raises(StudyError) as info:
+        parse_study(text, "bad.toml")
+    msg = str(info.value)
+    assert key in msg and words in msg, msg

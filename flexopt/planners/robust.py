@@ -8,22 +8,28 @@ paper's structure -- the Eq. (15) polynomial, its backward recursion on the
 planning model, the feedforward of Eq. (10), the study's controller -- and
 chooses B for the CLOSED LOOP over an ensemble of plants:
 
-    J_R(B) = S_k [ (1/W) int_{t_f}^{t_f + t_w} |tip_k(t) - tip_d(t)|^2 dt / (1 mm)^2 ]
+    J_R(B) = S_k [ (1/W) int_{t_f}^{t_f + t_w} ( |tip_k(t) - tip_d(t)|^2 / (1 mm)^2
+                                                  + w_j |Theta_k(t) - Theta_f|^2 / (1 mrad)^2 ) dt ]
              + torque_weight (1/t_f) int sum_i (u_ff,i / u_max,i)^2 dt
 
 where tip_k is the tip deflection of plant k (:class:`Ensemble`, corner points
 or Gauss-Hermite nodes of declared parameter ranges, with weights) under the
-sampled closed loop (:meth:`~flexopt.simulation.ClosedLoop.tip_error`), the
+sampled closed loop (:meth:`~flexopt.simulation.ClosedLoop.tracking_error`), the
 residual window is the simulation's ``t_after`` and S is the weighted mean
-(``statistic="mean"``) or the worst case (``"worst"``).
+(``statistic="mean"``) or the worst case (``"worst"``).  The joint term
+(``joint_weight`` w_j, default 0) keeps the joints on their goal: with a soft
+joint servo (:func:`design_gains`) a plan can otherwise trade tip vibration
+for joints that end far from Theta_f.
 
 Shooting over Eq. (15) in the orthonormalised coordinates of
 :func:`~flexopt.planners.shooting.search_basis`, started from the nominal
 optimal plan (Eq. 16).  "mean": J_R is half a sum of squares, solved by
 Gauss-Newton (:func:`scipy.optimize.least_squares`, trust region); "worst":
-the epigraph form min s subject to J_k(B) <= s, solved by SLSQP.  Gradients
-are forward differences of the residual vector (one closed loop per plant and
-coefficient; no adjoint yet).
+the epigraph form min s subject to J_k(B) <= s, solved by SLSQP.  The
+Jacobian is a forward difference of the residual vector (one closed loop per
+plant and coefficient) refreshed every few iterates, with Broyden secant
+updates between (:class:`SecantJacobian`): most iterations then cost one
+evaluation instead of 1 + n m.  No adjoint yet.
 """
 
 from __future__ import annotations
@@ -48,7 +54,9 @@ from .result import PlannerResult
 from .shooting import OptimalPlanProblem
 
 __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "Ensemble", "RobustPlanProblem",
-           "RobustPlanResult"]
+           "RobustPlanResult", "SecantJacobian", "GAIN_DESIGN_STATUSES", "DESIGN_KP_SCALES",
+           "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
+           "design_gains"]
 
 ENSEMBLE_RULES = ("corners", "gauss-hermite")
 """How the plants of an ensemble are placed in the declared ranges."""
@@ -158,7 +166,13 @@ class RobustPlanResult(PlannerResult):
     ``J`` is Eq. (14) of the plan on its planning model; ``J_robust`` the
     minimised statistic (mm^2) and ``J_robust_start`` the same at the start
     (the nominal optimal plan); ``per_plant_mm`` the RMS residual tip (mm) of
-    each ensemble plant at the optimum, ``per_plant_start_mm`` at the start.
+    each ensemble plant at the optimum, ``per_plant_start_mm`` at the start;
+    ``per_plant_joint_mrad`` the RMS joint error Theta - Theta_d (mrad) of each
+    plant at the optimum (NaN when ``joint_weight`` is 0);
+    ``n_fd_jacobians`` / ``n_secant_updates`` count the search's Jacobians
+    (:class:`SecantJacobian`); ``Kp``, ``Kd`` are the closed loop's gains and
+    ``gain_status`` "given", or a :data:`GAIN_DESIGN_STATUSES` value when
+    :func:`design_gains` chose them at the start plan.
     """
 
     B: np.ndarray = None
@@ -168,10 +182,70 @@ class RobustPlanResult(PlannerResult):
     J_robust_start: float = float("nan")
     per_plant_mm: np.ndarray = field(default=None, repr=False)
     per_plant_start_mm: np.ndarray = field(default=None, repr=False)
+    per_plant_joint_mrad: np.ndarray = field(default=None, repr=False)
+    joint_weight: float = 0.0
     n_recursions: int = 0
     n_closed_loops: int = 0
     start_seconds: float = 0.0
     m: int = 5
+    n_fd_jacobians: int = 0
+    n_secant_updates: int = 0
+    Kp: np.ndarray = None
+    Kd: np.ndarray = None
+    gain_status: str = "given"
+
+
+class SecantJacobian:
+    """Jacobian of ``fun`` for the Gauss-Newton / SLSQP searches: forward differences, Broyden between.
+
+    Every ``refresh``-th call (and the first) the Jacobian is the forward
+    difference with step ``h`` (one closed loop per plant and coefficient);
+    at the calls between, it is the previous one corrected by Broyden's
+    rank-one secant update from the step between the two iterates,
+
+        J <- J + ((r - r_prev) - J dx) dx^T / (dx^T dx),
+
+    which costs no extra evaluation (the searches call the Jacobian only at
+    accepted iterates, where ``fun`` has just been evaluated).  ``n_fd`` counts
+    the finite-difference Jacobians, ``n_secant`` the updates.
+    """
+
+    def __init__(self, fun, h: float, refresh: int = 4):
+        self.fun, self.h, self.refresh = fun, float(h), max(1, int(refresh))
+        self.x = self.r = self.J = None
+        self.n_fd = self.n_secant = 0
+        self._since = 0
+
+    def __call__(self, b) -> np.ndarray:
+        b = np.asarray(b, float)
+        r = np.asarray(self.fun(b), float)
+        if self.J is not None and self._since < self.refresh - 1:
+            dx = b - self.x
+            nn = float(dx @ dx)
+            if nn > 0.0:
+                self.J = self.J + np.outer((r - self.r) - self.J @ dx, dx) / nn
+                self.n_secant += 1
+            self._since += 1
+        else:
+            cols = []
+            for i in range(b.size):
+                bi = b.copy()
+                bi[i] += self.h
+                cols.append((np.asarray(self.fun(bi), float) - r) / self.h)
+            self.J = np.stack(cols, axis=1)
+            self.n_fd += 1
+            self._since = 0
+        self.x, self.r = b, r
+        return self.J.copy()
+
+    @property
+    def fresh(self) -> bool:
+        """True when the last Jacobian was a forward difference (not a secant update)."""
+        return self.J is not None and self._since == 0
+
+    def expire(self) -> None:
+        """Make the next call a forward difference."""
+        self._since = self.refresh
 
 
 class RobustPlanProblem:
@@ -203,12 +277,19 @@ class RobustPlanProblem:
         feedforward torques (e.g. 1.4: at most 1.4x the method's peaks).
     stride : int
         Residual-window samples used (every ``stride``-th).
+    joint_weight : float
+        Weight of the joint error (mrad^2 against mm^2 of tip) in J_k.
+    gain_design : mapping or None
+        Keyword arguments of :func:`design_gains`: the gains are then designed
+        on the ensemble for the start plan (``gain`` is the base), and the plan
+        is shaped for them.
     """
 
     def __init__(self, model: ArmModel, theta0, thetaf, tf: float, m: int, ensemble: Ensemble, gain,
                  options: SimulationOptions = SimulationOptions(), statistic: str = "mean",
                  feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, u_limit=None,
                  u_limit_ratio: float | None = None, limit_weight: float = 1e3, stride: int = 5,
+                 joint_weight: float = 0.0, gain_design: Mapping | None = None,
                  rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
@@ -234,6 +315,12 @@ class RobustPlanProblem:
         if self.u_limit is not None and not np.all(self.u_limit > 0):
             raise OptionError("u_limit", f"u_limit must be positive torques, got {u_limit!r}", "torques > 0 (N m)")
         self.limit_weight = float(limit_weight)
+        if not (float(joint_weight) >= 0):
+            raise OptionError("joint_weight", f"joint_weight must be >= 0, got {joint_weight!r}", "a weight >= 0")
+        self.joint_weight = float(joint_weight)
+        self._sqrt_jw = float(np.sqrt(self.joint_weight))
+        self.gain_design = None if gain_design is None else dict(gain_design)
+        self.design: GainDesign | None = None
         if u_limit_ratio is not None and not (float(u_limit_ratio) > 0):
             raise OptionError("u_limit_ratio", f"u_limit_ratio must be > 0, got {u_limit_ratio!r}", "a factor > 0")
         self.u_limit_ratio = None if u_limit_ratio is None else float(u_limit_ratio)
@@ -264,13 +351,15 @@ class RobustPlanProblem:
         if ok:
             loop = ClosedLoop(rec, self.gain, self.options)
             for pert, _ in self._plants:
-                t, e, status = loop.tip_error(self.model, pert)
+                run = loop.tracking_error(self.model, pert)
                 self.n_closed_loops += 1
-                if status != "success":
+                if run.status != "success":
                     ok = False
                     break
-                win = e[t >= self.family.tf - 1e-12][::self.stride]
-                per.append(win.ravel() * (1e3 / np.sqrt(max(win.shape[0], 1))))
+                sel = run.t >= self.family.tf - 1e-12
+                tip, joint = run.tip[sel][::self.stride], run.joint[sel][::self.stride]
+                c = 1e3 / np.sqrt(max(tip.shape[0], 1))  # mm, mrad; (1/W) sum -> time average
+                per.append((tip.ravel() * c, joint.ravel() * (c * self._sqrt_jw)))
         torque = None
         if ok and (self.torque_weight > 0 or self.u_limit is not None):
             uff = np.asarray(rec.desired(self._tq_t).u_ff, float)
@@ -288,11 +377,22 @@ class RobustPlanProblem:
         return out
 
     def per_plant(self, B) -> np.ndarray:
-        """J_k (mm^2): the mean-square residual tip of each plant (inf where a run failed)."""
+        """J_k (mm^2): each plant's mean-square residual tip plus joint_weight x its mean-square joint error
+        (mrad^2) over the window (inf where a run failed)."""
         _, ok, per, _ = self._runs(B)
         if not ok:
             return np.full(self.ensemble.size, np.inf)
-        return np.array([float(r @ r) for r in per])
+        return np.array([float(a @ a + b @ b) for a, b in per])
+
+    def per_plant_rms(self, B) -> tuple[np.ndarray, np.ndarray]:
+        """(RMS residual tip (mm), RMS joint error (mrad)) of each plant over the window (inf where a run failed)."""
+        _, ok, per, _ = self._runs(B)
+        if not ok:
+            return np.full(self.ensemble.size, np.inf), np.full(self.ensemble.size, np.inf)
+        w = self._sqrt_jw if self._sqrt_jw > 0 else 1.0
+        tip = np.array([np.sqrt(float(a @ a)) for a, _ in per])
+        joint = np.array([np.sqrt(float(b @ b)) / w for _, b in per]) if self._sqrt_jw > 0 else np.full(len(per), np.nan)
+        return tip, joint
 
     def torque_term(self, B) -> float:
         """torque_weight x (1/t_f) int sum (u_ff/u_max)^2 dt plus the soft torque bound's penalty (0 without)."""
@@ -314,7 +414,7 @@ class RobustPlanProblem:
         size = sum(self._window_size() for _ in self._plants) + n_tq
         if not ok:
             return np.full(size, 1e3)
-        parts = [np.sqrt(2 * w) * r for w, r in zip(self.ensemble.weights, per)]
+        parts = [np.sqrt(2 * w) * np.concatenate([a, b]) for w, (a, b) in zip(self.ensemble.weights, per)]
         if tq is not None:
             parts.append(tq)
         return np.concatenate(parts)
@@ -322,17 +422,29 @@ class RobustPlanProblem:
     def _window_size(self) -> int:
         Ts = self.options.sample_period
         k = int(np.floor(self.options.t_after / Ts + 1e-9)) + 1
-        return ((k + self.stride - 1) // self.stride) * self.model.n
+        return ((k + self.stride - 1) // self.stride) * self.model.n * (1 + (self._sqrt_jw > 0))
 
     # -- solve ---------------------------------------------------------------
-    def solve(self, B0=None, maxiter: int = 20, start_target_ratio: float = 1e-6) -> RobustPlanResult:
-        """From B0 (default: the nominal optimal plan, Eq. 16 by least squares) minimise the statistic."""
+    def solve(self, B0=None, maxiter: int = 20, start_target_ratio: float = 1e-6, refresh: int = 4
+              ) -> RobustPlanResult:
+        """From B0 (default: the nominal optimal plan, Eq. 16 by least squares) minimise the statistic.
+
+        The Jacobian is a forward difference refreshed every ``refresh``-th call
+        and a Broyden secant update between (:class:`SecantJacobian`;
+        ``refresh = 1``: forward differences at every iterate).
+        """
         start = time.perf_counter()
         if B0 is None:
             q = self.shooting.quintic.J_tilde
             B0 = self.shooting.solve(method="least-squares", target=start_target_ratio * q).B
             self.n_recursions += self.shooting.n_recursions
         t_start = time.perf_counter() - start
+        if self.gain_design is not None:  # robustness-aware Eq. (13) gains for the start plan, then the plan for them
+            rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
+            self.design = design_gains(self.model, rec0, self.ensemble, self.options, base=self.gain,
+                                       **self.gain_design)
+            self.gain = self.design.gain
+            self._memo.clear()
         if self.u_limit_ratio is not None:
             rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
             peak = np.max(np.abs(np.asarray(rec0.desired(self._tq_t).u_ff, float)), axis=0)
@@ -340,41 +452,32 @@ class RobustPlanProblem:
             self._memo.clear()
         C = self.shooting
         beta0 = C.to_beta(B0).ravel()
-        J0 = self.per_plant(B0)
+        J0 = self.per_plant_rms(B0)[0]
         s0 = self.cost(B0)
         h = 1e-6 * C.accel_scale
         status, message = "failed", ""
         if self.statistic == "mean":
             fun = lambda b: self.residuals(C.to_B(b))  # noqa: E731
-
-            def jac(b):
-                r0 = fun(b)
-                cols = []
-                for i in range(b.size):
-                    bi = np.array(b, float)
-                    bi[i] += h
-                    cols.append((fun(bi) - r0) / h)
-                return np.stack(cols, axis=1)
-
-            r = so.least_squares(fun, beta0, jac=jac, method="trf", x_scale=C.accel_scale, xtol=1e-8, ftol=1e-6,
-                                 gtol=1e-10, max_nfev=int(maxiter))
-            beta = r.x
+            jac = SecantJacobian(fun, h, refresh)
+            beta, iters = beta0, 0
+            while True:  # a stop on a secant Jacobian is re-checked with a fresh forward difference
+                r = so.least_squares(fun, beta, jac=jac, method="trf", x_scale=C.accel_scale, xtol=1e-8,
+                                     ftol=1e-6, gtol=1e-10, max_nfev=max(1, int(maxiter) - iters))
+                iters += int(r.nfev)
+                improved = float(r.cost) < (1.0 - 1e-6) * 0.5 * float(fun(beta) @ fun(beta))
+                beta = r.x
+                if r.status <= 0 or iters >= int(maxiter) or jac.fresh or not improved:
+                    break
+                jac.expire()
             status = "converged" if r.status > 0 else "max_iterations"
-            message, iters = str(r.message), int(r.nfev)
+            message = str(r.message)
         else:
             dim = beta0.size
 
             def Jvec(b):
                 return self.per_plant(C.to_B(b)) + self.torque_term(C.to_B(b))
 
-            def Jjac(b):
-                J0_ = Jvec(b)
-                cols = []
-                for i in range(dim):
-                    bi = np.array(b, float)
-                    bi[i] += h
-                    cols.append((Jvec(bi) - J0_) / h)
-                return np.stack(cols, axis=1)
+            Jjac = jac = SecantJacobian(Jvec, h, refresh)
 
             x0 = np.concatenate([beta0, [float(np.max(Jvec(beta0)))]])
             cons = {"type": "ineq", "fun": lambda x: x[-1] - Jvec(x[:-1]),
@@ -388,7 +491,7 @@ class RobustPlanProblem:
         if self.cost(B) > s0:  # never worse than the start
             B, message = np.asarray(B0, float), message + " (kept the start: no improvement)"
         rec, ok, _, _ = self._runs(B)
-        J_plants = self.per_plant(B)
+        tip_rms, joint_rms = self.per_plant_rms(B)
         eQ, edQ = rec.elastic_error if rec.ok else (np.full(self.model.ne, np.nan),) * 2
         J14 = initial_elastic_cost(eQ, edQ, np.eye(self.model.ne), np.eye(self.model.ne)) if rec.ok else float("nan")
         if not ok:
@@ -396,6 +499,118 @@ class RobustPlanProblem:
         return RobustPlanResult(
             status=status, message=message, J=float(J14), J_tilde=float(J14), trajectory=rec.trajectory,
             iterations=iters, seconds=time.perf_counter() - start, B=B, recursion=rec, statistic=self.statistic,
-            J_robust=self.cost(B), J_robust_start=s0, per_plant_mm=np.sqrt(J_plants),
-            per_plant_start_mm=np.sqrt(J0), n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
-            start_seconds=t_start, m=self.family.m)
+            J_robust=self.cost(B), J_robust_start=s0, per_plant_mm=tip_rms,
+            per_plant_start_mm=J0, per_plant_joint_mrad=joint_rms, joint_weight=self.joint_weight, n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
+            start_seconds=t_start, m=self.family.m, n_fd_jacobians=jac.n_fd, n_secant_updates=jac.n_secant,
+            Kp=np.asarray(self.gain.Kp, float), Kd=np.asarray(self.gain.Kd, float),
+            gain_status="given" if self.design is None else self.design.status)
+
+
+# ----------------------------------------------------------------------------- robustness-aware PD design
+DESIGN_KP_SCALES = (0.05, 0.1, 0.25, 0.5, 1.0)
+"""Default Kp candidates of :func:`design_gains`: factors on the base gain's Kp."""
+DESIGN_KD_FRACTIONS = (0.1, 0.25, 0.5, 0.9)
+"""Default Kd candidates of :func:`design_gains`: fractions of the sampled-loop bound 2 J_j / Ts."""
+DESIGN_JOINT_TOL = 0.02
+"""Default joint tolerance (rad) of :func:`design_gains`."""
+
+GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain")
+"""Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept)."""
+
+
+@dataclass(frozen=True)
+class GainCandidate:
+    """One candidate of :func:`design_gains`: its gains and what the ensemble's closed loops measured.
+
+    ``residual_mm`` is the ensemble's weighted mean peak residual tip (mm),
+    ``worst_residual_mm`` its largest; ``end_joint_error`` the largest
+    |Theta(t_f + t_after) - Theta_f| (rad) over the plants;
+    ``spectral_radius`` the largest radius of the sampled loop
+    (:func:`~flexopt.simulation.stability.check_sampled_loop`) over the
+    plants; ``feasible``: stable, every run a success and the joint error
+    within the tolerance.
+    """
+
+    Kp: np.ndarray
+    Kd: np.ndarray
+    residual_mm: float
+    worst_residual_mm: float
+    end_joint_error: float
+    spectral_radius: float
+    feasible: bool
+
+
+@dataclass(frozen=True)
+class GainDesign:
+    """Outcome of :func:`design_gains` (``status`` in :data:`GAIN_DESIGN_STATUSES`)."""
+
+    status: str
+    gain: object
+    best: GainCandidate | None
+    candidates: tuple[GainCandidate, ...]
+    kd_bound: np.ndarray
+    seconds: float
+
+    def rows(self) -> list[dict]:
+        """The candidates as table rows (one dict each)."""
+        return [{"Kp": c.Kp.tolist(), "Kd": c.Kd.tolist(), "residual_mm": c.residual_mm,
+                 "worst_residual_mm": c.worst_residual_mm, "end_joint_error_rad": c.end_joint_error,
+                 "spectral_radius": c.spectral_radius, "feasible": c.feasible} for c in self.candidates]
+
+
+def design_gains(model: ArmModel, desired_source, ensemble: Ensemble, options: SimulationOptions, base=None,
+                 kp_scales: Sequence[float] = DESIGN_KP_SCALES, kd_fractions: Sequence[float] = DESIGN_KD_FRACTIONS,
+                 joint_tol: float = DESIGN_JOINT_TOL) -> GainDesign:
+    """Robustness-aware Eq. (13) gains for a plan: the candidate with the least mean residual over an ensemble.
+
+    Candidates: Kp = s x base.Kp for s in ``kp_scales``, Kd = f x the
+    sampled-loop bound 2 J_j / Ts (:func:`~flexopt.simulation.closed_loop.zoh_velocity_gain_limit`,
+    smallest over the motion's check points) for f in ``kd_fractions`` (< 1:
+    inside the bound).  Each is run on every plant of ``ensemble`` (with its
+    initial errors and noise, if declared) along ``desired_source``; it is
+    feasible when the sampled loop is stable on every plant
+    (:func:`~flexopt.simulation.stability.check_sampled_loop`), every run
+    succeeds, and the joints settle within ``joint_tol`` rad by
+    t_f + t_after: a softer servo lowers the tip residual but leaves the
+    joints off their goal, which the tolerance keeps honest.
+    """
+    from ..control.feedback import ConstantGain
+    from ..simulation.closed_loop import zoh_velocity_gain_limit
+    from ..simulation.stability import check_points, check_sampled_loop
+
+    start = time.perf_counter()
+    if options.sample_period is None:
+        raise OptionError("sample_period", "the gain design bounds Kd by the sampled loop: set a sample period")
+    if not (float(joint_tol) > 0):
+        raise OptionError("joint_tol", f"joint_tol must be > 0 rad, got {joint_tol!r}", "an angle > 0 (rad)")
+    if any(not (0 < float(f) < 1) for f in kd_fractions):
+        raise OptionError("kd_fractions", f"Kd fractions of the sampled-loop bound must be in (0, 1), got "
+                          f"{list(kd_fractions)!r}", "fractions in (0, 1)")
+    base = ConstantGain.paper() if base is None else base
+    t_chk = check_points(desired_source)
+    theta = np.asarray(desired_source.desired(t_chk).theta, float)
+    plants = [(p, w, p.plant(model)) for p, w in zip(ensemble.plants, ensemble.weights)]
+    bound = np.min([zoh_velocity_gain_limit(pm, options.sample_period, th) for _, _, pm in plants for th in theta],
+                   axis=0)
+    cands = []
+    for s in kp_scales:
+        for f in kd_fractions:
+            g = ConstantGain(np.asarray(base.Kp, float) * float(s), bound * float(f))
+            rho = max(check_sampled_loop(pm, desired_source, g, options).max_spectral_radius for _, _, pm in plants)
+            loop = ClosedLoop(desired_source, g, options)
+            res, err, ok = [], [], rho < 1.0
+            for p, w, _ in plants:
+                run = loop.summary(model, p, stability=False)
+                m = run.metrics
+                ok = ok and run.status == "success"
+                res.append(float(m.residual_peak) * 1e3)
+                err.append(float(m.end_joint_error))
+            res_a, err_a = np.array(res), np.array(err)
+            cands.append(GainCandidate(g.Kp.copy(), g.Kd.copy(), float(np.dot(ensemble.weights, res_a)),
+                                       float(np.max(res_a)), float(np.max(err_a)), float(rho),
+                                       bool(ok and np.all(np.isfinite(res_a)) and np.max(err_a) <= joint_tol)))
+    feas = [c for c in cands if c.feasible]
+    best = min(feas, key=lambda c: c.residual_mm) if feas else None
+    gain = ConstantGain(best.Kp, best.Kd) if best is not None else base
+    return GainDesign("designed" if best is not None else "no_feasible_gain", gain, best, tuple(cands), bound,
+                      time.perf_counter() - start)

@@ -38,7 +38,7 @@ import threading
 import time
 import weakref
 from functools import lru_cache
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
 import pandas as pd
@@ -68,7 +68,7 @@ from .closed_loop import (
 from .perturbation import Perturbation
 from .stability import check_points, gains_at, sampled_loop_radii
 
-__all__ = ["ClosedLoop", "prepared_loop", "summary_table", "summarise_plants", "run_plants"]
+__all__ = ["ClosedLoop", "TrackingError", "prepared_loop", "summary_table", "summarise_plants", "run_plants"]
 
 #: number of linearisation points of the per-run sampled-loop check (as ``check_sampled_loop``)
 CHECK_POINTS = 5
@@ -78,6 +78,16 @@ _PLANT_CHECKS_MAX = 256
 def _c(a, rows: int, cols: int) -> np.ndarray:
     """A fresh writable C-contiguous float array (rows, cols): one compiled signature for the loop."""
     return np.array(np.asarray(a, float).reshape(rows, cols), dtype=float, order="C")
+
+
+class TrackingError(NamedTuple):
+    """:meth:`ClosedLoop.tracking_error`: samples t (k,), tip - tip_d (k, n), Theta - Theta_d (k, n) and the status
+    ("success", "blow_up", "integrator_failed" or "skipped")."""
+
+    t: np.ndarray
+    tip: np.ndarray
+    joint: np.ndarray
+    status: str
 
 
 class ClosedLoop:
@@ -306,23 +316,29 @@ class ClosedLoop:
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)
 
-    def tip_error(self, plant: ArmModel, perturbation: Perturbation | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, str]:
-        """One run's tip-deflection error only: (t (k,), tip - tip_d (k, n), status) on every sample.
+    def tracking_error(self, plant: ArmModel, perturbation: Perturbation | None = None) -> "TrackingError":
+        """One run's tracking errors only, on every sample: the cheapest run (no metrics, no stability check).
 
-        The cheapest run (no metrics, no stability check): what a closed-loop
-        objective over many plants needs (:mod:`flexopt.planners.robust`).
-        ``status`` is "success", "blow_up" or "integrator_failed"; a run that
-        stops early returns its samples so far.
+        What a closed-loop objective over many plants needs
+        (:mod:`flexopt.planners.robust`): the tip-deflection error and the joint
+        error Theta - Theta_d.  A run that stops early returns its samples so far.
         """
         pert = perturbation if perturbation is not None else Perturbation()
         plant_p = pert.plant(plant)
         if not self.ok:
-            return np.zeros(0), np.zeros((0, plant.n)), "skipped"
+            return TrackingError(np.zeros(0), np.zeros((0, plant.n)), np.zeros((0, plant.n)), "skipped")
         Y, _, _, _, stop, _, stats = self._integrate(plant_p, pert)
         m = stats.n_samples
-        tip = plant_p.tip_deflection(Y[:, plant_p.n:plant_p.N])
-        return self.t[:m], tip - self._tip_desired(plant_p, m), stop.status
+        n = plant_p.n
+        tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
+        return TrackingError(self.t[:m], tip - self._tip_desired(plant_p, m), Y[:m, :n] - self.theta_d[:m],
+                             stop.status)
+
+    def tip_error(self, plant: ArmModel, perturbation: Perturbation | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, str]:
+        """(t (k,), tip - tip_d (k, n), status) of :meth:`tracking_error`."""
+        r = self.tracking_error(plant, perturbation)
+        return r.t, r.tip, r.status
 
     def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
                   stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None

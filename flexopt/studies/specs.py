@@ -40,11 +40,12 @@ from ..diagnostics import OptionError
 from ..model.links import PRESETS as ARM_PRESETS
 from ..simulation.closed_loop import VELOCITY_ESTIMATES
 from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
+from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_SCALES, ENSEMBLE_RULES)
 from .errors import did_you_mean
 
 __all__ = [
     "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
-    "ScheduledController", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
+    "ScheduledController", "DesignedController", "EnsembleKeys", "GainDesignKeys", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
     "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
     "TF_MIN", "TF_DIGITS",
 ]
@@ -325,6 +326,52 @@ class RunSelector(Section):
                 and (self.scenario is None or scenario in self.scenario))
 
 
+class EnsembleKeys(Section):
+    """An ensemble of plants: ``ranges`` of m_tip_scale, EI_scale, plant_damping, the ``rule`` (corners or
+    Gauss-Hermite nodes) and ``order``; the rules are :class:`~flexopt.planners.robust.Ensemble`'s."""
+
+    ranges: dict[str, list[float]] = Field(default_factory=lambda: {"m_tip_scale": [1.0, 1.2],
+                                                                     "EI_scale": [0.8, 1.0]})
+    """Parameter ranges [low, high] of the ensemble (m_tip_scale, EI_scale, plant_damping)."""
+    rule: Literal[ENSEMBLE_RULES] = "corners"
+    order: Annotated[int, Field(ge=1, le=7)] = 3
+    """Gauss-Hermite nodes per parameter (rule = "gauss-hermite")."""
+
+    def ensemble(self):
+        """The declared ensemble (:meth:`~flexopt.planners.robust.Ensemble.from_ranges`)."""
+        from ..planners.robust import Ensemble
+
+        return Ensemble.from_ranges(self.ranges, self.rule, self.order)
+
+    def ensemble_issues(self) -> list:
+        """The ensemble's rule violations as issues at their keys (``ranges.<parameter>``)."""
+        from .errors import Issue
+
+        try:
+            self.ensemble()
+        except OptionError as exc:
+            key = f"ranges.{exc.option}" if exc.option in self.ranges else exc.option
+            return [Issue(key, str(exc), self.ranges.get(exc.option, self.ranges), exc.expected)]
+        return []
+
+
+class GainDesignKeys(Section):
+    """The candidates of :func:`~flexopt.planners.robust.design_gains` (robustness-aware Eq. 13 gains)."""
+
+    kp_scales: list[Pos] = Field(default_factory=lambda: list(DESIGN_KP_SCALES), min_length=1, max_length=32)
+    """Kp candidates as factors on the base Kp."""
+    kd_fractions: list[Annotated[float, Field(gt=0, lt=1)]] = Field(
+        default_factory=lambda: list(DESIGN_KD_FRACTIONS), min_length=1, max_length=32)
+    """Kd candidates as fractions of the sampled-loop bound 2 J_j / Ts (inside it)."""
+    joint_tol: Pos = DESIGN_JOINT_TOL
+    """Largest |Theta(t_f + t_after) - Theta_f| (rad) a candidate may leave on an ensemble plant."""
+
+    def design_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~flexopt.planners.robust.design_gains`."""
+        return {"kp_scales": tuple(self.kp_scales), "kd_fractions": tuple(self.kd_fractions),
+                "joint_tol": float(self.joint_tol)}
+
+
 class _ControllerBase(Named):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
 
@@ -390,8 +437,48 @@ class ScheduledController(_ControllerBase):
         return schedule_gain(model, source, **kw)
 
 
-ControllerSpec = Annotated[Union[ConstantController, ScheduledController], Field(discriminator="kind")]
-CONTROLLER_KINDS = ("constant", "scheduled")
+class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
+    """Eq. (13) with constant gains chosen for each plan by :func:`~flexopt.planners.robust.design_gains`:
+    the least mean residual over the declared ensemble, Kd inside the sampled-loop bound, the joints
+    settled within ``joint_tol``; ``Kp`` is the base the ``kp_scales`` multiply (default: the paper's)."""
+
+    kind: Literal["designed"]
+    Kp: Any = None
+    window: Pos = 2.0
+    """Residual window after t_f (s) of the candidates' runs."""
+
+    @field_validator("Kp", mode="before")
+    @classmethod
+    def _gains(cls, v, info):
+        return None if v is None else float_list(v, info.field_name, positive=True)
+
+    @model_validator(mode="after")
+    def _ensemble_rules(self):
+        try:
+            self.ensemble()
+        except OptionError as exc:
+            raise option_error(exc, {exc.option: f"ranges.{exc.option}"} if exc.option in self.ranges
+                               else None) from None
+        return self
+
+    def build(self, model, source, sample_period: float | None):
+        """The designed :class:`~flexopt.control.ConstantGain` for this plan (needs a sampled controller)."""
+        from ..control import ConstantGain
+        from ..planners.robust import design_gains
+        from ..simulation.closed_loop import SimulationOptions
+
+        if sample_period is None:
+            raise OptionError("sample_period", "a designed controller bounds Kd by the sampled loop: "
+                              "set simulation.sample_period or the controller's sample_period")
+        paper = ConstantGain.paper()
+        base = ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float), paper.Kd)
+        opts = SimulationOptions(sample_period=sample_period, t_after=self.window)
+        return design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
+
+
+ControllerSpec = Annotated[Union[ConstantController, ScheduledController, DesignedController],
+                           Field(discriminator="kind")]
+CONTROLLER_KINDS = ("constant", "scheduled", "designed")
 _CONTROLLER = TypeAdapter(ControllerSpec)
 
 

@@ -17,37 +17,43 @@ from pydantic import Field, field_validator
 
 from ...control.feedback import ConstantGain
 from ...diagnostics import OptionError
-from ...planners.robust import ENSEMBLE_RULES, STATISTICS, Ensemble, RobustPlanProblem, RobustPlanResult
+from ...planners.robust import STATISTICS, RobustPlanProblem, RobustPlanResult
 from ...simulation.baselines import desired_source
 from ...simulation.closed_loop import SimulationOptions
 from ..errors import Issue
-from ..specs import NonNeg, Pos, float_list
+from ..specs import EnsembleKeys, GainDesignKeys, NonNeg, Pos, float_list
 from .base import PlannerSpec, PlanProblem, register_planner
 
 __all__ = ["RobustPlanner"]
 
 
 @register_planner(role="method")
-class RobustPlanner(PlannerSpec):
-    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting)."""
+class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
+    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting).
+
+    ``gains = "design"``: the closed loop's gains are first chosen for the start plan by
+    :func:`~flexopt.planners.robust.design_gains` (``Kp`` the base, ``kp_scales``,
+    ``kd_fractions``, ``joint_tol``); run the plan with a ``kind = "designed"``
+    controller of the same keys.
+    """
 
     kind: Literal["robust"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
-    ranges: dict[str, list[float]] = Field(default_factory=lambda: {"m_tip_scale": [1.0, 1.2],
-                                                                     "EI_scale": [0.8, 1.0]})
-    """Parameter ranges [low, high] of the ensemble (m_tip_scale, EI_scale, plant_damping)."""
-    rule: Literal[ENSEMBLE_RULES] = "corners"
-    order: Annotated[int, Field(ge=1, le=7)] = 3
-    """Gauss-Hermite nodes per parameter (rule = "gauss-hermite")."""
     statistic: Literal[STATISTICS] = "mean"
     feedforward: Literal["nominal", "mean"] = "nominal"
     """Planning model of the recursion and feedforward: the nominal model or the ensemble's mean plant."""
     Kp: Any = None
     Kd: Any = None
     """The closed loop's joint gains (default: the paper's 13, 10 and 0.2, 0.2)."""
+    gains: Literal["given", "design"] = "given"
+    """The closed loop's gains: Kp, Kd as given, or designed on the ensemble for the start plan."""
     sample_period: Pos = 0.002
     window: Pos = 1.0
     """Residual window after t_f (s) of the objective."""
+    joint_weight: NonNeg = 0.0
+    """Weight of the mean-square joint error (mrad^2) against the tip's (mm^2) over the window."""
+    refresh: Annotated[int, Field(ge=1, le=100)] = 4
+    """Forward-difference Jacobian every ``refresh``-th iterate, Broyden updates between."""
     torque_weight: NonNeg = 0.0
     u_max: Any = None
     u_limit: Any = None
@@ -66,10 +72,6 @@ class RobustPlanner(PlannerSpec):
     def _torques(cls, v, info):
         return None if v is None else float_list(v, info.field_name, positive=True)
 
-    def ensemble(self) -> Ensemble:
-        """The declared ensemble (:meth:`~flexopt.planners.robust.Ensemble.from_ranges`)."""
-        return Ensemble.from_ranges(self.ranges, self.rule, self.order)
-
     def gain(self) -> ConstantGain:
         """The closed loop's constant gains."""
         paper = ConstantGain.paper()
@@ -82,12 +84,13 @@ class RobustPlanner(PlannerSpec):
         return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
                                  statistic=self.statistic, feedforward=self.feedforward,
                                  torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
-                                 u_limit_ratio=self.u_limit_ratio,
+                                 u_limit_ratio=self.u_limit_ratio, joint_weight=self.joint_weight,
+                                 gain_design=self.design_kwargs() if self.gains == "design" else None,
                                  rtol=p.rtol, atol=p.atol)
 
     def plan(self, problem: PlanProblem) -> RobustPlanResult:
         """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
-        return self.problem(problem).solve(maxiter=self.maxiter)
+        return self.problem(problem).solve(maxiter=self.maxiter, refresh=self.refresh)
 
     def desired_source(self, model, trajectory, rtol: float, atol: float):
         """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
@@ -101,12 +104,7 @@ class RobustPlanner(PlannerSpec):
 
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """The ensemble's rules (ranges, rule) and the vector lengths against n."""
-        issues = []
-        try:
-            self.ensemble()
-        except OptionError as exc:
-            key = f"ranges.{exc.option}" if exc.option in self.ranges else exc.option
-            issues.append(Issue(key, str(exc), self.ranges.get(exc.option, self.ranges), exc.expected))
+        issues = self.ensemble_issues()
         for key in ("Kp", "Kd", "u_max", "u_limit"):
             v = getattr(self, key)
             if v is not None and len(v) != n:

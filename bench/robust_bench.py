@@ -22,11 +22,19 @@ Remedies:
   identified model; ITER re-plans.  Controller: Kp = (13, 10), Kd = (0.4, 0.4),
   inside joint 2's sampled-loop bound at 2 ms; the paper's gains (Kd = 0.2)
   reported next to it.  ``nominal_residual_mm``: the same loop on the nominal plant;
+* PD design (``flexopt.planners.robust.design_gains``): for the method's plan,
+  Kp = s x the paper's, Kd = f x the sampled-loop bound 2 J_j / Ts (per joint:
+  joint 1's bound is ~18 N m s/rad, joint 2's ~0.44), the candidate with the least
+  mean peak residual over the ensemble below whose joints settle within 0.02 rad;
 * robust (``flexopt.planners.robust``): mean closed-loop residual over the 4
-  corners + centre of m_tip x [1.0, 1.2], EI x [0.8, 1.0], feedforward on the
-  nominal model, the Kd = 0.4 controller, the feedforward torque softly bounded by
-  1.4x the method's peak; shooting over Eq. (15) (m = 5) from the method's plan,
-  Gauss-Newton with forward differences, ROBUST_ITER evaluations.
+  corners + centre of m_tip x [1.0, 1.2], EI x [0.8, 1.0] in a 2 s window, the
+  feedforward torque softly bounded by 1.4x the method's peak; shooting over
+  Eq. (15) (m = 5) from the method's plan, Gauss-Newton with a forward-difference
+  Jacobian every 3rd iterate and Broyden updates between, ROBUST_ITER evaluations.
+  Variants: [kd04] the Kd = 0.4 controller, tip only; [designed] (the remedy) the
+  gains designed on the ensemble for the start plan and the joint error in the
+  objective (1 mrad ~ 1 mm), the feedforward on the nominal or the ensemble-mean
+  model, the one with the lower objective kept.
 
 Absolute times depend on the machine's load (CPU time of this process is printed
 beside the wall time); the residuals do not.  The last line is one JSON object.
@@ -51,7 +59,7 @@ from flexopt.control import ConstantGain  # noqa: E402
 from flexopt.model.dynamics import ArmModel  # noqa: E402
 from flexopt.model.links import table1  # noqa: E402
 from flexopt.planners.adaptive import adapt, optimal_replanner  # noqa: E402
-from flexopt.planners.robust import Ensemble, RobustPlanProblem  # noqa: E402
+from flexopt.planners.robust import Ensemble, RobustPlanProblem, design_gains  # noqa: E402
 from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions  # noqa: E402
 from flexopt.simulation.closed_loop import zoh_velocity_gain_limit  # noqa: E402
 
@@ -59,6 +67,9 @@ TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 PAPER = ConstantGain(np.array([13.0, 10.0]), np.array([0.2, 0.2]))
 STIFF = ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4]))
 PARAMS = Perturbation(m_tip_scale=1.10, EI_scale=0.80)
+MODEL = ArmModel(table1(2))
+MC: list = []
+JOINT_WEIGHT = 1.0  # robust objective: 1 mrad of joint error weighs as 1 mm of residual tip
 TARGETS = {"params_only_mm": 0.5, "disturbed_mm": 2.0, "robust_disturbed_mm": 5.0, "nominal_mm": 1.5,
            "identified_rel_err": 0.02, "robust_plan_s": 60.0, "peak_u_ratio": 1.5}
 
@@ -78,23 +89,44 @@ def residual(loop: ClosedLoop, model: ArmModel, pert: Perturbation):
     return float(s.metrics.residual_peak) * 1e3, np.asarray(s.metrics.peak_u, float), s.metrics.sampled_spectral_radius
 
 
+def evaluate(source, gain, u_method) -> dict:
+    """Residual peak (mm) of one plan and gain on the nominal, params-only and disturbed plants, the MC p90,
+    the disturbed plant's joint error at t_f + t_after, and the peak torque against the method's."""
+    loop = ClosedLoop(source, gain, SimulationOptions())
+    nom, u, _ = residual(loop, MODEL, Perturbation())
+    d = loop.summary(MODEL, Perturbation.paper()).metrics
+    mc = [residual(loop, MODEL, p)[0] for p in MC]
+    return {"nominal": nom, "params": residual(loop, MODEL, PARAMS)[0], "disturbed": float(d.residual_peak) * 1e3,
+            "disturbed_end_joint_error_rad": float(d.end_joint_error),
+            "p90": float(np.percentile(mc, 90)) if mc else None, "u_ratio": float(np.max(u / u_method))}
+
+
+def fmt(row: dict) -> str:
+    """One line of :func:`evaluate`'s figures."""
+    p90 = "n/a" if row["p90"] is None else f"{row['p90']:.2f}"
+    return (f"nominal {row['nominal']:.3f} mm, params only {row['params']:.2f} mm, disturbed {row['disturbed']:.2f} mm "
+            f"(joints settle to {row['disturbed_end_joint_error_rad']:.4f} rad), MC p90 {p90} mm, peak u "
+            f"x{row['u_ratio']:.2f} of the method's")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
-    ap.add_argument("--robust-iter", type=int, default=12, help="Gauss-Newton evaluations of the robust plan")
+    ap.add_argument("--robust-iter", type=int, default=25, help="Gauss-Newton evaluations of the robust plan")
     ap.add_argument("--mc", type=int, default=40, help="Monte Carlo plants")
     ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
     ap.add_argument("--replan-torque-weight", type=float, default=0.0,
                     help="re-plan on J~ = J + w (1/t_f) int sum (u/u_max)^2, u_max = (20, 2) N m (0: on J, to 1e-6 J_quintic)")
     ap.add_argument("--skip-robust", action="store_true", help="the adaptive remedy only")
     args = ap.parse_args()
-    model = ArmModel(table1(2))
+    model = MODEL
     opts = SimulationOptions()
     Ts = opts.sample_period
     bound = zoh_velocity_gain_limit(model, Ts, np.asarray(TH0))
     print(f"sampled-loop velocity-gain bound at Ts = {Ts * 1e3:g} ms: Kd < {np.round(bound, 3).tolist()} N m s/rad "
           f"(paper's Kd = {PAPER.Kd.tolist()}, remedy's Kd = {STIFF.Kd.tolist()})")
     mc = mc_plants(args.mc)
+    MC[:] = mc
     w = float(args.replan_torque_weight)
 
     def adaptive_replanner(tf):
@@ -114,7 +146,8 @@ def main() -> None:
                                  "robust_params_only_residual_mm", "robust_mc_p90_mm", "method_mc_p90_mm",
                                  "adaptive_after_1_mm", "adaptive_peak_u_ratio", "adaptive_nominal_peak_u_ratio", "robust_peak_u_ratio",
                                  "spectral_radius_remedy", "spectral_radius_paper",
-                                 "robust_variants", "robust_feedforward")}
+                                 "robust_variants", "robust_feedforward", "robust_gains",
+                                 "robust_disturbed_end_joint_error_rad", "method_designed_gains")}
     rel_errs = []
     robust_plan_s = {}
     robust_cpu_s = {}
@@ -165,40 +198,59 @@ def main() -> None:
         rel_errs.append(runs["disturbed_paper_gains"].identified_rel_err)
         if args.skip_robust:
             continue
-        # ------------------------------------------------------------ robust (feedforward on the nominal / mean model)
+        # ------------------------------------------------------------ robustness-aware PD design (on the method's plan)
         ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
-        best = None
-        for ff in ("nominal", "mean"):
-            t0, c0 = time.perf_counter(), time.process_time()
-            prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0),
-                                     statistic="mean", feedforward=ff, stride=5, u_limit_ratio=1.4)
-            rp = prob.solve(maxiter=args.robust_iter)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            loop_r = ClosedLoop(rp.recursion, STIFF, opts)
-            row = {"ff": ff, "wall": wall, "cpu": cpu, "J": rp.J_robust}
-            row["nominal"], u_r, _ = residual(loop_r, model, Perturbation())
-            row["params"] = residual(loop_r, model, PARAMS)[0]
-            row["disturbed"] = residual(loop_r, model, Perturbation.paper())[0]
-            row["p90"] = p90(loop_r)
-            row["u_ratio"] = float(np.max(u_r / u_m))
-            print(f"-- robust, feedforward on the {ff} model (mean over {ens.size} plants, {rp.n_closed_loops} closed "
-                  f"loops, {rp.status}): planned in {wall:.1f} s wall, {cpu:.1f} s CPU (start plan "
-                  f"{rp.start_seconds:.1f} s); ensemble objective {rp.J_robust_start:.3g} -> {rp.J_robust:.3g} mm^2, "
-                  f"per-plant RMS {np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()}"
-                  f" mm; nominal {row['nominal']:.3f} mm, params only {row['params']:.2f} mm, disturbed "
-                  f"{row['disturbed']:.2f} mm, MC p90 {row['p90']} mm, peak u x{row['u_ratio']:.2f} of the "
-                  f"method's", flush=True)
-            out["robust_variants"].setdefault(key, []).append(row)
-            if best is None or row["J"] < best["J"]:  # chosen by its own objective, not by the test plants
-                best = row
-        out["robust_feedforward"][key] = best["ff"]
-        out["robust_nominal_residual_mm"][key] = best["nominal"]
-        out["robust_params_only_residual_mm"][key] = best["params"]
-        out["robust_disturbed_residual_mm"][key] = best["disturbed"]
-        out["robust_mc_p90_mm"][key] = best["p90"]
-        out["robust_peak_u_ratio"][key] = best["u_ratio"]
-        robust_plan_s[key] = best["wall"]
-        robust_cpu_s[key] = best["cpu"]
+        t0 = time.perf_counter()
+        design = design_gains(model, plan.recursion, ens, opts, base=PAPER)
+        dg = design.gain
+        row = evaluate(plan.recursion, dg, u_m)
+        out["method_designed_gains"][key] = {"Kp": dg.Kp.tolist(), "Kd": dg.Kd.tolist(), "status": design.status,
+                                             "seconds": design.seconds, **row}
+        print(f"-- PD design on the method's plan ({len(design.candidates)} candidates x {ens.size} plants, "
+              f"{design.seconds:.1f} s, {design.status}): Kp {np.round(dg.Kp, 3).tolist()}, Kd "
+              f"{np.round(dg.Kd, 3).tolist()} (bound {np.round(design.kd_bound, 3).tolist()}); {fmt(row)}", flush=True)
+        for c in design.candidates:
+            print(f"     Kp {np.round(c.Kp, 3).tolist()} Kd {np.round(c.Kd, 3).tolist()}: ensemble mean peak "
+                  f"{c.residual_mm:.2f} mm (worst {c.worst_residual_mm:.2f}), joints settle to "
+                  f"{c.end_joint_error:.4f} rad, rho {c.spectral_radius:.6f}, feasible {c.feasible}")
+        # ------------------------------------------------------------ robust plans
+        variants = (("kd04", STIFF, None, 0.0, ("nominal",)),
+                    ("designed", PAPER, {}, JOINT_WEIGHT, ("nominal", "mean")))
+        for vname, gain, gdesign, jw, ffs in variants:
+            best = None
+            for ff in ffs:
+                t0, c0 = time.perf_counter(), time.process_time()
+                prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, gain, replace(opts, t_after=2.0),
+                                         statistic="mean", feedforward=ff, stride=5, u_limit_ratio=1.4,
+                                         limit_weight=1e5, joint_weight=jw, gain_design=gdesign)
+                rp = prob.solve(maxiter=args.robust_iter, refresh=3)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                g = prob.gain
+                row = {"variant": vname, "ff": ff, "wall": wall, "cpu": cpu, "J": rp.J_robust, "status": rp.status,
+                       "Kp": np.asarray(g.Kp).tolist(), "Kd": np.asarray(g.Kd).tolist(),
+                       **evaluate(rp.recursion, g, u_m)}
+                print(f"-- robust [{vname}], feedforward on the {ff} model (mean over {ens.size} plants, joint weight "
+                      f"{jw:g}, {rp.n_closed_loops} closed loops, {rp.n_fd_jacobians} difference Jacobians + "
+                      f"{rp.n_secant_updates} secant updates, {rp.status}): planned in {wall:.1f} s wall, {cpu:.1f} s "
+                      f"CPU; gains Kp {np.round(g.Kp, 3).tolist()} Kd {np.round(g.Kd, 3).tolist()}; objective "
+                      f"{rp.J_robust_start:.3g} -> {rp.J_robust:.3g}; per-plant RMS tip "
+                      f"{np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()} mm; "
+                      f"{fmt(row)}", flush=True)
+                out["robust_variants"].setdefault(key, []).append(row)
+                if best is None or row["J"] < best["J"]:  # chosen by its own objective, not by the test plants
+                    best = row
+            if vname != "designed":
+                continue
+            out["robust_feedforward"][key] = best["ff"]
+            out["robust_gains"][key] = {"Kp": best["Kp"], "Kd": best["Kd"]}
+            out["robust_nominal_residual_mm"][key] = best["nominal"]
+            out["robust_params_only_residual_mm"][key] = best["params"]
+            out["robust_disturbed_residual_mm"][key] = best["disturbed"]
+            out["robust_disturbed_end_joint_error_rad"][key] = best["disturbed_end_joint_error_rad"]
+            out["robust_mc_p90_mm"][key] = best["p90"]
+            out["robust_peak_u_ratio"][key] = best["u_ratio"]
+            robust_plan_s[key] = best["wall"]
+            robust_cpu_s[key] = best["cpu"]
     out["identified_rel_err"] = float(np.max(rel_errs))
     out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values(), default=None))
     out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values(), default=None))

@@ -294,3 +294,29 @@ def test_designed_controller_schema_errors_name_the_key(extra, key, words):
         parse_study(text, "bad.toml")
     msg = str(info.value)
     assert key in msg and words in msg, msg
+
+
+def test_designed_controller_runs_in_a_study(tmp_path, model):
+    """A ``kind = "designed"`` controller: the runs use the gains design_gains picks for the plan."""
+    from flexopt.planners.robust import Ensemble, design_gains
+    from flexopt.studies import run_study
+    from flexopt.studies.results import SUMMARY
+
+    ctrl = ('[[controllers]]\nname = "designed"\nkind = "designed"\nranges = { EI_scale = [0.8, 1.0] }\n'
+            'kp_scales = [0.25, 1.0]\nkd_fractions = [0.5]\njoint_tol = 0.2\nwindow = 0.5\n')
+    text = STUDY.replace("[controller]\nKp = [13.0, 10.0]\nKd = [0.2, 0.2]\n", ctrl, 1)
+    opt = '[[planners]]\nname = "opt"\nkind = "optimal"\nm = 5\noptimizer = "least-squares"\ntarget_ratio = 1e-6\n'
+    assert opt in text
+    text = text.replace(opt, "")  # the quintic only
+    run = run_study(parse_study(text, "designed.toml"), tmp_path / "out", parts=("runs",))
+    assert run.ok, run.failures
+    tab = pd.read_csv(tmp_path / "out" / SUMMARY)
+    row = tab[(tab["controller"] == "designed") & (tab["scenario"] == "nominal")].iloc[0]
+    # the same design by hand, and the same closed loop
+    src = backward_recursion(model, quintic(TH0, THF, 3.0))
+    opts = SimulationOptions(t_after=0.5)
+    d = design_gains(model, src, Ensemble.from_ranges({"EI_scale": [0.8, 1.0]}), opts, kp_scales=(0.25, 1.0),
+                     kd_fractions=(0.5,), joint_tol=0.2)
+    assert d.status == "designed"
+    m = ClosedLoop(src, d.gain, opts).summary(model, Perturbation()).metrics
+    assert row["residual_peak_m"] == pytest.approx(m.residual_peak, rel=1e-6)

@@ -19,6 +19,12 @@ disturbances.  One iteration of :func:`adapt`:
 Iteration 0 plans on the nominal model (the paper's method); iteration k >= 1
 on the model identified from run k - 1.  Each :class:`AdaptIteration` holds the
 identified values against the truth and the residual of its run.
+
+Each plan can also be run, unchanged (the same plan and feedforward, adapted on
+the true plant), on the nominal plant (``nominal_check``) and on a list of
+further plants (``plants``: e.g. the Monte Carlo plants of a study's
+``[robustness.monte_carlo]``), as :func:`~flexopt.simulation.robustness.plant_row`
+rows: how the adapted plan does on plants other than the one it adapted to.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from ..simulation.closed_loop import SimulationOptions
 from ..simulation.identification import IdentificationResult, identify, record_run, true_parameters
 from ..simulation.perturbation import Perturbation, perturbed_model
 from ..simulation.prepared import ClosedLoop
+from ..simulation.robustness import plant_row
 from .result import PlannerResult
 from .shooting import OptimalPlanProblem
 
@@ -74,9 +81,12 @@ class AdaptIteration:
     ``planned_on`` names the planning model's parameter values (nominal scales at
     iteration 0); ``residual_mm`` is the run's largest residual tip deflection on
     the true plant (mm); ``nominal_residual_mm`` the same plan on the nominal
-    plant without errors (None when not asked for); ``identified`` the
-    identification from this run's record (None after the last run when
-    ``identify_last`` is False).
+    plant without errors (None when not asked for) and ``nominal_peak_u`` its
+    peak torques; ``identified`` the identification from this run's record (None
+    after the last run when ``identify_last`` is False); ``plant_rows`` the
+    :func:`~flexopt.simulation.robustness.plant_row` of this plan on each of
+    :func:`adapt`'s ``plants`` (empty when none were given or for iteration 0
+    unless ``plants_from`` is 0).
     """
 
     iteration: int
@@ -89,6 +99,8 @@ class AdaptIteration:
     identified: IdentificationResult | None
     truth: np.ndarray
     seconds: float
+    nominal_peak_u: np.ndarray | None = None
+    plant_rows: tuple[dict, ...] = ()
 
     def as_row(self) -> dict:
         """One plain row: iteration, residuals, plan status, identified values, their CI and the truth."""
@@ -99,6 +111,8 @@ class AdaptIteration:
             row[f"planned_{k}"] = v
         for i, u in enumerate(self.peak_u, 1):
             row[f"peak_u{i}"] = float(u)
+        for i, u in enumerate(self.nominal_peak_u if self.nominal_peak_u is not None else (), 1):
+            row[f"nominal_peak_u{i}"] = float(u)
         if self.identified is not None:
             for r in self.identified.as_rows(self.truth):
                 p = r["parameter"]
@@ -142,6 +156,7 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
           replan: Callable[[ArmModel], PlannerResult], iterations: int = 2,
           kinds: Sequence[str] = ("m_tip", "EI"), per_link: bool = False, tip_noise: float = 1e-4,
           seed: int = 0, nominal_check: bool = True, identify_last: bool = False, max_nfev: int = 30,
+          plants: Sequence[Perturbation] = (), plants_from: int = 1,
           on_iteration: Callable[[AdaptIteration], None] | None = None) -> AdaptResult:
     """Run-to-run adaptation: ``iterations`` re-plans after the nominal run (``iterations + 1`` runs).
 
@@ -163,6 +178,9 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
     nominal_check : bool
         Also run each plan on the nominal plant without errors (the "stays good on the
         nominal plant" check).
+    plants : sequence of Perturbation
+        Further plants each plan of iteration >= ``plants_from`` is run on (residuals only,
+        no sampled-loop check): ``plant_rows`` of each :class:`AdaptIteration`.
     """
     if int(iterations) < 0:
         raise ValueError(f"iterations must be >= 0, got {iterations!r}")
@@ -182,9 +200,12 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
         loop = ClosedLoop(rec, g, opts)
         run = loop.simulate(model, replace(plant, seed=int(plant.seed) + k))
         residual = float(run.metrics.residual_peak) * 1e3
-        nominal = None
+        nominal = nominal_u = None
         if nominal_check:
-            nominal = float(loop.summary(model, Perturbation(), stability=False).metrics.residual_peak) * 1e3
+            nom = loop.summary(model, Perturbation(), stability=False).metrics
+            nominal, nominal_u = float(nom.residual_peak) * 1e3, np.asarray(nom.peak_u, float)
+        rows = (tuple(plant_row(s) for s in loop.summaries(model, plants, stability=False))
+                if k >= int(plants_from) else ())
         ident = None
         specs_truth = np.array([])
         if k < int(iterations) or identify_last:
@@ -193,7 +214,7 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
             specs_truth = true_parameters(model.arm, true_arm, ident.specs)
         planned_on = ({} if x_prev is None else dict(zip(out[-1].identified.names, map(float, x_prev))))
         it = AdaptIteration(k, planned_on, plan, residual, np.asarray(run.metrics.peak_u, float), run.status,
-                            nominal, ident, specs_truth, time.perf_counter() - t_it)
+                            nominal, ident, specs_truth, time.perf_counter() - t_it, nominal_u, rows)
         out.append(it)
         if on_iteration is not None:
             on_iteration(it)

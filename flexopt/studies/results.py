@@ -57,7 +57,7 @@ import pandas as pd
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "OutputDirError", "load_results", "to_jsonable",
-    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "ADAPT", "METADATA", "STUDY_COPY",
+    "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "ADAPT", "REMEDIES", "METADATA", "STUDY_COPY",
     "LOCK", "REPORT_FILES", "TABLES", "MAX_NAME", "atomic_write_parquet",
     "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table",
 ]
@@ -70,6 +70,7 @@ PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
 MINTIME = "mintime.csv"
 ADAPT = "adapt.csv"
+REMEDIES = "remedies.csv"
 METADATA = "metadata.json"
 STUDY_COPY = "study.toml"
 SENSITIVITY = "sensitivity.csv"
@@ -78,9 +79,10 @@ MONTE_CARLO = "monte_carlo.parquet"
 ROBUSTNESS = "robustness.csv"
 LOCK = ".flexopt.lock"
 REPORT_FILES = ("index.html", "report.pdf")
-TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS, MINTIME, ADAPT), "sweep": (SWEEP,),
-          "robustness": (SENSITIVITY, SENSITIVITY_MAP, MONTE_CARLO, ROBUSTNESS)}
-"""The tables each part of a study writes."""
+TABLES = {"runs": (SUMMARY, TIMESERIES, PLANS, CROSSCHECKS, MINTIME, ADAPT, REMEDIES), "sweep": (SWEEP,),
+          "robustness": (SENSITIVITY, SENSITIVITY_MAP, MONTE_CARLO, ROBUSTNESS, REMEDIES)}
+"""The tables each part of a study writes (``remedies.csv`` joins the runs and the robustness parts: rewritten
+after either)."""
 MAX_NAME = 96
 """Longest readable part of a point file's name (the key follows): file names stay far below 255 bytes."""
 
@@ -450,6 +452,7 @@ class StudyResults:
     robustness: pd.DataFrame = field(default_factory=pd.DataFrame)
     mintime: pd.DataFrame = field(default_factory=pd.DataFrame)
     adapt: pd.DataFrame = field(default_factory=pd.DataFrame)
+    remedies: pd.DataFrame = field(default_factory=pd.DataFrame)
     missing: tuple[str, ...] = ()
     """The points of an incomplete run that are not on disk (``"group name"``)."""
 
@@ -541,4 +544,5 @@ def load_results(root: str | Path) -> StudyResults:
         crosschecks=_read_csv(root / CROSSCHECKS), missing=tuple(missing), sensitivity=_read_csv(root / SENSITIVITY),
         sensitivity_map=_read_csv(root / SENSITIVITY_MAP), monte_carlo=_read_parquet(root / MONTE_CARLO),
         robustness=_read_csv(root / ROBUSTNESS), mintime=_read_csv(root / MINTIME), adapt=_read_csv(root / ADAPT),
+        remedies=_read_csv(root / REMEDIES),
     )

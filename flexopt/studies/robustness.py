@@ -36,6 +36,7 @@ from .robustness_spec import _base, map_values, sensitivity_values
 from . import robustness_tables as rtables
 
 __all__ = ["RobustnessPart", "Analysis", "run_robustness", "analyses_of", "reference_planner",
+           "monte_carlo_plants", "monte_carlo_tfs",
            "ROBUSTNESS_GROUP", "REFERENCE_NAME"]
 
 ROBUSTNESS_GROUP = "robustness/points"
@@ -89,7 +90,7 @@ def _pairs(study, spec) -> list:
 
 def analyses_of(study) -> list[Analysis]:
     """The declared analyses with their plants (the Monte Carlo drawn here, seeded)."""
-    from ..simulation.robustness import curve_plants, draw_plants, map_plants, plant_parameter
+    from ..simulation.robustness import curve_plants, map_plants, plant_parameter
 
     rb = study.robustness
     arm = study.arm.build()
@@ -111,12 +112,32 @@ def analyses_of(study) -> list[Analysis]:
                             {"x_parameter": px.name, "y_parameter": py.name, "x": xs, "y": ys,
                              "nominal": (px.nominal(base, arm), py.nominal(base, arm))}))
     if rb.monte_carlo is not None:
-        mc = rb.monte_carlo
-        seed = mc.seed if mc.seed is not None else study.simulation.seed
-        plants, draws = draw_plants(mc.built(), mc.n, seed, arm, base)
-        out.append(Analysis("monte_carlo", "monte_carlo", mc, _pairs(study, mc), plants,
+        plants, draws, seed = monte_carlo_plants(study)
+        out.append(Analysis("monte_carlo", "monte_carlo", rb.monte_carlo, _pairs(study, rb.monte_carlo), plants,
                             {"draws": draws, "seed": seed}))
     return out
+
+
+def monte_carlo_plants(study) -> tuple[list, Any, int] | None:
+    """(plants, drawn values, seed) of ``[robustness.monte_carlo]`` (None without one): the one draw of the
+    Monte Carlo plants, used by the analysis and by ``[adapt]`` (each adapted plan runs on the same plants)."""
+    from ..simulation.robustness import draw_plants
+
+    rb = study.robustness
+    if rb is None or rb.monte_carlo is None:
+        return None
+    mc = rb.monte_carlo
+    seed = mc.seed if mc.seed is not None else study.simulation.seed
+    plants, draws = draw_plants(mc.built(), mc.n, seed, study.arm.build(), _base(study))
+    return plants, draws, seed
+
+
+def monte_carlo_tfs(study) -> list[float] | None:
+    """The t_f values the Monte Carlo runs at (None: every planner's own)."""
+    rb = study.robustness
+    if rb is None or rb.monte_carlo is None:
+        return None
+    return rb.monte_carlo.tf or rb.tf
 
 
 def run_robustness(study, common: dict, store: ResultStore, backend, progress) -> RobustnessPart:

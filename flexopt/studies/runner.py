@@ -45,8 +45,8 @@ from . import tables
 from .backend import Backend, SerialBackend
 from .bounds import Limits
 from .errors import StudyError
-from .results import (_TIMESERIES_CSV, ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REPORT_FILES, STUDY_COPY, SUMMARY, SWEEP,
-                      TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
+from .results import (_TIMESERIES_CSV, ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REMEDIES, REPORT_FILES, ROBUSTNESS,
+                      STUDY_COPY, SUMMARY, SWEEP, TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
 from .schema import LoadedStudy, Study, TfGrid, spec_hash
 from .tasks import execute_task
 
@@ -61,7 +61,7 @@ def _f(v) -> float | None:
 
 __all__ = [
     "run_study", "StudyRun", "Progress", "NullProgress", "code_hash", "RESULTS_VERSION", "FAILURE_STATUSES",
-    "TASK_CODE", "execute_task", "check_resources",
+    "TASK_CODE", "execute_task", "check_resources", "remedies_setup", "adapt_setup",
 ]
 
 RESULTS_VERSION = 2
@@ -350,18 +350,68 @@ def adapt_setup(study: Study) -> tuple:
     return sc, c, p, (list(a.tf) if a.tf is not None else study.motion.tf_list)
 
 
+def _is_nominal_plant(pert) -> bool:
+    """True for the nominal plant: no parameter, initial-state or measurement error (any noise seed)."""
+    from ..simulation import Perturbation
+
+    a, b = pert.as_dict(), Perturbation().as_dict()
+    a.pop("seed", None), b.pop("seed", None)
+    return a == b
+
+
+def remedies_setup(study: Study) -> dict | None:
+    """What :func:`~flexopt.studies.tables.remedies_table` needs of the study (None: the study writes no
+    ``remedies.csv``; it does when it declares ``[adapt]`` or ``[robustness.monte_carlo]``).
+
+    ``nominal``: the first scenario without any error; ``disturbed``: the ``[adapt]`` scenario, else the
+    first scenario that changes the plant's parameters; ``method``: the ``[adapt]`` planner, else the first
+    ``optimal`` planner, else the first planner of role "method"; ``controllers``: per planner, the
+    controllers that run it on the nominal or the disturbed plant."""
+    rb_mc = study.robustness is not None and study.robustness.monte_carlo is not None
+    if study.adapt is None and not rb_mc:
+        return None
+    seed = study.simulation.seed
+    nominal = next((sc.name for sc in study.scenarios if _is_nominal_plant(sc.build(seed))), None)
+    if study.adapt is not None:
+        disturbed = adapt_setup(study)[0].name
+    else:
+        disturbed = next((sc.name for sc in study.scenarios if sc.build(seed).changes_parameters), None)
+    method = (study.adapt.planner if study.adapt is not None and study.adapt.planner is not None else
+              next((p.label for p in study.planners if p.kind == "optimal"),
+                   next((p.label for p in study.planners if p.role == "method"), None)))
+    scen = [s for s in (nominal, disturbed) if s is not None]
+    controllers = {}
+    tfs = {}
+    for p in study.planners:
+        tfs[p.label] = [float(t) for t in study.planner_tfs(p)]
+        controllers[p.label] = [c.label for c in study.controller_specs
+                                if any(c.applies(p.label, tf, sc) for tf in tfs[p.label] for sc in scen)]
+    return {"planners": [(p.label, p.kind, p.role) for p in study.planners], "tfs": tfs,
+            "controllers": controllers, "method": method, "nominal": nominal, "disturbed": disturbed,
+            "monte_carlo": rb_mc,
+            "adapt_controller": adapt_setup(study)[1].label if study.adapt is not None else None}
+
+
 def _adapt_jobs(study: Study, common: dict) -> list[_Job]:
     """One ``adapt`` task per t_f of ``[adapt]``."""
+    from .robustness import monte_carlo_plants, monte_carlo_tfs
+
     sc, c, p, tfs = adapt_setup(study)
     ctrl, sim = _controller_data(study, c)
+    mc = monte_carlo_plants(study)  # each adapted plan also runs on the Monte Carlo plants (the same draw)
+    mc_plants = [pert.as_dict() for pert in mc[0]] if mc is not None else []
+    mc_tfs = monte_carlo_tfs(study)
     jobs = []
     for tf in tfs:
         pl = _planner_payload(p) if p is not None else {"planner": None, "planner_module": None}
+        plants = mc_plants if mc_tfs is None or any(abs(float(tf) - x) <= 1e-9 for x in mc_tfs) else []
         payload = {**common, "task": "adapt", "tf": float(tf), "adapt": study.adapt.model_dump(mode="json"),
-                   **pl, "controller": ctrl, "simulation": sim, "scenario": sc.physics()}
+                   **pl, "controller": ctrl, "simulation": sim, "scenario": sc.physics(), "plants": plants}
         key = _key("adapt", common["arm"], float(tf), study.adapt.model_dump(mode="json"), pl["planner"], ctrl,
-                   sim, sc.physics(), common["rtol"], common["atol"], common["theta0"], common["thetaf"])
-        meta = {"tf": float(tf), "scenario": sc.name, "controller": c.label, "cost": 50.0 * _run_cost(tf, sim)}
+                   sim, sc.physics(), common["rtol"], common["atol"], common["theta0"], common["thetaf"],
+                   *([plants] if plants else []))
+        meta = {"tf": float(tf), "scenario": sc.name, "controller": c.label, "plants": len(plants),
+                "cost": (50.0 + study.adapt.iterations * len(plants)) * _run_cost(tf, sim)}
         jobs.append(_Job("points/adapt", f"adapt-{_tf_label(tf)}-{sc.name}", key, payload, meta=meta))
     return jobs
 
@@ -582,6 +632,18 @@ class _Run:
             self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))
             self.files.append(SWEEP)
 
+    def write_remedies(self) -> None:
+        """``remedies.csv`` from the tables in the directory (this run's and those of parts run before)."""
+        setup = remedies_setup(self.loaded.study)
+        if setup is None:
+            return
+        from .results import read_table
+
+        df = tables.remedies_table(read_table(self.store.path(SUMMARY)), read_table(self.store.path(ADAPT)),
+                                   read_table(self.store.path(ROBUSTNESS)), setup)
+        self.store.write_csv(REMEDIES, df)
+        self.files.append(REMEDIES)
+
     def abort(self, exc: BaseException) -> None:
         """After an interruption or a failure: the finished points' tables and the metadata (incomplete)."""
         if isinstance(exc, OutputDirError):
@@ -594,12 +656,14 @@ class _Run:
                 self.tally(group, jobs)
         try:
             self.write_tables(finished_only=True)
+            self.write_remedies()
         except Exception:  # noqa: BLE001 - the metadata below still says what is missing
             pass
         self._write_metadata(state, error=None if state == "interrupted" else f"{type(exc).__name__}: {exc}")
 
     def finish(self) -> StudyRun:
         self.write_tables()
+        self.write_remedies()
         seconds = time.perf_counter() - self.t_start
         self.timings["total_s"] = seconds
         self._write_metadata("complete")

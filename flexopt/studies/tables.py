@@ -13,7 +13,13 @@
 ``mintime.csv``         one row per minimum-time plan: t_f,min, status, the
                         binding constraint, the fine-grid check, the mesh
 ``adapt.csv``           one row per [adapt] t_f x iteration: residual, identified
-                        values with their 95 % intervals, the truth
+                        values with their 95 % intervals, the truth; ``mc_*``: the
+                        iteration's plan on the Monte Carlo plants
+``remedies.csv``        one row per t_f x remedy (every planner x controller, the
+                        plans adapted after 1, 2, ... runs): residual tip on the
+                        nominal plant, the disturbed plant, the Monte Carlo p90,
+                        peak torque and its ratio to the method's, reason codes
+                        of the missing values (:func:`remedies_table`)
 ======================  ===========================================================
 
 Each function takes the runner's jobs (objects with ``name``, ``meta`` and
@@ -31,10 +37,11 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from ..diagnostics import WarningRecord, join_codes, join_text
+from ..diagnostics import WarningRecord, join_codes, join_text, split_codes
 from .tasks import trajectory_from_data
 
 __all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table", "adapt_table",
+           "remedies_table", "REMEDY_COLUMNS", "REMEDY_REASONS",
            "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
 
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
@@ -257,13 +264,195 @@ def sweep_curve(jobs: list) -> tuple[np.ndarray, np.ndarray]:
     return tf, e2
 
 
+def _mc_statistics(rows: list) -> dict:
+    """``mc_*`` columns of one plan's runs on the Monte Carlo plants: the robustness part's own statistics
+    (:meth:`~flexopt.simulation.robustness.MonteCarloResult.statistics`: failed plants at +inf, inverted CDF)."""
+    from ..simulation.robustness import MonteCarloResult, PlantRuns
+
+    if not rows:
+        return {}
+    res = MonteCarloResult(runs=PlantRuns.from_rows(rows), draws=pd.DataFrame({"plant": range(len(rows))}))
+    st = res.statistics()
+    return {"mc_plants": res.n_plants, "mc_failed": res.n_failed,
+            **{f"mc_{q}_mm": 1e3 * st[q] for q in ("median", "p90", "p99", "max")}}
+
+
 def adapt_table(jobs) -> pd.DataFrame:
-    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth."""
+    """adapt.csv: one row per (t_f, iteration): residuals, identified values, CI, truth; ``mc_*``: the
+    iteration's plan (adapted on the ``[adapt]`` scenario) run on the ``[robustness.monte_carlo]`` plants."""
     rows = []
     for j in jobs:
         res = j.result or {}
         base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
                 "status": res.get("status"), "message": res.get("message", "")}
-        for r in res.get("rows") or [{}]:
-            rows.append({**base, **r})
+        plants = res.get("plants") or []
+        for k, r in enumerate(res.get("rows") or [{}]):
+            rows.append({**base, **r, **_mc_statistics(plants[k] if k < len(plants) else [])})
     return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------- remedies.csv
+REMEDY_COLUMNS = ["tf_s", "remedy", "source", "planner", "kind", "role", "iteration", "controller",
+                  "nominal_residual_mm", "disturbed_residual_mm", "mc_p90_mm", "mc_median_mm", "mc_max_mm",
+                  "mc_plants", "mc_failed", "peak_u_Nm", "peak_u_ratio", "nominal_status", "disturbed_status",
+                  "warning_codes", "missing"]
+"""The columns of ``remedies.csv`` (:func:`remedies_table`)."""
+
+REMEDY_REASONS = {
+    "no_nominal_scenario": "the study has no nominal-plant scenario",
+    "no_disturbed_scenario": "the study has no scenario that changes the plant's parameters",
+    "no_nominal_run": "no run of this plan on the nominal plant with this controller",
+    "no_disturbed_run": "no run of this plan on the disturbed plant with this controller",
+    "nominal_not_success": "the nominal-plant run did not succeed (status in nominal_status)",
+    "disturbed_not_success": "the disturbed-plant run did not succeed (status in disturbed_status)",
+    "no_robustness": "no robustness results (no [robustness] section, or its part has not run)",
+    "no_monte_carlo": "no [robustness.monte_carlo] results",
+    "mc_not_selected": "this planner or t_f is not in the Monte Carlo's selection",
+    "mc_other_controller": "the Monte Carlo ran with another controller ([robustness] controller)",
+    "mc_plan_failed": "the plan failed in the robustness part",
+    "mc_not_run": "the adapted plan was not run on the Monte Carlo plants (no Monte Carlo at this t_f)",
+    "adapt_failed": "a run of the adaptation failed (status in disturbed_status)",
+    "no_method_run": "no nominal-plant run of the method to compare the torque with",
+}
+"""The reason codes of ``remedies.csv``'s ``missing`` column (space separated, like ``warning_codes``): why a value is NaN or not usable."""
+
+
+def _num(v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return x
+
+
+def _peak_u(rec: Mapping, prefix: str, suffix: str = "") -> np.ndarray:
+    out, k = [], 1
+    while f"{prefix}{k}{suffix}" in rec:
+        out.append(_num(rec[f"{prefix}{k}{suffix}"]))
+        k += 1
+    return np.asarray(out, float)
+
+
+def _run_row(summary: pd.DataFrame, planner: str, tf: float, scenario: str | None, controller: str):
+    if scenario is None or summary.empty:
+        return None
+    g = summary[(summary["planner"] == planner) & (summary["scenario"] == scenario)
+                & (summary["controller"] == controller) & np.isclose(summary["tf_s"].astype(float), tf)]
+    return None if g.empty else g.iloc[0].to_dict()
+
+
+def _residual_mm(rec) -> float:
+    if rec is None:
+        return float("nan")
+    v = _num(rec.get("residual_peak_m"))
+    if not np.isfinite(v):
+        tips = _peak_u(rec, "residual_peak_tip", "_m")
+        v = float(np.max(tips)) if tips.size and np.all(np.isfinite(tips)) else float("nan")
+    return 1e3 * v
+
+
+def _mc_row(robustness: pd.DataFrame, planner: str, tf: float, controller: str) -> tuple[dict, list[str]]:
+    if robustness is None or robustness.empty or "analysis" not in robustness.columns:
+        return {}, ["no_robustness"]
+    mc = robustness[robustness["analysis"] == "monte_carlo"]
+    if mc.empty:
+        return {}, ["no_monte_carlo"]
+    g = mc[(mc["planner"] == planner) & np.isclose(mc["tf_s"].astype(float), tf)]
+    if g.empty:
+        return {}, ["mc_not_selected"]
+    r = g.iloc[0].to_dict()
+    if not np.isfinite(_num(r.get("n_plants"))):
+        return {}, ["mc_plan_failed"]
+    if "controller" in r and str(r["controller"]) != str(controller):
+        return {}, ["mc_other_controller"]
+    return {"mc_p90_mm": _num(r.get("p90_mm")), "mc_median_mm": _num(r.get("median_mm")),
+            "mc_max_mm": _num(r.get("max_mm")), "mc_plants": _num(r.get("n_plants")),
+            "mc_failed": _num(r.get("n_failed"))}, []
+
+
+def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.DataFrame, setup: Mapping
+                   ) -> pd.DataFrame:
+    """``remedies.csv``: the residual tip of every remedy on the nominal plant, the disturbed plant and the
+    Monte Carlo plants (p90), per t_f (the issue-11 table).
+
+    Rows, per t_f: every planner of the study x every controller of its runs (``source = "planner"``: the
+    method, the robust plan, the baselines; nominal and disturbed residuals from ``summary.csv``, the
+    Monte Carlo from ``robustness.csv``), then the plans adapted after 1, 2, ... runs (``source = "adapt"``,
+    ``remedy = "adapted-<k>"``: re-planned on the model identified on the disturbed plant, then run on the
+    disturbed plant, on the nominal plant and on the Monte Carlo plants; from ``adapt.csv``).
+
+    ``peak_u_Nm``: the largest peak |u_i| on the nominal plant; ``peak_u_ratio``: the largest per-joint ratio
+    of the peak |u_i| to the method's (``setup["method"]``, same t_f and controller, nominal plant).
+    A value that cannot be given is NaN and ``missing`` names why (:data:`REMEDY_REASONS`); no row is dropped.
+
+    ``setup`` (:func:`flexopt.studies.runner.remedies_setup`): ``planners`` [(name, kind, role)], ``tfs``
+    {name: [t_f]}, ``controllers`` {name: [controller]}, ``method``, ``nominal`` and ``disturbed`` (scenario
+    names or None), ``adapt_controller``.
+    """
+    summary = summary if summary is not None else pd.DataFrame()
+    adapt = adapt if adapt is not None else pd.DataFrame()
+    nominal_sc, disturbed_sc, method = setup.get("nominal"), setup.get("disturbed"), setup.get("method")
+    rows: list[dict] = []
+    all_tfs = sorted({float(t) for ts in setup["tfs"].values() for t in ts}
+                     | ({float(t) for t in adapt["tf"]} if "tf" in adapt.columns else set()), reverse=True)
+    for tf in all_tfs:
+        for name, kind, role in setup["planners"]:
+            if not any(abs(tf - float(t)) <= 1e-9 for t in setup["tfs"].get(name, [])):
+                continue
+            for ctrl in setup["controllers"].get(name, []):
+                missing: list[str] = []
+                nom = _run_row(summary, name, tf, nominal_sc, ctrl)
+                dist = _run_row(summary, name, tf, disturbed_sc, ctrl)
+                for what, sc, rec in (("nominal", nominal_sc, nom), ("disturbed", disturbed_sc, dist)):
+                    if sc is None:
+                        missing.append(f"no_{what}_scenario")
+                    elif rec is None:
+                        missing.append(f"no_{what}_run")
+                    elif rec.get("status") != "success":
+                        missing.append(f"{what}_not_success")
+                mc, why = _mc_row(robustness, name, tf, ctrl)
+                records = [r for r in (nom, dist) if r is not None]
+                codes = " ".join(dict.fromkeys(c for r in records for c in split_codes(r.get("warning_codes"))))
+                rows.append({"tf_s": tf, "remedy": name, "source": "planner", "planner": name, "kind": kind,
+                             "role": role, "iteration": float("nan"), "controller": ctrl,
+                             "nominal_residual_mm": _residual_mm(nom), "disturbed_residual_mm": _residual_mm(dist),
+                             **mc, "_peak_u": _peak_u(nom, "peak_u", "_Nm") if nom else np.zeros(0),
+                             "nominal_status": (nom or {}).get("status"), "disturbed_status": (dist or {}).get("status"),
+                             "warning_codes": codes, "missing": missing + why})
+        if "tf" in adapt.columns and "iteration" in adapt.columns:
+            g = adapt[np.isclose(adapt["tf"].astype(float), tf) & (adapt["iteration"].astype(float) >= 1)]
+            for rec in g.sort_values("iteration").to_dict("records"):
+                k = int(rec["iteration"])
+                missing = []
+                ok = rec.get("status") == "success" and rec.get("run_status") == "success"
+                if not ok:
+                    missing.append("adapt_failed")
+                if not np.isfinite(_num(rec.get("mc_plants"))):
+                    missing.append("mc_not_run" if setup.get("monte_carlo") else "no_monte_carlo")
+                rows.append({"tf_s": tf, "remedy": f"adapted-{k}", "source": "adapt", "planner": method,
+                             "kind": "adapted", "role": "method", "iteration": k,
+                             "controller": rec.get("controller"),
+                             "nominal_residual_mm": _num(rec.get("nominal_residual_mm")),
+                             "disturbed_residual_mm": _num(rec.get("residual_mm")),
+                             "mc_p90_mm": _num(rec.get("mc_p90_mm")), "mc_median_mm": _num(rec.get("mc_median_mm")),
+                             "mc_max_mm": _num(rec.get("mc_max_mm")), "mc_plants": _num(rec.get("mc_plants")),
+                             "mc_failed": _num(rec.get("mc_failed")),
+                             "_peak_u": _peak_u(rec, "nominal_peak_u"),
+                             "nominal_status": "success" if np.isfinite(_num(rec.get("nominal_residual_mm")))
+                             else None, "disturbed_status": rec.get("run_status") or rec.get("status"),
+                             "warning_codes": "", "missing": missing})
+    # the method's nominal peak torques per (t_f, controller): the reference of peak_u_ratio
+    ref = {(r["tf_s"], r["controller"]): r["_peak_u"] for r in rows
+           if r["source"] == "planner" and r["remedy"] == method and r["_peak_u"].size}
+    for r in rows:
+        u = r.pop("_peak_u")
+        r["peak_u_Nm"] = float(np.max(u)) if u.size and np.all(np.isfinite(u)) else float("nan")
+        m = ref.get((r["tf_s"], r["controller"]))
+        if m is not None and u.size == m.size and np.all(m > 0):
+            r["peak_u_ratio"] = float(np.max(u / m))
+        else:
+            r["peak_u_ratio"] = float("nan")
+            if method is not None:
+                r["missing"].append("no_method_run")
+        r["missing"] = " ".join(dict.fromkeys(r["missing"]))
+    return pd.DataFrame(rows, columns=REMEDY_COLUMNS)

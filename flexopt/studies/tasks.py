@@ -297,7 +297,9 @@ def adapt_task(task: dict) -> dict:
 
     ``task``: ``arm``, ``theta0``, ``thetaf``, ``tf``, ``adapt`` (AdaptSpec data),
     ``planner`` (the re-planning ``optimal`` entry's data, or None), ``controller``,
-    ``simulation``, ``scenario``, ``rtol``, ``atol``.
+    ``simulation``, ``scenario``, ``rtol``, ``atol``, ``plants`` (optional: Perturbation
+    data, e.g. the ``[robustness.monte_carlo]`` plants, each adapted plan (iteration >= 1)
+    also runs on; returned per iteration in ``plants``, one plant row each).
     """
     start = time.perf_counter()
     try:
@@ -317,13 +319,17 @@ def adapt_task(task: dict) -> dict:
         opts = sim.build()
         ctrl = controller_from_data(task["controller"])
         pert = ScenarioSpec.model_validate(task["scenario"]).build(sim.seed)
+        from ..simulation import Perturbation
+
+        plants = [Perturbation.from_dict(d) for d in task.get("plants") or []]
         res = adapt(model, pert, lambda m, src: ctrl.build(m, src, opts.sample_period), opts, replan,
                     iterations=spec.iterations, kinds=tuple(spec.identify), per_link=spec.per_link,
-                    tip_noise=spec.strain_gauge_noise, seed=sim.seed)
+                    tip_noise=spec.strain_gauge_noise, seed=sim.seed, plants=plants, plants_from=1)
         rows = [it.as_row() for it in res.iterations]
         ok = all(r["run_status"] == "success" for r in rows)
         return to_jsonable({"status": "success" if ok else "failed",
                             "message": "" if ok else "a run of the adaptation failed", "rows": rows,
+                            "plants": [list(it.plant_rows) for it in res.iterations],
                             "seconds": time.perf_counter() - start})
     except Exception as exc:  # noqa: BLE001
         return {**_error(exc), "seconds": time.perf_counter() - start}

@@ -328,6 +328,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
                           limits=limits)
         if not quiet and not result.summary.empty:
             _out.print(_summary_table(result.summary, f"{loaded.name}: summary"))
+        if not quiet:
+            _print_remedies(out_dir, loaded.name)
         if not no_report:
             _render(out_dir, fmts, quiet)
     _finish(result, quiet)
@@ -390,9 +392,26 @@ def robustness(study: Annotated[Path, typer.Argument(help="Study file (TOML) wit
                           backend=backend, scheduler=scheduler, limits=limits)
         if not quiet:
             _out.print(_robustness_table(out_dir, loaded.name))
+            _print_remedies(out_dir, loaded.name)
         if not no_report:
             _render(out_dir, fmts, quiet)
     _finish(result, quiet)
+
+
+def _print_remedies(out_dir: Path, name: str) -> None:
+    """The remedies table (remedies.csv, :func:`flexopt.reports.remedies.remedies_display`), when written."""
+    from .reports.remedies import remedies_display
+    from .studies.results import REMEDIES, read_table
+
+    t = remedies_display(read_table(out_dir / REMEDIES)) if (out_dir / REMEDIES).exists() else None
+    if t is None:
+        return
+    table = Table(title=f"{name}: {t.title}", caption=t.note if len(t.note) < 400 else None)
+    for h in t.headers:
+        table.add_column(h, overflow="fold")
+    for r in t.rows:
+        table.add_row(*r)
+    _out.print(table)
 
 
 def _robustness_table(out_dir: Path, name: str) -> Table:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import io
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -44,12 +44,16 @@ _PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#
 
 @dataclass(frozen=True)
 class ReportFigure:
-    """One report figure: a key (anchor), a title, a caption and the matplotlib figure."""
+    """One report figure: a key (anchor), a title, a caption and the matplotlib figure; ``group`` the name it
+    was registered under and ``section`` the report section it belongs to ("" for the figures section, e.g.
+    "robustness"), both set by :func:`build_figures` from :func:`report_figure`."""
 
     key: str
     title: str
     caption: str
     figure: Figure
+    group: str = ""
+    section: str = ""
 
 
 def _fig(nrows: int = 1, ncols: int = 1, height: float = 2.3, width: float = 7.5, sharex: bool = True):
@@ -402,13 +406,17 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
 FigureFn = Callable[[StudyResults], "list[ReportFigure] | ReportFigure | None"]
 FIGURES: list[tuple[float, str, FigureFn]] = []
 """The registered report figures: (order, name, function of the loaded results), in report order."""
+SECTIONS: dict[str, str] = {}
+"""Registered name -> report section of the figures that do not belong to the figures section."""
 
 
-def report_figure(order: float, name: str | None = None) -> Callable[[FigureFn], FigureFn]:
+def report_figure(order: float, name: str | None = None, section: str = "") -> Callable[[FigureFn], FigureFn]:
     """Decorator: register ``fn(results) -> ReportFigure | list[ReportFigure] | None`` as a report figure.
 
     ``order`` places it in the report (run figures 10, gains 20, plans 30, cross-checks 35, |e|^2 40,
-    sweep 50); re-registering a name replaces it.
+    sweep 50, remedies 58, sensitivity 60, map 62, Monte Carlo 64); ``section`` "robustness" draws it in
+    the robustness section, next to its tables, instead of the figures section; re-registering a name
+    replaces it.
     """
 
     def deco(fn: FigureFn) -> FigureFn:
@@ -416,6 +424,9 @@ def report_figure(order: float, name: str | None = None) -> Callable[[FigureFn],
         FIGURES[:] = [f for f in FIGURES if f[1] != key]
         FIGURES.append((float(order), key, fn))
         FIGURES.sort(key=lambda f: f[0])
+        SECTIONS.pop(key, None)
+        if section:
+            SECTIONS[key] = section
         return fn
 
     return deco
@@ -470,9 +481,10 @@ def build_figures(res: StudyResults) -> list[ReportFigure]:
 
     out: list[ReportFigure] = []
     with matplotlib.rc_context(_STYLE):
-        for _, _, fn in FIGURES:
+        for _, name, fn in FIGURES:
             f = fn(res)
-            out += [x for x in (f if isinstance(f, list) else [f]) if x is not None]
+            out += [replace(x, group=x.group or name, section=x.section or SECTIONS.get(name, ""))
+                    for x in (f if isinstance(f, list) else [f]) if x is not None]
     return out
 
 
@@ -577,3 +589,4 @@ def format_value(v) -> str:
 
 
 from . import robustness as _robustness  # noqa: E402,F401  (registers the robustness figures)
+from . import remedies as _remedies  # noqa: E402,F401  (registers the remedies figure)

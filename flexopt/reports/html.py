@@ -10,6 +10,7 @@ import pandas as pd
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
+from .remedies import remedies_display
 from .robustness import robustness_tables
 from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, min_time_columns, format_value,
                       run_label, summary_columns, warning_flag)
@@ -19,6 +20,7 @@ __all__ = ["render_html", "html_text"]
 _TEXT_COLS = {"planner", "kind", "role", "scenario", "controller", "status", "solver_status", "partner",
               "partner_status"}
 _HTML_DROP = {"kind", "role"}  # the planner names say it; kinds and roles are in summary.csv
+_ROBUSTNESS_HEAD = ("remedies", "sensitivity")  # drawn directly after the remedies table
 
 
 def _env() -> jinja2.Environment:
@@ -142,12 +144,20 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
+    embedded = [_embed(f, dpi) for f in figures]
+    # the robustness section: the remedies table, its figure and the sensitivity curves side by side, then the
+    # robustness tables and the other robustness figures
+    rb = [(f, e) for f, e in zip(figures, embedded) if f.section == "robustness"]
+    rb_head = [e for f, e in rb if f.group in _ROBUSTNESS_HEAD]
+    rb_tail = [e for f, e in rb if f.group not in _ROBUSTNESS_HEAD]
+    others = [e for f, e in zip(figures, embedded) if f.section != "robustness"]
     return _env().get_template("report.html.j2").render(
         title=res.title, version=m.get("versions", {}).get("flexopt", __version__),
         study_name=res.name, description=m.get("study", {}).get("description", ""),
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
-        headers=headers, rows=rows, warnings=warnings, figures=[_embed(f, dpi) for f in figures],
+        headers=headers, rows=rows, warnings=warnings, figures=others, rb_head=rb_head, rb_tail=rb_tail,
+        remedies=remedies_display(res.remedies),
         xc_headers=xc_headers, xc_rows=xc_rows, tables=robustness_tables(res.robustness),
         mt_headers=mt_headers, mt_rows=mt_rows, limits=m.get("limits"),
         ad_headers=ad_headers, ad_rows=ad_rows,

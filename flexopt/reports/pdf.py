@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
+from .remedies import remedies_display
 from .robustness import DisplayTable, robustness_tables
 from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, min_time_columns, run_label,
                       summary_columns, warning_flag)
@@ -169,12 +170,19 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
         xc = _crosscheck_page(res)
         if xc is not None:
             pdf.savefig(xc)
+        remedies = remedies_display(res.remedies)
+        robustness_figures = any(f.section == "robustness" for f in figures)
+        if remedies is not None and not robustness_figures:
+            pdf.savefig(_display_page(remedies))
         for t in robustness_tables(res.robustness):
             pdf.savefig(_display_page(t))
         mt = _min_time_page(res)
         if mt is not None:
             pdf.savefig(mt)
         for f in figures:
+            if remedies is not None and f.section == "robustness":  # the table just before the robustness
+                pdf.savefig(_display_page(remedies))  # figures: its bars, then the sensitivity curves
+                remedies = None
             pdf.savefig(_figure_page(f))
     atomic_write_bytes(path, buf.getvalue())
     return path

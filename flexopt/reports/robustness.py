@@ -207,7 +207,7 @@ def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
                         fig)
 
 
-@report_figure(60, "sensitivity")
+@report_figure(60, "sensitivity", section="robustness")
 def _sensitivity(res: StudyResults) -> list[ReportFigure]:
     df = res.sensitivity
     if df.empty:
@@ -215,7 +215,7 @@ def _sensitivity(res: StudyResults) -> list[ReportFigure]:
     return [f for f in (sensitivity_figure(df, p) for p in dict.fromkeys(df["parameter"])) if f is not None]
 
 
-@report_figure(62, "sensitivity_map")
+@report_figure(62, "sensitivity_map", section="robustness")
 def _map(res: StudyResults) -> list[ReportFigure]:
     df = res.sensitivity_map
     if df.empty:
@@ -223,7 +223,7 @@ def _map(res: StudyResults) -> list[ReportFigure]:
     return [f for f in (map_figure(df, tf) for tf in sorted(df["tf_s"].unique(), reverse=True)) if f is not None]
 
 
-@report_figure(64, "monte_carlo")
+@report_figure(64, "monte_carlo", section="robustness")
 def _monte_carlo(res: StudyResults) -> list[ReportFigure]:
     df = res.monte_carlo
     if df.empty:

@@ -1,0 +1,120 @@
+"""The remedies table and figure of the report (issue 11), from ``remedies.csv`` only.
+
+* :func:`remedies_display` -- the table (a :class:`~flexopt.reports.robustness.DisplayTable`, shared by the
+  HTML, the PDF and the CLI): per t_f and remedy (every planner x controller, the plans adapted after 1, 2, ...
+  runs) the residual tip on the nominal plant, on the disturbed plant and the Monte Carlo p90, the peak torque
+  and its ratio to the method's, and the reason codes of the values that are missing;
+* :func:`remedies_figure` -- one bar figure (registered with
+  :func:`~flexopt.reports.figures.report_figure`, in the robustness section, just before the sensitivity
+  curves): the three residuals of every remedy, one panel per t_f, log scale.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from ..studies.results import StudyResults
+from .figures import ReportFigure, _fig, format_value, report_figure
+from .robustness import DisplayTable
+
+__all__ = ["remedies_display", "remedies_figure", "remedy_labels", "REMEDIES_NOTE"]
+
+REMEDIES_NOTE = (
+    "Peak residual tip deflection over [t_f, t_f + t_after] (largest link, mm). Planner rows: the study's plan "
+    "(planned on the nominal model) run on the nominal plant and on the disturbed plant (summary rows), and its "
+    "p90 over the Monte Carlo plants of [robustness.monte_carlo] (the robustness part, with the [robustness] "
+    "controller only). adapted-k: the method re-planned on the model identified on the disturbed plant after k "
+    "runs, then run on the disturbed plant (run k + 1 of the adaptation), on the nominal plant and on the same "
+    "Monte Carlo plants. peak |u|: the largest peak torque on the nominal plant; × method: the largest per-joint "
+    "ratio of the peak torques to the method's (same t_f, controller). missing: why a value is '-' "
+    "(remedies.csv, flexopt.studies.tables.REMEDY_REASONS).")
+
+_BARS = (("nominal_residual_mm", "nominal plant", "#1f77b4"), ("disturbed_residual_mm", "disturbed plant", "#d62728"),
+         ("mc_p90_mm", "Monte Carlo p90", "#7f7f7f"))
+
+
+def _num(v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return x
+
+
+def remedy_labels(df: pd.DataFrame) -> pd.Series:
+    """A row's name: the remedy, and its controller when the table holds several."""
+    if "controller" in df.columns and df["controller"].nunique(dropna=True) > 1:
+        return df["remedy"].astype(str) + " · " + df["controller"].astype(str)
+    return df["remedy"].astype(str)
+
+
+def _text(v) -> str:
+    s = format_value(v)
+    return "-" if s in ("nan", "NaN") else s
+
+
+def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
+    """The remedies table (``remedies.csv``) for the HTML, the PDF and the CLI; None when there is none."""
+    if df is None or df.empty or "remedy" not in df.columns:
+        return None
+    headers = ["remedy", "t_f [s]", "controller", "nominal [mm]", "disturbed [mm]", "MC p90 [mm]", "MC plants",
+               "peak |u| [N m]", "× method", "status (nominal, disturbed)", "missing"]
+    rows = []
+    for r in df.to_dict("records"):
+        plants = _num(r.get("mc_plants"))
+        failed = _num(r.get("mc_failed"))
+        mc_n = "-" if not math.isfinite(plants) else (
+            f"{int(plants)}" + (f" ({int(failed)} failed)" if math.isfinite(failed) and failed > 0 else ""))
+        rows.append([str(r["remedy"]), _text(r.get("tf_s")), _text(r.get("controller")),
+                     _text(_num(r.get("nominal_residual_mm"))), _text(_num(r.get("disturbed_residual_mm"))),
+                     _text(_num(r.get("mc_p90_mm"))), mc_n, _text(_num(r.get("peak_u_Nm"))),
+                     _text(_num(r.get("peak_u_ratio"))),
+                     f"{_text(r.get('nominal_status'))}, {_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
+    return DisplayTable("remedies", "Remedies: residual tip on the nominal plant, the disturbed plant and the "
+                        "Monte Carlo plants", headers, rows, REMEDIES_NOTE)
+
+
+def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:
+    """Bars of the nominal, disturbed and Monte Carlo p90 residual of every remedy, one panel per t_f."""
+    if df is None or df.empty or "remedy" not in df.columns:
+        return None
+    df = df.assign(label=remedy_labels(df))
+    tfs = sorted(pd.to_numeric(df["tf_s"]).unique(), reverse=True)
+    n_max = max(int((df["tf_s"] == tf).sum()) for tf in tfs)
+    fig, axes = _fig(len(tfs), 1, height=2.6, width=max(7.5, 0.75 * n_max + 2.0), sharex=False)
+    width = 0.27
+    for k, tf in enumerate(tfs):
+        ax = axes[k, 0]
+        g = df[df["tf_s"] == tf].reset_index(drop=True)
+        x = np.arange(len(g))
+        for j, (col, lab, color) in enumerate(_BARS):
+            y = pd.to_numeric(g[col], errors="coerce").to_numpy(float) if col in g.columns else np.full(len(g), np.nan)
+            ok = np.isfinite(y) & (y > 0)
+            ax.bar(x[ok] + (j - 1) * width, y[ok], width, color=color, label=lab if k == 0 else None)
+            for xi in x[~ok]:  # a missing value is marked, not silently left out
+                ax.text(xi + (j - 1) * width, 0.03, "n/a", rotation=90, ha="center", va="bottom", fontsize=6,
+                        color=color, transform=ax.get_xaxis_transform())
+        ax.set_yscale("log")
+        vals = pd.to_numeric(pd.concat([g[c] for c, _, _ in _BARS if c in g.columns]), errors="coerce").to_numpy(float)
+        vals = vals[np.isfinite(vals) & (vals > 0)]
+        if vals.size:  # headroom for the legend
+            ax.set_ylim(float(vals.min()) / 2.0, float(vals.max()) * 10.0)
+        ax.set_xticks(x)
+        ax.set_xticklabels(g["label"], rotation=20, ha="right", fontsize=7)
+        ax.set_ylabel("residual tip [mm]")
+        ax.set_title(f"t_f = {tf:g} s", fontsize=9)
+        ax.grid(alpha=0.3, axis="y", which="both")
+    axes[0, 0].legend(fontsize=7, loc="upper left", ncol=3)
+    fig.suptitle("Remedies: residual tip per plan")
+    return ReportFigure("remedies-bars", "Remedies: residual tip per plan",
+                        "Peak residual tip deflection (log scale, mm) of every remedy on the nominal plant, the "
+                        "disturbed plant and the p90 over the Monte Carlo plants (table 'Remedies'); 'n/a': a "
+                        "value that is missing (the table's 'missing' column says why).", fig)
+
+
+@report_figure(58, "remedies", section="robustness")
+def _remedies(res: StudyResults) -> ReportFigure | None:
+    return remedies_figure(res.remedies)

@@ -61,7 +61,7 @@ def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
     if df is None or df.empty or "remedy" not in df.columns:
         return None
     headers = ["remedy", "t_f [s]", "controller", "nominal [mm]", "disturbed [mm]", "MC p90 [mm]", "MC plants",
-               "peak |u| [N m]", "× method", "status (nominal, disturbed)", "missing"]
+               "peak |u| [N m]", "× method", "status (nom./dist.)", "missing"]
     rows = []
     for r in df.to_dict("records"):
         plants = _num(r.get("mc_plants"))
@@ -72,7 +72,7 @@ def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
                      _text(_num(r.get("nominal_residual_mm"))), _text(_num(r.get("disturbed_residual_mm"))),
                      _text(_num(r.get("mc_p90_mm"))), mc_n, _text(_num(r.get("peak_u_Nm"))),
                      _text(_num(r.get("peak_u_ratio"))),
-                     f"{_text(r.get('nominal_status'))}, {_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
+                     f"{_text(r.get('nominal_status'))}/{_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
     return DisplayTable("remedies", "Remedies: residual tip on the nominal plant, the disturbed plant and the "
                         "Monte Carlo plants", headers, rows, REMEDIES_NOTE)
 

@@ -452,7 +452,7 @@ def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.Da
             r["peak_u_ratio"] = float(np.max(u / m))
         else:
             r["peak_u_ratio"] = float("nan")
-            if method is not None:
+            if m is None:  # (no torque of the row's own: its no_nominal_run says so)
                 r["missing"].append("no_method_run")
         r["missing"] = " ".join(dict.fromkeys(r["missing"]))
     return pd.DataFrame(rows, columns=REMEDY_COLUMNS)

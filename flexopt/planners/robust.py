@@ -288,7 +288,7 @@ class RobustPlanProblem:
     def __init__(self, model: ArmModel, theta0, thetaf, tf: float, m: int, ensemble: Ensemble, gain,
                  options: SimulationOptions = SimulationOptions(), statistic: str = "mean",
                  feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, u_limit=None,
-                 u_limit_ratio: float | None = None, limit_weight: float = 1e3, stride: int = 5,
+                 u_limit_ratio: float | None = None, limit_weight: float = 1e5, stride: int = 5,
                  joint_weight: float = 0.0, gain_design: Mapping | None = None,
                  rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
         if statistic not in STATISTICS:

@@ -154,8 +154,7 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
                 plans[(p.label, tf)] = _plan_job(study, p, p, tf, common)
     _execute(list(plans.values()), store, backend, progress, "robustness plans")
 
-    ctrl_spec = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
-    ctrl, sim = _controller_data(study, ctrl_spec)
+    ctrl_specs: dict[str, object] = {}
     size = rb.chunk_size
     chunks: list[_Job] = []
     for a in analyses:
@@ -167,6 +166,8 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
             if (pj.result or {}).get("status") != "success":
                 continue
             pl = {k: pj.payload[k] for k in ("planner", "planner_module")}
+            ctrl_specs[label] = rb.controller_for(study, label)
+            ctrl, sim = _controller_data(study, ctrl_specs[label])
             for c, start in enumerate(range(0, len(plant_data), size)):
                 part = plant_data[start:start + size]
                 payload = {**common, "task": "robustness", **pl, "trajectory": pj.result["trajectory"],
@@ -178,7 +179,8 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
                                          "count": len(part), "cost": len(part) * _run_cost(tf, sim)}))
     _execute(chunks, store, backend, progress, "robustness")
 
-    results, missing = rtables.build_results(analyses, ref, plans, chunks, ctrl_spec.label)
+    results, missing = rtables.build_results(analyses, ref, plans, chunks,
+                                             lambda label: rb.controller_for(study, label).label)
     store.write_csv(SENSITIVITY, rtables.sensitivity_table(results))
     store.write_csv(SENSITIVITY_MAP, rtables.map_table(results))
     store.write_parquet(MONTE_CARLO, rtables.monte_carlo_table(results))

@@ -198,6 +198,9 @@ class RobustnessSpec(_Selection):
     """The planner whose run on the same plant is 100 % (default: the first rigid planner, else an implicit one)."""
     controller: str | None = None
     """The Eq. (13) controller (default: the first); it must be sampled."""
+    controllers: dict[str, str] = Field(default_factory=dict)
+    """Per-planner controllers instead of ``controller`` (planner name -> controller name), e.g. a robust plan
+    with the ``designed`` gains it was shaped for."""
     scenario: str | None = None
     """The base plant (a scenario name; default: the nominal plant)."""
     chunk_size: Annotated[int, Field(ge=1, le=1000)] = DEFAULT_CHUNK
@@ -214,6 +217,11 @@ class RobustnessSpec(_Selection):
             raise ValueError("[robustness] needs at least one of [robustness.sensitivity], [robustness.map], "
                              "[robustness.monte_carlo]")
         return self
+
+    def controller_for(self, study, planner: str):
+        """The controller spec that runs ``planner``'s plants (``controllers``, else ``controller``, else the first)."""
+        name = self.controllers.get(planner, self.controller)
+        return study.controller_named(name) if name else study.controller_specs[0]
 
     def analyses(self) -> list[tuple[str, _Selection]]:
         """The declared analyses: ("sensitivity" | "map" | "monte_carlo", spec)."""
@@ -254,17 +262,23 @@ def check_robustness(study, n: int, ne: int) -> list[Issue]:
     controllers = [c.label for c in study.controller_specs]
     if rb.controller is not None and rb.controller not in controllers:
         issues.append(_name_issue("robustness.controller", rb.controller, controllers, "controller"))
+    for pname, cname in rb.controllers.items():
+        if pname not in planners:
+            issues.append(_name_issue(f"robustness.controllers.{pname}", pname, planners, "planner"))
+        if cname not in controllers:
+            issues.append(_name_issue(f"robustness.controllers.{pname}", cname, controllers, "controller"))
     scenarios = [s.name for s in study.scenarios]
     if rb.scenario is not None and rb.scenario not in scenarios:
         issues.append(_name_issue("robustness.scenario", rb.scenario, scenarios, "scenario"))
     if issues:
         return issues
-    ctrl = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
-    period = ctrl.sample_period if ctrl.sample_period is not None else study.simulation.sample_period
-    if period == "continuous":
-        issues.append(Issue("robustness.controller", "the robustness runs need a sampled controller; "
-                            f"controller {ctrl.label!r} is continuous", ctrl.label,
-                            "a controller with a numeric sample_period"))
+    for key, ctrl in [("robustness.controller", rb.controller_for(study, None))] + [
+            (f"robustness.controllers.{p}", study.controller_named(c)) for p, c in rb.controllers.items()]:
+        period = ctrl.sample_period if ctrl.sample_period is not None else study.simulation.sample_period
+        if period == "continuous":
+            issues.append(Issue(key, "the robustness runs need a sampled controller; "
+                                f"controller {ctrl.label!r} is continuous", ctrl.label,
+                                "a controller with a numeric sample_period"))
     for path, spec in [("robustness", rb)] + [(f"robustness.{k}", s) for k, s in rb.analyses()]:
         sel = spec.planners or rb.planners or planners
         tfs = sorted({tf for p in study.planners if p.label in sel for tf in study.planner_tfs(p)})

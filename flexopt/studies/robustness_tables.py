@@ -46,9 +46,10 @@ def _runs(chunks: list, analysis: str, label: str, tf: float, n: int) -> PlantRu
     return PlantRuns.from_rows(rows)
 
 
-def build_results(analyses: list, ref, plans: dict, chunks: list, controller: str) -> tuple[list, list]:
+def build_results(analyses: list, ref, plans: dict, chunks: list, controller) -> tuple[list, list]:
     """The result objects of every analysis x planner x t_f (the reference included), and the pairs whose plan
-    did not succeed (``missing``: analysis, planner, t_f, plan status, message)."""
+    did not succeed (``missing``: analysis, planner, t_f, plan status, message); ``controller(planner)`` names
+    the controller of a planner's runs."""
     results, missing = [], []
     for a in analyses:
         spec = a.spec
@@ -67,7 +68,7 @@ def build_results(analyses: list, ref, plans: dict, chunks: list, controller: st
                 continue
             reference = _runs(chunks, a.name, ref.label, tf, n)
             labels = {"planner": label, "kind": pj.meta.get("kind"), "role": pj.meta.get("role"), "tf_s": tf,
-                      "controller": controller, "reference": ref.label, "is_reference": label == ref.label}
+                      "controller": controller(label), "reference": ref.label, "is_reference": label == ref.label}
             common = dict(runs=runs, reference=reference, tolerance_pct=spec.tolerance_pct, tolerance_m=tol_m,
                           labels=labels)
             if a.kind == "sensitivity":

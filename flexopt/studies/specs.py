@@ -437,6 +437,9 @@ class ScheduledController(_ControllerBase):
         return schedule_gain(model, source, **kw)
 
 
+_DESIGNED: dict = {}  # DesignedController.build's memo: (entry, period, arm, plan samples) -> gain
+
+
 class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
     """Eq. (13) with constant gains chosen for each plan by :func:`~flexopt.planners.robust.design_gains`:
     the least mean residual over the declared ensemble, Kd inside the sampled-loop bound, the joints
@@ -470,10 +473,21 @@ class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
         if sample_period is None:
             raise OptionError("sample_period", "a designed controller bounds Kd by the sampled loop: "
                               "set simulation.sample_period or the controller's sample_period")
+        t = np.linspace(float(source.t0), float(source.tf), 65)
+        d = source.desired(t)
+        key = (self.model_dump_json(exclude={"name", "runs"}), float(sample_period), repr(model.arm),
+               np.asarray(d.theta, float).tobytes(), np.asarray(d.u_ff, float).tobytes())
+        hit = _DESIGNED.get(key)
+        if hit is not None:  # the same plan in another task of this process (robustness chunks, scenarios)
+            return hit
         paper = ConstantGain.paper()
         base = ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float), paper.Kd)
         opts = SimulationOptions(sample_period=sample_period, t_after=self.window)
-        return design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
+        gain = design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
+        if len(_DESIGNED) > 64:
+            _DESIGNED.clear()
+        _DESIGNED[key] = gain
+        return gain
 
 
 ControllerSpec = Annotated[Union[ConstantController, ScheduledController, DesignedController],

@@ -33,8 +33,10 @@ Remedies:
   Jacobian every 3rd iterate and Broyden updates between, ROBUST_ITER evaluations.
   Variants: [kd04] the Kd = 0.4 controller, tip only; [designed] (the remedy) the
   gains designed on the ensemble for the start plan and the joint error in the
-  objective (1 mrad ~ 1 mm), the feedforward on the nominal or the ensemble-mean
-  model, the one with the lower objective kept.
+  objective (1 mrad ~ 1 mm), the feedforward on the nominal model; the same with
+  the feedforward on the ensemble-mean model is measured next to it (its start
+  plan, and so its designed gains and its torque bound, differ: the objectives
+  are not comparable, so the remedy is declared, not picked).
 
 Absolute times depend on the machine's load (CPU time of this process is printed
 beside the wall time); the residuals do not.  The last line is one JSON object.
@@ -70,6 +72,7 @@ PARAMS = Perturbation(m_tip_scale=1.10, EI_scale=0.80)
 MODEL = ArmModel(table1(2))
 MC: list = []
 JOINT_WEIGHT = 1.0  # robust objective: 1 mrad of joint error weighs as 1 mm of residual tip
+REMEDY = ("designed", "nominal")  # the robust remedy: designed gains, feedforward on the nominal model
 TARGETS = {"params_only_mm": 0.5, "disturbed_mm": 2.0, "robust_disturbed_mm": 5.0, "nominal_mm": 1.5,
            "identified_rel_err": 0.02, "robust_plan_s": 60.0, "peak_u_ratio": 1.5}
 
@@ -217,7 +220,6 @@ def main() -> None:
         variants = (("kd04", STIFF, None, 0.0, ("nominal",)),
                     ("designed", PAPER, {}, JOINT_WEIGHT, ("nominal", "mean")))
         for vname, gain, gdesign, jw, ffs in variants:
-            best = None
             for ff in ffs:
                 t0, c0 = time.perf_counter(), time.process_time()
                 prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, gain, replace(opts, t_after=2.0),
@@ -237,9 +239,10 @@ def main() -> None:
                       f"{np.round(rp.per_plant_start_mm, 2).tolist()} -> {np.round(rp.per_plant_mm, 2).tolist()} mm; "
                       f"{fmt(row)}", flush=True)
                 out["robust_variants"].setdefault(key, []).append(row)
-                if best is None or row["J"] < best["J"]:  # chosen by its own objective, not by the test plants
-                    best = row
-            if vname != "designed":
+                if (vname, ff) != REMEDY:
+                    continue
+                best = row  # the remedy is declared up front (the variants' objectives use different gains)
+            if vname != REMEDY[0]:
                 continue
             out["robust_feedforward"][key] = best["ff"]
             out["robust_gains"][key] = {"Kp": best["Kp"], "Kd": best["Kd"]}

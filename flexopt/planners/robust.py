@@ -172,7 +172,9 @@ class RobustPlanResult(PlannerResult):
     ``n_fd_jacobians`` / ``n_secant_updates`` count the search's Jacobians
     (:class:`SecantJacobian`); ``Kp``, ``Kd`` are the closed loop's gains and
     ``gain_status`` "given", or a :data:`GAIN_DESIGN_STATUSES` value when
-    :func:`design_gains` chose them at the start plan.
+    :func:`design_gains` chose them at the start plan ("redesign_differs":
+    designed again on the final plan, as a ``designed`` controller does, it
+    picks other gains).
     """
 
     B: np.ndarray = None
@@ -492,6 +494,15 @@ class RobustPlanProblem:
             B, message = np.asarray(B0, float), message + " (kept the start: no improvement)"
         rec, ok, _, _ = self._runs(B)
         tip_rms, joint_rms = self.per_plant_rms(B)
+        gain_status = "given"
+        if self.design is not None:  # what a ``designed`` controller picks for the final plan
+            gain_status = self.design.status
+            if ok and self.design.status == "designed":
+                again = design_gains(self.model, rec, self.ensemble, self.options, base=self.design.base,
+                                     **self.gain_design)
+                same = (again.status == "designed" and np.allclose(again.gain.Kp, self.gain.Kp)
+                        and np.allclose(again.gain.Kd, self.gain.Kd))
+                gain_status = "designed" if same else "redesign_differs"
         eQ, edQ = rec.elastic_error if rec.ok else (np.full(self.model.ne, np.nan),) * 2
         J14 = initial_elastic_cost(eQ, edQ, np.eye(self.model.ne), np.eye(self.model.ne)) if rec.ok else float("nan")
         if not ok:
@@ -503,7 +514,7 @@ class RobustPlanProblem:
             per_plant_start_mm=J0, per_plant_joint_mrad=joint_rms, joint_weight=self.joint_weight, n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
             start_seconds=t_start, m=self.family.m, n_fd_jacobians=jac.n_fd, n_secant_updates=jac.n_secant,
             Kp=np.asarray(self.gain.Kp, float), Kd=np.asarray(self.gain.Kd, float),
-            gain_status="given" if self.design is None else self.design.status)
+            gain_status=gain_status)
 
 
 # ----------------------------------------------------------------------------- robustness-aware PD design
@@ -514,8 +525,9 @@ DESIGN_KD_FRACTIONS = (0.1, 0.25, 0.5, 0.9)
 DESIGN_JOINT_TOL = 0.02
 """Default joint tolerance (rad) of :func:`design_gains`."""
 
-GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain")
-"""Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept)."""
+GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain", "redesign_differs")
+"""Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept);
+and of a robust plan's gains designed again on the final plan: other gains than those it was shaped for."""
 
 
 @dataclass(frozen=True)
@@ -546,6 +558,7 @@ class GainDesign:
 
     status: str
     gain: object
+    base: object
     best: GainCandidate | None
     candidates: tuple[GainCandidate, ...]
     kd_bound: np.ndarray
@@ -612,5 +625,5 @@ def design_gains(model: ArmModel, desired_source, ensemble: Ensemble, options: S
     feas = [c for c in cands if c.feasible]
     best = min(feas, key=lambda c: c.residual_mm) if feas else None
     gain = ConstantGain(best.Kp, best.Kd) if best is not None else base
-    return GainDesign("designed" if best is not None else "no_feasible_gain", gain, best, tuple(cands), bound,
+    return GainDesign("designed" if best is not None else "no_feasible_gain", gain, base, best, tuple(cands), bound,
                       time.perf_counter() - start)

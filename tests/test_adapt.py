@@ -320,3 +320,25 @@ def test_designed_controller_runs_in_a_study(tmp_path, model):
     assert d.status == "designed"
     m = ClosedLoop(src, d.gain, opts).summary(model, Perturbation()).metrics
     assert row["residual_peak_m"] == pytest.approx(m.residual_peak, rel=1e-6)
+
+
+def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for(model):
+    """A robust entry with gains = "design" records its gains; a designed controller of the same keys uses
+    them (a re-design on the final plan may pick others); other keys design anew."""
+    from flexopt.studies.planners.base import PlanProblem
+    from flexopt.studies.specs import DesignedController
+    from flexopt.studies.planners.robust import RobustPlanner
+    from flexopt.studies.tasks import plan_record
+
+    keys = dict(ranges={"EI_scale": [0.85, 1.0]}, kp_scales=[0.25, 1.0], kd_fractions=[0.5], joint_tol=0.1)
+    entry = RobustPlanner(kind="robust", m=1, gains="design", window=0.4, maxiter=2, refresh=2, **keys)
+    res = entry.plan(PlanProblem(model, np.asarray(TH0), np.asarray(THF), 3.0, 1e-8, 1e-10))
+    rec = plan_record(res)
+    assert rec["planned_gain"]["Kd"] == np.asarray(res.Kd).tolist()
+    same = DesignedController(kind="designed", window=0.4, **keys)
+    g = same.build_for_plan(model, res.recursion, 0.002, rec["planned_gain"])
+    np.testing.assert_array_equal(g.Kp, res.Kp)
+    np.testing.assert_array_equal(g.Kd, res.Kd)
+    other = DesignedController(kind="designed", window=0.4, **{**keys, "kp_scales": [0.1]})
+    g2 = other.build_for_plan(model, res.recursion, 0.002, rec["planned_gain"])
+    np.testing.assert_allclose(g2.Kp, 0.1 * ConstantGain.paper().Kp)  # its own design: the only candidate

@@ -195,6 +195,14 @@ class RobustPlanResult(PlannerResult):
     Kp: np.ndarray = None
     Kd: np.ndarray = None
     gain_status: str = "given"
+    design_signature: str = ""
+
+    def planned_gain(self) -> dict | None:
+        """The designed gains the plan was shaped for (Kp, Kd, the design's signature), None for given gains."""
+        if self.gain_status == "given" or self.Kp is None:
+            return None
+        return {"Kp": np.asarray(self.Kp, float).tolist(), "Kd": np.asarray(self.Kd, float).tolist(),
+                "design": self.design_signature}
 
 
 class SecantJacobian:

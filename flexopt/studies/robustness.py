@@ -170,10 +170,12 @@ def run_robustness(study, common: dict, store: ResultStore, backend, progress) -
             ctrl, sim = _controller_data(study, ctrl_specs[label])
             for c, start in enumerate(range(0, len(plant_data), size)):
                 part = plant_data[start:start + size]
+                planned = pj.result.get("planned_gain")  # the gains a plan was shaped for, if it records them
                 payload = {**common, "task": "robustness", **pl, "trajectory": pj.result["trajectory"],
-                           "controller": ctrl, "simulation": sim, "plants": part, "stability": rb.stability}
+                           "controller": ctrl, "simulation": sim, "plants": part, "stability": rb.stability,
+                           **({"planned_gain": planned} if planned else {})}
                 key = _key("robustness", common["arm"], pj.result["trajectory"], pl["planner"], ctrl, sim, part,
-                           common["rtol"], common["atol"], rb.stability)
+                           common["rtol"], common["atol"], rb.stability, *([planned] if planned else []))
                 chunks.append(_Job(ROBUSTNESS_GROUP, f"{a.name}-{label}-{_tf_label(tf)}-c{c:03d}", key, payload,
                                    meta={"analysis": a.name, "planner": label, "tf": tf, "start": start,
                                          "count": len(part), "cost": len(part) * _run_cost(tf, sim)}))

@@ -332,10 +332,12 @@ def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
                                    f"{(pj.result or {}).get('message', '')}", "metrics": {}}, meta=meta))
                     continue
                 pl = {k: pj.payload[k] for k in ("planner", "planner_module")}
+                planned = pj.result.get("planned_gain")  # the gains a plan was shaped for, if it records them
                 payload = {**common, "task": "run", **pl, "trajectory": pj.result["trajectory"],
-                           "controller": ctrl, "simulation": sim, "scenario": scd, "series": True}
+                           "controller": ctrl, "simulation": sim, "scenario": scd, "series": True,
+                           **({"planned_gain": planned} if planned else {})}
                 key = _key("run", common["arm"], pj.result["trajectory"], pl["planner"], ctrl, sim,
-                           scd, common["rtol"], common["atol"])
+                           scd, common["rtol"], common["atol"], *([planned] if planned else []))
                 jobs.append(_Job("points/run", name, key, payload, meta=meta))
     return jobs
 

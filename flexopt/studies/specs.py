@@ -355,7 +355,7 @@ class EnsembleKeys(Section):
         return []
 
 
-class GainDesignKeys(Section):
+class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
     """The candidates of :func:`~flexopt.planners.robust.design_gains` (robustness-aware Eq. 13 gains)."""
 
     kp_scales: list[Pos] = Field(default_factory=lambda: list(DESIGN_KP_SCALES), min_length=1, max_length=32)
@@ -371,6 +371,17 @@ class GainDesignKeys(Section):
         return {"kp_scales": tuple(self.kp_scales), "kd_fractions": tuple(self.kd_fractions),
                 "joint_tol": float(self.joint_tol)}
 
+    def design_signature(self, base_Kp, window: float) -> str:
+        """What determines a design (ensemble, candidates, tolerance, base Kp, window), as one string: a plan
+        shaped for designed gains records it, and a ``designed`` controller with the same signature runs the
+        plan with exactly those gains."""
+        import json
+
+        return json.dumps({"ranges": {k: [float(x) for x in v] for k, v in self.ranges.items()},
+                           "rule": self.rule, "order": int(self.order), **{k: list(v) if isinstance(v, tuple) else v
+                                                                            for k, v in self.design_kwargs().items()},
+                           "Kp": [float(x) for x in base_Kp], "window": float(window)}, sort_keys=True)
+
 
 class _ControllerBase(Named):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
@@ -384,6 +395,11 @@ class _ControllerBase(Named):
     @classmethod
     def _period(cls, v):
         return None if v is None else _sample_period(v)
+
+    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
+        """The gain for one plan: :meth:`build` (``planned_gain``, the gains a plan was shaped for, is used by
+        the ``designed`` kind only)."""
+        return self.build(model, source, sample_period)
 
     def applies(self, planner: str, tf: float, scenario: str) -> bool:
         """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
@@ -464,6 +480,21 @@ class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
                                else None) from None
         return self
 
+    def base_Kp(self) -> np.ndarray:
+        """The Kp the candidates scale (``Kp``, default the paper's)."""
+        from ..control import ConstantGain
+
+        return np.asarray(ConstantGain.paper().Kp if self.Kp is None else self.Kp, float)
+
+    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
+        """The gains the plan was shaped for when it records a design of this controller's signature
+        (a robust entry with ``gains = "design"`` and the same keys), else :meth:`build`."""
+        if planned_gain and planned_gain.get("design") == self.design_signature(self.base_Kp(), self.window):
+            from ..control import ConstantGain
+
+            return ConstantGain(np.asarray(planned_gain["Kp"], float), np.asarray(planned_gain["Kd"], float))
+        return self.build(model, source, sample_period)
+
     def build(self, model, source, sample_period: float | None):
         """The designed :class:`~flexopt.control.ConstantGain` for this plan (needs a sampled controller)."""
         from ..control import ConstantGain
@@ -480,8 +511,7 @@ class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
         hit = _DESIGNED.get(key)
         if hit is not None:  # the same plan in another task of this process (robustness chunks, scenarios)
             return hit
-        paper = ConstantGain.paper()
-        base = ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float), paper.Kd)
+        base = ConstantGain(self.base_Kp(), ConstantGain.paper().Kd)
         opts = SimulationOptions(sample_period=sample_period, t_after=self.window)
         gain = design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
         if len(_DESIGNED) > 64:

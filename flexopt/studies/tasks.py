@@ -149,6 +149,9 @@ def plan_record(result) -> dict:
     for k, v in result.record().items():
         if k not in out and (v is None or _scalar(v)):
             out[k] = v
+    planned = getattr(result, "planned_gain", None)
+    if callable(planned) and planned() is not None:
+        out["planned_gain"] = planned()  # the gains a plan was shaped for (a robust plan with designed gains)
     return out
 
 
@@ -239,7 +242,8 @@ def run_task(task: dict) -> dict:
                     "sim_status": "skipped", "metrics": {}, "warnings": [], "seconds": time.perf_counter() - start}
         sim = SimulationSpec.model_validate(task["simulation"])
         opts = sim.build()
-        gain = controller_from_data(task["controller"]).build(model, source, opts.sample_period)
+        gain = controller_from_data(task["controller"]).build_for_plan(model, source, opts.sample_period,
+                                                                        task.get("planned_gain"))
         pert = ScenarioSpec.model_validate(task["scenario"]).build(sim.seed)
         res = simulate(model, source, gain, opts, pert)
         status = RUN_STATUS[res.status]
@@ -348,7 +352,8 @@ def _robust_loop(key: str):
     source = spec.desired_source(model, traj, float(d["rtol"]), float(d["atol"]))
     sim = SimulationSpec.model_validate(d["simulation"])
     opts = sim.build()
-    gain = controller_from_data(d["controller"]).build(model, source, opts.sample_period) if source.ok else None
+    gain = (controller_from_data(d["controller"]).build_for_plan(model, source, opts.sample_period,
+                                                                 d.get("planned_gain")) if source.ok else None)
     return model, ClosedLoop(source, gain, opts), source.status, getattr(source, "message", "")
 
 
@@ -370,7 +375,7 @@ def robustness_task(task: dict) -> dict:
         from ..simulation.robustness import plant_row
 
         key = json.dumps({k: task.get(k) for k in ("arm", "planner", "planner_module", "trajectory", "controller",
-                                                    "simulation", "rtol", "atol")}, sort_keys=True)
+                                                    "simulation", "rtol", "atol", "planned_gain")}, sort_keys=True)
         model, loop, src_status, src_message = _robust_loop(key)
         plants = [Perturbation.from_dict(d) for d in task["plants"]]
         stability = bool(task.get("stability", True))

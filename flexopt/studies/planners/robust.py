@@ -10,6 +10,7 @@ the entry's key).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -90,7 +91,10 @@ class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
 
     def plan(self, problem: PlanProblem) -> RobustPlanResult:
         """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
-        return self.problem(problem).solve(maxiter=self.maxiter, refresh=self.refresh)
+        res = self.problem(problem).solve(maxiter=self.maxiter, refresh=self.refresh)
+        if self.gains == "design":  # what a ``designed`` controller of the same keys recognises
+            res = replace(res, design_signature=self.design_signature(self.gain().Kp, self.window))
+        return res
 
     def desired_source(self, model, trajectory, rtol: float, atol: float):
         """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""

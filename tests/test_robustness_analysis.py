@@ -360,6 +360,8 @@ _BASE = ROBUST.split("[robustness]")[0]
     ("[robustness.monte_carlo]\n[robustness.monte_carlo.distributions]\nEI_scael = 1.0",
      "robustness.monte_carlo.distributions.EI_scael", "did you mean 'EI_scale'"),
     ("chunk_size = 4", "robustness", "needs at least one of"),
+    ("controllers = { quintc = 'paper' }\n[robustness.map]", "robustness.controllers.quintc", "did you mean 'quintic'"),
+    ("controllers = { quintic = 'papr' }\n[robustness.map]", "robustness.controllers.quintic", "no controller"),
     ("[robustness.sensitivty]", "robustness.sensitivty", "did you mean 'sensitivity'"),
 ])
 def test_robustness_schema_errors(section, path, message):

@@ -342,3 +342,17 @@ def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for
     other = DesignedController(kind="designed", window=0.4, **{**keys, "kp_scales": [0.1]})
     g2 = other.build_for_plan(model, res.recursion, 0.002, rec["planned_gain"])
     np.testing.assert_allclose(g2.Kp, 0.1 * ConstantGain.paper().Kp)  # its own design: the only candidate
+
+
+def test_robust_plan_on_gauss_hermite_nodes_weights_the_plants(model):
+    """A Gauss-Hermite ensemble: the objective is the weighted mean of the per-plant figures (not the plain mean)."""
+    from flexopt.planners.robust import Ensemble, RobustPlanProblem
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.8, 1.0]}, "gauss-hermite", order=3)
+    assert not np.allclose(ens.weights, ens.weights[0])  # the centre node weighs 2/3
+    prob = RobustPlanProblem(model, TH0, THF, 3.0, 1, ens, ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4])),
+                             SimulationOptions(t_after=0.3), stride=10)
+    res = prob.solve(maxiter=3, refresh=2)
+    J = prob.per_plant(res.B)
+    assert res.J_robust == pytest.approx(float(np.dot(ens.weights, J)), rel=1e-9)
+    assert res.J_robust < res.J_robust_start

@@ -173,7 +173,7 @@ def main() -> None:
         out["spectral_radius_paper"][key] = rho_p
         print(f"\n== t_f = {tf:g} s: the method (nominal optimal plan, paper's gains): nominal {nom_m:.3f} mm, params only "
               f"{out['method_params_only_residual_mm'][key]:.2f} mm, disturbed {out['method_disturbed_residual_mm'][key]:.2f}"
-              f" mm (Kd 0.4: {out['method_disturbed_kd04_residual_mm'][key]:.2f} mm), MC p90 {out['method_mc_p90_mm'][key]} mm; peak u {np.round(u_m, 2).tolist()} N m "
+              f" mm (Kd 0.4: {out['method_disturbed_kd04_residual_mm'][key]:.2f} mm), MC p90 {out['method_mc_p90_mm'][key] or float('nan'):.2f} mm; peak u {np.round(u_m, 2).tolist()} N m "
               f"(planned in {time.perf_counter() - t0:.1f} s); sampled-loop radius with Kd 0.4 {rho_s:.4f} (paper's "
               f"gains {rho_p:.4f})", flush=True)
         # ------------------------------------------------------------ adaptive

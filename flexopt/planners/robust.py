@@ -40,7 +40,7 @@ import scipy.optimize as so
 from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
-from ..simulation.closed_loop import SimulationOptions
+from ..simulation.closed_loop import SimulationOptions, simulate
 from ..simulation.perturbation import Perturbation, perturbed_model
 from ..simulation.prepared import ClosedLoop
 from .cost import initial_elastic_cost, torque_quadrature, torque_scale
@@ -187,7 +187,10 @@ class RobustPlanProblem:
         The plants and their weights.
     gain, options
         The study's Eq. (13) controller and sampled loop (``options.t_after`` is
-        the residual window).
+        the residual window).  ``sample_period=None``: continuous control
+        (scipy solve_ivp, slow), the loop of the collocation cross-check
+        (:mod:`~flexopt.planners.robust_collocation`); the window is then sampled
+        on ``options.output_period``.
     statistic : {"mean", "worst"}
     feedforward : {"nominal", "mean"}
         The planning model of the recursion and feedforward: the nominal model
@@ -216,12 +219,12 @@ class RobustPlanProblem:
         if feedforward not in ("nominal", "mean"):
             raise OptionError("feedforward", f"feedforward must be 'nominal' or 'mean', got {feedforward!r}",
                               "nominal or mean")
-        if options.sample_period is None:
-            raise OptionError("sample_period", "robust planning runs the sampled closed loop: set a sample period")
         self.model = model
         self.ensemble = ensemble
         self.gain = gain
-        self.options = replace(options, output_period=None)
+        # sampled control: every sample of the loop; continuous control (sample_period None, scipy
+        # solve_ivp, the cross-check of :mod:`flexopt.planners.robust_collocation`): the output grid declared
+        self.options = replace(options, output_period=None) if options.sample_period is not None else options
         self.statistic = statistic
         self.feedforward = feedforward
         self.plan_model = (model if feedforward == "nominal"
@@ -262,9 +265,9 @@ class RobustPlanProblem:
         rec = backward_recursion(self.plan_model, self.shooting.trajectory(B), rtol=self.rtol, atol=self.atol)
         per, ok = [], bool(rec.ok)
         if ok:
-            loop = ClosedLoop(rec, self.gain, self.options)
+            run = self._tip_errors(rec)
             for pert, _ in self._plants:
-                t, e, status = loop.tip_error(self.model, pert)
+                t, e, status = run(pert)
                 self.n_closed_loops += 1
                 if status != "success":
                     ok = False
@@ -286,6 +289,18 @@ class RobustPlanProblem:
             self._memo.clear()
         self._memo[key] = out
         return out
+
+    def _tip_errors(self, rec):
+        """pert -> (t, tip - tip_d, status) of the closed loop of ``rec``: the prepared sampled loop
+        (:meth:`ClosedLoop.tip_error`) or, with continuous control, :func:`simulate` (solve_ivp)."""
+        if self.options.sample_period is not None:
+            loop = ClosedLoop(rec, self.gain, self.options)
+            return lambda pert: loop.tip_error(self.model, pert)
+
+        def run(pert):
+            res = simulate(self.model, rec, self.gain, self.options, pert)
+            return res.t, res.tip - res.tip_d, res.status
+        return run
 
     def per_plant(self, B) -> np.ndarray:
         """J_k (mm^2): the mean-square residual tip of each plant (inf where a run failed)."""
@@ -320,7 +335,7 @@ class RobustPlanProblem:
         return np.concatenate(parts)
 
     def _window_size(self) -> int:
-        Ts = self.options.sample_period
+        Ts = self.options.effective_output_period if self.options.sample_period is None else self.options.sample_period
         k = int(np.floor(self.options.t_after / Ts + 1e-9)) + 1
         return ((k + self.stride - 1) // self.stride) * self.model.n
 

@@ -84,11 +84,11 @@ from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
 from ..simulation.closed_loop import SimulationOptions, simulate
 from ..simulation.perturbation import perturbed_model
-from ..solvers import SolveOutcome
+from ..solvers import SolveOutcome, solve
 from ..trajectories import PolynomialFamily
-from .collocation import (add_elastic_dynamics, add_elastic_states, add_quadrature, add_quadrature_state,
+from .collocation import (add_elastic_dynamics, add_elastic_states,
                           add_terminal_rest, add_torque_vars, collocation_options, discretize, fix_unused_derivatives,
-                          generated_rows, initialise_elastic, plan_status, solve_with_retry, torque_integrand)
+                          generated_rows, initialise_elastic, ipopt_options, plan_status, solve_with_retry)
 from .cost import initial_elastic_cost
 from .result import PlannerResult
 from .robust import STATISTICS, Ensemble, RobustPlanProblem
@@ -260,10 +260,7 @@ class RobustCollocationProblem:
         add_elastic_states(m, ne)
         add_torque_vars(m, n)
         with_torque = self.torque_weight > 0
-        if with_torque:
-            add_quadrature_state(m, "z")
         if self.with_limit:
-            add_quadrature_state(m, "zl")
             m.ex = pyo.Var(m.Kb, m.s, initialize=0.0, bounds=(0.0, None))
         # the plant copies: full states on the motion and on the window, the residual quadratures
         m.q = pyo.Var(m.Pk, m.Jn, m.s, initialize=0.0)
@@ -274,8 +271,6 @@ class RobustCollocationProblem:
         m.vw = pyo.Var(m.Pk, m.Jn, m.w, initialize=0.0)
         m.dqdw = dae.DerivativeVar(m.qw, wrt=m.w, initialize=0.0)
         m.dvdw = dae.DerivativeVar(m.vw, wrt=m.w, initialize=0.0)
-        m.r = pyo.Var(m.Pk, m.w, initialize=0.0)
-        m.drdw = dae.DerivativeVar(m.r, wrt=m.w, initialize=0.0)
         discretize(m, o.nfe, o.ncp, o.scheme)
         pyo.TransformationFactory("dae.collocation").apply_to(m, wrt=m.w, nfe=self.window_nfe, ncp=o.ncp,
                                                               scheme=o.scheme)
@@ -283,10 +278,9 @@ class RobustCollocationProblem:
         wfe = set(m.w.get_finite_elements())
         wcol = [w for w in wpts if w > wpts[0]] if o.scheme == "LAGRANGE-RADAU" else [w for w in wpts if w not in wfe]
         m.wcolloc = pyo.Set(initialize=wcol, ordered=True)
-        extra = tuple(getattr(m, f"d{z}ds") for z in ("z", "zl") if hasattr(m, f"d{z}ds"))
-        fix_unused_derivatives(m, m.dQds, m.ddQds, m.dqds, m.dvds, *extra)
+        fix_unused_derivatives(m, m.dQds, m.ddQds, m.dqds, m.dvds)
         wset = set(wcol)
-        for dv in (m.dqdw, m.dvdw, m.drdw):
+        for dv in (m.dqdw, m.dvdw):
             for idx in dv:
                 if idx[-1] not in wset:
                     dv[idx].fix(0.0)
@@ -295,8 +289,14 @@ class RobustCollocationProblem:
         theta_at = lambda s: fam.theta_expr(float(s), m.B)  # noqa: E731
         add_elastic_dynamics(m, pm, T, theta_at, True)
         add_terminal_rest(m, pm.static_equilibrium(fam.thetaf))
+        sw_ = quadrature_weights(m.s, m.colloc)
+        ww_ = quadrature_weights(m.w, m.wcolloc)
+        tq_cost = 0.0
         if with_torque:
-            add_quadrature(m, "z", torque_integrand(self.u_max))
+            inv = [1.0 / float(u) ** 2 for u in self.u_max]
+            m.torque = pyo.Expression(expr=sum(sw_[s] * sum(inv[k] * m.u[k, s] ** 2 for k in range(n))
+                                               for s in m.colloc))
+            tq_cost = self.torque_weight * m.torque
         if self.with_limit:
             ul = [float(u) for u in self.shooting.u_limit]
             m.exc = pyo.ConstraintList()
@@ -304,16 +304,18 @@ class RobustCollocationProblem:
                 for k in range(n):
                     m.exc.add(m.ex[k, s] >= m.u[k, s] * (1.0 / ul[k]) - 1.0)
                     m.exc.add(m.ex[k, s] >= -m.u[k, s] * (1.0 / ul[k]) - 1.0)
-            add_quadrature(m, "zl", lambda m, s: sum(m.ex[k, s] ** 2 for k in m.Kb))
+            m.excess = pyo.Expression(expr=sum(sw_[s] * sum(m.ex[k, s] ** 2 for k in range(n)) for s in m.colloc))
+            tq_cost = tq_cost + self.limit_weight * m.excess
 
         # the plant copies
         m.pkin = pyo.ConstraintList()
         m.pdyn = pyo.ConstraintList()
-        m.res = pyo.ConstraintList()
+        m.J = pyo.Expression(m.Pk)
         u_rest = pm.rest_torque(fam.thetaf)
         tip_d = pm.tip_deflection(pm.static_equilibrium(fam.thetaf))
         s0, s1 = m.s_first, m.s_last
         for p, plant in enumerate(self.plants):
+            Jp = 0.0
             Kp_, Dp_ = plant.K, plant.D
             q0 = np.concatenate([fam.theta0, plant.static_equilibrium(fam.theta0)])
             for j in range(N):
@@ -321,7 +323,6 @@ class RobustCollocationProblem:
                 m.v[p, j, s0].fix(0.0)
                 m.pkin.add(m.qw[p, j, wpts[0]] == m.q[p, j, s1])  # continuity at t_f
                 m.pkin.add(m.vw[p, j, wpts[0]] == m.v[p, j, s1])
-            m.r[p, wpts[0]].fix(0.0)
 
             def rows(q, v, acc, u, plant=plant, Kp_=Kp_, Dp_=Dp_):
                 Mx, hx = generated_rows(plant, m, q, v, full=True)
@@ -356,21 +357,18 @@ class RobustCollocationProblem:
                 Tm = plant.tip_matrix
                 err = [sum(float(Tm[i, l]) * q[n + l] for l in range(ne) if Tm[i, l] != 0.0) - float(tip_d[i])
                        for i in range(n)]
-                m.res.add(m.drdw[p, w] == MM2 * sum(e ** 2 for e in err))
+                Jp = Jp + (MM2 * ww_[w]) * sum(e ** 2 for e in err)
+            m.J[p] = Jp
 
-        wl = wpts[-1]
         weights = self.ensemble.weights
         if self.statistic == "mean":
-            stat = sum(float(weights[p]) * m.r[p, wl] for p in range(P))
+            stat = sum(float(weights[p]) * m.J[p] for p in range(P))
         else:
             m.sw = pyo.Var(initialize=0.0)
-            m.epi = pyo.Constraint(m.Pk, rule=lambda m, p: m.sw >= m.r[p, wl])
+            m.epi = pyo.Constraint(m.Pk, rule=lambda m, p: m.sw >= m.J[p])
             stat = m.sw
-        cost = stat
-        if with_torque:
-            cost = cost + self.torque_weight * m.z[s1]
-        if self.with_limit:
-            cost = cost + self.limit_weight * m.zl[s1]
+        m.tq_cost = pyo.Expression(expr=tq_cost)
+        cost = stat + m.tq_cost
         m.stat = pyo.Expression(expr=stat)
         m.total = pyo.Expression(expr=cost)
         self._initialise(m, guess)
@@ -393,7 +391,6 @@ class RobustCollocationProblem:
             for r_, s in enumerate(spts):
                 for k in range(n):
                     m.ex[k, s].set_value(float(ex[r_, k]))
-            _trapezoid(m.zl, m.dzlds, spts, np.sum(ex ** 2, axis=1))
         tip_d = pm.tip_deflection(pm.static_equilibrium(fam.thetaf))
         for p, sim in enumerate(guess.sims):
             if sim is None or sim.status != "success":
@@ -411,17 +408,29 @@ class RobustCollocationProblem:
                         for var, val in ((q, yq[r_]), (v, yv[r_]), (dq, dur * yv[r_]), (dv, dur * ya[r_])):
                             if not var[p, j, s].fixed:
                                 var[p, j, s].set_value(float(val))
-            tt = fam.tf + W * wpts
-            tip = np.stack([np.interp(tt, t, sim.tip[:, i]) for i in range(n)], axis=1)
-            g = MM2 * np.sum((tip - tip_d[None, :]) ** 2, axis=1)
-            acc = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(wpts))])
-            for r_, w in enumerate(wpts):
-                if not m.r[p, w].fixed:
-                    m.r[p, w].set_value(float(acc[r_]))
-                if not m.drdw[p, w].fixed:
-                    m.drdw[p, w].set_value(float(g[r_]))
         if hasattr(m, "sw"):
-            m.sw.set_value(max(float(pyo.value(m.r[p, wpts[-1]])) for p in m.Pk))
+            m.sw.set_value(max(float(pyo.value(m.J[p])) for p in m.Pk))
+
+    def build_feasible(self, guess: "_Guess") -> pyo.ConcreteModel:
+        """:meth:`build`, then the square system with beta fixed solved by Ipopt (the discretised closed loops
+        of the start plan): the optimisation starts on a feasible point (``m.square_outcome``, ``m.square_seconds``)."""
+        m = self.build(guess)
+        t0 = time.perf_counter()
+        m.beta.fix()
+        m.cost.deactivate()
+        m.zero = pyo.Objective(expr=0.0)
+        opts = ipopt_options(self.options)
+        out = solve(m, solver=self.options.solver, options=opts, tee=self.options.tee)
+        m.beta.unfix()
+        m.del_component(m.zero)
+        m.cost.activate()
+        if out.ok:  # rescale the objective at the feasible start
+            m.scale = max(float(pyo.value(m.total)), 1e-9)
+            m.del_component(m.cost)
+            m.cost = pyo.Objective(expr=m.total * (1.0 / m.scale))
+        m.square_outcome = out
+        m.square_seconds = time.perf_counter() - t0
+        return m
 
     # -- solve --------------------------------------------------------------------
     def _retry_guess(self, guess: "_Guess") -> "_Guess":
@@ -436,14 +445,11 @@ class RobustCollocationProblem:
         guess = self._guess(B0)
         J_start = self.shooting.cost(B0)
         t_start = time.perf_counter() - start
-        m, out, tb, ts, attempts = solve_with_retry(self.build, self.options, guess, self._retry_guess)
+        m, out, tb, ts, attempts = solve_with_retry(self.build_feasible, self.options, guess, self._retry_guess)
         fam = self.family
         B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
-        wl = sorted(m.w)[-1]
-        per = np.array([float(pyo.value(m.r[p, wl])) for p in m.Pk])
-        tt = float(pyo.value(m.z[m.s_last])) * self.torque_weight if hasattr(m, "z") else 0.0
-        if hasattr(m, "zl"):
-            tt += self.limit_weight * float(pyo.value(m.zl[m.s_last]))
+        per = np.array([float(pyo.value(m.J[p])) for p in m.Pk])
+        tt = float(pyo.value(m.tq_cost))
         J_col = float(pyo.value(m.total))
         t1 = time.perf_counter()
         good = bool(np.all(np.isfinite(B)))
@@ -467,13 +473,21 @@ class RobustCollocationProblem:
             m=fam.m)
 
 
-def _trapezoid(z, dz, pts: np.ndarray, g: np.ndarray) -> None:
-    acc = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(pts))])
-    for r_, s in enumerate(pts):
-        if not z[s].fixed:
-            z[s].set_value(float(acc[r_]))
-        if not dz[s].fixed:
-            dz[s].set_value(float(g[r_]))
+def quadrature_weights(cset, colloc) -> dict:
+    """Weights c -> b_c of the interpolatory quadrature of each finite element of ``cset`` on its collocation
+    points (Gauss-Legendre or Radau IIA weights times the element length): int f ds = sum_c b_c f(c), the
+    value a collocated quadrature state would reach at the end."""
+    fe = sorted(cset.get_finite_elements())
+    pts = sorted(colloc)
+    out = {}
+    for a, b in zip(fe[:-1], fe[1:]):
+        c = np.array([x for x in pts if a < x <= b])
+        x = (c - a) / (b - a)
+        V = np.vander(x, len(x), increasing=True).T
+        w = np.linalg.solve(V, 1.0 / np.arange(1, len(x) + 1))
+        for ci, wi in zip(c, w):
+            out[ci] = float(wi * (b - a))
+    return out
 
 
 @dataclass(frozen=True)

@@ -297,8 +297,11 @@ class RobustPlanProblem:
             loop = ClosedLoop(rec, self.gain, self.options)
             return lambda pert: loop.tip_error(self.model, pert)
 
+        self.last_simulations = []  # the runs themselves (the collocation's start guess)
+
         def run(pert):
             res = simulate(self.model, rec, self.gain, self.options, pert)
+            self.last_simulations.append(res)
             return res.t, res.tip - res.tip_d, res.status
         return run
 

@@ -82,7 +82,7 @@ import pyomo.environ as pyo
 
 from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
-from ..simulation.closed_loop import SimulationOptions, simulate
+from ..simulation.closed_loop import SimulationOptions
 from ..simulation.perturbation import perturbed_model
 from ..solvers import SolveOutcome, solve
 from ..trajectories import PolynomialFamily
@@ -232,9 +232,10 @@ class RobustCollocationProblem:
 
     def _guess(self, B0):
         sh = self.shooting
-        rec = backward_recursion(self.plan_model, sh.shooting.trajectory(B0), rtol=sh.rtol, atol=sh.atol)
-        sims = [simulate(self.model, rec, self.gain, self.eval_options, pert) if rec.ok else None
-                for pert, _ in sh._plants]
+        sh._memo.clear()
+        rec, ok, _, _ = sh._runs(B0)  # the shooting objective's continuous closed loops, kept
+        sims = list(getattr(sh, "last_simulations", [])) if rec.ok else []
+        sims += [None] * (len(self.plants) - len(sims))
         return _Guess(B0, rec, sims)
 
     # -- model ------------------------------------------------------------------
@@ -443,7 +444,7 @@ class RobustCollocationProblem:
         B0 = self.start_plan(init)
         self._set_limit(B0)
         guess = self._guess(B0)
-        J_start = self.shooting.cost(B0)
+        J_start = self.shooting.cost(B0)  # memoised: the runs of the guess
         t_start = time.perf_counter() - start
         m, out, tb, ts, attempts = solve_with_retry(self.build_feasible, self.options, guess, self._retry_guess)
         fam = self.family

@@ -7,6 +7,7 @@ kind               role      module
 ``optimal``        method    :mod:`.optimal` (Eq. 15-16 by shooting)
 ``collocation``    method    :mod:`.collocation` (Eq. 16 by pyomo.dae + Ipopt)
 ``robust``         method    :mod:`.robust` (Eq. 15 over an ensemble of closed loops)
+``robust_collocation`` method :mod:`.robust_collocation` (the same by multi-scenario collocation)
 ``rigid``          baseline  :mod:`.rigid` (rigid computed torque)
 ``shaped``         baseline  :mod:`.shaped` (ZV/ZVD/EI input shaping)
 ``min_time``       method    :mod:`.min_time` (shortest t_f within [limits], issue 12)
@@ -18,7 +19,7 @@ A new kind is one module with one :func:`register_planner` class, imported here
 
 from .base import (ROLES, PlannerEntry, PlannerSpec, PlanNotApplicable, PlanProblem, planner_class,
                    planner_from_data, planner_kinds, register_planner)
-from . import quintic, optimal, collocation, robust, rigid, shaped, min_time  # noqa: E402,F401  (registration order = docs order)
+from . import quintic, optimal, collocation, robust, robust_collocation, rigid, shaped, min_time  # noqa: E402,F401  (registration order = docs order)
 from .collocation import CollocationPlanner
 from .limits import LimitsKeys
 from .min_time import MinTimePlanner
@@ -26,10 +27,11 @@ from .optimal import OptimalPlanner
 from .quintic import QuinticPlanner
 from .rigid import RigidPlanner
 from .robust import RobustPlanner
+from .robust_collocation import RobustCollocationPlanner
 from .shaped import ShapedPlan, ShapedPlanner
 
 __all__ = [
     "ROLES", "PlannerEntry", "PlannerSpec", "PlanNotApplicable", "PlanProblem", "planner_class", "planner_from_data",
     "planner_kinds", "register_planner", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner", "RigidPlanner",
-    "ShapedPlanner", "ShapedPlan", "MinTimePlanner", "LimitsKeys", "RobustPlanner",
+    "ShapedPlanner", "ShapedPlan", "MinTimePlanner", "LimitsKeys", "RobustPlanner", "RobustCollocationPlanner",
 ]

@@ -24,14 +24,16 @@ from ..errors import Issue
 from ..specs import NonNeg, Pos, float_list
 from .base import PlannerSpec, PlanProblem, register_planner
 
-__all__ = ["RobustPlanner"]
+__all__ = ["RobustKeys", "RobustPlanner", "ROBUST_PROBLEM_KEYS"]
+
+#: the keys that make the robust problem (a cross-check partner must declare the same)
+ROBUST_PROBLEM_KEYS = ("m", "ranges", "rule", "order", "statistic", "feedforward", "Kp", "Kd", "window",
+                       "torque_weight", "u_max", "u_limit", "u_limit_ratio")
 
 
-@register_planner(role="method")
-class RobustPlanner(PlannerSpec):
-    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting)."""
+class RobustKeys(PlannerSpec):
+    """The keys of the robust problem (ensemble, statistic, closed loop, torque terms), shared by its solvers."""
 
-    kind: Literal["robust"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
     ranges: dict[str, list[float]] = Field(default_factory=lambda: {"m_tip_scale": [1.0, 1.2],
                                                                      "EI_scale": [0.8, 1.0]})
@@ -45,7 +47,6 @@ class RobustPlanner(PlannerSpec):
     Kp: Any = None
     Kd: Any = None
     """The closed loop's joint gains (default: the paper's 13, 10 and 0.2, 0.2)."""
-    sample_period: Pos = 0.002
     window: Pos = 1.0
     """Residual window after t_f (s) of the objective."""
     torque_weight: NonNeg = 0.0
@@ -54,7 +55,6 @@ class RobustPlanner(PlannerSpec):
     """Soft bound on the feedforward torques (N m per joint)."""
     u_limit_ratio: Pos | None = None
     """Instead of u_limit: the bound as a factor on the method's (the start plan's) peak feedforward torques."""
-    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
 
     @field_validator("Kp", "Kd", mode="before")
     @classmethod
@@ -76,30 +76,13 @@ class RobustPlanner(PlannerSpec):
         return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
                             np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
 
-    def problem(self, p: PlanProblem) -> RobustPlanProblem:
-        """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
-        opts = SimulationOptions(sample_period=self.sample_period, t_after=self.window, rtol=p.rtol, atol=p.atol)
-        return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
-                                 statistic=self.statistic, feedforward=self.feedforward,
-                                 torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
-                                 u_limit_ratio=self.u_limit_ratio,
-                                 rtol=p.rtol, atol=p.atol)
-
-    def plan(self, problem: PlanProblem) -> RobustPlanResult:
-        """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
-        return self.problem(problem).solve(maxiter=self.maxiter)
-
     def desired_source(self, model, trajectory, rtol: float, atol: float):
         """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
         if self.feedforward == "mean":
             model = self.ensemble().mean_plant().plant(model)
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
 
-    def cost_hint(self, n: int, ne: int) -> float:
-        """Closed loops of the search, in recursions (orders tasks only)."""
-        return 1.0 + 60.0 * n * self.m + 50.0 * self.maxiter * (n * self.m + 1) * 3
-
-    def check(self, study, n: int, ne: int) -> list[Issue]:
+    def robust_issues(self, n: int) -> list[Issue]:
         """The ensemble's rules (ranges, rule) and the vector lengths against n."""
         issues = []
         try:
@@ -114,3 +97,35 @@ class RobustPlanner(PlannerSpec):
         if self.torque_weight > 0 and self.u_max is None:
             issues.append(Issue("u_max", "torque_weight > 0 needs u_max", None, f"{n} positive torques (N m)"))
         return issues
+
+    def check(self, study, n: int, ne: int) -> list[Issue]:
+        """The ensemble's rules (ranges, rule) and the vector lengths against n."""
+        return self.robust_issues(n)
+
+
+@register_planner(role="method")
+class RobustPlanner(RobustKeys):
+    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting)."""
+
+    kind: Literal["robust"]
+    sample_period: Pos = 0.002
+    """The sampled closed loop of the objective (s)."""
+    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
+
+    def problem(self, p: PlanProblem) -> RobustPlanProblem:
+        """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
+        opts = SimulationOptions(sample_period=self.sample_period, t_after=self.window, rtol=p.rtol, atol=p.atol)
+        return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
+                                 statistic=self.statistic, feedforward=self.feedforward,
+                                 torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
+                                 u_limit_ratio=self.u_limit_ratio,
+                                 rtol=p.rtol, atol=p.atol)
+
+    def plan(self, problem: PlanProblem) -> RobustPlanResult:
+        """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
+        return self.problem(problem).solve(maxiter=self.maxiter)
+
+    def cost_hint(self, n: int, ne: int) -> float:
+        """Closed loops of the search, in recursions (orders tasks only)."""
+        return 1.0 + 60.0 * n * self.m + 50.0 * self.maxiter * (n * self.m + 1) * 3
+

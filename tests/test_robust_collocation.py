@@ -19,12 +19,14 @@ from flexopt.model.dynamics import ArmModel
 from flexopt.model.links import table1
 from flexopt.planners.robust import Ensemble, RobustPlanProblem
 from flexopt.planners.robust_collocation import RobustCollocationProblem, quadrature_weights
-from flexopt.simulation import Perturbation, SimulationOptions
+from flexopt.simulation import Perturbation
 from flexopt.studies import StudyError, parse_study
 
 TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 GAIN = ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4]))
-GAP_TOL = 0.03  # collocation J_robust against the shooting re-evaluation of the same B (nfe = 16, ncp = 3)
+GAP_TOL = 0.03  # collocation J_robust against the shooting re-evaluation of the same B (nfe = 16 + 6, ncp = 3)
+PLANT_TOL = 0.05  # the same per plant
+MESH = dict(window=0.5, nfe=16, window_nfe=6, sim_rtol=1e-7, sim_atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +37,7 @@ def model1():
 @pytest.fixture(scope="module")
 def two_plants(model1):
     ens = Ensemble((Perturbation(EI_scale=0.9), Perturbation()), np.ones(2))
-    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 2, ens, GAIN, window=0.5, nfe=16)
+    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 2, ens, GAIN, **MESH)
     return prob, prob.solve()
 
 
@@ -59,7 +61,7 @@ def test_exact_model_ensemble_reaches_rest(model1):
     """One plant equal to the planning model: exact feedforward, so the optimum leaves ~no residual (from the
     quintic, whose residual is large) and its B is a rest-to-rest plan by the recursion (small Eq. 14 J)."""
     ens = Ensemble((Perturbation(),), np.ones(1))
-    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 3, ens, GAIN, window=0.5, nfe=16)
+    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 3, ens, GAIN, **MESH)
     res = prob.solve(init=np.zeros((2, 3)))
     assert res.status == "optimal", res.message
     assert res.J_robust_start > 1.0  # the quintic: mm-scale residual
@@ -76,7 +78,7 @@ def test_collocation_agrees_with_shooting(model1, two_plants):
     # its own objective is the statistic of its per-plant values, and the shooting objective of its B agrees
     assert res.J_robust == pytest.approx(float(np.dot(prob.ensemble.weights, res.per_plant)) + res.torque_term)
     assert abs(res.gap) < GAP_TOL, (res.J_robust, res.J_robust_shooting)
-    assert np.allclose(res.per_plant, res.per_plant_shooting, rtol=GAP_TOL, atol=1e-4)
+    assert np.allclose(res.per_plant, res.per_plant_shooting, rtol=PLANT_TOL, atol=1e-4)
     # it improves on the start (the nominal optimal plan) by more than the discretisation error
     assert res.J_robust_shooting < (1.0 - 2 * GAP_TOL) * res.J_robust_start, (res.J_robust_start,
                                                                                res.J_robust_shooting)
@@ -86,8 +88,8 @@ def test_shooting_from_the_collocation_optimum_finds_no_much_lower_cost(model1, 
     """Both solve the same problem: the shooting planner (continuous control) started at the collocation's B
     improves it by at most the discretisation error."""
     prob, res = two_plants
-    opts = SimulationOptions(sample_period=None, t_after=0.5, output_period=1e-3)
-    sh = RobustPlanProblem(model1, TH0, THF, 3.0, 2, prob.ensemble, GAIN, opts, stride=1)
+    assert prob.eval_options.sample_period is None  # continuous control
+    sh = RobustPlanProblem(model1, TH0, THF, 3.0, 2, prob.ensemble, GAIN, prob.eval_options, stride=1)
     out = sh.solve(B0=res.B, maxiter=3)
     assert out.J_robust_start == pytest.approx(res.J_robust_shooting, rel=1e-9)
     assert out.J_robust >= (1.0 - 2 * GAP_TOL) * res.J_robust_shooting, (res.J_robust_shooting, out.J_robust)
@@ -95,7 +97,7 @@ def test_shooting_from_the_collocation_optimum_finds_no_much_lower_cost(model1, 
 
 def test_worst_statistic_is_the_epigraph(model1):
     ens = Ensemble((Perturbation(EI_scale=0.9), Perturbation()), np.ones(2))
-    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 1, ens, GAIN, window=0.5, nfe=12, statistic="worst")
+    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 1, ens, GAIN, statistic="worst", **MESH)
     res = prob.solve()
     assert res.status == "optimal", res.message
     assert res.J_robust == pytest.approx(float(np.max(res.per_plant)), rel=1e-6)

@@ -37,19 +37,21 @@ with continuous PD (no zero-order hold; ``gain.at(t)`` evaluated at the
 point, so scheduled gains work), starting at rest at Theta_0 (Q at the
 plant's static equilibrium, no initial errors).  On the window Theta_d =
 Theta_f, Theta_d' = 0 and u_ff = the planning model's rest torque at Theta_f
-(0 without gravity), as the sampled loop holds them.  The residual quadrature
-``r[p, w]``: dr/dw = |tip_p - tip_d|^2 / (1 mm)^2, r(0) = 0, so
+(0 without gravity), as the sampled loop holds them.  The residual of plant p
+is the Expression ``J[p]``, the collocation quadrature of the window
+(:func:`quadrature_weights`: Gauss-Legendre weights on the collocation points),
 
-    J_p = r[p, 1] = (1/W) int_{t_f}^{t_f+W} |tip_p(t) - tip_d|^2 dt / (1 mm)^2
+    J_p = (1/W) int_{t_f}^{t_f+W} |tip_p(t) - tip_d|^2 dt / (1 mm)^2
 
 with tip_d the planning model's tip at its rest state Q_eq(Theta_f) (0
 without gravity): the shooting objective's J_p with continuous control and
 the window integral in place of its sample mean.
 
 Objective: ``statistic = "mean"``: sum_p w_p J_p; ``"worst"``: an epigraph
-variable ``sw >= J_p``; plus ``torque_weight`` z(1) (Sec. 4.2's term on u_ff)
-and, with a soft torque bound (``u_limit``/``u_limit_ratio``), ``limit_weight``
-times the quadrature of sum_k e_k^2 with slacks e_k >= |u_k| / u_limit_k - 1,
+variable ``sw >= J_p``; plus ``torque_weight`` times the quadrature of
+(1/T) int sum_k (u_ff,k / u_max,k)^2 dt (Sec. 4.2's term on u_ff) and, with a
+soft torque bound (``u_limit``/``u_limit_ratio``), ``limit_weight`` times the
+quadrature of sum_k e_k^2 with slacks e_k >= |u_k| / u_limit_k - 1,
 e_k >= 0 (the smooth form of the shooting's squared excess).  Divided by its
 value at the start so that Ipopt sees O(1).
 
@@ -66,6 +68,24 @@ control (:class:`~flexopt.planners.robust.RobustPlanProblem` with
 ``SimulationOptions(sample_period=None, t_after=window)``, the window sampled
 every ``eval_period``): ``J_robust_shooting``; their difference is the
 discretisation gap.  ``J_robust_start`` is the shooting value at the start.
+
+Solve
+-----
+:meth:`RobustCollocationProblem.build_feasible` builds the model and first
+solves the square system with beta fixed (the discretised closed loops of the
+start plan; two Newton iterations from the simulations), then frees beta.
+Ipopt starts with zero constraint multipliers (``constr_mult_init_max = 0``,
+overridable): the Lagrangian Hessian is then the objective's, positive
+semi-definite.  With Ipopt's least-squares multiplier estimate the first
+Hessians are indefinite and Ipopt crawls under a large regularisation
+(measured: from the nominal optimal plan, 60 iterations without progress,
+against 14 iterations to the optimum with zero multipliers).  The residual and
+torque integrals are direct interpolatory quadratures on the collocation points
+(:func:`quadrature_weights`), not quadrature states: with a state dr/dw =
+|e|^2 the objective is linear in r, the curvature only comes with the
+multipliers and the first steps leave the feasible set by orders of magnitude.
+On failure the solve is retried once from the quintic
+(:func:`~flexopt.planners.collocation.solve_with_retry`).
 
 Not transcribed: joint friction (rejected: the plant copies have none),
 sampling, noise and initial errors (the ensemble's plants have none).
@@ -179,6 +199,8 @@ class RobustCollocationProblem:
         self.gain = gain
         self.window = float(window)
         self.statistic = statistic
+        options = dict(options)
+        options["ipopt_options"] = {"constr_mult_init_max": 0.0, **(options.get("ipopt_options") or {})}
         self.options = collocation_options()(options)
         o = self.options
         self.window_nfe = int(window_nfe) if window_nfe is not None else max(4, int(round(o.nfe * self.window

@@ -28,6 +28,14 @@ Remedies:
   1.4x the method's peak; shooting over Eq. (15) (m = 5) from the method's plan,
   Gauss-Newton with forward differences, ROBUST_ITER evaluations.
 
+* with ``--collocation``: the robust problem at t_f = 3 s (the same ensemble,
+  m = 5, Kd = 0.4, window 1 s, the 1.4x soft torque bound) by the multi-scenario
+  collocation (``flexopt.planners.robust_collocation``, continuous PD, NFE
+  elements on the motion): build and solve seconds, its own J_R against the
+  shooting objective of the same B with continuous control (the discretisation
+  gap) and the 2 ms sampled objective of that B against the shooting planner's
+  optimum.  Appended to the JSON as ``collocation``.
+
 Absolute times depend on the machine's load (CPU time of this process is printed
 beside the wall time); the residuals do not.  The last line is one JSON object.
 """
@@ -52,6 +60,7 @@ from flexopt.model.dynamics import ArmModel  # noqa: E402
 from flexopt.model.links import table1  # noqa: E402
 from flexopt.planners.adaptive import adapt, optimal_replanner  # noqa: E402
 from flexopt.planners.robust import Ensemble, RobustPlanProblem  # noqa: E402
+from flexopt.planners.robust_collocation import RobustCollocationProblem  # noqa: E402
 from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions  # noqa: E402
 from flexopt.simulation.closed_loop import zoh_velocity_gain_limit  # noqa: E402
 
@@ -78,6 +87,37 @@ def residual(loop: ClosedLoop, model: ArmModel, pert: Perturbation):
     return float(s.metrics.residual_peak) * 1e3, np.asarray(s.metrics.peak_u, float), s.metrics.sampled_spectral_radius
 
 
+def collocation_section(model: ArmModel, tf: float, nfe: int, opts: SimulationOptions, shooting_J=None,
+                        shooting_s=None) -> dict:
+    """The robust problem at ``tf`` by multi-scenario collocation: timings, the gap, the sampled objective."""
+    ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
+    t0, c0 = time.perf_counter(), time.process_time()
+    prob = RobustCollocationProblem(model, TH0, THF, tf, 5, ens, STIFF, window=1.0, statistic="mean",
+                                    u_limit_ratio=1.4, nfe=nfe)
+    r = prob.solve()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    sampled = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0), statistic="mean",
+                                stride=5, u_limit_ratio=1.4)
+    sampled.u_limit = prob.shooting.u_limit  # the same bound (1.4x the start plan's peaks)
+    J_sampled = sampled.cost(r.B)
+    out = {"tf": tf, "plants": ens.size, "nfe": r.nfe, "window_nfe": r.window_nfe, "ncp": r.ncp, "status": r.status,
+           "iterations": r.iterations, "build_s": r.build_seconds, "solve_s": r.solve_seconds,
+           "start_s": r.start_seconds, "check_s": r.check_seconds, "wall_s": wall, "cpu_s": cpu,
+           "J_start": r.J_robust_start, "J_collocation": r.J_robust, "J_shooting_continuous": r.J_robust_shooting,
+           "gap": r.gap, "J_sampled_2ms": J_sampled, "J_shooting_planner_2ms": shooting_J,
+           "per_plant_collocation": r.per_plant.tolist(), "per_plant_continuous": r.per_plant_shooting.tolist()}
+    if shooting_s:
+        out["wall_ratio_to_shooting"] = wall / shooting_s
+    print(f"-- robust by multi-scenario collocation, t_f = {tf:g} s, {ens.size} plants, nfe {r.nfe} + {r.window_nfe} "
+          f"x {r.ncp} ({r.status}, {r.iterations} Ipopt iterations): build {r.build_seconds:.1f} s, solve "
+          f"{r.solve_seconds:.1f} s, start {r.start_seconds:.1f} s, check {r.check_seconds:.1f} s ({wall:.1f} s wall, "
+          f"{cpu:.1f} s CPU); J_R start {r.J_robust_start:.4g} -> collocation {r.J_robust:.4g}, shooting (continuous) "
+          f"{r.J_robust_shooting:.4g} mm^2 (gap {100 * r.gap:+.2f} %); the same B on the 2 ms loop {J_sampled:.4g}"
+          + (f" against the shooting planner's {shooting_J:.4g}" if shooting_J is not None else "") + " mm^2",
+          flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
@@ -87,6 +127,8 @@ def main() -> None:
     ap.add_argument("--replan-torque-weight", type=float, default=0.0,
                     help="re-plan on J~ = J + w (1/t_f) int sum (u/u_max)^2, u_max = (20, 2) N m (0: on J, to 1e-6 J_quintic)")
     ap.add_argument("--skip-robust", action="store_true", help="the adaptive remedy only")
+    ap.add_argument("--collocation", action="store_true", help="also the multi-scenario collocation at t_f = 3 s")
+    ap.add_argument("--collocation-nfe", type=int, default=30, help="its finite elements on the motion")
     args = ap.parse_args()
     model = ArmModel(table1(2))
     opts = SimulationOptions()
@@ -199,6 +241,11 @@ def main() -> None:
         out["robust_peak_u_ratio"][key] = best["u_ratio"]
         robust_plan_s[key] = best["wall"]
         robust_cpu_s[key] = best["cpu"]
+    if args.collocation:
+        nominal_ff = next((r for r in out["robust_variants"].get("3", []) if r["ff"] == "nominal"), None)
+        out["collocation"] = collocation_section(model, 3.0, args.collocation_nfe, opts,
+                                                 None if nominal_ff is None else nominal_ff["J"],
+                                                 None if nominal_ff is None else nominal_ff["wall"])
     out["identified_rel_err"] = float(np.max(rel_errs))
     out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values(), default=None))
     out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values(), default=None))

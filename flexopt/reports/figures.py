@@ -536,6 +536,8 @@ def crosscheck_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
             ("partner_J_tilde", "J~ (against)"), ("J_tilde_recursion", "J~ of its B by recursion"),
             ("J_tilde_rel_diff", "J~ rel. diff."), ("B_rel_diff", "B rel. diff."),
             ("beta_rel_diff", "B rel. diff. (search coord.)"), ("theta_max_abs_diff_rad", "max |Δθ| [rad]"),
+            ("J_robust", "J_R [mm²]"), ("partner_J_robust", "J_R (against)"),
+            ("J_robust_shooting", "J_R of its B by shooting"), ("J_robust_gap", "J_R gap"),
             ("plan_seconds", "plan [s]"), ("partner_plan_seconds", "plan [s] (against)")]
     return [(c, h) for c, h in cols if c in df.columns]
 

@@ -176,6 +176,10 @@ _XC_COLUMNS = ["planner", "partner", "kind", "partner_kind", "tf_s", "m", "statu
                "B_rel_diff", "beta_rel_diff", "theta_max_abs_diff_rad", "plan_seconds", "partner_plan_seconds"]
 
 
+#: the robust pair's columns (kind = "robust_collocation" against kind = "robust"), present when a row has them
+_XC_ROBUST = ["J_robust", "partner_J_robust", "J_robust_shooting", "J_robust_gap"]
+
+
 def crosscheck_table(plans: list) -> pd.DataFrame:
     """One row per (planner with ``cross_check``, common t_f): the two plans of the same Eq. (15) problem side by side.
 
@@ -183,7 +187,11 @@ def crosscheck_table(plans: list) -> pd.DataFrame:
     same in the acceleration-orthonormal coordinates the optimisers search
     (:func:`~flexopt.planners.shooting.search_basis`, where the raw powers'
     near-collinearity does not inflate it); ``theta_max_abs_diff_rad`` is
-    max over t and joints of |Theta(t) - Theta_partner(t)|.
+    max over t and joints of |Theta(t) - Theta_partner(t)|.  For the robust pair
+    (``kind = "robust_collocation"``) also ``J_robust`` (the collocation's ensemble
+    objective), ``partner_J_robust`` (the shooting planner's), ``J_robust_shooting``
+    (the collocation's B by the shooting objective, continuous control) and their
+    relative gap.
     """
     from ..planners.shooting import search_basis
     from ..trajectories import PolynomialFamily
@@ -201,6 +209,9 @@ def crosscheck_table(plans: list) -> pd.DataFrame:
                "J": a["J"], "partner_J": b["J"], "J_tilde": a["J_tilde"], "partner_J_tilde": b["J_tilde"],
                "J_recursion": a["J_recursion"], "J_tilde_recursion": a["J_tilde_recursion"],
                "plan_seconds": a["seconds"], "partner_plan_seconds": b["seconds"]}
+        if a["J_robust"] is not None:
+            row.update(J_robust=a["J_robust"], partner_J_robust=b["J_robust"], J_robust_shooting=a["J_robust_shooting"],
+                       J_robust_gap=a["gap"])
         if a["J_tilde"] is not None and b["J_tilde"]:
             row["J_tilde_rel_diff"] = abs(a["J_tilde"] - b["J_tilde"]) / abs(b["J_tilde"])
         if a["B"] is not None and b["B"] is not None:
@@ -217,7 +228,8 @@ def crosscheck_table(plans: list) -> pd.DataFrame:
             t = np.linspace(ta.t0, ta.tf, CROSSCHECK_SAMPLES)
             row["theta_max_abs_diff_rad"] = float(np.max(np.abs(ta(t) - tb(t))))
         rows.append(row)
-    return pd.DataFrame(rows, columns=_XC_COLUMNS)
+    extra = [c for c in _XC_ROBUST if any(c in r for r in rows)]
+    return pd.DataFrame(rows, columns=_XC_COLUMNS + extra)
 
 
 def sweep_table(jobs: list, critical: dict) -> pd.DataFrame:

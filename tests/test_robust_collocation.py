@@ -95,13 +95,13 @@ def test_shooting_from_the_collocation_optimum_finds_no_much_lower_cost(model1, 
     assert out.J_robust >= (1.0 - 2 * GAP_TOL) * res.J_robust_shooting, (res.J_robust_shooting, out.J_robust)
 
 
-def test_worst_statistic_is_the_epigraph(model1):
+def test_worst_statistic_is_refused_by_name(model1):
+    from flexopt.diagnostics import OptionError
+
     ens = Ensemble((Perturbation(EI_scale=0.9), Perturbation()), np.ones(2))
-    prob = RobustCollocationProblem(model1, TH0, THF, 3.0, 1, ens, GAIN, statistic="worst", **MESH)
-    res = prob.solve()
-    assert res.status == "optimal", res.message
-    assert res.J_robust == pytest.approx(float(np.max(res.per_plant)), rel=1e-6)
-    assert res.J_robust_shooting <= res.J_robust_start * (1 + GAP_TOL)
+    with pytest.raises(OptionError) as exc:
+        RobustCollocationProblem(model1, TH0, THF, 3.0, 1, ens, GAIN, statistic="worst", **MESH)
+    assert exc.value.option == "statistic"
 
 
 STUDY = """
@@ -135,6 +135,7 @@ name = "nominal"
     ('[[planners]]\nname = "rc"\nkind = "robust_collocation"\ncross_check = "robust"\nsolver_options = { tol = -1 }\n',
      "tol"),
     ('[[planners]]\nname = "rc"\nkind = "robust_collocation"\ncross_check = "robust"\nnfe = 1\n', "nfe"),
+    ('[[planners]]\nname = "rc"\nkind = "robust_collocation"\nstatistic = "worst"\n', "statistic"),
     ('[[planners]]\nname = "rc"\nkind = "robust_collocation"\ncross_check = "robust"\nwindow_nfe = 0\n', "window_nfe"),
 ])
 def test_study_entry_errors_name_the_key(extra, key):

@@ -47,8 +47,7 @@ with tip_d the planning model's tip at its rest state Q_eq(Theta_f) (0
 without gravity): the shooting objective's J_p with continuous control and
 the window integral in place of its sample mean.
 
-Objective: ``statistic = "mean"``: sum_p w_p J_p; ``"worst"``: an epigraph
-variable ``sw >= J_p``; plus ``torque_weight`` times the quadrature of
+Objective: ``statistic = "mean"``: sum_p w_p J_p; plus ``torque_weight`` times the quadrature of
 (1/T) int sum_k (u_ff,k / u_max,k)^2 dt (Sec. 4.2's term on u_ff) and, with a
 soft torque bound (``u_limit``/``u_limit_ratio``), ``limit_weight`` times the
 quadrature of sum_k e_k^2 with slacks e_k >= |u_k| / u_limit_k - 1,
@@ -87,6 +86,14 @@ multipliers and the first steps leave the feasible set by orders of magnitude.
 On failure the solve is retried once from the quintic
 (:func:`~flexopt.planners.collocation.solve_with_retry`).
 
+The worst case (``statistic = "worst"``) is not offered: its epigraph form
+(min sw subject to sw >= J_p) has a linear objective, so with zero initial
+multipliers the Lagrangian Hessian has no curvature in beta (measured: a first
+step of 1e11, then a crawl far from feasibility) and with Ipopt's estimates
+it crawls as above.  It needs a warm start of the epigraph multipliers at the
+ensemble weights (Lagrangian Hessian = the mean's), not done yet.  The
+build still contains the epigraph (``m.sw``, ``m.epi``) for that work.
+
 Not transcribed: joint friction (rejected: the plant copies have none),
 sampling, noise and initial errors (the ensemble's plants have none).
 """
@@ -114,7 +121,10 @@ from .result import PlannerResult
 from .robust import STATISTICS, Ensemble, RobustPlanProblem
 from .shooting import search_basis
 
-__all__ = ["RobustCollocationProblem", "RobustCollocationResult"]
+__all__ = ["RobustCollocationProblem", "RobustCollocationResult", "COLLOCATED_STATISTICS", "quadrature_weights"]
+
+#: the statistics this transcription solves reliably ("worst": see the module docstring)
+COLLOCATED_STATISTICS = ("mean",)
 
 MM2 = 1e6  # (1 mm)^-2 in m^-2
 
@@ -191,6 +201,10 @@ class RobustCollocationProblem:
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
                               " or ".join(STATISTICS))
+        if statistic not in COLLOCATED_STATISTICS:
+            raise OptionError("statistic", f"the robust collocation transcribes the {' and '.join(COLLOCATED_STATISTICS)}"
+                              f" statistic only, got {statistic!r} (see the module docstring)",
+                              " or ".join(COLLOCATED_STATISTICS))
         if not (float(window) > 0):
             raise OptionError("window", f"window must be > 0 s, got {window!r}", "a duration > 0 (s)")
         self.model = model

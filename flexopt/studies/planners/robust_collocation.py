@@ -26,7 +26,7 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import Field, field_validator
 
 from ...planners.collocation import SCHEMES
-from ...planners.robust_collocation import RobustCollocationProblem, RobustCollocationResult
+from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult
 from ..errors import Issue, did_you_mean
 from .base import PlanProblem, register_planner
 from .collocation import CollocationPlanner
@@ -81,6 +81,9 @@ class RobustCollocationPlanner(RobustKeys):
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """The ensemble's rules, the vector lengths; ``cross_check`` names a robust entry of the same problem."""
         issues = self.robust_issues(n)
+        if self.statistic not in COLLOCATED_STATISTICS:
+            issues.append(Issue("statistic", f"the robust collocation solves the {' and '.join(COLLOCATED_STATISTICS)} "
+                                "statistic only", self.statistic, " or ".join(COLLOCATED_STATISTICS)))
         if self.cross_check is None:
             return issues
         names = [q.label for q in study.planners]

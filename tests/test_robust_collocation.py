@@ -151,3 +151,25 @@ def test_study_entry_of_the_same_problem_parses():
     rc = next(p for p in study.study.planners if p.label == "rc")
     assert rc.kind == "robust_collocation" and rc.role == "method" and rc.nfe == 16
     assert "cross_check" not in rc.physics()
+
+
+def test_crosscheck_table_has_the_robust_columns_only_for_the_robust_pair():
+    from types import SimpleNamespace
+
+    from flexopt.studies.tables import crosscheck_table
+
+    def job(name, kind, result, partner=None):
+        return SimpleNamespace(meta={"planner": name, "tf": 3.0, "variant": None, "kind": kind, "m": 2,
+                                     "cross_check": partner}, result=result)
+
+    robust = {"status": "success", "J": 1e-4, "J_tilde": 1e-4, "J_robust": 0.121, "seconds": 30.0}
+    colloc = {"status": "success", "J": 1.2e-4, "J_tilde": 1.2e-4, "J_robust": 0.119, "J_robust_shooting": 0.121,
+              "gap": -0.017, "seconds": 20.0}
+    df = crosscheck_table([job("robust", "robust", robust), job("rc", "robust_collocation", colloc, "robust")])
+    row = df.iloc[0]
+    assert (row["planner"], row["partner"]) == ("rc", "robust")
+    assert (row["J_robust"], row["partner_J_robust"], row["J_robust_shooting"], row["J_robust_gap"]) == \
+        (0.119, 0.121, 0.121, -0.017)
+    plain = crosscheck_table([job("optimal", "optimal", {"J": 1.0, "J_tilde": 1.0}),
+                              job("colloc", "collocation", {"J": 1.0, "J_tilde": 1.0}, "optimal")])
+    assert "J_robust" not in plain.columns and len(plain) == 1

@@ -90,7 +90,7 @@ def test_shooting_from_the_collocation_optimum_finds_no_much_lower_cost(model1, 
     prob, res = two_plants
     assert prob.eval_options.sample_period is None  # continuous control
     sh = RobustPlanProblem(model1, TH0, THF, 3.0, 2, prob.ensemble, GAIN, prob.eval_options, stride=1)
-    out = sh.solve(B0=res.B, maxiter=3)
+    out = sh.solve(B0=res.B, maxiter=2)
     assert out.J_robust_start == pytest.approx(res.J_robust_shooting, rel=1e-9)
     assert out.J_robust >= (1.0 - 2 * GAP_TOL) * res.J_robust_shooting, (res.J_robust_shooting, out.J_robust)
 

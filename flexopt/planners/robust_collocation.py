@@ -50,8 +50,8 @@ the window integral in place of its sample mean.
 Objective: ``statistic = "mean"``: sum_p w_p J_p; plus ``torque_weight`` times the quadrature of
 (1/T) int sum_k (u_ff,k / u_max,k)^2 dt (Sec. 4.2's term on u_ff) and, with a
 soft torque bound (``u_limit``/``u_limit_ratio``), ``limit_weight`` times the
-quadrature of sum_k e_k^2 with slacks e_k >= |u_k| / u_limit_k - 1,
-e_k >= 0 (the smooth form of the shooting's squared excess).  Divided by its
+quadrature of sum_k (|u_k| / u_limit_k - 1)_+^2 (the shooting's squared
+excess, C1, as an NL conditional expression).  Divided by its
 value at the start so that Ipopt sees O(1).
 
 Start and cross-check figures
@@ -83,8 +83,10 @@ torque integrals are direct interpolatory quadratures on the collocation points
 (:func:`quadrature_weights`), not quadrature states: with a state dr/dw =
 |e|^2 the objective is linear in r, the curvature only comes with the
 multipliers and the first steps leave the feasible set by orders of magnitude.
-On failure the solve is retried once from the quintic
-(:func:`~flexopt.planners.collocation.solve_with_retry`).
+Neither start is always right: from the quintic (a large residual) zero
+multipliers end in a restoration failure where the estimate converges (22
+iterations, one exact plant).  So on failure the solve is retried once from
+the same start with Ipopt's estimate (``constr_mult_init_max = 1000``).
 
 The worst case (``statistic = "worst"``) is not offered: its epigraph form
 (min sw subject to sw >= J_p) has a linear objective, so with zero initial
@@ -115,7 +117,7 @@ from ..solvers import SolveOutcome, solve
 from ..trajectories import PolynomialFamily
 from .collocation import (add_elastic_dynamics, add_elastic_states,
                           add_terminal_rest, add_torque_vars, collocation_options, discretize, fix_unused_derivatives,
-                          generated_rows, initialise_elastic, ipopt_options, plan_status, solve_with_retry)
+                          generated_rows, initialise_elastic, ipopt_options, plan_status)
 from .cost import initial_elastic_cost
 from .result import PlannerResult
 from .robust import STATISTICS, Ensemble, RobustPlanProblem
@@ -214,7 +216,8 @@ class RobustCollocationProblem:
         self.window = float(window)
         self.statistic = statistic
         options = dict(options)
-        options["ipopt_options"] = {"constr_mult_init_max": 0.0, **(options.get("ipopt_options") or {})}
+        self._user_ipopt = dict(options.get("ipopt_options") or {})
+        options["ipopt_options"] = {"constr_mult_init_max": 0.0, **self._user_ipopt}
         self.options = collocation_options()(options)
         o = self.options
         self.window_nfe = int(window_nfe) if window_nfe is not None else max(4, int(round(o.nfe * self.window
@@ -297,8 +300,6 @@ class RobustCollocationProblem:
         add_elastic_states(m, ne)
         add_torque_vars(m, n)
         with_torque = self.torque_weight > 0
-        if self.with_limit:
-            m.ex = pyo.Var(m.Kb, m.s, initialize=0.0, bounds=(0.0, None))
         # the plant copies: full states on the motion and on the window, the residual quadratures
         m.q = pyo.Var(m.Pk, m.Jn, m.s, initialize=0.0)
         m.v = pyo.Var(m.Pk, m.Jn, m.s, initialize=0.0)
@@ -336,12 +337,13 @@ class RobustCollocationProblem:
             tq_cost = self.torque_weight * m.torque
         if self.with_limit:
             ul = [float(u) for u in self.shooting.u_limit]
-            m.exc = pyo.ConstraintList()
-            for s in m.colloc:
-                for k in range(n):
-                    m.exc.add(m.ex[k, s] >= m.u[k, s] * (1.0 / ul[k]) - 1.0)
-                    m.exc.add(m.ex[k, s] >= -m.u[k, s] * (1.0 / ul[k]) - 1.0)
-            m.excess = pyo.Expression(expr=sum(sw_[s] * sum(m.ex[k, s] ** 2 for k in range(n)) for s in m.colloc))
+
+            def over(k, s):  # (|u|/u_limit - 1)_+^2, C1 (as the shooting's squared excess)
+                x = m.u[k, s] * (1.0 / ul[k])
+                return pyo.Expr_if(IF=x > 1.0, THEN=(x - 1.0) ** 2, ELSE=pyo.Expr_if(IF=x < -1.0, THEN=(x + 1.0) ** 2,
+                                                                                     ELSE=0.0))
+
+            m.excess = pyo.Expression(expr=sum(sw_[s] * sum(over(k, s) for k in range(n)) for s in m.colloc))
             tq_cost = tq_cost + self.limit_weight * m.excess
 
         # the plant copies
@@ -421,13 +423,6 @@ class RobustCollocationProblem:
         initialise_elastic(m, rec, fam.t0, T, self.u_max if self.torque_weight > 0 else None)
         spts = np.array(sorted(m.s))
         wpts = np.array(sorted(m.w))
-        if self.with_limit and rec is not None and rec.ok:
-            ul = self.shooting.u_limit
-            u = np.asarray(rec.desired(fam.t0 + T * spts).u_ff, float)
-            ex = np.maximum(np.abs(u) / ul[None, :] - 1.0, 0.0)
-            for r_, s in enumerate(spts):
-                for k in range(n):
-                    m.ex[k, s].set_value(float(ex[r_, k]))
         tip_d = pm.tip_deflection(pm.static_equilibrium(fam.thetaf))
         for p, sim in enumerate(guess.sims):
             if sim is None or sim.status != "success":
@@ -470,8 +465,26 @@ class RobustCollocationProblem:
         return m
 
     # -- solve --------------------------------------------------------------------
-    def _retry_guess(self, guess: "_Guess") -> "_Guess":
-        return self._guess(np.zeros((self.family.n, self.family.m)))  # from the quintic
+    def _solve_with_retry(self, guess: "_Guess"):
+        """Solve from ``guess`` with zero initial multipliers; on failure (and ``retry``) once more from the same
+        guess with Ipopt's least-squares multiplier estimate (the better outcome is kept).  Returns
+        (model, outcome, build s, solve s, attempts)."""
+        o = self.options
+        tries = [ipopt_options(o)]
+        if o.retry and "constr_mult_init_max" not in (self._user_ipopt or {}):
+            tries.append({**tries[0], "constr_mult_init_max": 1e3})
+        best, tb, ts = None, 0.0, 0.0
+        for i, opts in enumerate(tries):
+            t0 = time.perf_counter()
+            m = self.build_feasible(guess)
+            t1 = time.perf_counter()
+            out = solve(m, solver=o.solver, options=opts, tee=o.tee)
+            tb, ts = tb + (t1 - t0), ts + (time.perf_counter() - t1)
+            if best is None or out.ok or (not best[1].ok and best[1].status not in ("optimal", "max_iterations")):
+                best = (m, out)
+            if out.ok:
+                break
+        return best[0], best[1], tb, ts, i + 1
 
     def solve(self, init=None) -> RobustCollocationResult:
         """From ``init`` (a B or a result with ``B``; default the nominal optimal plan) solve with Ipopt,
@@ -482,7 +495,7 @@ class RobustCollocationProblem:
         guess = self._guess(B0)
         J_start = self.shooting.cost(B0)  # memoised: the runs of the guess
         t_start = time.perf_counter() - start
-        m, out, tb, ts, attempts = solve_with_retry(self.build_feasible, self.options, guess, self._retry_guess)
+        m, out, tb, ts, attempts = self._solve_with_retry(guess)
         fam = self.family
         B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
         per = np.array([float(pyo.value(m.J[p])) for p in m.Pk])

@@ -88,16 +88,18 @@ def residual(loop: ClosedLoop, model: ArmModel, pert: Perturbation):
 
 
 def collocation_section(model: ArmModel, tf: float, nfe: int, opts: SimulationOptions, shooting_J=None,
-                        shooting_s=None) -> dict:
+                        shooting_s=None, m: int = 5, ens: Ensemble | None = None, u_limit_ratio: float | None = 1.4,
+                        max_iter: int = 200) -> dict:
     """The robust problem at ``tf`` by multi-scenario collocation: timings, the gap, the sampled objective."""
-    ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
+    if ens is None:
+        ens = Ensemble.from_ranges({"m_tip_scale": [1.0, 1.2], "EI_scale": [0.8, 1.0]}, "corners")
     t0, c0 = time.perf_counter(), time.process_time()
-    prob = RobustCollocationProblem(model, TH0, THF, tf, 5, ens, STIFF, window=1.0, statistic="mean",
-                                    u_limit_ratio=1.4, nfe=nfe)
+    prob = RobustCollocationProblem(model, TH0, THF, tf, m, ens, STIFF, window=1.0, statistic="mean",
+                                    u_limit_ratio=u_limit_ratio, nfe=nfe, max_iter=max_iter)
     r = prob.solve()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    sampled = RobustPlanProblem(model, TH0, THF, tf, 5, ens, STIFF, replace(opts, t_after=1.0), statistic="mean",
-                                stride=5, u_limit_ratio=1.4)
+    sampled = RobustPlanProblem(model, TH0, THF, tf, m, ens, STIFF, replace(opts, t_after=1.0), statistic="mean",
+                                stride=5, u_limit_ratio=u_limit_ratio)
     sampled.u_limit = prob.shooting.u_limit  # the same bound (1.4x the start plan's peaks)
     J_sampled = sampled.cost(r.B)
     out = {"tf": tf, "plants": ens.size, "nfe": r.nfe, "window_nfe": r.window_nfe, "ncp": r.ncp, "status": r.status,

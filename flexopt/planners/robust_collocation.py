@@ -83,12 +83,6 @@ torque integrals are direct interpolatory quadratures on the collocation points
 (:func:`quadrature_weights`), not quadrature states: with a state dr/dw =
 |e|^2 the objective is linear in r, the curvature only comes with the
 multipliers and the first steps leave the feasible set by orders of magnitude.
-A proximal term ``prox_weight |beta - beta_start|^2`` (default 1e-6, on the
-objective scaled to 1 at the start) makes the reduced Hessian definite: at an
-optimum some Eq. (15) directions barely move the window residual, the KKT
-matrix turns singular and Ipopt's inertia correction stalls (measured, one
-mode per link, five plants, m = 5: the objective settles in 7 iterations and
-Ipopt then loops in restoration phases).  ``J_robust`` excludes the term.
 Neither start is always right: from the quintic (a large residual) zero
 multipliers end in a restoration failure where the estimate converges (22
 iterations, one exact plant).  So on failure the solve is retried once from
@@ -196,8 +190,6 @@ class RobustCollocationProblem:
         Output period (s) of the continuous closed loops (start guess, re-evaluation).
     sim_rtol, sim_atol : float
         Their integration tolerances.
-    prox_weight : float
-        Weight of the proximal term |beta - beta_start|^2 added to the scaled objective (module docstring).
     **options
         :func:`~flexopt.planners.collocation.collocation_options` (nfe, ncp, scheme, solver, tol,
         max_iter, ipopt_options, retry, rtol, atol, tee).
@@ -207,7 +199,7 @@ class RobustCollocationProblem:
                  statistic: str = "mean", feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None,
                  u_limit=None, u_limit_ratio: float | None = None, limit_weight: float = 1e3,
                  window_nfe: int | None = None, eval_period: float = 1e-3, sim_rtol: float = 1e-8,
-                 sim_atol: float = 1e-10, prox_weight: float = 1e-6, **options):
+                 sim_atol: float = 1e-10, **options):
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
                               " or ".join(STATISTICS))
@@ -217,9 +209,6 @@ class RobustCollocationProblem:
                               " or ".join(COLLOCATED_STATISTICS))
         if not (float(window) > 0):
             raise OptionError("window", f"window must be > 0 s, got {window!r}", "a duration > 0 (s)")
-        if not (float(prox_weight) >= 0):
-            raise OptionError("prox_weight", f"prox_weight must be >= 0, got {prox_weight!r}", "a weight >= 0")
-        self.prox_weight = float(prox_weight)
         self.model = model
         self.family = PolynomialFamily(theta0, thetaf, tf, m)
         self.ensemble = ensemble
@@ -422,10 +411,8 @@ class RobustCollocationProblem:
         m.stat = pyo.Expression(expr=stat)
         m.total = pyo.Expression(expr=cost)
         self._initialise(m, guess)
-        b0 = {(k, j): float(beta0[k, j]) for k in range(n) for j in range(fam.m)}
-        m.prox = pyo.Expression(expr=sum((m.beta[k, j] - b0[k, j]) ** 2 for k in range(n) for j in range(fam.m)))
         m.scale = max(float(pyo.value(m.total)), 1e-9)
-        m.cost = pyo.Objective(expr=cost * (1.0 / m.scale) + self.prox_weight * m.prox)
+        m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
 
     def _initialise(self, m, guess: "_Guess") -> None:
@@ -472,7 +459,7 @@ class RobustCollocationProblem:
         if out.ok:  # rescale the objective at the feasible start
             m.scale = max(float(pyo.value(m.total)), 1e-9)
             m.del_component(m.cost)
-            m.cost = pyo.Objective(expr=m.total * (1.0 / m.scale) + self.prox_weight * m.prox)
+            m.cost = pyo.Objective(expr=m.total * (1.0 / m.scale))
         m.square_outcome = out
         m.square_seconds = time.perf_counter() - t0
         return m

@@ -25,20 +25,16 @@ from ..errors import Issue
 from ..specs import EnsembleKeys, GainDesignKeys, NonNeg, Pos, float_list
 from .base import PlannerSpec, PlanProblem, register_planner
 
-__all__ = ["RobustPlanner"]
+__all__ = ["RobustKeys", "RobustPlanner", "ROBUST_PROBLEM_KEYS"]
+
+#: the keys that make the robust problem (a cross-check partner must declare the same)
+ROBUST_PROBLEM_KEYS = ("m", "ranges", "rule", "order", "statistic", "feedforward", "Kp", "Kd", "window",
+                       "torque_weight", "u_max", "u_limit", "u_limit_ratio")
 
 
-@register_planner(role="method")
-class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
-    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting).
+class RobustKeys(PlannerSpec, EnsembleKeys):
+    """The keys of the robust problem (ensemble, statistic, closed loop, torque terms), shared by its solvers."""
 
-    ``gains = "design"``: the closed loop's gains are first chosen for the start plan by
-    :func:`~flexopt.planners.robust.design_gains` (``Kp`` the base, ``kp_scales``,
-    ``kd_fractions``, ``joint_tol``); run the plan with a ``kind = "designed"``
-    controller of the same keys.
-    """
-
-    kind: Literal["robust"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
     statistic: Literal[STATISTICS] = "mean"
     feedforward: Literal["nominal", "mean"] = "nominal"
@@ -46,22 +42,14 @@ class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
     Kp: Any = None
     Kd: Any = None
     """The closed loop's joint gains (default: the paper's 13, 10 and 0.2, 0.2)."""
-    gains: Literal["given", "design"] = "given"
-    """The closed loop's gains: Kp, Kd as given, or designed on the ensemble for the start plan."""
-    sample_period: Pos = 0.002
     window: Pos = 1.0
     """Residual window after t_f (s) of the objective."""
-    joint_weight: NonNeg = 0.0
-    """Weight of the mean-square joint error (mrad^2) against the tip's (mm^2) over the window."""
-    refresh: Annotated[int, Field(ge=1, le=100)] = 4
-    """Forward-difference Jacobian every ``refresh``-th iterate, Broyden updates between."""
     torque_weight: NonNeg = 0.0
     u_max: Any = None
     u_limit: Any = None
     """Soft bound on the feedforward torques (N m per joint)."""
     u_limit_ratio: Pos | None = None
     """Instead of u_limit: the bound as a factor on the method's (the start plan's) peak feedforward torques."""
-    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
 
     @field_validator("Kp", "Kd", mode="before")
     @classmethod
@@ -78,6 +66,49 @@ class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
         paper = ConstantGain.paper()
         return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
                             np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
+
+    def desired_source(self, model, trajectory, rtol: float, atol: float):
+        """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
+        if self.feedforward == "mean":
+            model = self.ensemble().mean_plant().plant(model)
+        return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
+
+    def robust_issues(self, n: int) -> list[Issue]:
+        """The ensemble's rules (ranges, rule) and the vector lengths against n."""
+        issues = self.ensemble_issues()
+        for key in ("Kp", "Kd", "u_max", "u_limit"):
+            v = getattr(self, key)
+            if v is not None and len(v) != n:
+                issues.append(Issue(key, f"has {len(v)} entries but the arm has {n} joints", v, f"{n} values"))
+        if self.torque_weight > 0 and self.u_max is None:
+            issues.append(Issue("u_max", "torque_weight > 0 needs u_max", None, f"{n} positive torques (N m)"))
+        return issues
+
+    def check(self, study, n: int, ne: int) -> list[Issue]:
+        """The ensemble's rules (ranges, rule) and the vector lengths against n."""
+        return self.robust_issues(n)
+
+
+@register_planner(role="method")
+class RobustPlanner(RobustKeys, GainDesignKeys):
+    """Eq. (15) minimising the mean or worst closed-loop residual over an ensemble of plants (shooting).
+
+    ``gains = "design"``: the closed loop's gains are first chosen for the start plan by
+    :func:`~flexopt.planners.robust.design_gains` (``Kp`` the base, ``kp_scales``,
+    ``kd_fractions``, ``joint_tol``); run the plan with a ``kind = "designed"``
+    controller of the same keys.
+    """
+
+    kind: Literal["robust"]
+    gains: Literal["given", "design"] = "given"
+    """The closed loop's gains: Kp, Kd as given, or designed on the ensemble for the start plan."""
+    sample_period: Pos = 0.002
+    """The sampled closed loop of the objective (s)."""
+    joint_weight: NonNeg = 0.0
+    """Weight of the mean-square joint error (mrad^2) against the tip's (mm^2) over the window."""
+    refresh: Annotated[int, Field(ge=1, le=100)] = 4
+    """Forward-difference Jacobian every ``refresh``-th iterate, Broyden updates between."""
+    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
 
     def problem(self, p: PlanProblem) -> RobustPlanProblem:
         """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
@@ -96,23 +127,7 @@ class RobustPlanner(PlannerSpec, EnsembleKeys, GainDesignKeys):
             res = replace(res, design_signature=self.design_signature(self.gain().Kp, self.window))
         return res
 
-    def desired_source(self, model, trajectory, rtol: float, atol: float):
-        """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
-        if self.feedforward == "mean":
-            model = self.ensemble().mean_plant().plant(model)
-        return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
-
     def cost_hint(self, n: int, ne: int) -> float:
         """Closed loops of the search, in recursions (orders tasks only)."""
         return 1.0 + 60.0 * n * self.m + 50.0 * self.maxiter * (n * self.m + 1) * 3
 
-    def check(self, study, n: int, ne: int) -> list[Issue]:
-        """The ensemble's rules (ranges, rule) and the vector lengths against n."""
-        issues = self.ensemble_issues()
-        for key in ("Kp", "Kd", "u_max", "u_limit"):
-            v = getattr(self, key)
-            if v is not None and len(v) != n:
-                issues.append(Issue(key, f"has {len(v)} entries but the arm has {n} joints", v, f"{n} values"))
-        if self.torque_weight > 0 and self.u_max is None:
-            issues.append(Issue("u_max", "torque_weight > 0 needs u_max", None, f"{n} positive torques (N m)"))
-        return issues

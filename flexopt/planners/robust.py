@@ -172,9 +172,9 @@ class RobustPlanResult(PlannerResult):
     ``n_fd_jacobians`` / ``n_secant_updates`` count the search's Jacobians
     (:class:`SecantJacobian`); ``Kp``, ``Kd`` are the closed loop's gains and
     ``gain_status`` "given", or a :data:`GAIN_DESIGN_STATUSES` value when
-    :func:`design_gains` chose them at the start plan ("redesign_differs":
-    designed again on the final plan, as a ``designed`` controller does, it
-    picks other gains).
+    :func:`design_gains` chose them at the start plan (:meth:`planned_gain`
+    carries them to the runs: a ``designed`` controller of the same keys uses
+    them instead of designing anew on the final plan).
     """
 
     B: np.ndarray = None
@@ -467,14 +467,14 @@ class RobustPlanProblem:
             B0 = self.shooting.solve(method="least-squares", target=start_target_ratio * q).B
             self.n_recursions += self.shooting.n_recursions
         t_start = time.perf_counter() - start
-        if self.gain_design is not None:  # robustness-aware Eq. (13) gains for the start plan, then the plan for them
+        if self.gain_design is not None or self.u_limit_ratio is not None:  # the start plan's recursion, once
             rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
+        if self.gain_design is not None:  # robustness-aware Eq. (13) gains for the start plan, then the plan for them
             self.design = design_gains(self.model, rec0, self.ensemble, self.options, base=self.gain,
                                        **self.gain_design)
             self.gain = self.design.gain
             self._memo.clear()
         if self.u_limit_ratio is not None:
-            rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
             peak = np.max(np.abs(np.asarray(rec0.desired(self._tq_t).u_ff, float)), axis=0)
             self.u_limit = self.u_limit_ratio * np.maximum(peak, 1e-9)
             self._memo.clear()
@@ -520,15 +520,7 @@ class RobustPlanProblem:
             B, message = np.asarray(B0, float), message + " (kept the start: no improvement)"
         rec, ok, _, _ = self._runs(B)
         tip_rms, joint_rms = self.per_plant_rms(B)
-        gain_status = "given"
-        if self.design is not None:  # what a ``designed`` controller picks for the final plan
-            gain_status = self.design.status
-            if ok and self.design.status == "designed":
-                again = design_gains(self.model, rec, self.ensemble, self.options, base=self.design.base,
-                                     **self.gain_design)
-                same = (again.status == "designed" and np.allclose(again.gain.Kp, self.gain.Kp)
-                        and np.allclose(again.gain.Kd, self.gain.Kd))
-                gain_status = "designed" if same else "redesign_differs"
+        gain_status = "given" if self.design is None else self.design.status
         eQ, edQ = rec.elastic_error if rec.ok else (np.full(self.model.ne, np.nan),) * 2
         J14 = initial_elastic_cost(eQ, edQ, np.eye(self.model.ne), np.eye(self.model.ne)) if rec.ok else float("nan")
         if not ok:
@@ -551,9 +543,8 @@ DESIGN_KD_FRACTIONS = (0.1, 0.25, 0.5, 0.9)
 DESIGN_JOINT_TOL = 0.02
 """Default joint tolerance (rad) of :func:`design_gains`."""
 
-GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain", "redesign_differs")
-"""Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept);
-and of a robust plan's gains designed again on the final plan: other gains than those it was shaped for."""
+GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain")
+"""Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept)."""
 
 
 @dataclass(frozen=True)

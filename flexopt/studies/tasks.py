@@ -150,8 +150,9 @@ def plan_record(result) -> dict:
         if k not in out and (v is None or _scalar(v)):
             out[k] = v
     planned = getattr(result, "planned_gain", None)
-    if callable(planned) and planned() is not None:
-        out["planned_gain"] = planned()  # the gains a plan was shaped for (a robust plan with designed gains)
+    planned = planned() if callable(planned) else None
+    if planned is not None:
+        out["planned_gain"] = planned  # the gains a plan was shaped for (a robust plan with designed gains)
     return out
 
 

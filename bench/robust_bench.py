@@ -154,6 +154,13 @@ def collocation_section(model: ArmModel, tf: float, nfe: int, opts: SimulationOp
     return out
 
 
+COLLOCATION_CASES = {  # keyword arguments of collocation_section
+    "study": lambda: {},
+    "agreement": lambda: {"m": 2, "ens": Ensemble.from_ranges({"EI_scale": [0.9, 1.0]}, "corners", center=False),
+                          "u_limit_ratio": None},
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
@@ -165,7 +172,16 @@ def main() -> None:
     ap.add_argument("--skip-robust", action="store_true", help="the adaptive remedy only")
     ap.add_argument("--collocation", action="store_true", help="also the multi-scenario collocation at t_f = 3 s")
     ap.add_argument("--collocation-nfe", type=int, default=30, help="its finite elements on the motion")
+    ap.add_argument("--collocation-case", choices=tuple(COLLOCATION_CASES), default="study",
+                    help="study: robust.toml's problem (5 plants, m = 5, the 1.4x torque bound; Ipopt does not "
+                         "finish); agreement: 2 plants EI x {0.9, 1.0}, m = 2, no torque bound")
+    ap.add_argument("--collocation-only", action="store_true", help="only the collocation section (then its JSON)")
     args = ap.parse_args()
+    if args.collocation_only:
+        res = collocation_section(MODEL, 3.0, args.collocation_nfe, SimulationOptions(),
+                                  **COLLOCATION_CASES[args.collocation_case]())
+        print(json.dumps({"collocation": {"case": args.collocation_case, **res}}))
+        return
     model = MODEL
     opts = SimulationOptions()
     Ts = opts.sample_period
@@ -300,7 +316,9 @@ def main() -> None:
             robust_cpu_s[key] = best["cpu"]
     if args.collocation:
         # (the shooting variants above use a 2 s window: their objectives are not this 1 s one)
-        out["collocation"] = collocation_section(model, 3.0, args.collocation_nfe, opts)
+        out["collocation"] = {"case": args.collocation_case,
+                              **collocation_section(model, 3.0, args.collocation_nfe, opts,
+                                                    **COLLOCATION_CASES[args.collocation_case]())}
     out["identified_rel_err"] = float(np.max(rel_errs))
     out["robust_plan_s"] = robust_plan_s.get("3", max(robust_plan_s.values(), default=None))
     out["robust_plan_cpu_s"] = robust_cpu_s.get("3", max(robust_cpu_s.values(), default=None))

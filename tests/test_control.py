@@ -319,17 +319,33 @@ def test_sampled_schedule_tends_to_continuous_and_flags_slow_sampling(model, slo
     assert np.all(slow_zoh.abscissa > -slow_zoh.sigma)
 
 
-def test_recursion_along_a_constant_trajectory_stays_at_the_equilibrium():
-    """Under gravity, Theta_d constant: Eq. (11) from (Q_eq, 0) stays at (Q_eq, 0), so |e|^2 = 0 and u_ff = h_r."""
+@pytest.mark.parametrize("rtol, atol", [(1e-8, 1e-10), (1e-10, 1e-12)])
+def test_recursion_along_a_constant_trajectory_stays_at_the_equilibrium(rtol, atol):
+    """Under gravity, Theta_d constant: Eq. (11) from (Q_eq, 0) stays at (Q_eq, 0), so |e|^2 = 0 and u_ff = h_r.
+
+    The bounds come from the integrator, not from one machine.  DOP853's error control keeps each step's
+    error in the RMS norm over the 2 n_e states below 1, so a component of Q may be off by up to
+    sqrt(2 n_e) (atol + rtol max|Q|) (= 2.4e-9 at the default tolerances).  A Q error delta in the fastest
+    locked mode (omega_max = 395 rad/s here) swings the elastic velocity by omega_max delta: so Q' may
+    reach omega_max times Q's bound (about 1e-6), although Q itself stays within 1e-9, and Q'' and
+    u_ff - h_r = M_re Q'' (Eq. 10) omega_max^2 times it.  The bounds scale with the tolerance (the
+    second case).
+    """
     model = ArmModel(table1_vertical())
     th = np.array([0.4, -0.3])
-    rec = backward_recursion(model, quintic(th, th, 2.0))
+    rec = backward_recursion(model, quintic(th, th, 2.0), rtol=rtol, atol=atol)
     assert rec.ok
     Q_eq = model.static_equilibrium(th)
     t = np.linspace(0.0, 2.0, 21)
     d = rec.desired(t)
     assert np.abs(Q_eq).max() > 1e-3  # it does sag
-    np.testing.assert_allclose(d.Q, np.tile(Q_eq, (t.size, 1)), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(d.dQ, 0.0, atol=1e-8)
-    assert rec.e2 < 1e-16
-    np.testing.assert_allclose(d.u_ff, np.tile(model.rest_torque(th), (t.size, 1)), rtol=1e-8)
+    tol_Q = np.sqrt(2 * model.ne) * (atol + rtol * np.abs(Q_eq).max())
+    omega_max = model.locked_frequencies(th).max()
+    np.testing.assert_allclose(d.Q, np.tile(Q_eq, (t.size, 1)), rtol=0, atol=tol_Q)
+    np.testing.assert_allclose(d.dQ, 0.0, rtol=0, atol=omega_max * tol_Q)
+    assert rec.e2 <= (1.0 + omega_max**2) * tol_Q**2 * model.ne
+    # Eq. (11) turns that Q error into Q'' ~ omega_max^2 delta, and Eq. (10) into u_ff - h_r = M_re Q''
+    np.testing.assert_allclose(d.ddQ, 0.0, rtol=0, atol=omega_max**2 * tol_Q)
+    M_re = model.mass_matrix(np.concatenate([th, Q_eq]))[:model.n, model.n:]
+    u_tol = np.abs(M_re).sum(axis=1) * omega_max**2 * tol_Q
+    np.testing.assert_array_less(np.abs(d.u_ff - model.rest_torque(th)), np.tile(u_tol, (t.size, 1)))

@@ -20,7 +20,7 @@ from scipy.integrate import solve_ivp
 
 from flexopt.model import layout, symbolic, tape
 from flexopt.model.dynamics import ArmModel
-from flexopt.model.links import Actuator, Arm, Link, table1, three_link
+from flexopt.model.links import Actuator, Arm, Link, table1, table1_vertical, three_link
 
 RNG = np.random.default_rng(1234)
 
@@ -456,3 +456,29 @@ def test_with_rigidity_equals_a_fresh_model(arm_fixture, request):
     assert fast.mode_shapes[0].omega[0] == pytest.approx(base.mode_shapes[0].omega[0] * math.sqrt(scales[0]))
     with pytest.raises(ValueError, match="only in the links' EI"):
         base.with_rigidity(base.arm.perturbed(m_tip_scale=1.1))
+
+
+def test_vertical_preset_sags_as_the_closed_form_cantilever():
+    """table1_vertical at the horizontal: each link's tip sag against the Euler-Bernoulli cantilever.
+
+    Link 1 carries its own weight (q L^4 / 8 EI), the point load of its tip mass, link 2 and link 2's
+    tip (P L^3 / 3 EI) and the moment of link 2's weight and tip about link 1's tip (M L^2 / 2 EI);
+    link 2 its own weight and its tip mass.  Two clamped modes per link converge to the static
+    solution to well under 1 %; the docstring quotes these figures (2.89 % and 0.93 %).
+    """
+    arm = table1_vertical(2)
+    model = ArmModel(arm)
+    l1, l2 = arm.links
+    g = arm.gravity
+    w = -model.tip_deflection(model.static_equilibrium(np.zeros(2)))  # sag is downward (negative)
+    m2 = l2.rho * l2.length
+    P = (l1.m_tip + m2 + l2.m_tip) * g
+    M = (0.5 * m2 + l2.m_tip) * l2.length * g
+    w1 = l1.rho * g * l1.length**4 / (8 * l1.EI) + P * l1.length**3 / (3 * l1.EI) + M * l1.length**2 / (2 * l1.EI)
+    w2 = l2.rho * g * l2.length**4 / (8 * l2.EI) + l2.m_tip * g * l2.length**3 / (3 * l2.EI)
+    np.testing.assert_allclose(w, [w1, w2], rtol=5e-3)
+    # without the moment of link 2's weight, link 1's sag would be off by far more than the modal error
+    w1_no_moment = w1 - M * l1.length**2 / (2 * l1.EI)
+    assert abs(w[0] - w1_no_moment) > 10 * abs(w[0] - w1)
+    doc = " ".join(table1_vertical.__doc__.split())
+    assert f"{100 * w[0] / l1.length:.2f} % and {100 * w[1] / l2.length:.2f} %" in doc  # the docstring quotes the model

@@ -268,8 +268,10 @@ def table1_vertical(modes: int | tuple[int, ...] = 2) -> Arm:
     those links would sag by some 0.6 m, far outside a small-deflection model,
     so this preset keeps the lengths, widths, tip loads and hubs of Table 1 and
     thickens the strips to 10 and 4 mm: rho = 6.75 / 2.83 kg/m, EI = 1505 /
-    101 N m^2, and the static sag at the horizontal is about 2.7 % and 1 % of
-    the link lengths.
+    101 N m^2, and the static sag at the horizontal is 2.89 % and 0.93 % of
+    the link lengths (the closed-form cantilever: link 1 under its own weight,
+    the tip loads, link 2's weight and that weight's moment about link 1's tip;
+    checked by ``tests/test_model.py``).
     """
     t1 = table1()
     l1, l2 = t1.links

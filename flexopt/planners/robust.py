@@ -58,6 +58,18 @@ __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "Ensemble", "R
            "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
            "design_gains"]
 
+START_RTOL, START_ATOL = 1e-11, 1e-13
+"""Recursion tolerances of the start plan's Gauss-Newton (its plan is then known to ~1e-4 of the
+acceleration scale; at 1e-8 the noise floor moved it by ~1e-2)."""
+
+PROX_WEIGHT = 1e-2
+"""Default proximal weight of :meth:`RobustPlanProblem.solve` (mm^2 per unit of |beta - beta_0| / accel_scale)."""
+
+ROBUST_DIFF_STEP = 1e-4
+"""Forward-difference step of the robust Jacobian in units of accel_scale.  The closed loops run at
+rtol 1e-8: a 1e-6 step left a ~1 % error in the Jacobian from the integrator alone, enough to move the
+Gauss-Newton path, and so the plan, from one machine's arithmetic to another's."""
+
 ENSEMBLE_RULES = ("corners", "gauss-hermite")
 """How the plants of an ensemble are placed in the declared ranges."""
 
@@ -174,7 +186,10 @@ class RobustPlanResult(PlannerResult):
     ``gain_status`` "given", or a :data:`GAIN_DESIGN_STATUSES` value when
     :func:`design_gains` chose them at the start plan (:meth:`planned_gain`
     carries them to the runs: a ``designed`` controller of the same keys uses
-    them instead of designing anew on the final plan).
+    them instead of designing anew on the final plan).  ``status`` "converged"
+    means the search met its own convergence test; "max_iterations" that it
+    was cut at its budget (``success`` is then False: the plan depends on
+    where it was cut, so its figures are not reproducible).
     """
 
     B: np.ndarray = None
@@ -196,6 +211,8 @@ class RobustPlanResult(PlannerResult):
     Kd: np.ndarray = None
     gain_status: str = "given"
     design_signature: str = ""
+    start_status: str = "given"
+    """Status of the start plan's search (:meth:`RobustPlanProblem.start_plan`), "given" for a given B0."""
 
     def planned_gain(self) -> dict | None:
         """The designed gains the plan was shaped for (Kp, Kd, the design's signature), None for given gains."""
@@ -453,19 +470,45 @@ class RobustPlanProblem:
         return ((k + self.stride - 1) // self.stride) * self.model.n * (1 + (self._sqrt_jw > 0))
 
     # -- solve ---------------------------------------------------------------
-    def solve(self, B0=None, maxiter: int = 20, start_target_ratio: float = 1e-6, refresh: int = 4
-              ) -> RobustPlanResult:
-        """From B0 (default: the nominal optimal plan, Eq. 16 by least squares) minimise the statistic.
+    def start_plan(self):
+        """The nominal optimal plan the search starts from: Eq. (16) by minimum-norm Gauss-Newton.
 
-        The Jacobian is a forward difference refreshed every ``refresh``-th call
-        and a Broyden secant update between (:class:`SecantJacobian`;
-        ``refresh = 1``: forward differences at every iterate).
+        The J = 0 plan closest to the quintic (:meth:`OptimalPlanProblem.solve`, method
+        "gauss-newton"), its recursions at :data:`START_RTOL` / :data:`START_ATOL`: a plan
+        defined by the problem, not by where a search stopped, so the robust plan starts from
+        the same point on every machine.
+        """
+        prob = OptimalPlanProblem(self.plan_model, self.family.theta0, self.family.thetaf, self.family.tf,
+                                  self.family.m, rtol=START_RTOL, atol=START_ATOL)
+        plan = prob.solve(method="gauss-newton")
+        self.n_recursions += prob.n_recursions
+        return plan
+
+    def solve(self, B0=None, maxiter: int = 400, refresh: int = 4, ftol: float = 1e-6,
+              diff_step: float | None = None, prox_weight: float = PROX_WEIGHT) -> RobustPlanResult:
+        """From B0 (default: :meth:`start_plan`) minimise the statistic, to convergence.
+
+        The Jacobian is a forward difference with step ``diff_step`` x accel_scale
+        (default :data:`ROBUST_DIFF_STEP`) refreshed every ``refresh``-th call and a
+        Broyden secant update between (:class:`SecantJacobian`; ``refresh = 1``:
+        forward differences at every iterate); a stop on a secant Jacobian is
+        re-checked from a fresh one.  "mean": the trust-region Gauss-Newton stops on
+        its own tests (relative decrease ``ftol``, step 1e-8, gradient 1e-10);
+        ``prox_weight`` (mm^2 per unit of |beta - beta_0| / accel_scale squared) adds the
+        proximal term prox_weight |beta - beta_0|^2 / accel_scale^2 to the "mean" objective: the
+        closed-loop residual has long, nearly flat valleys in B, along which an unregularised search
+        stops wherever its tests happen to fire (measured at t_f = 5 s: the same J_R within 0.7 %,
+        the nominal residual 6 % apart between two arithmetics); the term makes the optimum a point,
+        the same on every machine, at a cost of a fraction of a per cent of J_R (``J_robust`` is
+        reported without it).  ``maxiter`` evaluations of the residuals at most, else the status is
+        "max_iterations" (a plan that depends on where the search was cut:
+        reported, and ``success`` False).
         """
         start = time.perf_counter()
+        start_status = "given"
         if B0 is None:
-            q = self.shooting.quintic.J_tilde
-            B0 = self.shooting.solve(method="least-squares", target=start_target_ratio * q).B
-            self.n_recursions += self.shooting.n_recursions
+            plan0 = self.start_plan()
+            B0, start_status = plan0.B, plan0.status
         t_start = time.perf_counter() - start
         if self.gain_design is not None or self.u_limit_ratio is not None:  # the start plan's recursion, once
             rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
@@ -482,15 +525,19 @@ class RobustPlanProblem:
         beta0 = C.to_beta(B0).ravel()
         J0 = self.per_plant_rms(B0)[0]
         s0 = self.cost(B0)
-        h = 1e-6 * C.accel_scale
+        h = (ROBUST_DIFF_STEP if diff_step is None else float(diff_step)) * C.accel_scale
         status, message = "failed", ""
         if self.statistic == "mean":
-            fun = lambda b: self.residuals(C.to_B(b))  # noqa: E731
+            w_prox = np.sqrt(2.0 * float(prox_weight)) / C.accel_scale
+
+            def fun(b):  # the statistic's residuals, then the proximal term's
+                return np.concatenate([self.residuals(C.to_B(b)), w_prox * (np.asarray(b) - beta0)])
+
             jac = SecantJacobian(fun, h, refresh)
             beta, iters = beta0, 0
             while True:  # a stop on a secant Jacobian is re-checked with a fresh forward difference
                 r = so.least_squares(fun, beta, jac=jac, method="trf", x_scale=C.accel_scale, xtol=1e-8,
-                                     ftol=1e-6, gtol=1e-10, max_nfev=max(1, int(maxiter) - iters))
+                                     ftol=float(ftol), gtol=1e-10, max_nfev=max(1, int(maxiter) - iters))
                 iters += int(r.nfev)
                 improved = float(r.cost) < (1.0 - 1e-6) * 0.5 * float(fun(beta) @ fun(beta))
                 beta = r.x
@@ -532,7 +579,7 @@ class RobustPlanProblem:
             per_plant_start_mm=J0, per_plant_joint_mrad=joint_rms, joint_weight=self.joint_weight, n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
             start_seconds=t_start, m=self.family.m, n_fd_jacobians=jac.n_fd, n_secant_updates=jac.n_secant,
             Kp=np.asarray(self.gain.Kp, float), Kd=np.asarray(self.gain.Kd, float),
-            gain_status=gain_status)
+            gain_status=gain_status, start_status=start_status)
 
 
 # ----------------------------------------------------------------------------- robustness-aware PD design

@@ -23,7 +23,11 @@ free); ``"l-bfgs-b"`` and ``"slsqp"`` (finite-difference gradients, ``n_free + 1
 recursions each); ``"least-squares"`` (beyond the paper: J~ is half a sum of
 squares -- the weighted initial elastic state and the quadrature samples of
 the torque term -- so a Gauss-Newton trust region with a finite-difference
-Jacobian, :func:`scipy.optimize.least_squares`, applies).
+Jacobian, :func:`scipy.optimize.least_squares`, applies); ``"gauss-newton"``
+(minimum-norm Gauss-Newton steps from the start, run to convergence: on the
+manifold of J = 0 plans it lands near the one closest to the quintic, a plan
+that does not depend on the machine's arithmetic; the robust planner starts
+from it).
 
 Constraint penalties
 --------------------
@@ -56,7 +60,16 @@ from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torq
 
 __all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
 
-METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares")
+METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares", "gauss-newton")
+
+GN_DIFF_STEP = 1e-6
+"""Forward-difference step of the least-squares Jacobian, in units of accel_scale."""
+GN_CENTRAL_STEP = 1e-4
+"""Central-difference step of the Gauss-Newton Jacobian, in units of accel_scale."""
+GN_XTOL = 1e-6
+"""Gauss-Newton converges when a full step is below this many accel_scale ..."""
+GN_NOISE_XTOL = 1e-3
+"""... or below this many and no longer shrinking (the noise floor of the recursion's tolerance)."""
 
 
 @dataclass(frozen=True)
@@ -367,8 +380,10 @@ class OptimalPlanProblem:
             if method == "nelder-mead":
                 status, message = self._nelder_mead(f, x0, maxiter, fatol, xatol, initial_step, callback,
                                                     restarts, state)
+            elif method == "gauss-newton":
+                status, message = self._gauss_newton(res, x0, maxiter, callback, last)
             elif method == "least-squares":
-                fd = _forward_jacobian(res, 1e-6 * self.accel_scale, last)
+                fd = _forward_jacobian(res, GN_DIFF_STEP * self.accel_scale, last)
 
                 def jac(x):  # one Jacobian per trust-region iteration
                     callback()
@@ -393,6 +408,59 @@ class OptimalPlanProblem:
         except _TargetReached:
             status, message = "target_reached", f"J~ <= target {target:g}"
         return self._result(state, method, status, message, time.perf_counter() - start, self.n_recursions - n0)
+
+    def _gauss_newton(self, res, x0, maxiter, callback, last):
+        """Minimum-norm Gauss-Newton from x0: the plan of least |beta - beta_0| among those of least J~.
+
+        Each step solves the linearised problem r(x) + J (x' - x) = 0 for the x' closest to x0,
+        x' = x0 + J^+ (J (x - x0) - r(x)), with a fresh central-difference J (step
+        :data:`GN_CENTRAL_STEP` x accel_scale).  Its fixed points are the KKT points of
+        min |x - x0|^2 s.t. J~ stationary: with more coefficients than residuals (m n > 2 n_e, no
+        torque term) the J = 0 set is a manifold, and the answer is its point closest to the start (to
+        the quintic by default) -- unique, a smooth function of the data, so the plan does not depend
+        on the last bits of the arithmetic (a trust-region search stopped at a target lands anywhere on
+        the manifold).  Converged when a step is below :data:`GN_XTOL` x accel_scale, or below
+        :data:`GN_NOISE_XTOL` x accel_scale and no longer shrinking (quadratic convergence has reached the
+        noise floor of the recursion's tolerance: the plan is then known to that step); ``maxiter``
+        (default 50) steps at most, else "max_iterations".  A step that multiplies 1/2 |r|^2 by more
+        than 100 is halved (never needed from the quintic on the Table-1 arm).
+        """
+        scale = self.accel_scale
+        h = GN_CENTRAL_STEP * scale
+
+        def fd(x):  # central differences: truncation O(h^2), noise O(noise / h)
+            cols = []
+            for i in range(x.size):
+                e = np.zeros_like(x)
+                e[i] = h
+                cols.append((res(x + e) - res(x - e)) / (2 * h))
+            return np.stack(cols, axis=1)
+
+        x0 = np.array(x0, float)
+        x = x0.copy()
+        r = res(x)
+        F = 0.5 * float(r @ r)
+        budget = 50 if maxiter is None else int(maxiter)
+        prev = np.inf
+        for k in range(budget):
+            jac = fd(x)
+            callback()
+            dx = x0 + np.linalg.lstsq(jac, jac @ (x - x0) - r, rcond=None)[0] - x
+            for _ in range(8):
+                rn = res(x + dx)
+                Fn = 0.5 * float(rn @ rn)
+                if Fn <= 100.0 * F + 1e-300:
+                    break
+                dx = 0.5 * dx
+            step = float(np.linalg.norm(dx))
+            x, r, F = x + dx, rn, Fn
+            if step <= GN_XTOL * scale:
+                return "converged", f"Gauss-Newton: step {step / scale:.1e} x accel_scale ({k + 1} steps)"
+            if step <= GN_NOISE_XTOL * scale and step >= 0.5 * prev:
+                return "converged", (f"Gauss-Newton: at the noise floor of the recursion (step {step / scale:.1e} x "
+                                     f"accel_scale stopped shrinking, {k + 1} steps)")
+            prev = step
+        return "max_iterations", f"Gauss-Newton: {budget} steps without convergence"
 
     def _nelder_mead(self, f, x0, maxiter, fatol, xatol, step, callback, restarts, state):
         """Adaptive Nelder-Mead from the best point, restarted while a restart still improves J~."""

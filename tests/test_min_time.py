@@ -196,6 +196,27 @@ def test_min_time_collocation_beats_the_polynomial_and_is_verified(arm1, limits,
     assert ref.steps[-1].accepted and ref.nfe == ref.steps[-1].nfe and "LEGENDRE" in ref.mesh
 
 
+def test_multistart_reaches_one_answer_and_bounds_it(arm1, limits):
+    """Every start minimises the same objective; the verified optima agree (one answer), the best is returned,
+    and no rest-to-rest motion within the limits exists 1 % below it (the free-trajectory bound)."""
+    from flexopt.planners.min_time import DEFAULT_STARTS, multistart_min_time
+
+    ref = multistart_min_time(lambda nfe: MinTimeProblem(arm1, TH0, THF, limits, tf_bounds=(1.0, 6.0), tf_guess=3.0,
+                                                         nfe=nfe), nfe=10, max_nfe=20)
+    r = ref.result
+    assert [s.label for s in r.starts] == list(DEFAULT_STARTS)
+    verified = [s for s in r.starts if s.verified]
+    assert r.verified and len(verified) >= 2
+    best = min(verified, key=lambda s: s.objective)
+    assert r.tf == pytest.approx(best.tf, rel=1e-12) and r.objective == pytest.approx(best.objective, rel=1e-12)
+    # one answer: the starts' verified t_f agree within the 1 % the bound resolves
+    assert r.start_spread <= 0.01, r.starts
+    lb = r.lower_bound
+    assert lb.bounded and lb.tf < r.tf and r.tf_min_lower_bound == pytest.approx(0.99 * r.tf)
+    T, J, within, _ = lb.tried[0]
+    assert T == pytest.approx(lb.tf) and not (J <= lb.J_tol and within)  # no motion found at the bound
+
+
 # ----------------------------------------------------------------------------- the study layer
 STUDY = """
 name = "min-time-tiny"
@@ -244,6 +265,9 @@ def test_study_min_time_within_the_limits_section(tmp_path):
     row = mt.iloc[0]
     assert row["status"] == "optimal" and bool(row["verified"]), row.to_dict()
     assert 1.0 < row["tf_min_s"] < 3.5 and bool(row["constraints_satisfied"])
+    # the multi-start: every default start is listed, and the bound sits just below the answer
+    assert row["n_starts"] == 3 and row["starts"].count(" s ") == 3
+    assert row["tf_min_lower_bound_s"] == pytest.approx(0.99 * row["tf_min_s"], rel=1e-9)
     # the [limits] torque is the constraint the planner met (activity <= 1 on the fine grid), and something binds
     assert row["activity_torque_1"] <= 1 + 5e-3 and abs(row["peak_torque_1"]) <= 25.0 * (1 + 5e-3)
     assert row["binding_activity"] > 0.98 and isinstance(row["binding_constraint"], str)

@@ -33,7 +33,8 @@ the torque rate with ``ds tf``); the quadrature.  Objective
 
     tf / tf_ref + smoothness_weight * R,   R = int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum_k D_k^2),
 
-with ``tf_ref`` the warm start's duration.  R is measured in normalised time
+with ``tf_ref`` the problem's ``tf_guess`` (a constant of the problem, not of the start: every start
+then minimises the same objective, and :func:`multistart_min_time` can compare their optima).  R is measured in normalised time
 (R = 1 for the quintic whatever t_f), so a time-scaled copy of a motion has
 the same R.  The smoothness term still trades against time: near t_f,min
 the limits force jerkier motions (R of a few hundred), and a smaller weight
@@ -86,7 +87,7 @@ and ``verified`` says whether the independent re-run vouches for the plan.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyomo.dae as dae
@@ -120,6 +121,7 @@ from .constraints import (
     constraint_multipliers,
 )
 from .cost import initial_elastic_cost
+from .mesh import refine_mesh
 from .free_trajectory import (
     FreeTrajectoryProblem,
     add_joint_kinematics,
@@ -144,6 +146,12 @@ __all__ = [
     "PolynomialMinTimeResult",
     "BISECTION_OUTCOMES",
     "polynomial_min_time",
+    "StartOutcome",
+    "TfLowerBound",
+    "DEFAULT_STARTS",
+    "start_plan",
+    "multistart_min_time",
+    "tf_lower_bound",
     "rest_to_rest_error",
 ]
 
@@ -198,6 +206,22 @@ class MinTimeResult(PlannerResult):
     Q: np.ndarray = field(repr=False)
     method: str = "min-time-collocation"
     solution: dict | None = field(default=None, repr=False)
+    starts: tuple = ()
+    """:class:`StartOutcome` of every start of :func:`multistart_min_time` (empty for a single solve)."""
+    lower_bound: "TfLowerBound | None" = None
+    """The free-trajectory lower bound of :func:`tf_lower_bound` (None when not computed)."""
+
+    @property
+    def tf_min_lower_bound(self) -> float:
+        """The lower bound on t_f,min (s; NaN when none was established)."""
+        lb = self.lower_bound
+        return float(lb.tf) if lb is not None and lb.bounded else float("nan")
+
+    @property
+    def start_spread(self) -> float:
+        """(largest - least) verified t_f over the starts, relative to the least (NaN with < 2 verified starts)."""
+        v = [st.tf for st in self.starts if st.verified]
+        return (max(v) - min(v)) / min(v) if len(v) >= 2 else float("nan")
 
     @property
     def verified(self) -> bool:
@@ -207,7 +231,11 @@ class MinTimeResult(PlannerResult):
 
     def record(self) -> dict:
         """Scalars for the study tables: t_f,min, the verdict, the mesh, the fine-grid check's summary."""
-        out = {"tf_min": self.tf, "verified": self.verified, "mesh": f"{self.nfe} x {self.ncp} {self.scheme}"}
+        out = {"tf_min": self.tf, "verified": self.verified, "mesh": f"{self.nfe} x {self.ncp} {self.scheme}",
+               "tf_min_lower_bound": self.tf_min_lower_bound, "n_starts": len(self.starts),
+               "start_spread": self.start_spread,
+               "starts": "; ".join(f"{st.label} {st.tf:.4f} s {st.status}{' verified' if st.verified else ''}"
+                                   for st in self.starts)}
         out.update(super().record())
         return out
 
@@ -307,6 +335,11 @@ class MinTimeProblem:
         self._jerk_norm = 720.0 * max(float(D @ D), 1e-12)
 
     @property
+    def tf_ref(self) -> float:
+        """t_ref of the objective t_f / t_ref + eps R (s): ``tf_guess``, whatever the start."""
+        return self.tf_guess
+
+    @property
     def with_u(self) -> bool:
         """True when the Eq. (10) torques are variables (a torque or torque-rate limit)."""
         return self.constraints.needs_torque
@@ -385,8 +418,10 @@ class MinTimeProblem:
         initialise_elastic(m, rec, rec.t0, rec.tf - rec.t0)
         initialise_quadrature(m, "r", pts, np.sum(jerk_s**2, axis=1) / self._jerk_norm)
         load_snapshot(m, matching_snapshot(init, o, T0, model))  # same mesh: the solved values themselves
-        m.scale = T0  # objective = (tf + eps T0 R) / T0
-        m.cost = pyo.Objective(expr=m.tf * (1.0 / T0) + self.smoothness_weight * m.r[m.s_last])
+        # objective = (tf + eps t_ref R) / t_ref with t_ref = tf_guess: a constant of the PROBLEM, not of the
+        # start (with the start's duration every start minimised another objective, and reached another t_f)
+        m.scale = self.tf_ref
+        m.cost = pyo.Objective(expr=m.tf * (1.0 / self.tf_ref) + self.smoothness_weight * m.r[m.s_last])
         return m
 
     # -- solve ------------------------------------------------------------------
@@ -465,6 +500,111 @@ def plan_min_time(model, theta0, thetaf, constraints: PathConstraints | None = N
                   **kw) -> MinTimeResult:
     """One-line minimum-time solve: ``MinTimeProblem(model, theta0, thetaf, constraints, **kw).solve(init)``."""
     return MinTimeProblem(model, theta0, thetaf, constraints, **kw).solve(init)
+
+
+# ----------------------------------------------------------------------------- one answer: multi-start and a bound
+@dataclass(frozen=True)
+class StartOutcome:
+    """One start of :func:`multistart_min_time`: what it started from and where its mesh refinement ended."""
+
+    label: str
+    tf: float
+    objective: float
+    status: str
+    verified: bool
+    mesh: str
+    seconds: float
+
+
+DEFAULT_STARTS = ("fixed-tf", "eq15", "fixed-tf-short")
+"""The starts of :func:`multistart_min_time`: the fixed-t_f free-trajectory optimum at ``tf_guess`` (the single
+solve's start), the Eq. (15) plan of least |B| with J = 0 at ``tf_guess`` (minimum-norm Gauss-Newton, m = 5),
+and the fixed-t_f optimum at 0.8 ``tf_guess`` (moved up x ``guess_growth`` while infeasible)."""
+
+
+def start_plan(problem: MinTimeProblem, label: str):
+    """The initial plan named ``label`` (one of :data:`DEFAULT_STARTS`) for a minimum-time problem."""
+    if label == "fixed-tf":
+        return problem.warm_start()[0]
+    if label == "fixed-tf-short":
+        return problem.warm_start(max(0.8 * problem.tf_guess, problem.tf_bounds[0]))[0]
+    if label == "eq15":
+        return OptimalPlanProblem(problem.model, problem.theta0, problem.thetaf, problem.tf_guess, 5,
+                                  rtol=problem.options.rtol).solve(method="gauss-newton")
+    raise ValueError(f"unknown start {label!r}; known: {DEFAULT_STARTS}")
+
+
+@dataclass(frozen=True)
+class TfLowerBound:
+    """The free-trajectory lower bound on t_f,min (:func:`tf_lower_bound`).
+
+    At a duration just below t_f,min the fixed-t_f free-trajectory problem with the same limits as hard
+    constraints (:class:`~flexopt.planners.free_trajectory.FreeTrajectoryProblem`, min J + eps R, eps
+    small) is solved from the min-time plan time-scaled to it; ``tried`` holds (t_f, J by the re-run,
+    fine-grid check passed, status).  ``tf`` is that duration when the least J within the limits stayed
+    above ``J_tol`` (no rest-to-rest motion found: ``bounded``); when a rest-to-rest motion within the
+    limits WAS found there, ``bounded`` is False and ``shorter_found`` holds its duration (the
+    minimum-time answer was a local one).  The bound is numerical: the NLP's optimum is local and the
+    mesh is finite, so it is evidence, not a certificate.
+    """
+
+    tf: float
+    bounded: bool
+    shorter_found: float
+    J_tol: float
+    tried: tuple
+    seconds: float
+
+
+def tf_lower_bound(problem: MinTimeProblem, result: MinTimeResult, fraction: float = 0.99,
+                   jerk_weight: float = 1e-6) -> TfLowerBound:
+    """Test t_f = fraction x t_f,min for a rest-to-rest motion within the limits (see :class:`TfLowerBound`).
+
+    None found: t_f,min is within (1 - fraction) of the least duration the problem admits near this
+    plan (the gap).  One found: the answer was a local one (``shorter_found``).
+    """
+    t0 = time.perf_counter()
+    T = float(fraction) * float(result.tf)
+    prob = FreeTrajectoryProblem(problem.model, problem.theta0, problem.thetaf, T, constraints=problem.constraints,
+                                 jerk_weight=jerk_weight, **dict(problem.options))
+    res = prob.solve(result)
+    chk = res.constraints
+    ok_limits = chk is None or chk.satisfied
+    J = float(res.J_recursion)
+    found = bool(res.success and J <= problem.J_tol and ok_limits)
+    return TfLowerBound(float("nan") if found else T, not found, T if found else float("nan"), problem.J_tol,
+                        ((T, J, bool(ok_limits), res.status),), time.perf_counter() - t0)
+
+
+def multistart_min_time(make_problem, starts=DEFAULT_STARTS, nfe: int = 20, max_nfe: int = 80,
+                        J_tol: float = DEFAULT_J_TOL, lower_bound: bool = True, on_start=None):
+    """t_f,min from several starts (:data:`DEFAULT_STARTS`), each mesh-refined; the best verified one, with a bound.
+
+    Every start minimises the same objective (t_f / tf_ref + eps R, ``tf_ref`` a constant of the
+    problem), so their optima compare: the answer is the verified result of least objective, and
+    ``result.starts`` lists every start's (:class:`StartOutcome`), so that a reader sees whether they
+    agree (``start_spread``).  With ``lower_bound``, :func:`tf_lower_bound` tests t_f just below the
+    answer (``result.lower_bound``).  Returns the :class:`~flexopt.planners.mesh.MeshRefinement` of the
+    best start, its ``result`` carrying ``starts`` and ``lower_bound``.
+    """
+    base = make_problem(int(nfe))
+    outcomes, refs = [], []
+    for label in starts:
+        t = time.perf_counter()
+        init = start_plan(base, label)
+        ref = refine_mesh(make_problem, nfe=int(nfe), max_nfe=int(max_nfe), J_tol=J_tol, init=init)
+        r = ref.result
+        outcomes.append(StartOutcome(label, float(r.tf), float(r.objective), r.status, bool(r.verified), ref.mesh,
+                                     time.perf_counter() - t))
+        refs.append(ref)
+        if on_start is not None:
+            on_start(outcomes[-1])
+    order = sorted(range(len(refs)), key=lambda i: (not outcomes[i].verified, outcomes[i].objective))
+    best = refs[order[0]]
+    res = replace(best.result, starts=tuple(outcomes))
+    if lower_bound and res.verified:
+        res = replace(res, lower_bound=tf_lower_bound(make_problem(best.nfe), res))
+    return replace(best, result=res)
 
 
 # ----------------------------------------------------------------------------- polynomial cross-check

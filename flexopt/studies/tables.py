@@ -147,7 +147,8 @@ def plans_table(plans: list) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-_MT_COLUMNS = ["planner", "method", "tf_s", "status", "verified", "tf_min_s", "tf_infeasible_s", "binding_constraint",
+_MT_COLUMNS = ["planner", "method", "tf_s", "status", "verified", "tf_min_s", "tf_min_lower_bound_s", "n_starts",
+               "start_spread", "starts", "tf_infeasible_s", "binding_constraint",
                "binding_activity", "binding_multiplier", "constraints_satisfied", "worst_violation", "J", "mesh",
                "iterations", "warning_codes", "plan_seconds"]
 
@@ -156,6 +157,9 @@ def min_time_table(plans: list) -> pd.DataFrame:
     """One row per plan with a ``tf_min`` (the ``min_time`` planners): the t_f,min table of the report.
 
     ``tf_s`` is the entry's t_f (the warm start, or the top of the bisection bracket), ``tf_min_s`` the result;
+    ``tf_min_lower_bound_s`` the free-trajectory bound (collocation: no rest-to-rest motion within the limits
+    was found at that t_f, just below t_f,min; NaN when none was established); ``n_starts``, ``starts``,
+    ``start_spread`` the multi-start (every start's t_f and status; the relative spread of the verified ones);
     ``tf_infeasible_s`` the largest t_f found infeasible (bisection); ``activity_<kind>_<i>`` (1 = on the
     limit) and ``peak_<kind>_<i>`` come from the fine-grid check.
     """
@@ -166,7 +170,8 @@ def min_time_table(plans: list) -> pd.DataFrame:
             continue
         row = {"planner": j.meta["planner"], "method": r["method"], "tf_s": j.meta["tf"],
                "status": r["solver_status"] or r["status"], "verified": r["verified"], "tf_min_s": r["tf_min"],
-               "tf_infeasible_s": r["tf_infeasible"], "binding_constraint": r["binding_constraint"],
+               "tf_min_lower_bound_s": r["tf_min_lower_bound"], "n_starts": r["n_starts"],
+               "start_spread": r["start_spread"], "starts": r["starts"], "tf_infeasible_s": r["tf_infeasible"], "binding_constraint": r["binding_constraint"],
                "binding_activity": r["binding_activity"], "binding_multiplier": r["binding_multiplier"],
                "constraints_satisfied": r["constraints_satisfied"], "worst_violation": r["worst_violation"],
                "J": r["J"], "mesh": r["mesh"], "iterations": r["iterations"],

@@ -20,6 +20,7 @@ from typing import Annotated, ClassVar, Literal
 from pydantic import Field, model_validator
 
 from ...planners.collocation import SCHEMES
+from ...planners.min_time import DEFAULT_STARTS
 from ...planners.result import PlannerResult
 from ..specs import Pos
 from .base import PlannerSpec, PlanProblem, register_planner
@@ -55,6 +56,12 @@ class MinTimePlanner(PlannerSpec, LimitsKeys):
     """Polynomial: width of the final bisection bracket (s)."""
     J_tol: Pos = 1e-6
     """Rest-to-rest tolerance of the re-run (J of Eq. 14 by backward recursion)."""
+    starts: list[Literal[DEFAULT_STARTS]] = Field(default_factory=lambda: list(DEFAULT_STARTS), min_length=1)
+    """Collocation: the starts of the multi-start (each mesh-refined; the verified optimum of least objective is
+    the answer, every start's t_f is in mintime.csv): ``fixed-tf`` (the fixed-t_f optimum at the entry's tf),
+    ``eq15`` (the Eq. 15 plan with J = 0 closest to the quintic at tf), ``fixed-tf-short`` (at 0.8 tf)."""
+    lower_bound: bool = True
+    """Collocation: test t_f 1 % below the answer for a rest-to-rest motion within the limits (the bound)."""
 
     @model_validator(mode="after")
     def _bounds(self):
@@ -74,7 +81,7 @@ class MinTimePlanner(PlannerSpec, LimitsKeys):
                                        tf_bracket=(float(self.tf_lower), float(problem.tf)), tf_tol=float(self.tf_tol),
                                        J_tol=float(self.J_tol), rtol=problem.rtol, atol=problem.atol)
         from ...planners.mesh import refine_mesh
-        from ...planners.min_time import MinTimeProblem
+        from ...planners.min_time import MinTimeProblem, multistart_min_time
 
         guess = min(max(float(problem.tf), float(self.tf_lower)), float(self.tf_upper))
         opts = {"ncp": int(self.ncp), "rtol": problem.rtol, "atol": problem.atol}
@@ -87,13 +94,16 @@ class MinTimePlanner(PlannerSpec, LimitsKeys):
                                   smoothness_weight=float(self.smoothness_weight), J_tol=float(self.J_tol),
                                   nfe=nfe, **opts)
 
-        return refine_mesh(make, nfe=int(self.nfe), max_nfe=int(self.max_nfe), J_tol=float(self.J_tol)).result
+        if len(self.starts) == 1 and not self.lower_bound:
+            return refine_mesh(make, nfe=int(self.nfe), max_nfe=int(self.max_nfe), J_tol=float(self.J_tol)).result
+        return multistart_min_time(make, starts=tuple(self.starts), nfe=int(self.nfe), max_nfe=int(self.max_nfe),
+                                   J_tol=float(self.J_tol), lower_bound=self.lower_bound).result
 
     def cost_hint(self, n: int, ne: int) -> float:
         """Several NLPs (warm start, continuation, refinement) or ~8 bisection searches."""
         if self.method == "polynomial":
             return 8 * (1.0 + 10.0 * n * self.m)
-        return 80.0 * self.nfe * self.ncp / 3
+        return 80.0 * self.nfe * self.ncp / 3 * (len(self.starts) + self.lower_bound)
 
     def check(self, study, n: int, ne: int):
         """The limit keys against the arm."""

@@ -53,7 +53,8 @@ from .cost import initial_elastic_cost, torque_quadrature, torque_scale
 from .result import PlannerResult
 from .shooting import OptimalPlanProblem
 
-__all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "Ensemble", "RobustPlanProblem",
+__all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "PROX_WEIGHT", "START_RTOL", "START_ATOL",
+           "ROBUST_DIFF_STEP", "Ensemble", "RobustPlanProblem",
            "RobustPlanResult", "SecantJacobian", "GAIN_DESIGN_STATUSES", "DESIGN_KP_SCALES",
            "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
            "design_gains"]

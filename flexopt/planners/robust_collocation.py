@@ -254,10 +254,10 @@ class RobustCollocationProblem:
 
     # -- start ------------------------------------------------------------------
     def start_plan(self, init=None) -> np.ndarray:
-        """B of the start: ``init``'s B (array or result) or the nominal optimal plan (Eq. 16, least squares)."""
+        """B of the start: ``init``'s B (array or result) or the shooting planner's start (the J = 0 plan closest to
+        the quintic, :meth:`~flexopt.planners.robust.RobustPlanProblem.start_plan`): both solvers start alike."""
         if init is None:
-            sh = self.shooting.shooting
-            return np.asarray(sh.solve(method="least-squares", target=1e-6 * sh.quintic.J_tilde).B, float)
+            return np.asarray(self.shooting.start_plan().B, float)
         B = getattr(init, "B", init)
         return np.asarray(B, float).reshape(self.family.n, self.family.m)
 

@@ -18,7 +18,7 @@ from pydantic import Field, field_validator
 
 from ...control.feedback import ConstantGain
 from ...diagnostics import OptionError
-from ...planners.robust import STATISTICS, RobustPlanProblem, RobustPlanResult
+from ...planners.robust import PROX_WEIGHT, STATISTICS, RobustPlanProblem, RobustPlanResult
 from ...simulation.baselines import desired_source
 from ...simulation.closed_loop import SimulationOptions
 from ..errors import Issue
@@ -108,7 +108,12 @@ class RobustPlanner(RobustKeys, GainDesignKeys):
     """Weight of the mean-square joint error (mrad^2) against the tip's (mm^2) over the window."""
     refresh: Annotated[int, Field(ge=1, le=100)] = 4
     """Forward-difference Jacobian every ``refresh``-th iterate, Broyden updates between."""
-    maxiter: Annotated[int, Field(ge=1, le=1000)] = 8
+    maxiter: Annotated[int, Field(ge=1, le=2000)] = 400
+    """Evaluations of the ensemble's closed loops at most: the search runs to its convergence test; a plan cut
+    at this budget has status ``max_iterations`` (a ``not_converged`` warning in plans.csv and the report)."""
+    prox_weight: NonNeg = PROX_WEIGHT
+    """Proximal weight of the search (mm^2 per unit of |beta - beta_0| / accel_scale squared; see
+    :meth:`flexopt.planners.robust.RobustPlanProblem.solve`): the optimum is a point, the same on every machine."""
 
     def problem(self, p: PlanProblem) -> RobustPlanProblem:
         """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
@@ -122,12 +127,12 @@ class RobustPlanner(RobustKeys, GainDesignKeys):
 
     def plan(self, problem: PlanProblem) -> RobustPlanResult:
         """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""
-        res = self.problem(problem).solve(maxiter=self.maxiter, refresh=self.refresh)
+        res = self.problem(problem).solve(maxiter=self.maxiter, refresh=self.refresh, prox_weight=self.prox_weight)
         if self.gains == "design":  # what a ``designed`` controller of the same keys recognises
             res = replace(res, design_signature=self.design_signature(self.gain().Kp, self.window))
         return res
 
     def cost_hint(self, n: int, ne: int) -> float:
         """Closed loops of the search, in recursions (orders tasks only)."""
-        return 1.0 + 60.0 * n * self.m + 50.0 * self.maxiter * (n * self.m + 1) * 3
+        return 1.0 + 60.0 * n * self.m + 50.0 * min(self.maxiter, 150) * (n * self.m + 1) * 3
 

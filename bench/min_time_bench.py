@@ -11,8 +11,9 @@ Table-1 arm, two clamped modes per link, Theta (0, 0) -> (pi/2, pi/2), the limit
 Prints
   1. the paper's plan at 3 s against these limits (the baseline: it leaves the validity limit);
   2. t_f,min of the Eq. (15) polynomial planner (m = 5) by bisection, feasibility on the fine grid;
-  3. t_f,min of the collocation (free t_f, free joint motion), warm-started from the polynomial plan at its
-     t_f,min, with mesh refinement until the re-run is rest-to-rest (J <= 1e-6) and inside every limit;
+  3. t_f,min of the collocation (free t_f, free joint motion), the problem of studies/min_time.toml from every
+     start of multistart_min_time, each with mesh refinement until the re-run is rest-to-rest (J <= 1e-6) and
+     inside every limit, and the free-trajectory bound 1 % below the answer;
   4. the closed loop of the min-time plan (paper gains, 2 ms ZOH) on the nominal and the disturbed plant;
   5. the binding constraint with its Ipopt multiplier (dt_f / d limit).
 Absolute times depend on the machine (the lead re-runs this on a quiet one); the ratios are taken in the
@@ -36,8 +37,8 @@ from flexopt.planners import (
     PathConstraints,
     check_constraints,
     polynomial_min_time,
-    refine_mesh,
 )
+from flexopt.planners.min_time import multistart_min_time
 from flexopt.simulation import Perturbation, SimulationOptions, simulate
 
 TH0 = np.zeros(2)
@@ -88,8 +89,9 @@ def section_polynomial(model):
 
 
 def section_collocation(model, poly):
-    print("\n== 3. collocation, free t_f over s in [0, 1] (car_example pattern), free joint motion, "
-          "warm start: the polynomial plan at its t_f,min; mesh refinement on the re-run")
+    print("\n== 3. collocation, free t_f over s in [0, 1] (car_example pattern), free joint motion: the problem of "
+          "studies/min_time.toml (t_ref = tf_guess = 3.5 s, bounds [1, 8] s), every start of multistart_min_time "
+          "mesh-refined (40 -> 80), the best verified one, and the free-trajectory bound 1 % below it")
     print(f"{'nfe':>5}{'ncp':>5}{'status':>16}{'t_f':>9}{'|dt_f|':>9}{'J re-run':>11}{'worst viol':>12}{'ok':>5}{'s':>8}")
 
     def show(st):
@@ -97,11 +99,23 @@ def section_collocation(model, poly):
               f"{st.worst_violation:12.2e}{str(st.accepted):>5}{st.seconds:8.1f}", flush=True)
 
     t, c = time.perf_counter(), cpu_seconds()
-    ref = refine_mesh(lambda nfe: MinTimeProblem(model, TH0, THF, LIMITS, tf_bounds=(1.0, 8.0), nfe=nfe),
-                      nfe=40, max_nfe=80, init=poly.plan, on_step=show)
+    ref = multistart_min_time(lambda nfe: MinTimeProblem(model, TH0, THF, LIMITS, tf_bounds=(1.0, 8.0), tf_guess=3.5,
+                                                         nfe=nfe), nfe=40, max_nfe=80,
+                              on_start=lambda st: print(f"  start {st.label:<15} t_f {st.tf:.4f} s  {st.status:<14} "
+                                                        f"verified {st.verified}  mesh {st.mesh}  {st.seconds:.0f} s",
+                                                        flush=True))
     total = time.perf_counter() - t
     total_cpu = cpu_seconds() - c
     r = ref.result
+    for st in ref.steps:
+        show(st)
+    lb = r.lower_bound
+    if lb is not None:
+        T, J, within, status = lb.tried[0]
+        print(f"  free-trajectory bound: at t_f = {T:.4f} s (1 % below) the least J within the limits is {J:.2e} "
+              f"({status}, limits {'met' if within else 'not met'}): "
+              + (f"no rest-to-rest motion, t_f,min is within 1 % of the least duration" if lb.bounded
+                 else f"a shorter motion exists (the answer was local)") + f" ({lb.seconds:.0f} s)")
     print(f"  mesh used: {ref.mesh}; converged: {ref.converged}; t_f,min (collocation) = {r.tf:.4f} s; "
           f"re-run J = {r.J_recursion:.2e}; fine grid: {fmt_check(r.constraints)}")
     print(f"  last mesh: build {r.build_seconds:.1f} s + solve {r.solve_seconds:.1f} s, {r.iterations} Ipopt iterations; "
@@ -150,7 +164,10 @@ def main():
           f"bisection {poly_s:.1f} s wall / {poly_cpu:.1f} s CPU: ratio {coll_s / poly_s:.2f} "
           f"(wall above CPU means a shared machine)")
     print(json.dumps({
-        "tf_min_collocation": r.tf, "tf_min_polynomial": poly.tf, "tf_gap": poly.tf - r.tf,
+        "tf_min_collocation": r.tf, "tf_min_lower_bound": r.tf_min_lower_bound,
+        "starts": [dict(label=st.label, tf=st.tf, status=st.status, verified=st.verified, mesh=st.mesh)
+                   for st in r.starts], "start_spread": r.start_spread,
+        "tf_min_polynomial": poly.tf, "tf_gap": poly.tf - r.tf,
         "tf_polynomial_infeasible": poly.tf_infeasible, "collocation_verified": bool(r.verified),
         "collocation_s": round(coll_s, 2), "collocation_cpu_s": round(coll_cpu, 2),
         "collocation_last_mesh_s": round(col_last_s, 2), "polynomial_cpu_s": round(poly_cpu, 2),

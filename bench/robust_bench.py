@@ -30,7 +30,8 @@ Remedies:
   corners + centre of m_tip x [1.0, 1.2], EI x [0.8, 1.0] in a 2 s window, the
   feedforward torque softly bounded by 1.4x the method's peak; shooting over
   Eq. (15) (m = 5) from the method's plan, Gauss-Newton with a forward-difference
-  Jacobian every 3rd iterate and Broyden updates between, ROBUST_ITER evaluations.
+  Jacobian every 3rd iterate and Broyden updates between, to convergence (at most ROBUST_ITER evaluations),
+  from the J = 0 plan closest to the quintic, with the default proximal term.
   Variants: [kd04] the Kd = 0.4 controller, tip only; [designed] (the remedy) the
   gains designed on the ensemble for the start plan and the joint error in the
   objective (1 mrad ~ 1 mm), the feedforward on the nominal model; the same with
@@ -164,7 +165,8 @@ COLLOCATION_CASES = {  # keyword arguments of collocation_section
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="re-plans of the adaptive remedy")
-    ap.add_argument("--robust-iter", type=int, default=25, help="Gauss-Newton evaluations of the robust plan")
+    ap.add_argument("--robust-iter", type=int, default=400,
+                    help="Gauss-Newton evaluations of the robust plan at most (it runs to its convergence test)")
     ap.add_argument("--mc", type=int, default=40, help="Monte Carlo plants")
     ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
     ap.add_argument("--replan-torque-weight", type=float, default=0.0,

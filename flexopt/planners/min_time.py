@@ -134,7 +134,7 @@ from .free_trajectory import (
     joint_values,
 )
 from .result import PlannerResult
-from .shooting import OptimalPlanProblem, PlanResult
+from .shooting import GN_ATOL, GN_RTOL, OptimalPlanProblem, PlanResult
 from .warm import load_snapshot, matching_snapshot, same_model, solution_snapshot
 
 __all__ = [
@@ -530,7 +530,7 @@ def start_plan(problem: MinTimeProblem, label: str):
         return problem.warm_start(max(0.8 * problem.tf_guess, problem.tf_bounds[0]))[0]
     if label == "eq15":
         return OptimalPlanProblem(problem.model, problem.theta0, problem.thetaf, problem.tf_guess, 5,
-                                  rtol=problem.options.rtol).solve(method="gauss-newton")
+                                  rtol=GN_RTOL, atol=GN_ATOL).solve(method="gauss-newton")
     raise ValueError(f"unknown start {label!r}; known: {DEFAULT_STARTS}")
 
 

@@ -51,7 +51,7 @@ from ..simulation.perturbation import Perturbation, perturbed_model
 from ..simulation.prepared import ClosedLoop, TrackingError
 from .cost import initial_elastic_cost, torque_quadrature, torque_scale
 from .result import PlannerResult
-from .shooting import OptimalPlanProblem
+from .shooting import GN_ATOL, GN_RTOL, OptimalPlanProblem
 
 __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "PROX_WEIGHT", "START_RTOL", "START_ATOL",
            "ROBUST_DIFF_STEP", "Ensemble", "RobustPlanProblem",
@@ -59,9 +59,8 @@ __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "PROX_WEIGHT",
            "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
            "design_gains"]
 
-START_RTOL, START_ATOL = 1e-11, 1e-13
-"""Recursion tolerances of the start plan's Gauss-Newton (its plan is then known to ~1e-4 of the
-acceleration scale; at 1e-8 the noise floor moved it by ~1e-2)."""
+START_RTOL, START_ATOL = GN_RTOL, GN_ATOL
+"""Recursion tolerances of the start plan's Gauss-Newton (:data:`~flexopt.planners.shooting.GN_RTOL`)."""
 
 PROX_WEIGHT = 1e-2
 """Default proximal weight of :meth:`RobustPlanProblem.solve` (mm^2 per unit of |beta - beta_0| / accel_scale)."""

@@ -58,10 +58,13 @@ from .constraints import ConstraintReport, PathConstraints, check_constraints, c
 from .result import PlannerResult
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
-__all__ = ["METHODS", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
+__all__ = ["METHODS", "GN_RTOL", "GN_ATOL", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
 
 METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares", "gauss-newton")
 
+GN_RTOL, GN_ATOL = 1e-11, 1e-13
+"""Recursion tolerances for a minimum-norm Gauss-Newton plan that does not depend on the machine: at them its
+plan is known to ~1e-4 of the acceleration scale (at the default 1e-8 the noise floor moved it by ~1e-2)."""
 GN_DIFF_STEP = 1e-6
 """Forward-difference step of the least-squares Jacobian, in units of accel_scale."""
 GN_CENTRAL_STEP = 1e-4

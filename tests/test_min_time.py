@@ -95,12 +95,21 @@ def test_collocation_torque_limit_binds_and_holds_on_the_fine_grid(arm1):
     assert free.success, free.message
     peak = np.abs(free.recursion.desired(np.linspace(0, 3, 2001)).u_ff[:, 0]).max()
     pc = PathConstraints(u_max=(0.85 * peak, 5.0), deflection_ratio=None)
-    c = CollocationPlanProblem(arm1, TH0, THF, 3.0, 2, constraints=pc, **kw).solve()
+    compl = 1e-10  # Ipopt's complementarity tolerance for this solve (default compl_inf_tol 1e-4), also when acceptable
+    prob = CollocationPlanProblem(arm1, TH0, THF, 3.0, 2, constraints=pc, **kw,
+                                  ipopt_options={"compl_inf_tol": compl, "acceptable_compl_inf_tol": compl})
+    c = prob.solve()
     assert c.success, c.message
     r = c.constraints.row("torque", 0)
     assert 0.97 < r.activity and r.relative_violation < 1e-2  # on the limit, between points too
     assert r.multiplier is not None and r.multiplier > 0  # and Ipopt says it binds
-    assert c.constraints.row("torque", 1).multiplier < 1e-6 * r.multiplier
+    # link 2's limit is inactive: at Ipopt's exit |lambda_c| * slack_c <= compl for each of its 2 nfe ncp rows, and the
+    # NLP's slack >= u_max - |fine-grid peak| - 1e-2 u_max (the discretisation the row-0 check allows); the reported
+    # multiplier is the objective scale times the sum of |lambda_c|.  (Default compl_inf_tol would allow 1e6 x more.)
+    r1 = c.constraints.row("torque", 1)
+    slack = 5.0 * (1 - 1e-2) - abs(r1.peak)
+    assert slack > 1.0
+    assert r1.multiplier <= prob._scale() * 2 * c.nfe * c.ncp * compl / slack < 1e-6 * r.multiplier
     assert c.J_tilde > free.J_tilde  # a binding constraint costs
 
 

@@ -402,12 +402,18 @@ def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
     """The plant starts at its own equilibrium; with the recursion's feedforward (the gravity torque) it does not move."""
     th = np.array([0.4, -0.3])
     rec = backward_recursion(vertical, quintic(th, th, 1.0))
-    res = simulate(vertical, rec, VERTICAL_GAIN, SimulationOptions(t_after=0.5))
+    opts = SimulationOptions(t_after=0.5)
+    res = simulate(vertical, rec, VERTICAL_GAIN, opts)
     assert res.ok
     Q_eq = vertical.static_equilibrium(th)
     np.testing.assert_allclose(res.Q[0], Q_eq, rtol=0, atol=0)  # the start is the rest state, not Q = 0
-    assert np.abs(res.Q - Q_eq).max() < 1e-8 and np.abs(res.theta - th).max() < 1e-8
-    assert res.metrics.residual_peak < 1e-8  # measured from the static sag
+    # DOP853's RMS error norm over the 2N states admits per-component errors sqrt(2N)(atol + rtol |x_i|): at rest
+    # |theta| = |th| and |Q| = |Q_eq|; the residual is tip_matrix (Q - Q_eq), so at most its row sums times Q's bound
+    k = np.sqrt(2 * vertical.N)
+    tol_Q = k * (opts.atol + opts.rtol * np.abs(Q_eq).max())
+    tol_theta = k * (opts.atol + opts.rtol * np.abs(th).max())
+    assert np.abs(res.Q - Q_eq).max() < tol_Q and np.abs(res.theta - th).max() < tol_theta
+    assert res.metrics.residual_peak < np.abs(vertical.tip_matrix).sum(axis=1).max() * tol_Q  # from the static sag
     assert np.abs(res.tip[0]).max() > 1e-3  # which is there
 
 

@@ -54,7 +54,11 @@ def test_quadrature_weights_integrate_polynomials():
         pts = [s for s in sorted(m.s) if (s not in fe if scheme == "LAGRANGE-LEGENDRE" else s > 0)]
         w = quadrature_weights(m.s, pts)
         assert sum(w.values()) == pytest.approx(1.0, rel=1e-12)
-        assert sum(wi * c ** 4 for c, wi in w.items()) == pytest.approx(0.2, rel=1e-7)  # pyomo rounds the points
+        assert sum(wi * c ** 2 for c, wi in w.items()) == pytest.approx(1 / 3, rel=1e-12)  # degree ncp - 1: exact
+        # pyomo rounds the points to 6 decimals (|delta| <= 5e-7), so the rule is exact to degree ncp - 1 only; for
+        # f = c^4 the error is <= sum |w_i| |(f - p)'(x_i)| delta <= 1 * (max|f^(3)| / 3!) h^2 delta, h = 1/3
+        h, delta = 1 / 3, 5e-7
+        assert abs(sum(wi * c ** 4 for c, wi in w.items()) - 0.2) <= 24 / 6 * h ** 2 * delta
 
 
 def test_exact_model_ensemble_reaches_rest(model1):

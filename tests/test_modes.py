@@ -30,7 +30,11 @@ CASES = [
 
 
 def fe_frequencies(L, rho, EI, Mt, Jt, n_el=40, k=3):
-    """Independent check: cubic Hermite beam FE + lumped tip mass/inertia, eigh."""
+    """Independent check: cubic Hermite beam FE + lumped tip mass/inertia, eigh.
+
+    Solved as M v = (1/omega^2) K v for the k largest 1/omega^2: eigh's rounding is ~eps relative to the largest
+    eigenvalue, which is then the lowest mode's (eps (omega_k/omega_1)^2 relative for mode k), not the mesh's
+    highest omega^2 (that made the heavy-tip modes' round-off 3e-5 at n_el = 60, and BLAS-dependent)."""
     h = L / n_el
     ke = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h],
                                [6 * h, 4 * h**2, -6 * h, 2 * h**2],
@@ -49,8 +53,8 @@ def fe_frequencies(L, rho, EI, Mt, Jt, n_el=40, k=3):
     M[-2, -2] += Mt
     M[-1, -1] += Jt
     K, M = K[2:, 2:], M[2:, 2:]          # clamp w(0), w'(0)
-    w2 = eigh(K, M, eigvals_only=True, subset_by_index=[0, k - 1])
-    return np.sqrt(w2)
+    inv_w2 = eigh(M, K, eigvals_only=True, subset_by_index=[K.shape[0] - k, K.shape[0] - 1])
+    return 1.0 / np.sqrt(inv_w2[::-1])
 
 
 def tip_gram(ms):
@@ -102,7 +106,7 @@ def test_tip_loaded_roots_agree_with_fe_tightly_for_paper_links():
     for link in (LINK1, LINK2):
         ms = clamped_modes(**link, n_modes=3)
         fe = fe_frequencies(*link.values(), n_el=30)
-        # the heavy tip makes the FE eigenproblem ill-conditioned: ~1e-6 round-off, BLAS-dependent
+        # FE discretisation error O((beta h)^4), 1.8e-6 at most here (16x less per halving of h); round-off ~1e-10
         np.testing.assert_allclose(ms.omega, fe, rtol=1e-5)
         assert np.all(fe >= ms.omega * (1 - 1e-6))   # FE (conforming) is an upper bound, up to round-off
 
@@ -110,6 +114,7 @@ def test_tip_loaded_roots_agree_with_fe_tightly_for_paper_links():
 def test_no_missed_roots_many_modes():
     case = (1.0, 1.0, 1.0, 50.0, 50.0)
     ms = clamped_modes(*case, n_modes=6)
+    # FE discretisation O((beta h)^4): 2.1e-6 at mode 6 (beta h = 0.24); round-off eps (omega_6/omega_1)^2 ~ 6e-10
     np.testing.assert_allclose(ms.omega, fe_frequencies(*case, n_el=60, k=6), rtol=1e-4)
 
 

@@ -21,6 +21,8 @@ from flexopt.simulation.identification import identify, record_run, true_paramet
 from flexopt.studies import StudyError, parse_study
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 OPTS = SimulationOptions(t_after=0.5)
 

@@ -19,6 +19,8 @@ from flexopt.model.dynamics import ArmModel
 from flexopt.model.links import Arm, table1, table1_vertical
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 THF = np.array([np.pi / 2, np.pi / 2])
 
 

@@ -26,6 +26,8 @@ from flexopt.planners import (
 )
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.zeros(2)
 THF = np.full(2, np.pi / 2)
 

@@ -22,6 +22,8 @@ from flexopt.model import layout, symbolic, tape
 from flexopt.model.dynamics import ArmModel
 from flexopt.model.links import Actuator, Arm, Link, table1, three_link
 
+pytestmark = pytest.mark.numerics
+
 RNG = np.random.default_rng(1234)
 
 

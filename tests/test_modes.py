@@ -14,6 +14,8 @@ from flexopt.model.modes import (
     modes_for_link,
 )
 
+pytestmark = pytest.mark.numerics
+
 LINK1 = dict(length=1.005, rho=2.032, EI=47.25, m_tip=7.66, J_tip=0.171)
 LINK2 = dict(length=0.52, rho=0.706, EI=1.749, m_tip=0.51, J_tip=6.23e-5)
 

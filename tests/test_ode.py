@@ -22,6 +22,8 @@ from flexopt.numerics import (
     integrate,
 )
 
+pytestmark = pytest.mark.numerics
+
 OMEGA = np.array([4.0, 8.0, 70.0, 100.0])
 Y0 = np.array([1.0, -0.5, 0.01, 0.02, 0.0, 1.0, 0.5, -1.0])
 

@@ -28,6 +28,8 @@ from flexopt.model import ArmModel, table1
 from flexopt.simulation import PLANNERS, Perturbation, SimulationOptions, simulate, tf_sweep
 from flexopt.simulation.stability import check_sampled_loop
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.zeros(2)
 THF = np.array([np.pi / 2, np.pi / 2])
 OPTIONS = {

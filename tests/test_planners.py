@@ -21,6 +21,8 @@ from flexopt.planners import (
     torque_cost,
 )
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.zeros(2)
 THF = np.full(2, np.pi / 2)
 TF = 3.0

@@ -30,6 +30,8 @@ from flexopt.simulation import (
 )
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.array([0.3, -0.2])
 THF = np.array([0.9, 0.4])
 OPTS = SimulationOptions(t_after=0.4)

@@ -19,6 +19,8 @@ from flexopt.simulation.robustness import (Distribution, MonteCarloResult, Plant
                                            plant_parameter, plant_row, sensitivity_grid)
 from flexopt.trajectories.shaping import design_shaper, insensitivity_band
 
+pytestmark = pytest.mark.numerics
+
 
 # ----------------------------------------------------------------------------- bands
 def test_sampled_band_rules():

@@ -33,6 +33,8 @@ from flexopt.simulation.closed_loop import velocity_estimate
 from flexopt.simulation.stability import check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.array([0.3, -0.2])
 THF = np.array([0.9, 0.4])
 

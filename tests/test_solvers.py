@@ -6,6 +6,8 @@ import math
 
 import pytest
 
+pytestmark = pytest.mark.numerics
+
 pyo = pytest.importorskip("pyomo.environ")
 dae = pytest.importorskip("pyomo.dae")
 

@@ -25,6 +25,8 @@ from flexopt.trajectories import (
     zvd_shaper,
 )
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.array([0.3, -0.2])
 THF = np.array([1.2, 0.9])
 

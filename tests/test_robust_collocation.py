@@ -22,8 +22,6 @@ from flexopt.planners.robust_collocation import RobustCollocationProblem, quadra
 from flexopt.simulation import Perturbation
 from flexopt.studies import StudyError, parse_study
 
-pytestmark = pytest.mark.numerics
-
 TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 GAIN = ConstantGain(np.array([13.0, 10.0]), np.array([0.4, 0.4]))
 GAP_TOL = 0.03  # collocation J_robust against the shooting re-evaluation of the same B (nfe = 16 + 6, ncp = 3)
@@ -43,6 +41,7 @@ def two_plants(model1):
     return prob, prob.solve()
 
 
+@pytest.mark.numerics  # the module's Ipopt solves stay out of the numerics pass (time; identical under varied arithmetic)
 def test_quadrature_weights_integrate_polynomials():
     import pyomo.dae as dae
     import pyomo.environ as pyo

@@ -17,8 +17,6 @@ import pytest
 from flexopt.reports import render_report
 from flexopt.studies import SerialBackend, load_results, parse_study, run_study
 
-pytestmark = pytest.mark.numerics
-
 STUDY = """
 name = "three-quick"
 [arm]

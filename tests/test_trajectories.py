@@ -98,12 +98,12 @@ def test_eq15_boundary_conditions_random_B(m, free_a6):
         if not free_a6:
             np.testing.assert_array_equal(c[:, 6], 0.0)  # resolution a_6 = 0
         # rounding only: the 6x6 solve is backward stable, forward error <= cond(A_6) eps |c|; the residual of a
-        # K-term dot product is <= K eps |c| |A|^T (Higham, gamma_K), c's own rounding included
+        # K-term dot product is <= gamma_K |c| |A|^T ~ K eps |c| |A|^T (Higham), plus eps |c| |A|^T from c's rounding
         A, eps = fam.boundary_matrix(7 + m), np.finfo(float).eps
         np.testing.assert_allclose(c, fam.solve_coefficients(B), rtol=0,
                                    atol=np.linalg.cond(A[:, :6]) * eps * np.abs(c).max())
         np.testing.assert_allclose(c @ A.T, fam.boundary_values(), rtol=0,
-                                   atol=A.shape[1] * eps * (np.abs(c) @ np.abs(A).T).max())
+                                   atol=(A.shape[1] + 1) * eps * (np.abs(c) @ np.abs(A).T).max())
         traj = fam.trajectory(B)
         a, b = _ends(traj)
         np.testing.assert_allclose(a.theta, TH0, atol=1e-12)

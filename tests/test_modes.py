@@ -14,6 +14,8 @@ from flexopt.model.modes import (
     modes_for_link,
 )
 
+pytestmark = pytest.mark.numerics
+
 LINK1 = dict(length=1.005, rho=2.032, EI=47.25, m_tip=7.66, J_tip=0.171)
 LINK2 = dict(length=0.52, rho=0.706, EI=1.749, m_tip=0.51, J_tip=6.23e-5)
 
@@ -30,7 +32,11 @@ CASES = [
 
 
 def fe_frequencies(L, rho, EI, Mt, Jt, n_el=40, k=3):
-    """Independent check: cubic Hermite beam FE + lumped tip mass/inertia, eigh."""
+    """Independent check: cubic Hermite beam FE + lumped tip mass/inertia, eigh.
+
+    Solved as M v = (1/omega^2) K v for the k largest 1/omega^2: eigh's rounding is ~eps relative to the largest
+    eigenvalue, which is then the lowest mode's (eps (omega_k/omega_1)^2 relative for mode k), not the mesh's
+    highest omega^2 (that made the heavy-tip modes' round-off 3e-5 at n_el = 60, and BLAS-dependent)."""
     h = L / n_el
     ke = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h],
                                [6 * h, 4 * h**2, -6 * h, 2 * h**2],
@@ -49,8 +55,8 @@ def fe_frequencies(L, rho, EI, Mt, Jt, n_el=40, k=3):
     M[-2, -2] += Mt
     M[-1, -1] += Jt
     K, M = K[2:, 2:], M[2:, 2:]          # clamp w(0), w'(0)
-    w2 = eigh(K, M, eigvals_only=True, subset_by_index=[0, k - 1])
-    return np.sqrt(w2)
+    inv_w2 = eigh(M, K, eigvals_only=True, subset_by_index=[K.shape[0] - k, K.shape[0] - 1])
+    return 1.0 / np.sqrt(inv_w2[::-1])
 
 
 def tip_gram(ms):
@@ -68,9 +74,12 @@ def test_bare_clamped_free_roots_and_omega():
     np.testing.assert_allclose(ms.beta, ms.lam / L, rtol=1e-15)
     np.testing.assert_allclose(ms.omega, ms.lam**2 / L**2 * np.sqrt(EI / rho), rtol=1e-14)
     assert ms.n_modes == 4 and ms.coef.shape == (4, 2)
-    # higher modes: asymptotically (2j-1) pi / 2
+    # higher modes: asymptotically (2j-1) pi / 2; cos(lam) cosh(lam) = -1 puts lam at (2j-1) pi / 2 +- arcsin(1/cosh lam)
+    # exactly (1.4e-6 away at j = 5), to brentq's xtol + rtol |lam| (1e-15, 4 eps) on each side of the bracket
     ms8 = clamped_modes(1, 1, 1, n_modes=8)
-    np.testing.assert_allclose(ms8.lam[4:], (2 * np.arange(5, 9) - 1) * np.pi / 2, atol=1e-6)
+    lam = ms8.lam[4:]
+    np.testing.assert_allclose(np.abs(lam - (2 * np.arange(5, 9) - 1) * np.pi / 2), np.arcsin(1 / np.cosh(lam)), rtol=0,
+                               atol=2 * (1e-15 + 4 * np.finfo(float).eps * lam.max()))
 
 
 @pytest.mark.parametrize("lam", [0.3, 1.7, 4.0, 9.5])
@@ -99,7 +108,7 @@ def test_tip_loaded_roots_agree_with_fe_tightly_for_paper_links():
     for link in (LINK1, LINK2):
         ms = clamped_modes(**link, n_modes=3)
         fe = fe_frequencies(*link.values(), n_el=30)
-        # the heavy tip makes the FE eigenproblem ill-conditioned: ~1e-6 round-off, BLAS-dependent
+        # FE discretisation error O((beta h)^4), 1.8e-6 at most here (16x less per halving of h); round-off ~1e-10
         np.testing.assert_allclose(ms.omega, fe, rtol=1e-5)
         assert np.all(fe >= ms.omega * (1 - 1e-6))   # FE (conforming) is an upper bound, up to round-off
 
@@ -107,6 +116,7 @@ def test_tip_loaded_roots_agree_with_fe_tightly_for_paper_links():
 def test_no_missed_roots_many_modes():
     case = (1.0, 1.0, 1.0, 50.0, 50.0)
     ms = clamped_modes(*case, n_modes=6)
+    # FE discretisation O((beta h)^4): 2.1e-6 at mode 6 (beta h = 0.24); round-off eps (omega_6/omega_1)^2 ~ 6e-10
     np.testing.assert_allclose(ms.omega, fe_frequencies(*case, n_el=60, k=6), rtol=1e-4)
 
 

@@ -33,6 +33,8 @@ from flexopt.simulation.closed_loop import velocity_estimate
 from flexopt.simulation.stability import check_sampled_loop, sampled_closed_loop, sampled_loop_spectral_radius
 from flexopt.trajectories import quintic
 
+pytestmark = pytest.mark.numerics
+
 TH0 = np.array([0.3, -0.2])
 THF = np.array([0.9, 0.4])
 
@@ -401,13 +403,22 @@ def vertical():
 def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
     """The plant starts at its own equilibrium; with the recursion's feedforward (the gravity torque) it does not move."""
     th = np.array([0.4, -0.3])
-    rec = backward_recursion(vertical, quintic(th, th, 1.0))
-    res = simulate(vertical, rec, VERTICAL_GAIN, SimulationOptions(t_after=0.5))
+    # the plant is driven by the recursion's error too (u_ff from its Q_d, Q_d'): at the default rtol 1e-8 that moved
+    # it by up to 4.9e-9 in Q and 8.5e-9 in theta under other arithmetic (NUMBA_CPU_NAME=generic, OpenBLAS Prescott),
+    # 2e-10 on the host; at rtol 1e-10 its share is < 1e-11 everywhere, and the simulation's own promise bounds the rest:
+    rec = backward_recursion(vertical, quintic(th, th, 1.0), rtol=1e-10, atol=1e-12)
+    opts = SimulationOptions(t_after=0.5)
+    res = simulate(vertical, rec, VERTICAL_GAIN, opts)
     assert res.ok
     Q_eq = vertical.static_equilibrium(th)
     np.testing.assert_allclose(res.Q[0], Q_eq, rtol=0, atol=0)  # the start is the rest state, not Q = 0
-    assert np.abs(res.Q - Q_eq).max() < 1e-8 and np.abs(res.theta - th).max() < 1e-8
-    assert res.metrics.residual_peak < 1e-8  # measured from the static sag
+    # DOP853's RMS error norm over the 2N states admits per-component errors sqrt(2N)(atol + rtol |x_i|): at rest
+    # |theta| = |th| and |Q| = |Q_eq|; the residual is tip_matrix (Q - Q_eq), so at most its row sums times Q's bound
+    k = np.sqrt(2 * vertical.N)
+    tol_Q = k * (opts.atol + opts.rtol * np.abs(Q_eq).max())
+    tol_theta = k * (opts.atol + opts.rtol * np.abs(th).max())
+    assert np.abs(res.Q - Q_eq).max() < tol_Q and np.abs(res.theta - th).max() < tol_theta
+    assert res.metrics.residual_peak < np.abs(vertical.tip_matrix).sum(axis=1).max() * tol_Q  # from the static sag
     assert np.abs(res.tip[0]).max() > 1e-3  # which is there
 
 

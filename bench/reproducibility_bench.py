@@ -44,7 +44,6 @@ import numpy as np  # noqa: E402
 
 TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 TARGETS = {"robust_rel_spread": 0.05, "tf_min_rel_spread": 0.01}
-AVX512 = ("AVX512F", "AVX512CD", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL", "AVX512_ICL", "AVX512_SPR")
 
 
 def arithmetic() -> dict:
@@ -53,11 +52,7 @@ def arithmetic() -> dict:
     from numba.core import config
 
     info = {"numba_cpu": config.CPU_NAME or "host", "openblas": None}
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as feats
-        info["numpy_avx512f"] = bool(feats.get("AVX512F", False))
-    except ImportError:  # pragma: no cover - older numpy layout
-        info["numpy_avx512f"] = None
+    info["numpy_simd"] = numpy_avx512_targets()
     try:
         import threadpoolctl
 
@@ -68,16 +63,21 @@ def arithmetic() -> dict:
     return info
 
 
+def numpy_avx512_targets() -> list[str]:
+    """numpy's AVX-512 dispatch targets that this process uses (after NPY_DISABLE_CPU_FEATURES)."""
+    from numpy._core import _multiarray_umath as m
+
+    return [t for t in m.__cpu_dispatch__ if t.startswith(("X86_V4", "AVX512")) and m.__cpu_features__.get(t)]
+
+
 def varied_env() -> dict:
     """The environment of the varied-arithmetic process."""
     env = dict(os.environ, NUMBA_CPU_NAME="generic")
     host = arithmetic()
     if "OPENBLAS_CORETYPE" not in os.environ:  # set by the machine on some CPUs: then left as it is
         env["OPENBLAS_CORETYPE"] = "Sandybridge" if host.get("openblas") == "Haswell" else "Haswell"
-    if host.get("numpy_avx512f"):
-        from numpy._core._multiarray_umath import __cpu_features__ as feats
-
-        env["NPY_DISABLE_CPU_FEATURES"] = " ".join(f for f in AVX512 if feats.get(f))
+    if host["numpy_simd"]:
+        env["NPY_DISABLE_CPU_FEATURES"] = " ".join(host["numpy_simd"])
     return env
 
 

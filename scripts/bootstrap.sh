@@ -2,7 +2,8 @@
 # flexopt two-command setup.
 #
 #   bash scripts/bootstrap.sh setup          # set everything up, nothing else
-#   bash scripts/bootstrap.sh test [ARGS..]  # set up, then run the test suite (ARGS go to pytest)
+#   bash scripts/bootstrap.sh test [ARGS..]  # set up, then run the test suite (ARGS go to pytest; without
+#                                            # ARGS the numerical tests run once more under varied arithmetic)
 #   bash scripts/bootstrap.sh paper [ARGS..] # set up, then run the main job (ARGS appended)
 #
 # Idempotent: every step is skipped quickly when already done (stamps / real checks).
@@ -18,6 +19,8 @@ MAIN_JOB="flexopt run studies/paper.toml"
 MAIN_JOB_FALLBACK="flexopt arm table1"   # used while `flexopt run` does not exist yet
 # ---- test command of `bootstrap.sh test` ---------------------------------------------
 TEST_CMD="python -m pytest -n 2 tests"
+# ---- the second pass of `bootstrap.sh test`: the numerical tests under varied arithmetic ---------
+NUMERICS_CMD="python -m pytest -n 2 -m numerics tests"
 
 APT_PACKAGES=(coinor-libipopt-dev libamplsolver-dev liblapack-dev libblas-dev pkg-config
               build-essential dpkg-dev cmake chromium poppler-utils)
@@ -241,7 +244,20 @@ case "$MODE" in
   test)
     say "tests: $TEST_CMD $*"
     # shellcheck disable=SC2086
-    exec "$VENV/bin/"$TEST_CMD "$@"
+    if [[ $# -gt 0 ]]; then exec "$VENV/bin/"$TEST_CMD "$@"; fi
+    # shellcheck disable=SC2086
+    "$VENV/bin/"$TEST_CMD || exit $?
+    # The numerical tests once more under other arithmetic, so that a bound tighter than the method
+    # promises fails here too and not only on another CPU: numba without the host's vector extensions,
+    # OpenBLAS on another kernel (left alone when the machine sets OPENBLAS_CORETYPE itself: some CPUs
+    # need it), numpy without its AVX-512 paths where the CPU has them.
+    varied=(NUMBA_CPU_NAME=generic)
+    if [[ -z "${OPENBLAS_CORETYPE:-}" ]]; then varied+=(OPENBLAS_CORETYPE=Haswell); fi
+    avx512="$("$PY" -c 'from numpy._core import _multiarray_umath as m; print(" ".join(t for t in m.__cpu_dispatch__ if t.startswith(("X86_V4", "AVX512")) and m.__cpu_features__.get(t)))' 2>/dev/null || true)"
+    if [[ -n "$avx512" ]]; then varied+=("NPY_DISABLE_CPU_FEATURES=$avx512"); fi
+    say "numerical tests under varied arithmetic: ${varied[*]} $NUMERICS_CMD"
+    # shellcheck disable=SC2086
+    exec env "${varied[@]}" "$VENV/bin/"$NUMERICS_CMD
     ;;
   paper)
     job="$MAIN_JOB"

@@ -111,7 +111,7 @@ def test_collocation_torque_limit_binds_and_holds_on_the_fine_grid(arm1):
     r1 = c.constraints.row("torque", 1)
     slack = 5.0 * (1 - 1e-2) - abs(r1.peak)
     assert slack > 1.0
-    assert r1.multiplier <= prob._scale() * 2 * c.nfe * c.ncp * compl / slack < 1e-6 * r.multiplier
+    assert r1.multiplier <= prob.objective_scale() * 2 * c.nfe * c.ncp * compl / slack < 1e-6 * r.multiplier
     assert c.J_tilde > free.J_tilde  # a binding constraint costs
 
 

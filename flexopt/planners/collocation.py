@@ -650,11 +650,12 @@ class CollocationPlanProblem:
             add_quadrature(m, "z", torque_integrand(self.u_max))
             cost = cost + self.torque_weight * m.z[m.s_last]
         initialise_elastic(m, rec, fam.t0, self.T, self.u_max if self.with_torque else None)
-        m.scale = self._scale()
+        m.scale = self.objective_scale()
         m.cost = pyo.Objective(expr=cost * (1.0 / m.scale))
         return m
 
-    def _scale(self) -> float:
+    def objective_scale(self) -> float:
+        """The scale the objective is divided by before Ipopt sees it: J~ of the quintic (its multipliers are per it)."""
         J, Jt = self._costs(self.quintic_recursion())
         v = Jt if np.isfinite(Jt) else 1.0
         return float(max(v, 1e-12))

@@ -64,7 +64,8 @@ from flexopt.model.dynamics import ArmModel  # noqa: E402
 from flexopt.model.links import table1  # noqa: E402
 from flexopt.numerics.ode import dop853_advance  # noqa: E402
 from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions, simulate, summarise_plants  # noqa: E402
-from flexopt.simulation import closed_loop as cl  # noqa: E402
+from flexopt.simulation import compiled as clc  # noqa: E402
+from flexopt.simulation import loop as cl  # noqa: E402
 from flexopt.simulation.stability import sampled_closed_loop  # noqa: E402
 from flexopt.trajectories import quintic  # noqa: E402
 
@@ -86,7 +87,7 @@ def old_zoh_loop(model: ArmModel):
         return _OLD_LOOPS[key]
     rhs = model.kernels.plant_rhs
     n, N = model.n, model.N
-    _measure_angle, _filtered_difference = cl._measure_angle, cl._filtered_difference
+    _measure_angle, _filtered_difference = clc.measure_angle, clc.filtered_difference
 
     @numba.njit
     def loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
@@ -170,13 +171,13 @@ def old_simulate(model, source, gain, options, pert, parts=None):
     theta_f = np.asarray(source.trajectory(tf), float).reshape(-1)
     err = pert.initial_error(plant)
     Ts = options.sample_period
-    t = cl._sample_grid(t0, tf + options.t_after, Ts)
+    t = cl.sample_grid(t0, tf + options.t_after, Ts)
     d = source.desired(t)
     thd = np.array(d.theta, dtype=float, order="C").reshape(t.size, n)
     dthd = np.array(d.dtheta, dtype=float, order="C").reshape(t.size, n)
     uff = np.array(d.u_ff, dtype=float, order="C").reshape(t.size, n)
     Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
-    Kp, Kd = cl._gain_samples(gain, t, n)
+    Kp, Kd = cl.gain_samples(gain, t, n)
     noise = pert.noise(t.size, n)
     y0 = np.zeros(2 * N)
     y0[:n] = thd[0] + err.dtheta0
@@ -197,13 +198,13 @@ def old_simulate(model, source, gain, options, pert, parts=None):
     work = np.concatenate([[0.0], np.cumsum(dW)])
     stats = cl.SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(t_d - t_c))
     decim = int(round(options.effective_output_period / Ts))
-    zoh_ratio = cl._zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
+    zoh_ratio = cl.zoh_gain_ratio(plant, Ts, Kd, (thd[0], theta_f))
     t_e = clock()
     tc = np.linspace(t0, tf, 5)  # check_sampled_loop(n_points=5), point by point as at the start commit
     thc = source.desired(tc).theta
     rho = max(sampled_closed_loop(plant, gain, options, th, tk).spectral_radius for tk, th in zip(tc, thc))
     t_f = clock()
-    res = cl._finish(plant, options, pert, t, Y, U, thd[:m], dthd[:m], source.model.tip_deflection(Q_d[:m]),
+    res = cl.finish_result(plant, options, pert, t, Y, U, thd[:m], dthd[:m], source.model.tip_deflection(Q_d[:m]),
                      work, status, "success", stats, t0, tf, theta_f, decim, source.e2,
                      source.peak_deflection_ratio, zoh_ratio, rho, TM, VM)
     t_g = clock()
@@ -221,9 +222,9 @@ def scipy_simulate(model, source, gain, options, pert):
     plant = pert.plant(model)
     n, N = plant.n, plant.N
     Ts = options.sample_period
-    t = cl._sample_grid(source.t0, source.tf + options.t_after, Ts)
+    t = cl.sample_grid(source.t0, source.tf + options.t_after, Ts)
     d = source.desired(t)
-    Kp, Kd = cl._gain_samples(gain, t, n)
+    Kp, Kd = cl.gain_samples(gain, t, n)
     noise = pert.noise(t.size, n)
     err = pert.initial_error(plant)
     y = np.zeros(2 * N)

@@ -45,7 +45,7 @@ import scipy.optimize as so
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
-from .closed_loop import SimulationResult, _zoh_loop
+from .loop import SimulationResult, sample_loop
 from .perturbation import perturbed_model
 
 __all__ = ["IDENTIFIABLE", "SensorModel", "RunRecord", "record_run", "ParameterSpec", "parameter_specs",
@@ -422,7 +422,7 @@ class IdentificationProblem:
         z = self._zeros[key]
         y0 = np.zeros(2 * N)
         y0[:N] = state0
-        loop = _zoh_loop(plant)
+        loop = sample_loop(plant)
         code, k_last, Y, U, _, _, _, _, _ = loop(
             record.t0, record.sample_period, y0, z, z, record.u, z, z, z, z, np.full(n, np.inf), np.zeros(n), False,
             0.0, plant.params, plant.K, plant.D, self.rtol, self.atol, 1e4)

@@ -46,25 +46,9 @@ import pandas as pd
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.ode import STATUS_NAMES
-from .closed_loop import (
-    RunSummary,
-    SimulationOptions,
-    SimulationResult,
-    SimulationStats,
-    _empty_metrics,
-    _empty_result,
-    _finish,
-    _gain_samples,
-    _goal,
-    _run_metrics,
-    _sample_grid,
-    _source_ok,
-    _blow_up,
-    _integrator_failed,
-    _SUCCESS,
-    _zoh_gain_ratio,
-    _zoh_loop,
-)
+from .loop import (SUCCESS, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
+                   empty_metrics, empty_result, finish_result, gain_samples, goal, integrator_failed, run_metrics,
+                   sample_grid, sample_loop, source_ok, zoh_gain_ratio)
 from .perturbation import Perturbation
 from .stability import check_points, gains_at, sampled_loop_radii
 
@@ -121,11 +105,11 @@ class ClosedLoop:
                              "continuous control runs through simulate()")
         self.options = options
         self.t0, self.tf = float(desired_source.t0), float(desired_source.tf)
-        ok, why = _source_ok(desired_source)
+        ok, why = source_ok(desired_source)
         self.skip_reason = "" if ok else why
         self.e2 = getattr(desired_source, "e2", None)
         self.peak_ratio_desired = getattr(desired_source, "peak_deflection_ratio", None)
-        self._theta_f = _goal(desired_source, ok)
+        self._theta_f = goal(desired_source, ok)
         self._checks: dict = {}
         self._checks_lock = threading.Lock()
         if ok:
@@ -133,7 +117,7 @@ class ClosedLoop:
 
     def _sample(self, source, gain) -> None:
         Ts = self.options.sample_period
-        t = _sample_grid(self.t0, self.tf + self.options.t_after, Ts)
+        t = sample_grid(self.t0, self.tf + self.options.t_after, Ts)
         n = self._theta_f.size
         d = source.desired(t)
         self.t = t
@@ -149,7 +133,7 @@ class ClosedLoop:
             self._tip_d, self._Q_d = model.tip_deflection(Q_d), None
         else:  # no planning model: the tip deflection is taken with the simulated plant's modes
             self._tip_d, self._Q_d = None, Q_d
-        self.Kp, self.Kd = _gain_samples(gain, t, n)
+        self.Kp, self.Kd = gain_samples(gain, t, n)
         self._zeros = np.zeros((t.size, n))
         tc = check_points(source, CHECK_POINTS)
         self._check_theta = _c(source.desired(tc).theta, tc.size, n)
@@ -202,7 +186,7 @@ class ClosedLoop:
             hit = self._checks.get(key)
         if hit is not None and (hit[2] or not stability):
             return hit[0], hit[1] if stability else None
-        ratio = _zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
+        ratio = zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
                                 (self.theta_d[0], self.theta_f(plant.n)))
         rho, tried = None, False
         if stability:
@@ -234,7 +218,7 @@ class ClosedLoop:
         y0 = np.zeros(2 * N)
         y0[:n] = self.theta_d[0] + err.dtheta0
         y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
-        loop = _zoh_loop(plant_p)
+        loop = sample_loop(plant_p)
         start = time.perf_counter()
         code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
             self.t0, Ts, y0, self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd, nth, ndth,
@@ -243,13 +227,13 @@ class ClosedLoop:
         seconds = time.perf_counter() - start
         t = self.t
         if code == 0:
-            stop, t_stop = _SUCCESS, float(t[-1])
+            stop, t_stop = SUCCESS, float(t[-1])
         elif code == 2:
             t_stop = float(t[k_last + 1])
-            stop = _blow_up(t_stop, opts.max_norm)
+            stop = blow_up(t_stop, opts.max_norm)
         else:
             t_stop = float(t[k_last])
-            stop = _integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t_stop:.4g} s", t_stop)
+            stop = integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t_stop:.4g} s", t_stop)
         m = k_last + 1
         stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
         return Y[:m], U[:m], TM[:m], VM[:m], stop, t_stop, stats
@@ -277,7 +261,7 @@ class ClosedLoop:
         plant_p = pert.plant(plant)
         theta_f = self.theta_f(plant.n)
         if not self.ok:
-            return _empty_result(plant_p, self.options, perturbation, self.skip_reason, theta_f, self.t0,
+            return empty_result(plant_p, self.options, perturbation, self.skip_reason, theta_f, self.t0,
                                  self.tf, self.e2)
         Y, U, TM, VM, stop, _, stats = self._integrate(plant_p, pert)
         m = stats.n_samples
@@ -287,7 +271,7 @@ class ClosedLoop:
         work = np.concatenate([[0.0], np.cumsum(dW)])
         decim = int(round(self.options.effective_output_period / self.options.sample_period))
         ratio, rho = self.plant_checks(plant_p)
-        return _finish(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
+        return finish_result(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
                        self.dtheta_d[:m], self._tip_desired(plant_p, m), work, stop, stats, self.t0,
                        self.tf, theta_f, decim, self.e2, self.peak_ratio_desired, ratio, rho, TM, VM)
 
@@ -303,7 +287,7 @@ class ClosedLoop:
         plant_p = pert.plant(plant)
         theta_f = self.theta_f(plant.n)
         if not self.ok:
-            metrics = _empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
+            metrics = empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
             return RunSummary("skipped", self.skip_reason, None, float("nan"), metrics,
                               SimulationStats(0, 0, 0, 0, 0.0), perturbation, plant_p.arm.name)
         Y, U, _, _, stop, t_stop, stats = self._integrate(plant_p, pert)
@@ -311,7 +295,7 @@ class ClosedLoop:
         n = plant_p.n
         tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
         ratio, rho = self.plant_checks(plant_p, stability)
-        metrics = _run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
+        metrics = run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
                                theta_f, self.tf, self.e2, self.peak_ratio_desired, stop, stats, ratio, rho)
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)

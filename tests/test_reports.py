@@ -197,11 +197,11 @@ def test_report_formats_are_validated(results):
 def test_a_registered_figure_reaches_the_report(results):
     """The report-figure recipe: one function, one registration; the HTML and the PDF include it."""
     from flexopt.reports import figures
-    from flexopt.reports.figures import FIGURES, ReportFigure, _fig, report_figure
+    from flexopt.reports.base import FIGURES, ReportFigure, new_figure, report_figure
 
     @report_figure(99, "toy-residuals")
     def toy(res):
-        fig, axes = _fig(1)
+        fig, axes = new_figure(1)
         s = res.summary
         axes[0, 0].bar(range(len(s)), s["residual_peak_m"])
         return ReportFigure("toy-residuals", "Toy: residual peak of every run", "A registered figure.", fig)

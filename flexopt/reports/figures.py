@@ -12,67 +12,32 @@ t_f (Fig. 3), optimal trajectories for several m (Fig. 18), the collocation
 cross-checks and the planners across the t_f sweep.
 
 A figure is a function of the loaded results registered once with
-:func:`report_figure`; :func:`build_figures` calls every registered function
-in order.  Figures read data only: planner roles from the ``role`` column,
+:func:`~flexopt.reports.base.report_figure` (the registry and the drawing
+helpers are in :mod:`flexopt.reports.base`); :func:`build_figures` calls every
+registered function in order, after importing the other figure modules
+(:mod:`~flexopt.reports.robustness`, :mod:`~flexopt.reports.remedies`).  Figures read data only: planner roles from the ``role`` column,
 warnings from the ``warning_codes`` column and the value columns.
 """
 
 from __future__ import annotations
 
-import io
 import math
-from dataclasses import dataclass, replace
-from typing import Callable
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from ..diagnostics import DEFLECTION_DESIRED, DEFLECTION_SIMULATED, WARNING_CODES, split_codes
 from ..studies.results import StudyResults
+from . import remedies as _remedies  # noqa: F401  (registers the remedies figure)
+from . import robustness as _robustness  # noqa: F401  (registers the robustness figures)
+from .base import (FIGURES, PALETTE, SECTIONS, STYLE, ReportFigure, figure_png, format_value, line_colors,
+                   new_figure, report_figure)
 
 __all__ = ["ReportFigure", "build_figures", "report_figure", "FIGURES", "joint_motion_figure", "tip_deflection_figure",
            "torque_figure", "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "crosscheck_figure",
            "figure_png", "summary_columns", "crosscheck_columns", "min_time_columns", "format_value", "warning_flag", "line_labels",
            "run_label", "cell_text"]
-
-_STYLE = {"font.size": 9}
-_PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-            "#17becf"]
-
-
-@dataclass(frozen=True)
-class ReportFigure:
-    """One report figure: a key (anchor), a title, a caption and the matplotlib figure; ``group`` the name it
-    was registered under and ``section`` the report section it belongs to ("" for the figures section, e.g.
-    "robustness"), both set by :func:`build_figures` from :func:`report_figure`."""
-
-    key: str
-    title: str
-    caption: str
-    figure: Figure
-    group: str = ""
-    section: str = ""
-
-
-def _fig(nrows: int = 1, ncols: int = 1, height: float = 2.3, width: float = 7.5, sharex: bool = True):
-    fig = Figure(figsize=(width, 0.6 + height * nrows), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
-    return fig, axes
-
-
-def figure_png(fig: Figure, dpi: int = 110) -> bytes:
-    """PNG bytes of a figure."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
-
-
-def _colors(names) -> dict:
-    return {name: _PALETTE[i % len(_PALETTE)] for i, name in enumerate(dict.fromkeys(names))}
-
 
 def _series(g: pd.DataFrame, variable: str, index: int) -> pd.DataFrame:
     s = g[(g["variable"] == variable) & (g["index"] == index)]
@@ -103,25 +68,39 @@ def _case(tf: float, scenario: str) -> str:
     return f"t_f = {tf:g} s, {scenario} plant"
 
 
-def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
-    """Desired (continuous) and actual (dashed) joint motion of every planner (Figs. 5-6, 19-20)."""
+def _joint_panels(g: pd.DataFrame, tf: float, scenario: str, name: str, ylabel: str, draw, limit=None,
+                  ncol: int = 3):
+    """One panel per joint, every run's line in it: ``draw(ax, rows, joint, line, color)`` for each line,
+    then ``limit(ax, joint_index)`` (declared limits), the t_f marker, ``ylabel.format(i=joint)``, the grid;
+    the legend on the first panel, "t [s]" on the last and the title "``name``, case"."""
     n = _n_joints(g)
-    fig, axes = _fig(n)
+    fig, axes = new_figure(n)
     g = _lined(g)
-    colors = _colors(g["line"])
+    colors = line_colors(g["line"])
     for i in range(n):
         ax = axes[i, 0]
-        for planner, gp in g.groupby("line", sort=False):
-            d = _series(gp, "theta_d", i + 1)
-            a = _series(gp, "theta", i + 1)
-            ax.plot(d["t"], d["value"], color=colors[planner], lw=1.2, label=f"{planner} desired")
-            ax.plot(a["t"], a["value"], color=colors[planner], lw=1.2, ls="--", label=f"{planner} actual")
+        for line, gl in g.groupby("line", sort=False):
+            draw(ax, gl, i + 1, line, colors[line])
+        if limit is not None:
+            limit(ax, i)
         _tf_line(ax, tf)
-        ax.set_ylabel(f"θ{i + 1} [rad]")
+        ax.set_ylabel(ylabel.format(i=i + 1))
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
+    axes[0, 0].legend(fontsize=7, ncol=ncol, loc="best")
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Joint motion, {_case(tf, scenario)}")
+    fig.suptitle(f"{name}, {_case(tf, scenario)}")
+    return fig
+
+
+def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
+    """Desired (continuous) and actual (dashed) joint motion of every planner (Figs. 5-6, 19-20)."""
+    def draw(ax, gp, i, planner, color):
+        d = _series(gp, "theta_d", i)
+        a = _series(gp, "theta", i)
+        ax.plot(d["t"], d["value"], color=color, lw=1.2, label=f"{planner} desired")
+        ax.plot(a["t"], a["value"], color=color, lw=1.2, ls="--", label=f"{planner} actual")
+
+    fig = _joint_panels(g, tf, scenario, "Joint motion", "θ{i} [rad]", draw, ncol=2)
     return ReportFigure(f"joints-tf{tf:g}-{scenario}", f"Joint motion ({_case(tf, scenario)})",
                         "Desired (continuous) and actual (dashed) joint angles; the dotted line marks t_f.", fig)
 
@@ -144,27 +123,19 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dic
 
     ``limits`` (the results' ``metadata["limits"]``): ``tip_deflection_m`` per link drawn as +-lines.
     """
-    n = _n_joints(g)
-    fig, axes = _fig(n)
-    g = _lined(g)
-    colors = _colors(g["line"])
-    for i in range(n):
-        ax = axes[i, 0]
-        for planner, gp in g.groupby("line", sort=False):
-            a = _series(gp, "tip", i + 1)
-            ax.plot(a["t"], 1e3 * a["value"], color=colors[planner], lw=1.1, label=planner)
-            d = _series(gp, "tip_d", i + 1)
-            if not d.empty and np.any(np.abs(d["value"].to_numpy()) > 0):
-                ax.plot(d["t"], 1e3 * d["value"], color=colors[planner], lw=0.9, ls=":")
+    def draw(ax, gp, i, planner, color):
+        a = _series(gp, "tip", i)
+        ax.plot(a["t"], 1e3 * a["value"], color=color, lw=1.1, label=planner)
+        d = _series(gp, "tip_d", i)
+        if not d.empty and np.any(np.abs(d["value"].to_numpy()) > 0):
+            ax.plot(d["t"], 1e3 * d["value"], color=color, lw=0.9, ls=":")
+
+    def limit(ax, i):
         delta = (limits or {}).get("deflection_ratio")
         _limit_lines(ax, _limit(limits, "tip_deflection_m", i), 1e3,
                      f"±{100 * delta:g} % L (validity limit)" if delta else "limit")
-        _tf_line(ax, tf)
-        ax.set_ylabel(f"w{i + 1}(L{i + 1}) [mm]")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=3, loc="best")
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Tip deflection, {_case(tf, scenario)}")
+
+    fig = _joint_panels(g, tf, scenario, "Tip deflection", "w{i}(L{i}) [mm]", draw, limit)
     return ReportFigure(f"tips-tf{tf:g}-{scenario}", f"Tip deflection ({_case(tf, scenario)})",
                         "Simulated tip deflection of each link (continuous) and the desired one from the backward "
                         "recursion (dotted); after t_f the residual vibration."
@@ -174,22 +145,14 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dic
 
 def torque_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None) -> ReportFigure:
     """Applied closed-loop joint torques (Figs. 9-10, 23-24); ``limits["torque_Nm"]`` drawn as +-lines."""
-    n = _n_joints(g)
-    fig, axes = _fig(n)
-    g = _lined(g)
-    colors = _colors(g["line"])
-    for i in range(n):
-        ax = axes[i, 0]
-        for planner, gp in g.groupby("line", sort=False):
-            a = _series(gp, "u", i + 1)
-            ax.plot(a["t"], a["value"], color=colors[planner], lw=1.1, label=planner)
+    def draw(ax, gp, i, planner, color):
+        a = _series(gp, "u", i)
+        ax.plot(a["t"], a["value"], color=color, lw=1.1, label=planner)
+
+    def limit(ax, i):
         _limit_lines(ax, _limit(limits, "torque_Nm", i), 1.0, "[limits] torque")
-        _tf_line(ax, tf)
-        ax.set_ylabel(f"u{i + 1} [N m]")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=3, loc="best")
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Closed-loop torques, {_case(tf, scenario)}")
+
+    fig = _joint_panels(g, tf, scenario, "Closed-loop torques", "u{i} [N m]", draw, limit)
     return ReportFigure(f"torques-tf{tf:g}-{scenario}", f"Closed-loop torques ({_case(tf, scenario)})",
                         "u = u_ff + K(t) e (Eq. 13), sampled with zero-order hold."
                         + (" Dash-dotted: the declared torque limit ([limits] torque, the planners' bound on u_ff)."
@@ -216,11 +179,11 @@ def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None) -> Report
     if "run" not in g.columns:
         g = g.assign(run=g["planner"].astype(str) + "-" + g["tf_s"].astype(str) + "-" + g["scenario"].astype(str))
     sched = _scheduled_runs(g, summary)
-    fig, axes = _fig(2, height=2.4)
+    fig, axes = new_figure(2, height=2.4)
     varying = g[g["run"].isin(sched) & (g["index"] == 1)]
     labels = [f"{p}, t_f = {tf:g} s ({sc})" for p, tf, sc in zip(varying["planner"], varying["tf_s"],
                                                                   varying["scenario"])]
-    colors = _colors(labels)
+    colors = line_colors(labels)
     for (run, planner, tf, sc), gr in varying.groupby(["run", "planner", "tf_s", "scenario"], sort=False):
         lab = f"{planner}, t_f = {tf:g} s ({sc})"
         for ax, var in ((axes[0, 0], "Kp"), (axes[1, 0], "Kd")):
@@ -260,10 +223,10 @@ def e2_figure(sweep: pd.DataFrame, meta: dict) -> ReportFigure | None:
     s = sweep[sweep["series"] == "e2"].sort_values("tf_s") if "series" in sweep else pd.DataFrame()
     if s.empty:
         return None
-    fig, axes = _fig(1, height=3.2)
+    fig, axes = new_figure(1, height=3.2)
     ax = axes[0, 0]
     ok = s["e2"].notna()
-    ax.semilogy(s["tf_s"][ok], s["e2"][ok], "o-", ms=2.5, lw=1.0, color=_PALETTE[0], label="|e|² (quintic)")
+    ax.semilogy(s["tf_s"][ok], s["e2"][ok], "o-", ms=2.5, lw=1.0, color=PALETTE[0], label="|e|² (quintic)")
     if "e2_envelope" in s and s["e2_envelope"].notna().any():
         ax.semilogy(s["tf_s"], s["e2_envelope"], "--", lw=1.0, color="0.4", label="upper envelope")
     bad = s[s["status"] != "success"]
@@ -273,10 +236,10 @@ def e2_figure(sweep: pd.DataFrame, meta: dict) -> ReportFigure | None:
     info = meta.get("sweep", {}) or {}
     crit = info.get("critical_tf")
     if crit is not None:
-        ax.axvline(crit, color=_PALETTE[1], lw=1.2, label=f"critical t_f = {crit:g} s")
+        ax.axvline(crit, color=PALETTE[1], lw=1.2, label=f"critical t_f = {crit:g} s")
     thr = info.get("threshold")
     if thr is not None:
-        ax.axhline(thr, color=_PALETTE[1], lw=0.8, ls=":", label=f"threshold {thr:.3g}")
+        ax.axhline(thr, color=PALETTE[1], lw=0.8, ls=":", label=f"threshold {thr:.3g}")
     ax.set_xlabel("t_f [s]")
     ax.set_ylabel("|e|²")
     ax.grid(alpha=0.3, which="both")
@@ -293,8 +256,8 @@ def sweep_comparison_figure(sweep: pd.DataFrame) -> ReportFigure | None:
     s = sweep[sweep["series"] != "e2"] if "series" in sweep else pd.DataFrame()
     if s.empty or "residual_peak_m" not in s:
         return None
-    fig, axes = _fig(2, height=2.6)
-    colors = _colors(s["series"])
+    fig, axes = new_figure(2, height=2.6)
+    colors = line_colors(s["series"])
     for series, g in s.groupby("series", sort=False):
         g = g.sort_values("tf_s")
         good = g["status"] == "success"
@@ -344,10 +307,10 @@ def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
         return None
     g = meth[meth["tf_s"] == tf]
     n = int(g["joint"].max())
-    fig, axes = _fig(n)
+    fig, axes = new_figure(n)
     curves = [(_plan_label(planner, m, gp["J"].iloc[0]), m, gp)
               for (planner, m), gp in g.groupby(["planner", "m"], sort=False, dropna=False)]
-    colors = _colors([c[0] for c in curves])
+    colors = line_colors([c[0] for c in curves])
     for i in range(n):
         ax = axes[i, 0]
         for lab, m, gp in curves:
@@ -372,8 +335,8 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     if a.empty or b.empty:
         return None
     n = int(a["joint"].max())
-    fig, axes = _fig(n + 1, height=2.0)
-    colors = _colors([row["partner"], row["planner"]])
+    fig, axes = new_figure(n + 1, height=2.0)
+    colors = line_colors([row["partner"], row["planner"]])
     for i in range(n):
         ax = axes[i, 0]
         for name, g, ls in ((row["partner"], b, "-"), (row["planner"], a, "--")):
@@ -385,7 +348,7 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     for i in range(n):
         da = a[a["joint"] == i + 1].sort_values("t")
         db = b[b["joint"] == i + 1].sort_values("t")
-        ax.plot(da["t"], da["theta"].to_numpy() - db["theta"].to_numpy(), lw=1.0, color=_PALETTE[2 + i],
+        ax.plot(da["t"], da["theta"].to_numpy() - db["theta"].to_numpy(), lw=1.0, color=PALETTE[2 + i],
                 label=f"joint {i + 1}")
     ax.set_ylabel("Δθ [rad]")
     ax.set_xlabel("t [s]")
@@ -401,35 +364,6 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     return ReportFigure(key, f"Cross-check: {row['planner']} against {row['partner']} (t_f = {tf:g} s)",
                         "The same Eq. (15)-(16) problem solved twice, by shooting (continuous) and by direct "
                         "collocation (dashed); bottom: the difference of the joint trajectories. " + txt, fig)
-
-
-FigureFn = Callable[[StudyResults], "list[ReportFigure] | ReportFigure | None"]
-FIGURES: list[tuple[float, str, FigureFn]] = []
-"""The registered report figures: (order, name, function of the loaded results), in report order."""
-SECTIONS: dict[str, str] = {}
-"""Registered name -> report section of the figures that do not belong to the figures section."""
-
-
-def report_figure(order: float, name: str | None = None, section: str = "") -> Callable[[FigureFn], FigureFn]:
-    """Decorator: register ``fn(results) -> ReportFigure | list[ReportFigure] | None`` as a report figure.
-
-    ``order`` places it in the report (run figures 10, gains 20, plans 30, cross-checks 35, |e|^2 40,
-    sweep 50, remedies 58, sensitivity 60, map 62, Monte Carlo 64); ``section`` "robustness" draws it in
-    the robustness section, next to its tables, instead of the figures section; re-registering a name
-    replaces it.
-    """
-
-    def deco(fn: FigureFn) -> FigureFn:
-        key = name or fn.__name__
-        FIGURES[:] = [f for f in FIGURES if f[1] != key]
-        FIGURES.append((float(order), key, fn))
-        FIGURES.sort(key=lambda f: f[0])
-        SECTIONS.pop(key, None)
-        if section:
-            SECTIONS[key] = section
-        return fn
-
-    return deco
 
 
 @report_figure(10, "runs")
@@ -480,7 +414,7 @@ def build_figures(res: StudyResults) -> list[ReportFigure]:
     import matplotlib
 
     out: list[ReportFigure] = []
-    with matplotlib.rc_context(_STYLE):
+    with matplotlib.rc_context(STYLE):
         for _, name, fn in FIGURES:
             f = fn(res)
             out += [replace(x, group=x.group or name, section=x.section or SECTIONS.get(name, ""))
@@ -572,23 +506,3 @@ def cell_text(rec: dict, column: str) -> str:
             return f"{name}, {1e3 * ts:g} ms"
         return name if "sample_period_s" not in rec or name == "-" else f"{name}, continuous"
     return format_value(rec.get(column))
-
-
-def format_value(v) -> str:
-    """Table cell text: 3 significant digits for floats, '-' for missing."""
-    if v is None:
-        return "-"
-    if isinstance(v, (bool, np.bool_)):
-        return "yes" if v else "no"
-    if isinstance(v, (float, np.floating)):
-        if not math.isfinite(float(v)):
-            return "-"
-        return f"{float(v):.3g}"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    s = str(v)
-    return "-" if s in ("nan", "None", "") else s
-
-
-from . import robustness as _robustness  # noqa: E402,F401  (registers the robustness figures)
-from . import remedies as _remedies  # noqa: E402,F401  (registers the remedies figure)

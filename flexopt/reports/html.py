@@ -93,7 +93,7 @@ def _adapt_rows(res: StudyResults) -> tuple[list[str], list[list[str]]]:
     params = [c[:-len("_truth")] for c in df.columns if c.endswith("_truth")]
     headers = ["t_f (s)", "iteration", "scenario", "residual tip (mm)", "peak |u| (N m)"]
     for p in params:
-        headers += [f"{p} identified", f"± 95 %", "truth"]
+        headers += [f"{p} identified", "± 95 %", "truth"]
     rows = []
     for rec in df.to_dict("records"):
         pu = [rec.get(c) for c in df.columns if c.startswith("peak_u")]

@@ -13,7 +13,8 @@ from matplotlib.figure import Figure
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
 from .remedies import remedies_display
-from .robustness import DisplayTable, robustness_tables
+from .base import DisplayTable
+from .robustness import robustness_tables
 from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, min_time_columns, run_label,
                       summary_columns, warning_flag)
 
@@ -104,7 +105,7 @@ def _table_pages(res: StudyResults) -> list[Figure]:
 
 
 def _display_page(t: DisplayTable) -> Figure:
-    """A :class:`~flexopt.reports.robustness.DisplayTable` on one page (title, table, note)."""
+    """A :class:`~flexopt.reports.base.DisplayTable` on one page (title, table, note)."""
     fig = _page()
     fig.text(0.03, 0.95, t.title, fontsize=12, weight="bold")
     ax = fig.add_axes((0.02, 0.3, 0.96, 0.6))
@@ -125,31 +126,30 @@ def _display_page(t: DisplayTable) -> Figure:
     return fig
 
 
-def _crosscheck_page(res: StudyResults) -> Figure | None:
-    """The cross-check table (crosschecks.csv) on one page."""
-    df = res.crosschecks
+def _columns_page(df, columns, key: str, title: str, note: str) -> Figure | None:
+    """A saved table on one page: the ``columns(df)`` (column, header) pairs, one row per record."""
     if df.empty:
         return None
-    cols = crosscheck_columns(df)
-    return _display_page(DisplayTable(
-        "crosschecks", "Cross-checks: the same problem by shooting and by collocation", [h for _, h in cols],
-        [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")],
+    cols = columns(df)
+    return _display_page(DisplayTable(key, title, [h for _, h in cols],
+                                      [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")], note))
+
+
+def _crosscheck_page(res: StudyResults) -> Figure | None:
+    """The cross-check table (crosschecks.csv) on one page."""
+    return _columns_page(
+        res.crosschecks, crosscheck_columns, "crosschecks", "Cross-checks: the same problem by shooting and by collocation",
         "J, J~: each planner's own values; \"J~ of its B by recursion\": the collocation's B re-evaluated by one "
         "backward recursion; B rel. diff.: max |ΔB| / max |B| (raw, and in the acceleration-orthonormal search "
-        "coordinates); max |Δθ|: largest joint-trajectory difference."))
+        "coordinates); max |Δθ|: largest joint-trajectory difference.")
 
 
 def _min_time_page(res: StudyResults) -> Figure | None:
     """The t_f,min table (mintime.csv) on one page."""
-    df = res.mintime
-    if df.empty:
-        return None
-    cols = min_time_columns(df)
-    return _display_page(DisplayTable(
-        "mintime", "Minimum time: t_f,min within the limits", [h for _, h in cols],
-        [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")],
+    return _columns_page(
+        res.mintime, min_time_columns, "mintime", "Minimum time: t_f,min within the limits",
         "verified: optimal, the re-run (backward recursion) rest-to-rest and every limit met on the fine grid; "
-        "binding: largest Ipopt multiplier (polynomial: largest activity)."))
+        "binding: largest Ipopt multiplier (polynomial: largest activity).")
 
 
 def _figure_page(f: ReportFigure) -> Figure:

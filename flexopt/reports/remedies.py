@@ -1,11 +1,11 @@
 """The remedies table and figure of the report (issue 11), from ``remedies.csv`` only.
 
-* :func:`remedies_display` -- the table (a :class:`~flexopt.reports.robustness.DisplayTable`, shared by the
+* :func:`remedies_display` -- the table (a :class:`~flexopt.reports.base.DisplayTable`, shared by the
   HTML, the PDF and the CLI): per t_f and remedy (every planner x controller, the plans adapted after 1, 2, ...
   runs) the residual tip on the nominal plant, on the disturbed plant and the Monte Carlo p90, the peak torque
   and its ratio to the method's, and the reason codes of the values that are missing;
 * :func:`remedies_figure` -- one bar figure (registered with
-  :func:`~flexopt.reports.figures.report_figure`, in the robustness section, just before the sensitivity
+  :func:`~flexopt.reports.base.report_figure`, in the robustness section, just before the sensitivity
   curves): the three residuals of every remedy, one panel per t_f, log scale.
 """
 
@@ -17,8 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ..studies.results import StudyResults
-from .figures import ReportFigure, _fig, format_value, report_figure
-from .robustness import DisplayTable
+from .base import DisplayTable, ReportFigure, format_value, new_figure, report_figure
 
 __all__ = ["remedies_display", "remedies_figure", "remedy_labels", "REMEDIES_NOTE"]
 
@@ -84,7 +83,7 @@ def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:
     df = df.assign(label=remedy_labels(df))
     tfs = sorted(pd.to_numeric(df["tf_s"]).unique(), reverse=True)
     n_max = max(int((df["tf_s"] == tf).sum()) for tf in tfs)
-    fig, axes = _fig(len(tfs), 1, height=2.6, width=max(7.5, 0.75 * n_max + 2.0), sharex=False)
+    fig, axes = new_figure(len(tfs), 1, height=2.6, width=max(7.5, 0.75 * n_max + 2.0), sharex=False)
     width = 0.27
     for k, tf in enumerate(tfs):
         ax = axes[k, 0]

@@ -1,6 +1,6 @@
 """Report figures and tables of the robustness analysis, from the saved tables only.
 
-Figures (registered with :func:`~flexopt.reports.figures.report_figure`):
+Figures (registered with :func:`~flexopt.reports.base.report_figure`):
 
 * one sensitivity figure per plant parameter (``sensitivity.csv``): the
   residual against the parameter, every planner overlaid, one column per t_f;
@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from ..studies.results import StudyResults
-from .figures import ReportFigure, _colors, _fig, format_value, report_figure
+from .base import DisplayTable, ReportFigure, format_value, line_colors, new_figure, report_figure
 
 __all__ = ["sensitivity_figure", "map_figure", "monte_carlo_figure", "robustness_tables", "DisplayTable"]
 
@@ -75,8 +75,8 @@ def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
     if g.empty:
         return None
     tfs = sorted(g["tf_s"].unique(), reverse=True)
-    fig, axes = _fig(2, len(tfs), height=2.4, width=max(7.5, 3.9 * len(tfs)), sharex=False)
-    colors = _colors(g["planner"])
+    fig, axes = new_figure(2, len(tfs), height=2.4, width=max(7.5, 3.9 * len(tfs)), sharex=False)
+    colors = line_colors(g["planner"])
     tol_pct, tol_mm = _tol(g, "tolerance_pct"), _tol(g, "tolerance_mm")
     for k, tf in enumerate(tfs):
         top, bottom = axes[0, k], axes[1, k]
@@ -119,7 +119,7 @@ def map_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
     planners = list(dict.fromkeys(g["planner"]))
     ncols = min(3, len(planners))
     nrows = int(math.ceil(len(planners) / ncols))
-    fig, axes = _fig(nrows, ncols, height=2.6, width=3.2 * ncols + 1.0, sharex=False)
+    fig, axes = new_figure(nrows, ncols, height=2.6, width=3.2 * ncols + 1.0, sharex=False)
     tol_mm, tol_pct = _tol(g, "tolerance_mm"), _tol(g, "tolerance_pct")
     res = _mm(g["residual_peak_m"])
     finite = res[np.isfinite(res) & (res > 0)]
@@ -167,9 +167,9 @@ def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
     g = df[df["tf_s"] == tf]
     if g.empty:
         return None
-    fig, axes = _fig(1, 2, height=3.0, width=10.0, sharex=False)
+    fig, axes = new_figure(1, 2, height=3.0, width=10.0, sharex=False)
     ecdf, hist = axes[0, 0], axes[0, 1]
-    colors = _colors(g["planner"])
+    colors = line_colors(g["planner"])
     tol_mm = _tol(g, "tolerance_mm")
     allv = _mm(g["residual_peak_m"])
     allv = allv[np.isfinite(allv) & (allv > 0)]
@@ -233,13 +233,6 @@ def _monte_carlo(res: StudyResults) -> list[ReportFigure]:
 
 
 # ----------------------------------------------------------------------------- tables
-class DisplayTable:
-    """A titled table of text cells (headers, rows, a note) for the HTML, PDF and CLI output."""
-
-    def __init__(self, key: str, title: str, headers: list[str], rows: list[list[str]], note: str = ""):
-        self.key, self.title, self.headers, self.rows, self.note = key, title, headers, rows, note
-
-
 def _width(rec: dict, tag: str) -> str:
     w = rec.get(f"width_{tag}")
     if w is None or (isinstance(w, float) and not math.isfinite(w)):

@@ -1,0 +1,139 @@
+"""What every report figure module shares: the figure registry, the figure record and the drawing helpers.
+
+A figure module (:mod:`~flexopt.reports.figures`, :mod:`~flexopt.reports.robustness`,
+:mod:`~flexopt.reports.remedies`, or a new one) imports this module, draws with
+:func:`new_figure` and :func:`line_colors`, and registers each figure once with
+:func:`report_figure`; :func:`flexopt.reports.figures.build_figures` calls every
+registered function in order.  Tables for the HTML, the PDF and the CLI are
+:class:`DisplayTable` objects whose cells are :func:`format_value` text.
+
+This module imports no figure module, so the figure modules import it and never
+each other.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..studies.results import StudyResults
+
+__all__ = ["ReportFigure", "FigureFn", "FIGURES", "SECTIONS", "report_figure", "new_figure", "figure_png",
+           "line_colors", "format_value", "DisplayTable", "STYLE", "PALETTE"]
+
+#: matplotlib rc settings the figures are drawn with
+STYLE = {"font.size": 9}
+#: the line colours, in the order lines are first named
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+           "#17becf"]
+
+
+@dataclass(frozen=True)
+class ReportFigure:
+    """One report figure: a key (anchor), a title, a caption and the matplotlib figure; ``group`` the name it
+    was registered under and ``section`` the report section it belongs to ("" for the figures section, e.g.
+    "robustness"), both set by :func:`~flexopt.reports.figures.build_figures` from :func:`report_figure`."""
+
+    key: str
+    title: str
+    caption: str
+    figure: Figure
+    group: str = ""
+    section: str = ""
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, height: float = 2.3, width: float = 7.5, sharex: bool = True):
+    """A figure (Agg canvas, constrained layout) and its axes as a 2-D array (``squeeze=False``).
+
+    Parameters
+    ----------
+    nrows, ncols : int
+        The grid of axes.
+    height : float
+        Height of one row in inches (plus 0.6 in for the title).
+    width : float
+        Width of the figure in inches.
+    sharex : bool
+        Whether the axes share their x axis.
+
+    Returns
+    -------
+    (Figure, numpy.ndarray)
+        The figure and its axes, ``axes[row, column]``.
+    """
+    fig = Figure(figsize=(width, 0.6 + height * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    return fig, axes
+
+
+def figure_png(fig: Figure, dpi: int = 110) -> bytes:
+    """PNG bytes of a figure."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def line_colors(names) -> dict:
+    """One :data:`PALETTE` colour per distinct name, in the order the names first appear (cycling)."""
+    return {name: PALETTE[i % len(PALETTE)] for i, name in enumerate(dict.fromkeys(names))}
+
+
+# ----------------------------------------------------------------------------- the registry
+FigureFn = Callable[[StudyResults], "list[ReportFigure] | ReportFigure | None"]
+FIGURES: list[tuple[float, str, FigureFn]] = []
+"""The registered report figures: (order, name, function of the loaded results), in report order."""
+SECTIONS: dict[str, str] = {}
+"""Registered name -> report section of the figures that do not belong to the figures section."""
+
+
+def report_figure(order: float, name: str | None = None, section: str = "") -> Callable[[FigureFn], FigureFn]:
+    """Decorator: register ``fn(results) -> ReportFigure | list[ReportFigure] | None`` as a report figure.
+
+    ``order`` places it in the report (run figures 10, gains 20, plans 30, cross-checks 35, |e|^2 40,
+    sweep 50, remedies 58, sensitivity 60, map 62, Monte Carlo 64); ``section`` "robustness" draws it in
+    the robustness section, next to its tables, instead of the figures section; re-registering a name
+    replaces it.
+    """
+
+    def deco(fn: FigureFn) -> FigureFn:
+        key = name or fn.__name__
+        FIGURES[:] = [f for f in FIGURES if f[1] != key]
+        FIGURES.append((float(order), key, fn))
+        FIGURES.sort(key=lambda f: f[0])
+        SECTIONS.pop(key, None)
+        if section:
+            SECTIONS[key] = section
+        return fn
+
+    return deco
+
+
+# ----------------------------------------------------------------------------- tables
+def format_value(v) -> str:
+    """Table cell text: 3 significant digits for floats, '-' for missing."""
+    if v is None:
+        return "-"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (float, np.floating)):
+        if not math.isfinite(float(v)):
+            return "-"
+        return f"{float(v):.3g}"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    s = str(v)
+    return "-" if s in ("nan", "None", "") else s
+
+
+class DisplayTable:
+    """A titled table of text cells (headers, rows, a note) for the HTML, PDF and CLI output."""
+
+    def __init__(self, key: str, title: str, headers: list[str], rows: list[list[str]], note: str = ""):
+        self.key, self.title, self.headers, self.rows, self.note = key, title, headers, rows, note

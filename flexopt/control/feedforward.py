@@ -11,7 +11,7 @@ import numpy as np
 
 from . import compiled
 
-__all__ = ["elastic_acceleration", "feedforward", "rigid_computed_torque"]
+__all__ = ["elastic_acceleration", "feedforward", "joint_torque", "rigid_computed_torque"]
 
 
 def _loops(model):
@@ -62,7 +62,8 @@ def elastic_acceleration(model, theta, dtheta, ddtheta, Q, dQ) -> np.ndarray:
     return out
 
 
-def _torque(model, th, dth, ddth, Q, dQ, ddQ) -> np.ndarray:
+def joint_torque(model, th, dth, ddth, Q, dQ, ddQ) -> np.ndarray:
+    """Eq. (10) on sampled arrays: u = M_rr Theta'' + M_re Q'' + h_r at each row (m, n) of the given motion."""
     out = np.empty((th.shape[0], model.n))
     _loops(model).torque_loop(th, dth, ddth, Q, dQ, ddQ, model.params, out)
     return out
@@ -103,7 +104,7 @@ def feedforward(model, trajectory, t, Q, dQ, ddQ=None) -> np.ndarray:
         ddQa = _grid(ddQ, model.ne, "ddQ")
         if ddQa.shape[0] != t.size:
             raise ValueError(f"ddQ must have {t.size} rows (one per time)")
-    return _torque(model, th, dth, ddth, Qa, dQa, ddQa)
+    return joint_torque(model, th, dth, ddth, Qa, dQa, ddQa)
 
 
 def rigid_computed_torque(model, trajectory, t) -> np.ndarray:

@@ -227,6 +227,7 @@ class SecantJacobian:
         self._since = 0
 
     def __call__(self, b) -> np.ndarray:
+        """The residual vector at ``b``."""
         b = np.asarray(b, float)
         r = np.asarray(self.fun(b), float)
         if self.J is not None and self._since < self.refresh - 1:
@@ -351,6 +352,24 @@ class RobustPlanProblem:
     def shape(self) -> tuple[int, int]:
         """Shape (n, m) of B."""
         return self.shooting.shape
+
+    @property
+    def plants(self) -> list:
+        """The ensemble's plants, in order: (perturbation, its plant ArmModel) pairs (a copy of the list)."""
+        return list(self._plants)
+
+    @property
+    def torque_times(self) -> np.ndarray:
+        """Times (s) of the torque quadrature on which the torque terms are evaluated."""
+        return self._tq_t
+
+    def runs(self, B):
+        """(recursion, ok, per-plant residual vectors, torque residuals or None) of B, memoised per B."""
+        return self._runs(B)
+
+    def clear_memo(self) -> None:
+        """Forget the memoised :meth:`runs` (after the gain or the torque bound changed)."""
+        self._memo.clear()
 
     # -- evaluation ---------------------------------------------------------------
     def _runs(self, B):

@@ -112,7 +112,6 @@ import pyomo.environ as pyo
 from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
 from ..simulation.closed_loop import SimulationOptions
-from ..simulation.perturbation import perturbed_model
 from ..solvers import SolveOutcome, solve
 from ..trajectories import PolynomialFamily
 from .collocation import (add_elastic_dynamics, add_elastic_states,
@@ -204,8 +203,9 @@ class RobustCollocationProblem:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
                               " or ".join(STATISTICS))
         if statistic not in COLLOCATED_STATISTICS:
-            raise OptionError("statistic", f"the robust collocation transcribes the {' and '.join(COLLOCATED_STATISTICS)}"
-                              f" statistic only, got {statistic!r} (see the module docstring)",
+            raise OptionError("statistic", "the robust collocation transcribes the "
+                              f"{' and '.join(COLLOCATED_STATISTICS)} statistic only, got {statistic!r} "
+                              "(see the module docstring)",
                               " or ".join(COLLOCATED_STATISTICS))
         if not (float(window) > 0):
             raise OptionError("window", f"window must be > 0 s, got {window!r}", "a duration > 0 (s)")
@@ -236,7 +236,7 @@ class RobustCollocationProblem:
         self.torque_weight = self.shooting.torque_weight
         self.u_max = self.shooting.u_max
         self.limit_weight = float(limit_weight)
-        self.plants = [pm for _, pm in self.shooting._plants]
+        self.plants = [pm for _, pm in self.shooting.plants]
         for pm in self.plants:
             if np.any(pm.joint_friction(np.ones(pm.N)) != 0.0):
                 raise OptionError("plant", "the robust collocation does not transcribe joint friction",
@@ -265,14 +265,14 @@ class RobustCollocationProblem:
         sh = self.shooting
         if sh.u_limit_ratio is not None:
             rec0 = backward_recursion(self.plan_model, sh.shooting.trajectory(B0), rtol=sh.rtol, atol=sh.atol)
-            peak = np.max(np.abs(np.asarray(rec0.desired(sh._tq_t).u_ff, float)), axis=0)
+            peak = np.max(np.abs(np.asarray(rec0.desired(sh.torque_times).u_ff, float)), axis=0)
             sh.u_limit = sh.u_limit_ratio * np.maximum(peak, 1e-9)
-            sh._memo.clear()
+            sh.clear_memo()
 
     def _guess(self, B0):
         sh = self.shooting
-        sh._memo.clear()
-        rec, ok, _, _ = sh._runs(B0)  # the shooting objective's continuous closed loops, kept
+        sh.clear_memo()
+        rec, ok, _, _ = sh.runs(B0)  # the shooting objective's continuous closed loops, kept
         sims = list(getattr(sh, "last_simulations", [])) if rec.ok else []
         sims += [None] * (len(self.plants) - len(sims))
         return _Guess(B0, rec, sims)
@@ -417,13 +417,12 @@ class RobustCollocationProblem:
 
     def _initialise(self, m, guess: "_Guess") -> None:
         fam, pm = self.family, self.plan_model
-        n, ne, N = pm.n, pm.ne, pm.N
+        N = pm.N
         T, W = self.T, self.window
         rec = guess.recursion
         initialise_elastic(m, rec, fam.t0, T, self.u_max if self.torque_weight > 0 else None)
         spts = np.array(sorted(m.s))
         wpts = np.array(sorted(m.w))
-        tip_d = pm.tip_deflection(pm.static_equilibrium(fam.thetaf))
         for p, sim in enumerate(guess.sims):
             if sim is None or sim.status != "success":
                 continue
@@ -506,7 +505,7 @@ class RobustCollocationProblem:
         sh = self.shooting
         per_sh = sh.per_plant(B) if good else np.full(len(self.plants), np.inf)
         J_sh = sh.cost(B) if good else float("inf")
-        rec = sh._runs(B)[0] if good else None
+        rec = sh.runs(B)[0] if good else None
         t_check = time.perf_counter() - t1
         J14 = (initial_elastic_cost(*rec.elastic_error, np.eye(self.model.ne), np.eye(self.model.ne))
                if rec is not None and rec.ok else float("nan"))

@@ -55,8 +55,8 @@ _err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors.")]
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Print one line per finished task.")]
-OutDir = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results directory (default: reports/<study-name>).",
-                                                 file_okay=False)]
+OutDir = Annotated[Optional[Path], typer.Option("--out", "-o", file_okay=False,
+                                                 help="Results directory (default: reports/<study-name>).")]
 Workers = Annotated[int, typer.Option("--workers", "-j", min=1, max=64,
                                       help="Worker processes for independent tasks (1: serial).")]
 Formats = Annotated[Optional[str], typer.Option("--format", "-f",
@@ -465,7 +465,8 @@ def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 
 
 def _comparison_table(df, name: str) -> Table:
-    rows = [("status", "status"), ("J", "J (Eq. 14)"), ("J_recursion", "J by recursion"), ("e2", "|e|²"), ("residual_peak_m", "residual tip [m]"),
+    rows = [("status", "status"), ("J", "J (Eq. 14)"), ("J_recursion", "J by recursion"), ("e2", "|e|²"),
+            ("residual_peak_m", "residual tip [m]"),
             ("final_error_rad", "|e_θ(t_f)| [rad]"), ("peak_u1_Nm", "peak u1 [Nm]"), ("peak_u2_Nm", "peak u2 [Nm]"),
             ("plan_seconds", "plan time [s]"), ("iterations", "iterations"), ("valid", "valid")]
     rows = [(c, h) for c, h in rows if c in df.columns]

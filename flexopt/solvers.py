@@ -126,7 +126,7 @@ def _register_executable() -> str | None:
 
             Executable("ipopt").set_path(exe)
             _registered_exe = exe
-        except Exception:  # pragma: no cover - very old pyomo
+        except Exception:  # noqa: BLE001 - very old pyomo  # pragma: no cover
             pass
     return exe
 
@@ -361,7 +361,7 @@ def _objective_value(model) -> float | None:
         if len(objs) != 1:
             return None
         return float(value(objs[0], exception=False))
-    except Exception:
+    except Exception:  # noqa: BLE001 - no readable objective value
         return None
 
 
@@ -376,7 +376,7 @@ def _load_quietly(model, results) -> None:
     lg.setLevel(logging.ERROR)
     try:
         model.solutions.load_from(results)
-    except Exception:
+    except Exception:  # noqa: BLE001 - a solution that does not load: the status says why
         pass
     finally:
         lg.setLevel(level)
@@ -418,7 +418,7 @@ def solve(model, solver: str | None = None, options: dict | None = None, tee: bo
             it = getattr(results.solver, "iterations", None)
             if isinstance(it, int):
                 iterations = it
-        except Exception as e:  # solver crashed, missing, bad options, ...
+        except Exception as e:  # noqa: BLE001 - solver crashed, missing, bad options, ...
             message = f"{type(e).__name__}: {e}"
         text = ""
         try:
@@ -484,7 +484,7 @@ def _probe_one(name: str) -> SolverProbe:
         )
         msg = "ok" if good else f"wrong answer: status={out.status} obj={obj} x={x} ({out.message})"
         return SolverProbe(name, True, good, obj, msg, time.perf_counter() - t0)
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - a probe reports any failure
         return SolverProbe(name, available, False, None, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
 
 
@@ -551,7 +551,7 @@ def _pkg_version(name: str) -> str | None:
         try:
             mod = importlib.import_module(name)
             return str(getattr(mod, "__version__", "installed"))
-        except Exception:
+        except Exception:  # noqa: BLE001 - a package that fails to import has no version
             return None
 
 
@@ -570,7 +570,7 @@ def _pynumero_available() -> bool:
         from pyomo.contrib.pynumero.asl import AmplInterface
 
         return bool(AmplInterface.available())
-    except Exception:
+    except Exception:  # noqa: BLE001 - unavailable, whatever the reason
         return False
 
 

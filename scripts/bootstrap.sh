@@ -239,6 +239,13 @@ export PATH="$VENV/bin:$PATH"
 case "$MODE" in
   setup) ;;
   test)
+    # lint before the tests: ruff (config in pyproject.toml), then mypy on model, control, simulation
+    lint() {
+      say "lint: ruff check, mypy"
+      "$VENV/bin/ruff" check flexopt tests bench scripts || die "ruff check found problems (see above)"
+      "$VENV/bin/mypy" || die "mypy found problems in flexopt/model, flexopt/control or flexopt/simulation"
+    }
+    lint
     say "tests: $TEST_CMD $*"
     # shellcheck disable=SC2086
     exec "$VENV/bin/"$TEST_CMD "$@"

@@ -23,7 +23,8 @@ def _public(mod):
     names = getattr(mod, "__all__", None)
     if names is None:
         names = [n for n, v in vars(mod).items()
-                 if not n.startswith("_") and (inspect.isclass(v) or inspect.isfunction(v)) and v.__module__ == mod.__name__]
+                 if not n.startswith("_") and (inspect.isclass(v) or inspect.isfunction(v))
+                 and v.__module__ == mod.__name__]
     for n in names:
         obj = getattr(mod, n)
         ours = str(getattr(obj, "__module__", "")).startswith("flexopt")

@@ -237,7 +237,7 @@ def test_study_min_time_within_the_limits_section(tmp_path):
     from flexopt.studies import SerialBackend, load_results, parse_study, run_study
 
     ld = parse_study(STUDY, "min-time-tiny.toml")
-    run = run_study(ld, tmp_path / "res", backend=SerialBackend(), parts=("runs",))
+    run_study(ld, tmp_path / "res", backend=SerialBackend(), parts=("runs",))
     res = load_results(tmp_path / "res")
     mt = res.mintime
     assert list(mt["planner"]) == ["min-time"]

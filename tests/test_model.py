@@ -18,7 +18,7 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from flexopt.model import layout, symbolic, tape
+from flexopt.model import symbolic, tape
 from flexopt.model.dynamics import ArmModel
 from flexopt.model.links import Actuator, Arm, Link, table1, three_link
 
@@ -98,7 +98,10 @@ def test_power_balance_mdot_minus_2c(name, request):
 
 @pytest.mark.parametrize("name", ["arm3g", "arm4g"])
 def test_h_is_the_christoffel_form_of_M_and_mdot_minus_2c_is_skew(name, request):
-    """From M alone: C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) q'_i gives h_c = C q' and N = Mdot - 2C skew."""
+    """From M alone: C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) q'_i gives h_c = C q'.
+
+    And N = Mdot - 2C is skew.
+    """
     model = request.getfixturevalue(name)
     eps = 1e-6
     N = model.N
@@ -156,7 +159,9 @@ def test_free_motion_conserves_energy(name, request):
 
 def test_energy_rate_equals_joint_power(arm2):
     """dE/dt = Theta'^T u (no damping) and dE/dt = Theta'^T u - q'^T D q' (damped)."""
-    u_fun = lambda t: np.array([0.8 * math.sin(2 * t), -0.3 * math.cos(3 * t)])
+    def u_fun(t):
+        return np.array([0.8 * math.sin(2 * t), -0.3 * math.cos(3 * t)])
+
     x0 = np.zeros(2 * arm2.N)
     for model in (arm2, ArmModel(table1().with_damping(0.02))):
         sol = _simulate(model, x0, 4.0, u_fun)
@@ -177,7 +182,9 @@ def test_energy_balance_under_torques_gravity_and_friction(n_links, arm3g, arm4g
         tuple(Actuator(rotor_inertia=2e-6, gear_ratio=30.0, viscous=0.02, coulomb=0.05, coulomb_velocity=0.05)
               for _ in range(n_links)))
     model = ArmModel(arm, backend="generic")
-    u_fun = lambda t: np.array([3.0 * math.sin(2 * t + k) for k in range(n_links)])
+    def u_fun(t):
+        return np.array([3.0 * math.sin(2 * t + k) for k in range(n_links)])
+
     q0 = model.rest_state(np.linspace(-0.4, 0.6, n_links))
     x0 = np.concatenate([q0, np.zeros(model.N)])
     sol = _simulate(model, x0, 2.0, u_fun)
@@ -222,7 +229,9 @@ def test_rigid_blocks_match_closed_form_two_link(arm2):
 
 def test_stiff_limit_tends_to_rigid_arm():
     """With EI -> infinity the joint motion under a smooth torque tends to the rigid arm's."""
-    u_fun = lambda t: np.array([4.0, 0.4]) * math.sin(math.pi * t) ** 2
+    def u_fun(t):
+        return np.array([4.0, 0.4]) * math.sin(math.pi * t) ** 2
+
     t_end = 1.0
     base = table1()
     M_rigid, h_rigid = _rigid_two_link(base)

@@ -202,7 +202,8 @@ def test_integrals_against_quad(case):
         for k in range(j, 3):
             assert ms.mass[j, k] == pytest.approx(q(lambda x: rho * f(x)[j] * f(x)[k]), rel=1e-9, abs=1e-12)
             assert ms.stiffness[j, k] == pytest.approx(
-                q(lambda x: EI * f(x, 2)[j] * f(x, 2)[k], 1e-11 * ms.omega[k] ** 2), rel=1e-9, abs=1e-9 * ms.omega[k] ** 2)
+                q(lambda x: EI * f(x, 2)[j] * f(x, 2)[k], 1e-11 * ms.omega[k] ** 2),
+                rel=1e-9, abs=1e-9 * ms.omega[k] ** 2)
 
 
 def test_bare_beam_closed_form_integrals():

@@ -24,7 +24,6 @@ import numpy as np
 import pytest
 
 from flexopt.control import ConstantGain, schedule_gain
-from flexopt.model import ArmModel, table1
 from flexopt.simulation import PLANNERS, Perturbation, SimulationOptions, simulate, tf_sweep
 from flexopt.simulation.stability import check_sampled_loop
 
@@ -176,7 +175,8 @@ def test_testbed_period_simulation_agrees(model, sources, lengths):
     default = simulate(model, sources[("method", 5.0)], ConstantGain.paper())
     assert res.metrics.sampled_spectral_radius > 1.0
     assert "sampled_loop_unstable" in {w.code for w in res.metrics.warnings}
-    print(f"5 ms testbed estimate: residual {res.metrics.residual_peak_tip} m against {default.metrics.residual_peak_tip}")
+    print(f"5 ms testbed estimate: residual {res.metrics.residual_peak_tip} m "
+          f"against {default.metrics.residual_peak_tip}")
     assert np.all(res.metrics.residual_peak_tip > 10 * default.metrics.residual_peak_tip)
 
 

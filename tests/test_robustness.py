@@ -309,7 +309,8 @@ HUGE = [
     ("stiff-plant", TINY + "[[scenarios]]\nname = 'stiff'\nEI_scale = 1e12\n", "scenarios[2].EI_scale"),
     ("sweep", TINY + "[sweep]\ntf = {start = 1.0, stop = 1000.0, step = 0.5}\nplanners = ['quintic', 'rigid']\n",
      "sweep.tf"),
-    ("monte-carlo", TINY + "[robustness]\n[robustness.monte_carlo]\nn = 100000\n[robustness.monte_carlo.distributions]\n"
+    ("monte-carlo", TINY + "[robustness]\n[robustness.monte_carlo]\nn = 100000\n"
+     "[robustness.monte_carlo.distributions]\n"
      "EI_scale = { dist = 'uniform', low = 0.8, high = 1.2 }\n", "robustness.monte_carlo.n"),
 ]
 

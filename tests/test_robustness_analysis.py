@@ -11,12 +11,12 @@ import pytest
 
 from flexopt.diagnostics import OptionError
 from flexopt.model.links import table1
-from flexopt.numerics.bands import Band, sampled_band, tolerance_band
+from flexopt.numerics.bands import sampled_band, tolerance_band
 from flexopt.simulation import Perturbation
 from flexopt.simulation.closed_loop import RunSummary, SimulationStats
 from flexopt.simulation.metrics import compute_metrics
 from flexopt.simulation.robustness import (Distribution, MonteCarloResult, PlantRuns, SensitivityCurve, draw_plants,
-                                           plant_parameter, plant_row, sensitivity_grid)
+                                           plant_parameter, sensitivity_grid)
 from flexopt.trajectories.shaping import design_shaper, insensitivity_band
 
 
@@ -286,7 +286,6 @@ def test_robustness_part_writes_its_tables_and_report(robust_run):
     study, out = robust_run
     res = load_results(out)
     assert not res.summary.empty and (out / "timeseries.parquet").exists()
-    s = res.robustness.set_index(["planner", "analysis", "parameter"], drop=False)
     assert set(res.robustness["planner"]) == {"quintic", "reference"}  # the implicit rigid reference
     assert set(res.sensitivity["parameter"]) == {"EI_scale", "payload_scale"}
     assert len(res.sensitivity) == 2 * 2 * 3 and len(res.sensitivity_map) == 2 * 9 and len(res.monte_carlo) == 2 * 6

@@ -399,7 +399,7 @@ def vertical():
 
 
 def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
-    """The plant starts at its own equilibrium; with the recursion's feedforward (the gravity torque) it does not move."""
+    """The plant starts at its own equilibrium; with the recursion's feedforward (gravity torque) it does not move."""
     th = np.array([0.4, -0.3])
     rec = backward_recursion(vertical, quintic(th, th, 1.0))
     res = simulate(vertical, rec, VERTICAL_GAIN, SimulationOptions(t_after=0.5))
@@ -412,7 +412,7 @@ def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
 
 
 def test_slow_motion_under_gravity_leaves_small_residual_vibration(vertical):
-    """Raise the vertical arm in 5 s: the tips end near rest (residual << the static sag), better than the rigid plan."""
+    """Raise the vertical arm in 5 s: the tips end near rest (residual << static sag), better than the rigid plan."""
     traj = quintic([0.0, 0.0], [np.pi / 2, np.pi / 2], 5.0)
     opts = SimulationOptions(t_after=1.0)
     res = simulate(vertical, backward_recursion(vertical, traj), VERTICAL_GAIN, opts)

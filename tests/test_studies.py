@@ -5,9 +5,6 @@ The end-to-end runs (CLI, cache reuse, reports) are in test_cli.py and test_repo
 
 from __future__ import annotations
 
-import inspect
-import json
-import math
 import os
 from pathlib import Path
 
@@ -15,14 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from flexopt.simulation import SimulationOptions
 from flexopt.studies import (ProcessBackend, SerialBackend, StudyError, execute_task, load_study, parse_study,
                              parse_tf_grid)
 from flexopt.studies import backend as backend_mod
-from flexopt.studies import errors as errors_mod
 from flexopt.studies import results as results_mod
 from flexopt.studies import runner as runner_mod
-from flexopt.studies import schema as schema_mod
 from flexopt.studies.results import ResultStore, atomic_write_text, load_results, ResultsError
 from flexopt.studies.schema import spec_hash
 

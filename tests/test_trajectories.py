@@ -158,7 +158,9 @@ def test_theta_expr_matches_evaluate_and_is_linear():
     th_l, _, _ = fam.theta_expr(float(s[7]), B1.tolist())
     np.testing.assert_allclose(th_l, ev.theta[7], atol=1e-12)
     # linearity in B: theta(B1 + 2 B2) - theta(0) = (theta(B1) - theta(0)) + 2 (theta(B2) - theta(0))
-    f = lambda B: fam.trajectory(B).evaluate(t)
+    def f(B):
+        return fam.trajectory(B).evaluate(t)
+
     e0, ea, eb, ec = f(np.zeros((2, 4))), f(B1), f(B2), f(B1 + 2 * B2)
     for name in ("theta", "dtheta", "ddtheta"):
         lhs = getattr(ec, name) - getattr(e0, name)
@@ -351,7 +353,8 @@ def _simulated_residual(shaper, ratio, zeta=0.0, grid=2000):
     t_end = shaper.duration + 2.0 * np.pi / shaper.omega
     A = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
     B = np.array([[0.0], [w * w]])
-    if zeta == 0.0 and np.allclose(shaper.times / (np.pi / shaper.omega), np.round(shaper.times / (np.pi / shaper.omega))):
+    half = np.pi / shaper.omega
+    if zeta == 0.0 and np.allclose(shaper.times / half, np.round(shaper.times / half)):
         dt = (np.pi / shaper.omega) / grid
         T = dt * np.arange(int(round(t_end / dt)) + 1)
         U = np.zeros(T.size)

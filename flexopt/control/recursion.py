@@ -34,11 +34,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.dynamics import ArmModel
 from ..numerics import ode
 from ..numerics.ode import OdeSolution, OdeStats
 from ..trajectories.base import JointTrajectory
 from . import compiled
-from .feedforward import _torque, elastic_acceleration
+from .feedforward import elastic_acceleration, joint_torque
 
 __all__ = ["DesiredMotion", "RecursionResult", "backward_recursion"]
 
@@ -153,7 +154,7 @@ class RecursionResult:
     peak_deflection_ratio: float
     rtol: float
     atol: float
-    model: object = field(repr=False)
+    model: ArmModel = field(repr=False)
     Q_rest0: np.ndarray | None = None
     Q_restf: np.ndarray | None = None
     _ff_data: tuple | None = field(default=None, init=False, repr=False)
@@ -218,7 +219,7 @@ class RecursionResult:
         ddQ = np.zeros_like(Q)
         if inside.any():
             ddQ[inside] = elastic_acceleration(model, th[inside], dth[inside], ddth[inside], Q[inside], dQ[inside])
-        u = _torque(model, th, dth, ddth, Q, dQ, ddQ)
+        u = joint_torque(model, th, dth, ddth, Q, dQ, ddQ)
         if t_arr.ndim == 0:
             return DesiredMotion(t_arr.copy(), th[0], dth[0], ddth[0], Q[0], dQ[0], ddQ[0], u[0])
         return DesiredMotion(tt.copy(), th, dth, ddth, Q, dQ, ddQ, u)
@@ -228,13 +229,14 @@ class RecursionResult:
         self._require_ok()
         model = self.model
         n = model.n
-        if self._ff_data is None:
-            object.__setattr__(self, "_ff_data", (
-                model.specialised(compiled).feedforward_at, self.trajectory.breakpoints,
-                self.trajectory.coefficients, self.solution.t_nodes, self.solution.dense_coeffs,
-                np.ascontiguousarray(self.Q_rest0), np.ascontiguousarray(self.Q_restf), model.params,
-                np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:])))
-        fn, x, c, tn, dc, r0, rf, p, K_ee, D_ee = self._ff_data
+        data = self._ff_data
+        if data is None:
+            data = (model.specialised(compiled).feedforward_at, self.trajectory.breakpoints,
+                    self.trajectory.coefficients, self.solution.t_nodes, self.solution.dense_coeffs,
+                    np.ascontiguousarray(self.Q_rest0), np.ascontiguousarray(self.Q_restf), model.params,
+                    np.ascontiguousarray(model.K[n:, n:]), np.ascontiguousarray(model.D[n:, n:]))
+            object.__setattr__(self, "_ff_data", data)
+        fn, x, c, tn, dc, r0, rf, p, K_ee, D_ee = data
         out = np.empty(n)
         if not fn(float(t), x, c, tn, dc, self.t0, self.tf, r0, rf, p, K_ee, D_ee, out):
             raise FloatingPointError(f"M_ee is not positive definite at t = {t}")

@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 from functools import lru_cache
 import importlib.util
+import inspect
 import math
 import os
 import re
@@ -61,7 +62,7 @@ def cache_dir() -> Path:
 def _generator_hash() -> str:
     h = hashlib.sha256()
     for mod in (symbolic, sys.modules[__name__]):
-        h.update(Path(mod.__file__).read_bytes())
+        h.update(Path(inspect.getfile(mod)).read_bytes())
     return h.hexdigest()[:12]
 
 
@@ -139,6 +140,8 @@ def source_path(n: int, modes: tuple[int, ...], gravity: bool) -> Path:
 
 def _load(path: Path, modname: str, namespace: dict) -> ModuleType:
     spec = importlib.util.spec_from_file_location(modname, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load {path} as {modname}")
     mod = importlib.util.module_from_spec(spec)
     mod.__dict__.update(namespace)
     sys.modules[modname] = mod  # numba's cache locates functions through their module

@@ -138,7 +138,7 @@ class ArmModel:
         return K, D
 
     def with_rigidity(self, arm: Arm) -> "ArmModel":
-        """This model for ``arm``, which may differ from ``self.arm`` only in the links' EI and damping ratios
+        """The model for ``arm``, which may differ from ``self.arm`` only in the links' EI and damping ratios
         (and in its actuators).
 
         The clamped modes depend on the tip load through mu = m_tip / (rho L)
@@ -191,7 +191,7 @@ class ArmModel:
         prov = unrolled.provider(self.params)
         inst = specialise.instance(module, self.structure_key, {"flexopt.model.terms": prov.__name__})
         if hasattr(module, "key"):
-            inst.key = self.structure_key
+            setattr(inst, "key", self.structure_key)  # a kernel module's structure key (set on the module)
         return inst
 
     @cached_property

@@ -7,7 +7,7 @@ for the last link).  All quantities are SI.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -190,10 +190,9 @@ class Arm:
 
     def with_damping(self, ratio: float | tuple[float, ...]) -> "Arm":
         """Same arm with linear modal damping ratios (Remark 2)."""
-        if np.isscalar(ratio):
-            ratio = (float(ratio),) * self.n
-        _require(len(ratio) == self.n, f"need {self.n} damping ratios, got {len(ratio)}")
-        return replace(self, links=tuple(replace(l, damping_ratio=float(z)) for l, z in zip(self.links, ratio)))
+        ratios = (float(ratio),) * self.n if isinstance(ratio, (int, float, np.number)) else tuple(ratio)
+        _require(len(ratios) == self.n, f"need {self.n} damping ratios, got {len(ratios)}")
+        return replace(self, links=tuple(replace(l, damping_ratio=float(z)) for l, z in zip(self.links, ratios)))
 
     def with_actuators(self, actuators: "Actuator | tuple[Actuator, ...]") -> "Arm":
         """Same arm with these joint drives (one for all joints, or one per joint)."""

@@ -162,7 +162,7 @@ class ModeShapes:
     int_x_phi: np.ndarray  #: ∫ rho x phi_j dx, (m,)
     mass: np.ndarray       #: ∫ rho phi_j phi_k dx (beam only), (m, m)
     stiffness: np.ndarray  #: EI ∫ phi_j'' phi_k'' dx, (m, m)
-    pq: np.ndarray = None  #: (m, 2) normalised coefficients in the scaled basis (u1, u2)
+    pq: np.ndarray | None = None  #: (m, 2) normalised coefficients in the scaled basis (u1, u2)
 
     @property
     def n_modes(self) -> int:

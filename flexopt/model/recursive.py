@@ -41,7 +41,6 @@ from __future__ import annotations
 
 from math import cos, sin
 
-from numpy import zeros
 
 from .layout import (LINK_J_HUB, LINK_J_ROTOR, LINK_J_TIP, LINK_L, LINK_M, LINK_M_TIP, LINK_S1, LINK_S2,
                      LINK_SCALARS)

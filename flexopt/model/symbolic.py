@@ -117,6 +117,7 @@ def derive(n: int, modes: tuple[int, ...], gravity: bool = False) -> SymbolicArm
     qv = sp.Matrix(q)
     M = sp.zeros(N, N)
     A = sp.zeros(2, N)          # velocity of the origin of F_i, in F_i
+    B = sp.zeros(2, N)          # velocity of the previous link's tip, in its frame (set at the end of each link)
     galpha = sp.zeros(1, N)     # d(alpha_i)/dt = galpha q'
     alpha = sp.Integer(0)       # absolute angle of F_i (for gravity and tips)
     origin = sp.zeros(2, 1)     # origin of F_i in the base frame

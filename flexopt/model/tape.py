@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import threading
 import types
+from typing import Any
 
 import numpy as np
 
@@ -226,7 +227,7 @@ class Program:
         """Evaluate on arbitrary objects: ``inputs`` maps input names to values."""
         ops = self.tape.ops
         names = self.tape.names
-        val: dict[int, object] = {}
+        val: dict[int, Any] = {}  # floats, or the Pyomo / sympy expressions the replay builds
         for k in self.order:
             op, a, b = ops[k]
             if op == _IN:

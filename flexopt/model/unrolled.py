@@ -17,6 +17,7 @@ module built on the terms is copied for that structure by
 from __future__ import annotations
 
 import hashlib
+import inspect
 from functools import lru_cache
 from pathlib import Path
 from types import ModuleType
@@ -47,7 +48,7 @@ from flexopt.numerics.jitcache import njit
 def _generator_hash() -> str:
     h = hashlib.sha256()
     for mod in (recursive, tape, layout):
-        h.update(Path(mod.__file__).read_bytes())
+        h.update(Path(inspect.getfile(mod)).read_bytes())
     h.update(Path(__file__).read_bytes())
     return h.hexdigest()[:10]
 

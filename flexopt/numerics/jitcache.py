@@ -90,9 +90,7 @@ def _imports(path: Path, mtime_ns: int) -> tuple[Path, ...]:
                 out.add(_module_file(f"{mod}.{a}") or _module_file(mod))
     for m in _IMPORT.finditer(text):
         out.update(_module_file(a.strip()) for a in m.group(1).split(","))
-    out.discard(None)
-    out.discard(path)
-    return tuple(sorted(out))
+    return tuple(sorted(p for p in out if p is not None and p != path))
 
 
 _STAMPS: dict[Path, tuple[tuple, str]] = {}
@@ -137,12 +135,12 @@ def _install_locator() -> bool:
         from numba.core import caching
         base = caching._CacheLocator
         mixin = caching._SourceFileBackedLocatorMixin
-        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # its name in older numba
         classes = impl._locator_classes
     except (ImportError, AttributeError):  # pragma: no cover - other numba internals: numba's default cache
         return False
 
-    class FlexoptCacheLocator(mixin, base):
+    class FlexoptCacheLocator(mixin, base):  # type: ignore[misc, valid-type]  # numba's classes, found at run time
         """numba cache locator for flexopt's own source files (see the module docstring)."""
 
         def __init__(self, py_func, py_file):

@@ -912,6 +912,7 @@ class OdeSolution:
         return float(self.t_nodes[-1])
 
     def __call__(self, t):
+        """The dense-output state at time(s) ``t``."""
         t_arr = np.asarray(t, dtype=np.float64)
         lo = min(self.t_nodes[0], self.t_nodes[-1])
         hi = max(self.t_nodes[0], self.t_nodes[-1])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
 import os
 import re
 import sys
@@ -77,6 +78,8 @@ def load_source(name: str, text) -> ModuleType:
         if not path.exists():
             _write_atomic(path, text() if callable(text) else text)
         spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise ImportError(f"cannot load {path} as {name}")
         mod = importlib.util.module_from_spec(spec)
         sys.modules[name] = mod  # numba finds a cached function's module here
         try:
@@ -90,7 +93,7 @@ def load_source(name: str, text) -> ModuleType:
 def is_kernel_module(module: ModuleType) -> bool:
     """True when the module's source has ``# specialise`` imports."""
     try:
-        return MARK in Path(module.__file__).read_text()
+        return MARK in Path(inspect.getfile(module)).read_text()
     except (OSError, TypeError):
         return False
 
@@ -113,7 +116,7 @@ def instance(module: ModuleType, key: str, bindings: dict[str, str]) -> ModuleTy
             return _INSTANCES[memo]
         package = module.__package__ or module.__name__.rpartition(".")[0]
         lines = []
-        for line in Path(module.__file__).read_text().splitlines():
+        for line in Path(inspect.getfile(module)).read_text().splitlines():
             m = _FROM.match(line)
             if m:
                 indent, target, names = m.groups()
@@ -122,8 +125,8 @@ def instance(module: ModuleType, key: str, bindings: dict[str, str]) -> ModuleTy
                     names = names.split("#", 1)[0].rstrip()
                     target = _rebind(target, key, bindings)
                 line = f"{indent}from {target} import {names}"
-            elif MARK in line and _IMPORT.match(line):
-                indent, target, alias, _ = _IMPORT.match(line).groups()
+            elif MARK in line and (mi := _IMPORT.match(line)):
+                indent, target, alias, _ = mi.groups()
                 line = f"{indent}import {_rebind(target, key, bindings)}{alias or ''}"
             lines.append(line)
         name = f"{module.__name__.replace('.', '_')}__{key}_{module_stamp(module.__file__)[:10]}"

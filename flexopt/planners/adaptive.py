@@ -49,7 +49,8 @@ __all__ = ["AdaptIteration", "AdaptResult", "optimal_replanner", "adapt"]
 
 def optimal_replanner(theta0, thetaf, tf: float, m: int = 5, method: str = "least-squares",
                       target_ratio: float | None = 1e-6, rtol: float = 1e-8, atol: float = 1e-10,
-                      warm_start: bool = False, maxiter: int | None = None, **cost) -> Callable[[ArmModel], PlannerResult]:
+                      warm_start: bool = False, maxiter: int | None = None,
+                      **cost) -> Callable[[ArmModel], PlannerResult]:
     """``model -> PlanResult``: Eq. (16) by shooting on ``model`` (default: least squares to J <= 1e-6 J_quintic).
 
     ``cost`` (K1, K2, torque_weight, u_max) goes to the problem: with a torque term the

@@ -82,7 +82,7 @@ from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, P
 
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
-from ..trajectories import JointTrajectory, PolynomialFamily
+from ..trajectories import PolynomialFamily
 from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
@@ -98,10 +98,12 @@ def collocation_options() -> ConfigDict:
     """Declared options of the collocation planners (type, default, description), checked on assignment."""
     c = ConfigDict("collocation")
     c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
-    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))), description="collocation points per element"))
+    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))),
+                                 description="collocation points per element"))
     c.declare("scheme", ConfigValue(default="LAGRANGE-LEGENDRE", domain=In(list(SCHEMES)),
                                     description="pyomo.dae scheme (Gauss-Legendre: no numerical damping)"))
-    c.declare("solver", ConfigValue(default=None, description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
+    c.declare("solver", ConfigValue(default=None,
+                                    description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
     c.declare("tol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="Ipopt tol"))
     c.declare("max_iter", ConfigValue(default=500, domain=PositiveInt, description="Ipopt max_iter"))
     c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
@@ -390,7 +392,7 @@ def torque_integrand(umax: np.ndarray):
 
 
 def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray, Q_rest=None):
-    """Eq. (14) on the states at s = 0 (Q measured from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
+    """Eq. (14) on the states at s = 0 (Q from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
     s0 = m.s_first
     ne = K1.shape[0]
     z = np.zeros(ne) if Q_rest is None else np.asarray(Q_rest, float)

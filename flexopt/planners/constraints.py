@@ -253,7 +253,8 @@ def constraint_quantities(model, desired, kinds) -> dict[str, np.ndarray]:
     return out
 
 
-def constraint_violations(model, desired, constraints: PathConstraints, tightened: bool = True) -> dict[str, np.ndarray]:
+def constraint_violations(model, desired, constraints: PathConstraints,
+                          tightened: bool = True) -> dict[str, np.ndarray]:
     """kind -> (len(t), n) relative violations max(0, g - hi, lo - g) / scale (>= 0) along ``desired``.
 
     ``tightened``: against :meth:`PathConstraints.nlp_bounds` (the penalty's

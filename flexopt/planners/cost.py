@@ -40,7 +40,8 @@ def elastic_weights(K, ne: int, name: str = "K") -> np.ndarray:
             raise ValueError(f"{name} as a diagonal needs {ne} entries, got {a.size}")
         a = np.diag(a)
     if a.shape != (ne, ne):
-        raise ValueError(f"{name} must be a scalar, a length-{ne} diagonal or a ({ne}, {ne}) matrix, got shape {a.shape}")
+        raise ValueError(f"{name} must be a scalar, a length-{ne} diagonal or a ({ne}, {ne}) matrix, "
+                         f"got shape {a.shape}")
     if not np.all(np.isfinite(a)) or not np.allclose(a, a.T, rtol=1e-12, atol=0.0):
         raise ValueError(f"{name} must be finite and symmetric")
     try:
@@ -62,7 +63,8 @@ def torque_scale(u_max, n: int, torque_weight: float) -> np.ndarray | None:
         if w > 0:
             raise ValueError("torque_weight > 0 needs u_max (the maximal acceptable joint torques, N m)")
         return None
-    u = np.broadcast_to(np.asarray(u_max, dtype=float), (n,)).copy() if np.ndim(u_max) == 0 else np.asarray(u_max, float)
+    u = (np.broadcast_to(np.asarray(u_max, dtype=float), (n,)).copy() if np.ndim(u_max) == 0
+         else np.asarray(u_max, float))
     if u.shape != (n,) or not np.all(np.isfinite(u)) or not np.all(u > 0):
         raise ValueError(f"u_max must be a positive scalar or {n} positive torques, got {u_max!r}")
     return u

@@ -87,7 +87,8 @@ from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same
 from .result import PlannerResult
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
-           "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values", "element_boundaries"]
+           "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values",
+           "element_boundaries"]
 
 
 @dataclass(frozen=True)
@@ -459,7 +460,8 @@ class FreeTrajectoryProblem:
             trajectory=traj, iterations=out.iterations, seconds=tb + ts, build_seconds=tb, solve_seconds=ts,
             outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme, attempts=attempts, Q0=Q[0].copy(), dQ0=dQ[0].copy(),
             J_recursion=Jr, J_tilde_recursion=Jtr, max_torque=umax, gap=None, t=t, theta=th, dtheta=dth,
-            ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec, solution=scaled_snapshot(solution_snapshot(m), "jerk", self.tf**3),
+            ddtheta=ddth, Q=Q, dQ=dQ, constraints=check, recursion=rec,
+            solution=scaled_snapshot(solution_snapshot(m), "jerk", self.tf**3),
         )
         if reference is not None:
             res = replace(res, gap=self.gap(res, reference))

@@ -220,7 +220,10 @@ class OptimalPlanProblem:
         return u / self.u_max[None, :]
 
     def residuals(self, B) -> np.ndarray:
-        """r(B) with J~ = 1/2 |r|^2: (L1^T (Q0 - Q_rest0), L2^T Q0', sqrt(2 w omega_k) u(t_k)/u_max); large finite on failure."""
+        """r(B) with J~ = 1/2 |r|^2: (L1^T (Q0 - Q_rest0), L2^T Q0', sqrt(2 w omega_k) u(t_k)/u_max).
+
+        Large but finite on failure.
+        """
         rec = self.recursion(B)
         return self._residuals(rec)
 

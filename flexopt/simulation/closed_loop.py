@@ -126,11 +126,11 @@ def _pointwise_reference(source, n: int):
     if hasattr(source, "feedforward_at") and isinstance(traj, JointTrajectory):
         x, c = traj.breakpoints, traj.coefficients
 
-        def reference(t):
+        def compiled_reference(t):
             th, dth, ddth = np.empty(n), np.empty(n), np.empty(n)
             eval_ppoly(x, c, float(t), th, dth, ddth)
             return th, dth, np.asarray(source.feedforward_at(float(t)), float)
-        return reference
+        return compiled_reference
 
     def reference(t):
         d = source.desired(np.array([t]))

@@ -328,7 +328,7 @@ class IdentificationResult:
         return np.abs(self.values - truth) / den
 
     def covers(self, truth) -> np.ndarray:
-        """Per parameter: does the 95 % interval contain the truth?"""
+        """Per parameter: whether the 95 % interval contains the truth."""
         return np.abs(self.values - np.asarray(truth, float)) <= self.ci95
 
     def as_rows(self, truth=None) -> list[dict]:
@@ -382,10 +382,10 @@ class IdentificationProblem:
             raise ValueError(f"x0 must have {self.p} values ({', '.join(s.name for s in self.specs)})")
         self.rtol, self.atol = float(rtol), float(atol)
         self.stride = max(1, int(stride))
-        n, ne = model.n, model.ne
+        n = model.n
         self._sig_th = [1.0 / r.sensors.sigma_theta(n) for r in self.records]
         self._sig_tip = [1.0 / r.sensors.sigma_tip(n) for r in self.records]
-        self._zeros = {}
+        self._zeros: dict[tuple[int, int], np.ndarray] = {}  # zero noise per (samples, joints)
         self._use = self.records  # the records (or their heads) the residuals compare with
         self.n_simulations = 0
         self._last: dict = {}
@@ -552,7 +552,6 @@ class IdentificationProblem:
         except np.linalg.LinAlgError:
             std = np.full(q, np.inf)
         values, states = self._split(x)
-        n = self.model.n
         th_res, tip_res = [], []
         for rec, s0 in zip(self.records, states):
             th, tip, _ = self.predict(values, rec, s0)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -182,7 +182,7 @@ class SimulationOptions:
     @property
     def filter_coefficient(self) -> float:
         """alpha = exp(-2 pi f_c Ts) of the velocity filter (0: raw difference or exact velocity)."""
-        if self.velocity != "difference" or self.velocity_filter_hz is None:
+        if self.velocity != "difference" or self.velocity_filter_hz is None or self.sample_period is None:
             return 0.0
         return filter_coefficient(self.sample_period, self.velocity_filter_hz)
 
@@ -352,8 +352,8 @@ class RunSummary:
     def as_row(self) -> dict:
         """Flat dict: ``status``, ``message``, ``blowup_time_s``, ``t_stop_s``, the metrics'
         columns (:meth:`Metrics.as_row`) and the perturbation's scalar fields (``pert_*``)."""
-        row = {"status": self.status, "message": self.message, "blowup_time_s": self.blowup_time,
-               "t_stop_s": self.t_stop}
+        row: dict[str, Any] = {"status": self.status, "message": self.message, "blowup_time_s": self.blowup_time,
+                               "t_stop_s": self.t_stop}
         row.update(self.metrics.as_row())
         if self.perturbation is not None:
             for f in fields(self.perturbation):

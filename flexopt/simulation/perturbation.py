@@ -30,6 +30,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,8 @@ from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model",
+           "per_link"]
 
 _MODELS_LOCK = threading.Lock()
 _MODELS: OrderedDict[Arm, ArmModel] = OrderedDict()
@@ -129,7 +131,7 @@ def _scale(name: str, v):
     return out
 
 
-def _per_link(v, n: int) -> tuple[float, ...]:
+def per_link(v, n: int) -> tuple[float, ...]:
     """A scale for every link: a scalar repeated, or the tuple itself."""
     return tuple(v) if isinstance(v, tuple) else (float(v),) * n
 
@@ -247,7 +249,7 @@ class Perturbation:
     def changes_parameters(self) -> bool:
         """True when the plant's physical parameters differ from the model's."""
         scales = [v for name in ("m_tip_scale", "EI_scale", "J_tip_scale")
-                  for v in _per_link(getattr(self, name), 1)]
+                  for v in per_link(getattr(self, name), 1)]
         return (any(v != 1.0 for v in scales) or self.plant_damping is not None or self.payload_scale != 1.0
                 or self.payload_mass != 0.0 or self.payload_inertia != 0.0)
 
@@ -275,14 +277,15 @@ class Perturbation:
         bad = sorted(set(data) - names)
         if bad:
             raise OptionError(bad[0], f"Perturbation has no field {bad[0]!r}", "one of: " + ", ".join(sorted(names)))
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**kw)
 
     # ------------------------------------------------------------------ application
     def apply(self, arm: Arm) -> Arm:
         """The perturbed arm: tip loads and EI scaled, the payload changed, plant damping set if given."""
         self.check_sizes(arm.n, None)
         n = arm.n
-        ms, es, js = (_per_link(getattr(self, k), n) for k in ("m_tip_scale", "EI_scale", "J_tip_scale"))
+        ms, es, js = (per_link(getattr(self, k), n) for k in ("m_tip_scale", "EI_scale", "J_tip_scale"))
         links = []
         for i, link in enumerate(arm.links):
             m, J = link.m_tip * ms[i], link.J_tip * js[i]

@@ -104,6 +104,7 @@ class ClosedLoop:
             raise ValueError("ClosedLoop needs a sampled controller (SimulationOptions.sample_period); "
                              "continuous control runs through simulate()")
         self.options = options
+        self.sample_period: float = options.sample_period  #: the controller period Ts (s)
         self.t0, self.tf = float(desired_source.t0), float(desired_source.tf)
         ok, why = source_ok(desired_source)
         self.skip_reason = "" if ok else why
@@ -116,7 +117,7 @@ class ClosedLoop:
             self._sample(desired_source, gain)
 
     def _sample(self, source, gain) -> None:
-        Ts = self.options.sample_period
+        Ts = self.sample_period
         t = sample_grid(self.t0, self.tf + self.options.t_after, Ts)
         n = self._theta_f.size
         d = source.desired(t)
@@ -126,6 +127,8 @@ class ClosedLoop:
         self.u_ff = _c(d.u_ff, t.size, n)
         Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
         model = getattr(source, "model", None)
+        self._tip_d: np.ndarray | None  # the desired tip deflection, or (no planning model) the desired Q
+        self._Q_d: np.ndarray | None
         if isinstance(model, ArmModel):
             if Q_d.shape[1] != model.ne:
                 raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
@@ -173,7 +176,7 @@ class ClosedLoop:
         return th
 
     # ------------------------------------------------------------------ per-plant checks
-    def plant_checks(self, plant: ArmModel, stability: bool = True) -> tuple[float, float | None]:
+    def plant_checks(self, plant: ArmModel, stability: bool = True) -> tuple[float | None, float | None]:
         """(zoh_gain_ratio, sampled_spectral_radius) of ``plant`` (already perturbed) under this plan.
 
         The radius is the largest over :data:`CHECK_POINTS` points of [t0, tf]
@@ -186,7 +189,7 @@ class ClosedLoop:
             hit = self._checks.get(key)
         if hit is not None and (hit[2] or not stability):
             return hit[0], hit[1] if stability else None
-        ratio = zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
+        ratio = zoh_gain_ratio(plant, self.sample_period, self.Kd,
                                 (self.theta_d[0], self.theta_f(plant.n)))
         rho, tried = None, False
         if stability:
@@ -241,6 +244,8 @@ class ClosedLoop:
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:
             return self._tip_d if m is None else self._tip_d[:m]
+        if self._Q_d is None:
+            raise ValueError("no desired motion: the desired source failed")
         Q_d = self._Q_d if m is None else self._Q_d[:m]
         if Q_d.shape[1] != plant_p.ne:
             raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
@@ -269,7 +274,7 @@ class ClosedLoop:
         # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
         dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
         work = np.concatenate([[0.0], np.cumsum(dW)])
-        decim = int(round(self.options.effective_output_period / self.options.sample_period))
+        decim = int(round(self.options.effective_output_period / self.sample_period))
         ratio, rho = self.plant_checks(plant_p)
         return finish_result(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
                        self.dtheta_d[:m], self._tip_desired(plant_p, m), work, stop, stats, self.t0,

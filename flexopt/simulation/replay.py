@@ -16,6 +16,7 @@ exported tip deflections) for the small-deflection validity flag.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -97,7 +98,8 @@ class ReplaySource:
         tt = np.atleast_1d(t_arr)
         i = _index(tt, self.t0, self.rate, self.theta.shape[0])
         z = np.zeros((tt.size, int(self.ne)))
-        d = DesiredMotion(tt.copy(), self.theta[i], self.dtheta[i], self.ddtheta[i], z, z.copy(), z.copy(),
+        ddtheta = cast(np.ndarray, self.ddtheta)  # zeros when not given: set by __post_init__
+        d = DesiredMotion(tt.copy(), self.theta[i], self.dtheta[i], ddtheta[i], z, z.copy(), z.copy(),
                           self.u_ff[i])
         if t_arr.ndim == 0:
             return DesiredMotion(t_arr.copy(), d.theta[0], d.dtheta[0], d.ddtheta[0], z[0], z[0], z[0], d.u_ff[0])

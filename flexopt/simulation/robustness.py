@@ -66,7 +66,7 @@ from __future__ import annotations
 import re
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Callable, ClassVar, Literal, Mapping, Sequence
+from typing import Any, Callable, ClassVar, Literal, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -77,7 +77,7 @@ from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.bands import Band, sampled_band
 from .closed_loop import RunSummary
-from .perturbation import Perturbation, _per_link
+from .perturbation import Perturbation, per_link
 from .prepared import ClosedLoop, run_plants
 
 __all__ = [
@@ -98,19 +98,24 @@ RESIDUAL_MEASURES = ("peak", "rms")
 
 
 # ============================================================================= plant parameters
+def _replaced(pert: Perturbation, changes: dict[str, Any]) -> Perturbation:
+    """``dataclasses.replace`` with fields named at run time (checked by Perturbation itself)."""
+    return replace(pert, **changes)
+
+
 def _scale_setter(name: str):
     def set_(pert: Perturbation, value, link: int | None, arm: Arm) -> Perturbation:
         if link is None:
-            return replace(pert, **{name: float(value)})
-        vals = list(_per_link(getattr(pert, name), arm.n))
+            return _replaced(pert, {name: float(value)})
+        vals = list(per_link(getattr(pert, name), arm.n))
         vals[link - 1] = float(value)
-        return replace(pert, **{name: tuple(vals)})
+        return _replaced(pert, {name: tuple(vals)})
     return set_
 
 
 def _scale_getter(name: str):
     def get(pert: Perturbation, link: int | None, arm: Arm) -> float:
-        vals = _per_link(getattr(pert, name), arm.n)
+        vals = per_link(getattr(pert, name), arm.n)
         if link is not None:
             return float(vals[link - 1])
         if len(set(vals)) > 1:
@@ -122,7 +127,7 @@ def _scale_getter(name: str):
 
 def _field_setter(*names: str):
     def set_(pert: Perturbation, value, link: int | None, arm: Arm) -> Perturbation:
-        return replace(pert, **{n: float(value) for n in names})
+        return _replaced(pert, {n: float(value) for n in names})
     return set_
 
 
@@ -170,7 +175,7 @@ def _vector_setter(kind: str):
             idx = idx[[link - 1]]
         vec[idx] = value if value.size == idx.size else value[0]
         name = "dtheta0" if kind == "dtheta0" else "dq0"
-        return replace(pert, **{name: tuple(float(x) for x in vec)})
+        return _replaced(pert, {name: tuple(float(x) for x in vec)})
     return set_
 
 
@@ -291,7 +296,7 @@ class PlantParameter:
     @property
     def label(self) -> str:
         """Axis label, with the link (joint, coordinate) and the unit."""
-        where = "" if self.link is None else f" ({self.kind.index[:-1]} {self.link})"
+        where = "" if self.link is None or self.kind.index is None else f" ({self.kind.index[:-1]} {self.link})"
         return self.kind.label + where + (f" [{self.kind.unit}]" if self.kind.unit else "")
 
     def _count(self, arm: Arm) -> int:
@@ -314,7 +319,7 @@ class PlantParameter:
 
     def check(self, arm: Arm) -> None:
         """Raise OptionError when the index does not fit the arm."""
-        if self.link is None:
+        if self.link is None or self.kind.index is None:
             return
         count = self._count(arm)
         if not 1 <= self.link <= count:
@@ -428,8 +433,15 @@ class Distribution:
                 raise OptionError(k, f"{k} must be finite, got {v!r}")
         if self.low is not None and self.high is not None and not float(self.low) < float(self.high):
             raise OptionError("high", f"need low < high, got low = {self.low!r}, high = {self.high!r}")
-        if self.kind == "normal" and not float(self.std) > 0:
+        if self.kind == "normal" and not self._value("std") > 0:
             raise OptionError("std", f"std must be > 0, got {self.std!r}")
+
+    def _value(self, name: str) -> float:
+        """A field this kind needs, as a float (``__post_init__`` has checked that it is given)."""
+        v = getattr(self, name)
+        if v is None:
+            raise OptionError(name, f"a {self.kind} distribution needs {name!r}")
+        return float(v)
 
     def bounds(self, kind: ParameterKind) -> tuple[float, float]:
         """The support: [low, high] (uniform) or the truncation, inside the parameter's domain."""
@@ -440,18 +452,19 @@ class Distribution:
     def check(self, kind: ParameterKind) -> None:
         """Raise OptionError when the distribution leaves the parameter's domain."""
         if self.kind == "fixed":
-            if not kind.contains(self.value):
+            if not kind.contains(self._value("value")):
                 raise OptionError("value", f"{kind.name} = {self.value!r} is outside its domain {kind.domain_text()}")
             return
         if self.kind == "uniform":
-            if not (kind.low <= float(self.low) and float(self.high) <= kind.high):
+            if not (kind.low <= self._value("low") and self._value("high") <= kind.high):
                 raise OptionError("low", f"[{self.low:g}, {self.high:g}] leaves the domain {kind.domain_text()} "
                                   f"of {kind.name}")
             return
         lo, hi = self.bounds(kind)
         if not lo < hi:
             raise OptionError("low", f"the truncation [{lo:g}, {hi:g}] of {kind.name} is empty")
-        a, b = ndtr((lo - self.mean) / self.std), ndtr((hi - self.mean) / self.std)
+        mean, std = self._value("mean"), self._value("std")
+        a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
         if not b - a > 1e-9:
             raise OptionError("mean", f"the normal({self.mean:g}, {self.std:g}) has no mass inside "
                               f"[{lo:g}, {hi:g}] (the domain of {kind.name})")
@@ -459,13 +472,14 @@ class Distribution:
     def sample(self, rng: np.random.Generator, shape, kind: ParameterKind) -> np.ndarray:
         """Draw an array of ``shape`` (each entry independent)."""
         if self.kind == "fixed":
-            return np.full(shape, float(self.value))
+            return np.full(shape, self._value("value"))
         if self.kind == "uniform":
-            return rng.uniform(float(self.low), float(self.high), size=shape)
+            return rng.uniform(self._value("low"), self._value("high"), size=shape)
         lo, hi = self.bounds(kind)
-        a, b = ndtr((lo - self.mean) / self.std), ndtr((hi - self.mean) / self.std)
+        mean, std = self._value("mean"), self._value("std")
+        a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
         u = a + (b - a) * rng.random(size=shape)
-        x = float(self.mean) + float(self.std) * ndtri(u)
+        x = mean + std * ndtri(u)
         return np.clip(x, np.nextafter(lo, hi) if kind.low_open else lo, np.nextafter(hi, lo) if kind.high_open else hi)
 
 
@@ -851,7 +865,8 @@ class MonteCarloResult(RobustnessResult):
         v = self.percent(measure) if relative else self.residual(measure)
         tol = self.tolerance_pct if relative else self.tolerance_m
         used = v[~np.isnan(v)]
-        out = {q: empirical_quantile(used, x) for q, x in (("median", 0.5), ("p90", 0.9), ("p99", 0.99))}
+        out: dict[str, float | None] = {q: empirical_quantile(used, x)
+                                        for q, x in (("median", 0.5), ("p90", 0.9), ("p99", 0.99))}
         out["max"] = float(np.max(used)) if used.size else float("nan")
         out["fraction_above"] = (float(np.mean(used > tol)) if used.size else float("nan")) if tol is not None else None
         return out
@@ -919,11 +934,14 @@ def sensitivity_map(loop: ClosedLoop, plant: ArmModel, x: str = "EI_scale", y: s
     base = base if base is not None else Perturbation()
     px, py = plant_parameter(x, arm, sensitivity=True), plant_parameter(y, arm, sensitivity=True)
     nx, ny = px.nominal(base, arm), py.nominal(base, arm)
+    ranges = []
     for p, v in ((px, x_values), (py, y_values)):
-        if v is None and p.kind.default_range is None:
+        rng = p.kind.default_range
+        if v is None and rng is None:
             raise OptionError("range", f"{p.name} has no default range: give its values ({p.kind.unit})")
-    xs = sensitivity_grid(px.kind.default_range, points, nx) if x_values is None else x_values
-    ys = sensitivity_grid(py.kind.default_range, points, ny) if y_values is None else y_values
+        ranges.append(rng if rng is not None else DEFAULT_RANGE)  # (a range is used only when its values are not given)
+    xs = sensitivity_grid(ranges[0], points, nx) if x_values is None else x_values
+    ys = sensitivity_grid(ranges[1], points, ny) if y_values is None else y_values
     xs, ys = np.asarray(xs, float), np.asarray(ys, float)
     perts = map_plants(px, py, xs, ys, arm, base)
     runs = _run(loop, plant, perts, mapper, chunk_size, stability)

@@ -278,7 +278,10 @@ def sampled_closed_loop(plant: ArmModel, gain, options, theta, t: float = 0.0) -
 
 
 def sampled_loop_spectral_radius(plant: ArmModel, gain, options, theta, t: float = 0.0) -> float:
-    """Spectral radius of the sampled closed loop at rest at Theta (< 1: locally stable); see :func:`sampled_closed_loop`."""
+    """Spectral radius of the sampled closed loop at rest at Theta (< 1: locally stable).
+
+    See :func:`sampled_closed_loop`.
+    """
     return sampled_closed_loop(plant, gain, options, theta, t).spectral_radius
 
 

@@ -82,7 +82,7 @@ class Shaper:
         """Time of the last impulse (the delay the shaper adds)."""
         return float(self.times[-1])
 
-    def transfer(self, omega, zeta: float = 0.0) -> np.ndarray:
+    def transfer(self, omega, zeta: float = 0.0) -> np.ndarray | float:
         """|sum_i A_i exp((zeta*omega - i*omega_d) t_i)| normalised residual factor at (omega, zeta)."""
         w = np.atleast_1d(np.asarray(omega, dtype=float))
         wd = w * np.sqrt(1.0 - zeta**2)
@@ -173,8 +173,8 @@ def ei_shaper(omega: float, zeta: float = 0.0, v_tol: float = 0.05) -> Shaper:
     zeros of V at omega (1 -+ arccos((1 - V)/(1 + V)) / pi).  Damped: the same
     four conditions (V = v_tol and dV/domega = 0 at omega, V = 0 at two
     frequencies) solved by :func:`scipy.optimize.fsolve`, continued in zeta
-    from the undamped solution (it agrees with Singhose's curve fits to ~1e-4).  ``v_tol`` in (0, 1): the vibration accepted at the design
-    frequency (0.05 = 5 %); v_tol -> 0 tends to ZVD.
+    from the undamped solution (it agrees with Singhose's curve fits to ~1e-4).  ``v_tol`` in (0, 1): the
+    vibration accepted at the design frequency (0.05 = 5 %); v_tol -> 0 tends to ZVD.
     """
     K, Td = _KTd(omega, zeta)
     v = float(v_tol)

@@ -20,6 +20,7 @@ from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions
 from flexopt.simulation.identification import identify, record_run, true_parameters
 from flexopt.studies import StudyError, parse_study
 from flexopt.trajectories import quintic
+from conftest import OPTIMAL_M5, PAPER_MOTION_3S, study_toml
 
 TH0, THF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 OPTS = SimulationOptions(t_after=0.5)
@@ -74,41 +75,10 @@ def test_identification_damping_kind(model, quintic3):
     np.testing.assert_allclose(res.values, truth, rtol=1e-3, atol=2e-4)
 
 
-STUDY = """
-name = "adapt-test"
-[arm]
-preset = "table1"
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.5707963267948966, 1.5707963267948966]
-tf = 3.0
-
-[[planners]]
-kind = "quintic"
-
-[[planners]]
-name = "opt"
-kind = "optimal"
-m = 5
-optimizer = "least-squares"
-target_ratio = 1e-6
-
-[controller]
-Kp = [13.0, 10.0]
-Kd = [0.2, 0.2]
-
-[simulation]
-t_after = 0.5
-
-[[scenarios]]
-name = "nominal"
-
-[[scenarios]]
-name = "params"
-m_tip_scale = 1.1
-EI_scale = 0.8
-"""
+STUDY = study_toml(name="adapt-test", arm={"preset": "table1"}, motion=PAPER_MOTION_3S,
+                   planners=[{"kind": "quintic"}, OPTIMAL_M5], controller={"Kp": [13.0, 10.0], "Kd": [0.2, 0.2]},
+                   simulation={"t_after": 0.5},
+                   scenarios=[{"name": "nominal"}, {"name": "params", "m_tip_scale": 1.1, "EI_scale": 0.8}])
 
 
 def test_adapt_study_lowers_the_residual(tmp_path):

@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from flexopt.cli import app
+from conftest import study_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "studies" / "quick.toml"
@@ -19,19 +20,7 @@ STUDIES = sorted((ROOT / "studies").glob("*.toml"))
 
 runner = CliRunner()
 
-GOOD = """\
-[arm]
-preset = "table1"
-modes = 1
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 5.0
-
-[[planners]]
-kind = "quintic"
-"""
+GOOD = study_toml()  # the Table-1 arm, one mode, a quintic in 5 s (line numbers below count its 11 lines)
 
 
 def invoke(*args):

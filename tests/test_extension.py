@@ -20,6 +20,7 @@ from flexopt.reports import build_figures
 from flexopt.studies import (PlannerSpec, PlanProblem, ProcessBackend, SerialBackend, StudyError, load_results,
                              parse_study, planner_kinds, register_backend, register_planner, run_study)
 from flexopt.trajectories import PolynomialFamily
+from conftest import study_toml
 
 
 @register_planner(role="method")
@@ -34,39 +35,10 @@ class ToyPlanner(PlannerSpec):
         return PlannerResult.planned(fam.trajectory(np.full((fam.n, 1), self.b), name="toy"))
 
 
-STUDY = """
-name = "toy"
-[arm]
-preset = "table1"
-modes = 1
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 4.0
-
-[[planners]]
-kind = "quintic"
-
-[[planners]]
-name = "toy-planner"
-kind = "toy"
-b = 0.8
-
-[[planners]]
-kind = "rigid"
-
-[simulation]
-sample_period = 0.001
-t_after = 0.5
-
-[sweep]
-tf = [3.0, 4.0]
-planners = ["toy-planner"]
-
-[report]
-formats = ["html"]
-"""
+STUDY = study_toml(name="toy", motion={"theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "tf": 4.0},
+                   planners=[{"kind": "quintic"}, {"name": "toy-planner", "kind": "toy", "b": 0.8}, {"kind": "rigid"}],
+                   simulation={"sample_period": 0.001, "t_after": 0.5},
+                   sweep={"tf": [3.0, 4.0], "planners": ["toy-planner"]}, report={"formats": ["html"]})
 
 
 def test_the_toy_kind_is_registered_and_validated_by_its_own_spec():

@@ -25,6 +25,7 @@ from flexopt.planners import (
     refine_mesh,
 )
 from flexopt.trajectories import quintic
+from conftest import study_toml
 
 TH0 = np.zeros(2)
 THF = np.full(2, np.pi / 2)
@@ -197,36 +198,12 @@ def test_min_time_collocation_beats_the_polynomial_and_is_verified(arm1, limits,
 
 
 # ----------------------------------------------------------------------------- the study layer
-STUDY = """
-name = "min-time-tiny"
-[arm]
-preset = "table1"
-modes = 1
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.5707963267948966, 1.5707963267948966]
-tf = 3.5
-[limits]
-torque = [25.0, 2.5]
-[[planners]]
-name = "min-time"
-kind = "min_time"
-nfe = 8
-max_nfe = 16
-tf_lower = 1.0
-tf_upper = 6.0
-[[controllers]]
-name = "paper"
-kind = "constant"
-[simulation]
-sample_period = 0.001
-t_after = 0.5
-[[scenarios]]
-name = "nominal"
-[[scenarios]]
-name = "disturbed"
-preset = "paper"
-"""
+STUDY = study_toml(
+    name="min-time-tiny", motion={"theta0": [0.0, 0.0], "thetaf": [1.5707963267948966, 1.5707963267948966], "tf": 3.5},
+    limits={"torque": [25.0, 2.5]},
+    planners=[{"name": "min-time", "kind": "min_time", "nfe": 8, "max_nfe": 16, "tf_lower": 1.0, "tf_upper": 6.0}],
+    controllers=[{"name": "paper", "kind": "constant"}], simulation={"sample_period": 0.001, "t_after": 0.5},
+    scenarios=[{"name": "nominal"}, {"name": "disturbed", "preset": "paper"}])
 
 
 def test_study_min_time_within_the_limits_section(tmp_path):

@@ -19,68 +19,20 @@ import pytest
 from flexopt.studies import parse_study, run_study
 from flexopt.studies.results import ADAPT, MONTE_CARLO, REMEDIES, ROBUSTNESS, SUMMARY, load_results
 from flexopt.studies.tables import REMEDY_COLUMNS, REMEDY_REASONS
+from conftest import OPTIMAL_M5, PAPER_MOTION_3S, study_toml
 
-STUDY = """
-name = "remedies-test"
-[arm]
-preset = "table1"
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.5707963267948966, 1.5707963267948966]
-tf = 3.0
-
-[[planners]]
-kind = "quintic"
-
-[[planners]]
-name = "opt"
-kind = "optimal"
-m = 5
-optimizer = "least-squares"
-target_ratio = 1e-6
-
-[[planners]]
-name = "rigid"
-kind = "rigid"
-
-[controller]
-Kp = [13.0, 10.0]
-Kd = [0.4, 0.4]
-
-[simulation]
-t_after = 0.5
-
-[[scenarios]]
-name = "nominal"
-
-[[scenarios]]
-name = "disturbed"
-preset = "paper"
-
-[adapt]
-iterations = 2
-planner = "opt"
-
-[robustness]
-planners = ["quintic", "opt"]
-reference = "rigid"
-
-[robustness.sensitivity]
-parameters = ["EI_scale"]
-range = [0.8, 1.2]
-points = 3
-
-[robustness.monte_carlo]
-n = 5
-seed = 3
-[robustness.monte_carlo.distributions]
-EI_scale = { dist = "uniform", low = 0.8, high = 1.2 }
-m_tip_scale = { dist = "uniform", low = 0.9, high = 1.2 }
-dtheta0 = 0.01
-dq0_first_mode = 0.001
-noise = 1.6e-5
-"""
+STUDY = study_toml(
+    name="remedies-test", arm={"preset": "table1"}, motion=PAPER_MOTION_3S,
+    planners=[{"kind": "quintic"}, OPTIMAL_M5, {"name": "rigid", "kind": "rigid"}],
+    controller={"Kp": [13.0, 10.0], "Kd": [0.4, 0.4]}, simulation={"t_after": 0.5},
+    scenarios=[{"name": "nominal"}, {"name": "disturbed", "preset": "paper"}],
+    adapt={"iterations": 2, "planner": "opt"},
+    robustness={"planners": ["quintic", "opt"], "reference": "rigid",
+                "sensitivity": {"parameters": ["EI_scale"], "range": [0.8, 1.2], "points": 3},
+                "monte_carlo": {"n": 5, "seed": 3, "distributions": {
+                    "EI_scale": {"dist": "uniform", "low": 0.8, "high": 1.2},
+                    "m_tip_scale": {"dist": "uniform", "low": 0.9, "high": 1.2},
+                    "dtheta0": 0.01, "dq0_first_mode": 0.001, "noise": 1.6e-5}}})
 
 N_PLANTS = 5
 

@@ -44,60 +44,20 @@ from typer.testing import CliRunner
 
 from flexopt.cli import app
 from flexopt.studies import ResultStore, StudyError, load_results, parse_study, run_study
+from conftest import study_toml
+
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = sorted((ROOT / "studies").glob("*.toml"))
 VENV_BIN = str(Path(sys.executable).parent)
 runner = CliRunner()
 
-TINY = """\
-name = "tiny"
-[arm]
-preset = "table1"
-modes = 1
+TINY = study_toml(name="tiny", planners=[{"kind": "quintic"}, {"kind": "rigid"}, {"kind": "shaped", "shaper": "zv"}],
+                  simulation={"t_after": 0.2},
+                  scenarios=[{"name": "nominal"}, {"name": "disturbed", "preset": "paper"}])
 
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 5.0
-
-[[planners]]
-kind = "quintic"
-
-[[planners]]
-kind = "rigid"
-
-[[planners]]
-kind = "shaped"
-shaper = "zv"
-
-[simulation]
-t_after = 0.2
-
-[[scenarios]]
-name = "nominal"
-
-[[scenarios]]
-name = "disturbed"
-preset = "paper"
-"""
-
-COLLOC = """\
-name = "colloc"
-[arm]
-preset = "table1"
-modes = 1
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 3.0
-
-[[planners]]
-kind = "collocation"
-m = 1
-nfe = 5
-"""
+COLLOC = study_toml(name="colloc", motion={"theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "tf": 3.0},
+                    planners=[{"kind": "collocation", "m": 1, "nfe": 5}])
 
 
 def invoke(*args):

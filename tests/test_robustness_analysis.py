@@ -18,6 +18,7 @@ from flexopt.simulation.metrics import compute_metrics
 from flexopt.simulation.robustness import (Distribution, MonteCarloResult, PlantRuns, SensitivityCurve, draw_plants,
                                            plant_parameter, sensitivity_grid)
 from flexopt.trajectories.shaping import design_shaper, insensitivity_band
+from conftest import study_toml
 
 
 # ----------------------------------------------------------------------------- bands
@@ -225,43 +226,21 @@ def test_sensitivity_curve_on_the_closed_loop(loops):
 
 
 # ----------------------------------------------------------------------------- the study part
-ROBUST = """\
-name = "robust"
-[arm]
-preset = "table1"
-modes = 1
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 2.0
-[[planners]]
-kind = "quintic"
-[[planners]]
-kind = "shaped"
-shaper = "ei"
-v_tol = 0.1
-tf = 3.0
-[simulation]
-sample_period = 0.002
-t_after = 0.5
-[robustness]
-planners = ["quintic"]
-chunk_size = 4
-[robustness.sensitivity]
-parameters = ["EI_scale", "payload_scale"]
-points = 3
-tolerance_mm = 5.0
-[robustness.map]
-points = 3
-[robustness.monte_carlo]
-n = {n}
-seed = 3
-tolerance_mm = 5.0
-[robustness.monte_carlo.distributions]
-EI_scale = {{ dist = "uniform", low = 0.8, high = 1.2 }}
-"m_tip_scale[2]" = {{ dist = "normal", mean = 1.0, std = 0.1 }}
-dtheta0 = {{ dist = "uniform", low = -0.01, high = 0.01 }}
-"""
+_ROBUST_BASE = dict(name="robust", motion={"theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "tf": 2.0},
+                    planners=[{"kind": "quintic"}, {"kind": "shaped", "shaper": "ei", "v_tol": 0.1, "tf": 3.0}],
+                    simulation={"sample_period": 0.002, "t_after": 0.5})
+
+
+def _robust_study(n: int) -> str:
+    """The robustness study: its plans, a sensitivity curve, a map and a Monte Carlo of ``n`` plants."""
+    return study_toml(**_ROBUST_BASE, robustness={
+        "planners": ["quintic"], "chunk_size": 4,
+        "sensitivity": {"parameters": ["EI_scale", "payload_scale"], "points": 3, "tolerance_mm": 5.0},
+        "map": {"points": 3},
+        "monte_carlo": {"n": n, "seed": 3, "tolerance_mm": 5.0, "distributions": {
+            "EI_scale": {"dist": "uniform", "low": 0.8, "high": 1.2},
+            "m_tip_scale[2]": {"dist": "normal", "mean": 1.0, "std": 0.1},
+            "dtheta0": {"dist": "uniform", "low": -0.01, "high": 0.01}}}})
 
 
 @pytest.fixture(scope="module")
@@ -273,7 +252,7 @@ def robust_run(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("robust")
     study = d / "robust.toml"
-    study.write_text(ROBUST.format(n=6))
+    study.write_text(_robust_study(6))
     out = d / "results"
     r = CliRunner().invoke(app, ["run", str(study), "--out", str(out), "-j", "1", "--format", "html", "--quiet"])
     assert r.exit_code == 0, r.output
@@ -320,7 +299,7 @@ def test_robustness_resumes_grows_and_runs_on_processes(robust_run, tmp_path):
     again = run_study(load_study(study), d, backend=SerialBackend(), parts=("robustness",))
     assert again.counts["robustness"] == {"computed": 0, "reused": 14, "total": 14}
     bigger = tmp_path / "bigger.toml"
-    bigger.write_text(ROBUST.format(n=10))
+    bigger.write_text(_robust_study(10))
     grown = run_study(load_study(bigger), d, backend=SerialBackend(), parts=("robustness",))
     # MC chunks of 4: [0:4] reused, [4:6] -> [4:8] and [8:10] new, for both plans
     assert grown.counts["robustness"]["computed"] == 2 * 2 and grown.counts["robustness"]["reused"] == 12
@@ -334,7 +313,7 @@ def test_robustness_resumes_grows_and_runs_on_processes(robust_run, tmp_path):
 
 
 # ----------------------------------------------------------------------------- the schema
-_BASE = ROBUST.split("[robustness]")[0]
+_BASE = study_toml(**_ROBUST_BASE)
 
 
 @pytest.mark.parametrize("section, path, message", [
@@ -395,12 +374,11 @@ def test_legacy_timeseries_csv_still_loads(results_copy):
     pd.testing.assert_frame_equal(old, new, check_dtype=False)
 
 
-def test_robustness_command_needs_the_section(tmp_path):
+def test_robustness_command_needs_the_section(tmp_path, write_study):
     from typer.testing import CliRunner
 
     from flexopt.cli import app
 
-    study = tmp_path / "plain.toml"
-    study.write_text(_BASE)
+    study = write_study(tmp_path, "plain.toml", **_ROBUST_BASE)
     r = CliRunner().invoke(app, ["robustness", str(study), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and not (tmp_path / "o").exists()

@@ -73,7 +73,7 @@ Ipopt function evaluations ~5x faster than with plain Pyomo trees.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 
 import numpy as np
 import pyomo.dae as dae
@@ -89,7 +89,7 @@ from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_sca
 from .result import PlannerResult
 from .shooting import search_basis
 
-__all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
+__all__ = ["TranscriptionResult", "CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
 
 SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
 
@@ -115,7 +115,42 @@ def collocation_options() -> ConfigDict:
 
 
 @dataclass(frozen=True)
-class CollocationResult(PlannerResult):
+class TranscriptionResult(PlannerResult):
+    """What every Pyomo transcription's result holds (collocation, free trajectory; the PlannerResult contract).
+
+    ``build_seconds``, ``solve_seconds``: building the model and Ipopt's solve; ``outcome`` the
+    :class:`~flexopt.solvers.SolveOutcome`; ``nfe``, ``ncp``, ``scheme`` the mesh; ``attempts`` the solves
+    made; ``Q0``, ``dQ0`` the collocated elastic state at t0; ``torque_term`` the collocation's quadrature of
+    the Sec. 4.2 term; ``J_recursion``, ``J_tilde_recursion`` the same costs by one backward recursion along
+    the returned trajectory; ``t``, ``Q``, ``dQ`` the collocated elastic motion.  Keyword-only:
+    ``solver_exit``, ``termination_condition`` (Ipopt's), ``constraints`` (the fine-grid check, None without
+    path constraints) and ``recursion`` (the backward recursion of the returned trajectory).
+    """
+
+    build_seconds: float
+    solve_seconds: float
+    outcome: SolveOutcome
+    nfe: int
+    ncp: int
+    scheme: str
+    attempts: int
+    Q0: np.ndarray
+    dQ0: np.ndarray
+    torque_term: float
+    J_recursion: float
+    J_tilde_recursion: float
+    t: np.ndarray = field(repr=False)
+    Q: np.ndarray = field(repr=False)
+    dQ: np.ndarray = field(repr=False)
+    _: KW_ONLY
+    solver_exit: str = ""
+    termination_condition: str = ""
+    constraints: ConstraintReport | None = None
+    recursion: object = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class CollocationResult(TranscriptionResult):
     """Outcome of a collocation solve (never raised: a failure is a status; the PlannerResult contract).
 
     ``status`` is ``"optimal"`` when Ipopt converged, else ``"solver_failed"``
@@ -135,27 +170,7 @@ class CollocationResult(PlannerResult):
     """
 
     B: np.ndarray
-    build_seconds: float
-    solve_seconds: float
-    outcome: SolveOutcome
-    nfe: int
-    ncp: int
-    scheme: str
-    attempts: int
-    Q0: np.ndarray
-    dQ0: np.ndarray
-    torque_term: float
-    J_recursion: float
-    J_tilde_recursion: float
-    t: np.ndarray = field(repr=False)
-    Q: np.ndarray = field(repr=False)
-    dQ: np.ndarray = field(repr=False)
     method: str = "collocation"
-    solver_exit: str = ""
-    termination_condition: str = ""
-    constraints: ConstraintReport | None = None
-    recursion: object = field(default=None, repr=False)
-
 
 
 # ----------------------------------------------------------------------------- compact expressions

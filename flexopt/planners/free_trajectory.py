@@ -58,11 +58,11 @@ import pyomo.environ as pyo
 from scipy.interpolate import BPoly, PPoly
 
 from ..control.recursion import backward_recursion
-from ..solvers import SolveOutcome
 from ..trajectories import JointTrajectory, PolynomialFamily, quintic
-from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
+from .constraints import PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .collocation import (
+    TranscriptionResult,
     add_elastic_dynamics,
     add_elastic_states,
     add_quadrature,
@@ -84,7 +84,6 @@ from .collocation import (
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_quadrature, torque_scale
 from .warm import consistent_derivatives, load_snapshot, matching_snapshot, same_model, scaled_snapshot, \
     solution_snapshot
-from .result import PlannerResult
 
 __all__ = ["BoundGap", "FreeTrajectoryResult", "FreeTrajectoryProblem", "hermite_trajectory", "add_joint_motion",
            "add_joint_kinematics", "add_joint_rest", "joint_point", "initialise_joint_motion", "joint_values",
@@ -110,11 +109,12 @@ class BoundGap:
 
 
 @dataclass(frozen=True)
-class FreeTrajectoryResult(PlannerResult):
+class FreeTrajectoryResult(TranscriptionResult):
     """Outcome of a free-trajectory solve (a failure is a status, never raised; the PlannerResult contract).
 
-    ``status``, ``solver_exit``, ``termination_condition``: as for
-    :class:`~flexopt.planners.collocation.CollocationResult` ("optimal" or "solver_failed").
+    The fields of :class:`~flexopt.planners.collocation.TranscriptionResult`; ``status``, ``solver_exit``,
+    ``termination_condition`` as for :class:`~flexopt.planners.collocation.CollocationResult` ("optimal" or
+    "solver_failed").
 
     ``J``, ``J_tilde`` are the collocation's values; ``J_recursion``,
     ``J_tilde_recursion`` come from a backward recursion along the returned
@@ -125,34 +125,15 @@ class FreeTrajectoryResult(PlannerResult):
     without constraints), ``recursion`` the backward recursion along ``trajectory``.
     """
 
-    torque_term: float
     regularisation: float
     epsilon: float
     objective: float
-    build_seconds: float
-    solve_seconds: float
-    outcome: SolveOutcome
-    nfe: int
-    ncp: int
-    scheme: str
-    attempts: int
-    Q0: np.ndarray
-    dQ0: np.ndarray
-    J_recursion: float
-    J_tilde_recursion: float
     max_torque: np.ndarray
     gap: BoundGap | None
-    t: np.ndarray = field(repr=False)
     theta: np.ndarray = field(repr=False)
     dtheta: np.ndarray = field(repr=False)
     ddtheta: np.ndarray = field(repr=False)
-    Q: np.ndarray = field(repr=False)
-    dQ: np.ndarray = field(repr=False)
     method: str = "free-collocation"
-    solver_exit: str = ""
-    termination_condition: str = ""
-    constraints: ConstraintReport | None = None
-    recursion: object = field(default=None, repr=False)
     solution: dict | None = field(default=None, repr=False)
 
 

@@ -499,6 +499,56 @@ def _trim(t_nodes, y_nodes, dense, m):
 
 
 @_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
+def _attempt_steps(rhs, t, t_end, y, h_abs, direction, args, K, ytmp, y_new, rtol, atol, max_attempts, n_attempts,
+                   fsal, keep_proposal):
+    """Attempt DOP853 steps from (t, y) towards t_end until one is accepted: the step loop every integrator shares.
+
+    The first attempt has |h| = max(h_abs, the smallest step at t); a step that would pass t_end is shortened
+    to land on it.  ``fsal``: attempts by :func:`_rk_step` (K[12] = f(t_new, y_new), 12 RHS) or by
+    :func:`_rk_stages` (11 RHS, no FSAL stage); ``keep_proposal``: a shortened last step keeps the
+    controller's proposal (see :func:`_step_control`).  K[0] must hold f(t, y).
+
+    Returns (status, accepted, t_new, h, h_next, n_rhs, n_attempts, n_rejected): the accepted step
+    (t_new, h, y_new and K filled) and the next |h|; not accepted: ``status`` says why (more than
+    ``max_attempts`` attempts in all, or a step below the smallest one).
+    """
+    min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)
+    if h_abs < min_step:
+        h_abs = min_step
+    rejected = False
+    t_new = t
+    h = 0.0
+    n_rhs = 0
+    n_rejected = 0
+    while True:
+        if n_attempts >= max_attempts:
+            return STATUS_MAX_STEPS, False, t_new, h, h_abs, n_rhs, n_attempts, n_rejected
+        if not (h_abs >= min_step):  # also catches NaN
+            return STATUS_STEP_UNDERFLOW, False, t_new, h, h_abs, n_rhs, n_attempts, n_rejected
+        h_prop = h_abs
+        h = h_abs * direction
+        t_new = t + h
+        clipped = False
+        if direction * (t_new - t_end) > 0.0:
+            t_new = t_end
+            clipped = True
+        h = t_new - t
+        h_abs = abs(h)
+        if fsal:
+            err = _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
+            n_rhs += _N_STAGES
+        else:
+            err = _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
+            n_rhs += _N_STAGES - 1
+        n_attempts += 1
+        h_abs, accepted = _step_control(err, h_abs, h_prop, rejected, clipped and keep_proposal)
+        if accepted:
+            return STATUS_SUCCESS, True, t_new, h, h_abs, n_rhs, n_attempts, n_rejected
+        rejected = True
+        n_rejected += 1
+
+
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
 def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_step):
     """Integrate y' = rhs(t, y, args) from t0 to t1 (t1 < t0 allowed) with dense output.
 
@@ -549,31 +599,11 @@ def dop853_solve(rhs, t0, t1, y0, args, rtol, atol, max_steps, max_norm, first_s
             t = t0
             n_attempts = 0
             while direction * (t - t1) < 0.0:
-                min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)
-                if h_abs < min_step:
-                    h_abs = min_step
-                rejected = False
-                accepted = False
-                while not accepted:
-                    if n_attempts >= max_steps:
-                        status = STATUS_MAX_STEPS
-                        break
-                    if not (h_abs >= min_step):  # also catches NaN
-                        status = STATUS_STEP_UNDERFLOW
-                        break
-                    h = h_abs * direction
-                    t_new = t + h
-                    if direction * (t_new - t1) > 0.0:
-                        t_new = t1
-                    h = t_new - t
-                    h_abs = abs(h)
-                    err = _rk_step(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
-                    n_rhs += _N_STAGES
-                    n_attempts += 1
-                    h_abs, accepted = _step_control(err, h_abs, 0.0, rejected, False)
-                    if not accepted:
-                        rejected = True
-                        n_rejected += 1
+                status, accepted, t_new, h, h_abs, k_rhs, n_attempts, k_rej = _attempt_steps(
+                    rhs, t, t1, y, h_abs, direction, args, K, ytmp, y_new, rtol, atol, max_steps, n_attempts,
+                    True, False)
+                n_rhs += k_rhs
+                n_rejected += k_rej
                 if not accepted:
                     break
                 if n_steps == cap:
@@ -695,35 +725,9 @@ def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
     n_attempts = 0
     status = STATUS_SUCCESS
     while direction * (t - t_end) < 0.0:
-        min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)
-        if h_abs < min_step:
-            h_abs = min_step
-        rejected = False
-        accepted = False
-        h_prop = h_abs
-        clipped = False
-        while not accepted:
-            if n_attempts >= 100000:
-                status = STATUS_MAX_STEPS
-                break
-            if not (h_abs >= min_step):
-                status = STATUS_STEP_UNDERFLOW
-                break
-            h_prop = h_abs
-            h = h_abs * direction
-            t_new = t + h
-            clipped = False
-            if direction * (t_new - t_end) > 0.0:
-                t_new = t_end
-                clipped = True
-            h = t_new - t
-            h_abs = abs(h)
-            err = _rk_step(rhs, t, yc, h, args, K, ytmp, y_new, rtol, atol)
-            n_rhs += _N_STAGES
-            n_attempts += 1
-            h_abs, accepted = _step_control(err, h_abs, h_prop, rejected, clipped)
-            if not accepted:
-                rejected = True
+        status, accepted, t_new, _, h_abs, k_rhs, n_attempts, _ = _attempt_steps(
+            rhs, t, t_end, yc, h_abs, direction, args, K, ytmp, y_new, rtol, atol, 100000, n_attempts, True, True)
+        n_rhs += k_rhs
         if not accepted:
             break
         n_steps += 1
@@ -811,36 +815,9 @@ def dop853_hold(rhs, t, t_end, y, args, rtol, atol, h_guess, work):
     n_attempts = 0
     status = STATUS_SUCCESS
     while direction * (t - t_end) < 0.0:
-        min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)
-        if h_abs < min_step:
-            h_abs = min_step
-        rejected = False
-        accepted = False
-        h_prop = h_abs
-        clipped = False
-        t_new = t
-        while not accepted:
-            if n_attempts >= 100000:
-                status = STATUS_MAX_STEPS
-                break
-            if not (h_abs >= min_step):
-                status = STATUS_STEP_UNDERFLOW
-                break
-            h_prop = h_abs
-            h = h_abs * direction
-            t_new = t + h
-            clipped = False
-            if direction * (t_new - t_end) > 0.0:
-                t_new = t_end
-                clipped = True
-            h = t_new - t
-            h_abs = abs(h)
-            err = _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol)
-            n_rhs += _N_STAGES - 1
-            n_attempts += 1
-            h_abs, accepted = _step_control(err, h_abs, h_prop, rejected, clipped)
-            if not accepted:
-                rejected = True
+        status, accepted, t_new, _, h_abs, k_rhs, n_attempts, _ = _attempt_steps(
+            rhs, t, t_end, y, h_abs, direction, args, K, ytmp, y_new, rtol, atol, 100000, n_attempts, False, True)
+        n_rhs += k_rhs
         if not accepted:
             break
         n_steps += 1

@@ -21,8 +21,21 @@ from ..numerics.linalg import spd_solve
 from ..numerics.ode import dense_eval, dop853_solve
 from ..trajectories.base import eval_ppoly
 
-__all__ = ["solve_elastic", "torque_at", "accel_loop", "torque_loop", "elastic_rhs", "backward_solve",
+__all__ = ["joint_state", "solve_elastic", "torque_at", "accel_loop", "torque_loop", "elastic_rhs", "backward_solve",
            "feedforward_at", "rhs_scratch"]
+
+
+@njit(inline="always")
+def joint_state(th, dth, y, q, qd):
+    """q = (Theta, Q), q' = (Theta', Q') from the joint motion and the elastic state y = (Q, Q')."""
+    n = th.shape[0]
+    ne = y.shape[0] // 2
+    for j in range(n):
+        q[j] = th[j]
+        qd[j] = dth[j]
+    for j in range(ne):
+        q[n + j] = y[j]
+        qd[n + j] = y[ne + j]
 
 
 @njit(inline="always")
@@ -126,15 +139,10 @@ def elastic_rhs(t, y, args, out):
     and damping.
     """
     x, c, p, K_ee, D_ee, q, qd, th, dth, ddth, M, h, w, A, r, s = args
-    n = th.shape[0]
     ne = y.shape[0] // 2
     eval_ppoly(x, c, t, th, dth, ddth)
-    for j in range(n):
-        q[j] = th[j]
-        qd[j] = dth[j]
+    joint_state(th, dth, y, q, qd)
     for j in range(ne):
-        q[n + j] = y[j]
-        qd[n + j] = y[ne + j]
         out[j] = y[ne + j]
     if not solve_elastic(q, qd, ddth, y[:ne], y[ne:], p, K_ee, D_ee, M, h, w, A, r, s):
         for a in range(ne):  # non-finite derivative: the integrator stops with its non-finite status
@@ -178,12 +186,7 @@ def feedforward_at(t, x, c, t_nodes, dense, t0, tf, Q_rest0, Q_restf, p, K_ee, D
         rest = Q_rest0 if t < t0 else Q_restf
         for j in range(ne):
             y[j] = rest[j]
-    for j in range(n):
-        q[j] = th[j]
-        qd[j] = dth[j]
-    for j in range(ne):
-        q[n + j] = y[j]
-        qd[n + j] = y[ne + j]
+    joint_state(th, dth, y, q, qd)
     if inside:
         A = np.empty((ne, ne))
         r = np.empty(ne)

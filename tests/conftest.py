@@ -5,7 +5,7 @@
 ``quick_results``  a results directory of the quick study (serial backend), computed once per session;
                    treat it as read-only and copy it (``results_copy``) to modify it;
 ``results_copy``   a private copy of ``quick_results`` in the test's own tmp_path;
-``write_study``    ``write_study(directory, name="study.toml", **sections) -> Path``: a study file from
+``write_study``    ``write_study(directory, filename="study.toml", **sections) -> Path``: a study file from
                    :func:`study_toml`.
 
 :func:`study_toml` (importable: ``from conftest import study_toml``, for module-level study texts) writes
@@ -47,7 +47,7 @@ def _toml_value(v) -> str:
     if isinstance(v, (int, float)):
         if isinstance(v, float) and not math.isfinite(v):
             return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-        return repr(v)
+        return re.sub(r"e([+-])0+(\d)", r"e\1\2", repr(v))  # 1e-6, not 1e-06
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, (list, tuple)):
@@ -131,10 +131,11 @@ def results_copy(quick_results, tmp_path) -> Path:
 
 @pytest.fixture
 def write_study():
-    """``write_study(directory, name="study.toml", **sections) -> Path``: :func:`study_toml` written to a file."""
+    """``write_study(directory, filename="study.toml", **sections) -> Path``: :func:`study_toml` written to a file
+    (``name`` is the study's own key, as in :func:`study_toml`)."""
 
-    def write(directory: Path, name: str = "study.toml", **sections) -> Path:
-        path = Path(directory) / name
+    def write(directory: Path, filename: str = "study.toml", **sections) -> Path:
+        path = Path(directory) / filename
         path.write_text(study_toml(**sections))
         return path
 

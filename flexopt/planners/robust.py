@@ -227,7 +227,7 @@ class SecantJacobian:
         self._since = 0
 
     def __call__(self, b) -> np.ndarray:
-        """The residual vector at ``b``."""
+        """The Jacobian of ``fun`` at ``b``: a forward difference or a secant update (see the class docstring)."""
         b = np.asarray(b, float)
         r = np.asarray(self.fun(b), float)
         if self.J is not None and self._since < self.refresh - 1:

@@ -173,8 +173,11 @@ def ei_shaper(omega: float, zeta: float = 0.0, v_tol: float = 0.05) -> Shaper:
     zeros of V at omega (1 -+ arccos((1 - V)/(1 + V)) / pi).  Damped: the same
     four conditions (V = v_tol and dV/domega = 0 at omega, V = 0 at two
     frequencies) solved by :func:`scipy.optimize.fsolve`, continued in zeta
-    from the undamped solution (it agrees with Singhose's curve fits to ~1e-4).  ``v_tol`` in (0, 1): the
-    vibration accepted at the design frequency (0.05 = 5 %); v_tol -> 0 tends to ZVD.
+    from the undamped solution.  These are the EI conditions solved exactly;
+    Singhose's polynomial curve fits approximate them (they differ by up to
+    1.5e-3 in the amplitudes and 1.1e-2 in the times, relative to T_d, at
+    zeta = 0.2).  ``v_tol`` in (0, 1): the vibration accepted at the design
+    frequency (0.05 = 5 %); v_tol -> 0 tends to ZVD.
     """
     K, Td = _KTd(omega, zeta)
     v = float(v_tol)

@@ -25,6 +25,7 @@ from flexopt.planners import (
     refine_mesh,
 )
 from flexopt.trajectories import quintic
+from conftest import study_toml
 
 pytestmark = pytest.mark.numerics
 
@@ -229,36 +230,12 @@ def test_multistart_reaches_one_answer_and_bounds_it(arm1, limits):
 
 
 # ----------------------------------------------------------------------------- the study layer
-STUDY = """
-name = "min-time-tiny"
-[arm]
-preset = "table1"
-modes = 1
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.5707963267948966, 1.5707963267948966]
-tf = 3.5
-[limits]
-torque = [25.0, 2.5]
-[[planners]]
-name = "min-time"
-kind = "min_time"
-nfe = 8
-max_nfe = 16
-tf_lower = 1.0
-tf_upper = 6.0
-[[controllers]]
-name = "paper"
-kind = "constant"
-[simulation]
-sample_period = 0.001
-t_after = 0.5
-[[scenarios]]
-name = "nominal"
-[[scenarios]]
-name = "disturbed"
-preset = "paper"
-"""
+STUDY = study_toml(
+    name="min-time-tiny", motion={"theta0": [0.0, 0.0], "thetaf": [1.5707963267948966, 1.5707963267948966], "tf": 3.5},
+    limits={"torque": [25.0, 2.5]},
+    planners=[{"name": "min-time", "kind": "min_time", "nfe": 8, "max_nfe": 16, "tf_lower": 1.0, "tf_upper": 6.0}],
+    controllers=[{"name": "paper", "kind": "constant"}], simulation={"sample_period": 0.001, "t_after": 0.5},
+    scenarios=[{"name": "nominal"}, {"name": "disturbed", "preset": "paper"}])
 
 
 def test_study_min_time_within_the_limits_section(tmp_path):
@@ -269,7 +246,7 @@ def test_study_min_time_within_the_limits_section(tmp_path):
     from flexopt.studies import SerialBackend, load_results, parse_study, run_study
 
     ld = parse_study(STUDY, "min-time-tiny.toml")
-    run = run_study(ld, tmp_path / "res", backend=SerialBackend(), parts=("runs",))
+    run_study(ld, tmp_path / "res", backend=SerialBackend(), parts=("runs",))
     res = load_results(tmp_path / "res")
     mt = res.mintime
     assert list(mt["planner"]) == ["min-time"]

@@ -73,7 +73,7 @@ Ipopt function evaluations ~5x faster than with plain Pyomo trees.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 
 import numpy as np
 import pyomo.dae as dae
@@ -82,14 +82,14 @@ from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, P
 
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
-from ..trajectories import JointTrajectory, PolynomialFamily
+from ..trajectories import PolynomialFamily
 from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
 from .result import PlannerResult
 from .shooting import search_basis
 
-__all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
+__all__ = ["TranscriptionResult", "CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
 
 SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
 
@@ -98,10 +98,12 @@ def collocation_options() -> ConfigDict:
     """Declared options of the collocation planners (type, default, description), checked on assignment."""
     c = ConfigDict("collocation")
     c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
-    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))), description="collocation points per element"))
+    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))),
+                                 description="collocation points per element"))
     c.declare("scheme", ConfigValue(default="LAGRANGE-LEGENDRE", domain=In(list(SCHEMES)),
                                     description="pyomo.dae scheme (Gauss-Legendre: no numerical damping)"))
-    c.declare("solver", ConfigValue(default=None, description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
+    c.declare("solver", ConfigValue(default=None,
+                                    description="Pyomo solver name (None: flexopt.solvers.default_solver())"))
     c.declare("tol", ConfigValue(default=1e-8, domain=NonNegativeFloat, description="Ipopt tol"))
     c.declare("max_iter", ConfigValue(default=500, domain=PositiveInt, description="Ipopt max_iter"))
     c.declare("ipopt_options", ConfigValue(default=None, domain=dict, description="extra Ipopt options"))
@@ -113,7 +115,42 @@ def collocation_options() -> ConfigDict:
 
 
 @dataclass(frozen=True)
-class CollocationResult(PlannerResult):
+class TranscriptionResult(PlannerResult):
+    """What every Pyomo transcription's result holds (collocation, free trajectory; the PlannerResult contract).
+
+    ``build_seconds``, ``solve_seconds``: building the model and Ipopt's solve; ``outcome`` the
+    :class:`~flexopt.solvers.SolveOutcome`; ``nfe``, ``ncp``, ``scheme`` the mesh; ``attempts`` the solves
+    made; ``Q0``, ``dQ0`` the collocated elastic state at t0; ``torque_term`` the collocation's quadrature of
+    the Sec. 4.2 term; ``J_recursion``, ``J_tilde_recursion`` the same costs by one backward recursion along
+    the returned trajectory; ``t``, ``Q``, ``dQ`` the collocated elastic motion.  Keyword-only:
+    ``solver_exit``, ``termination_condition`` (Ipopt's), ``constraints`` (the fine-grid check, None without
+    path constraints) and ``recursion`` (the backward recursion of the returned trajectory).
+    """
+
+    build_seconds: float
+    solve_seconds: float
+    outcome: SolveOutcome
+    nfe: int
+    ncp: int
+    scheme: str
+    attempts: int
+    Q0: np.ndarray
+    dQ0: np.ndarray
+    torque_term: float
+    J_recursion: float
+    J_tilde_recursion: float
+    t: np.ndarray = field(repr=False)
+    Q: np.ndarray = field(repr=False)
+    dQ: np.ndarray = field(repr=False)
+    _: KW_ONLY
+    solver_exit: str = ""
+    termination_condition: str = ""
+    constraints: ConstraintReport | None = None
+    recursion: object = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class CollocationResult(TranscriptionResult):
     """Outcome of a collocation solve (never raised: a failure is a status; the PlannerResult contract).
 
     ``status`` is ``"optimal"`` when Ipopt converged, else ``"solver_failed"``
@@ -133,27 +170,7 @@ class CollocationResult(PlannerResult):
     """
 
     B: np.ndarray
-    build_seconds: float
-    solve_seconds: float
-    outcome: SolveOutcome
-    nfe: int
-    ncp: int
-    scheme: str
-    attempts: int
-    Q0: np.ndarray
-    dQ0: np.ndarray
-    torque_term: float
-    J_recursion: float
-    J_tilde_recursion: float
-    t: np.ndarray = field(repr=False)
-    Q: np.ndarray = field(repr=False)
-    dQ: np.ndarray = field(repr=False)
     method: str = "collocation"
-    solver_exit: str = ""
-    termination_condition: str = ""
-    constraints: ConstraintReport | None = None
-    recursion: object = field(default=None, repr=False)
-
 
 
 # ----------------------------------------------------------------------------- compact expressions
@@ -390,7 +407,7 @@ def torque_integrand(umax: np.ndarray):
 
 
 def elastic_cost_expr(m, K1: np.ndarray, K2: np.ndarray, Q_rest=None):
-    """Eq. (14) on the states at s = 0 (Q measured from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
+    """Eq. (14) on the states at s = 0 (Q from the rest state Q_rest = Q_eq(Theta_0)), as a Pyomo expression."""
     s0 = m.s_first
     ne = K1.shape[0]
     z = np.zeros(ne) if Q_rest is None else np.asarray(Q_rest, float)

@@ -46,25 +46,9 @@ import pandas as pd
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.ode import STATUS_NAMES
-from .closed_loop import (
-    RunSummary,
-    SimulationOptions,
-    SimulationResult,
-    SimulationStats,
-    _empty_metrics,
-    _empty_result,
-    _finish,
-    _gain_samples,
-    _goal,
-    _run_metrics,
-    _sample_grid,
-    _source_ok,
-    _blow_up,
-    _integrator_failed,
-    _SUCCESS,
-    _zoh_gain_ratio,
-    _zoh_loop,
-)
+from .loop import (SUCCESS, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
+                   empty_metrics, empty_result, finish_result, gain_samples, goal, integrator_failed, run_metrics,
+                   sample_grid, sample_loop, source_ok, zoh_gain_ratio)
 from .perturbation import Perturbation
 from .stability import check_points, gains_at, sampled_loop_radii
 
@@ -120,20 +104,21 @@ class ClosedLoop:
             raise ValueError("ClosedLoop needs a sampled controller (SimulationOptions.sample_period); "
                              "continuous control runs through simulate()")
         self.options = options
+        self.sample_period: float = options.sample_period  #: the controller period Ts (s)
         self.t0, self.tf = float(desired_source.t0), float(desired_source.tf)
-        ok, why = _source_ok(desired_source)
+        ok, why = source_ok(desired_source)
         self.skip_reason = "" if ok else why
         self.e2 = getattr(desired_source, "e2", None)
         self.peak_ratio_desired = getattr(desired_source, "peak_deflection_ratio", None)
-        self._theta_f = _goal(desired_source, ok)
+        self._theta_f = goal(desired_source, ok)
         self._checks: dict = {}
         self._checks_lock = threading.Lock()
         if ok:
             self._sample(desired_source, gain)
 
     def _sample(self, source, gain) -> None:
-        Ts = self.options.sample_period
-        t = _sample_grid(self.t0, self.tf + self.options.t_after, Ts)
+        Ts = self.sample_period
+        t = sample_grid(self.t0, self.tf + self.options.t_after, Ts)
         n = self._theta_f.size
         d = source.desired(t)
         self.t = t
@@ -142,6 +127,8 @@ class ClosedLoop:
         self.u_ff = _c(d.u_ff, t.size, n)
         Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
         model = getattr(source, "model", None)
+        self._tip_d: np.ndarray | None  # the desired tip deflection, or (no planning model) the desired Q
+        self._Q_d: np.ndarray | None
         if isinstance(model, ArmModel):
             if Q_d.shape[1] != model.ne:
                 raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
@@ -149,7 +136,7 @@ class ClosedLoop:
             self._tip_d, self._Q_d = model.tip_deflection(Q_d), None
         else:  # no planning model: the tip deflection is taken with the simulated plant's modes
             self._tip_d, self._Q_d = None, Q_d
-        self.Kp, self.Kd = _gain_samples(gain, t, n)
+        self.Kp, self.Kd = gain_samples(gain, t, n)
         self._zeros = np.zeros((t.size, n))
         tc = check_points(source, CHECK_POINTS)
         self._check_theta = _c(source.desired(tc).theta, tc.size, n)
@@ -189,7 +176,7 @@ class ClosedLoop:
         return th
 
     # ------------------------------------------------------------------ per-plant checks
-    def plant_checks(self, plant: ArmModel, stability: bool = True) -> tuple[float, float | None]:
+    def plant_checks(self, plant: ArmModel, stability: bool = True) -> tuple[float | None, float | None]:
         """(zoh_gain_ratio, sampled_spectral_radius) of ``plant`` (already perturbed) under this plan.
 
         The radius is the largest over :data:`CHECK_POINTS` points of [t0, tf]
@@ -202,7 +189,7 @@ class ClosedLoop:
             hit = self._checks.get(key)
         if hit is not None and (hit[2] or not stability):
             return hit[0], hit[1] if stability else None
-        ratio = _zoh_gain_ratio(plant, self.options.sample_period, self.Kd,
+        ratio = zoh_gain_ratio(plant, self.sample_period, self.Kd,
                                 (self.theta_d[0], self.theta_f(plant.n)))
         rho, tried = None, False
         if stability:
@@ -234,7 +221,7 @@ class ClosedLoop:
         y0 = np.zeros(2 * N)
         y0[:n] = self.theta_d[0] + err.dtheta0
         y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
-        loop = _zoh_loop(plant_p)
+        loop = sample_loop(plant_p)
         start = time.perf_counter()
         code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
             self.t0, Ts, y0, self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd, nth, ndth,
@@ -243,13 +230,13 @@ class ClosedLoop:
         seconds = time.perf_counter() - start
         t = self.t
         if code == 0:
-            stop, t_stop = _SUCCESS, float(t[-1])
+            stop, t_stop = SUCCESS, float(t[-1])
         elif code == 2:
             t_stop = float(t[k_last + 1])
-            stop = _blow_up(t_stop, opts.max_norm)
+            stop = blow_up(t_stop, opts.max_norm)
         else:
             t_stop = float(t[k_last])
-            stop = _integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t_stop:.4g} s", t_stop)
+            stop = integrator_failed(f"integrator {STATUS_NAMES[code - 10]} at t = {t_stop:.4g} s", t_stop)
         m = k_last + 1
         stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
         return Y[:m], U[:m], TM[:m], VM[:m], stop, t_stop, stats
@@ -257,6 +244,8 @@ class ClosedLoop:
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:
             return self._tip_d if m is None else self._tip_d[:m]
+        if self._Q_d is None:
+            raise ValueError("no desired motion: the desired source failed")
         Q_d = self._Q_d if m is None else self._Q_d[:m]
         if Q_d.shape[1] != plant_p.ne:
             raise ValueError(f"desired elastic coordinates have {Q_d.shape[1]} entries, "
@@ -277,7 +266,7 @@ class ClosedLoop:
         plant_p = pert.plant(plant)
         theta_f = self.theta_f(plant.n)
         if not self.ok:
-            return _empty_result(plant_p, self.options, perturbation, self.skip_reason, theta_f, self.t0,
+            return empty_result(plant_p, self.options, perturbation, self.skip_reason, theta_f, self.t0,
                                  self.tf, self.e2)
         Y, U, TM, VM, stop, _, stats = self._integrate(plant_p, pert)
         m = stats.n_samples
@@ -285,9 +274,9 @@ class ClosedLoop:
         # zero-order hold: the work of u_k over [t_k, t_{k+1}] is exactly u_k . (theta_{k+1} - theta_k)
         dW = np.einsum("ij,ij->i", U[:-1], np.diff(Y[:, :n], axis=0))
         work = np.concatenate([[0.0], np.cumsum(dW)])
-        decim = int(round(self.options.effective_output_period / self.options.sample_period))
+        decim = int(round(self.options.effective_output_period / self.sample_period))
         ratio, rho = self.plant_checks(plant_p)
-        return _finish(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
+        return finish_result(plant_p, self.options, perturbation, self.t[:m], Y, U, self.theta_d[:m],
                        self.dtheta_d[:m], self._tip_desired(plant_p, m), work, stop, stats, self.t0,
                        self.tf, theta_f, decim, self.e2, self.peak_ratio_desired, ratio, rho, TM, VM)
 
@@ -303,7 +292,7 @@ class ClosedLoop:
         plant_p = pert.plant(plant)
         theta_f = self.theta_f(plant.n)
         if not self.ok:
-            metrics = _empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
+            metrics = empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
             return RunSummary("skipped", self.skip_reason, None, float("nan"), metrics,
                               SimulationStats(0, 0, 0, 0, 0.0), perturbation, plant_p.arm.name)
         Y, U, _, _, stop, t_stop, stats = self._integrate(plant_p, pert)
@@ -311,7 +300,7 @@ class ClosedLoop:
         n = plant_p.n
         tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
         ratio, rho = self.plant_checks(plant_p, stability)
-        metrics = _run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
+        metrics = run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
                                theta_f, self.tf, self.e2, self.peak_ratio_desired, stop, stats, ratio, rho)
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)

@@ -82,7 +82,7 @@ class Shaper:
         """Time of the last impulse (the delay the shaper adds)."""
         return float(self.times[-1])
 
-    def transfer(self, omega, zeta: float = 0.0) -> np.ndarray:
+    def transfer(self, omega, zeta: float = 0.0) -> np.ndarray | float:
         """|sum_i A_i exp((zeta*omega - i*omega_d) t_i)| normalised residual factor at (omega, zeta)."""
         w = np.atleast_1d(np.asarray(omega, dtype=float))
         wd = w * np.sqrt(1.0 - zeta**2)

@@ -114,8 +114,8 @@ def section_collocation(model, poly):
         T, J, within, status = lb.tried[0]
         print(f"  free-trajectory bound: at t_f = {T:.4f} s (1 % below) the least J within the limits is {J:.2e} "
               f"({status}, limits {'met' if within else 'not met'}): "
-              + (f"no rest-to-rest motion, t_f,min is within 1 % of the least duration" if lb.bounded
-                 else f"a shorter motion exists (the answer was local)") + f" ({lb.seconds:.0f} s)")
+              + ("no rest-to-rest motion, t_f,min is within 1 % of the least duration" if lb.bounded
+                 else "a shorter motion exists (the answer was local)") + f" ({lb.seconds:.0f} s)")
     print(f"  mesh used: {ref.mesh}; converged: {ref.converged}; t_f,min (collocation) = {r.tf:.4f} s; "
           f"re-run J = {r.J_recursion:.2e}; fine grid: {fmt_check(r.constraints)}")
     print(f"  last mesh: build {r.build_seconds:.1f} s + solve {r.solve_seconds:.1f} s, {r.iterations} Ipopt iterations; "

@@ -74,7 +74,8 @@ def test_bare_clamped_free_roots_and_omega():
     np.testing.assert_allclose(ms.beta, ms.lam / L, rtol=1e-15)
     np.testing.assert_allclose(ms.omega, ms.lam**2 / L**2 * np.sqrt(EI / rho), rtol=1e-14)
     assert ms.n_modes == 4 and ms.coef.shape == (4, 2)
-    # higher modes: asymptotically (2j-1) pi / 2; cos(lam) cosh(lam) = -1 puts lam at (2j-1) pi / 2 +- arcsin(1/cosh lam)
+    # higher modes: asymptotically (2j-1) pi / 2; cos(lam) cosh(lam) = -1 puts lam at
+    # (2j-1) pi / 2 +- arcsin(1/cosh lam)
     # exactly (1.4e-6 away at j = 5), to brentq's xtol + rtol |lam| (1e-15, 4 eps) on each side of the bracket
     ms8 = clamped_modes(1, 1, 1, n_modes=8)
     lam = ms8.lam[4:]

@@ -41,7 +41,8 @@ def two_plants(model1):
     return prob, prob.solve()
 
 
-@pytest.mark.numerics  # the module's Ipopt solves stay out of the numerics pass (time; identical under varied arithmetic)
+# the module's Ipopt solves stay out of the numerics pass (time; identical under varied arithmetic)
+@pytest.mark.numerics
 def test_quadrature_weights_integrate_polynomials():
     import pyomo.dae as dae
     import pyomo.environ as pyo

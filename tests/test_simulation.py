@@ -403,9 +403,10 @@ def vertical():
 def test_holding_still_under_gravity_stays_at_the_static_equilibrium(vertical):
     """The plant starts at its own equilibrium; with the recursion's feedforward (gravity torque) it does not move."""
     th = np.array([0.4, -0.3])
-    # the plant is driven by the recursion's error too (u_ff from its Q_d, Q_d'): at the default rtol 1e-8 that moved
-    # it by up to 4.9e-9 in Q and 8.5e-9 in theta under other arithmetic (NUMBA_CPU_NAME=generic, OpenBLAS Prescott),
-    # 2e-10 on the host; at rtol 1e-10 its share is < 1e-11 everywhere, and the simulation's own promise bounds the rest:
+    # the plant is driven by the recursion's error too (u_ff from its Q_d, Q_d'): at the default rtol 1e-8 that
+    # moved it by up to 4.9e-9 in Q and 8.5e-9 in theta under other arithmetic (NUMBA_CPU_NAME=generic, OpenBLAS
+    # Prescott), 2e-10 on the host; at rtol 1e-10 its share is < 1e-11 everywhere, and the simulation's own
+    # promise bounds the rest:
     rec = backward_recursion(vertical, quintic(th, th, 1.0), rtol=1e-10, atol=1e-12)
     opts = SimulationOptions(t_after=0.5)
     res = simulate(vertical, rec, VERTICAL_GAIN, opts)

@@ -672,7 +672,7 @@ class CollocationPlanProblem:
         return m
 
     def objective_scale(self) -> float:
-        """The scale the objective is divided by before Ipopt sees it: J~ of the quintic (its multipliers are per it)."""
+        """The scale the objective is divided by before Ipopt sees it: J~ of the quintic (multipliers are per it)."""
         J, Jt = self._costs(self.quintic_recursion())
         v = Jt if np.isfinite(Jt) else 1.0
         return float(max(v, 1e-12))

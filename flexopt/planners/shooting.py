@@ -58,7 +58,8 @@ from .constraints import ConstraintReport, PathConstraints, check_constraints, c
 from .result import PlannerResult
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
-__all__ = ["METHODS", "GN_RTOL", "GN_ATOL", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal", "compare_m", "search_basis"]
+__all__ = ["METHODS", "GN_RTOL", "GN_ATOL", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal",
+           "compare_m", "search_basis"]
 
 METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares", "gauss-newton")
 

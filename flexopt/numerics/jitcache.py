@@ -39,7 +39,7 @@ from numba import types
 from numba.core.imputils import lower_constant
 from numba.extending import models, register_model, typeof_impl
 
-__all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "LOCATOR_INSTALLED"]
+__all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "import_closure", "LOCATOR_INSTALLED"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -55,12 +55,12 @@ def numba_cache_dir() -> Path:
     return cache_root() / "numba"
 
 
-def _module_file(name: str) -> Path | None:
+def _module_file(name: str, package: Path = _PACKAGE) -> Path | None:
     """The source file of flexopt module ``name`` (a package's __init__), or None outside flexopt."""
     parts = name.split(".")
-    if parts[0] != _PACKAGE.name:
+    if parts[0] != package.name:
         return None
-    base = _PACKAGE.joinpath(*parts[1:])
+    base = package.joinpath(*parts[1:])
     for cand in (base.with_suffix(".py"), base / "__init__.py"):
         if cand.is_file():
             return cand
@@ -72,11 +72,11 @@ _IMPORT = re.compile(r"^[ \t]*import[ \t]+([\w.]+(?:[ \t]*,[ \t]*[\w.]+)*)", re.
 
 
 @functools.lru_cache(maxsize=None)
-def _imports(path: Path, mtime_ns: int) -> tuple[Path, ...]:
+def _imports(path: Path, mtime_ns: int, package: Path = _PACKAGE) -> tuple[Path, ...]:
     """flexopt modules imported by the file at ``path`` (absolute or relative imports; a text scan, so an
     import in a docstring counts too: the closure can only be larger than the true one)."""
-    rel = path.relative_to(_PACKAGE)
-    pkg = [_PACKAGE.name] + list(rel.parent.parts)
+    rel = path.relative_to(package)
+    pkg = [package.name] + list(rel.parent.parts)
     text = path.read_text()
     out = set()
     for m in _FROM.finditer(text):
@@ -87,15 +87,35 @@ def _imports(path: Path, mtime_ns: int) -> tuple[Path, ...]:
         for a in names.strip("()").replace("\n", " ").split(","):
             a = a.split(" as ")[0].strip()
             if a:  # "from pkg import submodule" depends on the submodule only
-                out.add(_module_file(f"{mod}.{a}") or _module_file(mod))
+                out.add(_module_file(f"{mod}.{a}", package) or _module_file(mod, package))
     for m in _IMPORT.finditer(text):
-        out.update(_module_file(a.strip()) for a in m.group(1).split(","))
+        out.update(_module_file(a.strip(), package) for a in m.group(1).split(","))
     out.discard(None)
     out.discard(path)
     return tuple(sorted(out))
 
 
 _STAMPS: dict[Path, tuple[tuple, str]] = {}
+
+
+def import_closure(path, package=None) -> tuple[Path, ...]:
+    """The source file ``path`` and every module of the flexopt package it imports, transitively (sorted).
+
+    ``package``: the package directory (default: this flexopt; a copy of the tree for tests).  Imports
+    inside functions count; so does an import written in a docstring (a text scan: never smaller than
+    the true closure).
+    """
+    package = _PACKAGE if package is None else Path(package).resolve()
+    path = Path(path).resolve()
+    seen: set[Path] = set()
+    todo = [path]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        todo.extend(_imports(f, f.stat().st_mtime_ns, package))
+    return tuple(sorted(seen))
 
 
 def module_stamp(path) -> str:
@@ -105,15 +125,7 @@ def module_stamp(path) -> str:
     cached function, at import.
     """
     path = Path(path).resolve()
-    seen: set[Path] = set()
-    todo = [path]
-    while todo:
-        f = todo.pop()
-        if f in seen:
-            continue
-        seen.add(f)
-        todo.extend(_imports(f, f.stat().st_mtime_ns))
-    files = sorted(seen)
+    files = list(import_closure(path))
     key = tuple((f, f.stat().st_mtime_ns, f.stat().st_size) for f in files)
     hit = _STAMPS.get(path)
     if hit is not None and hit[0] == key:

@@ -326,7 +326,7 @@ def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for
     """A robust entry with gains = "design" records its gains; a designed controller of the same keys uses
     them (a re-design on the final plan may pick others); other keys design anew."""
     from flexopt.studies.planners.base import PlanProblem
-    from flexopt.studies.specs import DesignedController
+    from flexopt.studies.controllers import DesignedController
     from flexopt.studies.planners.robust import RobustPlanner
     from flexopt.studies.tasks import plan_record
 
@@ -334,13 +334,13 @@ def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for
     entry = RobustPlanner(kind="robust", m=1, gains="design", window=0.4, maxiter=2, refresh=2, **keys)
     res = entry.plan(PlanProblem(model, np.asarray(TH0), np.asarray(THF), 3.0, 1e-8, 1e-10))
     rec = plan_record(res)
-    assert rec["planned_gain"]["Kd"] == np.asarray(res.Kd).tolist()
+    assert rec.planned_gain["Kd"] == np.asarray(res.Kd).tolist()
     same = DesignedController(kind="designed", window=0.4, **keys)
-    g = same.build_for_plan(model, res.recursion, 0.002, rec["planned_gain"])
+    g = same.build_for_plan(model, res.recursion, 0.002, rec.planned_gain)
     np.testing.assert_array_equal(g.Kp, res.Kp)
     np.testing.assert_array_equal(g.Kd, res.Kd)
     other = DesignedController(kind="designed", window=0.4, **{**keys, "kp_scales": [0.1]})
-    g2 = other.build_for_plan(model, res.recursion, 0.002, rec["planned_gain"])
+    g2 = other.build_for_plan(model, res.recursion, 0.002, rec.planned_gain)
     np.testing.assert_allclose(g2.Kp, 0.1 * ConstantGain.paper().Kp)  # its own design: the only candidate
 
 

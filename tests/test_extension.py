@@ -212,18 +212,19 @@ def test_a_plan_that_breaks_the_contract_is_an_error_not_a_crash():
 
     r = execute_task({"task": "plan", "arm": {"preset": "table1", "modes": 1}, "theta0": [0, 0], "thetaf": [1, 1],
                       "tf": 3.0, "planner": {"kind": "sloppy"}, "rtol": 1e-8, "atol": 1e-10})
-    assert r["status"] == "error" and "must return a PlannerResult" in r["message"]
+    assert r.status == "error" and "must return a PlannerResult" in r.message
 
 
 def test_the_runner_sends_the_longest_tasks_first(results_copy, quick_study):
     """LPT order: the missing plans go to the backend by decreasing cost hint (Nelder-Mead before a quintic)."""
     from flexopt.studies import SerialBackend
+    from flexopt.studies.records import PlanTask
 
     sent = []
 
     class Recording:
         def map(self, fn, items, on_done=None):
-            sent.append([it["planner"]["kind"] for it in items if it.get("task") == "plan"])
+            sent.append([it.planner.data["kind"] for it in items if isinstance(it, PlanTask)])
             return SerialBackend().map(fn, items, on_done)
 
         def close(self, cancel=False):

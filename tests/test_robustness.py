@@ -470,13 +470,13 @@ def test_a_full_filesystem_after_partial_work_exits_1_in_one_line(tmp_path, tmpf
 
 # ============================================================================= 6. bounded point names
 def test_point_files_are_named_by_a_bounded_key_with_tf_in_the_content(tmp_path):
-    from flexopt.studies import runner as R
+    from flexopt.studies import phases
 
     study = parse_study(_replace("tf = 5.0", "tf = 1e220"), "big.toml").study
-    jobs = R._plan_jobs(study, R._common(study))
+    jobs = phases.plan_jobs(study, phases.setup_of(study))
     store = ResultStore(tmp_path)
     for j in jobs:
-        store.save_point(j.group, j.name, j.key, {"status": "success"}, {"tf": j.meta["tf"]})
+        store.save_point(j.group, j.name, j.key, {"status": "success"}, {"tf": j.labels.tf})
         f = store.point_file(j.group, j.name, j.key)
         assert len(f.name) <= 128 and f.exists()
         assert store.load_point(j.group, j.key)["point"]["tf"] == 1e220

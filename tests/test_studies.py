@@ -21,9 +21,12 @@ from flexopt.studies import (ProcessBackend, SerialBackend, StudyError, execute_
 from flexopt.studies import backend as backend_mod
 from flexopt.studies import errors as errors_mod
 from flexopt.studies import results as results_mod
+from flexopt.studies import jobs as jobs_mod
+from flexopt.studies import phases as phases_mod
 from flexopt.studies import runner as runner_mod
 from flexopt.studies import schema as schema_mod
 from flexopt.studies.results import ResultStore, atomic_write_text, load_results, ResultsError
+from flexopt.studies.records import PlanRecord
 from flexopt.studies.schema import spec_hash
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -200,19 +203,19 @@ def test_controllers_select_their_runs():
     assert runs == paper | {("quintic", 5.0, "nominal", "kt"), ("rigid", 3.0, "nominal", "kt"),
                             ("rigid", 3.0, "disturbed", "kt")}
     # the per-controller period reaches the runs' simulation options, the others keep [simulation]'s
-    ctrl, sim = runner_mod._controller_data(s, s.controller_named("kt"))
-    assert sim["sample_period"] == 1e-4 and ctrl == {"kind": "scheduled", "ratio": 0.5, "margin": None}
-    assert runner_mod._controller_data(s, s.controller_named("paper"))[1]["sample_period"] == 0.002
+    ctrl, sim = phases_mod.controller_data(s, s.controller_named("kt"))
+    assert sim["sample_period"] == 1e-4 and ctrl.data == {"kind": "scheduled", "ratio": 0.5, "margin": None}
+    assert phases_mod.controller_data(s, s.controller_named("paper"))[1]["sample_period"] == 0.002
 
 
 def _run_keys(study) -> dict:
     """Run-point keys of a study as the runner builds them (plans stubbed with the quintic's own data)."""
-    common = runner_mod._common(study)
-    plans = runner_mod._plan_jobs(study, common)
+    setup = phases_mod.setup_of(study)
+    plans = phases_mod.plan_jobs(study, setup)
     for j in plans:
-        j.result = {"status": "success", "trajectory": {"x": [0.0, j.meta["tf"]], "c": [[[0.0, 0.0]]]}}
-    return {(j.meta["planner"], j.meta["tf"], j.meta["scenario"], j.meta["controller"]): j.key
-            for j in runner_mod._run_jobs(study, common, plans)}
+        j.result = PlanRecord(status="success", trajectory={"x": [0.0, j.labels.tf], "c": [[[0.0, 0.0]]]})
+    return {(j.labels.planner, j.labels.tf, j.labels.scenario, j.labels.controller): j.key
+            for j in phases_mod.run_jobs(study, setup, plans)}
 
 
 def test_run_keys_depend_on_the_gains_and_period_not_on_names():
@@ -296,10 +299,10 @@ def test_process_backend_validates_options():
 
 
 def test_tasks_never_raise():
-    assert execute_task({"task": "nope"})["status"] == "error"
+    assert execute_task({"task": "nope"}).status == "error"
     r = execute_task({"task": "plan", "arm": {"preset": "table1"}, "theta0": [0, 0], "thetaf": [1, 1], "tf": -1.0,
                       "planner": {"kind": "quintic"}, "rtol": 1e-8, "atol": 1e-10})
-    assert r["status"] == "error" and "tf" in r["message"] and "Traceback" in r["traceback"]
+    assert r.status == "error" and "tf" in r.message and "Traceback" in r.traceback
 
 
 # ----------------------------------------------------------------------------- cache key
@@ -307,28 +310,56 @@ def _edit(path: Path) -> None:
     path.write_text(path.read_text() + "\n# an edit\n")
 
 
-def test_code_hash_covers_the_task_code_and_not_the_presentation(tmp_path):
-    """The cache key hashes what computes results (task functions, specs, planner kinds, physics), not the
-    tables, the metadata, the orchestration, the schema's error messages or the reports."""
+@pytest.fixture
+def flexopt_copy(tmp_path) -> Path:
+    """A copy of the flexopt source tree (edited by the cache-key tests)."""
     import shutil
 
     import flexopt
 
-    src = Path(flexopt.__file__).resolve().parent
     root = tmp_path / "flexopt"
-    shutil.copytree(src, root, ignore=shutil.ignore_patterns("__pycache__"))
-    h = runner_mod.code_hash.__wrapped__  # the uncached function: the copy changes under it
+    shutil.copytree(Path(flexopt.__file__).resolve().parent, root, ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+def test_code_hash_covers_the_task_code_and_not_the_presentation(flexopt_copy):
+    """The cache key hashes what computes results (the task module and everything it imports: specs,
+    records, planner kinds, physics), not the tables, the metadata, the orchestration, the schema or the
+    reports."""
+    root = flexopt_copy
+    h = jobs_mod.code_hash.__wrapped__  # the uncached function: the copy changes under it
     base = h(root)
-    assert base == runner_mod.code_hash()  # same files, same hash, wherever the tree lives
-    for presentation in ("studies/tables.py", "studies/runner.py", "studies/schema.py", "studies/results.py",
-                         "reports/figures.py", "cli.py"):
+    assert base == jobs_mod.code_hash()  # same files, same hash, wherever the tree lives
+    for presentation in ("studies/tables.py", "studies/runner.py", "studies/jobs.py", "studies/phases.py",
+                         "studies/robustness.py", "studies/robustness_tables.py", "studies/schema.py",
+                         "studies/results.py", "studies/export.py", "reports/figures.py", "cli.py"):
         _edit(root / presentation)
         assert h(root) == base, presentation
-    for physics in ("studies/tasks.py", "studies/specs.py", "studies/planners/quintic.py", "simulation/closed_loop.py",
-                    "planners/collocation.py", "control/recursion.py", "diagnostics.py"):
+    for physics in ("studies/tasks.py", "studies/specs.py", "studies/records.py", "studies/planners/quintic.py",
+                    "simulation/closed_loop.py", "planners/collocation.py", "control/recursion.py", "diagnostics.py"):
         before = h(root)
         _edit(root / physics)
         assert h(root) != before, physics
+
+
+def test_code_hash_follows_the_imports_of_the_task_code(flexopt_copy):
+    """The key is the import closure, not a list: once a module the tasks use imports ``results`` (even
+    inside a function), editing ``results`` changes every key; edits elsewhere still do not."""
+    root = flexopt_copy
+    h = jobs_mod.code_hash.__wrapped__
+    results = root / "studies" / "results.py"
+    before = h(root)
+    _edit(results)
+    assert h(root) == before  # not imported by the task code
+    records = root / "studies" / "records.py"
+    records.write_text(records.read_text() + "\n\ndef _later():\n    from .results import read_table\n")
+    with_import = h(root)
+    assert with_import != before
+    _edit(results)
+    edited = h(root)
+    assert edited != with_import  # now part of the key
+    _edit(root / "studies" / "tables.py")
+    assert h(root) == edited
 
 
 def test_a_table_change_keeps_every_cached_point(results_copy, quick_study, monkeypatch):
@@ -345,7 +376,7 @@ def test_a_table_change_keeps_every_cached_point(results_copy, quick_study, monk
 def test_point_keys_change_with_the_code_hash(monkeypatch):
     study = parse_study(TWO_TF + "[controller]\nKp = [13.0, 10.0]\n").study
     before = _run_keys(study)
-    monkeypatch.setattr(runner_mod, "code_hash", lambda root=None: "another-physics")
+    monkeypatch.setattr(jobs_mod, "code_hash", lambda root=None: "another-physics")
     after = _run_keys(study)
     assert before.keys() == after.keys() and not set(before.values()) & set(after.values())
 
@@ -354,7 +385,7 @@ def test_point_keys_change_with_the_code_hash(monkeypatch):
 def test_specs_build_the_domain_objects(model):
     from flexopt.control import ConstantGain, ScheduledGain
     from flexopt.simulation import Perturbation
-    from flexopt.studies.specs import controller_from_data
+    from flexopt.studies.controllers import controller_from_data
 
     s = parse_study(CONTROLLERS.replace('name = "disturbed"\npreset = "paper"',
                                         'name = "disturbed"\npreset = "paper"\nnoise = 0.0\ndq0_first_mode = 2e-3')

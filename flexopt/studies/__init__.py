@@ -12,6 +12,7 @@ from .errors import Issue, StudyError
 from .bounds import LIMITS, Limits
 from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
 from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
+from .controllers import ControllerSpec, controller_kinds, register_controller, register_gain_form
 from .runner import NullProgress, Progress, StudyRun, run_study
 from .tasks import execute_task
 from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
@@ -23,6 +24,7 @@ __all__ = [
     "ResultsError", "OutputDirError", "ResultStore", "StudyResults", "load_results", "LIMITS", "Limits",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
     "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
+    "ControllerSpec", "controller_kinds", "register_controller", "register_gain_form",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
 ]
 

@@ -42,11 +42,12 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from functools import lru_cache
 from typing import Any
 
 from .errors import Issue
+from .robustness_spec import analysis_pairs, reference_planner
 
 __all__ = ["LIMITS", "LimitSpec", "Limits", "TaskEstimate", "StudyEstimate", "estimate", "parse_quantity",
            "format_quantity", "generation_seconds"]
@@ -400,10 +401,6 @@ def _robustness_tasks(study, ctx, c_index) -> list[TaskEstimate]:
     the samples of one closed loop times the plants; nothing stored per plant).  The plants are counted
     from the spec (a sensitivity curve's points and its nominal, the map's grid, the Monte Carlo's n),
     not drawn."""
-    from dataclasses import replace
-
-    from .robustness import _pairs, reference_planner
-
     rb = study.robustness
     c = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
     sc = study.scenarios[0]
@@ -419,7 +416,7 @@ def _robustness_tasks(study, ctx, c_index) -> list[TaskEstimate]:
         analyses.append(("monte_carlo", "monte_carlo", rb.monte_carlo, rb.monte_carlo.n))
     out = []
     for kind, name, spec, n in analyses:
-        pairs = _pairs(study, spec)
+        pairs = analysis_pairs(study, spec)
         pairs = {(p.label, tf): (p, tf) for p, tf in [*pairs, *[(ref, tf) for _, tf in pairs]]}
         for p, tf in pairs.values():
             one = ctx.closed_loop(tf, "robustness.tf", sc, c, c_index(c), "", False, p.role == "method")

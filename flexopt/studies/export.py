@@ -61,9 +61,11 @@ from ..control.limits import LIMIT_UNITS, first_jump, first_limit_violation
 from ..control.reference import ReferenceFit, fit_reference
 from .errors import did_you_mean
 from .export_formats import EXPORT_FORMATS, ExportedReference
-from .results import METADATA, STUDY_COPY, SUMMARY, ResultStore, atomic_write_text, to_jsonable
+from .records import RunRecord, to_jsonable
+from .results import METADATA, STUDY_COPY, SUMMARY, ResultStore, RunInfo, atomic_write_text
 from .schema import LoadedStudy, StudyError, parse_study
-from .tasks import gain_from_data, trajectory_from_data
+from .controllers import gain_from_data, gain_rates
+from .tasks import trajectory_from_data
 
 __all__ = ["export_run", "sample_run", "check_reference", "select_run", "ExportError", "ExportCheckError",
            "ExportResult", "SELECTOR_KEYS", "EXPORT_VERSION", "MAX_SAMPLES", "REFERENCE_ACCEPT", "sample_times"]
@@ -169,6 +171,16 @@ def select_run(summary: pd.DataFrame, selector: str) -> pd.Series:
 
 
 # ----------------------------------------------------------------------------- loading
+#: the summary columns a run's export reads (an older summary.csv may lack the optional ones: None)
+_ROW_COLUMNS = ("run", "planner", "kind", "role", "scenario", "controller", "controller_kind", "sample_period_s",
+                "point_key", "residual_peak_m")
+
+
+def _row(row: pd.Series) -> dict:
+    """A summary row with every column of :data:`_ROW_COLUMNS` (None where summary.csv has none)."""
+    return {**dict.fromkeys(_ROW_COLUMNS), **row.to_dict()}
+
+
 def _load(results_dir: Path) -> tuple[dict, pd.DataFrame, LoadedStudy]:
     root = Path(results_dir)
     if not (root / METADATA).is_file():
@@ -191,9 +203,9 @@ def _load(results_dir: Path) -> tuple[dict, pd.DataFrame, LoadedStudy]:
     return meta, summary, loaded
 
 
-def _run_point(root: Path, row: pd.Series) -> tuple[dict, Path]:
+def _run_point(root: Path, row: dict) -> tuple[RunRecord, Path]:
     store = ResultStore(root)
-    key = row.get("point_key")
+    key = row["point_key"]
     if isinstance(key, str) and key:
         path = store.point_file(_RUN_GROUP, row["run"], key)
         files = [path] if path.is_file() else []
@@ -205,8 +217,8 @@ def _run_point(root: Path, row: pd.Series) -> tuple[dict, Path]:
                           + ("missing" if not files else f"ambiguous ({len(files)} files)"),
                           [f"  under {store.path(_RUN_GROUP)}; run the study again (`flexopt run STUDY --out {root}`)"])
     try:
-        return json.loads(files[0].read_text("utf-8")), files[0]
-    except (OSError, ValueError) as exc:
+        return RunRecord.from_data(json.loads(files[0].read_text("utf-8"))), files[0]
+    except (OSError, ValueError, TypeError) as exc:
         raise ExportError(f"{files[0]}: cannot read the run's point ({exc})") from None
 
 
@@ -229,15 +241,6 @@ def _check_rate(rate, t0: float, tf: float) -> float:
     return r
 
 
-def _gain_rates(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of dKp/dt, dKd/dt (constant arrays: the steepest segment of a scheduled k(t); 0 for constant gains)."""
-    if getattr(gain, "k", None) is None or len(gain.t) < 2:
-        z = np.zeros((t.size, n))
-        return z, z.copy()
-    slope = float(np.max(np.abs(np.diff(gain.k) / np.diff(gain.t))))
-    return np.full((t.size, n), slope), np.full((t.size, n), gain.ratio * slope)
-
-
 def _recomputed(loaded: LoadedStudy, row: pd.Series, traj, t: np.ndarray):
     """(u, w, du, dw, gain, max_rel_error) from the backward recursion and the controller, recomputed."""
     study = loaded.study
@@ -250,7 +253,7 @@ def _recomputed(loaded: LoadedStudy, row: pd.Series, traj, t: np.ndarray):
     d = source.desired(t)
     u, w = np.asarray(d.u_ff, float), model.tip_deflection(d.Q)
     du, dw = fit_reference(source, model.tip_deflection).derivative(t)
-    sp = row.get("sample_period_s")
+    sp = row["sample_period_s"]
     Ts = None if sp is None or (isinstance(sp, float) and math.isnan(sp)) else float(sp)
     gain = study.controller_named(row["controller"]).build(model, source, Ts)
     return u, w, du, dw, gain, 0.0
@@ -275,22 +278,22 @@ def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: b
     """
     root = Path(results_dir)
     meta, summary, loaded = _load(root)
-    row = select_run(summary, run)
+    row = _row(select_run(summary, run))
     point, point_path = _run_point(root, row)
     name = row["run"]
-    if point.get("status") != "success":
-        why = point.get("message") or point.get("sim_message") or ""
-        raise ExportCheckError("status", f"run {name!r}: its stored closed loop is {point.get('status')!r}; "
+    if point.status != "success":
+        why = point.message or point.sim_message or ""
+        raise ExportCheckError("status", f"run {name!r}: its stored closed loop is {point.status!r}; "
                                "a plan that did not run safely in simulation is not exported (nothing written)",
                                [f"  {why}"] if why else [])
-    rec = point.get("export")
-    if not isinstance(rec, dict) or "error" in rec or "trajectory" not in rec:
-        why = rec.get("error") if isinstance(rec, dict) else "written by an older flexopt"
+    rec = point.export
+    if rec is None or not rec.usable:
+        why = rec.error if rec is not None else "written by an older flexopt"
         raise ExportError(f"run {name!r}: its point holds no export record ({why})",
                           [f"  run the study again: flexopt run STUDY --out {root}"])
     study = loaded.study
-    traj = trajectory_from_data(rec["trajectory"])
-    fit = ReferenceFit.from_data(rec["reference"])
+    traj = trajectory_from_data(rec.trajectory)
+    fit = ReferenceFit.from_data(rec.reference)
     if not recompute and not fit.max_rel_error <= REFERENCE_ACCEPT:
         raise ExportCheckError("reference", f"run {name!r}: its stored reference is accurate to only "
                                f"{fit.max_rel_error:.3g} of its peak (accepted: {REFERENCE_ACCEPT:g}; the node budget "
@@ -305,32 +308,34 @@ def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: b
     else:
         u, w = fit.evaluate(t)
         du, dw = fit.derivative(t)
-        gain, err = gain_from_data(rec["gain"]), fit.max_rel_error
+        gain, err = gain_from_data(rec.gain), fit.max_rel_error
     g = gain.sample(t)
     Kp = np.array(np.broadcast_to(g.Kp, (t.size, n)), float)
     Kd = np.array(np.broadcast_to(g.Kd, (t.size, n)), float)
-    dKp, dKd = _gain_rates(gain, t, n)
+    dKp, dKd = gain_rates(gain, t, n)
     names = tuple(study.export.names(n))
-    sp = row.get("sample_period_s")
+    sp = row["sample_period_s"]
     run_Ts = None if sp is None or (isinstance(sp, float) and math.isnan(sp)) else float(sp)
     notes = []
     if run_Ts is not None and not math.isclose(run_Ts * r, 1.0, rel_tol=1e-9):
         notes.append(f"the run was simulated with a {run_Ts:g} s controller period; this export is at {r:g} Hz "
                      f"({1.0 / r:g} s)")
     lim = study.limits.build()
+    info = RunInfo.from_data(meta)
     md = to_jsonable({
-        "format": f"flexopt-export/{EXPORT_VERSION}", "study": meta.get("study", {}).get("name", loaded.name),
-        "study_sha256": meta.get("study", {}).get("sha256", loaded.sha256), "flexopt_version": __version__,
-        "results_flexopt_version": meta.get("versions", {}).get("flexopt"), "run": name,
-        "planner": row["planner"], "kind": row.get("kind"), "role": row.get("role"), "scenario": row["scenario"],
-        "controller": row["controller"], "controller_kind": row.get("controller_kind"),
+        "format": f"flexopt-export/{EXPORT_VERSION}",
+        "study": info.study_name if info.study_name is not None else loaded.name,
+        "study_sha256": info.study_sha256 if info.study_sha256 is not None else loaded.sha256,
+        "flexopt_version": __version__, "results_flexopt_version": info.flexopt_version, "run": name,
+        "planner": row["planner"], "kind": row["kind"], "role": row["role"], "scenario": row["scenario"],
+        "controller": row["controller"], "controller_kind": row["controller_kind"],
         "t0_s": traj.t0, "tf_s": traj.tf, "rate_hz": r, "sample_period_s": 1.0 / r, "n_samples": int(t.size),
         "run_sample_period_s": run_Ts, "source": "recomputed" if recompute else "stored",
         "reference_max_rel_error": err, "joint_names": list(names), "frame_id": study.export.frame_id,
         "units": {"t": "s", "positions": "rad", "velocities": "rad/s", "accelerations": "rad/s^2",
                   "effort": "N m (Eq. 10 feedforward)", "tip_deflection": "m", "Kp": "N m/rad", "Kd": "N m s/rad"},
         "limits": {k: getattr(lim, k) for k in LIMIT_UNITS}, "continuity_margin": study.export.continuity_margin,
-        "stored_residual_peak_m": row.get("residual_peak_m"),
+        "stored_residual_peak_m": row["residual_peak_m"],
         "point": str(point_path.relative_to(root)),
     })
     ref = ExportedReference(md, names, t, s.theta, s.dtheta, s.ddtheta, np.asarray(u, float), np.asarray(w, float),
@@ -342,11 +347,11 @@ def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: b
 # ----------------------------------------------------------------------------- checks
 def check_reference(ref: ExportedReference, limits, margin: float) -> None:
     """Checks 2 and 3 of the module docstring; raise :class:`ExportCheckError` naming the first bad sample."""
-    rates = ref.rates or {}
+    rates = {**dict.fromkeys(("jerk", "effort", "tip_deflection", "Kp", "Kd")), **(ref.rates or {})}
     names = ref.joint_names
-    run = ref.metadata.get("run")
+    run = ref.metadata["run"] if "run" in ref.metadata else None
     v = first_limit_violation(ref.t, {"torque": ref.effort, "velocity": ref.velocities,
-                                      "acceleration": ref.accelerations, "jerk": rates.get("jerk")}, limits)
+                                      "acceleration": ref.accelerations, "jerk": rates["jerk"]}, limits)
     if v is not None:
         raise ExportCheckError("limits", f"run {run!r} at {ref.rate:g} Hz violates limits.{v.kind} "
                                "(nothing written)",
@@ -355,11 +360,11 @@ def check_reference(ref: ExportedReference, limits, margin: float) -> None:
                                 f"{_fmt_limit(getattr(limits, v.kind))} {v.unit}"], v)
     channels = {"position": (ref.positions, ref.velocities, "velocity", "rad", "rad/s"),
                 "velocity": (ref.velocities, ref.accelerations, "acceleration", "rad/s", "rad/s^2"),
-                "acceleration": (ref.accelerations, rates.get("jerk"), "jerk", "rad/s^2", "rad/s^3"),
-                "effort": (ref.effort, rates.get("effort"), "du_ff/dt", "N m", "N m/s"),
-                "tip deflection": (ref.tip_deflection, rates.get("tip_deflection"), "dw/dt", "m", "m/s"),
-                "Kp": (ref.Kp, rates.get("Kp"), "dKp/dt", "N m/rad", "N m/(rad s)"),
-                "Kd": (ref.Kd, rates.get("Kd"), "dKd/dt", "N m s/rad", "N m/rad")}
+                "acceleration": (ref.accelerations, rates["jerk"], "jerk", "rad/s^2", "rad/s^3"),
+                "effort": (ref.effort, rates["effort"], "du_ff/dt", "N m", "N m/s"),
+                "tip deflection": (ref.tip_deflection, rates["tip_deflection"], "dw/dt", "m", "m/s"),
+                "Kp": (ref.Kp, rates["Kp"], "dKp/dt", "N m/rad", "N m/(rad s)"),
+                "Kd": (ref.Kd, rates["Kd"], "dKd/dt", "N m s/rad", "N m/rad")}
     channels = {k: c for k, c in channels.items() if c[0] is not None and c[1] is not None}
     jump = first_jump(ref.t, channels, margin=margin)
     if jump is not None:

@@ -42,7 +42,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 import os
 import re
 import tempfile
@@ -51,20 +50,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-import numpy as np
 import pandas as pd
+
+from .records import to_jsonable
 
 __all__ = [
     "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv",
     "ResultStore", "StudyResults", "ResultsError", "OutputDirError", "load_results", "to_jsonable",
     "remove_in_flight", "SUMMARY", "TIMESERIES", "SWEEP", "PLANS", "CROSSCHECKS", "MINTIME", "ADAPT", "REMEDIES", "METADATA", "STUDY_COPY",
     "LOCK", "REPORT_FILES", "TABLES", "MAX_NAME", "atomic_write_parquet",
-    "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table",
+    "SENSITIVITY", "SENSITIVITY_MAP", "MONTE_CARLO", "ROBUSTNESS", "read_table", "TIMESERIES_CSV", "RunInfo",
 ]
 
 SUMMARY = "summary.csv"
 TIMESERIES = "timeseries.parquet"
-_TIMESERIES_CSV = "timeseries.csv"  # results written before the Parquet switch
+TIMESERIES_CSV = "timeseries.csv"  # results written before the Parquet switch
 SWEEP = "sweep.csv"
 PLANS = "plans.csv"
 CROSSCHECKS = "crosschecks.csv"
@@ -163,28 +163,6 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """UTF-8 text, atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Plain JSON data from numpy arrays/scalars, tuples, dataclasses; NaN/inf become None."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if hasattr(obj, "__dataclass_fields__"):
-        from dataclasses import asdict
-
-        return to_jsonable(asdict(obj))
-    return obj
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> Path:
@@ -422,18 +400,46 @@ class ResultStore:
         by_group: dict[str, tuple[set[str], set[str]]] = {}
         out = []
         for e in expected:
-            g = str(e.get("group", ""))
+            e = {"group": "", "name": None, "key": None, **e}
+            g = str(e["group"])
             if g not in by_group:
                 by_group[g] = self.stored_points(g)
             keys, names = by_group[g]
-            key = e.get("key")
-            present = key in keys if key else point_name(str(e.get("name", ""))) in names
+            key = e["key"]
+            present = key in keys if key else point_name(str(e["name"] or "")) in names
             if not present:
-                out.append(f"{g} {e.get('name')}")
+                out.append(f"{g} {e['name']}")
         return out
 
 
 # ----------------------------------------------------------------------------- loading
+@dataclass(frozen=True)
+class RunInfo:
+    """What the readers of ``metadata.json`` use of it (:meth:`from_data`: a key an older run's file lacks
+    reads as its default here, the one place that knows them)."""
+
+    complete: bool = True
+    state: str | None = None
+    study_name: str | None = None
+    study_sha256: str | None = None
+    title: str | None = None
+    formats: tuple[str, ...] = ()
+    flexopt_version: str | None = None
+    parts: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_data(cls, meta) -> "RunInfo":
+        """The view of a parsed ``metadata.json`` (anything but a dict reads as the defaults)."""
+        m = {"complete": True, "state": None, "study": {}, "report": {}, "versions": {}, "parts": {},
+             **(meta if isinstance(meta, dict) else {})}
+        study = {"name": None, "sha256": None, **(m["study"] if isinstance(m["study"], dict) else {})}
+        report = {"title": None, "formats": None, **(m["report"] if isinstance(m["report"], dict) else {})}
+        versions = {"flexopt": None, **(m["versions"] if isinstance(m["versions"], dict) else {})}
+        return cls(complete=bool(m["complete"]), state=m["state"], study_name=study["name"],
+                   study_sha256=study["sha256"], title=report["title"], formats=tuple(report["formats"] or ()),
+                   flexopt_version=versions["flexopt"], parts=m["parts"] if isinstance(m["parts"], dict) else {})
+
+
 @dataclass(frozen=True)
 class StudyResults:
     """Saved results of a study, as read back by :func:`load_results` (what reports use)."""
@@ -457,30 +463,37 @@ class StudyResults:
     """The points of an incomplete run that are not on disk (``"group name"``)."""
 
     @property
+    def info(self) -> RunInfo:
+        """The typed view of :attr:`metadata`."""
+        return RunInfo.from_data(self.metadata)
+
+    @property
     def complete(self) -> bool:
         """False when the run that wrote these results was interrupted or killed (see :attr:`missing`)."""
-        return bool(self.metadata.get("complete", True))
+        return self.info.complete
 
     @property
     def state(self) -> str:
         """``complete``, or how the run ended: ``interrupted`` (a signal), ``failed``, ``running`` (killed
         while running, or still running)."""
-        return str(self.metadata.get("state", "complete" if self.complete else "running"))
+        state = self.info.state
+        return str(state) if state is not None else ("complete" if self.complete else "running")
 
     @property
     def name(self) -> str:
         """The study's name."""
-        return str(self.metadata.get("study", {}).get("name", self.root.name))
+        name = self.info.study_name
+        return str(name) if name is not None else self.root.name
 
     @property
     def title(self) -> str:
         """The report title."""
-        return str(self.metadata.get("report", {}).get("title") or f"flexopt study: {self.name}")
+        return str(self.info.title or f"flexopt study: {self.name}")
 
     @property
     def formats(self) -> list[str]:
         """The report formats of the study."""
-        return list(self.metadata.get("report", {}).get("formats") or ["html", "pdf"])
+        return list(self.info.formats or ["html", "pdf"])
 
 
 def _read_csv(path: Path) -> pd.DataFrame:
@@ -531,15 +544,17 @@ def load_results(root: str | Path) -> StudyResults:
         raise ResultsError(f"{meta_path}: not a flexopt metadata file")
     study_text = (root / STUDY_COPY).read_text("utf-8") if (root / STUDY_COPY).exists() else ""
     missing: list[str] = []
-    if not meta.get("complete", True):
+    info = RunInfo.from_data(meta)
+    if not info.complete:
         store = ResultStore(root)
-        for part in (meta.get("parts") or {}).values():
-            if isinstance(part, dict) and not part.get("complete", True):
-                missing += store.missing(list(part.get("expected") or []))
+        for part in info.parts.values():
+            part = {"complete": True, "expected": [], **part} if isinstance(part, dict) else {}
+            if part and not part["complete"]:
+                missing += store.missing(list(part["expected"] or []))
     ts = root / TIMESERIES
     return StudyResults(
         root=root, metadata=meta, summary=_read_csv(root / SUMMARY),
-        timeseries=read_table(ts if ts.exists() or not (root / _TIMESERIES_CSV).exists() else root / _TIMESERIES_CSV),
+        timeseries=read_table(ts if ts.exists() or not (root / TIMESERIES_CSV).exists() else root / TIMESERIES_CSV),
         sweep=_read_csv(root / SWEEP), plans=_read_csv(root / PLANS), study_text=study_text,
         crosschecks=_read_csv(root / CROSSCHECKS), missing=tuple(missing), sensitivity=_read_csv(root / SENSITIVITY),
         sensitivity_map=_read_csv(root / SENSITIVITY_MAP), monte_carlo=_read_parquet(root / MONTE_CARLO),

@@ -57,7 +57,9 @@ from .errors import MISSING, Issue, did_you_mean
 from .specs import Pos, Section, option_error, tf_values
 
 __all__ = ["RobustnessSpec", "SensitivitySpec", "MapSpec", "MonteCarloSpec", "DistributionSpec", "check_robustness",
-           "MAX_PLANTS", "DEFAULT_SENSITIVITY_PARAMETERS", "DEFAULT_CHUNK"]
+           "MAX_PLANTS", "DEFAULT_SENSITIVITY_PARAMETERS", "DEFAULT_CHUNK", "base_plant", "reference_planner",
+           "analysis_pairs", "monte_carlo_plants", "monte_carlo_tfs", "REFERENCE_NAME", "parameter_range",
+           "sensitivity_values", "map_values"]
 
 MAX_PLANTS = 100_000
 DEFAULT_CHUNK = 25
@@ -288,7 +290,7 @@ def check_robustness(study, n: int, ne: int) -> list[Issue]:
                                     "no selected planner runs at this t_f", tf,
                                     "one of: " + ", ".join(f"{x:g}" for x in tfs) + " (s)"))
     arm = study.arm.build()
-    base = _base(study)
+    base = base_plant(study)
     if rb.sensitivity is not None:
         issues += _check_sensitivity(rb.sensitivity, arm, base)
     if rb.map is not None:
@@ -307,7 +309,7 @@ def check_robustness(study, n: int, ne: int) -> list[Issue]:
     return issues
 
 
-def _base(study):
+def base_plant(study):
     """The base plant (Perturbation) of the robustness runs."""
     from ..simulation import Perturbation
 
@@ -403,3 +405,54 @@ def map_values(m: MapSpec, sens: SensitivitySpec | None, px, py, arm, base):
     return (sensitivity_grid(rx, nx, px.nominal(base, arm)), sensitivity_grid(ry, ny, py.nominal(base, arm)))
 
 
+
+
+# ----------------------------------------------------------------------------- what the analyses run
+REFERENCE_NAME = "reference"
+"""Name of the implicit rigid computed-torque reference when the study has no ``rigid`` planner."""
+
+
+def reference_planner(study):
+    """The reference planner spec: ``[robustness] reference``, else the first ``rigid`` planner, else an implicit
+    :class:`~flexopt.studies.planners.RigidPlanner` named :data:`REFERENCE_NAME`."""
+    from .planners import RigidPlanner
+
+    rb = study.robustness
+    if rb.reference is not None:
+        return study.planner(rb.reference)
+    for p in study.planners:
+        if p.kind == "rigid":
+            return p
+    return RigidPlanner(kind="rigid", name=REFERENCE_NAME)
+
+
+def analysis_pairs(study, spec) -> list:
+    """The (planner spec, t_f) pairs an analysis runs: its ``planners`` and ``tf`` selection, else
+    ``[robustness]``'s, else every planner at its own t_f."""
+    rb = study.robustness
+    sel = spec.planners or rb.planners or [p.label for p in study.planners]
+    tfs = spec.tf or rb.tf
+    return [(p, tf) for p in study.planners if p.label in sel for tf in study.planner_tfs(p)
+            if tfs is None or any(_tf_close(tf, x) for x in tfs)]
+
+
+def monte_carlo_plants(study) -> tuple[list, Any, int] | None:
+    """(plants, drawn values, seed) of ``[robustness.monte_carlo]`` (None without one): the one draw of the
+    Monte Carlo plants, used by the analysis and by ``[adapt]`` (each adapted plan runs on the same plants)."""
+    from ..simulation.robustness import draw_plants
+
+    rb = study.robustness
+    if rb is None or rb.monte_carlo is None:
+        return None
+    mc = rb.monte_carlo
+    seed = mc.seed if mc.seed is not None else study.simulation.seed
+    plants, draws = draw_plants(mc.built(), mc.n, seed, study.arm.build(), base_plant(study))
+    return plants, draws, seed
+
+
+def monte_carlo_tfs(study) -> list[float] | None:
+    """The t_f values the Monte Carlo runs at (None: every planner's own)."""
+    rb = study.robustness
+    if rb is None or rb.monte_carlo is None:
+        return None
+    return rb.monte_carlo.tf or rb.tf

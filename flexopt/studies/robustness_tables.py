@@ -20,27 +20,41 @@ The figures and the numbers are the result objects' own
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import pandas as pd
 
 from ..simulation.robustness import MonteCarloResult, PlantRuns, SensitivityCurve, SensitivityMap
 
-__all__ = ["build_results", "sensitivity_table", "map_table", "monte_carlo_table", "summary_table"]
+__all__ = ["build_results", "sensitivity_table", "map_table", "monte_carlo_table", "summary_table", "Missing"]
+
+
+@dataclass(frozen=True)
+class Missing:
+    """An analysis x planner x t_f whose plan did not succeed: a ``robustness.csv`` row with its plan's status."""
+
+    analysis: str
+    parameter: str | None
+    planner: str
+    tf: float
+    plan_status: str | None
+    message: str
 
 
 def _runs(chunks: list, analysis: str, label: str, tf: float, n: int) -> PlantRuns | None:
     """The plan's runs on the analysis's plants, in plant order; a chunk that failed gives "failed" rows."""
-    mine = sorted((j for j in chunks if j.meta["analysis"] == analysis and j.meta["planner"] == label
-                   and j.meta["tf"] == tf), key=lambda j: j.meta["start"])
+    mine = sorted((j for j in chunks if j.labels.analysis == analysis and j.labels.planner == label
+                   and j.labels.tf == tf), key=lambda j: j.labels.start)
     if not mine:
         return None
     rows: list[dict] = []
     for j in mine:
-        r = j.result or {}
-        got = r.get("rows") or []
-        if r.get("status") in ("success", "diverged", "failed") and len(got) == j.meta["count"]:
-            rows += got
+        r = j.result
+        if r is not None and r.status in ("success", "diverged", "failed") and len(r.rows) == j.labels.count:
+            rows += r.rows
         else:
-            rows += [{"status": "failed", "message": str(r.get("message", "missing"))[:200]}] * j.meta["count"]
+            why = "missing" if r is None else r.message
+            rows += [{"status": "failed", "message": str(why)[:200]}] * j.labels.count
     if len(rows) != n:
         return None
     return PlantRuns.from_rows(rows)
@@ -58,16 +72,16 @@ def build_results(analyses: list, ref, plans: dict, chunks: list, controller) ->
         pairs = list(dict.fromkeys([(p.label, tf) for p, tf in a.pairs] + [(ref.label, tf) for _, tf in a.pairs]))
         for label, tf in pairs:
             pj = plans[(label, tf)]
-            pr = pj.result or {}
-            if pr.get("status") != "success":
-                missing.append({"analysis": a.kind, "parameter": a.extra.get("parameter"), "planner": label,
-                                "tf_s": tf, "plan_status": pr.get("status"), "message": pr.get("message", "")})
+            pr = pj.result
+            if pr is None or pr.status != "success":
+                missing.append(Missing(a.kind, a.extra["parameter"] if "parameter" in a.extra else None, label, tf,
+                                       None if pr is None else pr.status, "" if pr is None else pr.message))
                 continue
             runs = _runs(chunks, a.name, label, tf, n)
             if runs is None:
                 continue
             reference = _runs(chunks, a.name, ref.label, tf, n)
-            labels = {"planner": label, "kind": pj.meta.get("kind"), "role": pj.meta.get("role"), "tf_s": tf,
+            labels = {"planner": label, "kind": pj.labels.kind, "role": pj.labels.role, "tf_s": tf,
                       "controller": controller(label), "reference": ref.label, "is_reference": label == ref.label}
             common = dict(runs=runs, reference=reference, tolerance_pct=spec.tolerance_pct, tolerance_m=tol_m,
                           labels=labels)
@@ -111,6 +125,6 @@ def summary_table(results: list, missing: list) -> pd.DataFrame:
     """``robustness.csv``: one :meth:`summary` row per result, then a row per pair whose plan did not succeed."""
     rows = [r.summary() for r in results]
     for m in missing:
-        rows.append({"planner": m["planner"], "tf_s": m["tf_s"], "analysis": m["analysis"],
-                     "parameter": m["parameter"], "plan_status": m["plan_status"], "message": m["message"]})
+        rows.append({"planner": m.planner, "tf_s": m.tf, "analysis": m.analysis, "parameter": m.parameter,
+                     "plan_status": m.plan_status, "message": m.message})
     return pd.DataFrame(rows)

@@ -1,10 +1,11 @@
 """Run a study: expand it into independent tasks, execute them on a backend, write the result files.
 
 The physics lives in the layers below and the task functions in
-:mod:`flexopt.studies.tasks`; this module only orchestrates: it expands the
-study into jobs (plan, closed-loop run, sweep point), keys them, loads the
-cached points, sends the rest to a :class:`~flexopt.studies.backend.Backend`,
-and writes the tables (:mod:`flexopt.studies.tables`) and the metadata.
+:mod:`flexopt.studies.tasks`; the jobs of each part are built by
+:mod:`flexopt.studies.phases` (and :mod:`flexopt.studies.robustness`) and run by
+the job engine :mod:`flexopt.studies.jobs`.  This module keeps a run's life
+cycle: the resource check, the directory and its lock, the metadata, the
+phases in order, the tables (:mod:`flexopt.studies.tables`), an interruption.
 
 Statuses are those of :data:`flexopt.studies.tasks.TASK_STATUSES`.
 ``failed`` and ``error`` are *run failures*, and so is ``diverged`` for the
@@ -16,7 +17,8 @@ Caching
 -------
 Each task has a key, a hash of everything that determines its result (arm,
 motion, t_f, planner options, controller, simulation options, scenario,
-flexopt version, and :func:`code_hash` of the code that computes results).
+flexopt version, and :func:`~flexopt.studies.jobs.code_hash` of the code that
+computes results: the task module's import closure).
 Results are stored as JSON points
 (:class:`~flexopt.studies.results.ResultStore`); a re-run loads every point
 whose key is present and recomputes only the missing ones.  The tables, the
@@ -27,15 +29,14 @@ point.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
+import inspect
 import json
 import os
 import platform
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -43,64 +44,24 @@ import pandas as pd
 from .. import __version__
 from . import tables
 from .backend import Backend, SerialBackend
-from .bounds import Limits
+from .bounds import Limits, estimate
 from .errors import StudyError
-from .results import (_TIMESERIES_CSV, ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REMEDIES, REPORT_FILES, ROBUSTNESS,
-                      STUDY_COPY, SUMMARY, SWEEP, TABLES, TIMESERIES, OutputDirError, ResultStore, to_jsonable)
-from .schema import LoadedStudy, Study, TfGrid, spec_hash
-from .tasks import execute_task
-
-
-def _f(v) -> float | None:
-    """Finite float or None."""
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return None
-    return x if np.isfinite(x) else None
+from .interrupts import acknowledge
+from .jobs import FAILURE_STATUSES, RESULTS_VERSION, Job, NullProgress, Progress, code_hash, execute
+from .phases import adapt_jobs, adapt_setup, plan_jobs, remedies_setup, run_jobs, setup_of, sweep_jobs
+from .records import finite_or_none, to_jsonable
+from .results import (ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REMEDIES, REPORT_FILES, ROBUSTNESS, STUDY_COPY,
+                      SUMMARY, SWEEP, TABLES, TIMESERIES, TIMESERIES_CSV, OutputDirError, ResultStore, RunInfo,
+                      read_table)
+from .robustness import run_robustness
+from .schema import LoadedStudy, Study, TfGrid, sweep_issues
 
 __all__ = [
-    "run_study", "StudyRun", "Progress", "NullProgress", "code_hash", "RESULTS_VERSION", "FAILURE_STATUSES",
-    "TASK_CODE", "execute_task", "check_resources", "remedies_setup", "adapt_setup",
+    "run_study", "StudyRun", "Progress", "NullProgress", "RESULTS_VERSION", "FAILURE_STATUSES",
+    "check_resources", "remedies_setup", "adapt_setup",
 ]
 
-RESULTS_VERSION = 2
-FAILURE_STATUSES = ("solver_failed", "failed", "error")
-"""Task statuses that are failures: counted in ``metadata.failures`` (exit code 1) and never reused from the cache."""
 RUN_FAILURE_STATUSES = FAILURE_STATUSES + ("diverged",)  # for planned runs: no simulation was possible
-
-TASK_CODE = ("numerics", "model", "trajectories", "control", "simulation", "planners", "diagnostics.py",
-             "solvers.py", "studies/tasks.py", "studies/specs.py", "studies/planners")
-"""The code that determines a point's result, relative to the flexopt package (hashed into every key)."""
-
-
-class Progress(Protocol):
-    """What the runner reports while it works (the CLI draws rich progress bars)."""
-
-    def phase(self, name: str, total: int, reused: int) -> None:
-        """A phase starts with ``total`` tasks of which ``reused`` come from the cache."""
-
-    def advance(self, name: str, label: str, status: str) -> None:
-        """One task of the phase finished."""
-
-    def log(self, text: str) -> None:
-        """A line of information (verbose)."""
-
-
-class NullProgress:
-    """Progress sink that ignores everything."""
-
-    def phase(self, name: str, total: int, reused: int) -> None:
-        """Ignored."""
-        pass
-
-    def advance(self, name: str, label: str, status: str) -> None:
-        """Ignored."""
-        pass
-
-    def log(self, text: str) -> None:
-        """Ignored."""
-        pass
 
 
 @dataclass(frozen=True)
@@ -144,71 +105,6 @@ class StudyRun:
         return 0 if self.ok else 1
 
 
-@dataclass
-class _Job:
-    group: str
-    name: str
-    key: str
-    payload: dict
-    result: dict | None = None
-    reused: bool = False
-    meta: dict = field(default_factory=dict)
-
-
-def _common(study: Study) -> dict:
-    return {"arm": study.arm.model_dump(mode="json"), "theta0": list(study.motion.theta0),
-            "thetaf": list(study.motion.thetaf), "rtol": study.simulation.rtol, "atol": study.simulation.atol,
-            "limits": study.limits.model_dump(mode="json")}
-
-
-@lru_cache(maxsize=4)
-def code_hash(root: str | Path | None = None) -> str:
-    """Hash of the source that computes results (:data:`TASK_CODE` under ``root``, default this flexopt).
-
-    Part of every point's key: results computed by other code are not reused.  Tables, reports,
-    metadata and orchestration are not hashed.
-    """
-    root = Path(__file__).resolve().parents[1] if root is None else Path(root)
-    h = hashlib.sha256()
-    for part in TASK_CODE:
-        p = root / part
-        for f in (sorted(p.rglob("*.py")) if p.is_dir() else [p]):
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
-def _key(*parts) -> str:
-    return spec_hash({"v": RESULTS_VERSION, "flexopt": __version__, "code": code_hash(), "parts": parts}, n=16)
-
-
-def _tf_label(tf: float) -> str:
-    """t_f in a point's name: ``tf005.0000`` (sorts as text); bounded for any t_f (the value is in the point)."""
-    return f"tf{tf:08.4f}" if tf < 1e4 else f"tf{tf:.4e}"
-
-
-def _execute(jobs: list[_Job], store: ResultStore, backend: Backend, progress: Progress, phase: str) -> None:
-    """Load cached points, compute the rest on the backend, store each as it finishes."""
-    todo: list[_Job] = []
-    for j in jobs:
-        cached = store.load_point(j.group, j.key)
-        if cached is not None and cached.get("status") not in FAILURE_STATUSES:
-            j.result, j.reused = cached, True
-        else:
-            todo.append(j)
-    progress.phase(phase, len(jobs), len(jobs) - len(todo))
-    todo.sort(key=lambda j: -j.meta.get("cost", 0.0))  # longest first: less idle time at the end of a phase
-
-    def done(i: int, result: dict) -> None:
-        j = todo[i]
-        j.result = result
-        store.save_point(j.group, j.name, j.key, result, {"tf": j.meta.get("tf"), "group": j.group})
-        progress.advance(phase, j.name, str(result.get("status")))
-
-    if todo:
-        backend.map(execute_task, [j.payload for j in todo], on_done=done)
-
-
 def _versions() -> dict:
     from importlib import metadata
 
@@ -231,39 +127,6 @@ def _ipopt() -> dict:
         return {"working": False, "solver": None, "version": None, "message": f"{type(exc).__name__}: {exc}"}
 
 
-def _failure_line(j: _Job) -> str:
-    r = j.result or {}
-    return f"{j.group} {j.name}: {r.get('status')}: {str(r.get('message', ''))[:300]}"
-
-
-# ----------------------------------------------------------------------------- phases
-def _planner_payload(p) -> dict:
-    """A planner spec as task data: its physics and the module that registers its kind."""
-    return {"planner": p.physics(), "planner_module": type(p).__module__}
-
-
-def _planner_meta(p) -> dict:
-    physics = p.physics()
-    return {"planner": p.label, "kind": p.kind, "role": p.role, "m": physics.get("m"),
-            "cross_check": getattr(p, "cross_check", None)}
-
-
-#: closed-loop samples costing about one backward recursion (orders tasks; never part of a result)
-SAMPLES_PER_RECURSION = 50.0
-
-
-def _sizes(study: Study) -> tuple[int, int]:
-    """(n joints, n_e modes) of the study's arm."""
-    return study.arm.n_links, sum(study.arm.modes_tuple())
-
-
-def _run_cost(tf: float, sim: dict) -> float:
-    """Rough cost of one closed-loop run, in recursions: its samples (a 1 ms guess for continuous control)."""
-    Ts = sim.get("sample_period")
-    Ts = float(Ts) if isinstance(Ts, (int, float)) and Ts > 0 else 1e-3
-    return 1.0 + (tf + float(sim.get("t_after", 0.0))) / Ts / SAMPLES_PER_RECURSION
-
-
 def _limits_meta(study: Study) -> dict:
     """The limits the report draws as lines: ``[limits]`` torque per joint (N m) and the smallest tip-deflection
     bound delta L_i (m) of the planners that plan within limits (None when not declared)."""
@@ -278,175 +141,6 @@ def _limits_meta(study: Study) -> dict:
             "tip_deflection_m": None if delta is None else [delta * L for L in lengths]}
 
 
-def _plan_job(study: Study, p, q, tf: float, common: dict, variant: bool = False) -> _Job:
-    """The plan job of planner entry ``p`` (or its variant ``q``) at ``t_f``."""
-    pl = _planner_payload(q)
-    payload = {**common, "task": "plan", "tf": tf, **pl}
-    name = f"{p.label}-{_tf_label(tf)}" + (f"-m{q.physics()['m']}" if variant else "")
-    key = _key("plan", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"],
-               common["rtol"], common["atol"], *([common["limits"]] if q.uses_limits else []))
-    return _Job("points/plan", name, key, payload,
-                meta={**_planner_meta(p), "m": q.physics().get("m"), "tf": tf, "variant": variant,
-                      "cost": q.cost_hint(*_sizes(study))})
-
-
-def _plan_jobs(study: Study, common: dict) -> list[_Job]:
-    return [_plan_job(study, p, q, tf, common, q is not p) for p in study.planners for tf in study.planner_tfs(p)
-            for q in [p, *p.variants()]]
-
-
-def _controller_data(study: Study, c) -> tuple[dict, dict]:
-    """(controller data, simulation data with the controller's period) of one controller's runs."""
-    sim = study.simulation.model_dump(mode="json")
-    if c.sample_period is not None:
-        sim["sample_period"] = c.sample_period
-    return c.physics(), sim
-
-
-def _controller_meta(c, sim: dict) -> dict:
-    sp = sim["sample_period"]
-    return {"controller": c.label, "controller_kind": c.kind,
-            "sample_period_s": None if sp == "continuous" else float(sp)}
-
-
-def _run_jobs(study: Study, common: dict, plans: list[_Job]) -> list[_Job]:
-    jobs = []
-    many = len(study.controller_specs) > 1
-    for pj in plans:
-        if pj.meta["variant"]:
-            continue
-        for sc in study.scenarios:
-            scd = sc.physics()
-            for c in study.controller_specs:
-                if not c.applies(pj.meta["planner"], pj.meta["tf"], sc.name):
-                    continue
-                ctrl, sim = _controller_data(study, c)
-                name = f"{pj.name}-{sc.name}" + (f"-{c.label}" if many else "")
-                meta = {**pj.meta, "scenario": sc.name, "plan": pj, **_controller_meta(c, sim),
-                        "cost": _run_cost(pj.meta["tf"], sim)}
-                if pj.result is None or pj.result.get("status") != "success":
-                    jobs.append(_Job("points/run", name, "", {}, result={
-                        "status": "skipped" if pj.result and pj.result.get("status") in ("skipped", "diverged")
-                        else "failed",
-                        "message": f"plan {pj.result.get('status') if pj.result else 'missing'}: "
-                                   f"{(pj.result or {}).get('message', '')}", "metrics": {}}, meta=meta))
-                    continue
-                pl = {k: pj.payload[k] for k in ("planner", "planner_module")}
-                planned = pj.result.get("planned_gain")  # the gains a plan was shaped for, if it records them
-                payload = {**common, "task": "run", **pl, "trajectory": pj.result["trajectory"],
-                           "controller": ctrl, "simulation": sim, "scenario": scd, "series": True,
-                           **({"planned_gain": planned} if planned else {})}
-                key = _key("run", common["arm"], pj.result["trajectory"], pl["planner"], ctrl, sim,
-                           scd, common["rtol"], common["atol"], *([planned] if planned else []))
-                jobs.append(_Job("points/run", name, key, payload, meta=meta))
-    return jobs
-
-
-def adapt_setup(study: Study) -> tuple:
-    """(scenario, controller, re-planning planner or None, t_f list) of the study's ``[adapt]`` section."""
-    a = study.adapt
-    sc = (next(s for s in study.scenarios if s.name == a.scenario) if a.scenario is not None
-          else next(s for s in study.scenarios if s.build(0).changes_parameters))
-    c = study.controller_named(a.controller) if a.controller is not None else study.controller_specs[0]
-    p = study.planner(a.planner) if a.planner is not None else None
-    return sc, c, p, (list(a.tf) if a.tf is not None else study.motion.tf_list)
-
-
-def _is_nominal_plant(pert) -> bool:
-    """True for the nominal plant: no parameter, initial-state or measurement error (any noise seed)."""
-    from ..simulation import Perturbation
-
-    a, b = pert.as_dict(), Perturbation().as_dict()
-    a.pop("seed", None), b.pop("seed", None)
-    return a == b
-
-
-def remedies_setup(study: Study) -> dict | None:
-    """What :func:`~flexopt.studies.tables.remedies_table` needs of the study (None: the study writes no
-    ``remedies.csv``; it does when it declares ``[adapt]`` or ``[robustness.monte_carlo]``).
-
-    ``nominal``: the first scenario without any error; ``disturbed``: the ``[adapt]`` scenario, else the
-    first scenario that changes the plant's parameters; ``method``: the ``[adapt]`` planner, else the first
-    ``optimal`` planner, else the first planner of role "method"; ``controllers``: per planner, the
-    controllers that run it on the nominal or the disturbed plant."""
-    rb_mc = study.robustness is not None and study.robustness.monte_carlo is not None
-    if study.adapt is None and not rb_mc:
-        return None
-    seed = study.simulation.seed
-    nominal = next((sc.name for sc in study.scenarios if _is_nominal_plant(sc.build(seed))), None)
-    if study.adapt is not None:
-        disturbed = adapt_setup(study)[0].name
-    else:
-        disturbed = next((sc.name for sc in study.scenarios if sc.build(seed).changes_parameters), None)
-    method = (study.adapt.planner if study.adapt is not None and study.adapt.planner is not None else
-              next((p.label for p in study.planners if p.kind == "optimal"),
-                   next((p.label for p in study.planners if p.role == "method"), None)))
-    scen = [s for s in (nominal, disturbed) if s is not None]
-    controllers = {}
-    tfs = {}
-    for p in study.planners:
-        tfs[p.label] = [float(t) for t in study.planner_tfs(p)]
-        controllers[p.label] = [c.label for c in study.controller_specs
-                                if any(c.applies(p.label, tf, sc) for tf in tfs[p.label] for sc in scen)]
-    return {"planners": [(p.label, p.kind, p.role) for p in study.planners], "tfs": tfs,
-            "controllers": controllers, "method": method, "nominal": nominal, "disturbed": disturbed,
-            "monte_carlo": rb_mc,
-            "adapt_controller": adapt_setup(study)[1].label if study.adapt is not None else None}
-
-
-def _adapt_jobs(study: Study, common: dict) -> list[_Job]:
-    """One ``adapt`` task per t_f of ``[adapt]``."""
-    from .robustness import monte_carlo_plants, monte_carlo_tfs
-
-    sc, c, p, tfs = adapt_setup(study)
-    ctrl, sim = _controller_data(study, c)
-    mc = monte_carlo_plants(study)  # each adapted plan also runs on the Monte Carlo plants (the same draw)
-    mc_plants = [pert.as_dict() for pert in mc[0]] if mc is not None else []
-    mc_tfs = monte_carlo_tfs(study)
-    jobs = []
-    for tf in tfs:
-        pl = _planner_payload(p) if p is not None else {"planner": None, "planner_module": None}
-        plants = mc_plants if mc_tfs is None or any(abs(float(tf) - x) <= 1e-9 for x in mc_tfs) else []
-        payload = {**common, "task": "adapt", "tf": float(tf), "adapt": study.adapt.model_dump(mode="json"),
-                   **pl, "controller": ctrl, "simulation": sim, "scenario": sc.physics(), "plants": plants}
-        key = _key("adapt", common["arm"], float(tf), study.adapt.model_dump(mode="json"), pl["planner"], ctrl,
-                   sim, sc.physics(), common["rtol"], common["atol"], common["theta0"], common["thetaf"],
-                   *([plants] if plants else []))
-        meta = {"tf": float(tf), "scenario": sc.name, "controller": c.label, "plants": len(plants),
-                "cost": (50.0 + study.adapt.iterations * len(plants)) * _run_cost(tf, sim)}
-        jobs.append(_Job("points/adapt", f"adapt-{_tf_label(tf)}-{sc.name}", key, payload, meta=meta))
-    return jobs
-
-
-def _sweep_jobs(study: Study, common: dict, grid: TfGrid, planner_grid: TfGrid | None) -> list[_Job]:
-    sw = study.sweep
-    jobs = []
-    for tf in grid.grid():
-        payload = {**common, "task": "sweep", "what": "e2", "tf": tf}
-        key = _key("sweep-e2", common["arm"], common["theta0"], common["thetaf"], tf, common["rtol"], common["atol"])
-        jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-e2", key, payload,
-                         meta={"tf": tf, "series": "e2", "cost": 1.0}))
-    if sw is None or not sw.planners:
-        return jobs
-    c = study.sweep_controller()
-    ctrl, sim = _controller_data(study, c)
-    sc = study.scenarios[0] if sw.scenario is None else next(s for s in study.scenarios if s.name == sw.scenario)
-    scd = sc.physics()
-    for tf in (planner_grid or grid).grid():
-        for name in sw.planners:
-            p = study.planner(name)
-            pl = _planner_payload(p)
-            payload = {**common, "task": "sweep", "what": "closed_loop", "tf": tf, **pl,
-                       "controller": ctrl, "simulation": sim, "scenario": scd}
-            key = _key("sweep-cl", common["arm"], common["theta0"], common["thetaf"], tf, pl["planner"], ctrl, sim,
-                       scd, common["rtol"], common["atol"], *([common["limits"]] if p.uses_limits else []))
-            jobs.append(_Job("sweep/points", f"{_tf_label(tf)}-{name}", key, payload,
-                             meta={"tf": tf, "series": name, "kind": p.kind, "role": p.role, "scenario": sc.name,
-                                   **_controller_meta(c, sim),
-                                   "cost": p.cost_hint(*_sizes(study)) + _run_cost(tf, sim)}))
-    return jobs
-
-
 def _critical_tf(tf: np.ndarray, e2: np.ndarray, threshold: float | None, relative: bool) -> dict:
     """The simulation layer's critical-t_f criterion on the |e|^2 curve (Fig. 3): upper envelope from the right."""
     from ..simulation.sweep import critical_tf, upper_envelope
@@ -456,22 +150,15 @@ def _critical_tf(tf: np.ndarray, e2: np.ndarray, threshold: float | None, relati
         kw["threshold"] = float(threshold)
     crit = critical_tf(tf, e2, **kw)
     env = upper_envelope(e2)
-    thr = kw.get("threshold", inspect_default(critical_tf, "threshold"))
+    thr = kw["threshold"] if "threshold" in kw else inspect.signature(critical_tf).parameters["threshold"].default
     level = thr * env[-1] if relative and env.size else thr
     how = (f"largest t_f whose upper envelope max_(s >= t_f) |e|^2(s) reaches "
            + (f"{thr:g} x the slowest point's level" if relative else f"{thr:g}"))
-    return {"critical_tf": _f(crit), "envelope": env.tolist(), "threshold": _f(level), "criterion": how,
-            "relative": bool(relative), "factor": _f(thr)}
+    return {"critical_tf": finite_or_none(crit), "envelope": env.tolist(), "threshold": finite_or_none(level),
+            "criterion": how, "relative": bool(relative), "factor": finite_or_none(thr)}
 
 
-def inspect_default(fn, name: str):
-    """Default value of a keyword parameter of ``fn``."""
-    import inspect
-
-    return inspect.signature(fn).parameters[name].default
-
-
-def _sweep_criterion(jobs: list[_Job], threshold: float | None, relative: bool) -> dict:
+def _sweep_criterion(jobs: list[Job], threshold: float | None, relative: bool) -> dict:
     tf, e2 = tables.sweep_curve(jobs)
     if not tf.size:
         return {"critical_tf": None}
@@ -485,11 +172,16 @@ def _sweep_criterion(jobs: list[_Job], threshold: float | None, relative: bool) 
 PARTS = ("runs", "sweep", "robustness")
 
 
+def _part_view(part: dict) -> dict:
+    """A part's metadata with every key the run's summary reads (an older run's part may lack some)."""
+    return {"complete": True, "failures": [], "missing": [], "counts": {}, "sweep": None, **part}
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def _expected(jobs: list[_Job]) -> list[dict]:
+def _expected(jobs: list[Job]) -> list[dict]:
     """The points a part computes (a run whose plan failed is recorded, never computed: not expected)."""
     return [{"group": j.group, "name": j.name, "key": j.key or None} for j in jobs if j.key or j.result is None]
 
@@ -513,8 +205,9 @@ class _Run:
         self.timings: dict = {}
         self.failures: list[str] = []
         self.critical: dict = {}
-        self.jobs: dict[str, list[_Job]] = {"plan": [], "run": [], "sweep": []}
-        self.run_names: list[_Job] = []
+        self.jobs: dict[str, list[Job]] = {g: [] for g in ("plan", "run", "adapt", "sweep", "robustness_plan",
+                                                             "robustness")}
+        self.run_names: list[Job] = []
         self.files: list[str] = []
         self.summary = pd.DataFrame()
         self.base = self._static_metadata()
@@ -533,7 +226,7 @@ class _Run:
             "code_hash": code_hash(),
             "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
             "limits": _limits_meta(study),
-            "ipopt_version": ipopt.get("version") if ipopt.get("working") else None,
+            "ipopt_version": ipopt["version"] if ipopt["working"] else None,
             "ipopt": ipopt,
             "platform": platform.platform(),
             "seeds": {"simulation": study.simulation.seed,
@@ -550,19 +243,19 @@ class _Run:
     def _old_parts(self) -> dict:
         path = self.store.path(METADATA)
         try:
-            old = json.loads(path.read_text("utf-8"))
+            old = RunInfo.from_data(json.loads(path.read_text("utf-8")))
         except (OSError, ValueError):
             return {}
-        if not isinstance(old, dict) or old.get("study", {}).get("sha256") != self.loaded.sha256:
+        if old.study_sha256 != self.loaded.sha256:
             return {}  # results of another study version: do not mix their bookkeeping
-        return {k: v for k, v in (old.get("parts") or {}).items() if k not in self.parts and isinstance(v, dict)}
+        return {k: v for k, v in old.parts.items() if k not in self.parts and isinstance(v, dict)}
 
-    def _part_jobs(self, part: str) -> list[_Job]:
+    def _part_jobs(self, part: str) -> list[Job]:
         if part == "runs":
             runs = self.jobs["run"] or self.run_names
-            return self.jobs["plan"] + runs + self.jobs.get("adapt", [])
+            return self.jobs["plan"] + runs + self.jobs["adapt"]
         if part == "robustness":  # its jobs are known when it has run (an interrupted one lists none)
-            return self.jobs.get("robustness_plan", []) + self.jobs.get("robustness", [])
+            return self.jobs["robustness_plan"] + self.jobs["robustness"]
         return self.jobs["sweep"]
 
     def _write_metadata(self, state: str, error: str | None = None) -> None:
@@ -577,19 +270,21 @@ class _Run:
                            "expected": _expected(jobs), "missing": missing,
                            **({"error": error} if error else {}),
                            **({"sweep": self.critical} if part == "sweep" else {})}
-        meta = {**self.base, "created": self.started, "parts": parts,
-                "complete": all(p.get("complete", True) for p in parts.values()),
-                "state": state if not done or all(p.get("complete", True) for p in parts.values()) else "partial"}
-        meta["failures"] = [f for p in parts.values() for f in p.get("failures", [])]
-        meta["missing"] = [m for p in parts.values() for m in p.get("missing", [])]
-        meta["counts"] = {g: c for p in parts.values() for g, c in p.get("counts", {}).items()}
+        # (a part of an older run may lack a key: read through part_view)
+        views = [_part_view(p) for p in parts.values()]
+        complete = all(v["complete"] for v in views)
+        meta = {**self.base, "created": self.started, "parts": parts, "complete": complete,
+                "state": state if not done or complete else "partial"}
+        meta["failures"] = [f for v in views for f in v["failures"]]
+        meta["missing"] = [m for v in views for m in v["missing"]]
+        meta["counts"] = {g: c for v in views for g, c in v["counts"].items()}
         if "sweep" in parts:
-            meta["sweep"] = {k: v for k, v in (parts["sweep"].get("sweep") or {}).items() if k != "envelope"}
+            meta["sweep"] = {k: v for k, v in (_part_view(parts["sweep"])["sweep"] or {}).items() if k != "envelope"}
         meta["timings"] = self.timings
         self.store.write_json(METADATA, to_jsonable(meta))
 
     # -- phases ---------------------------------------------------------------------------------
-    def begin(self, plans: list[_Job], runs: list[_Job], sweeps: list[_Job]) -> None:
+    def begin(self, plans: list[Job], runs: list[Job], sweeps: list[Job]) -> None:
         self.jobs["plan"], self.run_names, self.jobs["sweep"] = plans, runs, sweeps
         self.old_parts = self._old_parts()
         self.store.write_text(STUDY_COPY, self.loaded.text)
@@ -600,12 +295,12 @@ class _Run:
     def checkpoint(self) -> None:
         self._write_metadata("running")
 
-    def tally(self, group: str, jobs: list[_Job]) -> None:
+    def tally(self, group: str, jobs: list[Job]) -> None:
         real = [j for j in jobs if j.key]
         self.counts[group] = {"computed": sum(not j.reused and j.result is not None for j in real),
                               "reused": sum(j.reused for j in real), "total": len(jobs)}
         bad = FAILURE_STATUSES if group == "sweep" else RUN_FAILURE_STATUSES
-        self.failures.extend(_failure_line(j) for j in real if (j.result or {}).get("status") in bad)
+        self.failures.extend(j.failure_line() for j in real if j.status in bad)
 
     @property
     def computed(self) -> int:
@@ -615,11 +310,11 @@ class _Run:
         keep = (lambda js: [j for j in js if j.result is not None]) if finished_only else (lambda js: js)
         if "runs" in self.parts:
             plans = keep(self.jobs["plan"])
-            runs = [j for j in keep(self.jobs["run"]) if j.meta["plan"].result is not None]
+            runs = [j for j in keep(self.jobs["run"]) if j.plan.result is not None]
             self.summary = tables.summary_table(runs)
             self.store.write_csv(SUMMARY, self.summary)
             self.store.write_parquet(TIMESERIES, tables.timeseries_table(runs))
-            self.store.remove(_TIMESERIES_CSV)  # the pre-Parquet file of an older run
+            self.store.remove(TIMESERIES_CSV)  # the pre-Parquet file of an older run
             self.store.write_csv(PLANS, tables.plans_table(plans))
             self.store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
             self.files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
@@ -627,11 +322,12 @@ class _Run:
             if not mt.empty:
                 self.store.write_csv(MINTIME, mt)
                 self.files.append(MINTIME)
-            if self.jobs.get("adapt"):
+            if self.jobs["adapt"]:
                 self.store.write_csv(ADAPT, tables.adapt_table(keep(self.jobs["adapt"])))
                 self.files.append(ADAPT)
         if "sweep" in self.parts:
-            self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), self.critical))
+            envelope = self.critical["envelope"] if "envelope" in self.critical else None
+            self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), envelope))
             self.files.append(SWEEP)
 
     def write_remedies(self) -> None:
@@ -639,8 +335,6 @@ class _Run:
         setup = remedies_setup(self.loaded.study)
         if setup is None:
             return
-        from .results import read_table
-
         df = tables.remedies_table(read_table(self.store.path(SUMMARY)), read_table(self.store.path(ADAPT)),
                                    read_table(self.store.path(ROBUSTNESS)), setup)
         self.store.write_csv(REMEDIES, df)
@@ -671,14 +365,8 @@ class _Run:
         self._write_metadata("complete")
         self.files += [STUDY_COPY, METADATA]
         return StudyRun(out_dir=self.store.root, counts=self.counts, failures=tuple(self.failures), seconds=seconds,
-                        critical_tf=self.critical.get("critical_tf"), files=tuple(self.files),
+                        critical_tf=self.critical["critical_tf"] if self.critical else None, files=tuple(self.files),
                         summary=self.summary)
-
-
-def _interrupt_acknowledged() -> None:
-    from .interrupts import acknowledge
-
-    acknowledge()
 
 
 def _grids(study: Study, parts, tf_grid: TfGrid | None) -> tuple[TfGrid | None, TfGrid | None]:
@@ -693,16 +381,12 @@ def _grids(study: Study, parts, tf_grid: TfGrid | None) -> tuple[TfGrid | None, 
     grid = tf_grid or (study.sweep.tf if study.sweep is not None else None)
     if grid is None:
         raise ValueError("this study has no [sweep] section; give a t_f grid (--tf)")
-    from .schema import sweep_issues
-
     for issue in sweep_issues(study):
         raise ValueError(f"cannot sweep: {issue.describe()}")
     return grid, tf_grid or (study.sweep.planner_tf if study.sweep is not None else None)
 
 
 def _checked(loaded: LoadedStudy, parts, tf_grid, workers: int, limits: Limits | None):
-    from .bounds import estimate
-
     grid, planner_grid = _grids(loaded.study, parts, tf_grid)
     est = estimate(loaded.study, parts, grid, planner_grid, workers=max(1, int(workers)))
     issues = est.issues(limits or Limits())
@@ -773,12 +457,12 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
     backend = backend or SerialBackend()
     progress = progress or NullProgress()
     est, grid, planner_grid = _checked(loaded, parts, tf_grid, int(getattr(backend, "workers", 1) or 1), limits)
-    common = _common(study)
-    plans = _plan_jobs(study, common) if "runs" in parts else []
-    run_names = _run_jobs(study, common, plans) if "runs" in parts else []  # names (keys need the plans)
+    setup = setup_of(study)
+    plans = plan_jobs(study, setup) if "runs" in parts else []
+    run_names = run_jobs(study, setup, plans) if "runs" in parts else []  # names (keys need the plans)
     for j in run_names:
         j.result = None  # placeholders: expected, not computed yet
-    sweeps = _sweep_jobs(study, common, grid, planner_grid) if "sweep" in parts else []
+    sweeps = sweep_jobs(study, setup, grid, planner_grid) if "sweep" in parts else []
     store = ResultStore(Path(out_dir))
     store.prepare()
     with store.lock(on_wait):
@@ -787,36 +471,34 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
         try:
             if "runs" in parts:
                 t0 = time.perf_counter()
-                _execute(plans, store, backend, progress, "plan")
+                execute(plans, store, backend, progress, "plan")
                 run.tally("plan", plans)
                 run.timings["plan_s"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
-                runs = _run_jobs(study, common, plans)
+                runs = run_jobs(study, setup, plans)
                 run.jobs["run"] = runs
                 run.checkpoint()  # the runs' keys are known now
-                _execute([j for j in runs if j.key], store, backend, progress, "run")
+                execute([j for j in runs if j.key], store, backend, progress, "run")
                 run.tally("run", runs)
                 run.timings["run_s"] = time.perf_counter() - t0
                 if study.adapt is not None:  # [adapt]: run-to-run identification and re-planning
                     t0 = time.perf_counter()
-                    adapts = _adapt_jobs(study, common)
+                    adapts = adapt_jobs(study, setup)
                     run.jobs["adapt"] = adapts
-                    _execute(adapts, store, backend, progress, "adapt")
+                    execute(adapts, store, backend, progress, "adapt")
                     run.tally("adapt", adapts)
                     run.timings["adapt_s"] = time.perf_counter() - t0
             if "sweep" in parts:
                 t0 = time.perf_counter()
-                _execute(sweeps, store, backend, progress, "sweep")
+                execute(sweeps, store, backend, progress, "sweep")
                 run.tally("sweep", sweeps)
                 run.timings["sweep_s"] = time.perf_counter() - t0
                 sw = study.sweep
                 run.critical = _sweep_criterion(sweeps, sw.e2_threshold if sw else None,
                                                 sw.e2_relative if sw else True)
             if "robustness" in parts:
-                from .robustness import run_robustness
-
                 t0 = time.perf_counter()
-                part = run_robustness(study, common, store, backend, progress)  # writes its own tables
+                part = run_robustness(study, setup, store, backend, progress)  # writes its own tables
                 for group, jobs in part.jobs.items():
                     run.jobs[group] = jobs
                     run.tally(group, jobs)
@@ -824,7 +506,7 @@ def run_study(loaded: LoadedStudy, out_dir: str | Path, *, backend: Backend | No
                 run.files += part.files
             return run.finish()
         except BaseException as exc:
-            _interrupt_acknowledged()
+            acknowledge()
             try:
                 backend.close(cancel=True)  # stop the workers before writing what is finished
             except Exception:  # noqa: BLE001

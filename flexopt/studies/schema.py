@@ -81,19 +81,20 @@ import numpy as np
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from ..diagnostics import OptionError
-from ..simulation.identification import IDENTIFIABLE
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
                        ShapedPlanner, planner_class, planner_kinds)
 from .robustness_spec import RobustnessSpec, check_robustness
-from .specs import (CONTROLLER_KINDS, TF_DIGITS, TF_MIN, ArmSpec, ConstantController, ControllerSpec, LimitsSpec,
-                    LinkSpec, MotionSpec, NonNeg, Pos, RunSelector, ScenarioSpec, ScheduledController, Section,
+from .controllers import (DEFAULT_KIND, ConstantController, ControllerEntry, ControllerSpec, ScheduledController,
+                          controller_class, controller_kinds)
+from .specs import (AdaptSpec, TF_DIGITS, TF_MIN, ArmSpec, LimitsSpec,
+                    LinkSpec, MotionSpec, NonNeg, Pos, RunSelector, ScenarioSpec, Section,
                     SimulationSpec, check_name, tf_values)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",
     "RigidPlanner", "ShapedPlanner", "PlannerSpec", "ConstantController", "ScheduledController", "ControllerSpec",
-    "RunSelector", "CONTROLLER_KINDS",
+    "RunSelector", "ControllerEntry", "controller_kinds",
     "SimulationSpec", "ScenarioSpec", "TfGrid", "SweepSpec", "ReportSpec", "LimitsSpec", "ExportSpec", "AdaptSpec", "Study",
     "LoadedStudy", "load_study", "parse_study", "study_from_data", "check_study", "sweep_issues", "parse_tf_grid",
     "spec_hash", "MAX_GRID", "MAX_STUDY_BYTES",
@@ -104,12 +105,6 @@ MIN_STEP = 1e-6
 """Smallest t_f grid step (s): grid values are rounded to 1e-9 s, finer steps would merge points."""
 MAX_STUDY_BYTES = 1 << 20
 """Largest study file read (bytes); the shipped studies are a few kB."""
-
-
-def _default_controller_kind(v):
-    if isinstance(v, dict) and "kind" not in v:
-        return {"kind": "constant", **v}
-    return v
 
 
 # ----------------------------------------------------------------------------- [sweep]
@@ -220,36 +215,6 @@ class ExportSpec(Section):
 
 
 # ----------------------------------------------------------------------------- [adapt]
-class AdaptSpec(Section):
-    """``[adapt]``: run-to-run identification and re-planning (flexopt.planners.adaptive).
-
-    Iteration 0 runs the nominal optimal plan on the true plant (``scenario``), each
-    further iteration identifies the plant's scales from the last run's sensors and
-    re-plans (recursion and Eq. 16) on the identified model.
-    """
-
-    iterations: Annotated[int, Field(ge=1, le=10)] = 2
-    """Re-plans after the nominal run (runs = iterations + 1)."""
-    scenario: str | None = None
-    """The true plant (a scenario name); default: the first scenario that changes the parameters."""
-    planner: str | None = None
-    """An ``optimal`` planner whose m, optimizer and cost re-plan; default m = 5 by least squares."""
-    controller: str | None = None
-    """The controller of the runs (default: the first of the study)."""
-    tf: Any = None
-    """Motion times (default: motion.tf)."""
-    identify: list[Literal[IDENTIFIABLE]] = Field(default_factory=lambda: ["m_tip", "EI"], min_length=1)
-    """What is identified (one scale per kind for all links unless per_link)."""
-    per_link: bool = False
-    strain_gauge_noise: NonNeg = 1e-4
-    """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
-
-
 # ----------------------------------------------------------------------------- root
 class Study(Section):
     """A whole study file."""
@@ -260,9 +225,9 @@ class Study(Section):
     motion: MotionSpec
     planners: list[PlannerEntry] = Field(min_length=1, max_length=32)
     """``[[planners]]``: each entry is validated by the registered spec class of its ``kind``."""
-    controller: ControllerSpec = Field(default_factory=lambda: ConstantController(kind="constant"))
+    controller: ControllerEntry = Field(default_factory=lambda: ConstantController(kind="constant"))
     """The single ``[controller]`` table (kept for older studies); see ``controllers``."""
-    controllers: list[ControllerSpec] | None = Field(default=None, min_length=1, max_length=8)
+    controllers: list[ControllerEntry] | None = Field(default=None, min_length=1, max_length=8)
     """``[[controllers]]``: several Eq. (13) controllers, each optionally restricted to some runs."""
     simulation: SimulationSpec = Field(default_factory=SimulationSpec)
     scenarios: list[ScenarioSpec] = Field(default_factory=lambda: [ScenarioSpec()], min_length=1, max_length=16)
@@ -276,16 +241,6 @@ class Study(Section):
     """``[export]``: joint names, default rate, ROS frame of ``flexopt export``."""
     adapt: AdaptSpec | None = None
     """``[adapt]``: run-to-run identification and re-planning."""
-
-    @field_validator("controller", mode="before")
-    @classmethod
-    def _default_kind(cls, v):
-        return _default_controller_kind(v)
-
-    @field_validator("controllers", mode="before")
-    @classmethod
-    def _default_kinds(cls, v):
-        return [_default_controller_kind(x) for x in v] if isinstance(v, list) else v
 
     @field_validator("name")
     @classmethod
@@ -406,13 +361,16 @@ def _walk(loc, data) -> tuple[list, list, Any, Any]:
             ann = fld.annotation if fld is not None else Any
             node = node.get(comp) if isinstance(node, dict) else None
             if fld is not None:
-                models += _model_of(ann, node)
+                new = _model_of(ann, node)
+                models += new
+                if new and issubclass(new[0], tuple(_KINDED)):
+                    ann = new[0]
         elif kind == "list" and isinstance(comp, int):
             parts.append(comp)
             ann = payload
             node = node[comp] if isinstance(node, list) and comp < len(node) else None
             models += _model_of(ann, node)
-            if models[-1] is not Study and issubclass(models[-1], PlannerSpec):
+            if models[-1] is not Study and issubclass(models[-1], tuple(_KINDED)):
                 ann = models[-1]
         elif kind == "dict" and isinstance(comp, str):  # a table of named entries (e.g. distributions)
             parts.append(comp)
@@ -425,16 +383,24 @@ def _walk(loc, data) -> tuple[list, list, Any, Any]:
     return parts, models, ann, node
 
 
+#: the registries of kinded entries: base class -> (class of a kind, the kind of an entry without one)
+_KINDED = {PlannerSpec: (planner_class, None), ControllerSpec: (controller_class, DEFAULT_KIND)}
+
+
 def _model_of(ann, node) -> list:
-    """[the model class of a value of annotation ``ann``] (a planner entry: the class of its kind), or []."""
+    """[the model class of a value of annotation ``ann``] (a planner or controller entry: the class of its
+    kind), or []."""
     kind, payload = _unwrap(ann)
     if kind != "model":
         return []
-    if payload is PlannerSpec and isinstance(node, dict) and isinstance(node.get("kind"), str):
-        try:
-            return [planner_class(node["kind"])]
-        except KeyError:
-            return [payload]
+    if payload in _KINDED and isinstance(node, dict):
+        lookup, default = _KINDED[payload]
+        k = node["kind"] if "kind" in node else default
+        if isinstance(k, str):
+            try:
+                return [lookup(k)]
+            except KeyError:
+                return [payload]
     return [payload]
 
 
@@ -497,7 +463,7 @@ def _issue_from_pydantic(err: dict, data: dict) -> Issue:
         sub = node.get(key, MISSING) if isinstance(node, dict) and key else MISSING
         return Issue(format_path([*parts, key] if key else parts), str(ctx.get("message", err.get("msg", ""))),
                      sub, ctx.get("expected") or None)
-    if typ == "planner_kind_unknown":
+    if typ in ("planner_kind_unknown", "controller_kind_unknown"):
         return Issue(format_path([*parts, "kind"]), f"unknown kind{ctx.get('hint', '')}", ctx.get("tag"),
                      "one of: " + str(ctx.get("kinds", "")))
     if typ == "planner_kind_missing":
@@ -694,15 +660,7 @@ def _check_controllers(study: Study, n: int, planners: dict, scenarios: dict) ->
             issues.append(Issue(f"{at}.name", f"duplicate controller name (also {key}[{seen[c.label]}])",
                                 c.label, "a unique name per controller (default: its kind)"))
         seen.setdefault(c.label, i)
-        if isinstance(c, ConstantController):
-            for g in ("Kp", "Kd"):
-                v = getattr(c, g)
-                if v is None and n != 2:
-                    issues.append(Issue(f"{at}.{g}", f"required: the paper's default gains are for 2 joints, "
-                                        f"this arm has {n}", MISSING, f"{n} gains"))
-                elif v is not None and len(v) != n:
-                    issues.append(Issue(f"{at}.{g}", f"has {len(v)} entries but the arm has {n} joints", v,
-                                        f"{n} gains"))
+        issues += [_at(at, x) for x in c.check(study, n)]
         issues += _check_selectors(study, c, at, planners, scenarios)
         if c.sample_period is not None:
             try:

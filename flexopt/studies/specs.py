@@ -7,9 +7,7 @@ spec                   ``build()`` returns
 :class:`ScenarioSpec`  :class:`~flexopt.simulation.Perturbation`
 :class:`SimulationSpec` :class:`~flexopt.simulation.SimulationOptions` (optionally
                        with a controller's own period)
-controllers            an Eq. (13) gain: :class:`~flexopt.control.ConstantGain`, or
-                       the :func:`~flexopt.control.schedule_gain` k(t) along the
-                       desired source
+controllers            an Eq. (13) gain: see :mod:`flexopt.studies.controllers`
 :class:`LimitsSpec`    :class:`~flexopt.control.limits.JointLimits` (``[limits]``)
 planners               see :mod:`flexopt.studies.planners` (``plan()``)
 =====================  =============================================================
@@ -21,8 +19,8 @@ sampled controller, noise needs a sampled controller, vector sizes, ...) is
 not declared again here: the specs build the domain object and report its
 :class:`~flexopt.diagnostics.OptionError` at the key it names.
 
-This module, the planner registry and the task functions are the code that
-determines results: :func:`flexopt.studies.runner.code_hash` hashes them.
+The task functions import this module: it is part of the code that determines
+results (:func:`flexopt.studies.jobs.code_hash` hashes the tasks' import closure).
 """
 
 from __future__ import annotations
@@ -30,24 +28,25 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import replace
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from ..diagnostics import OptionError
 from ..model.links import PRESETS as ARM_PRESETS
 from ..simulation.closed_loop import VELOCITY_ESTIMATES
+from ..simulation.identification import IDENTIFIABLE
 from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
 from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_SCALES, ENSEMBLE_RULES)
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
-    "ScheduledController", "DesignedController", "EnsembleKeys", "GainDesignKeys", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
-    "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
-    "TF_MIN", "TF_DIGITS",
+    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
+    "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
+    "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
+    "TF_MIN", "TF_DIGITS", "AdaptSpec",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
@@ -122,7 +121,7 @@ def tf_values(v: Any, what: str) -> list[float] | None:
     return vals
 
 
-def _sample_period(v: Any) -> float | str:
+def sample_period_value(v: Any) -> float | str:
     """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
     if v == "continuous":
         return v
@@ -383,154 +382,6 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
                            "Kp": [float(x) for x in base_Kp], "window": float(window)}, sort_keys=True)
 
 
-class _ControllerBase(Named):
-    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
-
-    sample_period: Any = None
-    """Controller period for this controller's runs (default: simulation.sample_period)."""
-    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
-    """Where the controller is used (default: every planner x t_f x scenario)."""
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return None if v is None else _sample_period(v)
-
-    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
-        """The gain for one plan: :meth:`build` (``planned_gain``, the gains a plan was shaped for, is used by
-        the ``designed`` kind only)."""
-        return self.build(model, source, sample_period)
-
-    def applies(self, planner: str, tf: float, scenario: str) -> bool:
-        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
-        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
-
-    def physics(self) -> dict:
-        """The options that determine the gains (not the name, the selection or the period)."""
-        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
-
-
-class ConstantController(_ControllerBase):
-    """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
-
-    kind: Literal["constant"]
-    Kp: Any = None
-    Kd: Any = None
-
-    @field_validator("Kp", "Kd", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, nonneg=True)
-
-    def build(self, model, source, sample_period: float | None):
-        """The :class:`~flexopt.control.ConstantGain` (the paper's for each gain not given)."""
-        from ..control import ConstantGain
-
-        paper = ConstantGain.paper()
-        if self.Kp is None and self.Kd is None:
-            return paper
-        return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
-                            np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
-
-
-class ScheduledController(_ControllerBase):
-    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Figs. 4, 25).
-
-    In the Table-1 model it needs a short period (sample_period <= ~0.15 ms; 2 J_hub,2 / K_theta'2).
-    """
-
-    kind: Literal["scheduled"]
-    ratio: Pos = 0.5
-    margin: Pos | None = None
-
-    def build(self, model, source, sample_period: float | None):
-        """:func:`~flexopt.control.schedule_gain` along the desired source, for the controller's zero-order hold."""
-        from ..control import schedule_gain
-
-        kw: dict[str, Any] = {"ratio": float(self.ratio), "sample_period": sample_period}
-        if self.margin is not None:
-            kw["margin"] = float(self.margin)
-        return schedule_gain(model, source, **kw)
-
-
-_DESIGNED: dict = {}  # DesignedController.build's memo: (entry, period, arm, plan samples) -> gain
-
-
-class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
-    """Eq. (13) with constant gains chosen for each plan by :func:`~flexopt.planners.robust.design_gains`:
-    the least mean residual over the declared ensemble, Kd inside the sampled-loop bound, the joints
-    settled within ``joint_tol``; ``Kp`` is the base the ``kp_scales`` multiply (default: the paper's)."""
-
-    kind: Literal["designed"]
-    Kp: Any = None
-    window: Pos = 2.0
-    """Residual window after t_f (s) of the candidates' runs."""
-
-    @field_validator("Kp", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True)
-
-    @model_validator(mode="after")
-    def _ensemble_rules(self):
-        try:
-            self.ensemble()
-        except OptionError as exc:
-            raise option_error(exc, {exc.option: f"ranges.{exc.option}"} if exc.option in self.ranges
-                               else None) from None
-        return self
-
-    def base_Kp(self) -> np.ndarray:
-        """The Kp the candidates scale (``Kp``, default the paper's)."""
-        from ..control import ConstantGain
-
-        return np.asarray(ConstantGain.paper().Kp if self.Kp is None else self.Kp, float)
-
-    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
-        """The gains the plan was shaped for when it records a design of this controller's signature
-        (a robust entry with ``gains = "design"`` and the same keys), else :meth:`build`."""
-        if planned_gain and planned_gain.get("design") == self.design_signature(self.base_Kp(), self.window):
-            from ..control import ConstantGain
-
-            return ConstantGain(np.asarray(planned_gain["Kp"], float), np.asarray(planned_gain["Kd"], float))
-        return self.build(model, source, sample_period)
-
-    def build(self, model, source, sample_period: float | None):
-        """The designed :class:`~flexopt.control.ConstantGain` for this plan (needs a sampled controller)."""
-        from ..control import ConstantGain
-        from ..planners.robust import design_gains
-        from ..simulation.closed_loop import SimulationOptions
-
-        if sample_period is None:
-            raise OptionError("sample_period", "a designed controller bounds Kd by the sampled loop: "
-                              "set simulation.sample_period or the controller's sample_period")
-        t = np.linspace(float(source.t0), float(source.tf), 65)
-        d = source.desired(t)
-        key = (self.model_dump_json(exclude={"name", "runs"}), float(sample_period), repr(model.arm),
-               np.asarray(d.theta, float).tobytes(), np.asarray(d.u_ff, float).tobytes())
-        hit = _DESIGNED.get(key)
-        if hit is not None:  # the same plan in another task of this process (robustness chunks, scenarios)
-            return hit
-        base = ConstantGain(self.base_Kp(), ConstantGain.paper().Kd)
-        opts = SimulationOptions(sample_period=sample_period, t_after=self.window)
-        gain = design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
-        if len(_DESIGNED) > 64:
-            _DESIGNED.clear()
-        _DESIGNED[key] = gain
-        return gain
-
-
-ControllerSpec = Annotated[Union[ConstantController, ScheduledController, DesignedController],
-                           Field(discriminator="kind")]
-CONTROLLER_KINDS = ("constant", "scheduled", "designed")
-_CONTROLLER = TypeAdapter(ControllerSpec)
-
-
-def controller_from_data(data: dict):
-    """A controller spec from its plain data (``physics()`` or a full dump)."""
-    return _CONTROLLER.validate_python(data)
-
-
 # ----------------------------------------------------------------------------- [simulation]
 class SimulationSpec(Section):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
@@ -568,7 +419,7 @@ class SimulationSpec(Section):
     @field_validator("sample_period", mode="before")
     @classmethod
     def _period(cls, v):
-        return _sample_period(v)
+        return sample_period_value(v)
 
     @model_validator(mode="after")
     def _domain_rules(self):
@@ -731,3 +582,34 @@ class ScenarioSpec(Section):
     def check_sizes(self, n: int, ne: int) -> None:
         """Raise OptionError when a vector does not fit n joints and ne elastic coordinates (the domain rule)."""
         self.build().check_sizes(n, ne)
+
+
+# ----------------------------------------------------------------------------- [adapt]
+class AdaptSpec(Section):
+    """``[adapt]``: run-to-run identification and re-planning (flexopt.planners.adaptive).
+
+    Iteration 0 runs the nominal optimal plan on the true plant (``scenario``), each
+    further iteration identifies the plant's scales from the last run's sensors and
+    re-plans (recursion and Eq. 16) on the identified model.
+    """
+
+    iterations: Annotated[int, Field(ge=1, le=10)] = 2
+    """Re-plans after the nominal run (runs = iterations + 1)."""
+    scenario: str | None = None
+    """The true plant (a scenario name); default: the first scenario that changes the parameters."""
+    planner: str | None = None
+    """An ``optimal`` planner whose m, optimizer and cost re-plan; default m = 5 by least squares."""
+    controller: str | None = None
+    """The controller of the runs (default: the first of the study)."""
+    tf: Any = None
+    """Motion times (default: motion.tf)."""
+    identify: list[Literal[IDENTIFIABLE]] = Field(default_factory=lambda: ["m_tip", "EI"], min_length=1)
+    """What is identified (one scale per kind for all links unless per_link)."""
+    per_link: bool = False
+    strain_gauge_noise: NonNeg = 1e-4
+    """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
+
+    @field_validator("tf", mode="before")
+    @classmethod
+    def _tf(cls, v):
+        return tf_values(v, "tf")

@@ -22,8 +22,11 @@
                         of the missing values (:func:`remedies_table`)
 ======================  ===========================================================
 
-Each function takes the runner's jobs (objects with ``name``, ``meta`` and
-``result``, the stored point) and returns a DataFrame.  Warnings are the
+Each function takes the runner's jobs (:class:`~flexopt.studies.jobs.Job`: ``name``,
+``labels`` and ``result``, the typed record of the stored point, :mod:`flexopt.studies.records`)
+and returns a DataFrame.  t_f is ``tf`` in the records and the labels; the CSV columns call it
+``tf_s`` (adapt.csv: ``tf``), the one rename at the CSV boundary; ``motion_tf_s`` is another quantity
+(the plan's own duration: t_f,min for a minimum-time plan).  Warnings are the
 points' :class:`~flexopt.diagnostics.WarningRecord` lists: the codes go to
 ``warning_codes``, the sentences to ``warnings``; their values are the metric
 columns (``peak_deflection_ratio_*``, ``sampled_spectral_radius``,
@@ -32,60 +35,52 @@ columns (``peak_deflection_ratio_*``, ``sampled_spectral_radius``,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from ..diagnostics import WarningRecord, join_codes, join_text, split_codes
+from ..diagnostics import join_codes, join_text, split_codes
+from .records import AdaptRecord, PlanRecord, RunRecord, SweepRecord, as_float
 from .tasks import trajectory_from_data
 
 __all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table", "adapt_table",
-           "remedies_table", "REMEDY_COLUMNS", "REMEDY_REASONS",
+           "remedies_table", "RemediesSetup", "REMEDY_COLUMNS", "REMEDY_REASONS",
            "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
 
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
 CROSSCHECK_SAMPLES = 601  # grid of the trajectory difference in crosschecks.csv
 
 
-class _Point(dict):
-    """A stored point: a missing key reads as None (points are sparse JSON records)."""
-
-    def __missing__(self, key):
-        return None
-
-
-def _point(d: Mapping | None) -> _Point:
-    return _Point(d or {})
-
-
-def _warnings(*points: Mapping) -> list[WarningRecord]:
-    return [WarningRecord.from_dict(w) for p in points for w in (p["warnings"] or [])]
+_NO_RUN = RunRecord(status=None)
+_NO_PLAN = PlanRecord(status=None)
+_NO_SWEEP = SweepRecord(status=None)
+_NO_ADAPT = AdaptRecord(status=None)
 
 
 def summary_table(runs: list) -> pd.DataFrame:
     """One row per closed-loop run (see the module docstring)."""
     rows = []
     for j in runs:
-        r, plan, meta = _point(j.result), _point(j.meta["plan"].result), j.meta
+        r, plan, lb = j.result or _NO_RUN, j.plan.result or _NO_PLAN, j.labels
         row = {
-            "run": j.name, "planner": meta["planner"], "kind": meta["kind"], "role": meta["role"],
-            "scenario": meta["scenario"], "controller": meta["controller"], "controller_kind": meta["controller_kind"],
-            "sample_period_s": meta["sample_period_s"], "tf_s": meta["tf"], "status": r["status"],
-            "sim_status": r["sim_status"] or "", "blowup_time_s": r["blowup_time"],
-            "plan_status": plan["status"], "solver_status": plan["solver_status"] or "",
-            "J": plan["J"], "J_tilde": plan["J_tilde"], "J_recursion": plan["J_recursion"],
-            "J_quintic": plan["J_quintic"], "plan_e2": plan["e2"], "iterations": plan["iterations"],
-            "n_recursions": plan["n_recursions"], "plan_seconds": plan["seconds"], "run_seconds": r["seconds"],
+            "run": j.name, "planner": lb.planner, "kind": lb.kind, "role": lb.role,
+            "scenario": lb.scenario, "controller": lb.controller, "controller_kind": lb.controller_kind,
+            "sample_period_s": lb.sample_period, "tf_s": lb.tf, "status": r.status,
+            "sim_status": r.sim_status or "", "blowup_time_s": r.blowup_time,
+            "plan_status": plan.status, "solver_status": plan.solver_status or "",
+            "J": plan.J, "J_tilde": plan.J_tilde, "J_recursion": plan.fact("J_recursion"),
+            "J_quintic": plan.fact("J_quintic"), "plan_e2": plan.e2, "iterations": plan.iterations,
+            "n_recursions": plan.fact("n_recursions"), "plan_seconds": plan.seconds, "run_seconds": r.seconds,
             "point_key": j.key or None,
         }
-        metrics = dict(r["metrics"] or {})
-        row["motion_tf_s"] = metrics.get("tf_s")  # the plan's own duration (t_f,min for a min_time plan)
-        for key in ("tf_s", "warnings", "warning_codes"):
+        metrics = dict(r.metrics)
+        row["motion_tf_s"] = metrics.pop("tf_s", None)  # the plan's own duration (t_f,min for a min_time plan)
+        for key in ("warnings", "warning_codes"):
             metrics.pop(key, None)
         row.update(metrics)
-        records = _warnings(r, plan)
-        texts = [join_text(records)] + [m for m in (r["message"] if r["status"] != "success" else None,) if m]
+        records = list(r.warnings + plan.warnings)
+        texts = [join_text(records)] + [m for m in (r.message if r.status != "success" else None,) if m]
         row["warning_codes"] = join_codes(records)
         row["warnings"] = "; ".join(dict.fromkeys(t for part in texts for t in part.split("; ") if t))
         rows.append(row)
@@ -100,20 +95,20 @@ def timeseries_table(runs: list) -> pd.DataFrame:
     """Long-format time series of every run that stored them."""
     parts = []
     for j in runs:
-        s = _point(j.result)["series"]
+        s = None if j.result is None else j.result.series
         if not s:
             continue
         t = np.asarray(s["t"], float)
         for var in _SERIES:
-            a = np.asarray(s.get(var, []), float)
+            a = np.asarray(s[var] if var in s else [], float)
             if a.size == 0:
                 continue
             a = a.reshape(t.size, -1)
             k, m = a.shape
-            m_ = j.meta
+            lb = j.labels
             parts.append(pd.DataFrame({
-                "run": j.name, "planner": m_["planner"], "kind": m_["kind"], "role": m_["role"],
-                "scenario": m_["scenario"], "controller": m_["controller"], "tf_s": m_["tf"], "t": np.repeat(t, m),
+                "run": j.name, "planner": lb.planner, "kind": lb.kind, "role": lb.role,
+                "scenario": lb.scenario, "controller": lb.controller, "tf_s": lb.tf, "t": np.repeat(t, m),
                 "variable": var, "index": np.tile(np.arange(1, m + 1), k), "value": a.reshape(-1),
             }))
     if not parts:
@@ -129,17 +124,17 @@ def plans_table(plans: list) -> pd.DataFrame:
     """Every successfully planned joint trajectory, sampled at :data:`PLAN_SAMPLES` times (long format)."""
     parts = []
     for j in plans:
-        r = _point(j.result)
-        if r["status"] != "success" or r["trajectory"] is None:
+        r, lb = j.result or _NO_PLAN, j.labels
+        if r.status != "success" or r.trajectory is None:
             continue
-        traj = trajectory_from_data(r["trajectory"])
+        traj = trajectory_from_data(r.trajectory)
         t = np.linspace(traj.t0, traj.tf, PLAN_SAMPLES)
         s = traj.evaluate(t)
         n = traj.n
         parts.append(pd.DataFrame({
-            "planner": j.meta["planner"], "kind": j.meta["kind"], "role": j.meta["role"], "m": j.meta["m"],
-            "variant": j.meta["variant"], "tf_s": j.meta["tf"], "status": r["solver_status"], "J": r["J"],
-            "J_tilde": r["J_tilde"], "e2": r["e2"], "t": np.repeat(t, n), "joint": np.tile(np.arange(1, n + 1), t.size),
+            "planner": lb.planner, "kind": lb.kind, "role": lb.role, "m": lb.m,
+            "variant": lb.variant, "tf_s": lb.tf, "status": r.solver_status, "J": r.J,
+            "J_tilde": r.J_tilde, "e2": r.e2, "t": np.repeat(t, n), "joint": np.tile(np.arange(1, n + 1), t.size),
             "theta": s.theta.reshape(-1), "dtheta": s.dtheta.reshape(-1), "ddtheta": s.ddtheta.reshape(-1),
         }))
     if not parts:
@@ -161,17 +156,18 @@ def min_time_table(plans: list) -> pd.DataFrame:
     """
     rows = []
     for j in plans:
-        r = _point(j.result)
-        if r["tf_min"] is None and j.meta["kind"] != "min_time":
+        r, lb = j.result or _NO_PLAN, j.labels
+        f = r.fact
+        if f("tf_min") is None and lb.kind != "min_time":
             continue
-        row = {"planner": j.meta["planner"], "method": r["method"], "tf_s": j.meta["tf"],
-               "status": r["solver_status"] or r["status"], "verified": r["verified"], "tf_min_s": r["tf_min"],
-               "tf_infeasible_s": r["tf_infeasible"], "binding_constraint": r["binding_constraint"],
-               "binding_activity": r["binding_activity"], "binding_multiplier": r["binding_multiplier"],
-               "constraints_satisfied": r["constraints_satisfied"], "worst_violation": r["worst_violation"],
-               "J": r["J"], "mesh": r["mesh"], "iterations": r["iterations"],
-               "warning_codes": join_codes(_warnings(r)), "plan_seconds": r["seconds"]}
-        row.update({k: v for k, v in r.items() if k.startswith(("activity_", "peak_"))})
+        row = {"planner": lb.planner, "method": f("method"), "tf_s": lb.tf,
+               "status": r.solver_status or r.status, "verified": f("verified"), "tf_min_s": f("tf_min"),
+               "tf_infeasible_s": f("tf_infeasible"), "binding_constraint": f("binding_constraint"),
+               "binding_activity": f("binding_activity"), "binding_multiplier": f("binding_multiplier"),
+               "constraints_satisfied": f("constraints_satisfied"), "worst_violation": f("worst_violation"),
+               "J": r.J, "mesh": f("mesh"), "iterations": r.iterations,
+               "warning_codes": join_codes(r.warnings), "plan_seconds": r.seconds}
+        row.update({k: v for k, v in r.facts.items() if k.startswith(("activity_", "peak_"))})
         rows.append(row)
     if not rows:
         return pd.DataFrame(columns=_MT_COLUMNS)
@@ -203,35 +199,36 @@ def crosscheck_table(plans: list) -> pd.DataFrame:
     from ..planners.shooting import search_basis
     from ..trajectories import PolynomialFamily
 
-    main = {(j.meta["planner"], j.meta["tf"]): j for j in plans if not j.meta["variant"]}
+    main = {(j.labels.planner, j.labels.tf): j for j in plans if not j.labels.variant}
     rows = []
     for (name, tf), j in main.items():
-        partner_name = j.meta.get("cross_check")
+        partner_name = j.labels.cross_check
         if partner_name is None or (partner_name, tf) not in main:
             continue
-        a, b = _point(j.result), _point(main[(partner_name, tf)].result)
-        row = {"planner": name, "partner": partner_name, "kind": j.meta["kind"],
-               "partner_kind": main[(partner_name, tf)].meta["kind"], "tf_s": tf, "m": j.meta["m"],
-               "status": a["solver_status"] or a["status"], "partner_status": b["solver_status"] or b["status"],
-               "J": a["J"], "partner_J": b["J"], "J_tilde": a["J_tilde"], "partner_J_tilde": b["J_tilde"],
-               "J_recursion": a["J_recursion"], "J_tilde_recursion": a["J_tilde_recursion"],
-               "plan_seconds": a["seconds"], "partner_plan_seconds": b["seconds"]}
-        if a["J_robust"] is not None:
-            row.update(J_robust=a["J_robust"], partner_J_robust=b["J_robust"], J_robust_shooting=a["J_robust_shooting"],
-                       J_robust_gap=a["gap"])
-        if a["J_tilde"] is not None and b["J_tilde"]:
-            row["J_tilde_rel_diff"] = abs(a["J_tilde"] - b["J_tilde"]) / abs(b["J_tilde"])
-        if a["B"] is not None and b["B"] is not None:
-            Ba, Bb = np.asarray(a["B"], float), np.asarray(b["B"], float)
+        partner = main[(partner_name, tf)]
+        a, b = j.result or _NO_PLAN, partner.result or _NO_PLAN
+        row = {"planner": name, "partner": partner_name, "kind": j.labels.kind,
+               "partner_kind": partner.labels.kind, "tf_s": tf, "m": j.labels.m,
+               "status": a.solver_status or a.status, "partner_status": b.solver_status or b.status,
+               "J": a.J, "partner_J": b.J, "J_tilde": a.J_tilde, "partner_J_tilde": b.J_tilde,
+               "J_recursion": a.fact("J_recursion"), "J_tilde_recursion": a.fact("J_tilde_recursion"),
+               "plan_seconds": a.seconds, "partner_plan_seconds": b.seconds}
+        if a.fact("J_robust") is not None:
+            row.update(J_robust=a.fact("J_robust"), partner_J_robust=b.fact("J_robust"),
+                       J_robust_shooting=a.fact("J_robust_shooting"), J_robust_gap=a.fact("gap"))
+        if a.J_tilde is not None and b.J_tilde:
+            row["J_tilde_rel_diff"] = abs(a.J_tilde - b.J_tilde) / abs(b.J_tilde)
+        if a.B is not None and b.B is not None:
+            Ba, Bb = np.asarray(a.B, float), np.asarray(b.B, float)
             row["B_max_abs_diff"] = float(np.max(np.abs(Ba - Bb)))
             row["B_rel_diff"] = row["B_max_abs_diff"] / max(float(np.max(np.abs(Bb))), 1e-300)
-            ta = trajectory_from_data(a["trajectory"])
+            ta = trajectory_from_data(a.trajectory)
             fam = PolynomialFamily(ta(ta.t0), ta(ta.tf), tf, Ba.shape[1])
             C = search_basis(fam)
             ba, bb = (np.linalg.solve(C.T, B.T).T for B in (Ba, Bb))
             row["beta_rel_diff"] = float(np.max(np.abs(ba - bb)) / max(float(np.max(np.abs(bb))), 1e-300))
-        if a["trajectory"] is not None and b["trajectory"] is not None:
-            ta, tb = trajectory_from_data(a["trajectory"]), trajectory_from_data(b["trajectory"])
+        if a.trajectory is not None and b.trajectory is not None:
+            ta, tb = trajectory_from_data(a.trajectory), trajectory_from_data(b.trajectory)
             t = np.linspace(ta.t0, ta.tf, CROSSCHECK_SAMPLES)
             row["theta_max_abs_diff_rad"] = float(np.max(np.abs(ta(t) - tb(t))))
         rows.append(row)
@@ -239,40 +236,39 @@ def crosscheck_table(plans: list) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=_XC_COLUMNS + extra)
 
 
-def sweep_table(jobs: list, critical: dict) -> pd.DataFrame:
-    """One row per (t_f, series): the |e|^2 points with their envelope (``critical["envelope"]``), then the
-    sweep planners' closed-loop points, in the study's order."""
-    e2_jobs = sorted((j for j in jobs if j.meta["series"] == "e2"), key=lambda j: j.meta["tf"])
-    env = np.asarray(critical.get("envelope") or [np.nan] * len(e2_jobs), float)
+def sweep_table(jobs: list, envelope: list | None) -> pd.DataFrame:
+    """One row per (t_f, series): the |e|^2 points with their upper ``envelope`` (the sweep criterion's),
+    then the sweep planners' closed-loop points, in the study's order."""
+    e2_jobs = sorted((j for j in jobs if j.labels.series == "e2"), key=lambda j: j.labels.tf)
+    env = np.asarray(envelope or [np.nan] * len(e2_jobs), float)
     rows = []
     for j, v in zip(e2_jobs, env):
-        r = _point(j.result)
-        rows.append({"series": "e2", "kind": "recursion", "tf_s": j.meta["tf"], "status": r["status"],
-                     "e2": r["e2"], "e2_envelope": None if not np.isfinite(v) else float(v),
-                     "peak_deflection_ratio_desired": r["peak_deflection_ratio"], "seconds": r["seconds"],
-                     "message": r["message"] or ""})
-    order = {name: i for i, name in enumerate(dict.fromkeys(j.meta["series"] for j in jobs))}  # the study's order
-    planner_jobs = (j for j in jobs if j.meta["series"] != "e2")
-    for j in sorted(planner_jobs, key=lambda j: (order[j.meta["series"]], j.meta["tf"])):
-        r = _point(j.result)
-        plan = _point(r["plan"])
-        m = dict(r["metrics"] or {})
+        r = j.result or _NO_SWEEP
+        rows.append({"series": "e2", "kind": "recursion", "tf_s": j.labels.tf, "status": r.status,
+                     "e2": r.e2, "e2_envelope": None if not np.isfinite(v) else float(v),
+                     "peak_deflection_ratio_desired": r.peak_deflection_ratio, "seconds": r.seconds,
+                     "message": r.message or ""})
+    order = {name: i for i, name in enumerate(dict.fromkeys(j.labels.series for j in jobs))}  # the study's order
+    planner_jobs = (j for j in jobs if j.labels.series != "e2")
+    for j in sorted(planner_jobs, key=lambda j: (order[j.labels.series], j.labels.tf)):
+        r, lb = j.result or _NO_SWEEP, j.labels
+        plan = r.plan or _NO_PLAN
+        m = dict(r.metrics)
         for key in ("tf_s", "warnings", "warning_codes"):
             m.pop(key, None)
-        records = _warnings(r)
-        rows.append({"series": j.meta["series"], "kind": j.meta["kind"], "role": j.meta["role"], "tf_s": j.meta["tf"],
-                     "status": r["status"], "e2": plan["e2"], "J": plan["J"],
-                     "scenario": j.meta.get("scenario"), "controller": j.meta.get("controller"), **m,
-                     "warning_codes": join_codes(records), "warnings": join_text(records),
-                     "seconds": r["seconds"], "message": r["message"] or ""})
+        rows.append({"series": lb.series, "kind": lb.kind, "role": lb.role, "tf_s": lb.tf,
+                     "status": r.status, "e2": plan.e2, "J": plan.J, "scenario": lb.scenario,
+                     "controller": lb.controller, **m,
+                     "warning_codes": join_codes(r.warnings), "warnings": join_text(r.warnings),
+                     "seconds": r.seconds, "message": r.message or ""})
     return pd.DataFrame(rows)
 
 
 def sweep_curve(jobs: list) -> tuple[np.ndarray, np.ndarray]:
     """(t_f, |e|^2) of the sweep's e2 points, sorted by t_f (NaN where the recursion failed)."""
-    e2_jobs = sorted((j for j in jobs if j.meta["series"] == "e2"), key=lambda j: j.meta["tf"])
-    tf = np.array([j.meta["tf"] for j in e2_jobs], float)
-    e2 = np.array([np.nan if _point(j.result)["e2"] is None else _point(j.result)["e2"] for j in e2_jobs], float)
+    e2_jobs = sorted((j for j in jobs if j.labels.series == "e2"), key=lambda j: j.labels.tf)
+    tf = np.array([j.labels.tf for j in e2_jobs], float)
+    e2 = np.array([np.nan if j.result is None or j.result.e2 is None else j.result.e2 for j in e2_jobs], float)
     return tf, e2
 
 
@@ -294,11 +290,11 @@ def adapt_table(jobs) -> pd.DataFrame:
     iteration's plan (adapted on the ``[adapt]`` scenario) run on the ``[robustness.monte_carlo]`` plants."""
     rows = []
     for j in jobs:
-        res = j.result or {}
-        base = {"tf": j.meta["tf"], "scenario": j.meta["scenario"], "controller": j.meta["controller"],
-                "status": res.get("status"), "message": res.get("message", "")}
-        plants = res.get("plants") or []
-        for k, r in enumerate(res.get("rows") or [{}]):
+        res = j.result or _NO_ADAPT
+        base = {"tf": j.labels.tf, "scenario": j.labels.scenario, "controller": j.labels.controller,
+                "status": res.status, "message": res.message}
+        plants = res.plants
+        for k, r in enumerate(res.rows or [{}]):
             rows.append({**base, **r, **_mc_statistics(plants[k] if k < len(plants) else [])})
     return pd.DataFrame(rows)
 
@@ -329,15 +325,46 @@ REMEDY_REASONS = {
 """The reason codes of ``remedies.csv``'s ``missing`` column (space separated, like ``warning_codes``): why a value is NaN or not usable."""
 
 
-def _num(v) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-    return x
+_num = as_float
 
 
-def _peak_u(rec: Mapping, prefix: str, suffix: str = "") -> np.ndarray:
+@dataclass(frozen=True)
+class RemediesSetup:
+    """What :func:`remedies_table` needs of the study (:func:`flexopt.studies.phases.remedies_setup`).
+
+    ``planners``: (name, kind, role) in the study's order; ``tfs``: name -> its t_f; ``controllers``:
+    name -> the controllers that run it on the nominal or the disturbed plant; ``method``: the planner
+    the torque ratio compares with; ``nominal``/``disturbed``: scenario names (None: the study has
+    none); ``monte_carlo``: the study declares ``[robustness.monte_carlo]``; ``adapt_controller``.
+    """
+
+    planners: tuple
+    tfs: dict
+    controllers: dict
+    method: str | None = None
+    nominal: str | None = None
+    disturbed: str | None = None
+    monte_carlo: bool = False
+    adapt_controller: str | None = None
+
+
+#: the columns remedies_table reads of each table (a column a table lacks reads as None)
+_SUMMARY_READ = ("status", "residual_peak_m", "warning_codes")
+_ADAPT_READ = ("status", "run_status", "controller", "residual_mm", "nominal_residual_mm", "mc_plants", "mc_p90_mm",
+               "mc_median_mm", "mc_max_mm", "mc_failed")
+_ROBUSTNESS_READ = ("n_plants", "n_failed", "p90_mm", "median_mm", "max_mm")
+
+
+def _reading(df: pd.DataFrame | None, columns) -> pd.DataFrame:
+    """A copy of ``df`` (or an empty frame) with every column of ``columns`` (None where it has none)."""
+    df = pd.DataFrame() if df is None else df.copy()
+    for c in columns:
+        if c not in df.columns:
+            df[c] = None
+    return df
+
+
+def _peak_u(rec: dict, prefix: str, suffix: str = "") -> np.ndarray:
     out, k = [], 1
     while f"{prefix}{k}{suffix}" in rec:
         out.append(_num(rec[f"{prefix}{k}{suffix}"]))
@@ -356,7 +383,7 @@ def _run_row(summary: pd.DataFrame, planner: str, tf: float, scenario: str | Non
 def _residual_mm(rec) -> float:
     if rec is None:
         return float("nan")
-    v = _num(rec.get("residual_peak_m"))
+    v = _num(rec["residual_peak_m"])
     if not np.isfinite(v):
         tips = _peak_u(rec, "residual_peak_tip", "_m")
         v = float(np.max(tips)) if tips.size and np.all(np.isfinite(tips)) else float("nan")
@@ -364,7 +391,7 @@ def _residual_mm(rec) -> float:
 
 
 def _mc_row(robustness: pd.DataFrame, planner: str, tf: float, controller: str) -> tuple[dict, list[str]]:
-    if robustness is None or robustness.empty or "analysis" not in robustness.columns:
+    if robustness.empty or "analysis" not in robustness.columns:
         return {}, ["no_robustness"]
     mc = robustness[robustness["analysis"] == "monte_carlo"]
     if mc.empty:
@@ -373,17 +400,16 @@ def _mc_row(robustness: pd.DataFrame, planner: str, tf: float, controller: str) 
     if g.empty:
         return {}, ["mc_not_selected"]
     r = g.iloc[0].to_dict()
-    if not np.isfinite(_num(r.get("n_plants"))):
+    if not np.isfinite(_num(r["n_plants"])):
         return {}, ["mc_plan_failed"]
     if "controller" in r and str(r["controller"]) != str(controller):
         return {}, ["mc_other_controller"]
-    return {"mc_p90_mm": _num(r.get("p90_mm")), "mc_median_mm": _num(r.get("median_mm")),
-            "mc_max_mm": _num(r.get("max_mm")), "mc_plants": _num(r.get("n_plants")),
-            "mc_failed": _num(r.get("n_failed"))}, []
+    return {"mc_p90_mm": _num(r["p90_mm"]), "mc_median_mm": _num(r["median_mm"]),
+            "mc_max_mm": _num(r["max_mm"]), "mc_plants": _num(r["n_plants"]), "mc_failed": _num(r["n_failed"])}, []
 
 
-def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.DataFrame, setup: Mapping
-                   ) -> pd.DataFrame:
+def remedies_table(summary: pd.DataFrame | None, adapt: pd.DataFrame | None, robustness: pd.DataFrame | None,
+                   setup: RemediesSetup) -> pd.DataFrame:
     """``remedies.csv``: the residual tip of every remedy on the nominal plant, the disturbed plant and the
     Monte Carlo plants (p90), per t_f (the issue-11 table).
 
@@ -397,21 +423,20 @@ def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.Da
     of the peak |u_i| to the method's (``setup["method"]``, same t_f and controller, nominal plant).
     A value that cannot be given is NaN and ``missing`` names why (:data:`REMEDY_REASONS`); no row is dropped.
 
-    ``setup`` (:func:`flexopt.studies.runner.remedies_setup`): ``planners`` [(name, kind, role)], ``tfs``
-    {name: [t_f]}, ``controllers`` {name: [controller]}, ``method``, ``nominal`` and ``disturbed`` (scenario
-    names or None), ``adapt_controller``.
+    ``setup``: :class:`RemediesSetup`.  A missing table (None) reads as an empty one.
     """
-    summary = summary if summary is not None else pd.DataFrame()
-    adapt = adapt if adapt is not None else pd.DataFrame()
-    nominal_sc, disturbed_sc, method = setup.get("nominal"), setup.get("disturbed"), setup.get("method")
+    summary = _reading(summary, _SUMMARY_READ)
+    adapt = _reading(adapt, _ADAPT_READ)
+    robustness = _reading(robustness, _ROBUSTNESS_READ)
+    nominal_sc, disturbed_sc, method = setup.nominal, setup.disturbed, setup.method
     rows: list[dict] = []
-    all_tfs = sorted({float(t) for ts in setup["tfs"].values() for t in ts}
+    all_tfs = sorted({float(t) for ts in setup.tfs.values() for t in ts}
                      | ({float(t) for t in adapt["tf"]} if "tf" in adapt.columns else set()), reverse=True)
     for tf in all_tfs:
-        for name, kind, role in setup["planners"]:
-            if not any(abs(tf - float(t)) <= 1e-9 for t in setup["tfs"].get(name, [])):
+        for name, kind, role in setup.planners:
+            if not any(abs(tf - float(t)) <= 1e-9 for t in setup.tfs[name]):
                 continue
-            for ctrl in setup["controllers"].get(name, []):
+            for ctrl in setup.controllers[name]:
                 missing: list[str] = []
                 nom = _run_row(summary, name, tf, nominal_sc, ctrl)
                 dist = _run_row(summary, name, tf, disturbed_sc, ctrl)
@@ -420,38 +445,39 @@ def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.Da
                         missing.append(f"no_{what}_scenario")
                     elif rec is None:
                         missing.append(f"no_{what}_run")
-                    elif rec.get("status") != "success":
+                    elif rec["status"] != "success":
                         missing.append(f"{what}_not_success")
                 mc, why = _mc_row(robustness, name, tf, ctrl)
                 records = [r for r in (nom, dist) if r is not None]
-                codes = " ".join(dict.fromkeys(c for r in records for c in split_codes(r.get("warning_codes"))))
+                codes = " ".join(dict.fromkeys(c for r in records for c in split_codes(r["warning_codes"])))
                 rows.append({"tf_s": tf, "remedy": name, "source": "planner", "planner": name, "kind": kind,
                              "role": role, "iteration": float("nan"), "controller": ctrl,
                              "nominal_residual_mm": _residual_mm(nom), "disturbed_residual_mm": _residual_mm(dist),
                              **mc, "_peak_u": _peak_u(nom, "peak_u", "_Nm") if nom else np.zeros(0),
-                             "nominal_status": (nom or {}).get("status"), "disturbed_status": (dist or {}).get("status"),
+                             "nominal_status": nom["status"] if nom else None,
+                             "disturbed_status": dist["status"] if dist else None,
                              "warning_codes": codes, "missing": missing + why})
         if "tf" in adapt.columns and "iteration" in adapt.columns:
             g = adapt[np.isclose(adapt["tf"].astype(float), tf) & (adapt["iteration"].astype(float) >= 1)]
             for rec in g.sort_values("iteration").to_dict("records"):
                 k = int(rec["iteration"])
                 missing = []
-                ok = rec.get("status") == "success" and rec.get("run_status") == "success"
+                ok = rec["status"] == "success" and rec["run_status"] == "success"
                 if not ok:
                     missing.append("adapt_failed")
-                if not np.isfinite(_num(rec.get("mc_plants"))):
-                    missing.append("mc_not_run" if setup.get("monte_carlo") else "no_monte_carlo")
+                if not np.isfinite(_num(rec["mc_plants"])):
+                    missing.append("mc_not_run" if setup.monte_carlo else "no_monte_carlo")
                 rows.append({"tf_s": tf, "remedy": f"adapted-{k}", "source": "adapt", "planner": method,
                              "kind": "adapted", "role": "method", "iteration": k,
-                             "controller": rec.get("controller"),
-                             "nominal_residual_mm": _num(rec.get("nominal_residual_mm")),
-                             "disturbed_residual_mm": _num(rec.get("residual_mm")),
-                             "mc_p90_mm": _num(rec.get("mc_p90_mm")), "mc_median_mm": _num(rec.get("mc_median_mm")),
-                             "mc_max_mm": _num(rec.get("mc_max_mm")), "mc_plants": _num(rec.get("mc_plants")),
-                             "mc_failed": _num(rec.get("mc_failed")),
+                             "controller": rec["controller"],
+                             "nominal_residual_mm": _num(rec["nominal_residual_mm"]),
+                             "disturbed_residual_mm": _num(rec["residual_mm"]),
+                             "mc_p90_mm": _num(rec["mc_p90_mm"]), "mc_median_mm": _num(rec["mc_median_mm"]),
+                             "mc_max_mm": _num(rec["mc_max_mm"]), "mc_plants": _num(rec["mc_plants"]),
+                             "mc_failed": _num(rec["mc_failed"]),
                              "_peak_u": _peak_u(rec, "nominal_peak_u"),
-                             "nominal_status": "success" if np.isfinite(_num(rec.get("nominal_residual_mm")))
-                             else None, "disturbed_status": rec.get("run_status") or rec.get("status"),
+                             "nominal_status": "success" if np.isfinite(_num(rec["nominal_residual_mm"]))
+                             else None, "disturbed_status": rec["run_status"] or rec["status"],
                              "warning_codes": "", "missing": missing})
     # the method's nominal peak torques per (t_f, controller): the reference of peak_u_ratio
     ref = {(r["tf_s"], r["controller"]): r["_peak_u"] for r in rows
@@ -459,7 +485,7 @@ def remedies_table(summary: pd.DataFrame, adapt: pd.DataFrame, robustness: pd.Da
     for r in rows:
         u = r.pop("_peak_u")
         r["peak_u_Nm"] = float(np.max(u)) if u.size and np.all(np.isfinite(u)) else float("nan")
-        m = ref.get((r["tf_s"], r["controller"]))
+        m = ref[(r["tf_s"], r["controller"])] if (r["tf_s"], r["controller"]) in ref else None
         if m is not None and u.size == m.size and np.all(m > 0):
             r["peak_u_ratio"] = float(np.max(u / m))
         else:

@@ -62,10 +62,11 @@ def _arm_key(arm: dict) -> str:
 
 
 def study_warmups(items: Iterable[Any]) -> dict[str, dict]:
-    """The distinct ``arm`` data among study task items: ``{key: arm}`` (items without an arm are ignored)."""
+    """The distinct ``arm`` data among study task records (:mod:`flexopt.studies.records`): ``{key: arm}``
+    (other items are ignored)."""
     out: dict[str, dict] = {}
     for item in items:
-        arm = item.get("arm") if isinstance(item, dict) else None
+        arm = getattr(getattr(item, "setup", None), "arm", None)
         if isinstance(arm, dict):
             out.setdefault(_arm_key(arm), arm)
     return out

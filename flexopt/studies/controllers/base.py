@@ -1,0 +1,227 @@
+"""The controller registry of the study layer: one :class:`ControllerSpec` class per ``kind``, and the gain
+forms a stored run's gain is written in.
+
+A controller kind is a pydantic class with ``kind: Literal["<kind>"]``, its ``[[controllers]]`` keys and a
+``build(model, source, sample_period)`` returning an Eq. (13) gain: any object of the :class:`Gain`
+protocol (``n``, ``at(t)``, ``sample(t_grid)``, as :class:`~flexopt.control.ConstantGain` and
+:class:`~flexopt.control.ScheduledGain`), which the closed loop, the robustness part and the stability
+checks use as it is.  :func:`register_controller` registers the class; the schema validates
+``[controller]`` / ``[[controllers]]`` entries with the registered class of their kind (did-you-mean on
+an unknown kind), the tasks rebuild it in any process (:func:`controller_from_data`, importing the module
+that registers it), and ``flexopt export`` stores the gain through its registered *gain form*
+(:func:`register_gain_form`: a name, ``to_data``, ``from_data`` and optionally the bounds of its rates).
+"""
+
+from __future__ import annotations
+
+import importlib
+import typing
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import Field, SerializeAsAny, WrapValidator, field_validator
+from pydantic_core import PydanticCustomError
+
+from ..errors import Issue, did_you_mean
+from ..specs import Named, RunSelector, sample_period_value
+
+__all__ = ["Gain", "ControllerSpec", "ControllerEntry", "register_controller", "controller_kinds", "controller_class",
+           "controller_from_data", "GainForm", "register_gain_form", "gain_to_data", "gain_from_data", "gain_rates",
+           "DEFAULT_KIND"]
+
+DEFAULT_KIND = "constant"
+"""The kind of a ``[controller]`` table without one (the paper's constant gains)."""
+
+
+@runtime_checkable
+class Gain(Protocol):
+    """What the closed loop (Eq. 13) needs of a gain: its joints, its value at a time, its samples."""
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+
+    def at(self, t: float):
+        """``(Kp, Kd)`` at time ``t`` (:class:`~flexopt.control.GainAt`)."""
+
+    def sample(self, t_grid):
+        """``Kp``, ``Kd`` of shape (len(t_grid), n) (:class:`~flexopt.control.GainSamples`)."""
+
+
+class ControllerSpec(Named):
+    """Base of a controller kind: ``name``, ``runs`` (where it is used) and its own ``sample_period``."""
+
+    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
+
+    kind: str
+    sample_period: Any = None
+    """Controller period for this controller's runs (default: simulation.sample_period)."""
+    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
+    """Where the controller is used (default: every planner x t_f x scenario)."""
+
+    @field_validator("sample_period", mode="before")
+    @classmethod
+    def _period(cls, v):
+        return None if v is None else sample_period_value(v)
+
+    def build(self, model, source, sample_period: float | None) -> Gain:
+        """The Eq. (13) gain of this controller for one desired source (``sample_period``: None = continuous)."""
+        raise NotImplementedError
+
+    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None) -> Gain:
+        """The gain for one plan: :meth:`build` (``planned_gain``, the gains a plan was shaped for, is used by
+        the kinds that can reuse them, e.g. ``designed``)."""
+        return self.build(model, source, sample_period)
+
+    def check(self, study, n: int) -> list[Issue]:
+        """Checks against the rest of the study (sizes against the n joints); paths relative to the entry."""
+        return []
+
+    def applies(self, planner: str, tf: float, scenario: str) -> bool:
+        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
+        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
+
+    def physics(self) -> dict:
+        """The options that determine the gains (``kind`` included; not the name, the selection or the period)."""
+        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
+
+
+_REGISTRY: dict[str, type[ControllerSpec]] = {}
+
+
+def _kind_of(cls) -> str:
+    field = cls.model_fields["kind"] if "kind" in cls.model_fields else None
+    args = typing.get_args(field.annotation) if field is not None else ()
+    if field is None or typing.get_origin(field.annotation) is not typing.Literal or len(args) != 1:
+        raise TypeError(f"{cls.__name__} must declare its kind as `kind: Literal[\"<kind>\"]`")
+    return str(args[0])
+
+
+def register_controller(cls: type[ControllerSpec]) -> type[ControllerSpec]:
+    """Class decorator: register a :class:`ControllerSpec` subclass as the controller of its kind.
+
+    Raises
+    ------
+    TypeError
+        When the class is not a documented ControllerSpec with ``kind: Literal[...]`` and a ``build`` method.
+    ValueError
+        For a kind already registered by another class.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, ControllerSpec)):
+        raise TypeError(f"register_controller decorates ControllerSpec subclasses, got {cls!r}")
+    kind = _kind_of(cls)
+    if cls.build is ControllerSpec.build:
+        raise TypeError(f"{cls.__name__} must define build(self, model, source, sample_period) -> Gain")
+    if not (cls.__doc__ or "").strip():
+        raise TypeError(f"{cls.__name__} needs a docstring (it documents the controller kind)")
+    old = _REGISTRY[kind] if kind in _REGISTRY else None
+    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
+        raise ValueError(f"controller kind {kind!r} is already registered by {old.__module__}.{old.__qualname__}")
+    _REGISTRY[kind] = cls
+    return cls
+
+
+def controller_kinds() -> tuple[str, ...]:
+    """The registered controller kinds, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def controller_class(kind: str, module: str | None = None) -> type[ControllerSpec]:
+    """The spec class of ``kind``; ``module`` is imported first when the kind is not registered yet (a worker
+    process that has not imported the module that registers it)."""
+    if kind not in _REGISTRY and module:
+        importlib.import_module(module)
+    if kind not in _REGISTRY:
+        raise KeyError(f"unknown controller kind {kind!r}; registered: {', '.join(_REGISTRY)}")
+    return _REGISTRY[kind]
+
+
+def controller_from_data(data: dict, module: str | None = None) -> ControllerSpec:
+    """A validated controller spec from its plain data (``physics()`` or a full dump)."""
+    return controller_class(data["kind"], module).model_validate(data)
+
+
+def _dispatch(value: Any, handler) -> ControllerSpec:
+    """Validate a controller entry with the spec class of its ``kind`` (default :data:`DEFAULT_KIND`)."""
+    if isinstance(value, ControllerSpec):
+        return value
+    if not isinstance(value, dict):
+        return handler(value)  # the base model reports "must be a table"
+    kind = value["kind"] if "kind" in value else DEFAULT_KIND
+    kinds = controller_kinds()
+    if not isinstance(kind, str) or kind not in _REGISTRY:
+        hint = did_you_mean(str(kind), kinds)
+        raise PydanticCustomError("controller_kind_unknown", "unknown kind{hint}",
+                                  {"hint": f"; did you mean {hint!r}?" if hint else "", "kinds": ", ".join(kinds),
+                                   "tag": kind})
+    return _REGISTRY[kind].model_validate({**value, "kind": kind})
+
+
+ControllerEntry = typing.Annotated[SerializeAsAny[ControllerSpec], WrapValidator(_dispatch)]
+"""The type of a ``[controller]`` / ``[[controllers]]`` entry: validated by the registered class of its kind."""
+
+
+# ----------------------------------------------------------------------------- gain forms (stored gains)
+@dataclass(frozen=True)
+class GainForm:
+    """How a gain class is stored in a run's export record: ``to_data(gain) -> dict``, ``from_data(dict)``,
+    and ``rates(gain, t, n) -> (dKp, dKd)`` bounds of its rates on the grid (the export's continuity check;
+    default: the steepest finite difference of its samples)."""
+
+    name: str
+    cls: type
+    to_data: Callable[[Any], dict]
+    from_data: Callable[[dict], Any]
+    rates: Callable[[Any, np.ndarray, int], tuple[np.ndarray, np.ndarray]] | None = None
+
+
+_FORMS: dict[str, GainForm] = {}
+
+
+def register_gain_form(name: str, cls: type, *, to_data: Callable[[Any], dict], from_data: Callable[[dict], Any],
+                       rates: Callable | None = None) -> GainForm:
+    """Register how gains of class ``cls`` are stored (``{"kind": name, **to_data(gain)}``) and read back."""
+    old = _FORMS[name] if name in _FORMS else None
+    if old is not None and old.cls.__qualname__ != cls.__qualname__:
+        raise ValueError(f"gain form {name!r} is already registered for {old.cls.__qualname__}")
+    form = GainForm(name, cls, to_data, from_data, rates)
+    _FORMS[name] = form
+    return form
+
+
+def _form_of(gain) -> GainForm:
+    for form in _FORMS.values():
+        if type(gain) is form.cls:
+            return form
+    raise TypeError(f"no plain-data form for a gain of type {type(gain).__name__} (register_gain_form)")
+
+
+def gain_to_data(gain) -> dict:
+    """A gain as plain data: ``{"kind": <form name>, ...}`` (its registered :class:`GainForm`)."""
+    return {"kind": _form_of(gain).name, **_form_of(gain).to_data(gain)}
+
+
+def gain_from_data(d: dict):
+    """Inverse of :func:`gain_to_data`."""
+    if d["kind"] not in _FORMS:
+        raise ValueError(f"unknown gain kind {d['kind']!r}; registered: {', '.join(_FORMS)}")
+    return _FORMS[d["kind"]].from_data(d)
+
+
+def gain_rates(gain, t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of dKp/dt and dKd/dt on the grid ``t`` ((len(t), n) each): the gain form's own, else the steepest
+    finite difference of the gain's samples on ``t``."""
+    form = _form_of(gain)
+    if form.rates is not None:
+        return form.rates(gain, t, n)
+    if t.size < 2:
+        z = np.zeros((t.size, n))
+        return z, z.copy()
+    g = gain.sample(t)
+    out = []
+    for K in (g.Kp, g.Kd):
+        K = np.broadcast_to(np.asarray(K, float), (t.size, n))
+        slope = np.max(np.abs(np.diff(K, axis=0) / np.diff(t)[:, None]), axis=0)
+        out.append(np.broadcast_to(slope, (t.size, n)).copy())
+    return out[0], out[1]

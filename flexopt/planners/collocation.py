@@ -89,16 +89,29 @@ from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_sca
 from .result import PlannerResult
 from .shooting import search_basis
 
-__all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES"]
+__all__ = ["CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES", "NFE_MIN", "NCP_RANGE"]
 
 SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
+NFE_MIN = 2
+"""The fewest finite elements of a transcription (the rule of ``nfe``, declared once)."""
+NCP_RANGE = (1, 10)
+"""The collocation points per element a transcription accepts, [low, high] (the rule of ``ncp``)."""
+
+
+def _nfe(v) -> int:
+    """The ``nfe`` domain: an integer >= :data:`NFE_MIN`."""
+    n = PositiveInt(v)
+    if n < NFE_MIN:
+        raise ValueError(f"nfe must be an integer >= {NFE_MIN}, got {v!r}")
+    return n
 
 
 def collocation_options() -> ConfigDict:
     """Declared options of the collocation planners (type, default, description), checked on assignment."""
     c = ConfigDict("collocation")
-    c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
-    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))), description="collocation points per element"))
+    c.declare("nfe", ConfigValue(default=20, domain=_nfe, description=f"finite elements on [t0, tf] (>= {NFE_MIN})"))
+    c.declare("ncp", ConfigValue(default=3, domain=In(list(range(NCP_RANGE[0], NCP_RANGE[1] + 1))),
+                                 description="collocation points per element"))
     c.declare("scheme", ConfigValue(default="LAGRANGE-LEGENDRE", domain=In(list(SCHEMES)),
                                     description="pyomo.dae scheme (Gauss-Legendre: no numerical damping)"))
     c.declare("solver", ConfigValue(default=None, description="Pyomo solver name (None: flexopt.solvers.default_solver())"))

@@ -47,6 +47,7 @@ from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..simulation.closed_loop import SimulationOptions, simulate
+from ..simulation.parameters import PARAMETER_KINDS, ensemble_parameters
 from ..simulation.perturbation import Perturbation, perturbed_model
 from ..simulation.prepared import ClosedLoop, TrackingError
 from .cost import initial_elastic_cost, torque_quadrature, torque_scale
@@ -64,7 +65,7 @@ ENSEMBLE_RULES = ("corners", "gauss-hermite")
 STATISTICS = ("mean", "worst")
 """The statistic of the per-plant residuals that the robust plan minimises."""
 
-ENSEMBLE_PARAMETERS = ("m_tip_scale", "EI_scale", "plant_damping")
+ENSEMBLE_PARAMETERS = ensemble_parameters()  # the registry's (simulation.parameters); a later entry: from_ranges reads it
 """The plant parameters an ensemble may vary (fields of :class:`~flexopt.simulation.Perturbation`)."""
 
 
@@ -105,20 +106,20 @@ class Ensemble:
             raise OptionError("ranges", "an ensemble needs at least one parameter range",
                               f"ranges of some of {', '.join(ENSEMBLE_PARAMETERS)}")
         names, lohi = [], []
+        known = ensemble_parameters()
         for name, r in ranges.items():
-            if name not in ENSEMBLE_PARAMETERS:
-                close = difflib.get_close_matches(str(name), ENSEMBLE_PARAMETERS, n=1)
+            if name not in known:
+                close = difflib.get_close_matches(str(name), known, n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise OptionError(name, f"unknown ensemble parameter {name!r}{hint}",
-                                  "one of " + ", ".join(ENSEMBLE_PARAMETERS))
+                raise OptionError(name, f"unknown ensemble parameter {name!r}{hint}", "one of " + ", ".join(known))
             r = np.asarray(r, float)
             if r.shape != (2,) or not np.all(np.isfinite(r)) or r[0] > r[1]:
                 raise OptionError(name, f"range of {name} must be [low, high] with low <= high, got {r.tolist()!r}",
                                   "[low, high]")
-            lo_ok = r[0] > 0 if name != "plant_damping" else (r[0] >= 0 and r[1] < 1)
-            if not lo_ok:
+            kind = PARAMETER_KINDS[name]
+            if not (kind.contains(r[0]) and kind.contains(r[1])):
                 raise OptionError(name, f"range of {name} is outside the parameter's domain: {r.tolist()!r}",
-                                  "scales > 0, damping in [0, 1)")
+                                  f"a range inside {kind.domain_text()}")
             names.append(name)
             lohi.append(r)
         if rule == "corners":
@@ -145,7 +146,10 @@ class Ensemble:
                 if k in kw and kw[k] <= 0:
                     raise OptionError(k, f"a Gauss-Hermite node of {k} is <= 0 ({kw[k]:g}): narrow the range",
                                       "a range well inside (0, inf)")
-            plants.append(Perturbation(**kw))
+            pert = Perturbation()
+            for k, v in kw.items():  # each parameter as its registry entry sets it
+                pert = PARAMETER_KINDS[k].setter(pert, v, None, None)
+            plants.append(pert)
         return cls(tuple(plants), w, rule)
 
     def mean_plant(self) -> Perturbation:

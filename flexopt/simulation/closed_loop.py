@@ -73,7 +73,7 @@ from .metrics import VALIDITY_THRESHOLD, Metrics, compute_metrics
 from .perturbation import Perturbation
 from .stability import filter_coefficient
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
+__all__ = ["MAX_SAMPLE_PERIOD", "SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
            "velocity_estimate", "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES",
            "SIMULATION_STATUSES"]
 
@@ -87,6 +87,10 @@ SIMULATION_STATUSES = ("success", "blow_up", "integrator_failed", "skipped")
 
 
 # ---------------------------------------------------------------------------- options
+MAX_SAMPLE_PERIOD = 1.0
+"""The longest controller period (s) a simulation accepts: the one declaration of the rule."""
+
+
 def _positive(name: str, v, allow_none: bool = False):
     if v is None and allow_none:
         return None
@@ -157,6 +161,9 @@ class SimulationOptions:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
+        if self.sample_period is not None and self.sample_period > MAX_SAMPLE_PERIOD:
+            raise OptionError("sample_period", f"sample_period must be at most {MAX_SAMPLE_PERIOD:g} s",
+                              f"a period in (0, {MAX_SAMPLE_PERIOD:g}] s, or continuous control")
         t_after = float(self.t_after)
         if not (np.isfinite(t_after) and t_after >= 0):
             raise OptionError("t_after", f"SimulationOptions.t_after must be a finite number >= 0, "

@@ -47,12 +47,14 @@ from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from .closed_loop import SimulationResult, _zoh_loop
 from .perturbation import perturbed_model
+from .parameters import identifiable
 
 __all__ = ["IDENTIFIABLE", "SensorModel", "RunRecord", "record_run", "ParameterSpec", "parameter_specs",
            "apply_parameters", "true_parameters", "IdentificationProblem", "IdentificationResult", "identify"]
 
-IDENTIFIABLE = ("m_tip", "EI", "damping")
-"""What can be identified: the tip-mass scales, the EI scales, the plant's modal damping ratio."""
+IDENTIFIABLE = tuple(identifiable())
+"""What can be identified (the plant parameters with an ``identify`` name, :mod:`~flexopt.simulation.parameters`):
+the tip-mass scales, the EI scales, the plant's modal damping ratio."""
 
 _Z95 = 1.959963984540054
 

@@ -37,7 +37,8 @@ from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
-__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model"]
+__all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model",
+           "DAMPING_RANGE", "per_link"]
 
 _MODELS_LOCK = threading.Lock()
 _MODELS: OrderedDict[Arm, ArmModel] = OrderedDict()
@@ -129,7 +130,11 @@ def _scale(name: str, v):
     return out
 
 
-def _per_link(v, n: int) -> tuple[float, ...]:
+DAMPING_RANGE = (0.0, 1.0)
+"""The domain [low, high) of a modal damping ratio (``plant_damping``): the one declaration of the rule."""
+
+
+def per_link(v, n: int) -> tuple[float, ...]:
     """A scale for every link: a scalar repeated, or the tuple itself."""
     return tuple(v) if isinstance(v, tuple) else (float(v),) * n
 
@@ -221,8 +226,10 @@ class Perturbation:
             raise OptionError("seed", f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
         if self.plant_damping is not None:
             z = float(self.plant_damping)
-            if not (np.isfinite(z) and 0 <= z < 1):
-                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
+            lo, hi = DAMPING_RANGE
+            if not (np.isfinite(z) and lo <= z < hi):
+                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [{lo:g}, {hi:g}) or None, "
+                                  f"got {z!r}")
             object.__setattr__(self, "plant_damping", z)
 
     # ------------------------------------------------------------------ presets
@@ -247,7 +254,7 @@ class Perturbation:
     def changes_parameters(self) -> bool:
         """True when the plant's physical parameters differ from the model's."""
         scales = [v for name in ("m_tip_scale", "EI_scale", "J_tip_scale")
-                  for v in _per_link(getattr(self, name), 1)]
+                  for v in per_link(getattr(self, name), 1)]
         return (any(v != 1.0 for v in scales) or self.plant_damping is not None or self.payload_scale != 1.0
                 or self.payload_mass != 0.0 or self.payload_inertia != 0.0)
 
@@ -282,7 +289,7 @@ class Perturbation:
         """The perturbed arm: tip loads and EI scaled, the payload changed, plant damping set if given."""
         self.check_sizes(arm.n, None)
         n = arm.n
-        ms, es, js = (_per_link(getattr(self, k), n) for k in ("m_tip_scale", "EI_scale", "J_tip_scale"))
+        ms, es, js = (per_link(getattr(self, k), n) for k in ("m_tip_scale", "EI_scale", "J_tip_scale"))
         links = []
         for i, link in enumerate(arm.links):
             m, J = link.m_tip * ms[i], link.J_tip * js[i]

@@ -154,13 +154,14 @@ def test_study_entry_of_the_same_problem_parses():
 
 
 def test_crosscheck_table_has_the_robust_columns_only_for_the_robust_pair():
-    from types import SimpleNamespace
-
+    from flexopt.studies.jobs import Job, Labels
+    from flexopt.studies.records import PlanRecord
     from flexopt.studies.tables import crosscheck_table
 
     def job(name, kind, result, partner=None):
-        return SimpleNamespace(meta={"planner": name, "tf": 3.0, "variant": None, "kind": kind, "m": 2,
-                                     "cross_check": partner}, result=result)
+        labels = Labels(tf=3.0, planner=name, kind=kind, m=2, cross_check=partner)
+        return Job("points/plan", name, "k", None, labels, result=PlanRecord.from_data({"status": "success",
+                                                                                      **result}))
 
     robust = {"status": "success", "J": 1e-4, "J_tilde": 1e-4, "J_robust": 0.121, "seconds": 30.0}
     colloc = {"status": "success", "J": 1.2e-4, "J_tilde": 1.2e-4, "J_robust": 0.119, "J_robust_shooting": 0.121,

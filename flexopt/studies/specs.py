@@ -122,13 +122,12 @@ def tf_values(v: Any, what: str) -> list[float] | None:
 
 
 def sample_period_value(v: Any) -> float | str:
-    """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
+    """A controller period: a positive number of seconds or "continuous" (its longest value is the domain's,
+    :data:`~flexopt.simulation.closed_loop.MAX_SAMPLE_PERIOD`, checked where the spec builds its options)."""
     if v == "continuous":
         return v
     if not _is_number(v) or v <= 0:
         raise ValueError('sample_period must be a positive number of seconds or "continuous"')
-    if v > 1.0:
-        raise ValueError("sample_period must be at most 1 s")
     return float(v)
 
 
@@ -397,19 +396,10 @@ class SimulationSpec(Section):
     """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
     velocity_filter_hz: Pos | None = None
     encoder_counts: Any = None
-    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000]."""
+    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000] (the rule is
+    :class:`~flexopt.simulation.SimulationOptions`': positive integers, a sampled controller)."""
     u_limit: Any = None
     """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
-
-    @field_validator("encoder_counts", mode="before")
-    @classmethod
-    def _counts(cls, v):
-        if v is None:
-            return v
-        vals = v if isinstance(v, list) else [v]
-        if not vals or any(isinstance(x, bool) or not isinstance(x, int) or x < 4 for x in vals):
-            raise ValueError("encoder_counts must be an integer >= 4 or a list of them, one per joint")
-        return v
 
     @field_validator("u_limit", mode="before")
     @classmethod
@@ -527,7 +517,8 @@ class ScenarioSpec(Section):
     dq0: Any = None
     dq0_first_mode: float | None = None
     noise: NonNeg | None = None
-    plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    plant_damping: float | None = None
+    """Modal damping ratio of the plant (its domain: Perturbation's, :data:`~flexopt.simulation.perturbation.DAMPING_RANGE`)."""
     seed: Annotated[int, Field(ge=0)] | None = None
 
     @field_validator("m_tip_scale", "EI_scale", "J_tip_scale", mode="before")

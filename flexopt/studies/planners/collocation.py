@@ -31,7 +31,7 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
-from ...planners.collocation import SCHEMES
+from ...planners.collocation import NCP_RANGE, NFE_MIN, SCHEMES
 from ...solvers import DEFAULT_SOLVERS, IPOPT_OPTIONS, check_ipopt_option
 from ...planners.result import PlannerResult
 from ..errors import Issue, did_you_mean
@@ -40,7 +40,14 @@ from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
 from .limits import LimitsKeys
 
-__all__ = ["CollocationPlanner"]
+__all__ = ["CollocationPlanner", "Nfe", "Ncp", "MAX_NFE"]
+
+MAX_NFE = 400
+"""The most finite elements a study entry asks for (a bound of the study's size; the domain's rule is ``NFE_MIN``)."""
+Nfe = Annotated[int, Field(ge=NFE_MIN, le=MAX_NFE)]
+"""Finite elements of a transcription (:data:`flexopt.planners.collocation.NFE_MIN` up to :data:`MAX_NFE`)."""
+Ncp = Annotated[int, Field(ge=NCP_RANGE[0], le=NCP_RANGE[1])]
+"""Collocation points per element (:data:`flexopt.planners.collocation.NCP_RANGE`)."""
 
 
 @register_planner(role="method")
@@ -56,8 +63,8 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
 
     kind: Literal["collocation"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
-    nfe: Annotated[int, Field(ge=2, le=400)] = 20
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    nfe: Nfe = 20
+    ncp: Ncp = 3
     scheme: Literal[SCHEMES] | None = None
     free: bool = False
     """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""

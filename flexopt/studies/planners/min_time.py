@@ -19,10 +19,11 @@ from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
-from ...planners.collocation import SCHEMES
+from ...planners.collocation import NFE_MIN, SCHEMES
 from ...planners.result import PlannerResult
 from ..specs import Pos
 from .base import PlannerSpec, PlanProblem, register_planner
+from .collocation import MAX_NFE, Ncp, Nfe
 from .limits import LimitsKeys
 
 __all__ = ["MinTimePlanner"]
@@ -37,11 +38,11 @@ class MinTimePlanner(PlannerSpec, LimitsKeys):
     kind: Literal["min_time"]
     method: Literal["collocation", "polynomial"] = "collocation"
     """``collocation``: free t_f, free joint motion (Ipopt); ``polynomial``: bisection with Eq. (15)."""
-    nfe: Annotated[int, Field(ge=2, le=400)] = 20
+    nfe: Nfe = 20
     """Collocation: finite elements of the first mesh."""
-    max_nfe: Annotated[int, Field(ge=2, le=800)] = 80
+    max_nfe: Annotated[int, Field(ge=NFE_MIN, le=2 * MAX_NFE)] = 80
     """Collocation: the refinement stops beyond this many elements."""
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    ncp: Ncp = 3
     scheme: Literal[SCHEMES] | None = None
     tf_lower: Pos = 0.5
     """Lower bound of t_f (s): of the t_f variable, or the bottom of the bisection bracket."""

@@ -29,7 +29,7 @@ from ...planners.collocation import SCHEMES
 from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult
 from ..errors import Issue, did_you_mean
 from .base import PlanProblem, register_planner
-from .collocation import CollocationPlanner
+from .collocation import CollocationPlanner, Ncp, Nfe
 from .robust import ROBUST_PROBLEM_KEYS, RobustKeys, RobustPlanner
 
 __all__ = ["RobustCollocationPlanner"]
@@ -42,11 +42,11 @@ class RobustCollocationPlanner(RobustKeys):
     bookkeeping: ClassVar[frozenset[str]] = RobustKeys.bookkeeping | {"cross_check"}
 
     kind: Literal["robust_collocation"]
-    nfe: Annotated[int, Field(ge=2, le=400)] = 30
+    nfe: Nfe = 30
     """Finite elements on the motion."""
-    window_nfe: Annotated[int, Field(ge=1, le=400)] | None = None
+    window_nfe: Nfe | None = None
     """Finite elements on the residual window (default: nfe scaled by window / t_f, at least 4)."""
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    ncp: Ncp = 3
     scheme: Literal[SCHEMES] | None = None
     cross_check: str | None = None
     """Name of the ``kind = "robust"`` entry of the same problem (crosschecks.csv)."""

@@ -54,7 +54,7 @@ from ..diagnostics import OptionError
 from ..simulation.robustness import (DEFAULT_POINTS, DEFAULT_RANGE, DEFAULT_TOLERANCE_PCT, DISTRIBUTIONS,
                                      PARAMETER_KINDS, Distribution, plant_parameter, sensitivity_grid)
 from .errors import MISSING, Issue, did_you_mean
-from .specs import Pos, Section, option_error, tf_values
+from .specs import DomainSection, Pos, Section, tf_values
 
 __all__ = ["RobustnessSpec", "SensitivitySpec", "MapSpec", "MonteCarloSpec", "DistributionSpec", "check_robustness",
            "MAX_PLANTS", "DEFAULT_SENSITIVITY_PARAMETERS", "DEFAULT_CHUNK", "base_plant", "reference_planner",
@@ -151,7 +151,7 @@ def _distribution_input(v):
     return v
 
 
-class DistributionSpec(Section):
+class DistributionSpec(DomainSection):
     """One ``[robustness.monte_carlo.distributions]`` entry: ``{dist = "uniform", low, high}``, ``{dist =
     "normal", mean, std}`` (optionally truncated by ``low``, ``high``), or a number (fixed)."""
 
@@ -161,14 +161,6 @@ class DistributionSpec(Section):
     mean: float | None = None
     std: float | None = None
     value: float | None = None
-
-    @model_validator(mode="after")
-    def _domain(self):
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc) from None
-        return self
 
     def build(self) -> Distribution:
         """The :class:`~flexopt.simulation.robustness.Distribution`."""

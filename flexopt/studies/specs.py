@@ -43,7 +43,7 @@ from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
+    "Section", "DomainSection", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
     "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
     "TF_MIN", "TF_DIGITS", "AdaptSpec",
@@ -148,6 +148,26 @@ def option_error(exc: OptionError, keys: dict[str, str] | None = None) -> Pydant
     key = (keys or {}).get(exc.option, exc.option)
     return PydanticCustomError("option_error", "{message}",
                                {"message": str(exc), "key": key, "expected": exc.expected or ""})
+
+
+class DomainSection(Section):
+    """A section whose rules are its domain object's: validated by building it, the domain's
+    :class:`~flexopt.diagnostics.OptionError` reported at the key it names (``option_keys`` maps a domain
+    option to the section's key where they differ)."""
+
+    option_keys: ClassVar[dict[str, str]] = {}
+
+    def build(self):
+        """The domain object (each section defines it)."""
+        raise NotImplementedError
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc, self.option_keys) from None
+        return self
 
 
 class Named(Section):
@@ -382,7 +402,7 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 
 
 # ----------------------------------------------------------------------------- [simulation]
-class SimulationSpec(Section):
+class SimulationSpec(DomainSection):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
     sample_period: Any = 0.002
@@ -411,14 +431,6 @@ class SimulationSpec(Section):
     def _period(cls, v):
         return sample_period_value(v)
 
-    @model_validator(mode="after")
-    def _domain_rules(self):
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc) from None
-        return self
-
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.
 
@@ -444,7 +456,7 @@ class SimulationSpec(Section):
 
 
 # ----------------------------------------------------------------------------- [limits]
-class LimitsSpec(Section):
+class LimitsSpec(DomainSection):
     """``[limits]``: symmetric per-joint bounds of the plan (one number: every joint; a list: one per joint).
 
     The rule is :class:`~flexopt.control.limits.JointLimits`' (declared there,
@@ -466,14 +478,6 @@ class LimitsSpec(Section):
     def _bounds(cls, v, info):
         return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
 
-    @model_validator(mode="after")
-    def _domain_rules(self):
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc) from None
-        return self
-
     def build(self):
         """The :class:`~flexopt.control.limits.JointLimits` of this section."""
         from ..control.limits import JointLimits
@@ -486,7 +490,7 @@ class LimitsSpec(Section):
 
 
 # ----------------------------------------------------------------------------- [[scenarios]]
-class ScenarioSpec(Section):
+class ScenarioSpec(DomainSection):
     """A perturbation scenario (Sec. 4.2); ``preset = "paper"`` is the paper's disturbed plant.
 
     Explicit keys override the preset's values.  The keys are those of
@@ -497,7 +501,7 @@ class ScenarioSpec(Section):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name"})
     special: ClassVar[frozenset[str]] = frozenset({"name", "preset", "seed", "noise", "dq0_first_mode"})
     """Keys handled by :meth:`build` itself; every other key is a :class:`~flexopt.simulation.Perturbation` field."""
-    _KEYS: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
+    option_keys: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
 
     name: str = "nominal"
     preset: Literal[tuple(PERTURBATION_PRESETS)] = "nominal"
@@ -542,14 +546,10 @@ class ScenarioSpec(Section):
         return check_name(v)
 
     @model_validator(mode="after")
-    def _domain_rules(self):
+    def _one_dq0(self):
         if self.dq0 is not None and self.dq0_first_mode is not None:
             raise PydanticCustomError("option_error", "{message}", {
                 "message": "give dq0 or dq0_first_mode, not both", "key": "dq0_first_mode", "expected": ""})
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc, self._KEYS) from None
         return self
 
     def physics(self) -> dict:

@@ -21,9 +21,9 @@ from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import Field, SerializeAsAny, WrapValidator, field_validator
-from pydantic_core import PydanticCustomError
 
-from ..errors import Issue, did_you_mean
+from ..errors import Issue
+from ..registry import kind_dispatcher, registered_kind
 from ..specs import Named, RunSelector, sample_period_value
 
 __all__ = ["Gain", "ControllerSpec", "ControllerEntry", "register_controller", "controller_kinds", "controller_class",
@@ -90,14 +90,6 @@ class ControllerSpec(Named):
 _REGISTRY: dict[str, type[ControllerSpec]] = {}
 
 
-def _kind_of(cls) -> str:
-    field = cls.model_fields["kind"] if "kind" in cls.model_fields else None
-    args = typing.get_args(field.annotation) if field is not None else ()
-    if field is None or typing.get_origin(field.annotation) is not typing.Literal or len(args) != 1:
-        raise TypeError(f"{cls.__name__} must declare its kind as `kind: Literal[\"<kind>\"]`")
-    return str(args[0])
-
-
 def register_controller(cls: type[ControllerSpec]) -> type[ControllerSpec]:
     """Class decorator: register a :class:`ControllerSpec` subclass as the controller of its kind.
 
@@ -108,16 +100,8 @@ def register_controller(cls: type[ControllerSpec]) -> type[ControllerSpec]:
     ValueError
         For a kind already registered by another class.
     """
-    if not (isinstance(cls, type) and issubclass(cls, ControllerSpec)):
-        raise TypeError(f"register_controller decorates ControllerSpec subclasses, got {cls!r}")
-    kind = _kind_of(cls)
-    if cls.build is ControllerSpec.build:
-        raise TypeError(f"{cls.__name__} must define build(self, model, source, sample_period) -> Gain")
-    if not (cls.__doc__ or "").strip():
-        raise TypeError(f"{cls.__name__} needs a docstring (it documents the controller kind)")
-    old = _REGISTRY[kind] if kind in _REGISTRY else None
-    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
-        raise ValueError(f"controller kind {kind!r} is already registered by {old.__module__}.{old.__qualname__}")
+    kind = registered_kind(cls, ControllerSpec, _REGISTRY, "controller", "build",
+                           "build(self, model, source, sample_period) -> Gain")
     _REGISTRY[kind] = cls
     return cls
 
@@ -142,23 +126,8 @@ def controller_from_data(data: dict, module: str | None = None) -> ControllerSpe
     return controller_class(data["kind"], module).model_validate(data)
 
 
-def _dispatch(value: Any, handler) -> ControllerSpec:
-    """Validate a controller entry with the spec class of its ``kind`` (default :data:`DEFAULT_KIND`)."""
-    if isinstance(value, ControllerSpec):
-        return value
-    if not isinstance(value, dict):
-        return handler(value)  # the base model reports "must be a table"
-    kind = value["kind"] if "kind" in value else DEFAULT_KIND
-    kinds = controller_kinds()
-    if not isinstance(kind, str) or kind not in _REGISTRY:
-        hint = did_you_mean(str(kind), kinds)
-        raise PydanticCustomError("controller_kind_unknown", "unknown kind{hint}",
-                                  {"hint": f"; did you mean {hint!r}?" if hint else "", "kinds": ", ".join(kinds),
-                                   "tag": kind})
-    return _REGISTRY[kind].model_validate({**value, "kind": kind})
-
-
-ControllerEntry = typing.Annotated[SerializeAsAny[ControllerSpec], WrapValidator(_dispatch)]
+ControllerEntry = typing.Annotated[SerializeAsAny[ControllerSpec],
+                                   WrapValidator(kind_dispatcher(_REGISTRY, ControllerSpec, "controller", DEFAULT_KIND))]
 """The type of a ``[controller]`` / ``[[controllers]]`` entry: validated by the registered class of its kind."""
 
 

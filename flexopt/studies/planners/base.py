@@ -30,18 +30,17 @@ source overrides :meth:`PlannerSpec.desired_source`.
 from __future__ import annotations
 
 import importlib
-import typing
 from dataclasses import dataclass
 from typing import Annotated, Any, Callable, ClassVar
 
 import numpy as np
 from pydantic import SerializeAsAny, WrapValidator, field_validator
-from pydantic_core import PydanticCustomError
 
 from ...model.dynamics import ArmModel
 from ...planners.result import PlannerResult
 from ...simulation.baselines import ROLES, desired_source
 from ..errors import Issue, did_you_mean
+from ..registry import kind_dispatcher, registered_kind
 from ..specs import Named, tf_values
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
@@ -121,20 +120,32 @@ class PlannerSpec(Named):
         """Checks against the rest of the study (sizes against n, n_e; references); paths relative to the entry."""
         return []
 
+    def cross_check_partner(self, study, expected: str) -> tuple["PlannerSpec | None", list[Issue]]:
+        """The planner its ``cross_check`` names, or None and the issue at ``cross_check`` (``expected``: what
+        the partner should be); also for a planner without one (None, no issue)."""
+        name = getattr(self, "cross_check", None)
+        if name is None:
+            return None, []
+        partner = next((q for q in study.planners if q.label == name), None)
+        if partner is not None and partner is not self:
+            return partner, []
+        hint = did_you_mean(name, [q.label for q in study.planners if q.label != self.label])
+        return None, [Issue("cross_check", "no other planner of this name" + (f"; did you mean {hint!r}?" if hint else ""),
+                            name, expected)]
+
+    def common_tf_issues(self, study, partner: "PlannerSpec") -> list[Issue]:
+        """The issue at ``cross_check`` when the partner runs at no t_f of this planner."""
+        if set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
+            return []
+        return [Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
+                      getattr(self, "cross_check", None), "a common t_f")]
+
     def desired_source(self, model: ArmModel, trajectory, rtol: float, atol: float):
         """The desired source the closed loop follows: the rule of the planner's role."""
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
 
 
 _REGISTRY: dict[str, type[PlannerSpec]] = {}
-
-
-def _kind_of(cls: type[PlannerSpec]) -> str:
-    field = cls.model_fields.get("kind")
-    args = typing.get_args(field.annotation) if field is not None else ()
-    if field is None or typing.get_origin(field.annotation) is not typing.Literal or len(args) != 1:
-        raise TypeError(f"{cls.__name__} must declare its kind as `kind: Literal[\"<kind>\"]`")
-    return str(args[0])
 
 
 def register_planner(cls: type[PlannerSpec] | None = None, *, role: str) -> Callable:
@@ -151,16 +162,7 @@ def register_planner(cls: type[PlannerSpec] | None = None, *, role: str) -> Call
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
 
     def deco(c: type[PlannerSpec]) -> type[PlannerSpec]:
-        if not (isinstance(c, type) and issubclass(c, PlannerSpec)):
-            raise TypeError(f"register_planner decorates PlannerSpec subclasses, got {c!r}")
-        kind = _kind_of(c)
-        if c.plan is PlannerSpec.plan:
-            raise TypeError(f"{c.__name__} must define plan(self, problem) -> PlannerResult")
-        if not (c.__doc__ or "").strip():
-            raise TypeError(f"{c.__name__} needs a docstring (it documents the planner kind)")
-        old = _REGISTRY.get(kind)
-        if old is not None and (old.__module__, old.__qualname__) != (c.__module__, c.__qualname__):
-            raise ValueError(f"planner kind {kind!r} is already registered by {old.__module__}.{old.__qualname__}")
+        kind = registered_kind(c, PlannerSpec, _REGISTRY, "planner", "plan", "plan(self, problem) -> PlannerResult")
         c.role = role
         _REGISTRY[kind] = c
         return c
@@ -189,23 +191,5 @@ def planner_from_data(data: dict, module: str | None = None) -> PlannerSpec:
     return planner_class(data["kind"], module).model_validate(data)
 
 
-def _dispatch(value: Any, handler) -> PlannerSpec:
-    """Validate a ``[[planners]]`` entry with the spec class of its ``kind`` (errors keep their key paths)."""
-    if isinstance(value, PlannerSpec):
-        return value
-    if not isinstance(value, dict):
-        return handler(value)  # the base model reports "must be a table"
-    kinds = planner_kinds()
-    if "kind" not in value:
-        raise PydanticCustomError("planner_kind_missing", "missing required key 'kind'", {"kinds": ", ".join(kinds)})
-    kind = value["kind"]
-    if not isinstance(kind, str) or kind not in _REGISTRY:
-        hint = did_you_mean(str(kind), kinds)
-        raise PydanticCustomError("planner_kind_unknown", "unknown kind{hint}",
-                                  {"hint": f"; did you mean {hint!r}?" if hint else "", "kinds": ", ".join(kinds),
-                                   "tag": kind})
-    return _REGISTRY[kind].model_validate(value)
-
-
-PlannerEntry = Annotated[SerializeAsAny[PlannerSpec], WrapValidator(_dispatch)]
+PlannerEntry = Annotated[SerializeAsAny[PlannerSpec], WrapValidator(kind_dispatcher(_REGISTRY, PlannerSpec, "planner"))]
 """The type of a ``[[planners]]`` entry: validated by the registered class of its kind."""

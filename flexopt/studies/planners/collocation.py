@@ -151,22 +151,16 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """K1, K2, u_max against the arm; ``cross_check`` names a planner of the same problem and a common t_f."""
         issues = self.cost_issues(n, ne) + self.limits_issues(study, n)
-        if self.cross_check is None:
-            return issues
-        names = [q.label for q in study.planners]
-        partner = next((q for q in study.planners if q.label == self.cross_check), None)
-        if partner is None or partner is self:
-            hint = did_you_mean(self.cross_check, [x for x in names if x != self.label])
-            return issues + [Issue("cross_check", "no other planner of this name"
-                                   + (f"; did you mean {hint!r}?" if hint else ""), self.cross_check,
-                                   "the name of a shooting planner (kind = \"optimal\") of the same problem")]
+        partner, bad = self.cross_check_partner(study, 'the name of a shooting planner (kind = "optimal") of the '
+                                                       'same problem')
+        if partner is None:
+            return issues + bad
         same = (isinstance(partner, CostSpec) and getattr(partner, "m", None) == self.m
                 and not getattr(partner, "free", False) and partner.same_cost(self))
         if not same:
             issues.append(Issue("cross_check", f"planner {partner.label!r} does not plan the same Eq. (15) problem",
                                 self.cross_check, f"a planner with m = {self.m} and the same K1, K2, torque_weight, "
                                 "u_max (e.g. kind = \"optimal\")"))
-        elif not set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
-            issues.append(Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
-                                self.cross_check, "a common t_f"))
+        else:
+            issues += self.common_tf_issues(study, partner)
         return issues

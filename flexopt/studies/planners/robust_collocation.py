@@ -27,7 +27,7 @@ from pydantic import Field, field_validator
 
 from ...planners.collocation import SCHEMES
 from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult
-from ..errors import Issue, did_you_mean
+from ..errors import Issue
 from .base import PlanProblem, register_planner
 from .collocation import CollocationPlanner, Ncp, Nfe
 from .robust import ROBUST_PROBLEM_KEYS, RobustKeys, RobustPlanner
@@ -84,15 +84,9 @@ class RobustCollocationPlanner(RobustKeys):
         if self.statistic not in COLLOCATED_STATISTICS:
             issues.append(Issue("statistic", f"the robust collocation solves the {' and '.join(COLLOCATED_STATISTICS)} "
                                 "statistic only", self.statistic, " or ".join(COLLOCATED_STATISTICS)))
-        if self.cross_check is None:
-            return issues
-        names = [q.label for q in study.planners]
-        partner = next((q for q in study.planners if q.label == self.cross_check), None)
-        if partner is None or partner is self:
-            hint = did_you_mean(self.cross_check, [x for x in names if x != self.label])
-            return issues + [Issue("cross_check", "no other planner of this name"
-                                   + (f"; did you mean {hint!r}?" if hint else ""), self.cross_check,
-                                   'the name of a kind = "robust" planner of the same problem')]
+        partner, bad = self.cross_check_partner(study, 'the name of a kind = "robust" planner of the same problem')
+        if partner is None:
+            return issues + bad
         if not isinstance(partner, RobustPlanner):
             return issues + [Issue("cross_check", f"planner {partner.label!r} is not a kind = \"robust\" planner",
                                    self.cross_check, 'the name of a kind = "robust" planner')]
@@ -105,7 +99,6 @@ class RobustCollocationPlanner(RobustKeys):
             issues.append(Issue("cross_check", f"planner {partner.label!r} does not plan the same robust problem: "
                                 f"{', '.join(differ)} differ", self.cross_check,
                                 "the same " + ", ".join(differ)))
-        elif not set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
-            issues.append(Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
-                                self.cross_check, "a common t_f"))
+        else:
+            issues += self.common_tf_issues(study, partner)
         return issues

@@ -373,6 +373,25 @@ def test_a_table_change_keeps_every_cached_point(results_copy, quick_study, monk
     assert (pd.read_csv(results_copy / "summary.csv")["extra_column"] == 1.0).all()
 
 
+def test_a_registered_table_is_written_with_the_others(results_copy, quick_study):
+    """A new result table is one function and one registration: the runner writes it (from the cached points)."""
+    from flexopt.studies import tables
+
+    @tables.register_table("residuals.csv", "runs")
+    def residuals(t: tables.TableInputs):
+        return pd.DataFrame({"run": [j.name for j in t.runs],
+                             "residual_mm": [1e3 * j.result.metrics["residual_peak_m"] for j in t.runs]})
+
+    try:
+        run = runner_mod.run_study(quick_study, results_copy, backend=SerialBackend(), parts=("runs",))
+    finally:
+        del tables.RESULT_TABLES["residuals.csv"]
+    assert "residuals.csv" in run.files and run.counts["run"]["computed"] == 0
+    got = pd.read_csv(results_copy / "residuals.csv").set_index("run")["residual_mm"]
+    summary = pd.read_csv(results_copy / "summary.csv").set_index("run")["residual_peak_m"]
+    assert set(got.index) == set(summary.index) and np.allclose(got, 1e3 * summary[got.index])
+
+
 def test_point_keys_change_with_the_code_hash(monkeypatch):
     study = parse_study(TWO_TF + "[controller]\nKp = [13.0, 10.0]\n").study
     before = _run_keys(study)

@@ -50,9 +50,8 @@ from .interrupts import acknowledge
 from .jobs import FAILURE_STATUSES, RESULTS_VERSION, Job, NullProgress, Progress, code_hash, execute
 from .phases import adapt_jobs, adapt_setup, plan_jobs, remedies_setup, run_jobs, setup_of, sweep_jobs
 from .records import finite_or_none, to_jsonable
-from .results import (ADAPT, CROSSCHECKS, METADATA, MINTIME, PLANS, REMEDIES, REPORT_FILES, ROBUSTNESS, STUDY_COPY,
-                      SUMMARY, SWEEP, TABLES, TIMESERIES, TIMESERIES_CSV, OutputDirError, ResultStore, RunInfo,
-                      read_table)
+from .results import (ADAPT, METADATA, REMEDIES, REPORT_FILES, ROBUSTNESS, STUDY_COPY, SUMMARY, TABLES,
+                      OutputDirError, ResultStore, RunInfo, read_table)
 from .robustness import run_robustness
 from .schema import LoadedStudy, Study, TfGrid, sweep_issues
 
@@ -307,28 +306,23 @@ class _Run:
         return sum(1 for js in self.jobs.values() for j in js if j.key and j.result is not None and not j.reused)
 
     def write_tables(self, finished_only: bool = False) -> None:
+        """Every registered result table of this run's parts (:data:`~flexopt.studies.tables.RESULT_TABLES`)."""
         keep = (lambda js: [j for j in js if j.result is not None]) if finished_only else (lambda js: js)
-        if "runs" in self.parts:
-            plans = keep(self.jobs["plan"])
-            runs = [j for j in keep(self.jobs["run"]) if j.plan.result is not None]
-            self.summary = tables.summary_table(runs)
-            self.store.write_csv(SUMMARY, self.summary)
-            self.store.write_parquet(TIMESERIES, tables.timeseries_table(runs))
-            self.store.remove(TIMESERIES_CSV)  # the pre-Parquet file of an older run
-            self.store.write_csv(PLANS, tables.plans_table(plans))
-            self.store.write_csv(CROSSCHECKS, tables.crosscheck_table(plans))
-            self.files += [SUMMARY, TIMESERIES, PLANS, CROSSCHECKS]
-            mt = tables.min_time_table(plans)
-            if not mt.empty:
-                self.store.write_csv(MINTIME, mt)
-                self.files.append(MINTIME)
-            if self.jobs["adapt"]:
-                self.store.write_csv(ADAPT, tables.adapt_table(keep(self.jobs["adapt"])))
-                self.files.append(ADAPT)
-        if "sweep" in self.parts:
-            envelope = self.critical["envelope"] if "envelope" in self.critical else None
-            self.store.write_csv(SWEEP, tables.sweep_table(keep(self.jobs["sweep"]), envelope))
-            self.files.append(SWEEP)
+        inputs = tables.TableInputs(
+            plans=keep(self.jobs["plan"]), runs=[j for j in keep(self.jobs["run"]) if j.plan.result is not None],
+            sweep=keep(self.jobs["sweep"]), adapt=keep(self.jobs["adapt"]) if self.jobs["adapt"] else None,
+            envelope=self.critical["envelope"] if "envelope" in self.critical else None)
+        for t in tables.RESULT_TABLES.values():
+            if t.part not in self.parts:
+                continue
+            df = t.build(inputs)
+            if df is None:
+                continue
+            (self.store.write_parquet if t.fmt == "parquet" else self.store.write_csv)(t.file, df)
+            self.store.remove(*t.replaces)  # e.g. the pre-Parquet time series of an older run
+            self.files.append(t.file)
+            if t.file == SUMMARY:
+                self.summary = df
 
     def write_remedies(self) -> None:
         """``remedies.csv`` from the tables in the directory (this run's and those of parts run before)."""

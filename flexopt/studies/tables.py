@@ -36,16 +36,19 @@ columns (``peak_deflection_ratio_*``, ``sampled_spectral_radius``,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pandas as pd
 
 from ..diagnostics import join_codes, join_text, split_codes
 from .records import AdaptRecord, PlanRecord, RunRecord, SweepRecord, as_float
+from .results import ADAPT, CROSSCHECKS, MINTIME, PLANS, SUMMARY, SWEEP, TIMESERIES, TIMESERIES_CSV
 from .tasks import trajectory_from_data
 
 __all__ = ["summary_table", "timeseries_table", "plans_table", "sweep_table", "crosscheck_table", "min_time_table", "adapt_table",
-           "remedies_table", "RemediesSetup", "REMEDY_COLUMNS", "REMEDY_REASONS",
+           "remedies_table", "RemediesSetup", "REMEDY_COLUMNS", "REMEDY_REASONS", "TableInputs", "ResultTable",
+           "RESULT_TABLES", "register_table",
            "PLAN_SAMPLES", "CROSSCHECK_SAMPLES"]
 
 PLAN_SAMPLES = 201  # samples of each planned trajectory in plans.csv
@@ -297,6 +300,83 @@ def adapt_table(jobs) -> pd.DataFrame:
         for k, r in enumerate(res.rows or [{}]):
             rows.append({**base, **r, **_mc_statistics(plants[k] if k < len(plants) else [])})
     return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------- the table registry
+@dataclass(frozen=True)
+class TableInputs:
+    """What the result tables of the runs and the sweep are built from: the (finished) jobs of each group
+    (``adapt``: None when the study has no ``[adapt]``) and the sweep criterion's envelope."""
+
+    plans: list
+    runs: list
+    sweep: list
+    adapt: list | None = None
+    envelope: list | None = None
+
+
+@dataclass(frozen=True)
+class ResultTable:
+    """A result file of a part: ``build(TableInputs)`` gives its DataFrame (None: not written this time),
+    written as ``fmt`` (csv or parquet); ``replaces``: older files it supersedes (removed when it is written)."""
+
+    file: str
+    part: str
+    build: Callable[[TableInputs], pd.DataFrame | None]
+    fmt: str = "csv"
+    replaces: tuple[str, ...] = ()
+
+
+RESULT_TABLES: dict[str, ResultTable] = {}
+"""The result tables of the runs and the sweep parts, in writing order (the runner iterates it)."""
+
+
+def register_table(file: str, part: str, *, fmt: str = "csv", replaces: tuple[str, ...] = ()) -> Callable:
+    """Decorator: register ``fn(TableInputs) -> DataFrame | None`` as the builder of result file ``file``."""
+    if fmt not in ("csv", "parquet"):
+        raise ValueError(f"fmt must be csv or parquet, got {fmt!r}")
+
+    def deco(fn):
+        RESULT_TABLES[file] = ResultTable(file, part, fn, fmt, tuple(replaces))
+        return fn
+
+    return deco
+
+
+@register_table(SUMMARY, "runs")
+def _summary(t: TableInputs) -> pd.DataFrame:
+    return summary_table(t.runs)
+
+
+@register_table(TIMESERIES, "runs", fmt="parquet", replaces=(TIMESERIES_CSV,))
+def _timeseries(t: TableInputs) -> pd.DataFrame:
+    return timeseries_table(t.runs)
+
+
+@register_table(PLANS, "runs")
+def _plans(t: TableInputs) -> pd.DataFrame:
+    return plans_table(t.plans)
+
+
+@register_table(CROSSCHECKS, "runs")
+def _crosschecks(t: TableInputs) -> pd.DataFrame:
+    return crosscheck_table(t.plans)
+
+
+@register_table(MINTIME, "runs")
+def _mintime(t: TableInputs) -> pd.DataFrame | None:
+    df = min_time_table(t.plans)
+    return None if df.empty else df
+
+
+@register_table(ADAPT, "runs")
+def _adapt(t: TableInputs) -> pd.DataFrame | None:
+    return None if t.adapt is None else adapt_table(t.adapt)
+
+
+@register_table(SWEEP, "sweep")
+def _sweep(t: TableInputs) -> pd.DataFrame:
+    return sweep_table(t.sweep, t.envelope)
 
 
 # ----------------------------------------------------------------------------- remedies.csv

@@ -63,7 +63,6 @@ can be Monte Carlo parameters.  Every Monte Carlo plant has its own noise seed.
 
 from __future__ import annotations
 
-import re
 import zlib
 from dataclasses import dataclass, field, replace
 from typing import Callable, ClassVar, Literal, Mapping, Sequence

@@ -35,7 +35,7 @@ import os
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 __all__ = ["Backend", "SerialBackend", "ProcessBackend", "make_backend", "register_backend", "BACKENDS",
            "BackendUnavailable"]

@@ -52,9 +52,9 @@ from pydantic import Field, field_validator, model_validator
 
 from ..diagnostics import OptionError
 from ..simulation.robustness import (DEFAULT_POINTS, DEFAULT_RANGE, DEFAULT_TOLERANCE_PCT, DISTRIBUTIONS,
-                                     PARAMETER_KINDS, Distribution, plant_parameter, sensitivity_grid)
+                                     Distribution, plant_parameter, sensitivity_grid)
 from .errors import MISSING, Issue, did_you_mean
-from .specs import DomainSection, Pos, Section, tf_values
+from .specs import DomainSection, Pos, Section, TfList
 
 __all__ = ["RobustnessSpec", "SensitivitySpec", "MapSpec", "MonteCarloSpec", "DistributionSpec", "check_robustness",
            "MAX_PLANTS", "DEFAULT_SENSITIVITY_PARAMETERS", "DEFAULT_CHUNK", "base_plant", "reference_planner",
@@ -71,17 +71,12 @@ Range = Annotated[list[float], Field(min_length=2, max_length=2)]
 class _Selection(Section):
     planners: list[str] | None = Field(default=None, min_length=1)
     """The planners (names) this analysis runs (default: the section's)."""
-    tf: Any = None
+    tf: TfList = None
     """The t_f values (s) it runs at (default: the section's)."""
     tolerance_pct: Pos = DEFAULT_TOLERANCE_PCT
     """Relative tolerance: % of the reference run's residual on the same plant."""
     tolerance_mm: Pos | None = None
     """Absolute tolerance on the residual (mm)."""
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
 
 
 def _range(v: list[float], what: str) -> list[float]:

@@ -83,13 +83,13 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
-                       ShapedPlanner, planner_class, planner_kinds)
+                       ShapedPlanner, planner_class)
 from .robustness_spec import RobustnessSpec, check_robustness
 from .controllers import (DEFAULT_KIND, ConstantController, ControllerEntry, ControllerSpec, ScheduledController,
                           controller_class, controller_kinds)
 from .specs import (AdaptSpec, TF_DIGITS, TF_MIN, ArmSpec, LimitsSpec,
-                    LinkSpec, MotionSpec, NonNeg, Pos, RunSelector, ScenarioSpec, Section,
-                    SimulationSpec, check_name, tf_values)
+                    LinkSpec, MotionSpec, Pos, RunSelector, ScenarioSpec, Section,
+                    SimulationSpec, check_name)
 
 __all__ = [
     "LinkSpec", "ArmSpec", "MotionSpec", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner",

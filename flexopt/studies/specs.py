@@ -28,10 +28,9 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import replace
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from ..diagnostics import OptionError
@@ -43,7 +42,8 @@ from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "DomainSection", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
+    "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
+    "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
     "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
     "TF_MIN", "TF_DIGITS", "AdaptSpec",
@@ -129,6 +129,31 @@ def sample_period_value(v: Any) -> float | str:
     if not _is_number(v) or v <= 0:
         raise ValueError('sample_period must be a positive number of seconds or "continuous"')
     return float(v)
+
+
+# ----------------------------------------------------------------------------- typed keys (declared once)
+def _numbers(**rule) -> BeforeValidator:
+    """The :func:`float_list` rule of a key (its name in the messages), None passing through."""
+    return BeforeValidator(lambda v, info: None if v is None else float_list(v, info.field_name, **rule))
+
+
+Numbers = Annotated[float | list[float] | None, _numbers(allow_scalar=True)]
+"""A number or a list of numbers (e.g. ``dtheta0``, ``theta_min``)."""
+NumberList = Annotated[list[float] | None, _numbers()]
+"""A non-empty list of numbers (e.g. ``dq0``)."""
+NonNegList = Annotated[list[float] | None, _numbers(nonneg=True)]
+"""A list of numbers >= 0, one per joint (gains)."""
+PosList = Annotated[list[float] | None, _numbers(positive=True)]
+"""A list of numbers > 0, one per joint (``u_max``, a designed ``Kp``)."""
+PosBound = Annotated[float | list[float] | None, _numbers(positive=True, allow_scalar=True)]
+"""A number > 0 for every joint or link, or one per joint or link (limits, scales)."""
+TfList = Annotated[list[float] | None, BeforeValidator(lambda v, info: tf_values(v, info.field_name))]
+"""One t_f or a list of them (s; :func:`tf_values`)."""
+SamplePeriod = Annotated[float | Literal["continuous"], BeforeValidator(lambda v: sample_period_value(v))]
+"""A controller period (s) or "continuous" (:func:`sample_period_value`)."""
+OptionalSamplePeriod = Annotated[float | Literal["continuous"] | None,
+                                 BeforeValidator(lambda v: None if v is None else sample_period_value(v))]
+"""A controller's own period, or None (the simulation's)."""
 
 
 def _names(v: Any, what: str) -> list[str] | None:
@@ -303,12 +328,7 @@ class MotionSpec(Section):
 
     theta0: list[float] = Field(min_length=1)
     thetaf: list[float] = Field(min_length=1)
-    tf: Any
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
+    tf: TfList
 
     @property
     def tf_list(self) -> list[float]:
@@ -324,18 +344,13 @@ class RunSelector(Section):
     """
 
     planner: Any = None
-    tf: Any = None
+    tf: TfList = None
     scenario: Any = None
 
     @field_validator("planner", "scenario", mode="before")
     @classmethod
     def _n(cls, v, info):
         return _names(v, info.field_name)
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
 
     def matches(self, planner: str, tf: float, scenario: str) -> bool:
         """Whether the run (planner name, t_f, scenario name) is selected."""
@@ -405,7 +420,7 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 class SimulationSpec(DomainSection):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
-    sample_period: Any = 0.002
+    sample_period: SamplePeriod = 0.002
     t_after: NonNeg = 2.0
     rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
     atol: Pos = 1e-10
@@ -418,18 +433,8 @@ class SimulationSpec(DomainSection):
     encoder_counts: Any = None
     """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000] (the rule is
     :class:`~flexopt.simulation.SimulationOptions`': positive integers, a sampled controller)."""
-    u_limit: Any = None
+    u_limit: PosBound = None
     """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
-
-    @field_validator("u_limit", mode="before")
-    @classmethod
-    def _ulim(cls, v):
-        return None if v is None else float_list(v, "u_limit", positive=True, allow_scalar=True)
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return sample_period_value(v)
 
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.
@@ -464,19 +469,14 @@ class LimitsSpec(DomainSection):
     respect limits read the same section.
     """
 
-    torque: Any = None
+    torque: PosBound = None
     """|u_ff,i| <= torque_i (N m): the Eq. (10) feedforward torque (the exported effort)."""
-    velocity: Any = None
+    velocity: PosBound = None
     """|theta_d,i'| <= velocity_i (rad/s)."""
-    acceleration: Any = None
+    acceleration: PosBound = None
     """|theta_d,i''| <= acceleration_i (rad/s^2)."""
-    jerk: Any = None
+    jerk: PosBound = None
     """|theta_d,i'''| <= jerk_i (rad/s^3)."""
-
-    @field_validator("torque", "velocity", "acceleration", "jerk", mode="before")
-    @classmethod
-    def _bounds(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
 
     def build(self):
         """The :class:`~flexopt.control.limits.JointLimits` of this section."""
@@ -505,11 +505,11 @@ class ScenarioSpec(DomainSection):
 
     name: str = "nominal"
     preset: Literal[tuple(PERTURBATION_PRESETS)] = "nominal"
-    m_tip_scale: Any = None
+    m_tip_scale: PosBound = None
     """Factor on the tip masses: one number, or one per link."""
-    EI_scale: Any = None
+    EI_scale: PosBound = None
     """Factor on the flexural rigidities: one number, or one per link."""
-    J_tip_scale: Any = None
+    J_tip_scale: PosBound = None
     """Factor on the tip rotary inertias: one number, or one per link."""
     payload_scale: NonNeg | None = None
     """Factor on the payload (the last link's tip mass and inertia)."""
@@ -517,28 +517,13 @@ class ScenarioSpec(DomainSection):
     """Mass added at the last link's tip (kg)."""
     payload_inertia: NonNeg | None = None
     """Rotary inertia added at the last link's tip (kg m^2)."""
-    dtheta0: Any = None
-    dq0: Any = None
+    dtheta0: Numbers = None
+    dq0: NumberList = None
     dq0_first_mode: float | None = None
     noise: NonNeg | None = None
     plant_damping: float | None = None
     """Modal damping ratio of the plant (its domain: Perturbation's, :data:`~flexopt.simulation.perturbation.DAMPING_RANGE`)."""
     seed: Annotated[int, Field(ge=0)] | None = None
-
-    @field_validator("m_tip_scale", "EI_scale", "J_tip_scale", mode="before")
-    @classmethod
-    def _scales(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
-
-    @field_validator("dtheta0", mode="before")
-    @classmethod
-    def _dth(cls, v):
-        return None if v is None else float_list(v, "dtheta0", allow_scalar=True)
-
-    @field_validator("dq0", mode="before")
-    @classmethod
-    def _dq(cls, v):
-        return None if v is None else float_list(v, "dq0")
 
     @field_validator("name")
     @classmethod
@@ -592,7 +577,7 @@ class AdaptSpec(Section):
     """An ``optimal`` planner whose m, optimizer and cost re-plan; default m = 5 by least squares."""
     controller: str | None = None
     """The controller of the runs (default: the first of the study)."""
-    tf: Any = None
+    tf: TfList = None
     """Motion times (default: motion.tf)."""
     identify: list[Literal[IDENTIFIABLE]] = Field(default_factory=lambda: ["m_tip", "EI"], min_length=1)
     """What is identified (one scale per kind for all links unless per_link)."""
@@ -600,7 +585,3 @@ class AdaptSpec(Section):
     strain_gauge_noise: NonNeg = 1e-4
     """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
 
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")

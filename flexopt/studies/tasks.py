@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from functools import lru_cache
 from typing import Any, Callable, Mapping
 

@@ -20,11 +20,11 @@ from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-from pydantic import Field, SerializeAsAny, WrapValidator, field_validator
+from pydantic import Field, SerializeAsAny, WrapValidator
 
 from ..errors import Issue
 from ..registry import kind_dispatcher, registered_kind
-from ..specs import Named, RunSelector, sample_period_value
+from ..specs import Named, OptionalSamplePeriod, RunSelector
 
 __all__ = ["Gain", "ControllerSpec", "ControllerEntry", "register_controller", "controller_kinds", "controller_class",
            "controller_from_data", "GainForm", "register_gain_form", "gain_to_data", "gain_from_data", "gain_rates",
@@ -55,15 +55,10 @@ class ControllerSpec(Named):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
 
     kind: str
-    sample_period: Any = None
+    sample_period: OptionalSamplePeriod = None
     """Controller period for this controller's runs (default: simulation.sample_period)."""
     runs: list[RunSelector] = Field(default_factory=list, max_length=64)
     """Where the controller is used (default: every planner x t_f x scenario)."""
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return None if v is None else sample_period_value(v)
 
     def build(self, model, source, sample_period: float | None) -> Gain:
         """The Eq. (13) gain of this controller for one desired source (``sample_period``: None = continuous)."""

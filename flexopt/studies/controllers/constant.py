@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-from pydantic import field_validator
 
 from ...control import ConstantGain
 from ..errors import MISSING, Issue
-from ..specs import float_list
+from ..specs import NonNegList
 from .base import ControllerSpec, register_controller, register_gain_form
 
 __all__ = ["ConstantController"]
@@ -20,13 +19,8 @@ class ConstantController(ControllerSpec):
     """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
 
     kind: Literal["constant"]
-    Kp: Any = None
-    Kd: Any = None
-
-    @field_validator("Kp", "Kd", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, nonneg=True)
+    Kp: NonNegList = None
+    Kd: NonNegList = None
 
     def build(self, model, source, sample_period: float | None):
         """The :class:`~flexopt.control.ConstantGain` (the paper's for each gain not given)."""

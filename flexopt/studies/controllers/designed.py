@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-from pydantic import field_validator, model_validator
+from pydantic import model_validator
 
 from ...control import ConstantGain
 from ...diagnostics import OptionError
 from ...planners.robust import design_gains
 from ...simulation.closed_loop import SimulationOptions
-from ..specs import EnsembleKeys, GainDesignKeys, Pos, float_list, option_error
+from ..specs import EnsembleKeys, GainDesignKeys, Pos, PosList, option_error
 from .base import ControllerSpec, register_controller
 
 __all__ = ["DesignedController"]
@@ -26,14 +26,9 @@ class DesignedController(ControllerSpec, EnsembleKeys, GainDesignKeys):
     settled within ``joint_tol``; ``Kp`` is the base the ``kp_scales`` multiply (default: the paper's)."""
 
     kind: Literal["designed"]
-    Kp: Any = None
+    Kp: PosList = None
     window: Pos = 2.0
     """Residual window after t_f (s) of the candidates' runs."""
-
-    @field_validator("Kp", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True)
 
     @model_validator(mode="after")
     def _ensemble_rules(self):

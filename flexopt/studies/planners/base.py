@@ -34,14 +34,14 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Callable, ClassVar
 
 import numpy as np
-from pydantic import SerializeAsAny, WrapValidator, field_validator
+from pydantic import SerializeAsAny, WrapValidator
 
 from ...model.dynamics import ArmModel
 from ...planners.result import PlannerResult
 from ...simulation.baselines import ROLES, desired_source
 from ..errors import Issue, did_you_mean
 from ..registry import kind_dispatcher, registered_kind
-from ..specs import Named, tf_values
+from ..specs import Named, TfList
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
            "planner_kinds", "planner_class", "planner_from_data"]
@@ -81,13 +81,8 @@ class PlannerSpec(Named):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "tf"})
     """Keys that do not change the plan (left out of :meth:`physics`, the task data and the cache key)."""
 
-    tf: Any = None
+    tf: TfList = None
     """Travelling times for this planner (default: motion.tf)."""
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
 
     def plan(self, problem: PlanProblem) -> PlannerResult:
         """Plan the joint motion of ``problem``: a :class:`~flexopt.planners.result.PlannerResult`.

@@ -35,7 +35,7 @@ from ...planners.collocation import NCP_RANGE, NFE_MIN, SCHEMES
 from ...solvers import DEFAULT_SOLVERS, IPOPT_OPTIONS, check_ipopt_option
 from ...planners.result import PlannerResult
 from ..errors import Issue, did_you_mean
-from ..specs import Pos, float_list
+from ..specs import Pos, PosBound
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
 from .limits import LimitsKeys
@@ -70,7 +70,7 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
     """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""
     jerk_weight: Pos | None = None
     """Free trajectory only: jerk regularisation relative to the quintic's J~."""
-    u_bound: Any = None
+    u_bound: PosBound = None
     """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
     cross_check: str | None = None
     """Name of the shooting planner of the same problem this entry cross-checks (crosschecks.csv)."""
@@ -100,11 +100,6 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
             raise PydanticCustomError("option_error", "{message}",
                                       {"message": why, "key": name, "expected": expected})
         return out
-
-    @field_validator("u_bound", mode="before")
-    @classmethod
-    def _ubound(cls, v):
-        return None if v is None else float_list(v, "u_bound", positive=True, allow_scalar=True)
 
     @model_validator(mode="after")
     def _free_only(self):

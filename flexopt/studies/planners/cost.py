@@ -9,7 +9,7 @@ from pydantic import field_validator
 
 from ...planners.cost import elastic_weights, torque_scale
 from ..errors import MISSING, Issue
-from ..specs import NonNeg, Section, float_list
+from ..specs import NonNeg, PosList, Section, float_list
 
 __all__ = ["CostSpec"]
 
@@ -28,17 +28,12 @@ class CostSpec(Section):
     K1: Any = "identity"
     K2: Any = "identity"
     torque_weight: NonNeg = 0.0
-    u_max: Any = None
+    u_max: PosList = None
 
     @field_validator("K1", "K2", mode="before")
     @classmethod
     def _w(cls, v, info):
         return _weight(v, info.field_name)
-
-    @field_validator("u_max", mode="before")
-    @classmethod
-    def _umax(cls, v):
-        return None if v is None else float_list(v, "u_max", positive=True)
 
     def cost_options(self) -> dict:
         """Keywords of the planning problems: ``K1``, ``K2`` (None: identity), ``torque_weight``, ``u_max``."""

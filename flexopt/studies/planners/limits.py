@@ -13,14 +13,13 @@ checked by the export only, not by the planners.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
-from pydantic import field_validator
 
 from ...planners.constraints import PathConstraints
 from ...simulation.metrics import VALIDITY_THRESHOLD
 from ..errors import Issue
-from ..specs import Pos, Section, float_list
+from ..specs import Numbers, Pos, PosBound, Section
 
 __all__ = ["LimitsKeys"]
 
@@ -35,22 +34,12 @@ class LimitsKeys(Section):
     """``true``: plan within the study's ``[limits]`` (torque, velocity) and the keys below."""
     deflection_ratio: Pos | None = VALIDITY_THRESHOLD
     """|w_i(L_i)| <= deflection_ratio L_i along the desired motion (the small-deflection validity limit)."""
-    torque_rate: Any = None
+    torque_rate: PosBound = None
     """|u_i'| <= torque_rate_i (N m/s), one value or one per joint."""
-    theta_min: Any = None
+    theta_min: Numbers = None
     """Lower joint-angle bound(s) (rad)."""
-    theta_max: Any = None
+    theta_max: Numbers = None
     """Upper joint-angle bound(s) (rad)."""
-
-    @field_validator("torque_rate", mode="before")
-    @classmethod
-    def _rate(cls, v):
-        return None if v is None else float_list(v, "torque_rate", positive=True, allow_scalar=True)
-
-    @field_validator("theta_min", "theta_max", mode="before")
-    @classmethod
-    def _theta(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, allow_scalar=True)
 
     @property
     def constrained(self) -> bool:

@@ -11,18 +11,17 @@ the entry's key).
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from ...control.feedback import ConstantGain
-from ...diagnostics import OptionError
 from ...planners.robust import STATISTICS, RobustPlanProblem, RobustPlanResult
 from ...simulation.baselines import desired_source
 from ...simulation.closed_loop import SimulationOptions
 from ..errors import Issue
-from ..specs import EnsembleKeys, GainDesignKeys, NonNeg, Pos, float_list
+from ..specs import EnsembleKeys, GainDesignKeys, NonNeg, NonNegList, Pos, PosList
 from .base import PlannerSpec, PlanProblem, register_planner
 
 __all__ = ["RobustKeys", "RobustPlanner", "ROBUST_PROBLEM_KEYS"]
@@ -39,27 +38,17 @@ class RobustKeys(PlannerSpec, EnsembleKeys):
     statistic: Literal[STATISTICS] = "mean"
     feedforward: Literal["nominal", "mean"] = "nominal"
     """Planning model of the recursion and feedforward: the nominal model or the ensemble's mean plant."""
-    Kp: Any = None
-    Kd: Any = None
+    Kp: NonNegList = None
+    Kd: NonNegList = None
     """The closed loop's joint gains (default: the paper's 13, 10 and 0.2, 0.2)."""
     window: Pos = 1.0
     """Residual window after t_f (s) of the objective."""
     torque_weight: NonNeg = 0.0
-    u_max: Any = None
-    u_limit: Any = None
+    u_max: PosList = None
+    u_limit: PosList = None
     """Soft bound on the feedforward torques (N m per joint)."""
     u_limit_ratio: Pos | None = None
     """Instead of u_limit: the bound as a factor on the method's (the start plan's) peak feedforward torques."""
-
-    @field_validator("Kp", "Kd", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, nonneg=True)
-
-    @field_validator("u_max", "u_limit", mode="before")
-    @classmethod
-    def _torques(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True)
 
     def gain(self) -> ConstantGain:
         """The closed loop's constant gains."""

@@ -21,9 +21,9 @@ partner's) and flies the plan like any method::
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
-from pydantic import Field, field_validator
+from pydantic import field_validator
 
 from ...planners.collocation import SCHEMES
 from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult

@@ -12,12 +12,14 @@ from typing import Literal
 
 import numpy as np
 
+from ..diagnostics import OptionError
+
 BoundaryLoads = Literal["own", "distal"]
 
 
-def _require(cond: bool, msg: str) -> None:
+def _require(cond: bool, msg: str, option: str = "link") -> None:
     if not cond:
-        raise ValueError(msg)
+        raise OptionError(option, msg)  # a ValueError naming the field
 
 
 @dataclass(frozen=True)
@@ -57,10 +59,10 @@ class Link:
     def __post_init__(self) -> None:
         for name in ("length", "rho", "EI"):
             v = getattr(self, name)
-            _require(np.isfinite(v) and v > 0, f"Link.{name} must be a positive number, got {v!r}")
+            _require(np.isfinite(v) and v > 0, f"Link.{name} must be a positive number, got {v!r}", name)
         for name in ("m_tip", "J_tip", "J_hub", "damping_ratio"):
             v = getattr(self, name)
-            _require(np.isfinite(v) and v >= 0, f"Link.{name} must be >= 0, got {v!r}")
+            _require(np.isfinite(v) and v >= 0, f"Link.{name} must be >= 0, got {v!r}", name)
         _require(
             isinstance(self.n_modes, (int, np.integer)) and self.n_modes >= 1,
             f"Link.n_modes must be an integer >= 1, got {self.n_modes!r}",
@@ -70,6 +72,10 @@ class Link:
     def mass(self) -> float:
         """Beam mass rho*L (kg), tip load excluded."""
         return self.rho * self.length
+
+
+LINK_KEYS = ("length", "rho", "EI", "m_tip", "J_tip", "J_hub")
+"""The fields of a :class:`Link` a study gives per link (``[[arm.links]]``; modes and damping are the arm's)."""
 
 
 @dataclass(frozen=True)

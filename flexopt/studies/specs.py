@@ -27,13 +27,16 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import MISSING as MISSING_FIELD
+from dataclasses import fields as dataclass_fields
 from dataclasses import replace
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from ..diagnostics import OptionError
+from ..model.links import LINK_KEYS, Link
 from ..model.links import PRESETS as ARM_PRESETS
 from ..simulation.closed_loop import VELOCITY_ESTIMATES
 from ..simulation.identification import IDENTIFIABLE
@@ -212,15 +215,18 @@ class Named(Section):
 
 
 # ----------------------------------------------------------------------------- [arm]
-class LinkSpec(Section):
-    """One ``[[arm.links]]`` entry (Table 1 columns, SI units)."""
+class _LinkEntry(DomainSection):
+    def build(self):
+        """The :class:`~flexopt.model.links.Link` of this entry (one mode; the arm sets its modes)."""
+        return Link(**self.model_dump())
 
-    length: Pos
-    rho: Pos
-    EI: Pos
-    m_tip: NonNeg = 0.0
-    J_tip: NonNeg = 0.0
-    J_hub: NonNeg = 0.0
+
+LinkSpec = create_model(
+    "LinkSpec", __base__=_LinkEntry, __module__=__name__,
+    **{f.name: (float, ... if f.default is MISSING_FIELD else f.default) for f in dataclass_fields(Link)
+       if f.name in LINK_KEYS})
+LinkSpec.__doc__ = """One ``[[arm.links]]`` entry (Table 1 columns, SI units): the keys and the rules are
+:class:`~flexopt.model.links.Link`'s (:data:`~flexopt.model.links.LINK_KEYS`), declared there once."""
 
 
 class ActuatorSpec(Section):
@@ -300,10 +306,10 @@ class ArmSpec(Section):
 
     def build(self):
         """The :class:`~flexopt.model.links.Arm` of this section."""
-        from ..model.links import Arm, Link, preset
+        from ..model.links import Arm, preset
 
         if self.links is not None:
-            arm = Arm(links=tuple(Link(**l.model_dump()) for l in self.links), name=self.name or "custom")
+            arm = Arm(links=tuple(l.build() for l in self.links), name=self.name or "custom")
         else:
             arm = preset(self.preset)
         arm = arm.with_modes(self.modes_tuple())

@@ -47,6 +47,7 @@ from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..simulation.closed_loop import SimulationOptions, simulate
+from ..simulation.parameters import PARAMETER_KINDS, ensemble_parameters
 from ..simulation.perturbation import Perturbation, perturbed_model
 from ..simulation.prepared import ClosedLoop, TrackingError
 from .cost import initial_elastic_cost, torque_quadrature, torque_scale
@@ -76,7 +77,8 @@ ENSEMBLE_RULES = ("corners", "gauss-hermite")
 STATISTICS = ("mean", "worst")
 """The statistic of the per-plant residuals that the robust plan minimises."""
 
-ENSEMBLE_PARAMETERS = ("m_tip_scale", "EI_scale", "plant_damping")
+# the registry's (simulation.parameters); a later entry: from_ranges reads it
+ENSEMBLE_PARAMETERS = ensemble_parameters()
 """The plant parameters an ensemble may vary (fields of :class:`~flexopt.simulation.Perturbation`)."""
 
 
@@ -117,20 +119,20 @@ class Ensemble:
             raise OptionError("ranges", "an ensemble needs at least one parameter range",
                               f"ranges of some of {', '.join(ENSEMBLE_PARAMETERS)}")
         names, lohi = [], []
+        known = ensemble_parameters()
         for name, r in ranges.items():
-            if name not in ENSEMBLE_PARAMETERS:
-                close = difflib.get_close_matches(str(name), ENSEMBLE_PARAMETERS, n=1)
+            if name not in known:
+                close = difflib.get_close_matches(str(name), known, n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise OptionError(name, f"unknown ensemble parameter {name!r}{hint}",
-                                  "one of " + ", ".join(ENSEMBLE_PARAMETERS))
+                raise OptionError(name, f"unknown ensemble parameter {name!r}{hint}", "one of " + ", ".join(known))
             r = np.asarray(r, float)
             if r.shape != (2,) or not np.all(np.isfinite(r)) or r[0] > r[1]:
                 raise OptionError(name, f"range of {name} must be [low, high] with low <= high, got {r.tolist()!r}",
                                   "[low, high]")
-            lo_ok = r[0] > 0 if name != "plant_damping" else (r[0] >= 0 and r[1] < 1)
-            if not lo_ok:
+            kind = PARAMETER_KINDS[name]
+            if not (kind.contains(r[0]) and kind.contains(r[1])):
                 raise OptionError(name, f"range of {name} is outside the parameter's domain: {r.tolist()!r}",
-                                  "scales > 0, damping in [0, 1)")
+                                  f"a range inside {kind.domain_text()}")
             names.append(name)
             lohi.append(r)
         if rule == "corners":
@@ -157,7 +159,10 @@ class Ensemble:
                 if k in kw and kw[k] <= 0:
                     raise OptionError(k, f"a Gauss-Hermite node of {k} is <= 0 ({kw[k]:g}): narrow the range",
                                       "a range well inside (0, inf)")
-            plants.append(Perturbation(**kw))
+            pert = Perturbation()
+            for k, v in kw.items():  # each parameter as its registry entry sets it
+                pert = PARAMETER_KINDS[k].setter(pert, v, None, None)
+            plants.append(pert)
         return cls(tuple(plants), w, rule)
 
     def mean_plant(self) -> Perturbation:
@@ -414,7 +419,8 @@ class RobustPlanProblem:
             uff = np.asarray(rec.desired(self._tq_t).u_ff, float)
             parts = []
             if self.torque_weight > 0:
-                parts.append((uff / self.u_max[None, :] * np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]).ravel())
+                w = np.sqrt(2 * self.torque_weight * self._tq_w)[:, None]
+                parts.append((uff / self.u_max[None, :] * w).ravel())
             if self.u_limit is not None:
                 over = np.maximum(np.abs(uff) / self.u_limit[None, :] - 1.0, 0.0)
                 parts.append((over * np.sqrt(2 * self.limit_weight * self._tq_w)[:, None]).ravel())
@@ -455,7 +461,8 @@ class RobustPlanProblem:
             return np.full(self.ensemble.size, np.inf), np.full(self.ensemble.size, np.inf)
         w = self._sqrt_jw if self._sqrt_jw > 0 else 1.0
         tip = np.array([np.sqrt(float(a @ a)) for a, _ in per])
-        joint = np.array([np.sqrt(float(b @ b)) / w for _, b in per]) if self._sqrt_jw > 0 else np.full(len(per), np.nan)
+        joint = (np.array([np.sqrt(float(b @ b)) / w for _, b in per]) if self._sqrt_jw > 0
+                 else np.full(len(per), np.nan))
         return tip, joint
 
     def torque_term(self, B) -> float:
@@ -595,7 +602,8 @@ class RobustPlanProblem:
             status=status, message=message, J=float(J14), J_tilde=float(J14), trajectory=rec.trajectory,
             iterations=iters, seconds=time.perf_counter() - start, B=B, recursion=rec, statistic=self.statistic,
             J_robust=self.cost(B), J_robust_start=s0, per_plant_mm=tip_rms,
-            per_plant_start_mm=J0, per_plant_joint_mrad=joint_rms, joint_weight=self.joint_weight, n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
+            per_plant_start_mm=J0, per_plant_joint_mrad=joint_rms, joint_weight=self.joint_weight,
+            n_recursions=self.n_recursions, n_closed_loops=self.n_closed_loops,
             start_seconds=t_start, m=self.family.m, n_fd_jacobians=jac.n_fd, n_secant_updates=jac.n_secant,
             Kp=np.asarray(self.gain.Kp, float), Kd=np.asarray(self.gain.Kd, float),
             gain_status=gain_status, start_status=start_status)

@@ -39,7 +39,7 @@ from ..model.dynamics import ArmModel
 from ..model.links import Arm
 
 __all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model",
-           "per_link"]
+           "DAMPING_RANGE", "per_link"]
 
 _MODELS_LOCK = threading.Lock()
 _MODELS: OrderedDict[Arm, ArmModel] = OrderedDict()
@@ -129,6 +129,10 @@ def _scale(name: str, v):
     if not all(x > 0 for x in vals):
         raise OptionError(name, f"Perturbation.{name} must be > 0 (a number, or one per link), got {v!r}")
     return out
+
+
+DAMPING_RANGE = (0.0, 1.0)
+"""The domain [low, high) of a modal damping ratio (``plant_damping``): the one declaration of the rule."""
 
 
 def per_link(v, n: int) -> tuple[float, ...]:
@@ -223,8 +227,10 @@ class Perturbation:
             raise OptionError("seed", f"Perturbation.seed must be an integer >= 0, got {self.seed!r}")
         if self.plant_damping is not None:
             z = float(self.plant_damping)
-            if not (np.isfinite(z) and 0 <= z < 1):
-                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [0, 1) or None, got {z!r}")
+            lo, hi = DAMPING_RANGE
+            if not (np.isfinite(z) and lo <= z < hi):
+                raise OptionError("plant_damping", f"Perturbation.plant_damping must be in [{lo:g}, {hi:g}) or None, "
+                                  f"got {z!r}")
             object.__setattr__(self, "plant_damping", z)
 
     # ------------------------------------------------------------------ presets

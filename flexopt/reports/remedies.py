@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from ..numerics.values import as_float
 from ..studies.results import StudyResults
 from .base import DisplayTable, ReportFigure, format_value, new_figure, report_figure
 
@@ -34,13 +35,6 @@ REMEDIES_NOTE = (
 _BARS = (("nominal_residual_mm", "nominal plant", "#1f77b4"), ("disturbed_residual_mm", "disturbed plant", "#d62728"),
          ("mc_p90_mm", "Monte Carlo p90", "#7f7f7f"))
 
-
-def _num(v) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-    return x
 
 
 def remedy_labels(df: pd.DataFrame) -> pd.Series:
@@ -63,14 +57,14 @@ def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
                "peak |u| [N m]", "× method", "status (nom./dist.)", "missing"]
     rows = []
     for r in df.to_dict("records"):
-        plants = _num(r.get("mc_plants"))
-        failed = _num(r.get("mc_failed"))
+        plants = as_float(r.get("mc_plants"))
+        failed = as_float(r.get("mc_failed"))
         mc_n = "-" if not math.isfinite(plants) else (
             f"{int(plants)}" + (f" ({int(failed)} failed)" if math.isfinite(failed) and failed > 0 else ""))
         rows.append([str(r["remedy"]), _text(r.get("tf_s")), _text(r.get("controller")),
-                     _text(_num(r.get("nominal_residual_mm"))), _text(_num(r.get("disturbed_residual_mm"))),
-                     _text(_num(r.get("mc_p90_mm"))), mc_n, _text(_num(r.get("peak_u_Nm"))),
-                     _text(_num(r.get("peak_u_ratio"))),
+                     _text(as_float(r.get("nominal_residual_mm"))), _text(as_float(r.get("disturbed_residual_mm"))),
+                     _text(as_float(r.get("mc_p90_mm"))), mc_n, _text(as_float(r.get("peak_u_Nm"))),
+                     _text(as_float(r.get("peak_u_ratio"))),
                      f"{_text(r.get('nominal_status'))}/{_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
     return DisplayTable("remedies", "Remedies: residual tip on the nominal plant, the disturbed plant and the "
                         "Monte Carlo plants", headers, rows, REMEDIES_NOTE)

@@ -39,26 +39,9 @@ interpolation), and ``n_failed`` / ``outcomes`` count it.  Where the
 reference failed, the percentage is undefined (NaN) and the percentage
 statistics leave that plant out (``n_reference_failed`` counts it).
 
-Plant parameters (:data:`PARAMETER_KINDS`; a per-link kind takes ``[k]``,
-1-based: ``"m_tip_scale[2]"`` is the tip mass of link 2 only):
-
-=================  =========================================================
-``EI_scale``       factor on EI (per link: ``EI_scale[k]``)
-``m_tip_scale``    factor on the tip masses (``m_tip_scale[k]``)
-``J_tip_scale``    factor on the tip inertias (``J_tip_scale[k]``)
-``payload_scale``  factor on the payload: the last tip mass AND inertia
-``payload_mass``   kg added at the last tip;  ``payload_inertia``: kg m^2
-``plant_damping``  modal damping ratio of every mode
-``dtheta0``        initial joint errors (rad; Monte Carlo: one draw per joint)
-``dq0``            initial elastic coordinates (one draw per coordinate)
-``dq0_first_mode`` first mode of each link (one draw per link)
-``noise``          half-width of the angle and velocity noise (and
-                   ``noise_theta``, ``noise_dtheta`` separately)
-=================  =========================================================
-
-A value is the plant's own (the Perturbation field), not a factor on the
-base perturbation's.  The first seven are sensitivity parameters; all of them
-can be Monte Carlo parameters.  Every Monte Carlo plant has its own noise seed.
+Plant parameters: the registry of :mod:`flexopt.simulation.parameters` (:data:`PARAMETER_KINDS`; a per-link
+kind takes ``[k]``, 1-based: ``"m_tip_scale[2]"`` is the tip mass of link 2 only), which lists them.  Every Monte
+Carlo plant has its own noise seed.
 """
 
 from __future__ import annotations
@@ -71,6 +54,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import ndtr, ndtri
 
+from ..numerics.values import as_float
 from ..diagnostics import OptionError, join_codes
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
@@ -298,13 +282,6 @@ def plant_row(summary: RunSummary) -> dict:
     return row
 
 
-def _num(v) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-    return x
-
 
 @dataclass(frozen=True, eq=False)
 class PlantRuns:
@@ -321,7 +298,7 @@ class PlantRuns:
                 df[c] = "failed" if c == "status" else float("nan")
         for c in df.columns:
             if c not in ("status", "warning_codes", "valid"):
-                df[c] = [_num(v) for v in df[c]]
+                df[c] = [as_float(v) for v in df[c]]
         return cls(df.reset_index(drop=True))
 
     @classmethod

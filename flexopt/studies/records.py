@@ -31,6 +31,7 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from ..numerics.values import as_float, finite_or_none
 from ..diagnostics import WarningRecord
 
 __all__ = ["to_jsonable", "finite_or_none", "as_float", "Setup", "SpecRef", "PlanTask", "RunTask", "SweepTask",
@@ -59,20 +60,6 @@ def to_jsonable(obj: Any) -> Any:
 
         return to_jsonable(asdict(obj))
     return obj
-
-
-def finite_or_none(v) -> float | None:
-    """``float(v)`` when it is a finite number, else None (a JSON null)."""
-    x = as_float(v)
-    return x if math.isfinite(x) else None
-
-
-def as_float(v) -> float:
-    """``float(v)``, NaN when ``v`` is not a number (None, text)."""
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
 
 
 # ============================================================================= task records (inputs)

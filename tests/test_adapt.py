@@ -297,8 +297,9 @@ def test_designed_controller_runs_in_a_study(tmp_path, model):
 def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for(model):
     """A robust entry with gains = "design" records its gains; a designed controller of the same keys uses
     them (a re-design on the final plan may pick others); other keys design anew."""
-    from flexopt.studies.planners.base import PlanProblem
+    from flexopt.planners.robust import Ensemble, design_gains
     from flexopt.studies.controllers import DesignedController
+    from flexopt.studies.planners.base import PlanProblem
     from flexopt.studies.planners.robust import RobustPlanner
     from flexopt.studies.tasks import plan_record
 
@@ -313,7 +314,15 @@ def test_designed_controller_runs_a_robust_plan_with_the_gains_it_was_shaped_for
     np.testing.assert_array_equal(g.Kd, res.Kd)
     other = DesignedController(kind="designed", window=0.4, **{**keys, "kp_scales": [0.1]})
     g2 = other.build_for_plan(model, res.recursion, 0.002, rec.planned_gain)
-    np.testing.assert_allclose(g2.Kp, 0.1 * ConstantGain.paper().Kp)  # its own design: the only candidate
+    # its own design on the final plan (the one candidate 0.1 Kp, or the base when that is not feasible there),
+    # not the gains the plan was shaped for
+    own = design_gains(model, res.recursion, Ensemble.from_ranges(keys["ranges"]),
+                       SimulationOptions(sample_period=0.002, t_after=0.4),
+                       base=ConstantGain(ConstantGain.paper().Kp, ConstantGain.paper().Kd), kp_scales=(0.1,),
+                       kd_fractions=(0.5,), joint_tol=0.1)
+    np.testing.assert_array_equal(g2.Kp, own.gain.Kp)
+    np.testing.assert_array_equal(g2.Kd, own.gain.Kd)
+    assert not (np.array_equal(g2.Kp, res.Kp) and np.array_equal(g2.Kd, res.Kd))
 
 
 def test_robust_plan_on_gauss_hermite_nodes_weights_the_plants(model):

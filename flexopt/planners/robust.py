@@ -55,13 +55,19 @@ from .result import PlannerResult
 from .shooting import GN_ATOL, GN_RTOL, OptimalPlanProblem
 
 __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "PROX_WEIGHT", "START_RTOL", "START_ATOL",
-           "ROBUST_DIFF_STEP", "Ensemble", "RobustPlanProblem",
+           "ROBUST_DIFF_STEP", "START_TORQUE_WEIGHT", "Ensemble", "RobustPlanProblem",
            "RobustPlanResult", "SecantJacobian", "GAIN_DESIGN_STATUSES", "DESIGN_KP_SCALES",
            "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
            "design_gains"]
 
 START_RTOL, START_ATOL = GN_RTOL, GN_ATOL
 """Recursion tolerances of the start plan's Gauss-Newton (:data:`~flexopt.planners.shooting.GN_RTOL`)."""
+
+START_TORQUE_WEIGHT = 1e-3
+"""Weight of the Sec. 4.2 torque term in the start plan's J~ (u_max: the quintic's peak feedforward torques).
+J alone has a manifold of J = 0 optima (m n > 2 n_e); with the term the optimum is isolated and the torques stay
+near the method's (measured at t_f = 3 s on the Table-1 arm: the closed loop's peak torque 1.24x the method's with
+it, 2.0x from the J = 0 plan closest to the quintic)."""
 
 PROX_WEIGHT = 1e-2
 """Default proximal weight of :meth:`RobustPlanProblem.solve` (mm^2 per unit of |beta - beta_0| / accel_scale)."""
@@ -497,15 +503,22 @@ class RobustPlanProblem:
 
     # -- solve ---------------------------------------------------------------
     def start_plan(self):
-        """The nominal optimal plan the search starts from: Eq. (16) by minimum-norm Gauss-Newton.
+        """The nominal optimal plan the search starts from: Eq. (16) on J~ by minimum-norm Gauss-Newton.
 
-        The J = 0 plan closest to the quintic (:meth:`OptimalPlanProblem.solve`, method
-        "gauss-newton"), its recursions at :data:`START_RTOL` / :data:`START_ATOL`: a plan
-        defined by the problem, not by where a search stopped, so the robust plan starts from
-        the same point on every machine.
+        J~ = J + :data:`START_TORQUE_WEIGHT` x the Sec. 4.2 torque term with u_max the quintic's peak
+        torques (:meth:`OptimalPlanProblem.solve`, method "gauss-newton"), its recursions at
+        :data:`START_RTOL` / :data:`START_ATOL`: an isolated optimum defined by the problem, not by where a
+        search stopped, so the robust plan starts from the same point on every machine.
         """
-        prob = OptimalPlanProblem(self.plan_model, self.family.theta0, self.family.thetaf, self.family.tf,
-                                  self.family.m, rtol=START_RTOL, atol=START_ATOL)
+        f = self.family
+        if START_TORQUE_WEIGHT > 0:  # u_max: the quintic's peak feedforward torques (the term is dimensionless)
+            rec = backward_recursion(self.plan_model, self.shooting.trajectory(np.zeros(self.shape)),
+                                     rtol=START_RTOL, atol=START_ATOL)
+            u_max = np.maximum(np.max(np.abs(np.asarray(rec.desired(self._tq_t).u_ff, float)), axis=0), 1e-9)
+            prob = OptimalPlanProblem(self.plan_model, f.theta0, f.thetaf, f.tf, f.m, rtol=START_RTOL, atol=START_ATOL,
+                                      torque_weight=START_TORQUE_WEIGHT, u_max=u_max)
+        else:
+            prob = OptimalPlanProblem(self.plan_model, f.theta0, f.thetaf, f.tf, f.m, rtol=START_RTOL, atol=START_ATOL)
         plan = prob.solve(method="gauss-newton")
         self.n_recursions += prob.n_recursions
         return plan

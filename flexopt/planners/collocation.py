@@ -74,11 +74,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import KW_ONLY, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyomo.dae as dae
-import pyomo.environ as pyo
-from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, PositiveInt
+
+if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
+    import pyomo.environ as pyo
+    from pyomo.common.config import ConfigDict
 
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
@@ -96,6 +98,8 @@ SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
 
 def collocation_options() -> ConfigDict:
     """Declared options of the collocation planners (type, default, description), checked on assignment."""
+    from pyomo.common.config import ConfigDict, ConfigValue, In, NonNegativeFloat, PositiveInt
+
     c = ConfigDict("collocation")
     c.declare("nfe", ConfigValue(default=20, domain=PositiveInt, description="finite elements on [t0, tf]"))
     c.declare("ncp", ConfigValue(default=3, domain=In(list(range(1, 11))),
@@ -245,11 +249,14 @@ class _PyomoEmitter:
             "/": lambda a, b: a / b, "**": lambda a, b: a ** b}
 
     def __init__(self, block):
+        import pyomo.environ as pyo
+
         if not hasattr(block, "cse"):
             block.cse = pyo.Expression(pyo.Any)
             block._cse_count = 0
         self.block = block
         self.memo: dict[int, object] = {}
+        self._sin, self._cos = pyo.sin, pyo.cos
 
     def __call__(self, x):
         if type(x) is not _Node:
@@ -261,9 +268,9 @@ class _PyomoEmitter:
         if op == "leaf":
             e = args[0]
         elif op == "sin":
-            e = pyo.sin(self(args[0]))
+            e = self._sin(self(args[0]))
         elif op == "cos":
-            e = pyo.cos(self(args[0]))
+            e = self._cos(self(args[0]))
         elif op == "neg":
             e = -self(args[0])
         else:
@@ -306,6 +313,9 @@ def generated_rows(model, block, q, qd, full: bool):
 # ----------------------------------------------------------------------------- shared transcription
 def add_elastic_states(m, ne: int) -> None:
     """States Q, dQ on ``m.s`` with chained first-order derivatives dQds, ddQds."""
+    import pyomo.dae as dae
+    import pyomo.environ as pyo
+
     m.I = pyo.RangeSet(0, ne - 1)
     m.Q = pyo.Var(m.I, m.s, initialize=0.0)
     m.dQ = pyo.Var(m.I, m.s, initialize=0.0)
@@ -315,6 +325,8 @@ def add_elastic_states(m, ne: int) -> None:
 
 def discretize(m, nfe: int, ncp: int, scheme: str) -> None:
     """Apply ``dae.collocation`` and record ``m.colloc``, the points where derivatives are defined."""
+    import pyomo.environ as pyo
+
     pyo.TransformationFactory("dae.collocation").apply_to(m, wrt=m.s, nfe=nfe, ncp=ncp, scheme=scheme)
     pts = sorted(m.s)
     if scheme == "LAGRANGE-RADAU":
@@ -344,6 +356,8 @@ def add_elastic_dynamics(m, model, T: float, theta_at, with_torque: bool) -> Non
     Pyomo expressions.  The equations are the generated ones, through
     :meth:`ArmModel.algebraic_elastic_rows` / :meth:`ArmModel.algebraic_terms`.
     """
+    import pyomo.environ as pyo
+
     n, ne, N = model.n, model.ne, model.N
     K = model.K[n:, n:]
     D = model.D[n:, n:]
@@ -373,6 +387,8 @@ def add_elastic_dynamics(m, model, T: float, theta_at, with_torque: bool) -> Non
 
 def add_terminal_rest(m, Q_rest=None) -> None:
     """Eq. (12): Q_d(tf) = Q_rest (the static equilibrium Q_eq(Theta_f); 0 without gravity), Q_d'(tf) = 0."""
+    import pyomo.environ as pyo
+
     m.rest = pyo.ConstraintList()
     for i in m.I:
         m.rest.add(m.Q[i, m.s_last] == (0.0 if Q_rest is None else float(Q_rest[i])))
@@ -381,6 +397,8 @@ def add_terminal_rest(m, Q_rest=None) -> None:
 
 def add_torque_vars(m, n: int, bound=None) -> None:
     """Joint torques u[k, s] (Eq. 10), optionally bounded |u_k| <= bound_k."""
+    import pyomo.environ as pyo
+
     m.Kj = pyo.RangeSet(0, n - 1)
     bnd = (lambda m, k, s: (-float(bound[k]), float(bound[k]))) if bound is not None else None
     m.u = pyo.Var(m.Kj, m.s, initialize=0.0, bounds=bnd)
@@ -388,12 +406,17 @@ def add_torque_vars(m, n: int, bound=None) -> None:
 
 def add_quadrature_state(m, name: str) -> None:
     """A running-cost state ``name`` with derivative ``d<name>ds`` (declared before discretising)."""
+    import pyomo.dae as dae
+    import pyomo.environ as pyo
+
     m.add_component(name, pyo.Var(m.s, initialize=0.0))
     m.add_component(f"d{name}ds", dae.DerivativeVar(getattr(m, name), wrt=m.s, initialize=0.0))
 
 
 def add_quadrature(m, name: str, integrand) -> None:
     """d<name>/ds = integrand(m, s) at the collocation points and <name>(0) = 0: <name>(1) = int_0^1 integrand ds."""
+    import pyomo.environ as pyo
+
     z = getattr(m, name)
     dz = getattr(m, f"d{name}ds")
     m.add_component(f"{name}_dot", pyo.Constraint(m.colloc, rule=lambda m, s: dz[s] == integrand(m, s)))
@@ -460,6 +483,8 @@ def initialise_quadrature(m, name: str, pts: np.ndarray, g: np.ndarray) -> None:
 
 def grid_values(m, ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(s, Q (len, ne), dQ (len, ne)) at the points of the discretised set."""
+    import pyomo.environ as pyo
+
     pts = np.array(sorted(m.s))
     Q = np.array([[pyo.value(m.Q[i, s]) for i in range(ne)] for s in pts])
     dQ = np.array([[pyo.value(m.dQ[i, s]) for i in range(ne)] for s in pts])
@@ -632,6 +657,9 @@ class CollocationPlanProblem:
     # -- model --------------------------------------------------------------
     def build(self, init=None) -> pyo.ConcreteModel:
         """The discretised Pyomo model (see the module docstring), initialised from ``init``."""
+        import pyomo.dae as dae
+        import pyomo.environ as pyo
+
         B0, rec = self.initial_guess(init)
         opts = self.options
         fam, model = self.family, self.model
@@ -691,6 +719,8 @@ class CollocationPlanProblem:
         return self._result(m, out, tb, ts, attempts)
 
     def _result(self, m, out: SolveOutcome, tb: float, ts: float, attempts: int) -> CollocationResult:
+        import pyomo.environ as pyo
+
         fam, ne = self.family, self.model.ne
         B = np.array([[pyo.value(m.B[k, j]) for j in range(fam.m)] for k in range(fam.n)], dtype=float)
         s, Q, dQ = grid_values(m, ne)

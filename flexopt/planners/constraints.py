@@ -49,7 +49,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pyomo.environ as pyo
 
 from ..simulation.metrics import VALIDITY_THRESHOLD
 
@@ -463,6 +462,8 @@ def add_path_constraints(m, model, constraints: PathConstraints, T, point, collo
     in ``m.path_rows`` ({(kind, i): [(constraint data, d rhs / d limit)]}) for
     :func:`constraint_multipliers`, and an IMPORT ``dual`` suffix is declared.
     """
+    import pyomo.environ as pyo
+
     bnd = constraints.nlp_bounds(model)
     if not bnd:
         return
@@ -531,6 +532,8 @@ def constraint_multipliers(m, objective_scale: float = 1.0) -> dict[tuple[str, i
     much the optimum would improve per unit of relaxation of that limit at
     every point (first order).
     """
+    import pyomo.environ as pyo
+
     rows = getattr(m, "path_rows", None)
     dual = getattr(m, "dual", None)
     if not rows or dual is None or len(dual) == 0:

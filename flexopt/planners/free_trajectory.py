@@ -51,10 +51,12 @@ which :meth:`FreeTrajectoryProblem.gap` reports.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyomo.dae as dae
-import pyomo.environ as pyo
+
+if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
+    import pyomo.environ as pyo
 from scipy.interpolate import BPoly, PPoly
 
 from ..control.recursion import backward_recursion
@@ -151,6 +153,9 @@ def hermite_trajectory(t, theta, dtheta, ddtheta, name: str = "free") -> JointTr
 def add_joint_motion(m, n: int) -> None:
     """Theta, Theta', Theta'' (physical time) on ``m.s`` with chained s-derivatives, and the jerk control
     ``jerk`` = d^3 theta / ds^3 (declare before discretising)."""
+    import pyomo.dae as dae
+    import pyomo.environ as pyo
+
     m.Kq = pyo.RangeSet(0, n - 1)
     m.th = pyo.Var(m.Kq, m.s, initialize=0.0)
     m.dth = pyo.Var(m.Kq, m.s, initialize=0.0)
@@ -171,6 +176,8 @@ def add_joint_kinematics(m, T, normalised: bool = True) -> None:
     27 x larger).  The derivative and jerk values at non-collocation points are fixed (unused by the
     discretisation).
     """
+    import pyomo.environ as pyo
+
     fix_unused_derivatives(m, m.dth_ds, m.ddth_ds, m.dddth_ds)
     colloc = set(m.colloc)
     for idx in m.jerk:
@@ -187,6 +194,8 @@ def add_joint_kinematics(m, T, normalised: bool = True) -> None:
 
 def add_joint_rest(m, theta0, thetaf) -> None:
     """Eq. (6), (8): Theta(0) = Theta_0, Theta(t_f) = Theta_f, Theta' = Theta'' = 0 at both ends."""
+    import pyomo.environ as pyo
+
     m.bc = pyo.ConstraintList()
     for k in range(len(theta0)):
         m.bc.add(m.th[k, m.s_first] == float(theta0[k]))
@@ -211,6 +220,8 @@ def initialise_joint_motion(m, traj, T: float) -> np.ndarray:
     The path is sampled at its own normalised times (``traj.t0 + s traj.duration``)
     and its time derivatives rescaled to the duration T; returns d^3 theta/ds^3 (pts, n).
     """
+    import pyomo.environ as pyo
+
     pts = np.array(sorted(m.s))
     Tp = traj.duration
     t = traj.t0 + Tp * pts
@@ -239,6 +250,8 @@ def element_boundaries(m, pts) -> np.ndarray:
 
 def joint_values(m, n: int):
     """(pts, theta, theta', theta'') at the points of the discretised set."""
+    import pyomo.environ as pyo
+
     pts = np.array(sorted(m.s))
     th = np.array([[pyo.value(m.th[k, s]) for k in range(n)] for s in pts])
     dth = np.array([[pyo.value(m.dth[k, s]) for k in range(n)] for s in pts])
@@ -353,6 +366,9 @@ class FreeTrajectoryProblem:
 
     def build(self, init=None) -> pyo.ConcreteModel:
         """The discretised Pyomo model (module docstring), initialised from ``init`` (default: the quintic)."""
+        import pyomo.dae as dae
+        import pyomo.environ as pyo
+
         traj, rec = self._guess(init)
         o = self.options
         model = self.model
@@ -415,6 +431,8 @@ class FreeTrajectoryProblem:
         return self._result(m, out, tb, ts, attempts, reference)
 
     def _result(self, m, out, tb, ts, attempts, reference) -> FreeTrajectoryResult:
+        import pyomo.environ as pyo
+
         n, ne = self.model.n, self.model.ne
         pts, Q, dQ = grid_values(m, ne)
         _, th, dth, ddth = joint_values(m, n)

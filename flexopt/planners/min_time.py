@@ -88,10 +88,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyomo.dae as dae
-import pyomo.environ as pyo
+
+if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
+    import pyomo.environ as pyo
 
 from ..control.recursion import backward_recursion
 from ..solvers import SolveOutcome, solve
@@ -383,6 +385,9 @@ class MinTimeProblem:
 
     def build(self, init) -> pyo.ConcreteModel:
         """The discretised Pyomo model (module docstring), initialised from a plan ``init`` (tf = its duration)."""
+        import pyomo.dae as dae
+        import pyomo.environ as pyo
+
         traj, rec = self._guess(init)
         o = self.options
         model = self.model
@@ -468,6 +473,8 @@ class MinTimeProblem:
         return self._result(m, out, tb, ts, time.perf_counter() - start, attempts, init)
 
     def _result(self, m, out, tb, ts, seconds, attempts, init) -> MinTimeResult:
+        import pyomo.environ as pyo
+
         n, ne = self.model.n, self.model.ne
         pts, Q, dQ = grid_values(m, ne)
         _, th, dth, ddth = joint_values(m, n)

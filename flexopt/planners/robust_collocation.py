@@ -104,10 +104,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyomo.dae as dae
-import pyomo.environ as pyo
+
+if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
+    import pyomo.environ as pyo
 
 from ..control.recursion import backward_recursion
 from ..diagnostics import OptionError
@@ -280,6 +282,9 @@ class RobustCollocationProblem:
     # -- model ------------------------------------------------------------------
     def build(self, guess: "_Guess") -> pyo.ConcreteModel:
         """The discretised Pyomo model (module docstring), initialised from ``guess``."""
+        import pyomo.dae as dae
+        import pyomo.environ as pyo
+
         o = self.options
         fam, pm = self.family, self.plan_model
         n, ne, N = pm.n, pm.ne, pm.N
@@ -416,6 +421,8 @@ class RobustCollocationProblem:
         return m
 
     def _initialise(self, m, guess: "_Guess") -> None:
+        import pyomo.environ as pyo
+
         fam, pm = self.family, self.plan_model
         N = pm.N
         T, W = self.T, self.window
@@ -445,6 +452,8 @@ class RobustCollocationProblem:
     def build_feasible(self, guess: "_Guess") -> pyo.ConcreteModel:
         """:meth:`build`, then the square system with beta fixed solved by Ipopt (the discretised closed loops
         of the start plan): the optimisation starts on a feasible point (``m.square_outcome``, ``m.square_seconds``)."""
+        import pyomo.environ as pyo
+
         m = self.build(guess)
         t0 = time.perf_counter()
         m.beta.fix()
@@ -488,6 +497,8 @@ class RobustCollocationProblem:
     def solve(self, init=None) -> RobustCollocationResult:
         """From ``init`` (a B or a result with ``B``; default the nominal optimal plan) solve with Ipopt,
         then re-evaluate the returned B by the shooting objective (continuous control)."""
+        import pyomo.environ as pyo
+
         start = time.perf_counter()
         B0 = self.start_plan(init)
         self._set_limit(B0)

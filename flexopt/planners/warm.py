@@ -17,15 +17,14 @@ Two ways to start a collocation solve from an earlier plan:
 
 from __future__ import annotations
 
-import pyomo.environ as pyo
-from pyomo.util.calc_var_value import calculate_variable_from_constraint
-
 __all__ = ["solution_snapshot", "load_snapshot", "consistent_derivatives", "matching_snapshot", "same_model",
            "scaled_snapshot"]
 
 
 def solution_snapshot(m) -> dict:
     """{(variable name, index): value} of every variable of a solved model (None values skipped)."""
+    import pyomo.environ as pyo
+
     snap = {}
     for comp in m.component_objects(pyo.Var, descend_into=True):
         name = comp.local_name
@@ -44,6 +43,8 @@ def scaled_snapshot(snapshot: dict | None, name: str, factor: float) -> dict | N
 
 def load_snapshot(m, snapshot: dict | None) -> int:
     """Set every free variable of ``m`` found in ``snapshot``; returns how many were set."""
+    import pyomo.environ as pyo
+
     if not snapshot:
         return 0
     n = 0
@@ -61,6 +62,8 @@ def load_snapshot(m, snapshot: dict | None) -> int:
 
 def consistent_derivatives(m, *dvars) -> None:
     """Set each free derivative variable from its ``<name>_disc_eq`` (the collocation polynomial's derivative)."""
+    from pyomo.util.calc_var_value import calculate_variable_from_constraint
+
     for dv in dvars:
         disc = m.find_component(f"{dv.local_name}_disc_eq")
         if disc is None:

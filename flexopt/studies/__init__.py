@@ -3,18 +3,20 @@
 >>> from flexopt.studies import load_study, run_study          # doctest: +SKIP
 >>> run = run_study(load_study("studies/quick.toml"), "reports/quick")  # doctest: +SKIP
 >>> run.summary[["planner", "scenario", "residual_peak_m"]]       # doctest: +SKIP
+
+The backends, the errors and the resource limits are imported with the package (light, and importing
+:mod:`.backend_dask` registers "dask"); every other name on first use (:func:`flexopt.lazy_exports`), so
+``flexopt.studies.bounds`` or the schema does not load the runner, the result tables or the exports.
 """
 
+from typing import TYPE_CHECKING
+
+from .. import lazy_exports
 from .backend import (BACKENDS, Backend, BackendUnavailable, ProcessBackend, SerialBackend, make_backend,
                       register_backend)
 from .backend_dask import DaskBackend  # registers "dask" (distributed is imported when it starts)
 from .errors import Issue, StudyError
 from .bounds import LIMITS, Limits
-from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
-from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
-from .runner import NullProgress, Progress, StudyRun, run_study
-from .tasks import execute_task
-from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
 
 __all__ = [
     "Backend", "SerialBackend", "ProcessBackend", "DaskBackend", "make_backend", "register_backend", "BACKENDS",
@@ -24,9 +26,24 @@ __all__ = [
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
     "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
+    "ExportError", "ExportCheckError", "export_run", "EXPORT_FORMATS", "read_export", "register_format",
 ]
 
-from .export import ExportCheckError, ExportError, export_run  # noqa: E402
-from .export_formats import EXPORT_FORMATS, read_export, register_format  # noqa: E402
+__getattr__, __dir__ = lazy_exports(__name__, {
+    ".results": ("OutputDirError", "ResultsError", "ResultStore", "StudyResults", "load_results"),
+    ".planners": ("PlannerSpec", "PlanProblem", "planner_kinds", "register_planner"),
+    ".runner": ("NullProgress", "Progress", "StudyRun", "run_study"),
+    ".tasks": ("execute_task",),
+    ".schema": ("LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid"),
+    ".export": ("ExportCheckError", "ExportError", "export_run"),
+    ".export_formats": ("EXPORT_FORMATS", "read_export", "register_format"),
+})
 
-__all__ += ["ExportError", "ExportCheckError", "export_run", "EXPORT_FORMATS", "read_export", "register_format"]
+if TYPE_CHECKING:
+    from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
+    from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
+    from .runner import NullProgress, Progress, StudyRun, run_study
+    from .tasks import execute_task
+    from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid
+    from .export import ExportCheckError, ExportError, export_run
+    from .export_formats import EXPORT_FORMATS, read_export, register_format

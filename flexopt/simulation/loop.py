@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+    import pandas as pd
 
 from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
                            ZOH_GAIN_BOUND, OptionError, WarningRecord)
@@ -287,6 +289,8 @@ class SimulationResult:
         and, when the controller's signals differ from the plant's, ``theta_meas``,
         ``dtheta_meas`` (index = joint).
         """
+        import pandas as pd
+
         parts = []
         series = [("theta", self.theta), ("theta_d", self.theta_d), ("dtheta", self.dtheta),
                   ("dtheta_d", self.dtheta_d), ("u", self.u), ("tip", self.tip),

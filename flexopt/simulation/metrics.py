@@ -10,9 +10,12 @@ feedforward (Figs. 7-8) and appears, small, on the disturbed plant
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+    import pandas as pd
 
 from ..diagnostics import (DEFLECTION_DESIRED, DEFLECTION_SIMULATED, STOPPED_BEFORE_END, STOPPED_BEFORE_TF,
                            WarningRecord, join_codes, join_text)
@@ -218,6 +221,8 @@ def metrics_table(results) -> pd.DataFrame:
     label columns (e.g. ``{"planner": "method", "plant": "disturbed"}``), a
     tuple (columns ``label0, label1, ...``) or a scalar (column ``run``).
     """
+    import pandas as pd
+
     items = list(results.items()) if isinstance(results, dict) else list(results)
     rows = []
     for labels, res in items:

@@ -38,10 +38,12 @@ import threading
 import time
 import weakref
 from functools import lru_cache
-from typing import Callable, Iterable, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+    import pandas as pd
 
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
@@ -377,6 +379,8 @@ def prepared_loop(desired_source, gain, options: SimulationOptions) -> ClosedLoo
 # ---------------------------------------------------------------------------- many plants
 def summary_table(summaries: Iterable[RunSummary], labels: Iterable[dict] | None = None) -> pd.DataFrame:
     """One row per run (:meth:`RunSummary.as_row`), with optional label columns first (one dict per run)."""
+    import pandas as pd
+
     rows = []
     summaries = list(summaries)
     label_rows = list(labels) if labels is not None else [{}] * len(summaries)

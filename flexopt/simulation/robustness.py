@@ -66,11 +66,13 @@ from __future__ import annotations
 import re
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, ClassVar, Literal, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Literal, Mapping, Sequence
 
 import numpy as np
-import pandas as pd
 from scipy.special import ndtr, ndtri
+
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+    import pandas as pd
 
 from ..diagnostics import OptionError, join_codes
 from ..model.dynamics import ArmModel
@@ -514,6 +516,8 @@ def draw_plants(distributions: Mapping[str, Distribution | float], n: int, seed:
         The plants, and the drawn values (one row per plant: ``plant``, one
         column per drawn value, ``seed`` the plant's noise seed).
     """
+    import pandas as pd
+
     if not (isinstance(n, (int, np.integer)) and n >= 1):
         raise OptionError("n", f"a Monte Carlo needs n >= 1 plants, got {n!r}")
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
@@ -592,6 +596,8 @@ class PlantRuns:
     @classmethod
     def from_rows(cls, rows: Sequence[Mapping]) -> "PlantRuns":
         """From :func:`plant_row` dicts (or their JSON: None for NaN)."""
+        import pandas as pd
+
         df = pd.DataFrame([dict(r) for r in rows])
         for c in ("status", "residual_peak_m", "residual_rms_m"):
             if c not in df.columns:
@@ -712,11 +718,15 @@ class RobustnessResult:
 
     def plant_columns(self) -> pd.DataFrame:
         """The plants' parameter values (one row per plant)."""
+        import pandas as pd
+
         return pd.DataFrame(index=range(self.n_plants))
 
     def to_frame(self) -> pd.DataFrame:
         """One row per plant: the labels, the plant's parameters, the run's row, the reference's residuals and
         the percentages."""
+        import pandas as pd
+
         df = self.plant_columns().reset_index(drop=True)
         for k, v in reversed(list(self.labels.items())):
             df.insert(0, k, v)
@@ -765,6 +775,8 @@ class SensitivityCurve(RobustnessResult):
 
     def plant_columns(self) -> pd.DataFrame:
         """``parameter`` (its name) and ``value``."""
+        import pandas as pd
+
         return pd.DataFrame({"parameter": self.parameter, "value": self.values, "nominal": self.nominal})
 
     def band(self, relative: bool = True, measure: str = "peak") -> Band:
@@ -827,6 +839,8 @@ class SensitivityMap(RobustnessResult):
 
     def plant_columns(self) -> pd.DataFrame:
         """``x_parameter``, ``x``, ``y_parameter``, ``y``, and the nominal point ``x_nominal``, ``y_nominal``."""
+        import pandas as pd
+
         X, Y = np.meshgrid(self.x, self.y, indexing="ij")
         return pd.DataFrame({"x_parameter": self.x_parameter, "x": X.reshape(-1), "y_parameter": self.y_parameter,
                              "y": Y.reshape(-1), "x_nominal": self.nominal[0], "y_nominal": self.nominal[1]})
@@ -843,11 +857,18 @@ class SensitivityMap(RobustnessResult):
                 "fraction_within_abs": None if self.tolerance_m is None else float(np.mean(r <= self.tolerance_m))}
 
 
+def _empty_frame() -> pd.DataFrame:
+    """An empty DataFrame (pandas is imported on first use, not with the module)."""
+    import pandas as pd
+
+    return pd.DataFrame()
+
+
 @dataclass(frozen=True, eq=False)
 class MonteCarloResult(RobustnessResult):
     """The residual over N plants drawn from declared distributions (``draws``: one row per plant)."""
 
-    draws: pd.DataFrame = field(default_factory=pd.DataFrame)
+    draws: pd.DataFrame = field(default_factory=_empty_frame)
 
     kind: ClassVar[str] = "monte_carlo"
 

@@ -29,10 +29,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+    import pandas as pd
 
 from ..control.feedback import ConstantGain, schedule_gain
 from ..control.recursion import backward_recursion
@@ -157,6 +159,8 @@ class SweepResult:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per t_f: ``tf_s, e2, envelope, peak_deflection_ratio, status``."""
+        import pandas as pd
+
         return pd.DataFrame({"tf_s": self.tf, "e2": self.e2, "envelope": self.envelope,
                              "peak_deflection_ratio": self.peak_deflection_ratio, "status": list(self.status)})
 
@@ -249,6 +253,8 @@ def closed_loop_sweep(model, plant, theta0, thetaf, tf_grid, planners=None, gain
     :func:`~flexopt.simulation.metrics.metrics_table` (units in the names) plus
     ``tf_s`` and ``planner``.  See :func:`closed_loop_point` for the arguments.
     """
+    import pandas as pd
+
     m = _as_model(model)
     p = _as_model(plant)
     grid = _tf_grid(tf_grid)

@@ -12,27 +12,48 @@ points are kept, the metadata says what is missing; a re-run resumes).
 
 A run holds a lock on its results directory: a second run on the same
 directory waits for the first (then reuses its points), with a message.
+
+Option names mean one thing in every command: ``--out-dir`` a results directory (run, sweep, robustness,
+compare), ``--output`` a file (export), ``--format`` report formats (run, sweep, robustness, report),
+``--file-format`` a file format (export). The old spellings (``--out`` for both, export's ``--format``/``-f``)
+still work and print a deprecation warning on stderr; the exit code is the same.
+
+The module imports only typer, rich and the standard library at load; each command imports the layers it
+uses when it runs (``flexopt --help``, ``--version`` and ``validate`` never load Pyomo; ``tests/test_cli.py``
+checks it, ``bench/cli_bench.py`` times it).
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import json
 import math
+import re
 import sys
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Callable, Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 from rich.table import Table as _RichTable
 from rich.text import Text
 
-__all__ = ["app", "main"]
+from . import __version__
+
+__all__ = ["app", "main", "RENAMED_OPTIONS"]
 
 EXIT_OK, EXIT_FAILURES, EXIT_BAD_INPUT = 0, 1, 2
+
+#: Renamed options: (commands, old spelling, new spelling). The old spelling still works, with a warning.
+RENAMED_OPTIONS: tuple[tuple[tuple[str, ...], str, str], ...] = (
+    (("run", "sweep", "robustness", "compare"), "--out", "--out-dir"),
+    (("export",), "--out", "--output"),
+    (("export",), "--format", "--file-format"),
+    (("export",), "-f", "--file-format"),
+)
 
 app = typer.Typer(
     name="flexopt",
@@ -44,24 +65,51 @@ app = typer.Typer(
            "  flexopt sweep studies/sweep.toml --tf 1:8:0.25\n\n"
            "  flexopt robustness studies/paper.toml\n\n"
            "  flexopt report reports/paper --format html,pdf\n\n"
-           "  flexopt arm table1 --theta 0,1.57 --modes 2",
+           "  flexopt arm table1 --theta 0,1.57 --modes 2\n\n"
+           "Renamed options (the old spelling still works, with a warning): --out is --out-dir in run, sweep, "
+           "robustness and compare, --output in export; export's --format/-f is --file-format.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
 )
+
+
+def _command(epilog: str) -> Callable:
+    """``@app.command`` with the docstring as help and the epilog, both shown as written: a bracketed section
+    name like "[robustness]" is text, not rich markup."""
+    def register(fn: Callable) -> Callable:
+        text = re.sub(r"(?<!\n)\n(?!\n)", " ", inspect.getdoc(fn) or "")  # a paragraph is one line: rich wraps it
+        return app.command(help=escape(text), epilog=escape(epilog))(fn)
+
+    return register
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        typer.echo(f"flexopt {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _root(version: Annotated[bool, typer.Option("--version", callback=_show_version, is_eager=True,
+                                                help="Print the version and exit.")] = False) -> None:
+    """Rest-to-rest motion of planar flexible manipulators through backward recursion."""
 
 _out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 150)
 _err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors.")]
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Print one line per finished task.")]
-OutDir = Annotated[Optional[Path], typer.Option("--out", "-o", file_okay=False,
-                                                 help="Results directory (default: reports/<study-name>).")]
+OutDir = Annotated[Optional[Path], typer.Option("--out-dir", "-o", file_okay=False,
+                                                 help="Results directory (default: reports/<study-name>); "
+                                                      "was --out.")]
+OldOutDir = Annotated[Optional[Path], typer.Option("--out", file_okay=False, hidden=True,
+                                                    help="Deprecated spelling of --out-dir.")]
 Workers = Annotated[int, typer.Option("--workers", "-j", min=1, max=64,
                                       help="Worker processes for independent tasks (1: serial).")]
 Formats = Annotated[Optional[str], typer.Option("--format", "-f",
-                                                help="Report formats, comma separated: html,pdf "
-                                                     "(default: the study's [report] formats).")]
+                                                help=escape("Report formats, comma separated: html,pdf "
+                                                            "(default: the study's [report] formats)."))]
 NoReport = Annotated[bool, typer.Option("--no-report", help="Write the result files only.")]
 BackendName = Annotated[Optional[str], typer.Option("--backend", "-b",
                                                      help="Execution backend: serial, process, dask (default: serial "
@@ -78,12 +126,14 @@ def _limit_option(name: str):
     from .studies.bounds import LIMITS
 
     spec = LIMITS[name]
-    return Annotated[Optional[str], typer.Option(spec.option, help=spec.help, show_default=False)]
+    return Annotated[Optional[str], typer.Option(spec.option, help=escape(spec.help), show_default=False)]
 
 
 MaxSamples = _limit_option("max_samples")
 MaxMemory = _limit_option("max_memory")
 MaxGeneration = _limit_option("max_generation")
+_TF_HELP = escape("t_f grid START:STOP:STEP (stop included) or a list 2,3,5 (s); overrides [sweep].")
+_RATE_HELP = escape("Controller rate in Hz (default: the study's [export] rate, 1000).")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -92,6 +142,17 @@ def _bad_input(summary: str, details: list[str] | tuple[str, ...] = ()) -> typer
     for line in details:
         _err.print(line, markup=False)
     return typer.Exit(EXIT_BAD_INPUT)
+
+
+def _renamed(old: str, new: str, old_value, new_value):
+    """The value of an option given by its new or its old spelling (the old one with a warning on stderr);
+    both at once is bad input."""
+    if old_value is None:
+        return new_value
+    if new_value is not None:
+        raise _bad_input(f"{old} and {new} both given: {old} is the old spelling of {new}; give {new} only")
+    _err.print(f"warning: {old} is deprecated (renamed {new}); it still works, for now", markup=False)
+    return old_value
 
 
 def _load(path: Path):
@@ -116,7 +177,7 @@ def _formats(text: str | None, default: list[str]) -> list[str]:
 def _out_dir(out: Path | None, name: str) -> Path:
     d = out if out is not None else Path("reports") / name
     if d.exists() and not d.is_dir():
-        raise _bad_input(f"--out {d}: exists and is not a directory")
+        raise _bad_input(f"--out-dir {d}: exists and is not a directory")
     return d
 
 
@@ -134,6 +195,8 @@ class _RichProgress:
     """rich progress bars for the runner's phases (plan, run, sweep)."""
 
     def __init__(self, enabled: bool, verbose: bool):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
         self.verbose = verbose
         self.enabled = enabled
         self.bar = Progress(SpinnerColumn(), TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
@@ -308,15 +371,17 @@ def _interruptible(out_dir: Path | None = None):
 
 
 # ----------------------------------------------------------------------------- commands
-@app.command(epilog="Examples:\n\n  flexopt run studies/paper.toml\n\n"
-                    "  flexopt run studies/quick.toml --out /tmp/quick --format html -j 1\n\n"
+@_command("Examples:\n\n  flexopt run studies/paper.toml\n\n"
+                    "  flexopt run studies/quick.toml --out-dir /tmp/quick --format html -j 1\n\n"
                     "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
         format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
-        max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
+        max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None,
+        out_old: OldOutDir = None) -> None:
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep, the robustness analysis) and write
     the report."""
+    out = _renamed("--out", "--out-dir", out_old, out)
     loaded = _load(study)
     fmts = _formats(format, loaded.study.report.formats)
     limits = _limits(max_samples, max_memory, max_generation)
@@ -335,18 +400,19 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     _finish(result, quiet)
 
 
-@app.command(epilog="Examples:\n\n  flexopt sweep studies/sweep.toml\n\n"
+@_command("Examples:\n\n  flexopt sweep studies/sweep.toml\n\n"
                     "  flexopt sweep studies/paper.toml --tf 1:8:0.25\n\n"
                     "  flexopt sweep studies/paper.toml --tf 2,3,5 --no-report")
 def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
-          tf: Annotated[Optional[str], typer.Option("--tf", help="t_f grid START:STOP:STEP (stop included) "
-                                                                 "or a list 2,3,5 (s); overrides [sweep].")] = None,
+          tf: Annotated[Optional[str], typer.Option("--tf", help=_TF_HELP)] = None,
           out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
           format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
-          max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
+          max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None,
+          out_old: OldOutDir = None) -> None:
     """Sweep the travelling time t_f: |e|^2(t_f) of the quintic (Fig. 3) and the sweep planners' closed loops."""
     from .studies import parse_tf_grid
 
+    out = _renamed("--out", "--out-dir", out_old, out)
     loaded = _load(study)
     grid = None
     if tf is not None:
@@ -371,15 +437,16 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     _finish(result, quiet)
 
 
-@app.command(epilog="Examples:\n\n  flexopt robustness studies/paper.toml\n\n"
+@_command("Examples:\n\n  flexopt robustness studies/paper.toml\n\n"
                     "  flexopt robustness studies/paper.toml -j 2 --no-report\n\n"
                     "Resumable: each chunk of plants of one plan is a point; a re-run computes only the missing ones.")
-def robustness(study: Annotated[Path, typer.Argument(help="Study file (TOML) with a [robustness] section.")],
+def robustness(study: Annotated[Path, typer.Argument(help=escape("Study file (TOML) with a [robustness] section."))],
                out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
                format: Formats = None, no_report: NoReport = False, quiet: Quiet = False,
                verbose: Verbose = False, max_samples: MaxSamples = None, max_memory: MaxMemory = None,
-               max_generation: MaxGeneration = None) -> None:
+               max_generation: MaxGeneration = None, out_old: OldOutDir = None) -> None:
     """Run the study's [robustness] analysis only: sensitivity curves, the 2-D map, the Monte Carlo."""
+    out = _renamed("--out", "--out-dir", out_old, out)
     loaded = _load(study)
     if loaded.study.robustness is None:
         raise _bad_input(f"{study}: no [robustness] section", ["  add [robustness] with [robustness.sensitivity], "
@@ -434,15 +501,16 @@ def _robustness_table(out_dir: Path, name: str) -> Table:
     return t
 
 
-@app.command(epilog="Examples:\n\n  flexopt compare studies/planners.toml\n\n"
+@_command("Examples:\n\n  flexopt compare studies/planners.toml\n\n"
                     "  flexopt compare studies/paper.toml --scenario disturbed")
 def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
             out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
             quiet: Quiet = False, verbose: Verbose = False, max_samples: MaxSamples = None,
-            max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
+            max_memory: MaxMemory = None, max_generation: MaxGeneration = None, out_old: OldOutDir = None) -> None:
     """Run the study's planners (no sweep) and print them side by side: one column per planner."""
+    out = _renamed("--out", "--out-dir", out_old, out)
     loaded = _load(study)
     names = [s.name for s in loaded.study.scenarios]
     if scenario is not None and scenario not in names:
@@ -482,7 +550,7 @@ def _comparison_table(df, name: str) -> Table:
     return t
 
 
-@app.command(epilog="Examples:\n\n  flexopt report reports/paper\n\n  flexopt report reports/quick --format pdf")
+@_command("Examples:\n\n  flexopt report reports/paper\n\n  flexopt report reports/quick --format pdf")
 def report(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/sweep/compare.")],
            format: Formats = None, quiet: Quiet = False) -> None:
     """Render index.html / report.pdf from saved results (never recomputes anything)."""
@@ -504,33 +572,41 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
         _render(results_dir, fmts, quiet, code=EXIT_BAD_INPUT)
 
 
-@app.command(epilog="Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
+@_command("Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
                     "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
-                    "--format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
-                    "--rate 10000 --format json\n\n"
+                    "--file-format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
+                    "--rate 10000 --file-format json --output /tmp/ref.json\n\n"
                     "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
                     "the [limits], continuity; nothing written).")
 def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
            run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
                                             "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
-           rate: Annotated[Optional[float], typer.Option("--rate", help="Controller rate in Hz "
-                                                         "(default: the study's [export] rate, 1000).")] = None,
-           format: Annotated[str, typer.Option("--format", "-f", help="csv, json or ros2 "
-                                               "(trajectory_msgs/JointTrajectory YAML).")] = "csv",
-           out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file (default: "
-                                                       "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>).",
-                                                       dir_okay=False)] = None,
+           rate: Annotated[Optional[float], typer.Option("--rate", help=_RATE_HELP)] = None,
+           file_format: Annotated[Optional[str], typer.Option("--file-format", metavar="FORMAT",
+                                                              help="csv, json or ros2 (trajectory_msgs/"
+                                                                   "JointTrajectory YAML); default csv; was "
+                                                                   "--format/-f.", show_default=False)] = None,
+           output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Output file (default: "
+                                                          "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>); was --out.",
+                                                          dir_okay=False)] = None,
            recompute: Annotated[bool, typer.Option("--recompute", help="Recompute the backward recursion and the "
                                                    "gains from the stored trajectory instead of using the stored "
                                                    "reference.")] = False,
-           quiet: Quiet = False) -> None:
+           quiet: Quiet = False,
+           format_old: Annotated[Optional[str], typer.Option("--format", "-f", hidden=True,
+                                                             help="Deprecated spelling of --file-format.")] = None,
+           out_old: Annotated[Optional[Path], typer.Option("--out", hidden=True, dir_okay=False,
+                                                           help="Deprecated spelling of --output.")] = None) -> None:
     """Write a stored run's reference for a real controller: Theta_d, Theta_d', Theta_d'', u_ff (Eq. 10),
     the desired tip deflections and the gains, sampled at the controller's rate, after the checks."""
     from .studies.export import ExportError, export_run
 
+    file_format = _renamed("--format/-f", "--file-format", format_old, file_format)
+    output = _renamed("--out", "--output", out_old, output)
     try:
         with _interruptible():  # Ctrl-C: exit 130, nothing written (the file is written atomically)
-            res = export_run(results_dir, run, rate=rate, fmt=format.strip().lower(), out=out, recompute=recompute)
+            res = export_run(results_dir, run, rate=rate, fmt=(file_format or "csv").strip().lower(), out=output,
+                             recompute=recompute)
     except ExportError as exc:
         _err.print(f"error: {exc.summary}", markup=False)
         for line in exc.details:
@@ -546,7 +622,7 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
             _err.print(f"note: {note}", markup=False)
 
 
-@app.command(epilog="Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")
+@_command("Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")
 def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TOML).")],
              quiet: Quiet = False, workers: Workers = 2, max_samples: MaxSamples = None,
              max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
@@ -583,7 +659,7 @@ def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TO
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
-@app.command(epilog="Examples:\n\n  flexopt doctor\n\n  flexopt doctor --json")
+@_command("Examples:\n\n  flexopt doctor\n\n  flexopt doctor --json")
 def doctor(as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
     """Report versions, the Ipopt solver (with a real test solve), chromium and pdftoppm."""
     from .solvers import doctor as run_doctor
@@ -608,7 +684,7 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
-@app.command(epilog="Examples:\n\n  flexopt arm table1\n\n  flexopt arm table1 --theta 0,1.5708 --modes 3\n\n"
+@_command("Examples:\n\n  flexopt arm table1\n\n  flexopt arm table1 --theta 0,1.5708 --modes 3\n\n"
                     "  flexopt arm table1 --modes 2,1 --json")
 def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm preset name, e.g. table1.")],
         theta: Annotated[Optional[str], typer.Option("--theta", help="Joint angles (rad) for the locked "

@@ -4,17 +4,14 @@
 >>> run = run_study(load_study("studies/quick.toml"), "reports/quick")  # doctest: +SKIP
 >>> run.summary[["planner", "scenario", "residual_peak_m"]]       # doctest: +SKIP
 
-The backends, the errors and the resource limits are imported with the package (light, and importing
-:mod:`.backend_dask` registers "dask"); every other name on first use (:func:`flexopt.lazy_exports`), so
-``flexopt.studies.bounds`` or the schema does not load the runner, the result tables or the exports.
+The errors and the resource limits are imported with the package; every other name on first use
+(:func:`flexopt.lazy_exports`), so that ``flexopt.studies.bounds`` or the schema loads neither the runner, the
+result tables nor the exports. Any backend name imports :mod:`.backend_dask` first (it registers "dask").
 """
 
 from typing import TYPE_CHECKING
 
 from .. import lazy_exports
-from .backend import (BACKENDS, Backend, BackendUnavailable, ProcessBackend, SerialBackend, make_backend,
-                      register_backend)
-from .backend_dask import DaskBackend  # registers "dask" (distributed is imported when it starts)
 from .errors import Issue, StudyError
 from .bounds import LIMITS, Limits
 
@@ -29,7 +26,11 @@ __all__ = [
     "ExportError", "ExportCheckError", "export_run", "EXPORT_FORMATS", "read_export", "register_format",
 ]
 
-__getattr__, __dir__ = lazy_exports(__name__, {
+_BACKENDS = ("BACKENDS", "Backend", "BackendUnavailable", "ProcessBackend", "SerialBackend", "make_backend",
+             "register_backend")
+_lazy_getattr, __dir__ = lazy_exports(__name__, {
+    ".backend": _BACKENDS,
+    ".backend_dask": ("DaskBackend",),
     ".results": ("OutputDirError", "ResultsError", "ResultStore", "StudyResults", "load_results"),
     ".planners": ("PlannerSpec", "PlanProblem", "planner_kinds", "register_planner"),
     ".runner": ("NullProgress", "Progress", "StudyRun", "run_study"),
@@ -39,7 +40,18 @@ __getattr__, __dir__ = lazy_exports(__name__, {
     ".export_formats": ("EXPORT_FORMATS", "read_export", "register_format"),
 })
 
+
+def __getattr__(name: str):
+    """A public name, imported on first use; a backend name registers "dask" first."""
+    if name in _BACKENDS:
+        from . import backend_dask  # noqa: F401  (registers "dask"; distributed is imported when it starts)
+    return _lazy_getattr(name)
+
+
 if TYPE_CHECKING:
+    from .backend import (BACKENDS, Backend, BackendUnavailable, ProcessBackend, SerialBackend, make_backend,
+                          register_backend)
+    from .backend_dask import DaskBackend
     from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
     from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
     from .runner import NullProgress, Progress, StudyRun, run_study

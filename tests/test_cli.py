@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,7 @@ def test_bad_study_exit_2_message_and_nothing_written(tmp_path, name, text, frag
     study = tmp_path / f"{name}.toml"
     study.write_text(text)
     out = tmp_path / "out"
-    r = invoke("run", study, "--out", out)
+    r = invoke("run", study, "--out-dir", out)
     text_out = _text(r)
     assert r.exit_code == 2, text_out
     assert fragment in text_out
@@ -171,12 +172,12 @@ def test_bad_study_exit_2_message_and_nothing_written(tmp_path, name, text, frag
 
 def test_bad_inputs_of_commands_exit_2(tmp_path):
     out = tmp_path / "out"
-    cases = [("run", tmp_path / "missing.toml", "--out", out),
-             ("sweep", QUICK, "--tf", "1:2", "--out", out),
-             ("sweep", QUICK, "--tf", "2:1:0.5", "--out", out),
-             ("run", QUICK, "--format", "docx", "--out", out),
-             ("run", QUICK, "--backend", "dsak", "--out", out),
-             ("compare", QUICK, "--scenario", "nominl", "--out", out),
+    cases = [("run", tmp_path / "missing.toml", "--out-dir", out),
+             ("sweep", QUICK, "--tf", "1:2", "--out-dir", out),
+             ("sweep", QUICK, "--tf", "2:1:0.5", "--out-dir", out),
+             ("run", QUICK, "--format", "docx", "--out-dir", out),
+             ("run", QUICK, "--backend", "dsak", "--out-dir", out),
+             ("compare", QUICK, "--scenario", "nominl", "--out-dir", out),
              ("report", tmp_path / "nothing-here"),
              ("arm", "tabel1"),
              ("arm", "table1", "--theta", "0,1,2"),
@@ -197,7 +198,7 @@ def test_run_failure_exit_1_results_written(tmp_path):
     study = tmp_path / "damped.toml"
     study.write_text(GOOD.replace("modes = 1", "modes = 1\ndamping = 0.6") + "[simulation]\nt_after = 0.2\n")
     out = tmp_path / "out"
-    r = invoke("run", study, "--out", out, "--no-report", "-j", "1")
+    r = invoke("run", study, "--out-dir", out, "--no-report", "-j", "1")
     assert r.exit_code == 1, _text(r)
     assert "failed" in _text(r)
     summary = pd.read_csv(out / "summary.csv")
@@ -215,7 +216,7 @@ def quick(tmp_path_factory, quick_results):
 
     out = tmp_path_factory.mktemp("quick") / "results"
     shutil.copytree(quick_results, out)
-    r = invoke("run", QUICK, "--out", out, "--quiet")
+    r = invoke("run", QUICK, "--out-dir", out, "--quiet")
     assert r.exit_code == 0, _text(r)
     counts = json.loads((out / "metadata.json").read_text())["counts"]
     assert all(c["computed"] == 0 and c["reused"] > 0 for c in counts.values()), counts
@@ -282,7 +283,7 @@ def test_rerun_recomputes_only_the_missing_sweep_point(quick):
     victim = next(p for p in points if p.name.startswith("tf003.0000-e2"))
     before = json.loads(victim.read_text())
     victim.unlink()
-    r = invoke("run", QUICK, "--out", quick, "--quiet", "--no-report")
+    r = invoke("run", QUICK, "--out-dir", quick, "--quiet", "--no-report")
     assert r.exit_code == 0, _text(r)
     counts = json.loads((quick / "metadata.json").read_text())["counts"]
     assert counts["sweep"]["computed"] == 1 and counts["sweep"]["reused"] == len(points) - 1
@@ -292,7 +293,7 @@ def test_rerun_recomputes_only_the_missing_sweep_point(quick):
 
 
 def test_sweep_override_reuses_grid_points(quick):
-    r = invoke("sweep", QUICK, "--tf", "2,5", "--out", quick, "--no-report", "-q")
+    r = invoke("sweep", QUICK, "--tf", "2,5", "--out-dir", quick, "--no-report", "-q")
     assert r.exit_code == 0, _text(r)
     counts = json.loads((quick / "metadata.json").read_text())["parts"]["sweep"]["counts"]["sweep"]
     assert counts["computed"] == 0 and counts["reused"] == 2 + 3 * 2  # e2 + three planners at two t_f
@@ -302,7 +303,7 @@ def test_sweep_override_reuses_grid_points(quick):
 
 
 def test_compare_prints_planners_side_by_side(quick):
-    r = invoke("compare", QUICK, "--out", quick, "--scenario", "nominal")
+    r = invoke("compare", QUICK, "--out-dir", quick, "--scenario", "nominal")
     assert r.exit_code == 0, _text(r)
     for name in ("method", "optimal", "rigid", "shaped", "residual tip"):
         assert name in r.output
@@ -338,3 +339,207 @@ def test_arm_json_and_text():
     assert r0["locked_frequencies_rad_s"][0] != pytest.approx(w[0], rel=1e-6)  # depends on the configuration
     r = invoke("arm", "table1", "--modes", "2,1")
     assert r.exit_code == 0 and "locked natural frequencies" in r.output and "clamped modes" in r.output
+
+
+# ----------------------------------------------------------------------------- a fast CLI (issue 25, item 6)
+def _fresh_python(code: str) -> str:
+    """Run ``code`` in a fresh interpreter on this tree; its stdout."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+HEAVY = ("pyomo", "numba", "pandas", "scipy", "numpy", "matplotlib")  # (typer itself may load pydantic)
+
+
+def test_importing_the_cli_loads_no_heavy_module():
+    """``import flexopt.cli`` (what --help, --version and completion pay) loads typer and rich only."""
+    out = _fresh_python("import sys, json, flexopt.cli\n"
+                        f"print(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))")
+    assert json.loads(out) == []
+
+
+@pytest.mark.parametrize("args", [["--help"], ["--version"], ["run", "--help"], ["export", "--help"]])
+def test_help_and_version_load_no_heavy_module(args):
+    out = _fresh_python("import sys, json\nfrom flexopt.cli import app\n"
+                        f"try:\n    app({args!r}, prog_name='flexopt')\nexcept SystemExit as e:\n    code = e.code\n"
+                        f"print(json.dumps([code, [m for m in {HEAVY!r} if m in sys.modules]]))")
+    assert json.loads(out.strip().splitlines()[-1]) == [0, []]
+
+
+@pytest.mark.parametrize("study", ["quick.toml", "paper.toml"])
+def test_validate_loads_no_pyomo_and_compiles_no_kernel(study, tmp_path):
+    """validate checks the schema and the estimates only: no Pyomo, no numba kernel compiled, nothing cached."""
+    cache = tmp_path / "cache"
+    code = ("import os, sys, json\n"
+            f"os.environ['FLEXOPT_CACHE'] = {str(cache)!r}\n"
+            "from flexopt.cli import app\n"
+            f"try:\n    app(['validate', 'studies/{study}'])\nexcept SystemExit as e:\n    code = e.code\n"
+            "from numba.core.dispatcher import Dispatcher\n"
+            "kernels = [v for m, mod in list(sys.modules.items()) if m.startswith('flexopt')\n"
+            "           for v in vars(mod).values() if isinstance(v, Dispatcher)]\n"
+            "print(json.dumps([code, 'pyomo' in sys.modules, len(kernels), sum(bool(k.signatures) for k in kernels)]))")
+    code, pyomo, n_kernels, compiled = json.loads(_fresh_python(code).strip().splitlines()[-1])
+    assert code == 0 and not pyomo
+    assert n_kernels > 0 and compiled == 0  # the kernels are defined, none is compiled
+    assert not cache.exists() or not [p for p in cache.rglob("*") if p.is_file()]
+
+
+def test_lazy_package_exports_resolve_every_public_name():
+    """The PEP 562 packages: every name of ``__all__`` resolves (and is listed by dir()); importing one
+    submodule does not import the others; an unknown name is an AttributeError."""
+    import flexopt.planners
+    import flexopt.studies
+
+    for pkg in (flexopt.planners, flexopt.studies):
+        for name in pkg.__all__:
+            assert getattr(pkg, name) is not None, (pkg.__name__, name)
+            assert name in dir(pkg)
+        with pytest.raises(AttributeError):
+            getattr(pkg, "no_such_name")
+    from flexopt.planners import MinTimeProblem, PlannerResult  # noqa: F401
+    from flexopt.studies import BACKENDS, load_study  # noqa: F401
+
+    assert "dask" in BACKENDS  # a backend name registers the Dask backend first
+    out = _fresh_python("import sys, json\nimport flexopt.planners.result, flexopt.studies.schema\n"
+                        "from flexopt.studies import BACKENDS\n"
+                        "print(json.dumps(['pyomo' in sys.modules, 'flexopt.studies.runner' in sys.modules, "
+                        "'dask' in BACKENDS]))")
+    assert json.loads(out) == [False, False, True]
+
+
+def test_version():
+    import flexopt
+
+    r = invoke("--version")
+    assert r.exit_code == 0 and r.output.strip() == f"flexopt {flexopt.__version__}"
+    from importlib.metadata import version
+
+    assert version("flexopt") == flexopt.__version__  # pyproject.toml and the package agree
+
+
+def test_shell_completion():
+    r = runner.invoke(app, ["--show-completion", "bash"], prog_name="flexopt")
+    assert r.exit_code == 0 and "_FLEXOPT_COMPLETE" in r.output and "complete " in r.output
+    env = {"_FLEXOPT_COMPLETE": "complete_bash", "COMP_WORDS": "flexopt val", "COMP_CWORD": "1"}
+    r = runner.invoke(app, [], prog_name="flexopt", env=env)
+    assert r.exit_code == 0 and r.output.split() == ["validate"]
+    env = {"_FLEXOPT_COMPLETE": "complete_bash", "COMP_WORDS": "flexopt run studies/quick.toml --out",
+           "COMP_CWORD": "3"}
+    r = runner.invoke(app, [], prog_name="flexopt", env=env)
+    assert r.output.split() == ["--out-dir"]  # the deprecated spelling is hidden
+
+
+def _wide_help(args, monkeypatch) -> str:
+    import typer.rich_utils
+
+    monkeypatch.setattr(typer.rich_utils, "MAX_WIDTH", 400)  # no folding: a section name stays on one line
+    r = invoke(*args, "--help")
+    assert r.exit_code == 0, _text(r)
+    return r.output
+
+
+def _command_texts(command) -> list[str]:
+    """The help texts of a click command as declared: its help, epilog and every parameter's help."""
+    return [command.help or "", command.epilog or ""] + [getattr(p, "help", None) or "" for p in command.params]
+
+
+SECTION = re.compile(r"\\?\[([a-z_][a-z_.]*)\]")
+
+
+def test_help_shows_every_bracketed_section_name(monkeypatch):
+    """Rich markup swallowed "[robustness]" ("Run the study's  analysis only"): every bracketed name written in
+    a command's help, epilog or options appears in the rendered --help."""
+    import typer.main
+
+    group = typer.main.get_command(app)
+    seen = set()
+    for name, command in [("", group)] + sorted(group.commands.items()):
+        out = _wide_help([name] if name else [], monkeypatch)
+        texts = _command_texts(command) + ([c.help or "" for c in group.commands.values()] if not name else [])
+        for text in texts:
+            for m in SECTION.finditer(text):
+                assert f"[{m.group(1)}]" in out, (name or "flexopt", m.group(0))
+                seen.add(m.group(1))
+    assert {"robustness", "report", "sweep", "export", "limits"} <= seen  # the six places the issue found
+    assert "Run the study's [robustness] analysis only" in _wide_help(["robustness"], monkeypatch)
+    assert "Run the study's [robustness] analysis only" in _wide_help([], monkeypatch)
+
+
+def test_the_bracket_check_finds_swallowed_words(monkeypatch):
+    """The check above can fail: the same text through typer without escaping loses the section name."""
+    import typer
+    import typer.rich_utils
+
+    monkeypatch.setattr(typer.rich_utils, "MAX_WIDTH", 400)
+    toy = typer.Typer()
+
+    @toy.command()
+    def robustness():
+        """Run the study's [robustness] analysis only."""
+
+    @toy.command()
+    def other():
+        """Another command."""
+
+    out = CliRunner().invoke(toy, ["robustness", "--help"]).output
+    assert "[robustness]" not in out and "Run the study's  analysis only" in out
+
+
+def _stderr(result) -> str:
+    try:
+        return result.stderr
+    except (ValueError, AttributeError):
+        return result.output
+
+
+BAD_OPTION = {"run": ["--format", "docx"], "sweep": ["--format", "docx"], "robustness": ["--format", "docx"],
+              "compare": ["--scenario", "nominl"]}
+
+
+@pytest.mark.parametrize("cmd", sorted(BAD_OPTION))
+def test_out_is_the_deprecated_spelling_of_out_dir(cmd, tmp_path):
+    """--out still works, with a warning on stderr and the same exit code; both at once is bad input."""
+    new = invoke(cmd, QUICK, "--out-dir", tmp_path / "new", *BAD_OPTION[cmd])
+    old = invoke(cmd, QUICK, "--out", tmp_path / "old", *BAD_OPTION[cmd])
+    assert new.exit_code == old.exit_code == 2, (_text(new), _text(old))
+    assert "warning: --out is deprecated (renamed --out-dir)" in _stderr(old)
+    assert "deprecated" not in old.stdout and "deprecated" not in _text(new)
+    assert _text(new).splitlines()[-1] == _text(old).splitlines()[-1]  # the same error after the warning
+    both = invoke(cmd, QUICK, "--out", tmp_path / "x", "--out-dir", tmp_path / "y")
+    assert both.exit_code == 2 and "--out-dir only" in _text(both)
+    assert not [p for p in tmp_path.iterdir()]  # nothing written
+
+
+def test_out_still_runs(quick):
+    r = invoke("compare", QUICK, "--out", quick, "--scenario", "nominal")
+    assert r.exit_code == 0, _text(r)
+    assert "residual tip" in r.stdout and "deprecated" in _stderr(r) and "deprecated" not in r.stdout
+
+
+def test_export_new_and_old_option_spellings(results_copy, tmp_path):
+    run = "optimal-tf005.0000-nominal-paper"
+    new = invoke("export", results_copy, "--run", run, "--file-format", "json", "--output", tmp_path / "new.json")
+    assert new.exit_code == 0, _text(new)
+    assert "deprecated" not in _text(new)
+    for i, old_args in enumerate([["--format", "json", "--out"], ["-f", "json", "-o"], ["--file-format", "json",
+                                                                                       "--out"]]):
+        out = tmp_path / f"old{i}.json"
+        old = invoke("export", results_copy, "--run", run, *old_args, out)
+        assert old.exit_code == 0, _text(old)
+        assert ("deprecated" in _stderr(old)) == (old_args[-1] == "--out" or old_args[0] != "--file-format")
+        assert "deprecated" not in old.stdout
+        assert json.loads(out.read_text())["positions"] == json.loads((tmp_path / "new.json").read_text())["positions"]
+    both = invoke("export", results_copy, "--run", run, "--format", "csv", "--file-format", "json",
+                  "--output", tmp_path / "both.json")
+    assert both.exit_code == 2 and "--file-format only" in _text(both) and not (tmp_path / "both.json").exists()
+    bad_new = invoke("export", results_copy, "--run", run, "--file-format", "yaml", "--output", tmp_path / "b1")
+    bad_old = invoke("export", results_copy, "--run", run, "--format", "yaml", "--out", tmp_path / "b2")
+    assert bad_new.exit_code == bad_old.exit_code == 2  # the exit code does not depend on the spelling
+    assert not (tmp_path / "b1").exists() and not (tmp_path / "b2").exists()

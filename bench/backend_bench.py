@@ -205,7 +205,7 @@ def fresh_worker() -> dict:
 def paper_study() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "paper"
-        cmd = [sys.executable, "-m", "flexopt.cli", "run", str(ROOT / "studies" / "paper.toml"), "--out", str(out),
+        cmd = [sys.executable, "-m", "flexopt.cli", "run", str(ROOT / "studies" / "paper.toml"), "--out-dir", str(out),
                "--no-report", "--quiet", "-j", "2"]
         t = time.perf_counter()
         r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)

@@ -43,17 +43,9 @@ from rich.text import Text
 
 from . import __version__
 
-__all__ = ["app", "main", "RENAMED_OPTIONS"]
+__all__ = ["app", "main"]
 
 EXIT_OK, EXIT_FAILURES, EXIT_BAD_INPUT = 0, 1, 2
-
-#: Renamed options: (commands, old spelling, new spelling). The old spelling still works, with a warning.
-RENAMED_OPTIONS: tuple[tuple[tuple[str, ...], str, str], ...] = (
-    (("run", "sweep", "robustness", "compare"), "--out", "--out-dir"),
-    (("export",), "--out", "--output"),
-    (("export",), "--format", "--file-format"),
-    (("export",), "-f", "--file-format"),
-)
 
 app = typer.Typer(
     name="flexopt",

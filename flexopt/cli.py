@@ -87,6 +87,7 @@ def _root(version: Annotated[bool, typer.Option("--version", callback=_show_vers
                                                 help="Print the version and exit.")] = False) -> None:
     """Rest-to-rest motion of planar flexible manipulators through backward recursion."""
 
+
 _out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 150)
 _err = Console(stderr=True, highlight=False, soft_wrap=True)
 
@@ -364,8 +365,8 @@ def _interruptible(out_dir: Path | None = None):
 
 # ----------------------------------------------------------------------------- commands
 @_command("Examples:\n\n  flexopt run studies/paper.toml\n\n"
-                    "  flexopt run studies/quick.toml --out-dir /tmp/quick --format html -j 1\n\n"
-                    "Re-running recomputes only the points whose configuration changed or whose files are missing.")
+          "  flexopt run studies/quick.toml --out-dir /tmp/quick --format html -j 1\n\n"
+          "Re-running recomputes only the points whose configuration changed or whose files are missing.")
 def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
         out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
         format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
@@ -393,8 +394,8 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 
 
 @_command("Examples:\n\n  flexopt sweep studies/sweep.toml\n\n"
-                    "  flexopt sweep studies/paper.toml --tf 1:8:0.25\n\n"
-                    "  flexopt sweep studies/paper.toml --tf 2,3,5 --no-report")
+          "  flexopt sweep studies/paper.toml --tf 1:8:0.25\n\n"
+          "  flexopt sweep studies/paper.toml --tf 2,3,5 --no-report")
 def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
           tf: Annotated[Optional[str], typer.Option("--tf", help=_TF_HELP)] = None,
           out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
@@ -430,8 +431,8 @@ def sweep(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
 
 
 @_command("Examples:\n\n  flexopt robustness studies/paper.toml\n\n"
-                    "  flexopt robustness studies/paper.toml -j 2 --no-report\n\n"
-                    "Resumable: each chunk of plants of one plan is a point; a re-run computes only the missing ones.")
+          "  flexopt robustness studies/paper.toml -j 2 --no-report\n\n"
+          "Resumable: each chunk of plants of one plan is a point; a re-run computes only the missing ones.")
 def robustness(study: Annotated[Path, typer.Argument(help=escape("Study file (TOML) with a [robustness] section."))],
                out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
                format: Formats = None, no_report: NoReport = False, quiet: Quiet = False,
@@ -494,7 +495,7 @@ def _robustness_table(out_dir: Path, name: str) -> Table:
 
 
 @_command("Examples:\n\n  flexopt compare studies/planners.toml\n\n"
-                    "  flexopt compare studies/paper.toml --scenario disturbed")
+          "  flexopt compare studies/paper.toml --scenario disturbed")
 def compare(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
             scenario: Annotated[Optional[str], typer.Option("--scenario", "-s",
                                                             help="Only this scenario.")] = None,
@@ -565,11 +566,11 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
 
 
 @_command("Examples:\n\n  flexopt export reports/paper --run optimal-tf003.0000-nominal-paper --rate 1000\n\n"
-                    "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
-                    "--file-format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
-                    "--rate 10000 --file-format json --output /tmp/ref.json\n\n"
-                    "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
-                    "the [limits], continuity; nothing written).")
+          "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
+          "--file-format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
+          "--rate 10000 --file-format json --output /tmp/ref.json\n\n"
+          "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
+          "the [limits], continuity; nothing written).")
 def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
            run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
                                             "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
@@ -677,7 +678,7 @@ def _floats(text: str, what: str) -> list[float]:
 
 
 @_command("Examples:\n\n  flexopt arm table1\n\n  flexopt arm table1 --theta 0,1.5708 --modes 3\n\n"
-                    "  flexopt arm table1 --modes 2,1 --json")
+          "  flexopt arm table1 --modes 2,1 --json")
 def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm preset name, e.g. table1.")],
         theta: Annotated[Optional[str], typer.Option("--theta", help="Joint angles (rad) for the locked "
                                                                      "frequencies, comma separated.")] = None,

@@ -397,8 +397,16 @@ def test_lazy_package_exports_resolve_every_public_name():
     import flexopt.planners
     import flexopt.studies
 
+    import ast
+
     for pkg in (flexopt.planners, flexopt.studies):
-        for name in pkg.__all__:
+        tree = ast.parse(Path(pkg.__file__).read_text())
+        typing_only = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.If)
+                       and getattr(node.test, "id", "") == "TYPE_CHECKING" for imp in node.body
+                       for a in getattr(imp, "names", [])}
+        eager = {a.asname or a.name for imp in tree.body if isinstance(imp, ast.ImportFrom) for a in imp.names}
+        assert set(pkg.__all__) <= eager | typing_only  # every public name is visible to static tools
+        for name in set(pkg.__all__) | typing_only:  # the names the type checker sees exist at run time
             assert getattr(pkg, name) is not None, (pkg.__name__, name)
             assert name in dir(pkg)
         with pytest.raises(AttributeError):

@@ -1,9 +1,8 @@
 """The package's import structure: no private names across modules, no import circles, layers downward only.
 
 The checks read the code with ``ast`` (``scripts/check_imports.py``); they count imports inside functions
-too. ``STUDIES_KNOWN`` lists the findings inside ``flexopt/studies/`` that were there when the check was
-written; another branch (issue 21, the study layer) removes them, and the lead empties the list after
-merging it. Nothing outside ``flexopt/studies/`` may ever be listed there.
+too. ``STUDIES_KNOWN`` listed the findings inside ``flexopt/studies/`` while the study layer was being
+reworked (issue 21); it is empty now, and nothing outside ``flexopt/studies/`` may ever be listed there.
 """
 
 from __future__ import annotations
@@ -20,23 +19,9 @@ check_imports = importlib.util.module_from_spec(_spec)
 sys.modules["check_imports"] = check_imports
 _spec.loader.exec_module(check_imports)
 
-#: Known findings inside flexopt/studies/ (importing module, what it takes, or a circle's modules), to clear
-#: after the i21studies merge. Empty this list then; a finding outside flexopt/studies/ never belongs here.
-STUDIES_KNOWN: frozenset[str] = frozenset({
-    "flexopt.studies.bounds -> flexopt.studies.robustness._pairs",
-    "flexopt.studies.planners.robust_collocation -> flexopt.studies.planners.collocation._ipopt",
-    "flexopt.studies.robustness -> flexopt.studies.robustness_spec._base",
-    "flexopt.studies.robustness -> flexopt.studies.runner._Job",
-    "flexopt.studies.robustness -> flexopt.studies.runner._controller_data",
-    "flexopt.studies.robustness -> flexopt.studies.runner._execute",
-    "flexopt.studies.robustness -> flexopt.studies.runner._key",
-    "flexopt.studies.robustness -> flexopt.studies.runner._plan_job",
-    "flexopt.studies.robustness -> flexopt.studies.runner._planner_payload",
-    "flexopt.studies.robustness -> flexopt.studies.runner._run_cost",
-    "flexopt.studies.robustness -> flexopt.studies.runner._tf_label",
-    "flexopt.studies.runner -> flexopt.studies.results._TIMESERIES_CSV",
-    "circle flexopt.studies.bounds flexopt.studies.robustness flexopt.studies.runner",
-})
+#: Known findings inside flexopt/studies/ (importing module, what it takes, or a circle's modules): none since
+#: the study-layer merge (issue 21); a finding outside flexopt/studies/ never belongs here.
+STUDIES_KNOWN: frozenset[str] = frozenset()
 
 
 def _private(modules=None) -> set[str]:

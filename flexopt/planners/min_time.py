@@ -34,7 +34,8 @@ the torque rate with ``ds tf``); the quadrature.  Objective
     tf / tf_ref + smoothness_weight * R,   R = int_0^1 sum_k (d^3 theta_k/ds^3)^2 ds / (720 sum_k D_k^2),
 
 with ``tf_ref`` the problem's ``tf_guess`` (a constant of the problem, not of the start: every start
-then minimises the same objective, and :func:`multistart_min_time` can compare their optima).  R is measured in normalised time
+then minimises the same objective, and :func:`multistart_min_time` can compare their optima).  R is measured
+in normalised time
 (R = 1 for the quintic whatever t_f), so a time-scaled copy of a motion has
 the same R.  The smoothness term still trades against time: near t_f,min
 the limits force jerkier motions (R of a few hundred), and a smaller weight
@@ -493,8 +494,9 @@ class MinTimeProblem:
         lo, hi = self.tf_bounds
         o = self.options
         return MinTimeResult(
-            status=out.status, message=out.message, J=rest_to_rest_error(rec), J_tilde=rest_to_rest_error(rec), tf=T, objective=float(pyo.value(m.cost)) * m.scale,
-            regularisation=float(pyo.value(m.r[m.s_last])), smoothness_weight=self.smoothness_weight, trajectory=traj, J_recursion=rest_to_rest_error(rec),
+            status=out.status, message=out.message, J=rest_to_rest_error(rec), J_tilde=rest_to_rest_error(rec), tf=T,
+            objective=float(pyo.value(m.cost)) * m.scale, regularisation=float(pyo.value(m.r[m.s_last])),
+            smoothness_weight=self.smoothness_weight, trajectory=traj, J_recursion=rest_to_rest_error(rec),
             J_tol=self.J_tol, constraints=check, binding=check.binding if check is not None else None,
             tf_at_bound=bool(min(T - lo, hi - T) <= 1e-6 * hi), iterations=out.iterations, build_seconds=tb,
             solve_seconds=ts, seconds=seconds, outcome=out, nfe=o.nfe, ncp=o.ncp, scheme=o.scheme,
@@ -686,7 +688,8 @@ class PolynomialMinTimeResult(PlannerResult):
 
     @property
     def warnings(self):
-        """``not_converged`` when no feasible t_f was found, ``tf_at_bound`` when t_f,min is at the bracket's lower end."""
+        """``not_converged`` when no feasible t_f was found, ``tf_at_bound`` when t_f,min is at the bracket's
+        lower end."""
         from ..diagnostics import TF_AT_BOUND, WarningRecord
 
         w = tuple(super().warnings)

@@ -58,14 +58,14 @@ import numpy as np
 
 from ..model.dynamics import ArmModel
 from ..trajectories.base import JointTrajectory, eval_ppoly
-from .loop import (SIMULATION_STATUSES, SUCCESS, VELOCITY_ESTIMATES, RunSummary, SimulationOptions,
+from .loop import (MAX_SAMPLE_PERIOD, SIMULATION_STATUSES, SUCCESS, VELOCITY_ESTIMATES, RunSummary, SimulationOptions,
                    SimulationResult, SimulationStats, blow_up, check_setup, desired_tip, empty_result,
                    finish_result, goal, integrator_failed, sample_grid, source_ok, velocity_estimate,
                    zoh_velocity_gain_limit)
 from .perturbation import Perturbation
 from .prepared import prepared_loop
 
-__all__ = ["SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
+__all__ = ["MAX_SAMPLE_PERIOD", "SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary", "simulate",
            "velocity_estimate", "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES",
            "SIMULATION_STATUSES"]
 

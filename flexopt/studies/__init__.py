@@ -22,6 +22,7 @@ __all__ = [
     "ResultsError", "OutputDirError", "ResultStore", "StudyResults", "load_results", "LIMITS", "Limits",
     "Progress", "NullProgress", "StudyRun", "execute_task", "run_study",
     "PlannerSpec", "PlanProblem", "planner_kinds", "register_planner",
+    "ControllerSpec", "controller_kinds", "register_controller", "register_gain_form",
     "LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid",
     "ExportError", "ExportCheckError", "export_run", "EXPORT_FORMATS", "read_export", "register_format",
 ]
@@ -33,6 +34,7 @@ _lazy_getattr, __dir__ = lazy_exports(__name__, {
     ".backend_dask": ("DaskBackend",),
     ".results": ("OutputDirError", "ResultsError", "ResultStore", "StudyResults", "load_results"),
     ".planners": ("PlannerSpec", "PlanProblem", "planner_kinds", "register_planner"),
+    ".controllers": ("ControllerSpec", "controller_kinds", "register_controller", "register_gain_form"),
     ".runner": ("NullProgress", "Progress", "StudyRun", "run_study"),
     ".tasks": ("execute_task",),
     ".schema": ("LoadedStudy", "Study", "TfGrid", "check_study", "load_study", "parse_study", "parse_tf_grid"),
@@ -54,6 +56,7 @@ if TYPE_CHECKING:
     from .backend_dask import DaskBackend
     from .results import OutputDirError, ResultsError, ResultStore, StudyResults, load_results
     from .planners import PlannerSpec, PlanProblem, planner_kinds, register_planner
+    from .controllers import ControllerSpec, controller_kinds, register_controller, register_gain_form
     from .runner import NullProgress, Progress, StudyRun, run_study
     from .tasks import execute_task
     from .schema import LoadedStudy, Study, TfGrid, check_study, load_study, parse_study, parse_tf_grid

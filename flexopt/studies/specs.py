@@ -7,9 +7,7 @@ spec                   ``build()`` returns
 :class:`ScenarioSpec`  :class:`~flexopt.simulation.Perturbation`
 :class:`SimulationSpec` :class:`~flexopt.simulation.SimulationOptions` (optionally
                        with a controller's own period)
-controllers            an Eq. (13) gain: :class:`~flexopt.control.ConstantGain`, or
-                       the :func:`~flexopt.control.schedule_gain` k(t) along the
-                       desired source
+controllers            an Eq. (13) gain: see :mod:`flexopt.studies.controllers`
 :class:`LimitsSpec`    :class:`~flexopt.control.limits.JointLimits` (``[limits]``)
 planners               see :mod:`flexopt.studies.planners` (``plan()``)
 =====================  =============================================================
@@ -21,33 +19,37 @@ sampled controller, noise needs a sampled controller, vector sizes, ...) is
 not declared again here: the specs build the domain object and report its
 :class:`~flexopt.diagnostics.OptionError` at the key it names.
 
-This module, the planner registry and the task functions are the code that
-determines results: :func:`flexopt.studies.runner.code_hash` hashes them.
+The task functions import this module: it is part of the code that determines
+results (:func:`flexopt.studies.jobs.code_hash` hashes the tasks' import closure).
 """
 
 from __future__ import annotations
 
 import math
 import re
+from dataclasses import MISSING as MISSING_FIELD
+from dataclasses import fields as dataclass_fields
 from dataclasses import replace
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from ..diagnostics import OptionError
+from ..model.links import LINK_KEYS, Link
 from ..model.links import PRESETS as ARM_PRESETS
 from ..simulation.closed_loop import VELOCITY_ESTIMATES
+from ..simulation.identification import IDENTIFIABLE
 from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
 from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_SCALES, ENSEMBLE_RULES)
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "Named", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "ConstantController",
-    "ScheduledController", "DesignedController", "EnsembleKeys", "GainDesignKeys", "ControllerSpec", "CONTROLLER_KINDS", "SimulationSpec", "ScenarioSpec", "LimitsSpec",
-    "controller_from_data", "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
-    "TF_MIN", "TF_DIGITS",
+    "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
+    "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
+    "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
+    "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
+    "TF_MIN", "TF_DIGITS", "AdaptSpec",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
@@ -122,15 +124,39 @@ def tf_values(v: Any, what: str) -> list[float] | None:
     return vals
 
 
-def _sample_period(v: Any) -> float | str:
-    """A controller period: a positive number of seconds (at most 1 s) or "continuous"."""
+def sample_period_value(v: Any) -> float | str:
+    """A controller period: a positive number of seconds or "continuous" (its longest value is the domain's,
+    :data:`~flexopt.simulation.closed_loop.MAX_SAMPLE_PERIOD`, checked where the spec builds its options)."""
     if v == "continuous":
         return v
     if not _is_number(v) or v <= 0:
         raise ValueError('sample_period must be a positive number of seconds or "continuous"')
-    if v > 1.0:
-        raise ValueError("sample_period must be at most 1 s")
     return float(v)
+
+
+# ----------------------------------------------------------------------------- typed keys (declared once)
+def _numbers(**rule) -> BeforeValidator:
+    """The :func:`float_list` rule of a key (its name in the messages), None passing through."""
+    return BeforeValidator(lambda v, info: None if v is None else float_list(v, info.field_name, **rule))
+
+
+Numbers = Annotated[float | list[float] | None, _numbers(allow_scalar=True)]
+"""A number or a list of numbers (e.g. ``dtheta0``, ``theta_min``)."""
+NumberList = Annotated[list[float] | None, _numbers()]
+"""A non-empty list of numbers (e.g. ``dq0``)."""
+NonNegList = Annotated[list[float] | None, _numbers(nonneg=True)]
+"""A list of numbers >= 0, one per joint (gains)."""
+PosList = Annotated[list[float] | None, _numbers(positive=True)]
+"""A list of numbers > 0, one per joint (``u_max``, a designed ``Kp``)."""
+PosBound = Annotated[float | list[float] | None, _numbers(positive=True, allow_scalar=True)]
+"""A number > 0 for every joint or link, or one per joint or link (limits, scales)."""
+TfList = Annotated[list[float] | None, BeforeValidator(lambda v, info: tf_values(v, info.field_name))]
+"""One t_f or a list of them (s; :func:`tf_values`)."""
+SamplePeriod = Annotated[float | Literal["continuous"], BeforeValidator(lambda v: sample_period_value(v))]
+"""A controller period (s) or "continuous" (:func:`sample_period_value`)."""
+OptionalSamplePeriod = Annotated[float | Literal["continuous"] | None,
+                                 BeforeValidator(lambda v: None if v is None else sample_period_value(v))]
+"""A controller's own period, or None (the simulation's)."""
 
 
 def _names(v: Any, what: str) -> list[str] | None:
@@ -152,6 +178,26 @@ def option_error(exc: OptionError, keys: dict[str, str] | None = None) -> Pydant
                                {"message": str(exc), "key": key, "expected": exc.expected or ""})
 
 
+class DomainSection(Section):
+    """A section whose rules are its domain object's: validated by building it, the domain's
+    :class:`~flexopt.diagnostics.OptionError` reported at the key it names (``option_keys`` maps a domain
+    option to the section's key where they differ)."""
+
+    option_keys: ClassVar[dict[str, str]] = {}
+
+    def build(self):
+        """The domain object (each section defines it)."""
+        raise NotImplementedError
+
+    @model_validator(mode="after")
+    def _domain_rules(self):
+        try:
+            self.build()
+        except OptionError as exc:
+            raise option_error(exc, self.option_keys) from None
+        return self
+
+
 class Named(Section):
     """A planner or controller entry: optional ``name``, labelled by its ``kind`` otherwise."""
 
@@ -169,15 +215,18 @@ class Named(Section):
 
 
 # ----------------------------------------------------------------------------- [arm]
-class LinkSpec(Section):
-    """One ``[[arm.links]]`` entry (Table 1 columns, SI units)."""
+class _LinkEntry(DomainSection):
+    def build(self):
+        """The :class:`~flexopt.model.links.Link` of this entry (one mode; the arm sets its modes)."""
+        return Link(**self.model_dump())
 
-    length: Pos
-    rho: Pos
-    EI: Pos
-    m_tip: NonNeg = 0.0
-    J_tip: NonNeg = 0.0
-    J_hub: NonNeg = 0.0
+
+LinkSpec = create_model(
+    "LinkSpec", __base__=_LinkEntry, __module__=__name__,
+    **{f.name: (float, ... if f.default is MISSING_FIELD else f.default) for f in dataclass_fields(Link)
+       if f.name in LINK_KEYS})
+LinkSpec.__doc__ = """One ``[[arm.links]]`` entry (Table 1 columns, SI units): the keys and the rules are
+:class:`~flexopt.model.links.Link`'s (:data:`~flexopt.model.links.LINK_KEYS`), declared there once."""
 
 
 class ActuatorSpec(Section):
@@ -257,10 +306,10 @@ class ArmSpec(Section):
 
     def build(self):
         """The :class:`~flexopt.model.links.Arm` of this section."""
-        from ..model.links import Arm, Link, preset
+        from ..model.links import Arm, preset
 
         if self.links is not None:
-            arm = Arm(links=tuple(Link(**l.model_dump()) for l in self.links), name=self.name or "custom")
+            arm = Arm(links=tuple(l.build() for l in self.links), name=self.name or "custom")
         else:
             arm = preset(self.preset)
         arm = arm.with_modes(self.modes_tuple())
@@ -285,12 +334,7 @@ class MotionSpec(Section):
 
     theta0: list[float] = Field(min_length=1)
     thetaf: list[float] = Field(min_length=1)
-    tf: Any
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
+    tf: TfList
 
     @property
     def tf_list(self) -> list[float]:
@@ -306,18 +350,13 @@ class RunSelector(Section):
     """
 
     planner: Any = None
-    tf: Any = None
+    tf: TfList = None
     scenario: Any = None
 
     @field_validator("planner", "scenario", mode="before")
     @classmethod
     def _n(cls, v, info):
         return _names(v, info.field_name)
-
-    @field_validator("tf", mode="before")
-    @classmethod
-    def _tf(cls, v):
-        return tf_values(v, "tf")
 
     def matches(self, planner: str, tf: float, scenario: str) -> bool:
         """Whether the run (planner name, t_f, scenario name) is selected."""
@@ -383,159 +422,11 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
                            "Kp": [float(x) for x in base_Kp], "window": float(window)}, sort_keys=True)
 
 
-class _ControllerBase(Named):
-    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
-
-    sample_period: Any = None
-    """Controller period for this controller's runs (default: simulation.sample_period)."""
-    runs: list[RunSelector] = Field(default_factory=list, max_length=64)
-    """Where the controller is used (default: every planner x t_f x scenario)."""
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return None if v is None else _sample_period(v)
-
-    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
-        """The gain for one plan: :meth:`build` (``planned_gain``, the gains a plan was shaped for, is used by
-        the ``designed`` kind only)."""
-        return self.build(model, source, sample_period)
-
-    def applies(self, planner: str, tf: float, scenario: str) -> bool:
-        """Whether this controller runs the closed loop of (planner, t_f, scenario)."""
-        return not self.runs or any(r.matches(planner, tf, scenario) for r in self.runs)
-
-    def physics(self) -> dict:
-        """The options that determine the gains (not the name, the selection or the period)."""
-        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
-
-
-class ConstantController(_ControllerBase):
-    """Eq. (13) with constant diagonal gains (default: the paper's experiment, 13/0.2 and 10/0.2)."""
-
-    kind: Literal["constant"]
-    Kp: Any = None
-    Kd: Any = None
-
-    @field_validator("Kp", "Kd", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, nonneg=True)
-
-    def build(self, model, source, sample_period: float | None):
-        """The :class:`~flexopt.control.ConstantGain` (the paper's for each gain not given)."""
-        from ..control import ConstantGain
-
-        paper = ConstantGain.paper()
-        if self.Kp is None and self.Kd is None:
-            return paper
-        return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
-                            np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
-
-
-class ScheduledController(_ControllerBase):
-    """Eq. (13) with K = k(t)[I, ratio I], k(t) from frozen-time stability (Figs. 4, 25).
-
-    In the Table-1 model it needs a short period (sample_period <= ~0.15 ms; 2 J_hub,2 / K_theta'2).
-    """
-
-    kind: Literal["scheduled"]
-    ratio: Pos = 0.5
-    margin: Pos | None = None
-
-    def build(self, model, source, sample_period: float | None):
-        """:func:`~flexopt.control.schedule_gain` along the desired source, for the controller's zero-order hold."""
-        from ..control import schedule_gain
-
-        kw: dict[str, Any] = {"ratio": float(self.ratio), "sample_period": sample_period}
-        if self.margin is not None:
-            kw["margin"] = float(self.margin)
-        return schedule_gain(model, source, **kw)
-
-
-_DESIGNED: dict = {}  # DesignedController.build's memo: (entry, period, arm, plan samples) -> gain
-
-
-class DesignedController(_ControllerBase, EnsembleKeys, GainDesignKeys):
-    """Eq. (13) with constant gains chosen for each plan by :func:`~flexopt.planners.robust.design_gains`:
-    the least mean residual over the declared ensemble, Kd inside the sampled-loop bound, the joints
-    settled within ``joint_tol``; ``Kp`` is the base the ``kp_scales`` multiply (default: the paper's)."""
-
-    kind: Literal["designed"]
-    Kp: Any = None
-    window: Pos = 2.0
-    """Residual window after t_f (s) of the candidates' runs."""
-
-    @field_validator("Kp", mode="before")
-    @classmethod
-    def _gains(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True)
-
-    @model_validator(mode="after")
-    def _ensemble_rules(self):
-        try:
-            self.ensemble()
-        except OptionError as exc:
-            raise option_error(exc, {exc.option: f"ranges.{exc.option}"} if exc.option in self.ranges
-                               else None) from None
-        return self
-
-    def base_Kp(self) -> np.ndarray:
-        """The Kp the candidates scale (``Kp``, default the paper's)."""
-        from ..control import ConstantGain
-
-        return np.asarray(ConstantGain.paper().Kp if self.Kp is None else self.Kp, float)
-
-    def build_for_plan(self, model, source, sample_period: float | None, planned_gain: dict | None = None):
-        """The gains the plan was shaped for when it records a design of this controller's signature
-        (a robust entry with ``gains = "design"`` and the same keys), else :meth:`build`."""
-        if planned_gain and planned_gain.get("design") == self.design_signature(self.base_Kp(), self.window):
-            from ..control import ConstantGain
-
-            return ConstantGain(np.asarray(planned_gain["Kp"], float), np.asarray(planned_gain["Kd"], float))
-        return self.build(model, source, sample_period)
-
-    def build(self, model, source, sample_period: float | None):
-        """The designed :class:`~flexopt.control.ConstantGain` for this plan (needs a sampled controller)."""
-        from ..control import ConstantGain
-        from ..planners.robust import design_gains
-        from ..simulation.closed_loop import SimulationOptions
-
-        if sample_period is None:
-            raise OptionError("sample_period", "a designed controller bounds Kd by the sampled loop: "
-                              "set simulation.sample_period or the controller's sample_period")
-        t = np.linspace(float(source.t0), float(source.tf), 65)
-        d = source.desired(t)
-        key = (self.model_dump_json(exclude={"name", "runs"}), float(sample_period), repr(model.arm),
-               np.asarray(d.theta, float).tobytes(), np.asarray(d.u_ff, float).tobytes())
-        hit = _DESIGNED.get(key)
-        if hit is not None:  # the same plan in another task of this process (robustness chunks, scenarios)
-            return hit
-        base = ConstantGain(self.base_Kp(), ConstantGain.paper().Kd)
-        opts = SimulationOptions(sample_period=sample_period, t_after=self.window)
-        gain = design_gains(model, source, self.ensemble(), opts, base=base, **self.design_kwargs()).gain
-        if len(_DESIGNED) > 64:
-            _DESIGNED.clear()
-        _DESIGNED[key] = gain
-        return gain
-
-
-ControllerSpec = Annotated[Union[ConstantController, ScheduledController, DesignedController],
-                           Field(discriminator="kind")]
-CONTROLLER_KINDS = ("constant", "scheduled", "designed")
-_CONTROLLER = TypeAdapter(ControllerSpec)
-
-
-def controller_from_data(data: dict):
-    """A controller spec from its plain data (``physics()`` or a full dump)."""
-    return _CONTROLLER.validate_python(data)
-
-
 # ----------------------------------------------------------------------------- [simulation]
-class SimulationSpec(Section):
+class SimulationSpec(DomainSection):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
-    sample_period: Any = 0.002
+    sample_period: SamplePeriod = 0.002
     t_after: NonNeg = 2.0
     rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
     atol: Pos = 1e-10
@@ -546,37 +437,10 @@ class SimulationSpec(Section):
     """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
     velocity_filter_hz: Pos | None = None
     encoder_counts: Any = None
-    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000]."""
-    u_limit: Any = None
+    """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000] (the rule is
+    :class:`~flexopt.simulation.SimulationOptions`': positive integers, a sampled controller)."""
+    u_limit: PosBound = None
     """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
-
-    @field_validator("encoder_counts", mode="before")
-    @classmethod
-    def _counts(cls, v):
-        if v is None:
-            return v
-        vals = v if isinstance(v, list) else [v]
-        if not vals or any(isinstance(x, bool) or not isinstance(x, int) or x < 4 for x in vals):
-            raise ValueError("encoder_counts must be an integer >= 4 or a list of them, one per joint")
-        return v
-
-    @field_validator("u_limit", mode="before")
-    @classmethod
-    def _ulim(cls, v):
-        return None if v is None else float_list(v, "u_limit", positive=True, allow_scalar=True)
-
-    @field_validator("sample_period", mode="before")
-    @classmethod
-    def _period(cls, v):
-        return _sample_period(v)
-
-    @model_validator(mode="after")
-    def _domain_rules(self):
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc) from None
-        return self
 
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.
@@ -603,7 +467,7 @@ class SimulationSpec(Section):
 
 
 # ----------------------------------------------------------------------------- [limits]
-class LimitsSpec(Section):
+class LimitsSpec(DomainSection):
     """``[limits]``: symmetric per-joint bounds of the plan (one number: every joint; a list: one per joint).
 
     The rule is :class:`~flexopt.control.limits.JointLimits`' (declared there,
@@ -611,27 +475,14 @@ class LimitsSpec(Section):
     respect limits read the same section.
     """
 
-    torque: Any = None
+    torque: PosBound = None
     """|u_ff,i| <= torque_i (N m): the Eq. (10) feedforward torque (the exported effort)."""
-    velocity: Any = None
+    velocity: PosBound = None
     """|theta_d,i'| <= velocity_i (rad/s)."""
-    acceleration: Any = None
+    acceleration: PosBound = None
     """|theta_d,i''| <= acceleration_i (rad/s^2)."""
-    jerk: Any = None
+    jerk: PosBound = None
     """|theta_d,i'''| <= jerk_i (rad/s^3)."""
-
-    @field_validator("torque", "velocity", "acceleration", "jerk", mode="before")
-    @classmethod
-    def _bounds(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
-
-    @model_validator(mode="after")
-    def _domain_rules(self):
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc) from None
-        return self
 
     def build(self):
         """The :class:`~flexopt.control.limits.JointLimits` of this section."""
@@ -645,7 +496,7 @@ class LimitsSpec(Section):
 
 
 # ----------------------------------------------------------------------------- [[scenarios]]
-class ScenarioSpec(Section):
+class ScenarioSpec(DomainSection):
     """A perturbation scenario (Sec. 4.2); ``preset = "paper"`` is the paper's disturbed plant.
 
     Explicit keys override the preset's values.  The keys are those of
@@ -656,15 +507,15 @@ class ScenarioSpec(Section):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name"})
     special: ClassVar[frozenset[str]] = frozenset({"name", "preset", "seed", "noise", "dq0_first_mode"})
     """Keys handled by :meth:`build` itself; every other key is a :class:`~flexopt.simulation.Perturbation` field."""
-    _KEYS: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
+    option_keys: ClassVar[dict[str, str]] = {"noise_theta": "noise", "noise_dtheta": "noise"}
 
     name: str = "nominal"
     preset: Literal[tuple(PERTURBATION_PRESETS)] = "nominal"
-    m_tip_scale: Any = None
+    m_tip_scale: PosBound = None
     """Factor on the tip masses: one number, or one per link."""
-    EI_scale: Any = None
+    EI_scale: PosBound = None
     """Factor on the flexural rigidities: one number, or one per link."""
-    J_tip_scale: Any = None
+    J_tip_scale: PosBound = None
     """Factor on the tip rotary inertias: one number, or one per link."""
     payload_scale: NonNeg | None = None
     """Factor on the payload (the last link's tip mass and inertia)."""
@@ -672,27 +523,13 @@ class ScenarioSpec(Section):
     """Mass added at the last link's tip (kg)."""
     payload_inertia: NonNeg | None = None
     """Rotary inertia added at the last link's tip (kg m^2)."""
-    dtheta0: Any = None
-    dq0: Any = None
+    dtheta0: Numbers = None
+    dq0: NumberList = None
     dq0_first_mode: float | None = None
     noise: NonNeg | None = None
-    plant_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    plant_damping: float | None = None
+    """Modal damping ratio of the plant (its domain: Perturbation's, :data:`~flexopt.simulation.perturbation.DAMPING_RANGE`)."""
     seed: Annotated[int, Field(ge=0)] | None = None
-
-    @field_validator("m_tip_scale", "EI_scale", "J_tip_scale", mode="before")
-    @classmethod
-    def _scales(cls, v, info):
-        return None if v is None else float_list(v, info.field_name, positive=True, allow_scalar=True)
-
-    @field_validator("dtheta0", mode="before")
-    @classmethod
-    def _dth(cls, v):
-        return None if v is None else float_list(v, "dtheta0", allow_scalar=True)
-
-    @field_validator("dq0", mode="before")
-    @classmethod
-    def _dq(cls, v):
-        return None if v is None else float_list(v, "dq0")
 
     @field_validator("name")
     @classmethod
@@ -700,14 +537,10 @@ class ScenarioSpec(Section):
         return check_name(v)
 
     @model_validator(mode="after")
-    def _domain_rules(self):
+    def _one_dq0(self):
         if self.dq0 is not None and self.dq0_first_mode is not None:
             raise PydanticCustomError("option_error", "{message}", {
                 "message": "give dq0 or dq0_first_mode, not both", "key": "dq0_first_mode", "expected": ""})
-        try:
-            self.build()
-        except OptionError as exc:
-            raise option_error(exc, self._KEYS) from None
         return self
 
     def physics(self) -> dict:
@@ -731,3 +564,30 @@ class ScenarioSpec(Section):
     def check_sizes(self, n: int, ne: int) -> None:
         """Raise OptionError when a vector does not fit n joints and ne elastic coordinates (the domain rule)."""
         self.build().check_sizes(n, ne)
+
+
+# ----------------------------------------------------------------------------- [adapt]
+class AdaptSpec(Section):
+    """``[adapt]``: run-to-run identification and re-planning (flexopt.planners.adaptive).
+
+    Iteration 0 runs the nominal optimal plan on the true plant (``scenario``), each
+    further iteration identifies the plant's scales from the last run's sensors and
+    re-plans (recursion and Eq. 16) on the identified model.
+    """
+
+    iterations: Annotated[int, Field(ge=1, le=10)] = 2
+    """Re-plans after the nominal run (runs = iterations + 1)."""
+    scenario: str | None = None
+    """The true plant (a scenario name); default: the first scenario that changes the parameters."""
+    planner: str | None = None
+    """An ``optimal`` planner whose m, optimizer and cost re-plan; default m = 5 by least squares."""
+    controller: str | None = None
+    """The controller of the runs (default: the first of the study)."""
+    tf: TfList = None
+    """Motion times (default: motion.tf)."""
+    identify: list[Literal[IDENTIFIABLE]] = Field(default_factory=lambda: ["m_tip", "EI"], min_length=1)
+    """What is identified (one scale per kind for all links unless per_link)."""
+    per_link: bool = False
+    strain_gauge_noise: NonNeg = 1e-4
+    """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
+

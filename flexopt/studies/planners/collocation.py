@@ -31,16 +31,47 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
-from ...planners.collocation import SCHEMES
+from ...planners.collocation import NCP_RANGE, NFE_MIN, SCHEMES
 from ...solvers import DEFAULT_SOLVERS, IPOPT_OPTIONS, check_ipopt_option
 from ...planners.result import PlannerResult
 from ..errors import Issue, did_you_mean
-from ..specs import Pos, float_list
+from ..specs import Pos, PosBound
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
 from .limits import LimitsKeys
 
-__all__ = ["CollocationPlanner"]
+__all__ = ["CollocationPlanner", "Nfe", "Ncp", "MAX_NFE", "ipopt_solver_options"]
+
+MAX_NFE = 400
+"""The most finite elements a study entry asks for (a bound of the study's size; the domain's rule is ``NFE_MIN``)."""
+Nfe = Annotated[int, Field(ge=NFE_MIN, le=MAX_NFE)]
+"""Finite elements of a transcription (:data:`flexopt.planners.collocation.NFE_MIN` up to :data:`MAX_NFE`)."""
+Ncp = Annotated[int, Field(ge=NCP_RANGE[0], le=NCP_RANGE[1])]
+"""Collocation points per element (:data:`flexopt.planners.collocation.NCP_RANGE`)."""
+
+
+def ipopt_solver_options(v):
+    """[planners.solver_options]: each Ipopt option checked against IPOPT_OPTIONS (the one check every
+    Pyomo planner entry uses); errors at the option's key with the expected values."""
+    if v is None:
+        return v
+    if not isinstance(v, dict):
+        raise ValueError("solver_options must be a table of Ipopt options")
+    out = {}
+    for name, value in v.items():
+        why = check_ipopt_option(name, value)
+        if why is None:
+            out[name] = float(value) if IPOPT_OPTIONS[name].kind is float else value
+            continue
+        opt = IPOPT_OPTIONS.get(name)
+        hint = (did_you_mean(name, IPOPT_OPTIONS) if opt is None else
+                did_you_mean(value, opt.choices) if opt.choices and isinstance(value, str) else None)
+        why += f"; did you mean {hint!r}?" if hint else ""
+        expected = "one of: " + ", ".join(IPOPT_OPTIONS) if opt is None else opt.expected
+        raise PydanticCustomError("option_error", "{message}",
+                                  {"message": why, "key": name, "expected": expected})
+    return out
+
 
 
 @register_planner(role="method")
@@ -56,14 +87,14 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
 
     kind: Literal["collocation"]
     m: Annotated[int, Field(ge=1, le=12)] = 5
-    nfe: Annotated[int, Field(ge=2, le=400)] = 20
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    nfe: Nfe = 20
+    ncp: Ncp = 3
     scheme: Literal[SCHEMES] | None = None
     free: bool = False
     """``true``: the joint motion itself is collocated (jerk-driven), a bound for every polynomial planner."""
     jerk_weight: Pos | None = None
     """Free trajectory only: jerk regularisation relative to the quintic's J~."""
-    u_bound: Any = None
+    u_bound: PosBound = None
     """Free trajectory only: hard torque bounds |u_i| <= u_bound_i (N m)."""
     cross_check: str | None = None
     """Name of the shooting planner of the same problem this entry cross-checks (crosschecks.csv)."""
@@ -75,29 +106,7 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
     @field_validator("solver_options", mode="before")
     @classmethod
     def _ipopt(cls, v):
-        if v is None:
-            return v
-        if not isinstance(v, dict):
-            raise ValueError("solver_options must be a table of Ipopt options")
-        out = {}
-        for name, value in v.items():
-            why = check_ipopt_option(name, value)
-            if why is None:
-                out[name] = float(value) if IPOPT_OPTIONS[name].kind is float else value
-                continue
-            opt = IPOPT_OPTIONS.get(name)
-            hint = (did_you_mean(name, IPOPT_OPTIONS) if opt is None else
-                    did_you_mean(value, opt.choices) if opt.choices and isinstance(value, str) else None)
-            why += f"; did you mean {hint!r}?" if hint else ""
-            expected = "one of: " + ", ".join(IPOPT_OPTIONS) if opt is None else opt.expected
-            raise PydanticCustomError("option_error", "{message}",
-                                      {"message": why, "key": name, "expected": expected})
-        return out
-
-    @field_validator("u_bound", mode="before")
-    @classmethod
-    def _ubound(cls, v):
-        return None if v is None else float_list(v, "u_bound", positive=True, allow_scalar=True)
+        return ipopt_solver_options(v)
 
     @model_validator(mode="after")
     def _free_only(self):
@@ -144,22 +153,16 @@ class CollocationPlanner(PlannerSpec, CostSpec, LimitsKeys):
     def check(self, study, n: int, ne: int) -> list[Issue]:
         """K1, K2, u_max against the arm; ``cross_check`` names a planner of the same problem and a common t_f."""
         issues = self.cost_issues(n, ne) + self.limits_issues(study, n)
-        if self.cross_check is None:
-            return issues
-        names = [q.label for q in study.planners]
-        partner = next((q for q in study.planners if q.label == self.cross_check), None)
-        if partner is None or partner is self:
-            hint = did_you_mean(self.cross_check, [x for x in names if x != self.label])
-            return issues + [Issue("cross_check", "no other planner of this name"
-                                   + (f"; did you mean {hint!r}?" if hint else ""), self.cross_check,
-                                   "the name of a shooting planner (kind = \"optimal\") of the same problem")]
+        partner, bad = self.cross_check_partner(study, 'the name of a shooting planner (kind = "optimal") of the '
+                                                       'same problem')
+        if partner is None:
+            return issues + bad
         same = (isinstance(partner, CostSpec) and getattr(partner, "m", None) == self.m
                 and not getattr(partner, "free", False) and partner.same_cost(self))
         if not same:
             issues.append(Issue("cross_check", f"planner {partner.label!r} does not plan the same Eq. (15) problem",
                                 self.cross_check, f"a planner with m = {self.m} and the same K1, K2, torque_weight, "
                                 "u_max (e.g. kind = \"optimal\")"))
-        elif not set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
-            issues.append(Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
-                                self.cross_check, "a common t_f"))
+        else:
+            issues += self.common_tf_issues(study, partner)
         return issues

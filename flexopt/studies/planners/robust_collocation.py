@@ -21,15 +21,15 @@ partner's) and flies the plan like any method::
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
-from pydantic import Field, field_validator
+from pydantic import field_validator
 
 from ...planners.collocation import SCHEMES
 from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult
-from ..errors import Issue, did_you_mean
+from ..errors import Issue
 from .base import PlanProblem, register_planner
-from .collocation import CollocationPlanner
+from .collocation import Ncp, Nfe, ipopt_solver_options
 from .robust import ROBUST_PROBLEM_KEYS, RobustKeys, RobustPlanner
 
 __all__ = ["RobustCollocationPlanner"]
@@ -42,11 +42,11 @@ class RobustCollocationPlanner(RobustKeys):
     bookkeeping: ClassVar[frozenset[str]] = RobustKeys.bookkeeping | {"cross_check"}
 
     kind: Literal["robust_collocation"]
-    nfe: Annotated[int, Field(ge=2, le=400)] = 30
+    nfe: Nfe = 30
     """Finite elements on the motion."""
-    window_nfe: Annotated[int, Field(ge=1, le=400)] | None = None
+    window_nfe: Nfe | None = None
     """Finite elements on the residual window (default: nfe scaled by window / t_f, at least 4)."""
-    ncp: Annotated[int, Field(ge=1, le=6)] = 3
+    ncp: Ncp = 3
     scheme: Literal[SCHEMES] | None = None
     cross_check: str | None = None
     """Name of the ``kind = "robust"`` entry of the same problem (crosschecks.csv)."""
@@ -56,7 +56,7 @@ class RobustCollocationPlanner(RobustKeys):
     @field_validator("solver_options", mode="before")
     @classmethod
     def _ipopt(cls, v):
-        return CollocationPlanner._ipopt(v)  # the collocation entry's check of [planners.solver_options]
+        return ipopt_solver_options(v)  # the collocation entry's check of [planners.solver_options]
 
     def problem(self, p: PlanProblem) -> RobustCollocationProblem:
         """The :class:`~flexopt.planners.robust_collocation.RobustCollocationProblem` of this entry."""
@@ -84,15 +84,9 @@ class RobustCollocationPlanner(RobustKeys):
         if self.statistic not in COLLOCATED_STATISTICS:
             issues.append(Issue("statistic", f"the robust collocation solves the {' and '.join(COLLOCATED_STATISTICS)} "
                                 "statistic only", self.statistic, " or ".join(COLLOCATED_STATISTICS)))
-        if self.cross_check is None:
-            return issues
-        names = [q.label for q in study.planners]
-        partner = next((q for q in study.planners if q.label == self.cross_check), None)
-        if partner is None or partner is self:
-            hint = did_you_mean(self.cross_check, [x for x in names if x != self.label])
-            return issues + [Issue("cross_check", "no other planner of this name"
-                                   + (f"; did you mean {hint!r}?" if hint else ""), self.cross_check,
-                                   'the name of a kind = "robust" planner of the same problem')]
+        partner, bad = self.cross_check_partner(study, 'the name of a kind = "robust" planner of the same problem')
+        if partner is None:
+            return issues + bad
         if not isinstance(partner, RobustPlanner):
             return issues + [Issue("cross_check", f"planner {partner.label!r} is not a kind = \"robust\" planner",
                                    self.cross_check, 'the name of a kind = "robust" planner')]
@@ -105,7 +99,6 @@ class RobustCollocationPlanner(RobustKeys):
             issues.append(Issue("cross_check", f"planner {partner.label!r} does not plan the same robust problem: "
                                 f"{', '.join(differ)} differ", self.cross_check,
                                 "the same " + ", ".join(differ)))
-        elif not set(study.planner_tfs(partner)) & set(study.planner_tfs(self)):
-            issues.append(Issue("cross_check", f"planner {partner.label!r} runs at no t_f of this planner",
-                                self.cross_check, "a common t_f"))
+        else:
+            issues += self.common_tf_issues(study, partner)
         return issues

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import math
 import re
@@ -397,8 +398,6 @@ def test_lazy_package_exports_resolve_every_public_name():
     import flexopt.planners
     import flexopt.studies
 
-    import ast
-
     for pkg in (flexopt.planners, flexopt.studies):
         tree = ast.parse(Path(pkg.__file__).read_text())
         typing_only = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.If)
@@ -420,6 +419,55 @@ def test_lazy_package_exports_resolve_every_public_name():
                         "print(json.dumps(['pyomo' in sys.modules, 'flexopt.studies.runner' in sys.modules, "
                         "'dask' in BACKENDS]))")
     assert json.loads(out) == [False, False, True]
+
+
+def _typing_only(tree) -> set[str]:
+    return {(a.asname or a.name).split(".")[0] for node in tree.body if isinstance(node, ast.If)
+            and getattr(node.test, "id", "") == "TYPE_CHECKING" for imp in node.body for a in getattr(imp, "names", [])}
+
+
+def _runtime_uses(tree, names: set[str]) -> list[tuple[int, str]]:
+    """Loads of ``names`` that run (not annotations) outside every function that imports the name itself."""
+    found = []
+
+    def visit(node, bound):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            local = bound | {(a.asname or a.name).split(".")[0] for sub in ast.walk(node)
+                             if isinstance(sub, (ast.Import, ast.ImportFrom)) for a in sub.names}
+            for d in node.decorator_list + node.args.defaults + [k for k in node.args.kw_defaults if k]:
+                visit(d, bound)
+            for b in node.body:
+                visit(b, local)
+        elif isinstance(node, ast.AnnAssign):
+            if node.value is not None:
+                visit(node.value, bound)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Load) and node.id in names - bound:
+            found.append((node.lineno, node.id))
+        else:
+            for child in ast.iter_child_nodes(node):
+                visit(child, bound)
+
+    for node in tree.body:
+        if not (isinstance(node, ast.If) and getattr(node.test, "id", "") == "TYPE_CHECKING"):
+            visit(node, set())
+    return found
+
+
+def test_type_checking_imports_are_not_used_at_run_time(tmp_path):
+    """Pyomo and pandas moved under ``if TYPE_CHECKING:`` (for annotations): every run-time use sits in a function
+    that imports the module itself (ruff cannot see this: the name is defined for it)."""
+    bad = []
+    for path in sorted((ROOT / "flexopt").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        names = _typing_only(tree)
+        bad += [f"{path.relative_to(ROOT)}:{line}: {name}" for line, name in _runtime_uses(tree, names)]
+    assert bad == []
+    toy = tmp_path / "toy.py"  # the check finds what it looks for
+    toy.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import pandas as pd\n\n"
+                   "def ok() -> pd.DataFrame:\n    import pandas as pd\n    return pd.DataFrame()\n\n"
+                   "def bad() -> pd.DataFrame:\n    return pd.DataFrame()\n\nX = pd.Series\n")
+    tree = ast.parse(toy.read_text())
+    assert _runtime_uses(tree, _typing_only(tree)) == [(10, "pd"), (12, "pd")]
 
 
 def test_version():

@@ -47,7 +47,6 @@ from functools import lru_cache
 from typing import Any
 
 from .errors import Issue
-from .robustness_spec import analysis_pairs, reference_planner
 
 __all__ = ["LIMITS", "LimitSpec", "Limits", "TaskEstimate", "StudyEstimate", "estimate", "parse_quantity",
            "format_quantity", "generation_seconds"]
@@ -401,6 +400,8 @@ def _robustness_tasks(study, ctx, c_index) -> list[TaskEstimate]:
     the samples of one closed loop times the plants; nothing stored per plant).  The plants are counted
     from the spec (a sensitivity curve's points and its nominal, the map's grid, the Monte Carlo's n),
     not drawn."""
+    from .robustness_spec import analysis_pairs, reference_planner  # numba-heavy: only when there is a [robustness]
+
     rb = study.robustness
     c = study.controller_named(rb.controller) if rb.controller else study.controller_specs[0]
     sc = study.scenarios[0]

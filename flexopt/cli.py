@@ -399,19 +399,19 @@ def robustness(study: Annotated[Path, typer.Argument(help="Study file (TOML) wit
 
 
 def _print_remedies(out_dir: Path, name: str) -> None:
-    """The remedies table (remedies.csv, :func:`flexopt.reports.remedies.remedies_display`), when written."""
-    from .reports.remedies import remedies_display
-    from .studies.results import REMEDIES, read_table
+    """The display tables of the "remedies" section (:func:`flexopt.reports.tables.build_tables`), when written."""
+    from .reports.tables import build_tables
+    from .studies.results import REMEDIES, load_results
 
-    t = remedies_display(read_table(out_dir / REMEDIES)) if (out_dir / REMEDIES).exists() else None
-    if t is None:
+    if not (out_dir / REMEDIES).exists():
         return
-    table = Table(title=f"{name}: {t.title}", caption=t.note if len(t.note) < 400 else None)
-    for h in t.headers:
-        table.add_column(h, overflow="fold")
-    for r in t.rows:
-        table.add_row(*r)
-    _out.print(table)
+    for t in build_tables(load_results(out_dir), sections=("remedies",)):
+        table = Table(title=f"{name}: {t.title}", caption=t.note if len(t.note) < 400 else None)
+        for h in t.headers:
+            table.add_column(h, overflow="fold")
+        for r in t.rows:
+            table.add_row(*r)
+        _out.print(table)
 
 
 def _robustness_table(out_dir: Path, name: str) -> Table:

@@ -214,3 +214,58 @@ def test_a_registered_figure_reaches_the_report(results):
     finally:
         FIGURES[:] = [f for f in FIGURES if f[1] != "toy-residuals"]
     assert "toy-residuals" not in [f.key for f in figures.build_figures(load_results(results))]
+
+
+PDFTOTEXT = shutil.which("pdftotext")
+
+
+def _report_texts(res, tmp_path: Path) -> tuple[str, str]:
+    """The HTML text and the PDF text (pdftotext) of ``res`` without figures (the tables only)."""
+    from flexopt.reports import render_html, render_pdf
+
+    html = render_html(res, tmp_path / "index.html", figures=[]).read_text("utf-8")
+    pdf = render_pdf(res, tmp_path / "report.pdf", figures=[])
+    text = subprocess.run([PDFTOTEXT, "-layout", str(pdf), "-"], check=True, capture_output=True, text=True,
+                          timeout=60).stdout
+    return html, text
+
+
+@pytest.mark.skipif(PDFTOTEXT is None, reason="pdftotext not installed (poppler-utils)")
+def test_a_registered_display_table_reaches_the_html_and_the_pdf(results, tmp_path):
+    """The display-table recipe: one function, one registration; the HTML and the PDF draw it, and removing
+    the registration removes it from both."""
+    from flexopt.reports.base import DISPLAY_TABLES, DisplayTable, register_display_table, unregister_display_table
+    from flexopt.reports.tables import build_tables
+
+    @register_display_table("toy-planners", "Toy planners", section="checks", order=15)
+    def toy(res):
+        planners = sorted(set(res.summary["planner"]))
+        return DisplayTable("toy-planners", "Toy table: the planners of the study", ["planner", "runs"],
+                            [[p, str(int((res.summary["planner"] == p).sum()))] for p in planners],
+                            "A registered display table.")
+
+    res = load_results(results)
+    n_method = str(int((res.summary["planner"] == "method").sum()))
+    try:
+        assert [t.key for t in build_tables(res, sections=("checks",))][-1] == "toy-planners"
+        html, pdf = _report_texts(res, tmp_path)
+        assert '<h2 id="toy-planners">Toy table: the planners of the study</h2>' in html
+        assert '<li><a href="#toy-planners">Toy planners</a></li>' in html  # the contents list
+        assert f'<tr><td class="text">method</td><td class="">{n_method}</td></tr>' in html
+        assert "Toy table: the planners of the study" in pdf and "A registered display table." in pdf
+        assert re.search(rf"method\s+{n_method}\b", pdf)
+    finally:
+        unregister_display_table("toy-planners")
+    assert "toy-planners" not in [e.key for e in DISPLAY_TABLES]
+    html, pdf = _report_texts(res, tmp_path)
+    assert "toy-planners" not in html and "Toy table" not in html
+    assert "Toy table" not in pdf and "A registered display table." not in pdf
+
+
+def test_display_tables_are_registered_in_a_known_section():
+    from flexopt.reports.base import DISPLAY_TABLES, TABLE_SECTIONS, register_display_table
+
+    with pytest.raises(ValueError, match="section"):
+        register_display_table("toy", "Toy", section="nowhere", order=1)
+    assert {e.section for e in DISPLAY_TABLES} <= set(TABLE_SECTIONS)
+    assert [e.key for e in DISPLAY_TABLES] == ["crosschecks", "mintime", "adapt", "remedies", "robustness"]

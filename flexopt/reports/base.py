@@ -5,7 +5,9 @@ A figure module (:mod:`~flexopt.reports.figures`, :mod:`~flexopt.reports.robustn
 :func:`new_figure` and :func:`line_colors`, and registers each figure once with
 :func:`report_figure`; :func:`flexopt.reports.figures.build_figures` calls every
 registered function in order.  Tables for the HTML, the PDF and the CLI are
-:class:`DisplayTable` objects whose cells are :func:`format_value` text.
+:class:`DisplayTable` objects whose cells are :func:`format_value` text; a table module registers each
+table once with :func:`register_display_table` (the display-table registry :data:`DISPLAY_TABLES`), and
+:func:`flexopt.reports.tables.build_tables` calls every registered function in order.
 
 This module imports no figure module, so the figure modules import it and never
 each other.
@@ -16,7 +18,7 @@ from __future__ import annotations
 import io
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -25,7 +27,8 @@ from matplotlib.figure import Figure
 from ..studies.results import StudyResults
 
 __all__ = ["ReportFigure", "FigureFn", "FIGURES", "SECTIONS", "report_figure", "new_figure", "figure_png",
-           "line_colors", "format_value", "DisplayTable", "STYLE", "PALETTE"]
+           "line_colors", "format_value", "DisplayTable", "STYLE", "PALETTE", "TableFn", "TableEntry",
+           "DISPLAY_TABLES", "TABLE_SECTIONS", "register_display_table", "unregister_display_table"]
 
 #: matplotlib rc settings the figures are drawn with
 STYLE = {"font.size": 9}
@@ -133,7 +136,64 @@ def format_value(v) -> str:
 
 
 class DisplayTable:
-    """A titled table of text cells (headers, rows, a note) for the HTML, PDF and CLI output."""
+    """A titled table of text cells (headers, rows, a note) for the HTML, PDF and CLI output.
 
-    def __init__(self, key: str, title: str, headers: list[str], rows: list[list[str]], note: str = ""):
+    ``text_columns``: the indices of the left-aligned (text) columns (default: the first); ``pdf_note``: a
+    shorter note for the PDF page (default: ``note``); ``section``: the report section it is drawn in, set by
+    :func:`~flexopt.reports.tables.build_tables` from :func:`register_display_table`; ``label``: the name in
+    the HTML's contents list (default: the title; the registered title for a table registered alone).
+    """
+
+    def __init__(self, key: str, title: str, headers: list[str], rows: list[list[str]], note: str = "",
+                 text_columns: Iterable[int] | None = None, pdf_note: str | None = None, section: str = ""):
         self.key, self.title, self.headers, self.rows, self.note = key, title, headers, rows, note
+        self.text_columns = frozenset((0,) if text_columns is None else text_columns)
+        self.pdf_note = note if pdf_note is None else pdf_note
+        self.section = section
+        self.label = title
+
+
+# ----------------------------------------------------------------------------- the display-table registry
+TableFn = Callable[[StudyResults], "list[DisplayTable] | DisplayTable | None"]
+#: the report sections a display table can be registered in: where each renderer draws them
+TABLE_SECTIONS = ("checks", "limits", "adapt", "remedies", "robustness")
+
+
+@dataclass(frozen=True)
+class TableEntry:
+    """One registered display table: its key, title, report section, order and builder."""
+
+    key: str
+    title: str
+    section: str
+    order: float
+    fn: TableFn
+
+
+DISPLAY_TABLES: list[TableEntry] = []
+"""The registered display tables, in report order (by ``order``, then registration)."""
+
+
+def register_display_table(key: str, title: str, section: str, order: float) -> Callable[[TableFn], TableFn]:
+    """Decorator: register ``fn(results) -> DisplayTable | list[DisplayTable] | None`` as a display table.
+
+    ``section`` (one of :data:`TABLE_SECTIONS`) places it in the report: "checks" after the summary
+    (cross-checks 10), "limits" (minimum time 20), "adapt" (run-to-run adaptation 30, HTML and CLI only),
+    "remedies" (40) and "robustness" (the robustness tables 50); ``order`` sorts the tables;
+    ``title`` names the table in listings.  Re-registering a key replaces it.
+    """
+    if section not in TABLE_SECTIONS:
+        raise ValueError(f"display table {key!r}: section must be one of {TABLE_SECTIONS}, got {section!r}")
+
+    def deco(fn: TableFn) -> TableFn:
+        unregister_display_table(key)
+        DISPLAY_TABLES.append(TableEntry(key, title, section, float(order), fn))
+        DISPLAY_TABLES.sort(key=lambda e: e.order)
+        return fn
+
+    return deco
+
+
+def unregister_display_table(key: str) -> None:
+    """Remove the display table registered under ``key`` (nothing when there is none)."""
+    DISPLAY_TABLES[:] = [e for e in DISPLAY_TABLES if e.key != key]

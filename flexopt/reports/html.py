@@ -6,14 +6,12 @@ import base64
 from pathlib import Path
 
 import jinja2
-import pandas as pd
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_text
-from .remedies import remedies_display
-from .robustness import robustness_tables
-from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, figure_png, min_time_columns, format_value,
-                      run_label, summary_columns, warning_flag)
+from .figures import (ReportFigure, build_figures, cell_text, figure_png, format_value, run_label, summary_columns,
+                      warning_flag)
+from .tables import build_tables
 
 __all__ = ["render_html", "html_text"]
 
@@ -21,6 +19,8 @@ _TEXT_COLS = {"planner", "kind", "role", "scenario", "controller", "status", "so
               "partner_status"}
 _HTML_DROP = {"kind", "role"}  # the planner names say it; kinds and roles are in summary.csv
 _ROBUSTNESS_HEAD = ("remedies", "sensitivity")  # drawn directly after the remedies table
+#: the display-table sections drawn after the summary, before the sweep, in this order
+_HEAD_SECTIONS = ("checks", "limits", "adapt")
 
 
 def _env() -> jinja2.Environment:
@@ -59,55 +59,6 @@ def _rows(res: StudyResults) -> tuple[list[dict], list[dict], list[dict]]:
     return headers, rows, warnings
 
 
-def _crosscheck_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
-    """Headers and rows of the cross-check table (crosschecks.csv)."""
-    df = res.crosschecks
-    if df.empty:
-        return [], []
-    cols = crosscheck_columns(df)
-    headers = [{"label": h, "text": c in _TEXT_COLS} for c, h in cols]
-    rows = [[{"text": cell_text(rec, c), "css": "text" if c in _TEXT_COLS else ""} for c, _ in cols]
-            for rec in df.to_dict("records")]
-    return headers, rows
-
-
-def _min_time_rows(res: StudyResults) -> tuple[list[dict], list[list[dict]]]:
-    """Headers and rows of the t_f,min table (mintime.csv)."""
-    df = res.mintime
-    if df.empty:
-        return [], []
-    cols = min_time_columns(df)
-    text = {"planner", "method", "status", "binding_constraint", "mesh", "warning_codes"}
-    headers = [{"label": h, "text": c in text} for c, h in cols]
-    rows = [[{"text": cell_text(rec, c), "css": "text" if c in text else ""} for c, _ in cols]
-            for rec in df.to_dict("records")]
-    return headers, rows
-
-
-def _adapt_rows(res: StudyResults) -> tuple[list[str], list[list[str]]]:
-    """Headers and rows of the [adapt] table (adapt.csv): per t_f and iteration, the residual and the
-    identified scales against the truth."""
-    df = res.adapt
-    if df.empty or "iteration" not in df:
-        return [], []
-    params = [c[:-len("_truth")] for c in df.columns if c.endswith("_truth")]
-    headers = ["t_f (s)", "iteration", "scenario", "residual tip (mm)", "peak |u| (N m)"]
-    for p in params:
-        headers += [f"{p} identified", "± 95 %", "truth"]
-    rows = []
-    for rec in df.to_dict("records"):
-        pu = [rec.get(c) for c in df.columns if c.startswith("peak_u")]
-        row = [f"{rec['tf']:g}", str(int(rec["iteration"])), str(rec.get("scenario", "")),
-               f"{rec['residual_mm']:.3g}" if pd.notna(rec.get("residual_mm")) else "-",
-               ", ".join(f"{v:.3g}" for v in pu if pd.notna(v))]
-        for p in params:
-            v, ci, tr = rec.get(p), rec.get(f"{p}_ci95"), rec.get(f"{p}_truth")
-            row += [f"{v:.6g}" if pd.notna(v) else "-", f"{ci:.2g}" if pd.notna(ci) else "-",
-                    f"{tr:.6g}" if pd.notna(tr) else "-"]
-        rows.append(row)
-    return headers, rows
-
-
 def _info(res: StudyResults) -> list[tuple[str, str]]:
     m = res.metadata
     out = [("study", m.get("study", {}).get("name", "")), ("study file", m.get("study", {}).get("file", "")),
@@ -138,9 +89,7 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
     """The report as HTML text (self-contained)."""
     figures = build_figures(res) if figures is None else figures
     headers, rows, warnings = _rows(res)
-    xc_headers, xc_rows = _crosscheck_rows(res)
-    mt_headers, mt_rows = _min_time_rows(res)
-    ad_headers, ad_rows = _adapt_rows(res)
+    tables = build_tables(res)
     m = res.metadata
     sweep = res.sweep
     n_points = int((sweep["series"] == "e2").sum()) if not sweep.empty and "series" in sweep else 0
@@ -157,10 +106,9 @@ def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi:
         study_file=m.get("study", {}).get("file", ""), sha256=m.get("study", {}).get("sha256", ""),
         ipopt=m.get("ipopt_version"), created=m.get("created", ""),
         headers=headers, rows=rows, warnings=warnings, figures=others, rb_head=rb_head, rb_tail=rb_tail,
-        remedies=remedies_display(res.remedies),
-        xc_headers=xc_headers, xc_rows=xc_rows, tables=robustness_tables(res.robustness),
-        mt_headers=mt_headers, mt_rows=mt_rows, limits=m.get("limits"),
-        ad_headers=ad_headers, ad_rows=ad_rows,
+        head_tables=[t for s in _HEAD_SECTIONS for t in tables if t.section == s],
+        remedies=[t for t in tables if t.section == "remedies"],
+        tables=[t for t in tables if t.section == "robustness"],
         sweep_info=m.get("sweep") if n_points else None, sweep_points=n_points,
         info=_info(res), failures=m.get("failures", []), study_text=res.study_text,
         incomplete=not res.complete, state=res.state, missing=list(res.missing),

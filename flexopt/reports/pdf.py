@@ -12,17 +12,17 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..studies.results import StudyResults, atomic_write_bytes
-from .remedies import remedies_display
 from .base import DisplayTable
-from .robustness import robustness_tables
-from .figures import (ReportFigure, build_figures, cell_text, crosscheck_columns, format_value, min_time_columns, run_label,
-                      summary_columns, warning_flag)
+from .figures import ReportFigure, build_figures, cell_text, format_value, run_label, summary_columns, warning_flag
+from .tables import build_tables
 
 __all__ = ["render_pdf"]
 
 _A4_LANDSCAPE = (11.69, 8.27)
 ROWS_PER_PAGE = 18
 _WARNING_LINES = 22  # lines of validity warnings below a table page's rows
+#: the display-table sections, in page order after the summary pages (the adaptation table is in the HTML only)
+_PDF_SECTIONS = ("checks", "remedies", "robustness", "limits")
 _PDF_DROP = {"warnings", "warning_codes", "kind", "role"}  # too wide for a page; the warnings get their own list
 
 
@@ -121,35 +121,9 @@ def _display_page(t: DisplayTable) -> Figure:
         if row == 0:
             cell.set_facecolor("#eeeeee")
             cell.set_height(cell.get_height() * 2.2)
-    if t.note:
-        fig.text(0.03, 0.25, "\n".join(textwrap.wrap(t.note, 190)), fontsize=7, va="top")
+    if t.pdf_note:
+        fig.text(0.03, 0.25, "\n".join(textwrap.wrap(t.pdf_note, 190)), fontsize=7, va="top")
     return fig
-
-
-def _columns_page(df, columns, key: str, title: str, note: str) -> Figure | None:
-    """A saved table on one page: the ``columns(df)`` (column, header) pairs, one row per record."""
-    if df.empty:
-        return None
-    cols = columns(df)
-    return _display_page(DisplayTable(key, title, [h for _, h in cols],
-                                      [[cell_text(r, c) for c, _ in cols] for r in df.to_dict("records")], note))
-
-
-def _crosscheck_page(res: StudyResults) -> Figure | None:
-    """The cross-check table (crosschecks.csv) on one page."""
-    return _columns_page(
-        res.crosschecks, crosscheck_columns, "crosschecks", "Cross-checks: the same problem by shooting and by collocation",
-        "J, J~: each planner's own values; \"J~ of its B by recursion\": the collocation's B re-evaluated by one "
-        "backward recursion; B rel. diff.: max |ΔB| / max |B| (raw, and in the acceleration-orthonormal search "
-        "coordinates); max |Δθ|: largest joint-trajectory difference.")
-
-
-def _min_time_page(res: StudyResults) -> Figure | None:
-    """The t_f,min table (mintime.csv) on one page."""
-    return _columns_page(
-        res.mintime, min_time_columns, "mintime", "Minimum time: t_f,min within the limits",
-        "verified: optimal, the re-run (backward recursion) rest-to-rest and every limit met on the fine grid; "
-        "binding: largest Ipopt multiplier (polynomial: largest activity).")
 
 
 def _figure_page(f: ReportFigure) -> Figure:
@@ -167,22 +141,20 @@ def render_pdf(res: StudyResults, path: str | Path | None = None, figures: list[
         pdf.savefig(_title_page(res))
         for page in _table_pages(res):
             pdf.savefig(page)
-        xc = _crosscheck_page(res)
-        if xc is not None:
-            pdf.savefig(xc)
-        remedies = remedies_display(res.remedies)
+        tables = build_tables(res)
         robustness_figures = any(f.section == "robustness" for f in figures)
-        if remedies is not None and not robustness_figures:
-            pdf.savefig(_display_page(remedies))
-        for t in robustness_tables(res.robustness):
-            pdf.savefig(_display_page(t))
-        mt = _min_time_page(res)
-        if mt is not None:
-            pdf.savefig(mt)
+        remedies = [t for t in tables if t.section == "remedies"]
+        for section in _PDF_SECTIONS:
+            if section == "remedies" and robustness_figures:
+                continue  # drawn just before the robustness figures
+            for t in tables:
+                if t.section == section:
+                    pdf.savefig(_display_page(t))
         for f in figures:
-            if remedies is not None and f.section == "robustness":  # the table just before the robustness
-                pdf.savefig(_display_page(remedies))  # figures: its bars, then the sensitivity curves
-                remedies = None
+            if remedies and robustness_figures and f.section == "robustness":  # the table just before the
+                for t in remedies:  # robustness figures: its bars, then the sensitivity curves
+                    pdf.savefig(_display_page(t))
+                remedies = []
             pdf.savefig(_figure_page(f))
     atomic_write_bytes(path, buf.getvalue())
     return path

@@ -1,9 +1,10 @@
 """The remedies table and figure of the report (issue 11), from ``remedies.csv`` only.
 
-* :func:`remedies_display` -- the table (a :class:`~flexopt.reports.base.DisplayTable`, shared by the
-  HTML, the PDF and the CLI): per t_f and remedy (every planner x controller, the plans adapted after 1, 2, ...
-  runs) the residual tip on the nominal plant, on the disturbed plant and the Monte Carlo p90, the peak torque
-  and its ratio to the method's, and the reason codes of the values that are missing;
+* :func:`remedies_display` -- the table (a :class:`~flexopt.reports.base.DisplayTable`, registered as the
+  display table "remedies" by :func:`remedies_table`, shared by the HTML, the PDF and the CLI): per t_f and
+  remedy (every planner x controller, the plans adapted after 1, 2, ... runs) the residual tip on the nominal
+  plant, on the disturbed plant and the Monte Carlo p90, the peak torque and its ratio to the method's, and the
+  reason codes of the values that are missing;
 * :func:`remedies_figure` -- one bar figure (registered with
   :func:`~flexopt.reports.base.report_figure`, in the robustness section, just before the sensitivity
   curves): the three residuals of every remedy, one panel per t_f, log scale.
@@ -18,9 +19,9 @@ import pandas as pd
 
 from ..numerics.values import as_float
 from ..studies.results import StudyResults
-from .base import DisplayTable, ReportFigure, format_value, new_figure, report_figure
+from .base import DisplayTable, ReportFigure, format_value, new_figure, register_display_table, report_figure
 
-__all__ = ["remedies_display", "remedies_figure", "remedy_labels", "REMEDIES_NOTE"]
+__all__ = ["remedies_display", "remedies_table", "REMEDIES_TITLE", "remedies_figure", "remedy_labels", "REMEDIES_NOTE"]
 
 REMEDIES_NOTE = (
     "Peak residual tip deflection over [t_f, t_f + t_after] (largest link, mm). Planner rows: the study's plan "
@@ -35,6 +36,10 @@ REMEDIES_NOTE = (
 _BARS = (("nominal_residual_mm", "nominal plant", "#1f77b4"), ("disturbed_residual_mm", "disturbed plant", "#d62728"),
          ("mc_p90_mm", "Monte Carlo p90", "#7f7f7f"))
 
+
+
+#: the remedies table's title
+REMEDIES_TITLE = "Remedies: residual tip on the nominal plant, the disturbed plant and the Monte Carlo plants"
 
 
 def remedy_labels(df: pd.DataFrame) -> pd.Series:
@@ -66,8 +71,13 @@ def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
                      _text(as_float(r.get("mc_p90_mm"))), mc_n, _text(as_float(r.get("peak_u_Nm"))),
                      _text(as_float(r.get("peak_u_ratio"))),
                      f"{_text(r.get('nominal_status'))}/{_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
-    return DisplayTable("remedies", "Remedies: residual tip on the nominal plant, the disturbed plant and the "
-                        "Monte Carlo plants", headers, rows, REMEDIES_NOTE)
+    return DisplayTable("remedies", REMEDIES_TITLE, headers, rows, REMEDIES_NOTE)
+
+
+@register_display_table("remedies", REMEDIES_TITLE, section="remedies", order=40)
+def remedies_table(res: StudyResults) -> DisplayTable | None:
+    """The remedies table of the saved results (:func:`remedies_display` of ``remedies.csv``)."""
+    return remedies_display(res.remedies)
 
 
 def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:

@@ -12,7 +12,8 @@ Figures (registered with :func:`~flexopt.reports.base.report_figure`):
 * the Monte Carlo (``monte_carlo.parquet``): the ECDF and the histogram of the
   peak residual per planner, one figure per t_f, the tolerance drawn.
 
-Tables (:func:`robustness_tables`, shared by the HTML, PDF and CLI output):
+Tables (:func:`robustness_tables`, registered as the display table "robustness"
+by :func:`robustness_display`, drawn by the HTML and the PDF):
 the insensitivity widths per planner x t_f (one column pair per parameter) and
 the Monte Carlo percentiles per planner x t_f, from ``robustness.csv``.
 """
@@ -25,9 +26,11 @@ import numpy as np
 import pandas as pd
 
 from ..studies.results import StudyResults
-from .base import DisplayTable, ReportFigure, format_value, line_colors, new_figure, report_figure
+from .base import (DisplayTable, ReportFigure, format_value, line_colors, new_figure, register_display_table,
+                   report_figure)
 
-__all__ = ["sensitivity_figure", "map_figure", "monte_carlo_figure", "robustness_tables", "DisplayTable"]
+__all__ = ["sensitivity_figure", "map_figure", "monte_carlo_figure", "robustness_tables", "robustness_display",
+           "DisplayTable"]
 
 
 _TOL_COLOR = "0.35"
@@ -316,6 +319,12 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
                                 [[str(r.get("planner")), format_value(r.get("tf_s")), str(r.get("analysis")),
                                   format_value(r.get("plan_status")), format_value(r.get("message"))] for r in missing]))
     return out
+
+
+@register_display_table("robustness", "Robustness tables", section="robustness", order=50)
+def robustness_display(res: StudyResults) -> list[DisplayTable]:
+    """The robustness tables of the saved results (:func:`robustness_tables` of ``robustness.csv``)."""
+    return robustness_tables(res.robustness)
 
 
 def _groups(recs: list[dict]):

@@ -48,7 +48,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import BeforeValidator, Field, field_validator, model_validator
 
 from ..diagnostics import OptionError
 from ..simulation.robustness import (DEFAULT_POINTS, DEFAULT_RANGE, DEFAULT_TOLERANCE_PCT, DISTRIBUTIONS,
@@ -109,6 +109,19 @@ class SensitivitySpec(_Selection):
         return v
 
 
+def grid_points(v: Any) -> int | list[int]:
+    """Grid points per axis of the 2-D map: an integer in [3, 41], or two of them [nx, ny]."""
+    vals = v if isinstance(v, list) else [v]
+    if len(vals) not in (1, 2) or any(isinstance(x, bool) or not isinstance(x, int) or not 3 <= x <= 41
+                                      for x in vals):
+        raise ValueError("points must be an integer between 3 and 41, or two of them [nx, ny]")
+    return v
+
+
+#: grid points per axis: one integer for both axes, or [nx, ny]
+GridPoints = Annotated[int | list[int], BeforeValidator(grid_points)]
+
+
 class MapSpec(_Selection):
     """``[robustness.map]``: the residual over a grid of two parameters (default EI x tip mass)."""
 
@@ -117,22 +130,13 @@ class MapSpec(_Selection):
     x_range: Range | None = None
     """Range of x (default: the sensitivity range for a scale factor, else the parameter's default)."""
     y_range: Range | None = None
-    points: Any = 9
+    points: GridPoints = 9
     """Grid points per axis: one number, or [nx, ny] (3-41 each)."""
 
     @field_validator("x_range", "y_range")
     @classmethod
     def _r(cls, v, info):
         return None if v is None else _range(v, info.field_name)
-
-    @field_validator("points", mode="before")
-    @classmethod
-    def _points(cls, v):
-        vals = v if isinstance(v, list) else [v]
-        if len(vals) not in (1, 2) or any(isinstance(x, bool) or not isinstance(x, int) or not 3 <= x <= 41
-                                          for x in vals):
-            raise ValueError("points must be an integer between 3 and 41, or two of them [nx, ny]")
-        return v
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -168,6 +168,25 @@ def _names(v: Any, what: str) -> list[str] | None:
     return list(vals)
 
 
+def modes_value(v: Any) -> int | list[int]:
+    """The modes per link: an integer in [1, MAX_MODES] or a non-empty list of them (one per link)."""
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        raise ValueError("modes must be an integer >= 1 or a list of them, one per link")
+    for x in vals:
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise ValueError(f"modes must be integers, got {x!r}")
+        if not 1 <= x <= MAX_MODES:
+            raise ValueError(f"modes per link must be between 1 and {MAX_MODES}, got {x}")
+    return v
+
+
+#: modes per link: one integer for every link or one per link
+Modes = Annotated[int | list[int], BeforeValidator(modes_value)]
+#: a name or a non-empty list of names (None: no selection)
+Names = Annotated[list[str] | None, BeforeValidator(lambda v, info: _names(v, info.field_name))]
+
+
 def option_error(exc: OptionError, keys: dict[str, str] | None = None) -> PydanticCustomError:
     """A domain :class:`OptionError` as a pydantic error the schema reports at the key it names.
 
@@ -256,7 +275,7 @@ class ArmSpec(Section):
 
     preset: str | None = None
     links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
-    modes: Any = 2
+    modes: Modes = 2
     damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
     gravity: NonNeg | None = None
     boundary_loads: Literal["own", "distal"] = "own"
@@ -270,19 +289,6 @@ class ArmSpec(Section):
             hint = did_you_mean(v, ARM_PRESETS)
             raise ValueError(f"unknown arm preset {v!r}; known presets: {', '.join(sorted(ARM_PRESETS))}"
                              + (f"; did you mean {hint!r}?" if hint else ""))
-        return v
-
-    @field_validator("modes", mode="before")
-    @classmethod
-    def _modes(cls, v):
-        vals = v if isinstance(v, list) else [v]
-        if not vals:
-            raise ValueError("modes must be an integer >= 1 or a list of them, one per link")
-        for x in vals:
-            if isinstance(x, bool) or not isinstance(x, int):
-                raise ValueError(f"modes must be integers, got {x!r}")
-            if not 1 <= x <= MAX_MODES:
-                raise ValueError(f"modes per link must be between 1 and {MAX_MODES}, got {x}")
         return v
 
     @model_validator(mode="after")
@@ -349,14 +355,9 @@ class RunSelector(Section):
     Each key is a value or a list; an absent key matches everything.
     """
 
-    planner: Any = None
+    planner: Names = None
     tf: TfList = None
-    scenario: Any = None
-
-    @field_validator("planner", "scenario", mode="before")
-    @classmethod
-    def _n(cls, v, info):
-        return _names(v, info.field_name)
+    scenario: Names = None
 
     def matches(self, planner: str, tf: float, scenario: str) -> bool:
         """Whether the run (planner name, t_f, scenario name) is selected."""

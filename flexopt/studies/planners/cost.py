@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import field_validator
+from pydantic import BeforeValidator
 
 from ...planners.cost import elastic_weights, torque_scale
 from ..errors import MISSING, Issue
@@ -22,18 +22,17 @@ def _weight(v: Any, what: str) -> str | list[float]:
     return float_list(v, what, positive=True)
 
 
+#: an Eq. (14) weight: "identity" or the positive diagonal entries
+Weight = Annotated[Literal["identity"] | list[float], BeforeValidator(lambda v, info: _weight(v, info.field_name))]
+
+
 class CostSpec(Section):
     """Eq. (14) weights K1, K2 ("identity" or a diagonal) and the Sec. 4.2 torque term (weight, u_max)."""
 
-    K1: Any = "identity"
-    K2: Any = "identity"
+    K1: Weight = "identity"
+    K2: Weight = "identity"
     torque_weight: NonNeg = 0.0
     u_max: PosList = None
-
-    @field_validator("K1", "K2", mode="before")
-    @classmethod
-    def _w(cls, v, info):
-        return _weight(v, info.field_name)
 
     def cost_options(self) -> dict:
         """Keywords of the planning problems: ``K1``, ``K2`` (None: identity), ``torque_weight``, ``u_max``."""

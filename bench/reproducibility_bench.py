@@ -12,7 +12,8 @@ Figures (the Table-1 arm, Theta (0, 0) -> (pi/2, pi/2)):
 
 * the robust plan (``flexopt.planners.robust``, the remedy of ``bench/robust_bench.py``: designed gains,
   feedforward on the nominal model, mean over the corners and centre of m_tip x [1, 1.2], EI x [0.8, 1],
-  joint weight 1, feedforward softly bounded by 1.4x the start plan's peaks, 2 s window, 2 ms hold),
+  joint weight 1, feedforward softly bounded by 1.4x the start plan's peaks, 2 s window, 2 ms hold,
+  a difference Jacobian every 3rd iterate),
   started from the minimum-norm Gauss-Newton plan and run to convergence: its residual tip (peak over the
   2 s after t_f) on the nominal and on the paper's disturbed plant, at t_f = 5 and 3 s;
 * t_f,min of ``studies/min_time.toml``'s collocation entry (free t_f within the 10 % validity limit and the
@@ -82,7 +83,7 @@ def varied_env() -> dict:
 
 
 # ----------------------------------------------------------------------------- the figures (one process)
-def robust_figures(tf: float, maxiter: int) -> dict:
+def robust_figures(tf: float, maxiter: int, refresh: int = 3) -> dict:
     """The robust remedy at ``tf``: status, residual tip (mm) on the nominal and the disturbed plant."""
     from flexopt.control import ConstantGain
     from flexopt.model.dynamics import ArmModel
@@ -98,7 +99,7 @@ def robust_figures(tf: float, maxiter: int) -> dict:
     prob = RobustPlanProblem(model, TH0, THF, tf, 5, ens, paper, replace(opts, t_after=2.0), statistic="mean",
                              feedforward="nominal", stride=5, u_limit_ratio=1.4, limit_weight=1e5,
                              joint_weight=1.0, gain_design={})
-    rp = prob.solve(maxiter=maxiter)
+    rp = prob.solve(maxiter=maxiter, refresh=refresh)
     loop = ClosedLoop(rp.recursion, prob.gain, opts)
     return {"status": rp.status, "start_status": rp.start_status, "message": rp.message,
             "J_robust": rp.J_robust, "evaluations": rp.iterations, "Kp": np.asarray(prob.gain.Kp).tolist(),
@@ -144,7 +145,7 @@ def worker(args) -> dict:
     out = {"arithmetic": arithmetic(), "robust": {}}
     for tf in args.tf:
         print(f"  [{out['arithmetic']['numba_cpu']}] robust plan at t_f = {tf:g} s ...", file=sys.stderr, flush=True)
-        out["robust"][f"{tf:g}"] = robust_figures(tf, args.maxiter)
+        out["robust"][f"{tf:g}"] = robust_figures(tf, args.maxiter, args.refresh)
     if not args.skip_min_time:
         print(f"  [{out['arithmetic']['numba_cpu']}] minimum time ...", file=sys.stderr, flush=True)
         out["min_time"] = min_time_figures(lower_bound=not args.skip_lower_bound)
@@ -160,6 +161,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tf", type=float, nargs="+", default=[5.0, 3.0])
     ap.add_argument("--maxiter", type=int, default=400, help="residual evaluations of a robust plan at most")
+    ap.add_argument("--refresh", type=int, default=3,
+                    help="a difference Jacobian every REFRESH-th iterate (3: as studies/robust.toml and robust_bench)")
     ap.add_argument("--skip-min-time", action="store_true")
     ap.add_argument("--skip-lower-bound", action="store_true")
     ap.add_argument("--worker", metavar="OUT", help=argparse.SUPPRESS)

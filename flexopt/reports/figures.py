@@ -15,7 +15,8 @@ A figure is a function of the loaded results registered once with
 :func:`~flexopt.reports.base.report_figure` (the registry and the drawing
 helpers are in :mod:`flexopt.reports.base`); :func:`build_figures` calls every
 registered function in order, after importing the other figure modules
-(:mod:`~flexopt.reports.robustness`, :mod:`~flexopt.reports.remedies`).  Figures read data only: planner roles from the ``role`` column,
+(:mod:`~flexopt.reports.robustness`, :mod:`~flexopt.reports.remedies`).  Figures read data only: planner roles
+from the ``role`` column,
 warnings from the ``warning_codes`` column and the value columns.
 """
 
@@ -36,7 +37,8 @@ from .base import (FIGURES, PALETTE, SECTIONS, STYLE, ReportFigure, figure_png, 
 
 __all__ = ["ReportFigure", "build_figures", "report_figure", "FIGURES", "joint_motion_figure", "tip_deflection_figure",
            "torque_figure", "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "crosscheck_figure",
-           "figure_png", "summary_columns", "crosscheck_columns", "min_time_columns", "format_value", "warning_flag", "line_labels",
+           "figure_png", "summary_columns", "crosscheck_columns", "min_time_columns", "format_value", "warning_flag",
+           "line_labels",
            "run_label", "cell_text"]
 
 def _series(g: pd.DataFrame, variable: str, index: int) -> pd.DataFrame:
@@ -139,7 +141,8 @@ def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dic
     return ReportFigure(f"tips-tf{tf:g}-{scenario}", f"Tip deflection ({_case(tf, scenario)})",
                         "Simulated tip deflection of each link (continuous) and the desired one from the backward "
                         "recursion (dotted); after t_f the residual vibration."
-                        + (" Dash-dotted: the declared deflection limit ±δ L_i." if _limit(limits, "tip_deflection_m", 0)
+                        + (" Dash-dotted: the declared deflection limit ±δ L_i."
+                           if _limit(limits, "tip_deflection_m", 0)
                            is not None else ""), fig)
 
 
@@ -357,7 +360,8 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Cross-check at t_f = {tf:g} s: {row['planner']} against {row['partner']}")
     txt = (f"J~ = {format_value(row.get('J_tilde'))} ({row['planner']}) against "
-           f"{format_value(row.get('partner_J_tilde'))} ({row['partner']}), relative difference {format_value(row.get('J_tilde_rel_diff'))}; "
+           f"{format_value(row.get('partner_J_tilde'))} ({row['partner']}), relative difference "
+           f"{format_value(row.get('J_tilde_rel_diff'))}; "
            f"B differs by {format_value(row.get('beta_rel_diff'))} (relative, search coordinates), "
            f"the joint trajectories by at most {format_value(row.get('theta_max_abs_diff_rad'))} rad.")
     key = f"crosscheck-{row['planner']}-tf{tf:g}"
@@ -440,7 +444,8 @@ def summary_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
     return [(c, h) for c, h in cols if c in df.columns]
 
 
-_VALUE_COLUMNS = {DEFLECTION_DESIRED: "peak_deflection_ratio_desired", DEFLECTION_SIMULATED: "peak_deflection_ratio_sim"}
+_VALUE_COLUMNS = {DEFLECTION_DESIRED: "peak_deflection_ratio_desired",
+                  DEFLECTION_SIMULATED: "peak_deflection_ratio_sim"}
 
 
 def warning_flag(rec: dict) -> str:

@@ -41,7 +41,8 @@ def _title_page(res: StudyResults) -> Figure:
         f"study {res.name}" + (f" - {st.get('description')}" if st.get("description") else ""),
         f"file {st.get('file', '')}",
         f"sha256 {st.get('sha256', '')}",
-        f"flexopt {m.get('versions', {}).get('flexopt', __version__)}, Ipopt {m.get('ipopt_version') or 'not available'}, "
+        f"flexopt {m.get('versions', {}).get('flexopt', __version__)}, "
+        f"Ipopt {m.get('ipopt_version') or 'not available'}, "
         f"created {m.get('created', '')}",
     ]
     sweep = m.get("sweep") or {}

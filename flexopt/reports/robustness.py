@@ -25,6 +25,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from ..numerics.values import finite_or_none
 from ..studies.results import StudyResults
 from .base import (DisplayTable, ReportFigure, format_value, line_colors, new_figure, register_display_table,
                    report_figure)
@@ -109,7 +110,8 @@ def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
     return ReportFigure(f"sensitivity-{parameter}", f"Sensitivity to {parameter}",
                         f"Peak residual tip deflection over [t_f, t_f + t_after] (top, mm) and as a percentage of the "
                         f"{_ref_name(g)} run on the same plant (bottom), against {parameter}, other parameters at "
-                        f"the base plant; dotted: the nominal value; dashed: the reference itself; gaps: failed runs; {tol_txt}. "
+                        f"the base plant; dotted: the nominal value; dashed: the reference itself; gaps: failed runs; "
+                        f"{tol_txt}. "
                         "The insensitivity width is the band around the nominal where a curve stays in the shaded "
                         "region (table 'Insensitivity widths').", fig)
 
@@ -204,9 +206,10 @@ def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
     fig.suptitle(f"Monte Carlo over {n_plants} plants, t_f = {tf:g} s")
     tol = f"; grey line: the tolerance {format_value(tol_mm)} mm" if tol_mm is not None else ""
     return ReportFigure(f"monte-carlo-tf{tf:g}", f"Monte Carlo (t_f = {tf:g} s)",
-                        f"Empirical CDF (left; dotted: the median, p90 and p99 levels) and histogram (right) of the peak "
-                        f"residual tip deflection over the same {n_plants} seeded plants for every planner{tol}. "
-                        "Failed plants (blow-up, integrator failure) are counted at +inf: the ECDF then stays below 1.",
+                        "Empirical CDF (left; dotted: the median, p90 and p99 levels) and histogram (right) of the "
+                        f"peak residual tip deflection over the same {n_plants} seeded plants for every planner{tol}. "
+                        "Failed plants (blow-up, integrator failure) are counted at +inf: the ECDF then stays "
+                        "below 1.",
                         fig)
 
 
@@ -244,13 +247,6 @@ def _width(rec: dict, tag: str) -> str:
     return ("≥ " + txt) if bool(rec.get(f"clipped_{tag}")) and float(w) > 0 else txt
 
 
-def _num(v) -> float | None:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
-
 
 def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
     """The insensitivity widths and the Monte Carlo percentiles per planner x t_f (from ``robustness.csv``)."""
@@ -258,11 +254,11 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
         return []
     out = []
     recs = [r for r in df.to_dict("records")]
-    sens = [r for r in recs if r.get("analysis") == "sensitivity" and _num(r.get("n_plants"))]
+    sens = [r for r in recs if r.get("analysis") == "sensitivity" and finite_or_none(r.get("n_plants"))]
     if sens:
         params = list(dict.fromkeys(r["parameter"] for r in sens))
-        tol_pct = _num(sens[0].get("tolerance_pct"))
-        tol_mm = _num(sens[0].get("tolerance_mm"))
+        tol_pct = finite_or_none(sens[0].get("tolerance_pct"))
+        tol_mm = finite_or_none(sens[0].get("tolerance_mm"))
         headers = ["planner", "t_f [s]", "residual at nominal [mm]", "% of reference"]
         for p in params:
             headers.append(f"{p}: width (≤ {format_value(tol_pct)} %)")
@@ -271,16 +267,17 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
         rows = []
         for (planner, tf), grp in _groups(sens):
             first = grp[0]
-            row = [str(planner), format_value(tf), format_value(_num(first.get("residual_nominal_mm"))),
-                   format_value(_num(first.get("pct_nominal")))]
+            row = [str(planner), format_value(tf), format_value(finite_or_none(first.get("residual_nominal_mm"))),
+                   format_value(finite_or_none(first.get("pct_nominal")))]
             by = {r["parameter"]: r for r in grp}
             for p in params:
                 row.append(_width(by[p], "pct") if p in by else "-")
                 if tol_mm is not None:
                     row.append(_width(by[p], "abs") if p in by else "-")
             rows.append(row)
-        ranges = "; ".join(f"{r['parameter']} {format_value(_num(r.get('range_low')))}–"
-                           f"{format_value(_num(r.get('range_high')))}" for r in {r["parameter"]: r for r in sens}.values())
+        ranges = "; ".join(f"{r['parameter']} {format_value(finite_or_none(r.get('range_low')))}–"
+                           f"{format_value(finite_or_none(r.get('range_high')))}"
+                           for r in {r["parameter"]: r for r in sens}.values())
         out.append(DisplayTable(
             "robustness-widths", "Insensitivity widths",
             headers, rows,
@@ -289,10 +286,10 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
             "the same t_f on the same plant) or absolute (mm); in the parameter's own units (a scale factor's "
             f"width 0.2 is ±10 %); 0: the nominal plant is already out of tolerance; ≥: the band reaches the end of "
             f"the range ({ranges})."))
-    mc = [r for r in recs if r.get("analysis") == "monte_carlo" and _num(r.get("n_plants"))]
+    mc = [r for r in recs if r.get("analysis") == "monte_carlo" and finite_or_none(r.get("n_plants"))]
     if mc:
-        tol_mm = _num(mc[0].get("tolerance_mm"))
-        tol_pct = _num(mc[0].get("tolerance_pct"))
+        tol_mm = finite_or_none(mc[0].get("tolerance_mm"))
+        tol_pct = finite_or_none(mc[0].get("tolerance_pct"))
         headers = ["planner", "t_f [s]", "plants", "failed", "median [mm]", "p90 [mm]", "p99 [mm]", "max [mm]"]
         if tol_mm is not None:
             headers.append(f"> {format_value(tol_mm)} mm")
@@ -301,23 +298,24 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
         for r in mc:
             row = [str(r["planner"]), format_value(r["tf_s"]), format_value(int(r["n_plants"])),
                    format_value(int(r["n_failed"]))]
-            row += [format_value(_num(r.get(f"{q}_mm"))) for q in ("median", "p90", "p99", "max")]
+            row += [format_value(finite_or_none(r.get(f"{q}_mm"))) for q in ("median", "p90", "p99", "max")]
             if tol_mm is not None:
-                row.append(format_value(_num(r.get("fraction_above_abs"))))
-            row += [format_value(_num(r.get("median_pct"))), format_value(_num(r.get("p90_pct"))),
-                    format_value(_num(r.get("fraction_above_pct")))]
+                row.append(format_value(finite_or_none(r.get("fraction_above_abs"))))
+            row += [format_value(finite_or_none(r.get("median_pct"))), format_value(finite_or_none(r.get("p90_pct"))),
+                    format_value(finite_or_none(r.get("fraction_above_pct")))]
             rows.append(row)
         out.append(DisplayTable(
             "robustness-monte-carlo", "Monte Carlo over uncertain plants", headers, rows,
             "Peak residual tip deflection over the same seeded plants for every planner: empirical quantiles "
             "(inverted CDF), failed plants counted at +inf; '> tol': the fraction of plants above the tolerance; "
             "%: of the reference run on the same plant."))
-    missing = [r for r in recs if not _num(r.get("n_plants"))]
+    missing = [r for r in recs if not finite_or_none(r.get("n_plants"))]
     if missing:
         out.append(DisplayTable("robustness-missing", "Robustness: plans not analysed",
                                 ["planner", "t_f [s]", "analysis", "plan status", "message"],
                                 [[str(r.get("planner")), format_value(r.get("tf_s")), str(r.get("analysis")),
-                                  format_value(r.get("plan_status")), format_value(r.get("message"))] for r in missing]))
+                                  format_value(r.get("plan_status")), format_value(r.get("message"))]
+                                 for r in missing]))
     return out
 
 

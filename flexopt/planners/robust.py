@@ -530,8 +530,12 @@ class RobustPlanProblem:
         The Jacobian is a forward difference with step ``diff_step`` x accel_scale
         (default :data:`ROBUST_DIFF_STEP`) refreshed every ``refresh``-th call and a
         Broyden secant update between (:class:`SecantJacobian`; ``refresh = 1``:
-        forward differences at every iterate); a stop on a secant Jacobian is
-        re-checked from a fresh one.  "mean": the trust-region Gauss-Newton stops on
+        forward differences at every iterate).  Every stop is re-checked by a new
+        search from a fresh forward difference and a fresh trust region, and the
+        plan counts as converged only when that search improves the objective by
+        less than ``ftol`` (a search can stop on its own tests in a long valley,
+        where its trust region has shrunk: measured at t_f = 5 s, 26.9 against
+        24.2 mm^2 between two arithmetics before this re-check).  "mean": the trust-region Gauss-Newton stops on
         its own tests (relative decrease ``ftol``, step 1e-8, gradient 1e-10);
         ``prox_weight`` (mm^2 per unit of |beta - beta_0| / accel_scale squared) adds the
         proximal term prox_weight |beta - beta_0|^2 / accel_scale^2 to the "mean" objective: the
@@ -574,17 +578,17 @@ class RobustPlanProblem:
 
             jac = SecantJacobian(fun, h, refresh)
             beta, iters = beta0, 0
-            while True:  # a stop on a secant Jacobian is re-checked with a fresh forward difference
+            while True:  # every stop is re-checked by a new search from a fresh forward difference
                 r = so.least_squares(fun, beta, jac=jac, method="trf", x_scale=C.accel_scale, xtol=1e-8,
                                      ftol=float(ftol), gtol=1e-10, max_nfev=max(1, int(maxiter) - iters))
                 iters += int(r.nfev)
-                improved = float(r.cost) < (1.0 - 1e-6) * 0.5 * float(fun(beta) @ fun(beta))
+                improved = float(r.cost) < (1.0 - float(ftol)) * 0.5 * float(fun(beta) @ fun(beta))
                 beta = r.x
-                if r.status <= 0 or iters >= int(maxiter) or jac.fresh or not improved:
+                if r.status <= 0 or iters >= int(maxiter) or not improved:
                     break
-                jac.expire()
-            status = "converged" if r.status > 0 else "max_iterations"
-            message = str(r.message)
+                jac.expire()  # a search that still improved may have stopped on a shrunken trust region
+            status = "converged" if (r.status > 0 and not improved) else "max_iterations"
+            message = str(r.message) + ("" if improved else "; a new search from a fresh Jacobian did not improve")
         else:
             dim = beta0.size
 

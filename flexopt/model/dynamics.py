@@ -24,7 +24,7 @@ import numpy as np
 import scipy.linalg
 
 from ..numerics import specialise
-from . import kernels as _generic_kernels
+from . import kernels as generic_kernels
 from . import layout, tape, unrolled
 from .links import Arm
 from .modes import ModeShapes, modes_for_link
@@ -199,7 +199,7 @@ class ArmModel:
         """Compiled kernels (:mod:`flexopt.model.kernels`): ``mass_matrix(q, p, out)``, ``bias(q, qd, p, out)``,
         ``elastic_rows``, ``gravity_potential``, ``tip_positions``, ``joint_friction``,
         ``forward_dynamics(q, qd, u, p, K, D, out)`` and ``plant_rhs(t, y, (u, p, K, D), out)``."""
-        return self.specialised(_generic_kernels)
+        return self.specialised(generic_kernels)
 
     # -- numeric evaluation -----------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:

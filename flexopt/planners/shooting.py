@@ -388,7 +388,7 @@ class OptimalPlanProblem:
                 status, message = self._nelder_mead(f, x0, maxiter, fatol, xatol, initial_step, callback,
                                                     restarts, state)
             elif method == "gauss-newton":
-                status, message = self._gauss_newton(res, x0, maxiter, callback, last)
+                status, message = self._gauss_newton(res, x0, maxiter, callback)
             elif method == "least-squares":
                 fd = _forward_jacobian(res, GN_DIFF_STEP * self.accel_scale, last)
 
@@ -416,7 +416,7 @@ class OptimalPlanProblem:
             status, message = "target_reached", f"J~ <= target {target:g}"
         return self._result(state, method, status, message, time.perf_counter() - start, self.n_recursions - n0)
 
-    def _gauss_newton(self, res, x0, maxiter, callback, last):
+    def _gauss_newton(self, res, x0, maxiter, callback):
         """Minimum-norm Gauss-Newton from x0: the plan of least |beta - beta_0| among those of least J~.
 
         Each step solves the linearised problem r(x) + J (x' - x) = 0 for the x' closest to x0,

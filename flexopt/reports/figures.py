@@ -30,8 +30,7 @@ import pandas as pd
 
 from ..diagnostics import DEFLECTION_DESIRED, DEFLECTION_SIMULATED, WARNING_CODES, split_codes
 from ..studies.results import StudyResults
-from . import remedies as _remedies  # noqa: F401  (registers the remedies figure)
-from . import robustness as _robustness  # noqa: F401  (registers the robustness figures)
+from . import remedies, robustness  # noqa: F401  (importing them registers the remedies figure and the robustness figures)
 from .base import (FIGURES, PALETTE, SECTIONS, STYLE, ReportFigure, figure_png, format_value, line_colors,
                    new_figure, report_figure)
 

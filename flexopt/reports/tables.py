@@ -17,8 +17,7 @@ from collections.abc import Iterable
 import pandas as pd
 
 from ..studies.results import StudyResults
-from . import remedies as _remedies  # noqa: F401  (registers the remedies table)
-from . import robustness as _robustness  # noqa: F401  (registers the robustness tables)
+from . import remedies, robustness  # noqa: F401  (importing them registers the remedies table and the robustness tables)
 from .base import DISPLAY_TABLES, DisplayTable, register_display_table
 from .figures import cell_text, crosscheck_columns, min_time_columns
 

@@ -36,12 +36,13 @@ import resource
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compile_bench import baseline_ref, checkout_source  # noqa: E402  (the same baseline as compile_bench)
 TARGET_S = 1.0
 
 _APP = "import sys; from flexopt.cli import app; sys.argv[0] = 'flexopt'; sys.exit(app())"
@@ -76,29 +77,6 @@ def run_once(args: list[str], env: dict) -> tuple[float, float, int]:
     return wall, cpu, proc.returncode
 
 
-def _baseline_ref(requested: str | None) -> str | None:
-    def git(*a):
-        return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True)
-
-    if requested:
-        return requested
-    base = git("merge-base", "HEAD", "main").stdout.strip()
-    head = git("rev-parse", "HEAD").stdout.strip()
-    return base if base and base != head else None
-
-
-def _checkout(ref: str, dest: Path) -> bool:
-    arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "flexopt"], capture_output=True)
-    if arch.returncode != 0:
-        return False
-    dest.mkdir(parents=True, exist_ok=True)
-    tar = dest / "src.tar"
-    tar.write_bytes(arch.stdout)
-    with tarfile.open(tar) as tf:
-        tf.extractall(dest)
-    return True
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="timed runs per command (median), default 5")
@@ -111,9 +89,9 @@ def main() -> None:
           f"bytecode {'from source' if args.source else 'cached (PYTHONPYCACHEPREFIX)'}", flush=True)
     with tempfile.TemporaryDirectory(prefix="flexopt-cli-bench-") as tmpdir:
         tmp = Path(tmpdir)
-        ref = None if args.no_baseline else _baseline_ref(args.baseline)
+        ref = None if args.no_baseline else baseline_ref(args.baseline)
         base_root = tmp / "baseline"
-        if ref and not _checkout(ref, base_root):
+        if ref and not checkout_source(ref, base_root):
             print(f"baseline {ref}: git archive failed; using the full-import baseline", flush=True)
             ref = None
         new_env = _env(ROOT, tmp / "new", args.source)

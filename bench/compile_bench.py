@@ -86,7 +86,8 @@ def fresh(code_root: Path, cache: str | None, preset: str) -> dict:
     return res
 
 
-def _baseline_ref(requested: str | None) -> str | None:
+def baseline_ref(requested: str | None) -> str | None:
+    """The commit to compare against: ``requested``, else the merge base with main when HEAD is past it."""
     def git(*a):
         return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True)
 
@@ -97,7 +98,8 @@ def _baseline_ref(requested: str | None) -> str | None:
     return base if base and base != head else None
 
 
-def _checkout(ref: str, dest: Path) -> bool:
+def checkout_source(ref: str, dest: Path) -> bool:
+    """``flexopt/`` of commit ``ref`` extracted under ``dest`` (False when git cannot archive it)."""
     arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "flexopt"], capture_output=True)
     if arch.returncode != 0:
         return False
@@ -128,8 +130,8 @@ def main():
             print(line(f"{preset}, cold cache", results[f"{preset}_cold"]), flush=True)
             results[f"{preset}_warm"] = fresh(ROOT, cache, preset)
             print(line(f"{preset}, warm cache", results[f"{preset}_warm"]), flush=True)
-        ref = None if args.no_baseline else _baseline_ref(args.baseline)
-        if ref and _checkout(ref, Path(tmp) / "baseline"):
+        ref = None if args.no_baseline else baseline_ref(args.baseline)
+        if ref and checkout_source(ref, Path(tmp) / "baseline"):
             fresh(Path(tmp) / "baseline", None, "table1")  # its generated sources into the user cache once
             results["baseline_warm"] = fresh(Path(tmp) / "baseline", None, "table1")
             print(line(f"table1, baseline {ref[:10]}", results["baseline_warm"]), flush=True)

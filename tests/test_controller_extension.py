@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from pydantic import Field
 
+from conftest import study_toml
 from flexopt.control import ConstantGain, GainAt, GainSamples
 from flexopt.studies import (ControllerSpec, SerialBackend, StudyError, controller_kinds, export_run, parse_study,
                              read_export, register_controller, register_gain_form, run_study)
@@ -68,45 +69,13 @@ class RampController(ControllerSpec):
         return RampGain(paper.Kp, paper.Kd, float(source.t0), float(source.tf), self.start, self.end)
 
 
-STUDY = """
-name = "ramp"
-[arm]
-preset = "table1"
-modes = 1
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 4.0
-
-[[planners]]
-kind = "quintic"
-
-[[planners]]
-kind = "rigid"
-
-[[controllers]]
-name = "paper"
-
-[[controllers]]
-name = "ramp"
-kind = "ramp"
-start = 0.6
-end = 1.2
-
-[simulation]
-sample_period = 0.002
-t_after = 0.4
-
-[robustness]
-controller = "ramp"
-chunk_size = 2
-
-[robustness.sensitivity]
-parameters = ["m_tip_scale"]
-range = [0.8, 1.2]
-points = 3
-"""
+STUDY = study_toml(
+    name="ramp", motion={"theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "tf": 4.0},
+    planners=[{"kind": "quintic"}, {"kind": "rigid"}],
+    controllers=[{"name": "paper"}, {"name": "ramp", "kind": "ramp", "start": 0.6, "end": 1.2}],
+    simulation={"sample_period": 0.002, "t_after": 0.4},
+    robustness={"controller": "ramp", "chunk_size": 2,
+                "sensitivity": {"parameters": ["m_tip_scale"], "range": [0.8, 1.2], "points": 3}})
 
 
 def test_the_toy_kind_is_registered_and_validated_by_its_own_spec():

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import study_toml
 from flexopt.diagnostics import OptionError
 from flexopt.model.links import table1
 from flexopt.planners.robust import Ensemble
@@ -57,31 +58,10 @@ def test_a_new_parameter_is_one_entry(tip_scale):
         Ensemble.from_ranges({"tip_scale": [-0.1, 1.1]})
 
 
-STUDY = """
-name = "tip-scale"
-[arm]
-preset = "table1"
-modes = 1
-
-[motion]
-theta0 = [0.0, 0.0]
-thetaf = [1.0, 1.0]
-tf = 4.0
-
-[[planners]]
-kind = "quintic"
-
-[simulation]
-t_after = 0.4
-
-[robustness]
-chunk_size = 4
-
-[robustness.sensitivity]
-parameters = ["tip_scale"]
-range = [0.7, 1.3]
-points = 3
-"""
+STUDY = study_toml(
+    name="tip-scale", motion={"theta0": [0.0, 0.0], "thetaf": [1.0, 1.0], "tf": 4.0},
+    simulation={"t_after": 0.4},
+    robustness={"chunk_size": 4, "sensitivity": {"parameters": ["tip_scale"], "range": [0.7, 1.3], "points": 3}})
 
 
 def test_a_new_parameter_runs_through_a_study(tip_scale, tmp_path):

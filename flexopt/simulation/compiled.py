@@ -4,6 +4,10 @@ Written once against the model's kernels, compiled once and cached on disk;
 for an arm with straight-line terms :meth:`ArmModel.specialised` gives its copy
 for that structure (:mod:`flexopt.numerics.specialise`).  Nothing closes over a
 structure: ``n`` and ``N`` come from the arrays.
+
+:func:`zoh_batch` runs :func:`zoh_loop` on a block of plants of one
+structure in one call, in parallel over the plants (numba ``prange``): the
+per-sample step has one definition, :func:`zoh_loop`'s.
 """
 
 from __future__ import annotations
@@ -11,12 +15,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from ..model.kernels import held_rhs  # specialise
 from ..numerics.jitcache import njit, static
 from ..numerics.ode import dop853_hold
 
-__all__ = ["measure_angle", "filtered_difference", "zoh_loop"]
+__all__ = ["measure_angle", "filtered_difference", "zoh_loop", "zoh_batch"]
 
 _HELD_RHS = static(held_rhs)
 
@@ -100,4 +105,46 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
             status = 2
             k_last = k
             break
+    return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
+
+
+@njit(parallel=True)
+def zoh_batch(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
+              p, K, D, rtol, atol, max_norm):
+    """:func:`zoh_loop` on B plants of one structure, in parallel over the plants (``prange``).
+
+    The plan's arrays (thd, dthd, uff, Kp, Kd: (ns, n)) and the options are shared; per plant b:
+    ``y0[b]`` (2N,), the noise ``nth[b]``, ``ndth[b]`` (ns, n), the parameters ``p[b]`` and ``K[b]``,
+    ``D[b]`` (N, N).  Each plant runs :func:`zoh_loop` itself (the same arithmetic as one call per
+    plant).  Returns (status (B,), k_last (B,), Y (B, ns, 2N), U, TM, VM (B, ns, n), n_rhs, n_steps,
+    n_saturated (B,)).
+    """
+    B = y0.shape[0]
+    ns, n = thd.shape
+    N2 = y0.shape[1]
+    status = np.zeros(B, np.int64)
+    k_last = np.zeros(B, np.int64)
+    n_rhs = np.zeros(B, np.int64)
+    n_steps = np.zeros(B, np.int64)
+    n_sat = np.zeros(B, np.int64)
+    Y = np.zeros((B, ns, N2))
+    U = np.zeros((B, ns, n))
+    TM = np.zeros((B, ns, n))
+    VM = np.zeros((B, ns, n))
+    for b in prange(B):
+        st, kl, Yb, Ub, TMb, VMb, nr, nst, nsat = zoh_loop(
+            t0, Ts, y0[b], thd, dthd, uff, Kp, Kd, nth[b], ndth[b], ulim, qstep, difference, alpha,
+            p[b], K[b], D[b], rtol, atol, max_norm)
+        status[b] = st
+        k_last[b] = kl
+        n_rhs[b] = nr
+        n_steps[b] = nst
+        n_sat[b] = nsat
+        for k in range(kl + 1):
+            for i in range(N2):
+                Y[b, k, i] = Yb[k, i]
+            for j in range(n):
+                U[b, k, j] = Ub[k, j]
+                TM[b, k, j] = TMb[k, j]
+                VM[b, k, j] = VMb[k, j]
     return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat

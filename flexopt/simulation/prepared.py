@@ -51,14 +51,19 @@ from ..numerics.ode import STATUS_NAMES
 from .loop import (SUCCESS, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
                    empty_metrics, empty_result, finish_result, gain_samples, goal, integrator_failed, run_metrics,
                    sample_grid, sample_loop, source_ok, zoh_gain_ratio)
+from . import compiled
 from .perturbation import Perturbation
 from .stability import check_points, gains_at, sampled_loop_radii
 
-__all__ = ["ClosedLoop", "TrackingError", "prepared_loop", "summary_table", "summarise_plants", "run_plants"]
+__all__ = ["ClosedLoop", "TrackingError", "BATCH_PLANTS", "batch_loop", "prepared_loop", "summary_table",
+           "summarise_plants", "run_plants"]
 
 #: number of linearisation points of the per-run sampled-loop check (as ``check_sampled_loop``)
 CHECK_POINTS = 5
 _PLANT_CHECKS_MAX = 256
+#: plants per compiled call of :meth:`ClosedLoop.summaries` (:func:`~flexopt.simulation.compiled.zoh_batch`): enough
+#: to keep every core busy, few enough that a block's samples (B x samples x 2N floats) stay small
+BATCH_PLANTS = 32
 
 
 def _c(a, rows: int, cols: int) -> np.ndarray:
@@ -208,11 +213,9 @@ class ClosedLoop:
         return ratio, rho
 
     # ------------------------------------------------------------------ runs
-    def _integrate(self, plant_p: ArmModel, pert: Perturbation):
-        """The compiled sample loop on the perturbed plant: samples, how it stopped, t_stop, stats."""
+    def _initial(self, plant_p: ArmModel, pert: Perturbation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The run's initial state y0 (2N,) and measurement noise (ns, n) x 2 (the shared zeros without noise)."""
         n, N = plant_p.n, plant_p.N
-        opts = self.options
-        Ts = opts.sample_period
         ns = self.t.size
         err = pert.initial_error(plant_p)
         if pert.has_noise:
@@ -223,13 +226,21 @@ class ClosedLoop:
         y0 = np.zeros(2 * N)
         y0[:n] = self.theta_d[0] + err.dtheta0
         y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
-        loop = sample_loop(plant_p)
-        start = time.perf_counter()
-        code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
-            self.t0, Ts, y0, self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd, nth, ndth,
-            opts.torque_limits(n), opts.quantisation_steps(n), opts.velocity == "difference",
-            opts.filter_coefficient, plant_p.params, plant_p.K, plant_p.D, opts.rtol, opts.atol, opts.max_norm)
-        seconds = time.perf_counter() - start
+        return y0, nth, ndth
+
+    def _plan_args(self) -> tuple:
+        """The plan's samples, the compiled loop's arguments after (t0, Ts, y0) (:func:`~.compiled.zoh_loop`)."""
+        return (self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd)
+
+    def _option_args(self, n: int) -> tuple:
+        """The options' arguments of the compiled loop after the noise (:func:`~.compiled.zoh_loop`)."""
+        opts = self.options
+        return (opts.torque_limits(n), opts.quantisation_steps(n), opts.velocity == "difference",
+                opts.filter_coefficient)
+
+    def _stopped(self, code: int, k_last: int, Y, U, TM, VM, n_rhs, n_steps, n_sat, seconds: float):
+        """The samples of a finished loop, how it stopped, t_stop and its stats."""
+        opts = self.options
         t = self.t
         if code == 0:
             stop, t_stop = SUCCESS, float(t[-1])
@@ -242,6 +253,47 @@ class ClosedLoop:
         m = k_last + 1
         stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
         return Y[:m], U[:m], TM[:m], VM[:m], stop, t_stop, stats
+
+    def _integrate(self, plant_p: ArmModel, pert: Perturbation):
+        """The compiled sample loop on the perturbed plant: samples, how it stopped, t_stop, stats."""
+        opts = self.options
+        y0, nth, ndth = self._initial(plant_p, pert)
+        loop = sample_loop(plant_p)
+        start = time.perf_counter()
+        out = loop(self.t0, opts.sample_period, y0, *self._plan_args(), nth, ndth,
+                   *self._option_args(plant_p.n), plant_p.params, plant_p.K, plant_p.D, opts.rtol, opts.atol,
+                   opts.max_norm)
+        return self._stopped(*out, time.perf_counter() - start)
+
+    def _integrate_many(self, plants: Sequence[ArmModel], perts: Sequence[Perturbation]) -> list:
+        """:meth:`_integrate` on each (perturbed plant, perturbation), the plants of one structure in blocks of
+        :data:`BATCH_PLANTS` through one compiled call each (:func:`~flexopt.simulation.compiled.zoh_batch`,
+        parallel over the plants); ``stats.seconds`` of a batched run is its block's wall time / block size."""
+        out: list = [None] * len(plants)
+        groups: dict = {}
+        for i, pl in enumerate(plants):
+            groups.setdefault((pl.specialised(compiled).__name__, pl.params.size, pl.N), []).append(i)
+        opts = self.options
+        for idx in groups.values():
+            for s in range(0, len(idx), BATCH_PLANTS):
+                block = idx[s:s + BATCH_PLANTS]
+                if len(block) == 1:
+                    out[block[0]] = self._integrate(plants[block[0]], perts[block[0]])
+                    continue
+                first = plants[block[0]]
+                inits = [self._initial(plants[i], perts[i]) for i in block]
+                stack = lambda rows: np.ascontiguousarray(np.stack(rows))  # noqa: E731
+                batch = batch_loop(first)
+                start = time.perf_counter()
+                res = batch(self.t0, opts.sample_period, stack([a[0] for a in inits]), *self._plan_args(),
+                            stack([a[1] for a in inits]), stack([a[2] for a in inits]), *self._option_args(first.n),
+                            stack([plants[i].params for i in block]), stack([plants[i].K for i in block]),
+                            stack([plants[i].D for i in block]), opts.rtol, opts.atol, opts.max_norm)
+                seconds = (time.perf_counter() - start) / len(block)
+                for b, i in enumerate(block):
+                    out[i] = self._stopped(int(res[0][b]), int(res[1][b]), res[2][b], res[3][b], res[4][b],
+                                           res[5][b], res[6][b], res[7][b], res[8][b], seconds)
+        return out
 
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:
@@ -290,22 +342,49 @@ class ClosedLoop:
         :func:`~flexopt.simulation.metrics.compute_metrics`).  ``stability=False``
         skips the sampled-loop spectral radius (``sampled_spectral_radius`` None).
         """
-        pert = perturbation if perturbation is not None else Perturbation()
-        plant_p = pert.plant(plant)
-        theta_f = self.theta_f(plant.n)
-        if not self.ok:
-            metrics = empty_metrics(plant_p, self.options, self.skip_reason, theta_f, self.tf, self.e2)
-            return RunSummary("skipped", self.skip_reason, None, float("nan"), metrics,
-                              SimulationStats(0, 0, 0, 0, 0.0), perturbation, plant_p.arm.name)
-        Y, U, _, _, stop, t_stop, stats = self._integrate(plant_p, pert)
+        return self.summaries(plant, [perturbation], stability)[0]
+
+    def _skipped(self, plant_p: ArmModel, perturbation: Perturbation | None) -> RunSummary:
+        metrics = empty_metrics(plant_p, self.options, self.skip_reason, self.theta_f(plant_p.n), self.tf, self.e2)
+        return RunSummary("skipped", self.skip_reason, None, float("nan"), metrics,
+                          SimulationStats(0, 0, 0, 0, 0.0), perturbation, plant_p.arm.name)
+
+    def _summary_of(self, plant_p: ArmModel, perturbation: Perturbation | None, run, stability: bool) -> RunSummary:
+        """The :class:`RunSummary` of one integrated run (:meth:`_integrate`'s tuple)."""
+        Y, U, _, _, stop, t_stop, stats = run
         m = stats.n_samples
         n = plant_p.n
         tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
         ratio, rho = self.plant_checks(plant_p, stability)
         metrics = run_metrics(plant_p, self.options, self.t[:m], Y[:, :n], U, tip, self._tip_desired(plant_p, m),
-                               theta_f, self.tf, self.e2, self.peak_ratio_desired, stop, stats, ratio, rho)
+                               self.theta_f(plant_p.n), self.tf, self.e2, self.peak_ratio_desired, stop, stats,
+                               ratio, rho)
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)
+
+    def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
+                  stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
+                  ) -> list[RunSummary]:
+        """:meth:`summary` for each perturbation, in order (``progress(i, summary)`` after each).
+
+        The plants are integrated in blocks of :data:`BATCH_PLANTS`, one compiled call per block
+        (:func:`~flexopt.simulation.compiled.zoh_batch`, parallel over the plants): the same samples as one
+        :meth:`summary` per plant.
+        """
+        perts = list(perturbations)
+        out: list[RunSummary] = []
+        for s in range(0, len(perts), BATCH_PLANTS):
+            block = [p if p is not None else Perturbation() for p in perts[s:s + BATCH_PLANTS]]
+            plants = [p.plant(plant) for p in block]
+            self.theta_f(plant.n)
+            runs = self._integrate_many(plants, block) if self.ok else [None] * len(block)
+            for given, plant_p, run in zip(perts[s:s + BATCH_PLANTS], plants, runs):
+                one = self._skipped(plant_p, given) if run is None else self._summary_of(plant_p, given, run,
+                                                                                          stability)
+                out.append(one)
+                if progress is not None:
+                    progress(len(out) - 1, one)
+        return out
 
     def tracking_error(self, plant: ArmModel, perturbation: Perturbation | None = None) -> "TrackingError":
         """One run's tracking errors only, on every sample: the cheapest run (no metrics, no stability check).
@@ -331,17 +410,26 @@ class ClosedLoop:
         r = self.tracking_error(plant, perturbation)
         return r.t, r.tip, r.status
 
-    def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
-                  stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
-                  ) -> list[RunSummary]:
-        """:meth:`summary` for each perturbation, in order (``progress(i, summary)`` after each)."""
-        out = []
-        for i, pert in enumerate(perturbations):
-            s = self.summary(plant, pert, stability)
-            out.append(s)
-            if progress is not None:
-                progress(i, s)
-        return out
+
+# ---------------------------------------------------------------------------- the batched loop
+_BATCH_WARM: set[str] = set()
+_BATCH_LOCK = threading.Lock()
+
+
+def batch_loop(model: ArmModel):
+    """The compiled many-plant loop for the model's structure (:func:`~flexopt.simulation.compiled.zoh_batch`,
+    compiled once and cached on disk), loaded on a two-plant, one-sample problem first (run timings exclude it)."""
+    mod = model.specialised(compiled)
+    with _BATCH_LOCK:
+        if mod.__name__ not in _BATCH_WARM:
+            n, N = model.n, model.N
+            one = np.zeros((1, n))
+            two = np.zeros((2, 1, n))
+            mod.zoh_batch(0.0, 1.0, np.zeros((2, 2 * N)), one, one, one, one, one, two, two, np.full(n, np.inf),
+                          np.zeros(n), False, 0.0, np.stack([model.params] * 2), np.stack([model.K] * 2),
+                          np.stack([model.D] * 2), 1e-8, 1e-10, 1e4)
+            _BATCH_WARM.add(mod.__name__)
+    return mod.zoh_batch
 
 
 # ---------------------------------------------------------------------------- memo for simulate()

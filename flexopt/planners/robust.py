@@ -410,8 +410,7 @@ class RobustPlanProblem:
         per, ok = [], bool(rec.ok)
         if ok:
             track = self._tracking(rec)
-            for pert, _ in self._plants:
-                run = track(pert)
+            for run in track([pert for pert, _ in self._plants]):
                 self.n_closed_loops += 1
                 if run.status != "success":
                     ok = False
@@ -438,11 +437,13 @@ class RobustPlanProblem:
         return out
 
     def _tracking(self, rec):
-        """pert -> :class:`~flexopt.simulation.prepared.TrackingError` of the closed loop of ``rec``: the prepared
-        sampled loop (:meth:`ClosedLoop.tracking_error`) or, with continuous control, :func:`simulate` (solve_ivp)."""
+        """perts -> an iterator of :class:`~flexopt.simulation.prepared.TrackingError` of the closed loop of
+        ``rec``: the prepared sampled loop (:meth:`ClosedLoop.tracking_errors`, the plants in compiled blocks)
+        or, with continuous control, :func:`simulate` (solve_ivp) plant by plant (stopped early when not
+        iterated further)."""
         if self.options.sample_period is not None:
             loop = ClosedLoop(rec, self.gain, self.options)
-            return lambda pert: loop.tracking_error(self.model, pert)
+            return lambda perts: iter(loop.tracking_errors(self.model, perts))
 
         self.last_simulations = []  # the runs themselves (the collocation's start guess)
 
@@ -450,7 +451,7 @@ class RobustPlanProblem:
             res = simulate(self.model, rec, self.gain, self.options, pert)
             self.last_simulations.append(res)
             return TrackingError(res.t, res.tip - res.tip_d, res.theta - res.theta_d, res.status)
-        return run
+        return lambda perts: (run(pert) for pert in perts)
 
     def per_plant(self, B) -> np.ndarray:
         """J_k (mm^2): each plant's mean-square residual tip plus joint_weight x its mean-square joint error
@@ -720,8 +721,7 @@ def design_gains(model: ArmModel, desired_source, ensemble: Ensemble, options: S
             rho = max(check_sampled_loop(pm, desired_source, g, options).max_spectral_radius for _, _, pm in plants)
             loop = ClosedLoop(desired_source, g, options)
             res, err, ok = [], [], rho < 1.0
-            for p, w, _ in plants:
-                run = loop.summary(model, p, stability=False)
+            for run in loop.summaries(model, [p for p, _, _ in plants], stability=False):
                 m = run.metrics
                 ok = ok and run.status == "success"
                 res.append(float(m.residual_peak) * 1e3)

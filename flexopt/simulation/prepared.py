@@ -393,16 +393,26 @@ class ClosedLoop:
         (:mod:`flexopt.planners.robust`): the tip-deflection error and the joint
         error Theta - Theta_d.  A run that stops early returns its samples so far.
         """
-        pert = perturbation if perturbation is not None else Perturbation()
-        plant_p = pert.plant(plant)
+        return self.tracking_errors(plant, [perturbation])[0]
+
+    def tracking_errors(self, plant: ArmModel, perturbations: Iterable[Perturbation | None]) -> list["TrackingError"]:
+        """:meth:`tracking_error` for each perturbation, in order; the plants integrated in blocks as
+        :meth:`summaries` does."""
+        perts = [p if p is not None else Perturbation() for p in perturbations]
         if not self.ok:
-            return TrackingError(np.zeros(0), np.zeros((0, plant.n)), np.zeros((0, plant.n)), "skipped")
-        Y, _, _, _, stop, _, stats = self._integrate(plant_p, pert)
-        m = stats.n_samples
-        n = plant_p.n
-        tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
-        return TrackingError(self.t[:m], tip - self._tip_desired(plant_p, m), Y[:m, :n] - self.theta_d[:m],
-                             stop.status)
+            return [TrackingError(np.zeros(0), np.zeros((0, plant.n)), np.zeros((0, plant.n)), "skipped")
+                    for _ in perts]
+        out = []
+        for s in range(0, len(perts), BATCH_PLANTS):
+            block = perts[s:s + BATCH_PLANTS]
+            plants = [p.plant(plant) for p in block]
+            for plant_p, (Y, _, _, _, stop, _, stats) in zip(plants, self._integrate_many(plants, block)):
+                m = stats.n_samples
+                n = plant_p.n
+                tip = plant_p.tip_deflection(Y[:, n:plant_p.N])
+                out.append(TrackingError(self.t[:m], tip - self._tip_desired(plant_p, m),
+                                         Y[:m, :n] - self.theta_d[:m], stop.status))
+        return out
 
     def tip_error(self, plant: ArmModel, perturbation: Perturbation | None = None
                   ) -> tuple[np.ndarray, np.ndarray, str]:

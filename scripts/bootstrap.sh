@@ -9,7 +9,7 @@
 # Idempotent: every step is skipped quickly when already done (stamps / real checks).
 # Steps: Debian packages -> .venv -> `ipopt` AMPL executable (built from Debian's
 # coinor-ipopt source against the packaged libipopt) -> pip install -e '.[dev,ipopt,dask]'
-# -> Pyomo PyNumero (ASL) extension -> requested job.
+# -> Pyomo PyNumero (ASL) extension -> the shipped studies' compiled kernels (not in test mode) -> requested job.
 # Environment: FLEXOPT_SKIP_APT=1 skips the apt step; PYTHON=/path/python3 picks the
 # interpreter used to create the venv; FLEXOPT_FORCE=1 redoes every step.
 set -euo pipefail
@@ -231,11 +231,22 @@ step_pynumero() {
   fi
 }
 
+# ---------------------------------------------------------------------------- 6. compiled kernels
+# The numba kernels of the shipped studies' arm structures, compiled into the per-user cache
+# ($FLEXOPT_CACHE, default ~/.cache/flexopt) that the main job reads, so that it compiles nothing; with a
+# warm cache this only loads them (a few seconds). Not in `test` mode: the suite warms what it uses.
+step_kernels() {
+  say "compiled kernels of the shipped studies (scripts/compile_kernels.py)"
+  if [[ "$MODE" == test ]]; then info "skipped in test mode"; return; fi
+  "$PY" scripts/compile_kernels.py || warn "kernel compilation failed (see above); the main job compiles what it needs"
+}
+
 step_apt
 step_venv
 step_ipopt_exe
 step_pip
 step_pynumero
+step_kernels
 say "setup done in $((SECONDS - T_START)) s"
 
 export PATH="$VENV/bin:$PATH"

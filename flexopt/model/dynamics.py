@@ -260,6 +260,31 @@ class ArmModel:
         T.setflags(write=False)
         return T
 
+    def gauge_matrix(self, signal: str = "tip") -> np.ndarray:
+        """(n, ne) matrix G of the strain-gauge signals s = G Q, one per link (Eq. 1): ``"tip"``, the tip
+        deflection w_i(L_i) (m, :attr:`tip_matrix`); ``"curvature"``, the base curvature w_i''(0) (1/m), which a
+        gauge at the hub reads as strain (surface strain = half-thickness x curvature)."""
+        if signal == "tip":
+            return np.array(self.tip_matrix)
+        if signal != "curvature":
+            raise ValueError(f"gauge signal must be 'tip' or 'curvature', got {signal!r}")
+        G = np.zeros((self.n, self.ne))
+        for i, (sl, ms) in enumerate(zip(self.elastic_slices, self.mode_shapes)):
+            G[i, sl.start - self.n: sl.stop - self.n] = ms.shape(np.array([0.0]), derivative=2)[0]
+        return G
+
+    def params_with_friction(self, viscous, coulomb, coulomb_velocity) -> np.ndarray:
+        """A copy of the plant parameters with the joints' friction replaced (each (n,) or a scalar): the
+        friction acts through :func:`~flexopt.model.kernels.joint_friction` only, so the rest is unchanged."""
+        p = self.params.copy()
+        n = self.n
+        vals = [np.broadcast_to(np.asarray(v, float), (n,)) for v in (viscous, coulomb, coulomb_velocity)]
+        for j in range(n):
+            o = int(p[2 + n + j])
+            p[o + layout.LINK_VISCOUS], p[o + layout.LINK_COULOMB], p[o + layout.LINK_COULOMB_VELOCITY] = (
+                v[j] for v in vals)
+        return p
+
     def tip_deflection(self, Q) -> np.ndarray:
         """w_i(L_i) of every link (m) for elastic coordinates Q (..., ne): ``Q @ tip_matrix.T``."""
         return np.asarray(Q, float) @ self.tip_matrix.T

@@ -38,20 +38,32 @@ def filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
 
 @njit
 def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-             p, K, D, rtol, atol, max_norm):
+             p, K, D, rtol, atol, max_norm, delay, G, sd, snoise, sbias, LA, LB, LC, LD, LZ0, seg):
     """The sample loop: per sample k measure (angles with noise and encoder rounding; velocity exact or the
-    filtered difference, plus velocity noise), form u_k of Eq. (13), saturate, hold it over [t_k, t_{k+1}]
-    (DOP853 on the plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
-    Returns (status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_saturated)."""
+    filtered difference, plus velocity noise; the strain-gauge signals s = G q + noise + bias), form the
+    feedback of Eq. (13) plus the linear part on the errors e_k = (theta_d - theta_m, s_d - s_m)
+    (u_lin = LC z + LD e, z' = LA z + LB e, z_0 = LZ0 e_0; the matrices of law ``seg[k]`` of the stacks), apply it ``delay`` samples later on top of the
+    feedforward u_ff,k (known ahead, so never late), saturate, hold it over [t_k, t_{k+1}] (DOP853 on the
+    plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
+    Returns (status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_saturated)."""
     ns, n = thd.shape
     N = y0.shape[0] // 2
+    n_s = G.shape[0]
+    nz = LA.shape[1]
+    ny = n + n_s
     Y = np.empty((ns, 2 * N))
     U = np.empty((ns, n))
     TM = np.empty((ns, n))
     VM = np.empty((ns, n))
+    SM = np.empty((ns, n_s))
     u = np.zeros(n)
     prev = np.zeros(n)
     vf = np.zeros(n)
+    e = np.zeros(ny)
+    z = np.zeros(nz)
+    z_new = np.zeros(nz)
+    fb = np.zeros(n)
+    ring = np.zeros((max(delay, 1), n))  # feedback computed, not yet applied (zero before t0)
     args = (u, p, K, D, np.empty(N), np.empty(N), np.empty((N, N)), np.empty((8, N)))  # + held_workspace(N)
     work = (np.empty((12, 2 * N)), np.empty(2 * N), np.empty(2 * N))  # hold_workspace(2 N)
     y = y0.copy()
@@ -76,7 +88,52 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
                 v_m = y[N + j] + ndth[k, j]
             TM[k, j] = th_m
             VM[k, j] = v_m
-            v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
+            e[j] = thd[k, j] - th_m
+            fb[j] = Kp[k, j] * e[j] + Kd[k, j] * (dthd[k, j] - v_m)
+        for i in range(n_s):
+            s_m = sbias[i] + snoise[k, i]
+            for c in range(N):
+                s_m += G[i, c] * y[c]
+            SM[k, i] = s_m
+            e[n + i] = sd[k, i] - s_m
+        if nz > 0:
+            g = seg[k]
+            if k == 0:
+                for r in range(nz):
+                    acc = 0.0
+                    for c in range(ny):
+                        acc += LZ0[r, c] * e[c]
+                    z[r] = acc
+            for j in range(n):
+                acc = 0.0
+                for r in range(nz):
+                    acc += LC[g, j, r] * z[r]
+                for c in range(ny):
+                    acc += LD[g, j, c] * e[c]
+                fb[j] += acc
+            for r in range(nz):
+                acc = 0.0
+                for c in range(nz):
+                    acc += LA[g, r, c] * z[c]
+                for c in range(ny):
+                    acc += LB[g, r, c] * e[c]
+                z_new[r] = acc
+            for r in range(nz):
+                z[r] = z_new[r]
+        else:
+            for j in range(n):
+                acc = 0.0
+                for c in range(ny):
+                    acc += LD[seg[k], j, c] * e[c]
+                fb[j] += acc
+        slot = k % delay if delay > 0 else 0
+        for j in range(n):
+            if delay > 0:
+                late = ring[slot, j]
+                ring[slot, j] = fb[j]
+            else:
+                late = fb[j]
+            v = uff[k, j] + late
             if abs(v) > ulim[j]:
                 v = ulim[j] if v > 0 else -ulim[j]
                 n_sat += 1
@@ -100,4 +157,4 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
             status = 2
             k_last = k
             break
-    return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
+    return status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_sat

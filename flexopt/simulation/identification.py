@@ -45,7 +45,7 @@ import scipy.optimize as so
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
-from .loop import SimulationResult, sample_loop
+from .loop import FeedbackChain, SimulationResult, sample_loop
 from .perturbation import perturbed_model
 from .parameters import identifiable
 
@@ -425,9 +425,9 @@ class IdentificationProblem:
         y0 = np.zeros(2 * N)
         y0[:N] = state0
         loop = sample_loop(plant)
-        code, k_last, Y, U, _, _, _, _, _ = loop(
+        code, k_last, Y, U, _, _, _, _, _, _ = loop(
             record.t0, record.sample_period, y0, z, z, record.u, z, z, z, z, np.full(n, np.inf), np.zeros(n), False,
-            0.0, plant.params, plant.K, plant.D, self.rtol, self.atol, 1e4)
+            0.0, plant.params, plant.K, plant.D, self.rtol, self.atol, 1e4, *FeedbackChain.none(n, N, ns).args())
         self.n_simulations += 1
         m = k_last + 1
         theta = Y[:m, :n]

@@ -44,7 +44,8 @@ from .perturbation import Perturbation
 from .stability import filter_coefficient
 
 __all__ = ["MAX_SAMPLE_PERIOD", "SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary",
-           "velocity_estimate",
+           "velocity_estimate", "StrainGauges", "JointFriction", "FeedbackChain", "TESTBED", "TESTBED_FRICTION",
+           "GAUGE_SIGNALS", "MAX_DELAY_SAMPLES",
            "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES", "SIMULATION_STATUSES", "sample_loop",
            "zoh_gain_ratio", "source_ok", "sample_grid", "desired_tip", "gain_samples", "goal", "empty_metrics",
            "empty_result", "Stop", "SUCCESS", "blow_up", "integrator_failed", "run_metrics", "finish_result"]
@@ -61,6 +62,8 @@ SIMULATION_STATUSES = ("success", "blow_up", "integrator_failed", "skipped")
 # ---------------------------------------------------------------------------- options
 MAX_SAMPLE_PERIOD = 1.0
 """The longest controller period (s) a simulation accepts: the one declaration of the rule."""
+MAX_DELAY_SAMPLES = 16
+"""The longest computation delay (samples) a simulation accepts."""
 
 
 def _positive(name: str, v, allow_none: bool = False):
@@ -70,6 +73,123 @@ def _positive(name: str, v, allow_none: bool = False):
     if not (np.isfinite(v) and v > 0):
         raise OptionError(name, f"SimulationOptions.{name} must be a finite number > 0, got {v!r}")
     return v
+
+
+GAUGE_SIGNALS = ("tip", "curvature")
+"""What a strain gauge signal measures (:meth:`~flexopt.model.dynamics.ArmModel.gauge_matrix`)."""
+
+
+def _per_joint(name: str, v, nonneg: bool = True):
+    arr = np.atleast_1d(np.asarray(v, float))
+    if arr.ndim != 1 or arr.size < 1 or not np.all(np.isfinite(arr)) or (nonneg and np.any(arr < 0)):
+        raise OptionError(name, f"{name} must be finite number(s) >= 0, got {v!r}", "one number, or one per joint")
+    return float(arr[0]) if np.ndim(v) == 0 else tuple(float(x) for x in arr)
+
+
+def _broadcast(name: str, v, n: int) -> np.ndarray:
+    arr = np.atleast_1d(np.asarray(v, float))
+    if arr.size == 1:
+        return np.full(n, float(arr[0]))
+    if arr.size != n:
+        raise OptionError(name, f"{name} has {arr.size} entries, the arm has {n}", f"one value or {n} values")
+    return arr.copy()
+
+
+@dataclass(frozen=True)
+class StrainGauges:
+    """The strain-gauge signals the sampled controller reads, one per link (Sec. 4.1: "strain gauges are used
+    to measure the tip elastic displacements").
+
+    Parameters
+    ----------
+    signal : {"tip", "curvature"}
+        What a gauge reads: the tip deflection w_i(L_i) (m) or the base curvature w_i''(0) (1/m).
+    noise : float or sequence of float
+        Half-width of the uniform noise on each reading (signal units; the testbed's: 1e-4 m).
+    bias : float or sequence of float
+        Constant offset of each reading (signal units; a drifted bridge).
+    filter_hz : float or None
+        Cutoff of the gauges' own first-order low-pass (Hz), None: none.
+    """
+
+    signal: Literal["tip", "curvature"] = "tip"
+    noise: float | tuple[float, ...] = 0.0
+    bias: float | tuple[float, ...] = 0.0
+    filter_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.signal not in GAUGE_SIGNALS:
+            raise OptionError("gauges.signal", f"StrainGauges.signal must be one of {GAUGE_SIGNALS}, "
+                              f"got {self.signal!r}")
+        object.__setattr__(self, "noise", _per_joint("gauges.noise", self.noise))
+        object.__setattr__(self, "bias", _per_joint("gauges.bias", self.bias, nonneg=False))
+        object.__setattr__(self, "filter_hz", _positive("gauges.filter_hz", self.filter_hz, True))
+
+    def noise_levels(self, n: int) -> np.ndarray:
+        """Noise half-width per link (n,)."""
+        return _broadcast("gauges.noise", self.noise, n)
+
+    def biases(self, n: int) -> np.ndarray:
+        """Offset per link (n,)."""
+        return _broadcast("gauges.bias", self.bias, n)
+
+
+@dataclass(frozen=True)
+class JointFriction:
+    """The joints' friction in the simulated plant, tau_f = b theta' + tau_c tanh(theta' / v_c) (N m), in place of
+    the arm's :class:`~flexopt.model.links.Actuator` values; a controller with friction compensation adds the
+    same model at the desired velocity to its feedforward.
+
+    Parameters
+    ----------
+    viscous : float or sequence of float
+        b (N m s/rad) per joint.
+    coulomb : float or sequence of float
+        tau_c (N m) per joint.
+    coulomb_velocity : float
+        v_c (rad/s) of the smooth sign.
+    """
+
+    viscous: float | tuple[float, ...] = 0.0
+    coulomb: float | tuple[float, ...] = 0.0
+    coulomb_velocity: float = 0.05
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "viscous", _per_joint("friction.viscous", self.viscous))
+        object.__setattr__(self, "coulomb", _per_joint("friction.coulomb", self.coulomb))
+        object.__setattr__(self, "coulomb_velocity", _positive("friction.coulomb_velocity", self.coulomb_velocity))
+
+    def torque(self, dtheta, n: int) -> np.ndarray:
+        """tau_f at the joint velocities ``dtheta`` (..., n) (N m)."""
+        b, tc = _broadcast("friction.viscous", self.viscous, n), _broadcast("friction.coulomb", self.coulomb, n)
+        v = np.asarray(dtheta, float)
+        return b * v + tc * np.tanh(v / self.coulomb_velocity)
+
+    def params(self, plant: ArmModel) -> np.ndarray:
+        """The plant's parameter vector with this friction (:meth:`ArmModel.params_with_friction`)."""
+        n = plant.n
+        return plant.params_with_friction(_broadcast("friction.viscous", self.viscous, n),
+                                          _broadcast("friction.coulomb", self.coulomb, n), self.coulomb_velocity)
+
+
+TESTBED_FRICTION = JointFriction(viscous=(0.005, 0.001), coulomb=(0.02, 0.004), coulomb_velocity=0.05)
+"""The testbed preset's joint friction: Coulomb about 2-3 % of the feedforward's peak torque on each joint at
+t_f = 5 s (about 0.8 N m and 0.15 N m), so that it shows only as the "small static value" of the paper's
+measured torques (Sec. 4.3: "due to the unmodeled joint frictions") and not in its tracking; viscous a
+tenth of the joint-velocity gain of the paper's controller (Kd = 0.2 N m s/rad -> 0.005 / 0.001)."""
+
+TESTBED: dict = {
+    "loop": "testbed", "sample_period": 0.002, "velocity": "difference", "velocity_filter_hz": 50.0,
+    "encoder_counts": (14400, 2000), "delay_samples": 1,
+    "gauges": StrainGauges(signal="tip", noise=1e-4), "friction": TESTBED_FRICTION,
+}
+"""The ``testbed`` loop (:meth:`SimulationOptions.testbed`): the paper's Sec. 4.1 chain as this model runs it.
+The encoders of 14400 and 2000 counts/rev; the joint velocity from the backward difference through a 50 Hz
+first-order filter ("basic numerical differentiation and filtering"); strain gauges reading both tips with
++-0.1 mm uniform noise; the torque one sample after the measurement (a PC computing the law within the
+period); :data:`TESTBED_FRICTION` in the joints.  The period is 2 ms, not the testbed's 5 ms: at 5 ms the
+paper's velocity gains are outside joint 2's sampled-loop bound in this model (see
+:func:`zoh_velocity_gain_limit`)."""
 
 
 @dataclass(frozen=True)
@@ -130,6 +250,10 @@ class SimulationOptions:
     velocity: Literal["exact", "difference"] = "exact"
     velocity_filter_hz: float | None = None
     encoder_counts: int | tuple[int, ...] | None = None
+    delay_samples: int = 0
+    gauges: StrainGauges | None = None
+    friction: JointFriction | None = None
+    loop: str = "custom"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_period", _positive("sample_period", self.sample_period, True))
@@ -158,6 +282,33 @@ class SimulationOptions:
             object.__setattr__(self, "u_limit", float(lim[0]) if np.ndim(self.u_limit) == 0
                                else tuple(float(v) for v in lim))
         self._validate_velocity()
+        d = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= int(d) <= MAX_DELAY_SAMPLES:
+            raise OptionError("delay_samples", f"SimulationOptions.delay_samples must be an integer in "
+                              f"[0, {MAX_DELAY_SAMPLES}], got {d!r}", "whole samples of computation delay")
+        object.__setattr__(self, "delay_samples", int(d))
+        if self.sample_period is None:
+            for name in ("delay_samples", "gauges", "friction"):
+                if getattr(self, name):
+                    raise OptionError(name, f"SimulationOptions.{name} needs a sampled controller: set sample_period")
+        for name, cls in (("gauges", StrainGauges), ("friction", JointFriction)):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, cls):
+                raise OptionError(name, f"SimulationOptions.{name} must be a {cls.__name__} or None, got {v!r}")
+        if not isinstance(self.loop, str) or not self.loop:
+            raise OptionError("loop", f"SimulationOptions.loop must be a name, got {self.loop!r}")
+
+    @classmethod
+    def ideal(cls, **overrides) -> "SimulationOptions":
+        """The paper's simulation loop (Sec. 4.2): 2 ms hold, exact joint velocity, no delay, no gauges,
+        no friction; ``overrides`` replace any field."""
+        return cls(**{"loop": "ideal", **overrides})
+
+    @classmethod
+    def testbed(cls, **overrides) -> "SimulationOptions":
+        """The paper's testbed chain (Sec. 4.1) as this model runs it (see :data:`TESTBED`); ``overrides``
+        replace any field."""
+        return cls(**{**TESTBED, **overrides})
 
     def _validate_velocity(self) -> None:
         if self.velocity not in VELOCITY_ESTIMATES:
@@ -410,6 +561,50 @@ def velocity_estimate(theta_measured, sample_period: float, cutoff_hz: float | N
     return out.reshape(raw.shape)
 
 
+@dataclass(frozen=True, eq=False)
+class FeedbackChain:
+    """The arrays the compiled sample loop takes beyond Eq. (13)'s: the computation delay (samples), the gauge
+    rows G (n_s, N) on q, the desired gauge signals s_d (k, n_s), their noise (k, n_s) and bias (n_s,), the
+    linear laws stacked (A (m, nz, nz), B (m, nz, ny), C (m, n, nz), D (m, n, ny)), Z0 (nz, ny) and the law in
+    force at each sample ``seg`` (k,) (:class:`~flexopt.control.linear.LinearFeedback`, ``LinearSchedule``)."""
+
+    delay: int
+    G: np.ndarray
+    s_d: np.ndarray
+    noise: np.ndarray
+    bias: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    Z0: np.ndarray
+    seg: np.ndarray
+
+    @classmethod
+    def none(cls, n: int, N: int, n_samples: int) -> "FeedbackChain":
+        """No delay, no gauges, no linear part: the loop of Eq. (13) alone."""
+        z = np.zeros((1, 0, n))
+        return cls(0, np.zeros((0, N)), np.zeros((n_samples, 0)), np.zeros((n_samples, 0)), np.zeros(0),
+                   np.zeros((1, 0, 0)), z, np.zeros((1, n, 0)), np.zeros((1, n, n)), np.zeros((0, n)),
+                   np.zeros(n_samples, dtype=np.int64))
+
+    @classmethod
+    def of(cls, linear, t: np.ndarray, delay: int, G, s_d, noise, bias) -> "FeedbackChain":
+        """The chain of a linear law (LinearFeedback or LinearSchedule) on the sample times ``t``."""
+        laws = getattr(linear, "laws", (linear,))
+        seg = (np.asarray(linear.index(t), dtype=np.int64) if hasattr(linear, "laws")
+               else np.zeros(t.size, dtype=np.int64))
+        st = [np.ascontiguousarray(np.stack([getattr(lw, k) for lw in laws])) for k in ("A", "B", "C", "D")]
+        return cls(int(delay), np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(s_d, dtype=float),
+                   np.ascontiguousarray(noise, dtype=float), np.ascontiguousarray(bias, dtype=float), *st,
+                   np.ascontiguousarray(laws[0].Z0), seg)
+
+    def args(self) -> tuple:
+        """The loop's trailing arguments, in order."""
+        return (self.delay, self.G, self.s_d, self.noise, self.bias, self.A, self.B, self.C, self.D, self.Z0,
+                self.seg)
+
+
 _WARM: set[str] = set()
 
 
@@ -428,7 +623,8 @@ def sample_loop(model: ArmModel):
         n, N = model.n, model.N
         one = np.zeros((1, n))
         mod.zoh_loop(0.0, 1.0, np.zeros(2 * N), one, one, one, one, one, one, one, np.full(n, np.inf),
-                     np.zeros(n), False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4)
+                     np.zeros(n), False, 0.0, model.params, model.K, model.D, 1e-8, 1e-10, 1e4,
+                     *FeedbackChain.none(n, N, 1).args())
         _WARM.add(mod.__name__)
     return mod.zoh_loop
 

@@ -45,10 +45,12 @@ import numpy as np
 if TYPE_CHECKING:  # pandas is imported by the functions that build tables
     import pandas as pd
 
+from ..control.linear import ControlLaw, LinearFeedback, LinearSchedule, gauge_prefilter
+from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.ode import STATUS_NAMES
-from .loop import (SUCCESS, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
+from .loop import (SUCCESS, FeedbackChain, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
                    empty_metrics, empty_result, finish_result, gain_samples, goal, integrator_failed, run_metrics,
                    sample_grid, sample_loop, source_ok, zoh_gain_ratio)
 from .perturbation import Perturbation
@@ -115,8 +117,22 @@ class ClosedLoop:
         self._theta_f = goal(desired_source, ok)
         self._checks: dict = {}
         self._checks_lock = threading.Lock()
+        law = gain if isinstance(gain, ControlLaw) else ControlLaw(gain)
+        self.law_name = law.name or (law.linear.name if law.linear is not None else "")
+        n = self._theta_f.size if self._theta_f.size else int(law.n)
+        gauges = options.gauges
+        self.n_s = n if gauges is not None else 0
+        linear = law.linear if law.linear is not None else LinearFeedback.none(n, self.n_s)
+        if (linear.n, linear.n_s) != (n, self.n_s):
+            raise OptionError("gauges", f"the controller's linear part reads {linear.n_s} strain-gauge signal(s), "
+                              f"the loop declares {self.n_s} (SimulationOptions.gauges)",
+                              "declare the gauges of the loop, or a controller without strain feedback")
+        if gauges is not None and gauges.filter_hz is not None and not linear.is_zero:
+            linear = linear.after(gauge_prefilter(options.sample_period, n, self.n_s, gauges.filter_hz))
+        self.linear = linear
+        self.friction_feedforward = bool(law.friction_feedforward)
         if ok:
-            self._sample(desired_source, gain)
+            self._sample(desired_source, law.gain)
 
     def _sample(self, source, gain) -> None:
         Ts = self.sample_period
@@ -129,6 +145,14 @@ class ClosedLoop:
         self.u_ff = _c(d.u_ff, t.size, n)
         Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
         model = getattr(source, "model", None)
+        if self.friction_feedforward:  # the declared friction at the desired velocity (Sec. 4.3's static torque)
+            if self.options.friction is not None:
+                self.u_ff += self.options.friction.torque(self.dtheta_d, n)
+            elif isinstance(model, ArmModel):
+                self.u_ff += np.array([model.joint_friction(v) for v in self.dtheta_d])
+        self._Q_d_all = np.ascontiguousarray(Q_d)
+        self._gauge_plan = (model.gauge_matrix(self.options.gauges.signal)
+                            if self.options.gauges is not None and isinstance(model, ArmModel) else None)
         self._tip_d: np.ndarray | None  # the desired tip deflection, or (no planning model) the desired Q
         self._Q_d: np.ndarray | None
         if isinstance(model, ArmModel):
@@ -145,6 +169,8 @@ class ClosedLoop:
         g = [gains_at(gain, tk, n) for tk in tc]
         self._check_Kp = np.array([k[0] for k in g])
         self._check_Kd = np.array([k[1] for k in g])
+        lin = self.linear
+        self._check_linear = [lin.at(tk) if isinstance(lin, LinearSchedule) else lin for tk in tc]
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict:
@@ -197,8 +223,10 @@ class ClosedLoop:
         if stability:
             tried = True
             try:
-                rho = float(np.max(sampled_loop_radii(plant, self._check_theta, self._check_Kp, self._check_Kd,
-                                                      self.options)))
+                rho = float(np.max([sampled_loop_radii(plant, self._check_theta[i:i + 1], self._check_Kp[i:i + 1],
+                                                       self._check_Kd[i:i + 1], self.options, law,
+                                                       self.gauge_rows(plant))
+                                    for i, law in enumerate(self._check_linear)]))
             except (FloatingPointError, np.linalg.LinAlgError):
                 rho = None
         with self._checks_lock:
@@ -224,11 +252,14 @@ class ClosedLoop:
         y0[:n] = self.theta_d[0] + err.dtheta0
         y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
         loop = sample_loop(plant_p)
+        chain = self.chain(plant_p, pert)
+        params = plant_p.params if opts.friction is None else opts.friction.params(plant_p)
         start = time.perf_counter()
-        code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat = loop(
+        code, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_sat = loop(
             self.t0, Ts, y0, self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd, nth, ndth,
             opts.torque_limits(n), opts.quantisation_steps(n), opts.velocity == "difference",
-            opts.filter_coefficient, plant_p.params, plant_p.K, plant_p.D, opts.rtol, opts.atol, opts.max_norm)
+            opts.filter_coefficient, params, plant_p.K, plant_p.D, opts.rtol, opts.atol, opts.max_norm,
+            *chain.args())
         seconds = time.perf_counter() - start
         t = self.t
         if code == 0:
@@ -242,6 +273,35 @@ class ClosedLoop:
         m = k_last + 1
         stats = SimulationStats(int(m), int(n_steps), int(n_rhs), int(n_sat), float(seconds))
         return Y[:m], U[:m], TM[:m], VM[:m], stop, t_stop, stats
+
+    def gauge_rows(self, plant: ArmModel) -> np.ndarray:
+        """The plant's gauge rows on q, (n_s, N): what the strain gauges read, s = G q (zero columns on Theta)."""
+        G = np.zeros((self.n_s, plant.N))
+        if self.n_s:
+            G[:, plant.n:] = plant.gauge_matrix(self.options.gauges.signal)  # type: ignore[union-attr]
+        return G
+
+    def chain(self, plant_p: ArmModel, pert: Perturbation) -> FeedbackChain:
+        """The loop's delay, gauges (their desired signals from Q_d, noise drawn from the perturbation's seed,
+        bias) and linear law for one (perturbed) plant."""
+        opts = self.options
+        ns = self.t.size
+        n = plant_p.n
+        if self.n_s == 0:
+            base = FeedbackChain.none(n, plant_p.N, ns)
+            return FeedbackChain.of(self.linear, self.t, opts.delay_samples, base.G, base.s_d, base.noise, base.bias)
+        gauges = opts.gauges
+        assert gauges is not None
+        Gp = self._gauge_plan if self._gauge_plan is not None else plant_p.gauge_matrix(gauges.signal)
+        s_d = self._Q_d_all @ Gp.T
+        level = gauges.noise_levels(n)
+        if np.any(level > 0):
+            rng = np.random.default_rng([int(pert.seed), 22])  # its own stream: the joints' noise is unchanged
+            noise = rng.uniform(-1.0, 1.0, size=(ns, n)) * level
+        else:
+            noise = np.zeros((ns, n))
+        return FeedbackChain.of(self.linear, self.t, opts.delay_samples, self.gauge_rows(plant_p), s_d, noise,
+                                gauges.biases(n))
 
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:

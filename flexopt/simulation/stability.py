@@ -161,24 +161,53 @@ def filter_coefficient(sample_period: float, cutoff_hz: float | None) -> float:
     return float(np.exp(-2.0 * np.pi * float(cutoff_hz) * float(sample_period)))
 
 
-def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: float, Ts: float) -> np.ndarray:
-    C = np.zeros((n, 2 * N))
-    C[:, :n] = np.eye(n)
-    P, D = np.diag(Kp), np.diag(Kd)
+def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: float, Ts: float,
+                      delay: int = 0, Cg=None, linear=None) -> np.ndarray:
+    """The sampled loop's recursion on w = (x, theta_{k-1}, v_{k-1} [difference only], z [linear law],
+    the d commands in the delay line [oldest first]) about rest (deviations; the noise does not enter)."""
+    n2 = 2 * N
+    nv = 2 * n if velocity == "difference" else 0
+    nz = 0 if linear is None else linear.nz
+    nb = delay * n
+    m = n2 + nv + nz + nb
+    X = np.zeros((n2, m))
+    X[:, :n2] = np.eye(n2)
+    Cth = np.zeros((n, n2))
+    Cth[:, :n] = np.eye(n)
+    th = Cth @ X  # measured angle (deviation)
     if velocity == "exact":
-        Cv = np.zeros((n, 2 * N))
+        Cv = np.zeros((n, n2))
         Cv[:, N:N + n] = np.eye(n)
-        return Phi - Gam @ (P @ C + D @ Cv)
-    # v_k = Vx x_k + Vth theta_{k-1} + Vv v_{k-1};  u_k = -Kp C x_k - Kd v_k
-    Vx = (1.0 - alpha) / Ts * C
-    Vth = -(1.0 - alpha) / Ts * np.eye(n)
-    Vv = alpha * np.eye(n)
-    Ux, Uth, Uv = -(P @ C + D @ Vx), -D @ Vth, -D @ Vv
-    return np.block([
-        [Phi + Gam @ Ux, Gam @ Uth, Gam @ Uv],
-        [C, np.zeros((n, n)), np.zeros((n, n))],
-        [Vx, Vth, Vv],
-    ])
+        v = Cv @ X
+    else:
+        Tp = np.zeros((n, m))
+        Tp[:, n2:n2 + n] = np.eye(n)
+        Vp = np.zeros((n, m))
+        Vp[:, n2 + n:n2 + 2 * n] = np.eye(n)
+        v = alpha * Vp + (1.0 - alpha) / Ts * (th - Tp)
+    fb = -np.diag(Kp) @ th - np.diag(Kd) @ v
+    rows_z = None
+    if linear is not None:
+        Cg = np.zeros((linear.n_s, n2)) if Cg is None else np.asarray(Cg, float)
+        e = -np.vstack([th, Cg @ X])  # e = y_d - y, y_d at rest
+        Z = np.zeros((nz, m))
+        Z[:, n2 + nv:n2 + nv + nz] = np.eye(nz)
+        fb = fb + linear.C @ Z + linear.D @ e
+        rows_z = linear.A @ Z + linear.B @ e
+    if delay:
+        R = np.zeros((nb, m))
+        R[:, n2 + nv + nz:] = np.eye(nb)
+        applied = R[:n]
+        ring = np.vstack([R[n:], fb])
+    else:
+        applied, ring = fb, np.zeros((0, m))
+    blocks = [Phi @ X + Gam @ applied]
+    if nv:
+        blocks += [th, v]
+    if rows_z is not None:
+        blocks.append(rows_z)
+    blocks.append(ring)
+    return np.vstack(blocks)
 
 
 def _controller(options) -> tuple[float, str, float | None]:
@@ -206,7 +235,7 @@ def gains_at(gain, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _recursion_matrices(plant: ArmModel, theta: np.ndarray, Kp: np.ndarray, Kd: np.ndarray,
-                        options) -> np.ndarray:
+                        options, linear=None, gauge_rows=None) -> np.ndarray:
     """Recursion matrices (k, m, m) of the linearised sampled loop at k configurations theta (k, n)."""
     Ts, velocity, fc = _controller(options)
     n, N = plant.n, plant.N
@@ -220,11 +249,16 @@ def _recursion_matrices(plant: ArmModel, theta: np.ndarray, Kp: np.ndarray, Kd: 
         B.append(lin.B)
     Phi, Gamma = _zoh(np.array(A), np.array(B), Ts)
     alpha = filter_coefficient(Ts, fc)
-    return np.array([_recursion_matrix(Phi[i], Gamma[i], n, N, Kp[i], Kd[i], velocity, alpha, Ts)
+    delay = int(getattr(options, "delay_samples", 0))
+    Cg = None
+    if gauge_rows is not None:  # rows on q -> rows on x
+        Cg = np.hstack([np.asarray(gauge_rows, float), np.zeros((np.shape(gauge_rows)[0], N))])
+    lin = None if linear is None or linear.is_zero else linear
+    return np.array([_recursion_matrix(Phi[i], Gamma[i], n, N, Kp[i], Kd[i], velocity, alpha, Ts, delay, Cg, lin)
                      for i in range(theta.shape[0])])
 
 
-def sampled_loop_radii(plant: ArmModel, theta, Kp, Kd, options) -> np.ndarray:
+def sampled_loop_radii(plant: ArmModel, theta, Kp, Kd, options, linear=None, gauge_rows=None) -> np.ndarray:
     """Spectral radii (k,) of the linearised sampled loop at k configurations theta (k, n) with gains Kp, Kd (k, n).
 
     The batched core of :func:`sampled_closed_loop` and :func:`check_sampled_loop`
@@ -235,7 +269,7 @@ def sampled_loop_radii(plant: ArmModel, theta, Kp, Kd, options) -> np.ndarray:
     th = np.asarray(theta, float).reshape(-1, n)
     P = np.broadcast_to(np.asarray(Kp, float), th.shape)
     Dg = np.broadcast_to(np.asarray(Kd, float), th.shape)
-    eig = np.linalg.eigvals(_recursion_matrices(plant, th, P, Dg, options))
+    eig = np.linalg.eigvals(_recursion_matrices(plant, th, P, Dg, options, linear, gauge_rows))
     return np.max(np.abs(eig), axis=-1)
 
 

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LinearFeedback", "LinearSchedule", "ControlLaw", "strain_rate_feedback", "joint_integral", "gauge_prefilter",
+__all__ = ["LinearFeedback", "LinearSchedule", "ControlLaw", "strain_rate_feedback", "joint_integral",
+           "gauge_prefilter",
            "tracking_lqg", "LQGDesign", "first_order_coefficient", "LQGWeights", "lqg_at", "lqg_schedule"]
 
 
@@ -101,7 +102,7 @@ class LinearFeedback:
                               np.vstack([self.Z0, other.Z0]), self.n, self.n_s, name)
 
     def after(self, prefilter: "LinearFeedback") -> "LinearFeedback":
-        """This law fed by ``prefilter``'s outputs in place of the raw errors (series connection).
+        """The law fed by ``prefilter``'s outputs in place of the raw errors (series connection).
 
         ``prefilter`` maps the errors e (n + n_s) to filtered errors (n + n_s): its ``n`` is n + n_s here
         (built by :func:`gauge_prefilter`)."""

@@ -42,7 +42,8 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
     """The sample loop: per sample k measure (angles with noise and encoder rounding; velocity exact or the
     filtered difference, plus velocity noise; the strain-gauge signals s = G q + noise + bias), form the
     feedback of Eq. (13) plus the linear part on the errors e_k = (theta_d - theta_m, s_d - s_m)
-    (u_lin = LC z + LD e, z' = LA z + LB e, z_0 = LZ0 e_0; the matrices of law ``seg[k]`` of the stacks), apply it ``delay`` samples later on top of the
+    (u_lin = LC z + LD e, z' = LA z + LB e, z_0 = LZ0 e_0; the matrices of law ``seg[k]`` of the stacks),
+    apply it ``delay`` samples later on top of the
     feedforward u_ff,k (known ahead, so never late), saturate, hold it over [t_k, t_{k+1}] (DOP853 on the
     plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
     Returns (status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_saturated)."""

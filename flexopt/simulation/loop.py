@@ -359,6 +359,15 @@ class SimulationOptions:
                               f"{n} joints", f"one value or {n} values")
         return 2.0 * np.pi / c
 
+    def measurement_std(self, n: int) -> np.ndarray:
+        """Standard deviation of each signal the controller reads, (n + n_s,): the encoders' rounding
+        (step / sqrt 12, at least 1e-6 rad) and the gauges' uniform noise (half-width / sqrt 3, at least 1e-3
+        of the signal's typical 1 mm); what a Kalman filter of the loop is designed with."""
+        ang = np.maximum(self.quantisation_steps(n) / np.sqrt(12.0), 1e-6)
+        if self.gauges is None:
+            return ang
+        return np.concatenate([ang, np.maximum(self.gauges.noise_levels(n) / np.sqrt(3.0), 1e-6)])
+
     def torque_limits(self, n: int) -> np.ndarray:
         """Saturation levels (n,), +inf where unlimited."""
         if self.u_limit is None:

@@ -424,6 +424,46 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 
 
 # ----------------------------------------------------------------------------- [simulation]
+class GaugesSpec(Section):
+    """``[simulation.gauges]``: one strain-gauge signal per link (:class:`~flexopt.simulation.StrainGauges`:
+    the rules are declared there)."""
+
+    signal: Literal["tip", "curvature"] = "tip"
+    """What a gauge reads: the tip deflection (m) or the base curvature (1/m)."""
+    noise: PosBound | Literal[0] = 0.0
+    """Half-width of the uniform noise on each reading (signal units), e.g. 1e-4 m."""
+    bias: Numbers = 0.0
+    """Constant offset of each reading (signal units)."""
+    filter_hz: Pos | None = None
+    """Cutoff of the gauges' first-order filter (Hz)."""
+
+    def build(self):
+        """The :class:`~flexopt.simulation.StrainGauges`."""
+        from ..simulation.loop import StrainGauges
+
+        tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
+        return StrainGauges(self.signal, tup(self.noise), tup(self.bias), self.filter_hz)
+
+
+class FrictionSpec(Section):
+    """``[simulation.friction]``: the joints' friction in the simulated plant, b theta' + tau_c tanh(theta'/v_c)
+    (:class:`~flexopt.simulation.JointFriction`)."""
+
+    viscous: PosBound | Literal[0] = 0.0
+    """b (N m s/rad): one number or one per joint."""
+    coulomb: PosBound | Literal[0] = 0.0
+    """tau_c (N m): one number or one per joint."""
+    coulomb_velocity: Pos = 0.05
+    """v_c (rad/s) of the smooth sign."""
+
+    def build(self):
+        """The :class:`~flexopt.simulation.JointFriction`."""
+        from ..simulation.loop import JointFriction
+
+        tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
+        return JointFriction(tup(self.viscous), tup(self.coulomb), float(self.coulomb_velocity))
+
+
 class SimulationSpec(DomainSection):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
@@ -442,6 +482,34 @@ class SimulationSpec(DomainSection):
     :class:`~flexopt.simulation.SimulationOptions`': positive integers, a sampled controller)."""
     u_limit: PosBound = None
     """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
+    loop: Literal["ideal", "testbed"] | None = None
+    """A declared loop whose values are the defaults of this section's keys: ``"ideal"`` (the paper's
+    simulations) or ``"testbed"`` (:data:`~flexopt.simulation.loop.TESTBED`: encoders, filtered difference,
+    one-sample delay, strain gauges, joint friction)."""
+    delay_samples: Annotated[int, Field(ge=0, le=16)] = 0
+    """Computation delay: the feedback acts this many samples after its measurement."""
+    gauges: GaugesSpec | None = None
+    """``[simulation.gauges]``: the strain-gauge signals the controller reads (one per link)."""
+    friction: FrictionSpec | None = None
+    """``[simulation.friction]``: the joints' friction in the simulated plant."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _loop_defaults(cls, data):
+        """``loop = "testbed"``: the preset's values for every key the section does not give."""
+        if isinstance(data, dict) and data.get("loop") == "testbed":
+            from dataclasses import asdict
+
+            from ..simulation.loop import TESTBED
+
+            def lists(v):
+                if hasattr(v, "__dataclass_fields__"):
+                    return {k: lists(x) for k, x in asdict(v).items()}
+                return list(v) if isinstance(v, tuple) else v
+
+            plain = {k: lists(v) for k, v in TESTBED.items() if k != "loop"}
+            data = {**plain, **data}
+        return data
 
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.
@@ -459,12 +527,19 @@ class SimulationSpec(DomainSection):
         elif Ts:
             out = Ts * max(1, round(float(out) / Ts))
         counts, ulim = self.encoder_counts, self.u_limit
+        kw = {
+            "loop": self.loop or "custom",
+            "velocity": self.velocity,
+            "velocity_filter_hz": None if self.velocity_filter_hz is None else float(self.velocity_filter_hz),
+            "encoder_counts": tuple(counts) if isinstance(counts, list) else counts,
+            "delay_samples": int(self.delay_samples),
+            "gauges": None if self.gauges is None else self.gauges.build(),
+            "friction": None if self.friction is None else self.friction.build(),
+        }
         return SimulationOptions(
             sample_period=Ts, t_after=float(self.t_after), rtol=float(self.rtol), atol=float(self.atol),
-            output_period=float(out), validity_threshold=float(self.validity_threshold), velocity=self.velocity,
-            velocity_filter_hz=None if self.velocity_filter_hz is None else float(self.velocity_filter_hz),
-            encoder_counts=tuple(counts) if isinstance(counts, list) else counts,
-            u_limit=tuple(ulim) if isinstance(ulim, list) else ulim)
+            output_period=float(out), validity_threshold=float(self.validity_threshold),
+            u_limit=tuple(ulim) if isinstance(ulim, list) else ulim, **kw)
 
 
 # ----------------------------------------------------------------------------- [limits]

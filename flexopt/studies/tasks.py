@@ -215,7 +215,7 @@ def run_task(task: RunTask) -> RunRecord:
         sim = SimulationSpec.model_validate(task.simulation)
         opts = sim.build()
         ctrl = controller_from_data(task.controller.data, task.controller.module)
-        gain = ctrl.build_for_plan(model, source, opts.sample_period, task.planned_gain)
+        gain = ctrl.build_law(model, source, opts, task.planned_gain)
         pert = ScenarioSpec.model_validate(task.scenario).build(sim.seed)
         res = simulate(model, source, gain, opts, pert)
         status = RUN_STATUS[res.status]
@@ -322,8 +322,9 @@ def _robust_loop(key: str):
     source = spec.desired_source(model, traj, float(d["rtol"]), float(d["atol"]))
     sim = SimulationSpec.model_validate(d["simulation"])
     opts = sim.build()
-    gain = (controller_from_data(d["controller"], d["controller_module"]).build_for_plan(model, source, opts.sample_period,
-                                                                 d["planned_gain"]) if source.ok else None)
+    gain = (controller_from_data(d["controller"], d["controller_module"]).build_law(model, source, opts,
+                                                                                    d["planned_gain"])
+            if source.ok else None)
     return model, ClosedLoop(source, gain, opts), source.status, getattr(source, "message", "")
 
 

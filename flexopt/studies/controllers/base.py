@@ -69,6 +69,11 @@ class ControllerSpec(Named):
         the kinds that can reuse them, e.g. ``designed``)."""
         return self.build(model, source, sample_period)
 
+    def build_law(self, model, source, options, planned_gain: dict | None = None) -> Gain:
+        """The law for one plan on the declared loop (``options``: its SimulationOptions): :meth:`build_for_plan`
+        at the loop's period; the kinds that use the loop's delay, gauges or friction override it."""
+        return self.build_for_plan(model, source, options.sample_period, planned_gain)
+
     def check(self, study, n: int) -> list[Issue]:
         """Checks against the rest of the study (sizes against the n joints); paths relative to the entry."""
         return []

@@ -55,7 +55,8 @@ def _same_samples(batched, single, options: SimulationOptions) -> None:
     SimulationOptions(t_after=0.2),
     SimulationOptions(t_after=0.2, velocity="difference", encoder_counts=(14400, 2000), velocity_filter_hz=50,
                       u_limit=(2.0, 0.3)),
-], ids=["ideal", "testbed"])
+    SimulationOptions.testbed(t_after=0.2),
+], ids=["ideal", "encoders-saturation", "testbed"])
 def test_a_block_gives_the_one_plant_loop_samples(model, plan, options):
     """zoh_batch on a block of 5 plants: every plant's samples are those of its own zoh_loop call."""
     loop = ClosedLoop(plan, ConstantGain.paper(), options)

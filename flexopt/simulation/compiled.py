@@ -43,20 +43,33 @@ def filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
 
 @njit
 def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-             p, K, D, rtol, atol, max_norm):
+             p, K, D, rtol, atol, max_norm, delay, G, sd, snoise, sbias, LA, LB, LC, LD, LZ0, seg):
     """The sample loop: per sample k measure (angles with noise and encoder rounding; velocity exact or the
-    filtered difference, plus velocity noise), form u_k of Eq. (13), saturate, hold it over [t_k, t_{k+1}]
-    (DOP853 on the plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
-    Returns (status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_saturated)."""
+    filtered difference, plus velocity noise; the strain-gauge signals s = G q + noise + bias), form the
+    feedback of Eq. (13) plus the linear part on the errors e_k = (theta_d - theta_m, s_d - s_m)
+    (u_lin = LC z + LD e, z' = LA z + LB e, z_0 = LZ0 e_0; the matrices of law ``seg[k]`` of the stacks),
+    apply it ``delay`` samples later on top of the
+    feedforward u_ff,k (known ahead, so never late), saturate, hold it over [t_k, t_{k+1}] (DOP853 on the
+    plant, :func:`~flexopt.numerics.ode.dop853_hold`: no allocation inside the loop).
+    Returns (status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_saturated)."""
     ns, n = thd.shape
     N = y0.shape[0] // 2
+    n_s = G.shape[0]
+    nz = LA.shape[1]
+    ny = n + n_s
     Y = np.empty((ns, 2 * N))
     U = np.empty((ns, n))
     TM = np.empty((ns, n))
     VM = np.empty((ns, n))
+    SM = np.empty((ns, n_s))
     u = np.zeros(n)
     prev = np.zeros(n)
     vf = np.zeros(n)
+    e = np.zeros(ny)
+    z = np.zeros(nz)
+    z_new = np.zeros(nz)
+    fb = np.zeros(n)
+    ring = np.zeros((max(delay, 1), n))  # feedback computed, not yet applied (zero before t0)
     args = (u, p, K, D, np.empty(N), np.empty(N), np.empty((N, N)), np.empty((8, N)))  # + held_workspace(N)
     work = (np.empty((12, 2 * N)), np.empty(2 * N), np.empty(2 * N))  # hold_workspace(2 N)
     y = y0.copy()
@@ -81,7 +94,52 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
                 v_m = y[N + j] + ndth[k, j]
             TM[k, j] = th_m
             VM[k, j] = v_m
-            v = uff[k, j] + Kp[k, j] * (thd[k, j] - th_m) + Kd[k, j] * (dthd[k, j] - v_m)
+            e[j] = thd[k, j] - th_m
+            fb[j] = Kp[k, j] * e[j] + Kd[k, j] * (dthd[k, j] - v_m)
+        for i in range(n_s):
+            s_m = sbias[i] + snoise[k, i]
+            for c in range(N):
+                s_m += G[i, c] * y[c]
+            SM[k, i] = s_m
+            e[n + i] = sd[k, i] - s_m
+        if nz > 0:
+            g = seg[k]
+            if k == 0:
+                for r in range(nz):
+                    acc = 0.0
+                    for c in range(ny):
+                        acc += LZ0[r, c] * e[c]
+                    z[r] = acc
+            for j in range(n):
+                acc = 0.0
+                for r in range(nz):
+                    acc += LC[g, j, r] * z[r]
+                for c in range(ny):
+                    acc += LD[g, j, c] * e[c]
+                fb[j] += acc
+            for r in range(nz):
+                acc = 0.0
+                for c in range(nz):
+                    acc += LA[g, r, c] * z[c]
+                for c in range(ny):
+                    acc += LB[g, r, c] * e[c]
+                z_new[r] = acc
+            for r in range(nz):
+                z[r] = z_new[r]
+        else:
+            for j in range(n):
+                acc = 0.0
+                for c in range(ny):
+                    acc += LD[seg[k], j, c] * e[c]
+                fb[j] += acc
+        slot = k % delay if delay > 0 else 0
+        for j in range(n):
+            if delay > 0:
+                late = ring[slot, j]
+                ring[slot, j] = fb[j]
+            else:
+                late = fb[j]
+            v = uff[k, j] + late
             if abs(v) > ulim[j]:
                 v = ulim[j] if v > 0 else -ulim[j]
                 n_sat += 1
@@ -105,23 +163,25 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
             status = 2
             k_last = k
             break
-    return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
+    return status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_sat
 
 
 @njit(parallel=True)
 def zoh_batch(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
-              p, K, D, rtol, atol, max_norm):
+              p, K, D, rtol, atol, max_norm, delay, G, sd, snoise, sbias, LA, LB, LC, LD, LZ0, seg):
     """:func:`zoh_loop` on B plants of one structure, in parallel over the plants (``prange``).
 
-    The plan's arrays (thd, dthd, uff, Kp, Kd: (ns, n)) and the options are shared; per plant b:
-    ``y0[b]`` (2N,), the noise ``nth[b]``, ``ndth[b]`` (ns, n), the parameters ``p[b]`` and ``K[b]``,
-    ``D[b]`` (N, N).  Each plant runs :func:`zoh_loop` itself (the same arithmetic as one call per
-    plant).  Returns (status (B,), k_last (B,), Y (B, ns, 2N), U, TM, VM (B, ns, n), n_rhs, n_steps,
-    n_saturated (B,)).
+    Shared by the plants: the plan's samples (thd, dthd, uff, Kp, Kd: (ns, n)), the options and the linear law
+    (delay, LA, LB, LC, LD, LZ0, seg).  Per plant b (leading axis): ``y0[b]`` (2N,), the joint noise ``nth[b]``,
+    ``ndth[b]`` (ns, n), the parameters ``p[b]``, ``K[b]``, ``D[b]`` (N, N) and its gauges ``G[b]`` (n_s, N),
+    ``sd[b]``, ``snoise[b]`` (ns, n_s), ``sbias[b]`` (n_s,).  Each plant runs :func:`zoh_loop` itself (the
+    arithmetic of one call per plant).  Returns (status (B,), k_last (B,), Y (B, ns, 2N), U, TM, VM
+    (B, ns, n), SM (B, ns, n_s), n_rhs, n_steps, n_saturated (B,)); rows after a plant's k_last are zero.
     """
     B = y0.shape[0]
     ns, n = thd.shape
     N2 = y0.shape[1]
+    n_s = G.shape[1]
     status = np.zeros(B, np.int64)
     k_last = np.zeros(B, np.int64)
     n_rhs = np.zeros(B, np.int64)
@@ -131,10 +191,12 @@ def zoh_batch(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differ
     U = np.zeros((B, ns, n))
     TM = np.zeros((B, ns, n))
     VM = np.zeros((B, ns, n))
+    SM = np.zeros((B, ns, n_s))
     for b in prange(B):
-        st, kl, Yb, Ub, TMb, VMb, nr, nst, nsat = zoh_loop(
+        st, kl, Yb, Ub, TMb, VMb, SMb, nr, nst, nsat = zoh_loop(
             t0, Ts, y0[b], thd, dthd, uff, Kp, Kd, nth[b], ndth[b], ulim, qstep, difference, alpha,
-            p[b], K[b], D[b], rtol, atol, max_norm)
+            p[b], K[b], D[b], rtol, atol, max_norm, delay, G[b], sd[b], snoise[b], sbias[b], LA, LB, LC, LD, LZ0,
+            seg)
         status[b] = st
         k_last[b] = kl
         n_rhs[b] = nr
@@ -147,4 +209,6 @@ def zoh_batch(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differ
                 U[b, k, j] = Ub[k, j]
                 TM[b, k, j] = TMb[k, j]
                 VM[b, k, j] = VMb[k, j]
-    return status, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat
+            for i in range(n_s):
+                SM[b, k, i] = SMb[k, i]
+    return status, k_last, Y, U, TM, VM, SM, n_rhs, n_steps, n_sat

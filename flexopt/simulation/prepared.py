@@ -45,10 +45,12 @@ import numpy as np
 if TYPE_CHECKING:  # pandas is imported by the functions that build tables
     import pandas as pd
 
+from ..control.linear import ControlLaw, LinearFeedback, LinearSchedule, gauge_prefilter
+from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.ode import STATUS_NAMES
-from .loop import (SUCCESS, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
+from .loop import (SUCCESS, FeedbackChain, RunSummary, SimulationOptions, SimulationResult, SimulationStats, blow_up,
                    empty_metrics, empty_result, finish_result, gain_samples, goal, integrator_failed, run_metrics,
                    sample_grid, sample_loop, source_ok, zoh_gain_ratio)
 from . import compiled
@@ -120,8 +122,22 @@ class ClosedLoop:
         self._theta_f = goal(desired_source, ok)
         self._checks: dict = {}
         self._checks_lock = threading.Lock()
+        law = gain if isinstance(gain, ControlLaw) else ControlLaw(gain)
+        self.law_name = law.name or (law.linear.name if law.linear is not None else "")
+        n = self._theta_f.size if self._theta_f.size else int(law.n)
+        gauges = options.gauges
+        self.n_s = n if gauges is not None else 0
+        linear = law.linear if law.linear is not None else LinearFeedback.none(n, self.n_s)
+        if (linear.n, linear.n_s) != (n, self.n_s):
+            raise OptionError("gauges", f"the controller's linear part reads {linear.n_s} strain-gauge signal(s), "
+                              f"the loop declares {self.n_s} (SimulationOptions.gauges)",
+                              "declare the gauges of the loop, or a controller without strain feedback")
+        if gauges is not None and gauges.filter_hz is not None and not linear.is_zero:
+            linear = linear.after(gauge_prefilter(options.sample_period, n, self.n_s, gauges.filter_hz))
+        self.linear = linear
+        self.friction_feedforward = bool(law.friction_feedforward)
         if ok:
-            self._sample(desired_source, gain)
+            self._sample(desired_source, law.gain)
 
     def _sample(self, source, gain) -> None:
         Ts = self.sample_period
@@ -134,6 +150,14 @@ class ClosedLoop:
         self.u_ff = _c(d.u_ff, t.size, n)
         Q_d = np.asarray(d.Q, float).reshape(t.size, -1)
         model = getattr(source, "model", None)
+        if self.friction_feedforward:  # the declared friction at the desired velocity (Sec. 4.3's static torque)
+            if self.options.friction is not None:
+                self.u_ff += self.options.friction.torque(self.dtheta_d, n)
+            elif isinstance(model, ArmModel):
+                self.u_ff += np.array([model.joint_friction(v) for v in self.dtheta_d])
+        self._Q_d_all = np.ascontiguousarray(Q_d)
+        self._gauge_plan = (model.gauge_matrix(self.options.gauges.signal)
+                            if self.options.gauges is not None and isinstance(model, ArmModel) else None)
         self._tip_d: np.ndarray | None  # the desired tip deflection, or (no planning model) the desired Q
         self._Q_d: np.ndarray | None
         if isinstance(model, ArmModel):
@@ -150,6 +174,8 @@ class ClosedLoop:
         g = [gains_at(gain, tk, n) for tk in tc]
         self._check_Kp = np.array([k[0] for k in g])
         self._check_Kd = np.array([k[1] for k in g])
+        lin = self.linear
+        self._check_linear = [lin.at(tk) if isinstance(lin, LinearSchedule) else lin for tk in tc]
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict:
@@ -202,8 +228,10 @@ class ClosedLoop:
         if stability:
             tried = True
             try:
-                rho = float(np.max(sampled_loop_radii(plant, self._check_theta, self._check_Kp, self._check_Kd,
-                                                      self.options)))
+                rho = float(np.max([sampled_loop_radii(plant, self._check_theta[i:i + 1], self._check_Kp[i:i + 1],
+                                                       self._check_Kd[i:i + 1], self.options, law,
+                                                       self.gauge_rows(plant))
+                                    for i, law in enumerate(self._check_linear)]))
             except (FloatingPointError, np.linalg.LinAlgError):
                 rho = None
         with self._checks_lock:
@@ -214,7 +242,7 @@ class ClosedLoop:
 
     # ------------------------------------------------------------------ runs
     def _initial(self, plant_p: ArmModel, pert: Perturbation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The run's initial state y0 (2N,) and measurement noise (ns, n) x 2 (the shared zeros without noise)."""
+        """The run's initial state y0 (2N,) and joint measurement noise (ns, n) x 2 (the shared zeros without)."""
         n, N = plant_p.n, plant_p.N
         ns = self.t.size
         err = pert.initial_error(plant_p)
@@ -228,12 +256,17 @@ class ClosedLoop:
         y0[n:N] = plant_p.static_equilibrium(y0[:n]) + err.dq0  # at rest: Q = Q_eq (0 without gravity)
         return y0, nth, ndth
 
+    def _plant_params(self, plant_p: ArmModel) -> np.ndarray:
+        """The parameter vector the loop integrates (with the options' joint friction, if any)."""
+        friction = self.options.friction
+        return plant_p.params if friction is None else friction.params(plant_p)
+
     def _plan_args(self) -> tuple:
         """The plan's samples, the compiled loop's arguments after (t0, Ts, y0) (:func:`~.compiled.zoh_loop`)."""
         return (self.theta_d, self.dtheta_d, self.u_ff, self.Kp, self.Kd)
 
     def _option_args(self, n: int) -> tuple:
-        """The options' arguments of the compiled loop after the noise (:func:`~.compiled.zoh_loop`)."""
+        """The options' arguments of the compiled loop after the joint noise (:func:`~.compiled.zoh_loop`)."""
         opts = self.options
         return (opts.torque_limits(n), opts.quantisation_steps(n), opts.velocity == "difference",
                 opts.filter_coefficient)
@@ -257,13 +290,16 @@ class ClosedLoop:
     def _integrate(self, plant_p: ArmModel, pert: Perturbation):
         """The compiled sample loop on the perturbed plant: samples, how it stopped, t_stop, stats."""
         opts = self.options
+        n = plant_p.n
         y0, nth, ndth = self._initial(plant_p, pert)
         loop = sample_loop(plant_p)
+        chain = self.chain(plant_p, pert)
+        params = self._plant_params(plant_p)
         start = time.perf_counter()
-        out = loop(self.t0, opts.sample_period, y0, *self._plan_args(), nth, ndth,
-                   *self._option_args(plant_p.n), plant_p.params, plant_p.K, plant_p.D, opts.rtol, opts.atol,
-                   opts.max_norm)
-        return self._stopped(*out, time.perf_counter() - start)
+        code, k_last, Y, U, TM, VM, _, n_rhs, n_steps, n_sat = loop(
+            self.t0, opts.sample_period, y0, *self._plan_args(), nth, ndth, *self._option_args(n), params,
+            plant_p.K, plant_p.D, opts.rtol, opts.atol, opts.max_norm, *chain.args())
+        return self._stopped(code, k_last, Y, U, TM, VM, n_rhs, n_steps, n_sat, time.perf_counter() - start)
 
     def _integrate_many(self, plants: Sequence[ArmModel], perts: Sequence[Perturbation]) -> list:
         """:meth:`_integrate` on each (perturbed plant, perturbation), the plants of one structure in blocks of
@@ -273,27 +309,66 @@ class ClosedLoop:
         groups: dict = {}
         for i, pl in enumerate(plants):
             groups.setdefault((pl.specialised(compiled).__name__, pl.params.size, pl.N), []).append(i)
-        opts = self.options
         for idx in groups.values():
             for s in range(0, len(idx), BATCH_PLANTS):
                 block = idx[s:s + BATCH_PLANTS]
                 if len(block) == 1:
                     out[block[0]] = self._integrate(plants[block[0]], perts[block[0]])
                     continue
-                first = plants[block[0]]
-                inits = [self._initial(plants[i], perts[i]) for i in block]
-                stack = lambda rows: np.ascontiguousarray(np.stack(rows))  # noqa: E731
-                batch = batch_loop(first)
-                start = time.perf_counter()
-                res = batch(self.t0, opts.sample_period, stack([a[0] for a in inits]), *self._plan_args(),
-                            stack([a[1] for a in inits]), stack([a[2] for a in inits]), *self._option_args(first.n),
-                            stack([plants[i].params for i in block]), stack([plants[i].K for i in block]),
-                            stack([plants[i].D for i in block]), opts.rtol, opts.atol, opts.max_norm)
-                seconds = (time.perf_counter() - start) / len(block)
-                for b, i in enumerate(block):
-                    out[i] = self._stopped(int(res[0][b]), int(res[1][b]), res[2][b], res[3][b], res[4][b],
-                                           res[5][b], res[6][b], res[7][b], res[8][b], seconds)
+                for i, run in zip(block, self._integrate_block([plants[i] for i in block],
+                                                               [perts[i] for i in block])):
+                    out[i] = run
         return out
+
+    def _integrate_block(self, plants: Sequence[ArmModel], perts: Sequence[Perturbation]) -> list:
+        """One :func:`~flexopt.simulation.compiled.zoh_batch` call on plants of one structure."""
+        opts = self.options
+        first = plants[0]
+        inits = [self._initial(pl, p) for pl, p in zip(plants, perts)]
+        chains = [self.chain(pl, p) for pl, p in zip(plants, perts)]
+        law = chains[0].args()
+        stack = lambda rows: np.ascontiguousarray(np.stack(rows))  # noqa: E731
+        batch = batch_loop(first)
+        start = time.perf_counter()
+        res = batch(self.t0, opts.sample_period, stack([a[0] for a in inits]), *self._plan_args(),
+                    stack([a[1] for a in inits]), stack([a[2] for a in inits]), *self._option_args(first.n),
+                    stack([self._plant_params(pl) for pl in plants]), stack([pl.K for pl in plants]),
+                    stack([pl.D for pl in plants]), opts.rtol, opts.atol, opts.max_norm, law[0],
+                    stack([c.G for c in chains]), stack([c.s_d for c in chains]), stack([c.noise for c in chains]),
+                    stack([c.bias for c in chains]), *law[5:])
+        seconds = (time.perf_counter() - start) / len(plants)
+        status, k_last, Y, U, TM, VM, _, n_rhs, n_steps, n_sat = res
+        return [self._stopped(int(status[b]), int(k_last[b]), Y[b], U[b], TM[b], VM[b], n_rhs[b], n_steps[b],
+                              n_sat[b], seconds) for b in range(len(plants))]
+
+    def gauge_rows(self, plant: ArmModel) -> np.ndarray:
+        """The plant's gauge rows on q, (n_s, N): what the strain gauges read, s = G q (zero columns on Theta)."""
+        G = np.zeros((self.n_s, plant.N))
+        if self.n_s:
+            G[:, plant.n:] = plant.gauge_matrix(self.options.gauges.signal)  # type: ignore[union-attr]
+        return G
+
+    def chain(self, plant_p: ArmModel, pert: Perturbation) -> FeedbackChain:
+        """The loop's delay, gauges (their desired signals from Q_d, noise drawn from the perturbation's seed,
+        bias) and linear law for one (perturbed) plant."""
+        opts = self.options
+        ns = self.t.size
+        n = plant_p.n
+        if self.n_s == 0:
+            base = FeedbackChain.none(n, plant_p.N, ns)
+            return FeedbackChain.of(self.linear, self.t, opts.delay_samples, base.G, base.s_d, base.noise, base.bias)
+        gauges = opts.gauges
+        assert gauges is not None
+        Gp = self._gauge_plan if self._gauge_plan is not None else plant_p.gauge_matrix(gauges.signal)
+        s_d = self._Q_d_all @ Gp.T
+        level = gauges.noise_levels(n)
+        if np.any(level > 0):
+            rng = np.random.default_rng([int(pert.seed), 22])  # its own stream: the joints' noise is unchanged
+            noise = rng.uniform(-1.0, 1.0, size=(ns, n)) * level
+        else:
+            noise = np.zeros((ns, n))
+        return FeedbackChain.of(self.linear, self.t, opts.delay_samples, self.gauge_rows(plant_p), s_d, noise,
+                                gauges.biases(n))
 
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:
@@ -362,30 +437,6 @@ class ClosedLoop:
         return RunSummary(stop.status, stop.message, stop.blowup_time, t_stop, metrics, stats, perturbation,
                           plant_p.arm.name)
 
-    def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
-                  stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
-                  ) -> list[RunSummary]:
-        """:meth:`summary` for each perturbation, in order (``progress(i, summary)`` after each).
-
-        The plants are integrated in blocks of :data:`BATCH_PLANTS`, one compiled call per block
-        (:func:`~flexopt.simulation.compiled.zoh_batch`, parallel over the plants): the same samples as one
-        :meth:`summary` per plant.
-        """
-        perts = list(perturbations)
-        out: list[RunSummary] = []
-        for s in range(0, len(perts), BATCH_PLANTS):
-            block = [p if p is not None else Perturbation() for p in perts[s:s + BATCH_PLANTS]]
-            plants = [p.plant(plant) for p in block]
-            self.theta_f(plant.n)
-            runs = self._integrate_many(plants, block) if self.ok else [None] * len(block)
-            for given, plant_p, run in zip(perts[s:s + BATCH_PLANTS], plants, runs):
-                one = self._skipped(plant_p, given) if run is None else self._summary_of(plant_p, given, run,
-                                                                                          stability)
-                out.append(one)
-                if progress is not None:
-                    progress(len(out) - 1, one)
-        return out
-
     def tracking_error(self, plant: ArmModel, perturbation: Perturbation | None = None) -> "TrackingError":
         """One run's tracking errors only, on every sample: the cheapest run (no metrics, no stability check).
 
@@ -420,6 +471,30 @@ class ClosedLoop:
         r = self.tracking_error(plant, perturbation)
         return r.t, r.tip, r.status
 
+    def summaries(self, plant: ArmModel, perturbations: Iterable[Perturbation | None],
+                  stability: bool = True, progress: Callable[[int, RunSummary], None] | None = None
+                  ) -> list[RunSummary]:
+        """:meth:`summary` for each perturbation, in order (``progress(i, summary)`` after each).
+
+        The plants are integrated in blocks of :data:`BATCH_PLANTS`, one compiled call per block
+        (:func:`~flexopt.simulation.compiled.zoh_batch`, parallel over the plants): the same samples as one
+        :meth:`summary` per plant.
+        """
+        perts = list(perturbations)
+        out: list[RunSummary] = []
+        for s in range(0, len(perts), BATCH_PLANTS):
+            block = [p if p is not None else Perturbation() for p in perts[s:s + BATCH_PLANTS]]
+            plants = [p.plant(plant) for p in block]
+            self.theta_f(plant.n)
+            runs = self._integrate_many(plants, block) if self.ok else [None] * len(block)
+            for given, plant_p, run in zip(perts[s:s + BATCH_PLANTS], plants, runs):
+                one = self._skipped(plant_p, given) if run is None else self._summary_of(plant_p, given, run,
+                                                                                          stability)
+                out.append(one)
+                if progress is not None:
+                    progress(len(out) - 1, one)
+        return out
+
 
 # ---------------------------------------------------------------------------- the batched loop
 _BATCH_WARM: set[str] = set()
@@ -435,9 +510,11 @@ def batch_loop(model: ArmModel):
             n, N = model.n, model.N
             one = np.zeros((1, n))
             two = np.zeros((2, 1, n))
+            chain = FeedbackChain.none(n, N, 1).args()
+            pair = lambda a: np.ascontiguousarray(np.stack([a, a]))  # noqa: E731
             mod.zoh_batch(0.0, 1.0, np.zeros((2, 2 * N)), one, one, one, one, one, two, two, np.full(n, np.inf),
-                          np.zeros(n), False, 0.0, np.stack([model.params] * 2), np.stack([model.K] * 2),
-                          np.stack([model.D] * 2), 1e-8, 1e-10, 1e4)
+                          np.zeros(n), False, 0.0, pair(model.params), pair(model.K), pair(model.D), 1e-8, 1e-10,
+                          1e4, chain[0], pair(chain[1]), pair(chain[2]), pair(chain[3]), pair(chain[4]), *chain[5:])
             _BATCH_WARM.add(mod.__name__)
     return mod.zoh_batch
 

@@ -99,3 +99,29 @@ def test_summaries_in_blocks_equal_one_summary_per_plant(model, plan, monkeypatc
         tol = loop.options.rtol * np.max(np.abs(one.metrics.residual_peak_tip)) + loop.options.atol
         assert np.all(np.abs(run.metrics.residual_peak_tip - one.metrics.residual_peak_tip) <= tol)
         assert run.stats.n_rhs == one.stats.n_rhs
+
+
+_FORKED: list = []  # (loop, model, plants): inherited by the forked workers (an ArmModel with kernels does not pickle)
+
+
+def _block_statuses(_: int) -> list[str]:
+    loop, model, perts = _FORKED[0]
+    return [s.status for s in loop.summaries(model, perts)]
+
+
+def test_forked_workers_run_blocks_after_the_parent(model, plan):
+    """The study backends fork their workers after warming the kernels in the parent: a child must run the
+    parallel block loop too (numba's GNU-OpenMP layer kills such a child; numerics.jitcache picks a fork-safe
+    one)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import numba
+
+    loop = ClosedLoop(plan, ConstantGain.paper(), SimulationOptions(t_after=0.05))
+    perts = [Perturbation(EI_scale=0.9 + 0.02 * i) for i in range(3)]
+    _FORKED[:] = [(loop, model, perts)]
+    here = _block_statuses(0)
+    assert numba.threading_layer() != "omp"
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+        assert list(pool.map(_block_statuses, [0, 1])) == [here, here]

@@ -24,6 +24,14 @@ integrator, the model, the trajectory evaluation) and the constants it reads
 function's module AND of every flexopt module it imports, transitively
 (:func:`module_stamp`), and of the numba version: editing any module a kernel
 builds on invalidates it, never serving stale code.
+
+Parallel kernels (``prange``, e.g. :func:`flexopt.simulation.compiled.zoh_batch`)
+run on numba's ``forksafe`` threading layer unless ``NUMBA_THREADING_LAYER``
+says otherwise: the study backends fork worker processes after warming the
+kernels in the parent, and a child of a process that has started GNU OpenMP
+(numba's default ``omp`` layer here) is killed on its first parallel call.
+The fork-safe layer without TBB is ``workqueue``, which must not be entered
+by two threads at once: callers serialise their parallel calls (a lock).
 """
 
 from __future__ import annotations
@@ -42,6 +50,9 @@ from numba.extending import models, register_model, typeof_impl
 __all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "import_closure", "LOCATOR_INSTALLED"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
+
+if not os.environ.get("NUMBA_THREADING_LAYER"):
+    numba.config.THREADING_LAYER = "forksafe"  # see the module docstring
 
 
 def cache_root() -> Path:

@@ -328,15 +328,17 @@ class ClosedLoop:
         chains = [self.chain(pl, p) for pl, p in zip(plants, perts)]
         law = chains[0].args()
         stack = lambda rows: np.ascontiguousarray(np.stack(rows))  # noqa: E731
+        args = (self.t0, opts.sample_period, stack([a[0] for a in inits]), *self._plan_args(),
+                stack([a[1] for a in inits]), stack([a[2] for a in inits]), *self._option_args(first.n),
+                stack([self._plant_params(pl) for pl in plants]), stack([pl.K for pl in plants]),
+                stack([pl.D for pl in plants]), opts.rtol, opts.atol, opts.max_norm, law[0],
+                stack([c.G for c in chains]), stack([c.s_d for c in chains]), stack([c.noise for c in chains]),
+                stack([c.bias for c in chains]), *law[5:])
         batch = batch_loop(first)
-        start = time.perf_counter()
-        res = batch(self.t0, opts.sample_period, stack([a[0] for a in inits]), *self._plan_args(),
-                    stack([a[1] for a in inits]), stack([a[2] for a in inits]), *self._option_args(first.n),
-                    stack([self._plant_params(pl) for pl in plants]), stack([pl.K for pl in plants]),
-                    stack([pl.D for pl in plants]), opts.rtol, opts.atol, opts.max_norm, law[0],
-                    stack([c.G for c in chains]), stack([c.s_d for c in chains]), stack([c.noise for c in chains]),
-                    stack([c.bias for c in chains]), *law[5:])
-        seconds = (time.perf_counter() - start) / len(plants)
+        with _BATCH_LOCK:  # one parallel call at a time (the workqueue threading layer: numerics.jitcache)
+            start = time.perf_counter()
+            res = batch(*args)
+            seconds = (time.perf_counter() - start) / len(plants)
         status, k_last, Y, U, TM, VM, _, n_rhs, n_steps, n_sat = res
         return [self._stopped(int(status[b]), int(k_last[b]), Y[b], U[b], TM[b], VM[b], n_rhs[b], n_steps[b],
                               n_sat[b], seconds) for b in range(len(plants))]

@@ -46,6 +46,7 @@ is the beam-only part ``∫ rho phi_j phi_k dx``.  The modal integrals use
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import TYPE_CHECKING
@@ -87,18 +88,38 @@ def characteristic(lam, mu: float, nu: float):
     return float(out) if out.ndim == 0 else out
 
 
+def _characteristic_scalar(lam: float, mu: float, nu: float) -> float:
+    """:func:`characteristic` at one float ``lam`` (the root polish calls it a few dozen times per root)."""
+    c, s = math.cos(lam), math.sin(lam)
+    t = math.tanh(lam)
+    sech = 1.0 / math.cosh(min(lam, 700.0))
+    return (sech + c + mu * lam * (c * t - s) - nu * lam**3 * (s + c * t) + mu * nu * lam**4 * (sech - c))
+
+
+@lru_cache(maxsize=None)
+def _bracket_grid(start: float, upper: float) -> np.ndarray:
+    """The bracketing grid from ``start`` to ``upper``: geometric below 1, 2e-3 apart above (built once)."""
+    if start == 0.0:
+        grid = np.geomspace(1e-6, 1.0, 2001)
+    else:
+        grid = np.arange(start, upper + 1e-12, 2e-3)
+        if grid[-1] < upper:
+            grid = np.append(grid, upper)
+    grid.setflags(write=False)
+    return grid
+
+
 def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
     """First ``n`` positive roots of :func:`characteristic` (grid bracketing + brentq)."""
-    f = lambda x: characteristic(x, mu, nu)  # noqa: E731
+    f = lambda x: _characteristic_scalar(x, mu, nu)  # noqa: E731
     # f(0+) = 2 > 0.  Heavy tip loads push up to two roots (tip-body modes)
     # towards 0 like (mu or nu)^(-1/4): use a geometric grid there.
-    low = np.geomspace(1e-6, 1.0, 2001)
     upper = (n + 1.0) * np.pi
     start = 1.0
-    grid = low
+    grid = _bracket_grid(0.0, 1.0)
     roots: list[float] = []
     while True:
-        vals = f(grid)
+        vals = characteristic(grid, mu, nu)
         sgn = np.sign(vals)
         for i in np.nonzero(sgn[:-1] * sgn[1:] <= 0)[0]:
             a, b = grid[i], grid[i + 1]
@@ -112,9 +133,7 @@ def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
                 roots.append(r)
         if len(roots) >= n:
             return np.array(roots[:n])
-        grid = np.arange(start, upper + 1e-12, 2e-3)
-        if grid[-1] < upper:
-            grid = np.append(grid, upper)
+        grid = _bracket_grid(start, upper)
         start, upper = upper, upper + (n + 1.0) * np.pi
 
 

@@ -117,7 +117,7 @@ class LinearFeedback:
         B = np.vstack([prefilter.B, self.B @ prefilter.D])
         C = np.hstack([self.D @ prefilter.C, self.C])
         D = self.D @ prefilter.D
-        Z0 = np.vstack([prefilter.Z0, self.Z0 @ prefilter.D])
+        Z0 = np.vstack([prefilter.Z0, self.Z0 @ (prefilter.C @ prefilter.Z0 + prefilter.D)])  # z_0 from f_0
         return LinearFeedback(A, B, C, D, Z0, self.n, self.n_s, self.name)
 
     def as_data(self) -> dict:
@@ -334,6 +334,16 @@ class ControlLaw:
     def n(self) -> int:
         """Number of joints."""
         return int(self.gain.n)  # type: ignore[attr-defined]
+
+    @property
+    def Kp(self):
+        """The joint gain's Kp (a constant gain's)."""
+        return self.gain.Kp  # type: ignore[attr-defined]
+
+    @property
+    def Kd(self):
+        """The joint gain's Kd (a constant gain's)."""
+        return self.gain.Kd  # type: ignore[attr-defined]
 
     def at(self, t: float):
         """The joint gain's ``(Kp, Kd)`` at ``t``."""

@@ -207,3 +207,32 @@ def test_study_testbed_loop_fills_the_preset_and_keeps_explicit_keys():
     o2 = SimulationSpec.model_validate(SimulationSpec(loop="testbed", delay_samples=0).model_dump(mode="json"))
     assert o2.build().delay_samples == 0 and o2.build().gauges == TESTBED["gauges"]
 
+
+
+def test_a_study_runs_controllers_on_both_loops(tmp_path, write_study):
+    from flexopt.studies import SerialBackend, load_study, run_study
+    from flexopt.studies.results import load_results
+
+    path = write_study(
+        tmp_path, name="loops",
+        arm={"preset": "table1", "modes": 1},
+        motion={"theta0": [0.0, 0.0], "thetaf": THF, "tf": 5.0},
+        planners=[{"name": "method", "kind": "quintic"}],
+        controllers=[{"name": "paper-ideal", "kind": "constant", "loop": "ideal"},
+                     {"name": "lqg", "kind": "lqg"}],
+        simulation={"loop": "testbed", "t_after": 1.0},
+        scenarios=[{"name": "disturbed", "preset": "paper"}])
+    run = run_study(load_study(path), tmp_path / "out", backend=SerialBackend(), parts=("runs",))
+    assert run.ok, run.failures
+    df = load_results(tmp_path / "out").summary.set_index("controller")
+    assert df.loc["paper-ideal", "loop"] == "ideal" and df.loc["lqg", "loop"] == "testbed"
+    assert (df["status"] == "success").all()
+    assert df.loc["lqg", "sampled_spectral_radius"] < 1.0
+    # the ideal entry is the paper's loop: the same run as SimulationOptions.ideal() by hand
+    from flexopt.model.dynamics import ArmModel
+    from flexopt.model.links import table1
+
+    m1 = ArmModel(table1(1))
+    rec = backward_recursion(m1, quintic([0.0, 0.0], THF, 5.0))
+    ref = ClosedLoop(rec, ConstantGain.paper(), SimulationOptions.ideal(t_after=1.0)).summary(m1, Perturbation.paper())
+    assert df.loc["paper-ideal", "residual_peak_m"] == pytest.approx(ref.metrics.residual_peak, rel=1e-9)

@@ -203,10 +203,13 @@ class LQGDesign:
     estimator_poles: np.ndarray
 
 
-def tracking_lqg(Phi, Gamma, Cm, delay: int, Qx, R, W, V, n: int, n_s: int) -> LQGDesign:
-    """u = -K (x^ - x_d): a discrete LQR on the error state dx = x - x_d with the commands still in the delay
-    line, and a steady-state Kalman filter of dx from the measured errors (the discrete Riccati equations of
-    ``dlqr`` and ``dlqe``, solved unbalanced; python-control checks controllability and observability).
+def tracking_lqg(Phi, Gamma, Cm, delay: int, Qx, R, W, V, n: int, n_s: int, disturbance_std: float = 0.0
+                 ) -> LQGDesign:
+    """u = -K (x^ - x_d) - d^: a discrete LQR on the error state dx = x - x_d with the commands still in the
+    delay line, and a steady-state Kalman filter of dx (and, with ``disturbance_std`` > 0, of a slowly varying
+    torque d on the joints: the feedforward's error on a plant unlike the model, the friction) from the measured
+    errors (the discrete Riccati equations of ``dlqr`` / ``dlqe``, solved unbalanced; python-control checks
+    controllability and observability).
 
     Parameters
     ----------
@@ -220,58 +223,74 @@ def tracking_lqg(Phi, Gamma, Cm, delay: int, Qx, R, W, V, n: int, n_s: int) -> L
         LQR weights on dx and on the feedback torque.
     W (2N, 2N), V (n + n_s, n + n_s) : ndarray
         Process and measurement noise covariances of the Kalman filter.
+    disturbance_std : float
+        Random-walk step (N m per sample) of the estimated joint torque disturbance d (0: none); the law then
+        cancels d^ (offset-free tracking).
     """
     import control  # python-control: controllability / observability of the design model
     import scipy.linalg
 
     Phi, Gamma, Cm = (np.asarray(a, float) for a in (Phi, Gamma, Cm))
     Qx, R, W, V = (0.5 * (np.asarray(a, float) + np.asarray(a, float).T) for a in (Qx, R, W, V))
-    # the gains do not change when (Qx, R) or (W, V) are scaled together: scaled to unit size for the
-    # Riccati solvers (weights of 1e8 against 1e2 make their Schur reordering fail)
-    r0, v0 = float(np.max(np.abs(R))), float(np.max(np.abs(V)))
-    Qx, R, W, V = Qx / r0, R / r0, W / v0, V / v0
-    nx = Phi.shape[0]
-    d = int(delay)
-    nb = d * n
-    # LQR on the undelayed plant, applied to the state predicted at the time the command acts:
-    # x_{k+d} = Phi^d x_k + sum_i Phi^(d-i) Gamma b_i (b_1 the command applied now), the optimal law for an
-    # input delay (the delay line's zero eigenvalues make the augmented Riccati equation ill-posed)
     nx0 = Phi.shape[0]
     if np.linalg.matrix_rank(control.ctrb(Phi, Gamma)) < nx0 or np.linalg.matrix_rank(control.obsv(Phi, Cm)) < nx0:
         raise ValueError("tracking_lqg: the linearised arm is not controllable from the joints or not observable "
                          "from the measured signals")
-    # The Riccati equations are solved without balancing: the balanced solver (python-control's dlqr / dlqe
-    # call it) fails its Schur reordering on these undamped plants at most configurations.
-    S = scipy.linalg.solve_discrete_are(Phi, Gamma, Qx, R, balanced=False)
-    Kx0 = np.linalg.solve(R + Gamma.T @ S @ Gamma, Gamma.T @ S @ Phi)
+    # The gains do not change when (Qx, R) or (W, V) are scaled together: scaled to unit size for the Riccati
+    # solvers, which are called without balancing (the balanced solver that python-control's dlqr / dlqe call
+    # fails its Schur reordering on these undamped plants at most configurations).
+    r0, v0 = float(np.max(np.abs(R))), float(np.max(np.abs(V)))
+    S = scipy.linalg.solve_discrete_are(Phi, Gamma, Qx / r0, R / r0, balanced=False)
+    Kx0 = np.linalg.solve(R / r0 + Gamma.T @ S @ Gamma, Gamma.T @ S @ Phi)
     reg_poles = np.linalg.eigvals(Phi - Gamma @ Kx0)
-    pred = [np.linalg.matrix_power(Phi, d)] + [np.linalg.matrix_power(Phi, d - i) @ Gamma for i in range(1, d + 1)]
-    K = Kx0 @ np.hstack(pred)
-    P = scipy.linalg.solve_discrete_are(Phi.T, Cm.T, W, V, balanced=False)  # a-priori error covariance
-    M = P @ Cm.T @ np.linalg.inv(Cm @ P @ Cm.T + V)  # filtered form: x^_k = x^-_k + M (y~ - Cm x^-_k)
-    est_poles = np.linalg.eigvals(Phi - Phi @ M @ Cm)
-    Kx, Kb = K[:, :nx], K[:, nx:]
+    # the estimator's model: xi = (dx, d) with d_{k+1} = d_k (+ noise), the plant driven by u + d
+    nd = n if disturbance_std > 0 else 0
+    nxi = nx0 + nd
+    Pa = np.eye(nxi)
+    Pa[:nx0, :nx0] = Phi
+    Ga = np.zeros((nxi, n))
+    Ga[:nx0] = Gamma
+    if nd:
+        Pa[:nx0, nx0:] = Gamma
+    Ca = np.hstack([Cm, np.zeros((Cm.shape[0], nd))])
+    Wa = np.zeros((nxi, nxi))
+    Wa[:nx0, :nx0] = W
+    Wa[nx0:, nx0:] = float(disturbance_std) ** 2 * np.eye(nd)
+    P = scipy.linalg.solve_discrete_are(Pa.T, Ca.T, Wa / v0, V / v0, balanced=False) * v0  # a-priori covariance
+    M = P @ Ca.T @ np.linalg.inv(Ca @ P @ Ca.T + V)  # filtered form: xi^_k = xi^-_k + M (y~ - Ca xi^-_k)
+    est_poles = np.linalg.eigvals(Pa - Pa @ M @ Ca)
+    # LQR applied to the state predicted at the time the command acts (the optimal law for an input delay;
+    # the delay line's zero eigenvalues make the augmented Riccati equation ill-posed):
+    #   x_{k+d} = Phi^d x_k + sum_i Phi^(d-i) Gamma (b_i + d),  fb = -Kx0 x_{k+d} - d
+    d = int(delay)
+    nb = d * n
+    pw = [np.linalg.matrix_power(Phi, d - i) @ Gamma for i in range(1, d + 1)]
+    Kxi = np.zeros((n, nxi))
+    Kxi[:, :nx0] = Kx0 @ np.linalg.matrix_power(Phi, d)
+    if nd:
+        Kxi[:, nx0:] = Kx0 @ (sum(pw) if pw else np.zeros((nx0, n))) + np.eye(n)
+    Kb = Kx0 @ np.hstack(pw) if d else np.zeros((n, 0))
     ny = Cm.shape[0]
-    IMC = np.eye(nx) - M @ Cm
-    # controller input e = y_d - y = -y~ ;  x^_k = IMC x^- - M e ;  fb = -Kx x^_k - Kb b
-    Cc = np.hstack([-Kx @ IMC, -Kb])
-    Dc = Kx @ M
-    A = np.zeros((nx + nb, nx + nb))
-    B = np.zeros((nx + nb, ny))
-    # x^-_{k+1} = Phi x^_k + Gamma (b_1 or fb)
-    A[:nx, :nx] = Phi @ IMC
-    B[:nx] = -Phi @ M
+    IMC = np.eye(nxi) - M @ Ca
+    # controller input e = y_d - y = -y~ ;  xi^_k = IMC xi^- - M e ;  fb = -Kxi xi^_k - Kb b
+    Cc = np.hstack([-Kxi @ IMC, -Kb])
+    Dc = Kxi @ M
+    A = np.zeros((nxi + nb, nxi + nb))
+    B = np.zeros((nxi + nb, ny))
+    # xi^-_{k+1} = Pa xi^_k + Ga (b_1, or fb without delay)
+    A[:nxi, :nxi] = Pa @ IMC
+    B[:nxi] = -Pa @ M
     if d == 0:
-        A[:nx] += Gamma @ Cc
-        B[:nx] += Gamma @ Dc
+        A[:nxi] += Ga @ Cc
+        B[:nxi] += Ga @ Dc
     else:
-        A[:nx, nx:nx + n] += Gamma
+        A[:nxi, nxi:nxi + n] += Ga
         for i in range(d - 1):
-            A[nx + i * n: nx + (i + 1) * n, nx + (i + 1) * n: nx + (i + 2) * n] = np.eye(n)
-        A[nx + (d - 1) * n:] = Cc
-        B[nx + (d - 1) * n:] = Dc
-    law = LinearFeedback(A, B, Cc, Dc, np.zeros((nx + nb, ny)), n, n_s, "LQG")
-    return LQGDesign(law, K, M, np.asarray(reg_poles), np.asarray(est_poles))
+            A[nxi + i * n: nxi + (i + 1) * n, nxi + (i + 1) * n: nxi + (i + 2) * n] = np.eye(n)
+        A[nxi + (d - 1) * n:] = Cc
+        B[nxi + (d - 1) * n:] = Dc
+    law = LinearFeedback(A, B, Cc, Dc, np.zeros((nxi + nb, ny)), n, n_s, "LQG")
+    return LQGDesign(law, np.hstack([Kxi, Kb]), M, np.asarray(reg_poles), np.asarray(est_poles))
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,11 +313,30 @@ class LinearSchedule:
         object.__setattr__(self, "t_switch", t)
         object.__setattr__(self, "laws", laws)
 
-    n = property(lambda self: self.laws[0].n, doc="Joints.")
-    n_s = property(lambda self: self.laws[0].n_s, doc="Strain-gauge signals.")
-    nz = property(lambda self: self.laws[0].nz, doc="Controller states.")
-    name = property(lambda self: self.laws[0].name, doc="What it is.")
-    is_zero = property(lambda self: all(lw.is_zero for lw in self.laws), doc="True when no law adds anything.")
+    @property
+    def n(self) -> int:
+        """Joints."""
+        return self.laws[0].n
+
+    @property
+    def n_s(self) -> int:
+        """Strain-gauge signals."""
+        return self.laws[0].n_s
+
+    @property
+    def nz(self) -> int:
+        """Controller states."""
+        return self.laws[0].nz
+
+    @property
+    def name(self) -> str:
+        """What it is."""
+        return self.laws[0].name
+
+    @property
+    def is_zero(self) -> bool:
+        """True when no law adds anything."""
+        return all(lw.is_zero for lw in self.laws)
 
     def index(self, t) -> np.ndarray:
         """The law in force at each time of ``t`` (int array)."""
@@ -367,13 +405,15 @@ class LQGWeights:
     """Weights of :func:`lqg_schedule`: LQR on the joint errors (1/rad^2), the tip deflections from the plan
     (1/m^2, through the gauge rows of the ``"tip"`` signal) and the generalised velocities (s^2/rad^2), per N m^2
     of feedback torque (``r_torque``); the Kalman filter's process noise is a torque disturbance of standard
-    deviation ``process_torque`` (N m) on every joint."""
+    deviation ``process_torque`` (N m) on every joint, and with ``disturbance_torque`` > 0 (N m per sample) a
+    slowly varying joint torque is estimated and cancelled (:func:`tracking_lqg`)."""
 
     q_joint: float = 1e6
     q_tip: float = 1e8
     q_rate: float = 1.0
     r_torque: float = 100.0
     process_torque: float = 0.05
+    disturbance_torque: float = 0.0
 
 
 def lqg_at(model, theta, sample_period: float, delay: int, gauge_rows, weights: LQGWeights,
@@ -400,7 +440,8 @@ def lqg_at(model, theta, sample_period: float, delay: int, gauge_rows, weights: 
     W = weights.process_torque ** 2 * dz.B @ dz.B.T
     W = W + 1e-9 * np.max(np.abs(W)) * np.eye(2 * N)
     V = np.diag(np.asarray(measurement_std, float) ** 2)
-    return tracking_lqg(dz.A, dz.B, Cm, delay, Qx, weights.r_torque * np.eye(n), W, V, n, n_s)
+    return tracking_lqg(dz.A, dz.B, Cm, delay, Qx, weights.r_torque * np.eye(n), W, V, n, n_s,
+                        weights.disturbance_torque)
 
 
 def lqg_schedule(model, times, thetas, sample_period: float, delay: int, gauge_rows, weights: LQGWeights,

@@ -81,7 +81,8 @@ class AdaptIteration:
 
     ``planned_on`` names the planning model's parameter values (nominal scales at
     iteration 0); ``residual_mm`` is the run's largest residual tip deflection on
-    the true plant (mm); ``nominal_residual_mm`` the same plan on the nominal
+    the true plant (mm) and ``end_joint_error`` its largest joint error at t_f + t_after (rad);
+    ``nominal_residual_mm`` the same plan on the nominal
     plant without errors (None when not asked for) and ``nominal_peak_u`` its
     peak torques; ``identified`` the identification from this run's record (None
     after the last run when ``identify_last`` is False); ``plant_rows`` the
@@ -102,6 +103,7 @@ class AdaptIteration:
     seconds: float
     nominal_peak_u: np.ndarray | None = None
     plant_rows: tuple[dict, ...] = ()
+    end_joint_error: float | None = None
 
     def as_row(self) -> dict:
         """One plain row: iteration, residuals, plan status, identified values, their CI and the truth."""
@@ -215,7 +217,8 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
             specs_truth = true_parameters(model.arm, true_arm, ident.specs)
         planned_on = ({} if x_prev is None else dict(zip(out[-1].identified.names, map(float, x_prev))))
         it = AdaptIteration(k, planned_on, plan, residual, np.asarray(run.metrics.peak_u, float), run.status,
-                            nominal, ident, specs_truth, time.perf_counter() - t_it, nominal_u, rows)
+                            nominal, ident, specs_truth, time.perf_counter() - t_it, nominal_u, rows,
+                            float(run.metrics.end_joint_error))
         out.append(it)
         if on_iteration is not None:
             on_iteration(it)

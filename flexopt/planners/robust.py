@@ -58,7 +58,7 @@ __all__ = ["ENSEMBLE_RULES", "STATISTICS", "ENSEMBLE_PARAMETERS", "PROX_WEIGHT",
            "ROBUST_DIFF_STEP", "START_TORQUE_WEIGHT", "Ensemble", "RobustPlanProblem",
            "RobustPlanResult", "SecantJacobian", "GAIN_DESIGN_STATUSES", "DESIGN_KP_SCALES",
            "DESIGN_KD_FRACTIONS", "DESIGN_JOINT_TOL", "GainCandidate", "GainDesign",
-           "design_gains"]
+           "design_gains", "LawCandidate", "LawDesign", "design_law"]
 
 START_RTOL, START_ATOL = GN_RTOL, GN_ATOL
 """Recursion tolerances of the start plan's Gauss-Newton (:data:`~flexopt.planners.shooting.GN_RTOL`)."""
@@ -735,3 +735,74 @@ def design_gains(model: ArmModel, desired_source, ensemble: Ensemble, options: S
     gain = ConstantGain(best.Kp, best.Kd) if best is not None else base
     return GainDesign("designed" if best is not None else "no_feasible_gain", gain, base, best, tuple(cands), bound,
                       time.perf_counter() - start)
+
+
+@dataclass(frozen=True, eq=False)
+class LawCandidate:
+    """One candidate of :func:`design_law`: its label, the ensemble's weighted mean and worst peak residual
+    (mm), the largest joint error at t_f + t_after (rad), the largest sampled-loop radius (the estimator, the
+    filters, the law and the delay included) and whether it is feasible (stable on every plant, every run a
+    success, the joints within the tolerance)."""
+
+    label: str
+    residual_mm: float
+    worst_residual_mm: float
+    end_joint_error: float
+    spectral_radius: float
+    feasible: bool
+
+
+@dataclass(frozen=True, eq=False)
+class LawDesign:
+    """Outcome of :func:`design_law`: ``status`` ("designed" or "no_feasible_gain"), the chosen law (the
+    least unstable candidate when none is feasible), its index, every candidate, the seconds spent."""
+
+    status: str
+    law: object
+    index: int
+    candidates: tuple[LawCandidate, ...]
+    seconds: float
+
+    def rows(self) -> list[dict]:
+        """The candidates as table rows (one dict each)."""
+        return [{"label": c.label, "residual_mm": c.residual_mm, "worst_residual_mm": c.worst_residual_mm,
+                 "end_joint_error_rad": c.end_joint_error, "spectral_radius": c.spectral_radius,
+                 "feasible": c.feasible} for c in self.candidates]
+
+
+def design_law(model: ArmModel, desired_source, ensemble: Ensemble, options: SimulationOptions, candidates,
+               labels=None, joint_tol: float = DESIGN_JOINT_TOL) -> LawDesign:
+    """The control law (any gain or :class:`~flexopt.control.linear.ControlLaw`) with the least mean residual
+    over an ensemble, among candidates stable on every plant of it under the declared loop (``options``:
+    delay, estimator, gauges, friction) whose runs succeed with the joints settled within ``joint_tol``;
+    the generalisation of :func:`design_gains` to laws with a linear part."""
+    start = time.perf_counter()
+    if not (float(joint_tol) > 0):
+        raise OptionError("joint_tol", f"joint_tol must be > 0 rad, got {joint_tol!r}", "an angle > 0 (rad)")
+    cands = list(candidates)
+    if not cands:
+        raise ValueError("design_law needs at least one candidate")
+    labels = [str(i) for i in range(len(cands))] if labels is None else [str(x) for x in labels]
+    out = []
+    for law, label in zip(cands, labels):
+        loop = ClosedLoop(desired_source, law, options)
+        res, err, rho, ok = [], [], 0.0, True
+        for p in ensemble.plants:
+            run = loop.summary(model, p)
+            r = run.metrics.sampled_spectral_radius
+            rho = max(rho, np.inf if r is None else float(r))
+            ok = ok and run.status == "success"
+            res.append(float(run.metrics.residual_peak) * 1e3)
+            err.append(float(run.metrics.end_joint_error))
+        res_a, err_a = np.array(res), np.array(err)
+        feasible = bool(ok and rho < 1.0 and np.all(np.isfinite(res_a)) and np.max(err_a) <= joint_tol)
+        out.append(LawCandidate(label, float(np.dot(ensemble.weights, res_a)), float(np.max(res_a)),
+                                float(np.max(err_a)), rho, feasible))
+    feas = [i for i, c in enumerate(out) if c.feasible]
+    if feas:
+        i = min(feas, key=lambda j: out[j].residual_mm)
+        status = "designed"
+    else:
+        i = min(range(len(out)), key=lambda j: out[j].spectral_radius)
+        status = "no_feasible_gain"
+    return LawDesign(status, cands[i], i, tuple(out), time.perf_counter() - start)

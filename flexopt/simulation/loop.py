@@ -45,7 +45,7 @@ from .stability import filter_coefficient
 
 __all__ = ["MAX_SAMPLE_PERIOD", "SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary",
            "velocity_estimate", "StrainGauges", "JointFriction", "FeedbackChain", "TESTBED", "TESTBED_FRICTION",
-           "GAUGE_SIGNALS", "MAX_DELAY_SAMPLES",
+           "IDEAL", "LOOPS", "GAUGE_SIGNALS", "MAX_DELAY_SAMPLES",
            "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES", "SIMULATION_STATUSES", "sample_loop",
            "zoh_gain_ratio", "source_ok", "sample_grid", "desired_tip", "gain_samples", "goal", "empty_metrics",
            "empty_result", "Stop", "SUCCESS", "blow_up", "integrator_failed", "run_metrics", "finish_result"]
@@ -183,6 +183,14 @@ TESTBED: dict = {
     "encoder_counts": (14400, 2000), "delay_samples": 1,
     "gauges": StrainGauges(signal="tip", noise=1e-4), "friction": TESTBED_FRICTION,
 }
+IDEAL: dict = {"loop": "ideal", "velocity": "exact", "velocity_filter_hz": None, "encoder_counts": None,
+               "delay_samples": 0, "friction": None}
+"""The ``ideal`` loop (:meth:`SimulationOptions.ideal`): the paper's simulations (Sec. 4.2), the exact joint
+velocity, no encoder rounding, no delay, no friction (gauges, when declared, are kept)."""
+
+LOOPS: dict = {}
+"""The declared loops by name (``ideal``, ``testbed``): the keys of :class:`SimulationOptions` each sets."""
+
 """The ``testbed`` loop (:meth:`SimulationOptions.testbed`): the paper's Sec. 4.1 chain as this model runs it.
 The encoders of 14400 and 2000 counts/rev; the joint velocity from the backward difference through a 50 Hz
 first-order filter ("basic numerical differentiation and filtering"); strain gauges reading both tips with
@@ -190,6 +198,8 @@ first-order filter ("basic numerical differentiation and filtering"); strain gau
 period); :data:`TESTBED_FRICTION` in the joints.  The period is 2 ms, not the testbed's 5 ms: at 5 ms the
 paper's velocity gains are outside joint 2's sampled-loop bound in this model (see
 :func:`zoh_velocity_gain_limit`)."""
+LOOPS.update(ideal=IDEAL, testbed=TESTBED)
+
 
 
 @dataclass(frozen=True)
@@ -302,7 +312,7 @@ class SimulationOptions:
     def ideal(cls, **overrides) -> "SimulationOptions":
         """The paper's simulation loop (Sec. 4.2): 2 ms hold, exact joint velocity, no delay, no gauges,
         no friction; ``overrides`` replace any field."""
-        return cls(**{"loop": "ideal", **overrides})
+        return cls(**{**IDEAL, **overrides})
 
     @classmethod
     def testbed(cls, **overrides) -> "SimulationOptions":

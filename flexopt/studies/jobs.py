@@ -112,6 +112,7 @@ class Labels:
     controller: str | None = None
     controller_kind: str | None = None
     sample_period: float | None = None
+    loop: str | None = None
     series: str | None = None
     analysis: str | None = None
     start: int = 0

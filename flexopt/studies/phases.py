@@ -52,7 +52,7 @@ def run_cost(tf: float, sim: dict) -> float:
 
 def controller_data(study: Study, c) -> tuple[SpecRef, dict]:
     """(the controller as task data, simulation data with the controller's period) of one controller's runs."""
-    sim = study.simulation.model_dump(mode="json")
+    sim = (study.simulation if c.loop is None else study.simulation.on_loop(c.loop)).model_dump(mode="json")
     if c.sample_period is not None:
         sim["sample_period"] = c.sample_period
     return SpecRef(c.physics(), type(c).__module__), sim
@@ -60,7 +60,8 @@ def controller_data(study: Study, c) -> tuple[SpecRef, dict]:
 
 def _controller_labels(c, sim: dict) -> dict:
     sp = sim["sample_period"]
-    return {"controller": c.label, "controller_kind": c.kind, "sample_period": None if sp == "continuous" else float(sp)}
+    return {"controller": c.label, "controller_kind": c.kind, "sample_period": None if sp == "continuous" else float(sp),
+            "loop": sim["loop"] or "custom"}
 
 
 def plan_job(study: Study, p, q, tf: float, setup: Setup, variant: bool = False) -> Job:

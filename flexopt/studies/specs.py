@@ -496,20 +496,34 @@ class SimulationSpec(DomainSection):
     @model_validator(mode="before")
     @classmethod
     def _loop_defaults(cls, data):
-        """``loop = "testbed"``: the preset's values for every key the section does not give."""
-        if isinstance(data, dict) and data.get("loop") == "testbed":
+        """``loop = "ideal"`` / ``"testbed"``: the preset's values for every key the section does not give."""
+        if isinstance(data, dict) and data.get("loop") in ("ideal", "testbed"):
             from dataclasses import asdict
 
-            from ..simulation.loop import TESTBED
+            from ..simulation.loop import LOOPS
 
             def lists(v):
                 if hasattr(v, "__dataclass_fields__"):
                     return {k: lists(x) for k, x in asdict(v).items()}
                 return list(v) if isinstance(v, tuple) else v
 
-            plain = {k: lists(v) for k, v in TESTBED.items() if k != "loop"}
+            plain = {k: lists(v) for k, v in LOOPS[data["loop"]].items() if k != "loop"}
             data = {**plain, **data}
         return data
+
+    def on_loop(self, loop: str) -> "SimulationSpec":
+        """The section with the declared loop ``loop``'s values in place of its own loop keys (a controller's
+        ``loop``: the same runs on another loop)."""
+        from dataclasses import asdict
+
+        from ..simulation.loop import LOOPS
+
+        data = self.model_dump(mode="json")
+        for k, v in LOOPS[loop].items():
+            if hasattr(v, "__dataclass_fields__"):
+                v = {a: list(b) if isinstance(b, tuple) else b for a, b in asdict(v).items()}
+            data[k] = list(v) if isinstance(v, tuple) else v
+        return SimulationSpec.model_validate(data)
 
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.

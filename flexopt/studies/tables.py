@@ -69,7 +69,7 @@ def summary_table(runs: list) -> pd.DataFrame:
         row = {
             "run": j.name, "planner": lb.planner, "kind": lb.kind, "role": lb.role,
             "scenario": lb.scenario, "controller": lb.controller, "controller_kind": lb.controller_kind,
-            "sample_period_s": lb.sample_period, "tf_s": lb.tf, "status": r.status,
+            "sample_period_s": lb.sample_period, "loop": lb.loop, "tf_s": lb.tf, "status": r.status,
             "sim_status": r.sim_status or "", "blowup_time_s": r.blowup_time,
             "plan_status": plan.status, "solver_status": plan.solver_status or "",
             "J": plan.J, "J_tilde": plan.J_tilde, "J_recursion": plan.fact("J_recursion"),

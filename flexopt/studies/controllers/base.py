@@ -17,7 +17,7 @@ from __future__ import annotations
 import importlib
 import typing
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import Field, SerializeAsAny, WrapValidator
@@ -52,11 +52,14 @@ class Gain(Protocol):
 class ControllerSpec(Named):
     """Base of a controller kind: ``name``, ``runs`` (where it is used) and its own ``sample_period``."""
 
-    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period"})
+    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "runs", "sample_period", "loop"})
 
     kind: str
     sample_period: OptionalSamplePeriod = None
     """Controller period for this controller's runs (default: simulation.sample_period)."""
+    loop: Literal["ideal", "testbed"] | None = None
+    """The declared loop of this controller's runs (default: the [simulation] section's own): the same
+    controller on the ideal and on the testbed loop is two entries."""
     runs: list[RunSelector] = Field(default_factory=list, max_length=64)
     """Where the controller is used (default: every planner x t_f x scenario)."""
 

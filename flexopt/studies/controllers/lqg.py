@@ -46,6 +46,9 @@ class LQGController(ControllerSpec):
     """LQR weight on the feedback torque (1/(N m)^2)."""
     process_torque: Pos = _DEFAULT.process_torque
     """Kalman filter: standard deviation of the torque disturbance on each joint (N m)."""
+    disturbance_torque: Annotated[float, Field(ge=0)] = _DEFAULT.disturbance_torque
+    """Kalman filter: random-walk step (N m per sample) of an estimated and cancelled joint torque disturbance
+    (the feedforward's error on a plant unlike the model, the friction); 0: none."""
     segments: Annotated[int, Field(ge=1, le=64)] = 8
     """Designs along the motion (each at the plan's configuration mid-segment; the last holds after t_f)."""
     Ki: NonNegList = None
@@ -56,7 +59,7 @@ class LQGController(ControllerSpec):
     def weights(self) -> LQGWeights:
         """The declared weights."""
         return LQGWeights(float(self.q_joint), float(self.q_tip), float(self.q_rate), float(self.r_torque),
-                          float(self.process_torque))
+                          float(self.process_torque), float(self.disturbance_torque))
 
     def build(self, model, source, sample_period: float | None):
         """Needs the loop's gauges: see :meth:`build_law` (here: the loop of this period with no gauges, an

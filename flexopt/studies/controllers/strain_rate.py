@@ -5,13 +5,14 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
 
 from ...control import ConstantGain
 from ...control.linear import ControlLaw, LinearFeedback, strain_rate_feedback
 from ...diagnostics import OptionError
 from ...simulation.closed_loop import SimulationOptions
 from ..errors import MISSING, Issue
-from ..specs import NonNegList, NumberList, Pos
+from ..specs import EnsembleKeys, NonNegList, NumberList, Pos
 from . import law
 from .base import ControllerSpec, register_controller
 
@@ -19,9 +20,15 @@ __all__ = ["StrainRateController"]
 
 
 @register_controller
-class StrainRateController(ControllerSpec):
+class StrainRateController(ControllerSpec, EnsembleKeys):
     """Eq. (13) plus u_i += Ks_i r_i: r_i the filtered rate of link i's gauge error s_d - s_m (active damping
-    on top of the backward-recursion feedforward); optional joint integral action and friction feedforward."""
+    on top of the backward-recursion feedforward); optional joint integral action and friction feedforward.
+
+    With ``design = true`` the gains are designed for each plan over the declared ensemble (``ranges``,
+    ``rule``) under the declared loop (:func:`~flexopt.planners.robust.design_law`): Kp = s x ``Kp`` for s in
+    ``kp_scales``, Kd_2 in ``kd2_values`` (Kd_1 = ``Kd[0]``), Ks = k (every link) for k in ``ks_values``;
+    the candidate with the least mean residual among those stable on every plant with the joints settled
+    within ``joint_tol``."""
 
     kind: Literal["strain_rate"]
     Kp: NonNegList = None
@@ -36,6 +43,16 @@ class StrainRateController(ControllerSpec):
     """Joint integral gains (N m/(rad s)); default none."""
     friction_compensation: bool = True
     """Add the loop's declared joint friction at the desired velocity to the feedforward."""
+    design: bool = False
+    """Design Kp, Kd_2 and Ks over the ensemble for each plan (see the class docstring)."""
+    kp_scales: list[Pos] = Field(default_factory=lambda: [0.05, 0.1, 0.2], min_length=1, max_length=16)
+    """Design candidates: factors on Kp."""
+    kd2_values: list[Pos] = Field(default_factory=lambda: [0.01, 0.03, 0.06], min_length=1, max_length=16)
+    """Design candidates: the last joint's Kd (N m s/rad; the others keep ``Kd``)."""
+    ks_values: list[float] = Field(default_factory=lambda: [0.02, 0.05, 0.1], min_length=1, max_length=16)
+    """Design candidates: Ks on every link."""
+    joint_tol: Pos = 0.01
+    """Design: the largest joint error at t_f + 2 s a candidate may leave on an ensemble plant (rad)."""
 
     def build(self, model, source, sample_period: float | None):
         """Needs the loop's gauges: see :meth:`build_law`."""
@@ -48,17 +65,31 @@ class StrainRateController(ControllerSpec):
                               "declare [simulation.gauges] or loop = \"testbed\"")
         n = model.n
         paper = ConstantGain.paper()
-        gain = ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
-                            np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
-        lin: LinearFeedback = strain_rate_feedback(np.asarray(self.Ks, float), options.sample_period, n, n,
-                                                   float(self.filter_hz))
+        Kp = np.asarray(paper.Kp if self.Kp is None else self.Kp, float)
+        Kd = np.asarray(paper.Kd if self.Kd is None else self.Kd, float)
+        if not self.design:
+            return self._law(Kp, Kd, np.asarray(self.Ks, float), options, n)
+        from ...planners.robust import design_law
+
+        cands, labels = [], []
+        for s in self.kp_scales:
+            for kd2 in self.kd2_values:
+                for ks in self.ks_values:
+                    kd = Kd.copy()
+                    kd[-1] = kd2
+                    cands.append(self._law(Kp * s, kd, np.full(n, float(ks)), options, n))
+                    labels.append(f"Kp x{s:g}, Kd_n {kd2:g}, Ks {ks:g}")
+        return design_law(model, source, self.ensemble(), options, cands, labels, float(self.joint_tol)).law
+
+    def _law(self, Kp, Kd, Ks, options, n: int) -> ControlLaw:
+        lin: LinearFeedback = strain_rate_feedback(Ks, options.sample_period, n, n, float(self.filter_hz))
         lin = law.with_integral(lin, self.Ki, options.sample_period, n)
-        return ControlLaw(gain, lin, bool(self.friction_compensation), "strain-rate")
+        return ControlLaw(ConstantGain(Kp, Kd), lin, bool(self.friction_compensation), "strain-rate")
 
     def check(self, study, n: int) -> list[Issue]:
-        """Ks is required (one per joint); the gains one per joint."""
+        """Ks is required (one per joint) unless designed; the gains one per joint; the ensemble's rules."""
         issues = []
-        if self.Ks is None:
+        if self.Ks is None and not self.design:
             issues.append(Issue("Ks", "required: one strain-rate gain per joint", MISSING, f"{n} numbers"))
         for g in ("Kp", "Kd", "Ks", "Ki"):
             v = getattr(self, g)
@@ -67,4 +98,4 @@ class StrainRateController(ControllerSpec):
         if (self.Kp is None or self.Kd is None) and n != 2:
             issues.append(Issue("Kp", f"required: the paper's default gains are for 2 joints, this arm has {n}",
                                 MISSING, f"{n} gains"))
-        return issues
+        return issues + self.ensemble_issues()

@@ -236,3 +236,29 @@ def test_a_study_runs_controllers_on_both_loops(tmp_path, write_study):
     rec = backward_recursion(m1, quintic([0.0, 0.0], THF, 5.0))
     ref = ClosedLoop(rec, ConstantGain.paper(), SimulationOptions.ideal(t_after=1.0)).summary(m1, Perturbation.paper())
     assert df.loc["paper-ideal", "residual_peak_m"] == pytest.approx(ref.metrics.residual_peak, rel=1e-9)
+
+
+def test_friction_in_the_actuators_is_the_loops_friction(model):
+    fr = JointFriction(viscous=(0.01, 0.002), coulomb=(0.03, 0.005), coulomb_velocity=0.07)
+    from flexopt.simulation.perturbation import perturbed_model
+
+    with_fr = perturbed_model(model, fr.apply(model.arm))
+    v = np.array([0.3, -0.02])
+    np.testing.assert_allclose(with_fr.joint_friction(v), fr.torque(v, 2), rtol=1e-14)
+    np.testing.assert_array_equal(fr.params(model), with_fr.params)
+
+
+def test_design_law_keeps_the_stable_candidates(model, plan):
+    from flexopt.planners.robust import Ensemble, design_law
+
+    ens = Ensemble.from_ranges({"EI_scale": [0.9, 1.0]}, "corners")
+    opts = SimulationOptions.testbed(t_after=1.0)
+    soft = ControlLaw(ConstantGain(np.array([1.3, 1.0]), np.array([0.4, 0.03])),
+                      strain_rate_feedback([0.02, 0.02], 0.002, 2, 2, 20.0), True)
+    d = design_law(model, plan, ens, opts, [ControlLaw(PAPER, LinearFeedback.none(2, 2)), soft], ["paper", "soft"],
+                   joint_tol=0.5)
+    assert [c.feasible for c in d.candidates] == [False, True]
+    assert d.candidates[0].spectral_radius > 1.0 > d.candidates[1].spectral_radius
+    assert d.status == "designed" and d.law is soft and d.index == 1
+    none = design_law(model, plan, ens, opts, [ControlLaw(PAPER, LinearFeedback.none(2, 2))], joint_tol=0.5)
+    assert none.status == "no_feasible_gain"

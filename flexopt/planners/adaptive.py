@@ -193,6 +193,8 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
     x_prev = None
     out: list[AdaptIteration] = []
     true_arm = plant.apply(model.arm)
+    # the recorded run is replayed with the loop's declared joint friction (the plant's, not the planner's)
+    ident_model = model if opts.friction is None else perturbed_model(model, opts.friction.apply(model.arm))
     for k in range(int(iterations) + 1):
         t_it = time.perf_counter()
         plan = replan(current)
@@ -213,7 +215,7 @@ def adapt(model: ArmModel, plant: Perturbation, gain, options: SimulationOptions
         specs_truth = np.array([])
         if k < int(iterations) or identify_last:
             record = record_run(run, tip_noise=tip_noise, seed=int(seed) + 1000 + k)
-            ident = identify(model, record, kinds=kinds, per_link=per_link, x0=x_prev, max_nfev=max_nfev)
+            ident = identify(ident_model, record, kinds=kinds, per_link=per_link, x0=x_prev, max_nfev=max_nfev)
             specs_truth = true_parameters(model.arm, true_arm, ident.specs)
         planned_on = ({} if x_prev is None else dict(zip(out[-1].identified.names, map(float, x_prev))))
         it = AdaptIteration(k, planned_on, plan, residual, np.asarray(run.metrics.peak_u, float), run.status,

@@ -165,6 +165,20 @@ class JointFriction:
         v = np.asarray(dtheta, float)
         return b * v + tc * np.tanh(v / self.coulomb_velocity)
 
+    def apply(self, arm):
+        """``arm`` with this friction in its actuators (rotor inertia and gear kept): the plant as a model,
+        e.g. the identification's replay of a recorded run."""
+        from dataclasses import replace as _replace
+
+        from ..model.links import Actuator
+
+        n = arm.n
+        b, tc = _broadcast("friction.viscous", self.viscous, n), _broadcast("friction.coulomb", self.coulomb, n)
+        old = arm.actuators or tuple(Actuator() for _ in range(n))
+        acts = tuple(_replace(a, viscous=float(b[j]), coulomb=float(tc[j]), coulomb_velocity=self.coulomb_velocity)
+                     for j, a in enumerate(old))
+        return _replace(arm, actuators=acts)
+
     def params(self, plant: ArmModel) -> np.ndarray:
         """The plant's parameter vector with this friction (:meth:`ArmModel.params_with_friction`)."""
         n = plant.n

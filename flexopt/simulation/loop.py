@@ -187,16 +187,11 @@ class JointFriction:
 
 
 TESTBED_FRICTION = JointFriction(viscous=(0.005, 0.001), coulomb=(0.02, 0.004), coulomb_velocity=0.05)
-"""The testbed preset's joint friction: Coulomb about 2-3 % of the feedforward's peak torque on each joint at
-t_f = 5 s (about 0.8 N m and 0.15 N m), so that it shows only as the "small static value" of the paper's
-measured torques (Sec. 4.3: "due to the unmodeled joint frictions") and not in its tracking; viscous a
-tenth of the joint-velocity gain of the paper's controller (Kd = 0.2 N m s/rad -> 0.005 / 0.001)."""
+"""The testbed preset's joint friction: Coulomb torques a small fraction of the feedforward's peak torque on each
+joint, so that they show only as the "small static value" of the paper's measured torques (Sec. 4.3: "due to the
+unmodeled joint frictions") and not in its tracking; viscous terms far below the paper's velocity gains
+(Kd = 0.2 N m s/rad)."""
 
-TESTBED: dict = {
-    "loop": "testbed", "sample_period": 0.002, "velocity": "difference", "velocity_filter_hz": 50.0,
-    "encoder_counts": (14400, 2000), "delay_samples": 1,
-    "gauges": StrainGauges(signal="tip", noise=1e-4), "friction": TESTBED_FRICTION,
-}
 IDEAL: dict = {"loop": "ideal", "velocity": "exact", "velocity_filter_hz": None, "encoder_counts": None,
                "delay_samples": 0, "friction": None}
 """The ``ideal`` loop (:meth:`SimulationOptions.ideal`): the paper's simulations (Sec. 4.2), the exact joint
@@ -205,6 +200,11 @@ velocity, no encoder rounding, no delay, no friction (gauges, when declared, are
 LOOPS: dict = {}
 """The declared loops by name (``ideal``, ``testbed``): the keys of :class:`SimulationOptions` each sets."""
 
+TESTBED: dict = {
+    "loop": "testbed", "sample_period": 0.002, "velocity": "difference", "velocity_filter_hz": 50.0,
+    "encoder_counts": (14400, 2000), "delay_samples": 1,
+    "gauges": StrainGauges(signal="tip", noise=1e-4), "friction": TESTBED_FRICTION,
+}
 """The ``testbed`` loop (:meth:`SimulationOptions.testbed`): the paper's Sec. 4.1 chain as this model runs it.
 The encoders of 14400 and 2000 counts/rev; the joint velocity from the backward difference through a 50 Hz
 first-order filter ("basic numerical differentiation and filtering"); strain gauges reading both tips with

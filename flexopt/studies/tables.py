@@ -385,7 +385,7 @@ def _sweep(t: TableInputs) -> pd.DataFrame:
 
 
 # ----------------------------------------------------------------------------- remedies.csv
-REMEDY_COLUMNS = ["tf_s", "remedy", "source", "planner", "kind", "role", "iteration", "controller",
+REMEDY_COLUMNS = ["tf_s", "remedy", "source", "planner", "kind", "role", "iteration", "controller", "loop",
                   "nominal_residual_mm", "disturbed_residual_mm", "mc_p90_mm", "mc_median_mm", "mc_max_mm",
                   "mc_plants", "mc_failed", "peak_u_Nm", "peak_u_ratio", "nominal_status", "disturbed_status",
                   "warning_codes", "missing"]
@@ -434,7 +434,7 @@ class RemediesSetup:
 
 
 #: the columns remedies_table reads of each table (a column a table lacks reads as None)
-_SUMMARY_READ = ("status", "residual_peak_m", "warning_codes")
+_SUMMARY_READ = ("status", "residual_peak_m", "warning_codes", "loop")
 _ADAPT_READ = ("status", "run_status", "controller", "residual_mm", "nominal_residual_mm", "mc_plants", "mc_p90_mm",
                "mc_median_mm", "mc_max_mm", "mc_failed")
 _ROBUSTNESS_READ = ("n_plants", "n_failed", "p90_mm", "median_mm", "max_mm")
@@ -537,6 +537,7 @@ def remedies_table(summary: pd.DataFrame | None, adapt: pd.DataFrame | None, rob
                 codes = " ".join(dict.fromkeys(c for r in records for c in split_codes(r["warning_codes"])))
                 rows.append({"tf_s": tf, "remedy": name, "source": "planner", "planner": name, "kind": kind,
                              "role": role, "iteration": float("nan"), "controller": ctrl,
+                             "loop": records[0]["loop"] if records else None,
                              "nominal_residual_mm": _residual_mm(nom), "disturbed_residual_mm": _residual_mm(dist),
                              **mc, "_peak_u": _peak_u(nom, "peak_u", "_Nm") if nom else np.zeros(0),
                              "nominal_status": nom["status"] if nom else None,
@@ -554,7 +555,7 @@ def remedies_table(summary: pd.DataFrame | None, adapt: pd.DataFrame | None, rob
                     missing.append("mc_not_run" if setup.monte_carlo else "no_monte_carlo")
                 rows.append({"tf_s": tf, "remedy": f"adapted-{k}", "source": "adapt", "planner": method,
                              "kind": "adapted", "role": "method", "iteration": k,
-                             "controller": rec["controller"],
+                             "controller": rec["controller"], "loop": None,
                              "nominal_residual_mm": _num(rec["nominal_residual_mm"]),
                              "disturbed_residual_mm": _num(rec["residual_mm"]),
                              "mc_p90_mm": _num(rec["mc_p90_mm"]), "mc_median_mm": _num(rec["mc_median_mm"]),

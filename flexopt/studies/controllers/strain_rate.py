@@ -18,6 +18,8 @@ from .base import ControllerSpec, register_controller
 
 __all__ = ["StrainRateController"]
 
+_DESIGNED: dict = {}  # build_law's memo of designs: (entry, loop, arm, plan samples) -> law
+
 
 @register_controller
 class StrainRateController(ControllerSpec, EnsembleKeys):
@@ -47,8 +49,10 @@ class StrainRateController(ControllerSpec, EnsembleKeys):
     """Design Kp, Kd_2 and Ks over the ensemble for each plan (see the class docstring)."""
     kp_scales: list[Pos] = Field(default_factory=lambda: [0.05, 0.1, 0.2], min_length=1, max_length=16)
     """Design candidates: factors on Kp."""
-    kd2_values: list[Pos] = Field(default_factory=lambda: [0.01, 0.03, 0.06], min_length=1, max_length=16)
-    """Design candidates: the last joint's Kd (N m s/rad; the others keep ``Kd``)."""
+    kd2_values: list[Pos] = Field(default_factory=lambda: [0.01, 0.03], min_length=1, max_length=16)
+    """Design candidates: the last joint's Kd (N m s/rad; the others keep ``Kd``).  On the testbed loop a larger
+    Kd_2 feeds the 2000-count encoder's rounding back as torque noise, which the ensemble's mean residual does not
+    weigh enough: the nominal-plant residual grows with it (bench/testbed_bench.py)."""
     ks_values: list[float] = Field(default_factory=lambda: [0.02, 0.05, 0.1], min_length=1, max_length=16)
     """Design candidates: Ks on every link."""
     joint_tol: Pos = 0.01
@@ -71,6 +75,12 @@ class StrainRateController(ControllerSpec, EnsembleKeys):
             return self._law(Kp, Kd, np.asarray(self.Ks, float), options, n)
         from ...planners.robust import design_law
 
+        t = np.linspace(float(source.t0), float(source.tf), 65)
+        d = source.desired(t)
+        key = (self.model_dump_json(exclude={"name", "runs"}), repr(options), repr(model.arm),
+               np.asarray(d.theta, float).tobytes(), np.asarray(d.u_ff, float).tobytes())
+        if key in _DESIGNED:  # the same plan in another task of this process (scenarios, robustness chunks)
+            return _DESIGNED[key]
         cands, labels = [], []
         for s in self.kp_scales:
             for kd2 in self.kd2_values:
@@ -79,7 +89,11 @@ class StrainRateController(ControllerSpec, EnsembleKeys):
                     kd[-1] = kd2
                     cands.append(self._law(Kp * s, kd, np.full(n, float(ks)), options, n))
                     labels.append(f"Kp x{s:g}, Kd_n {kd2:g}, Ks {ks:g}")
-        return design_law(model, source, self.ensemble(), options, cands, labels, float(self.joint_tol)).law
+        designed = design_law(model, source, self.ensemble(), options, cands, labels, float(self.joint_tol)).law
+        if len(_DESIGNED) > 64:
+            _DESIGNED.clear()
+        _DESIGNED[key] = designed
+        return designed
 
     def _law(self, Kp, Kd, Ks, options, n: int) -> ControlLaw:
         lin: LinearFeedback = strain_rate_feedback(Ks, options.sample_period, n, n, float(self.filter_hz))

@@ -198,7 +198,7 @@ def main() -> None:
                                 "seconds": time.perf_counter() - t0}
         print(f"   adaptive + strain-rate (remedy): disturbed {dis['before_mm']:.2f} -> {dis['after_mm']:.3f} mm (identified "
               f"{np.round(dis['identified'], 4).tolist()}), nominal {nom['after_mm']:.3f} mm, ideal loop disturbed "
-              f"{ide['after_mm']:.3f} mm, MC p90 {rows['adaptive_lqg']['mc_before_p90_mm']:.2f} -> "
+              f"{ide['after_mm']:.3f} mm, MC p90 {rows['adaptive_strain_rate']['mc_before_p90_mm']:.2f} -> "
               f"{out['testbed_mc_p90_mm'][key]:.2f} mm over {len(mc_rows)} plants (the MC rows are each re-planned), joints "
               f"{dis['joint_error_rad']:.2e} rad, peak u x{out['peak_u_ratio'][key]:.2f} on the nominal plant "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)

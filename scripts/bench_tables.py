@@ -20,6 +20,7 @@ RESULTS = ROOT / "bench" / "results"
 
 
 def _mm(v) -> str:
+    """A figure, or a dash when there is none."""
     return "—" if v is None else f"{v:.3g}"
 
 
@@ -36,7 +37,8 @@ def testbed_remedy(res: dict) -> str:
                              ("joint_error_rad", "joint error at t_f + 2 s, disturbed", "rad"),
                              ("peak_u_ratio", "peak torque / the method's, nominal", "")):
         vals = " | ".join(_mm(res[key][k]) for k in res[key])
-        lines.append(f"| {label} ({unit}) | {vals} | ≤ {tg[key]:g} |" if unit else f"| {label} | {vals} | ≤ {tg[key]:g} |")
+        name = f"{label} ({unit})" if unit else label
+        lines.append(f"| {name} | {vals} | ≤ {tg[key]:g} |")
     rp = res["runs_per_s_per_core"]
     lines.append(f"| closed-loop runs per second per core: ideal / testbed | {rp['ideal']:.1f} / {rp['testbed']:.1f} "
                  f"(x{res['speed_ratio']:.2f}) |" + " |" * (len(res["testbed_disturbed_mm"]) - 1)
@@ -73,6 +75,7 @@ DOCS = ("docs/testbed.md",)
 def render(text: str) -> str:
     """``text`` with every marked table rendered afresh from its result file."""
     def sub(m: re.Match) -> str:
+        """One table."""
         name = m.group(1)
         fname, fn = TABLES[name]
         res = json.loads((RESULTS / fname).read_text())
@@ -82,6 +85,7 @@ def render(text: str) -> str:
 
 
 def main() -> int:
+    """Rewrite (or ``--check``) every marked table of :data:`DOCS`."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--check", action="store_true")
     args = ap.parse_args()

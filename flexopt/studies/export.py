@@ -255,7 +255,9 @@ def _recomputed(loaded: LoadedStudy, row: pd.Series, traj, t: np.ndarray):
     du, dw = fit_reference(source, model.tip_deflection).derivative(t)
     sp = row["sample_period_s"]
     Ts = None if sp is None or (isinstance(sp, float) and math.isnan(sp)) else float(sp)
-    gain = study.controller_named(row["controller"]).build(model, source, Ts)
+    ctrl = study.controller_named(row["controller"])
+    sim = study.simulation if ctrl.loop is None else study.simulation.on_loop(ctrl.loop)
+    gain = ctrl.build_law(model, source, sim.build("continuous" if Ts is None else Ts))
     return u, w, du, dw, gain, 0.0
 
 

@@ -262,3 +262,15 @@ def test_design_law_keeps_the_stable_candidates(model, plan):
     assert d.status == "designed" and d.law is soft and d.index == 1
     none = design_law(model, plan, ens, opts, [ControlLaw(PAPER, LinearFeedback.none(2, 2))], joint_tol=0.5)
     assert none.status == "no_feasible_gain"
+
+
+def test_robust_entry_shapes_the_plan_for_a_strain_rate_law_on_the_testbed_loop(model):
+    from flexopt.studies.planners.base import PlanProblem
+    from flexopt.studies.planners.robust import RobustPlanner
+
+    entry = RobustPlanner(kind="robust", name="robust", gains="strain_rate", loop="testbed", m=2)
+    prob = entry.problem(PlanProblem(model, np.zeros(2), np.array(THF), 5.0, 1e-8, 1e-10))
+    assert prob.options.loop == "testbed" and prob.options.delay_samples == 1 and prob.options.gauges is not None
+    assert prob.law_design is not None
+    issues = RobustPlanner(kind="robust", name="r", gains="strain_rate").check(None, 2, 4)
+    assert [i.path for i in issues] == ["loop"]

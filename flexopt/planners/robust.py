@@ -38,7 +38,7 @@ import difflib
 import itertools
 import time
 from dataclasses import dataclass, field, replace
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.optimize as so
@@ -332,7 +332,8 @@ class RobustPlanProblem:
                  feedforward: str = "nominal", torque_weight: float = 0.0, u_max=None, u_limit=None,
                  u_limit_ratio: float | None = None, limit_weight: float = 1e5, stride: int = 5,
                  joint_weight: float = 0.0, gain_design: Mapping | None = None,
-                 rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100):
+                 rtol: float = 1e-8, atol: float = 1e-10, n_torque_points: int = 100,
+                 law_design: Callable | None = None):
         if statistic not in STATISTICS:
             raise OptionError("statistic", f"statistic must be one of {STATISTICS}, got {statistic!r}",
                               " or ".join(STATISTICS))
@@ -362,6 +363,9 @@ class RobustPlanProblem:
         self.joint_weight = float(joint_weight)
         self._sqrt_jw = float(np.sqrt(self.joint_weight))
         self.gain_design = None if gain_design is None else dict(gain_design)
+        if law_design is not None and gain_design is not None:
+            raise OptionError("gain_design", "give gain_design (joint PD) or law_design (any law), not both")
+        self.law_design = law_design
         self.design: GainDesign | None = None
         if u_limit_ratio is not None and not (float(u_limit_ratio) > 0):
             raise OptionError("u_limit_ratio", f"u_limit_ratio must be > 0, got {u_limit_ratio!r}", "a factor > 0")
@@ -553,8 +557,12 @@ class RobustPlanProblem:
             plan0 = self.start_plan()
             B0, start_status = plan0.B, plan0.status
         t_start = time.perf_counter() - start
-        if self.gain_design is not None or self.u_limit_ratio is not None:  # the start plan's recursion, once
+        if (self.gain_design is not None or self.law_design is not None
+                or self.u_limit_ratio is not None):  # the start plan's recursion, once
             rec0 = backward_recursion(self.plan_model, self.shooting.trajectory(B0), rtol=self.rtol, atol=self.atol)
+        if self.law_design is not None:  # any law designed for the start plan (e.g. strain-rate on the loop)
+            self.gain = self.law_design(rec0)
+            self._memo.clear()
         if self.gain_design is not None:  # robustness-aware Eq. (13) gains for the start plan, then the plan for them
             self.design = design_gains(self.model, rec0, self.ensemble, self.options, base=self.gain,
                                        **self.gain_design)

@@ -296,7 +296,7 @@ def adapt_task(task: AdaptTask) -> AdaptRecord:
         ctrl = controller_from_data(task.controller.data, task.controller.module)
         pert = ScenarioSpec.model_validate(task.scenario).build(sim.seed)
         plants = [Perturbation.from_dict(d) for d in task.plants or []]
-        res = adapt(model, pert, lambda m, src: ctrl.build(m, src, opts.sample_period), opts, replan,
+        res = adapt(model, pert, lambda m, src: ctrl.build_law(m, src, opts), opts, replan,
                     iterations=spec.iterations, kinds=tuple(spec.identify), per_link=spec.per_link,
                     tip_noise=spec.strain_gauge_noise, seed=sim.seed, plants=plants, plants_from=1)
         rows = [it.as_row() for it in res.iterations]

@@ -89,8 +89,12 @@ class RobustPlanner(RobustKeys, GainDesignKeys):
     """
 
     kind: Literal["robust"]
-    gains: Literal["given", "design"] = "given"
-    """The closed loop's gains: Kp, Kd as given, or designed on the ensemble for the start plan."""
+    gains: Literal["given", "design", "strain_rate"] = "given"
+    """The closed loop's gains: Kp, Kd as given, or designed on the ensemble for the start plan (joint PD), or a
+    strain-rate law designed on the ensemble under ``loop`` for the start plan (``kind = "strain_rate"``,
+    ``design = true``; run the plan with such a controller)."""
+    loop: Literal["ideal", "testbed"] | None = None
+    """The declared loop of the objective's closed loops (default: exact velocity, no delay, no gauges)."""
     sample_period: Pos = 0.002
     """The sampled closed loop of the objective (s)."""
     joint_weight: NonNeg = 0.0
@@ -107,12 +111,34 @@ class RobustPlanner(RobustKeys, GainDesignKeys):
     def problem(self, p: PlanProblem) -> RobustPlanProblem:
         """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
         opts = SimulationOptions(sample_period=self.sample_period, t_after=self.window, rtol=p.rtol, atol=p.atol)
+        if self.loop is not None:
+            from ...simulation.loop import LOOPS
+
+            opts = SimulationOptions(**{**LOOPS[self.loop], "sample_period": self.sample_period,
+                                        "t_after": self.window, "rtol": p.rtol, "atol": p.atol})
+        law_design = None
+        if self.gains == "strain_rate":
+            from ..controllers.strain_rate import StrainRateController
+
+            sr = StrainRateController(kind="strain_rate", name="robust", design=True, Kp=self.Kp,
+                                      Kd=self.Kd if self.Kd is not None else [0.4, 0.03][:p.model.n],
+                                      ranges=self.ranges, rule=self.rule, order=self.order)
+            law_design = lambda rec: sr.build_law(p.model, rec, opts)  # noqa: E731
         return RobustPlanProblem(p.model, p.theta0, p.thetaf, p.tf, self.m, self.ensemble(), self.gain(), opts,
+                                 law_design=law_design,
                                  statistic=self.statistic, feedforward=self.feedforward,
                                  torque_weight=self.torque_weight, u_max=self.u_max, u_limit=self.u_limit,
                                  u_limit_ratio=self.u_limit_ratio, joint_weight=self.joint_weight,
                                  gain_design=self.design_kwargs() if self.gains == "design" else None,
                                  rtol=p.rtol, atol=p.atol)
+
+    def check(self, study, n: int, ne: int) -> list[Issue]:
+        """The robust keys' rules; a strain-rate objective reads the testbed loop's gauges."""
+        issues = self.robust_issues(n)
+        if self.gains == "strain_rate" and self.loop != "testbed":
+            issues.append(Issue("loop", "gains = \"strain_rate\" runs the objective on a loop with strain gauges",
+                                self.loop, "\"testbed\""))
+        return issues
 
     def plan(self, problem: PlanProblem) -> RobustPlanResult:
         """Shoot from the nominal optimal plan (Eq. 16) to the ensemble optimum."""

@@ -45,7 +45,7 @@ from .stability import filter_coefficient
 
 __all__ = ["MAX_SAMPLE_PERIOD", "SimulationOptions", "SimulationStats", "SimulationResult", "RunSummary",
            "velocity_estimate", "StrainGauges", "JointFriction", "FeedbackChain", "TESTBED", "TESTBED_FRICTION",
-           "GAUGE_SIGNALS", "MAX_DELAY_SAMPLES",
+           "IDEAL", "LOOPS", "GAUGE_SIGNALS", "MAX_DELAY_SAMPLES",
            "zoh_velocity_gain_limit", "check_setup", "VELOCITY_ESTIMATES", "SIMULATION_STATUSES", "sample_loop",
            "zoh_gain_ratio", "source_ok", "sample_grid", "desired_tip", "gain_samples", "goal", "empty_metrics",
            "empty_result", "Stop", "SUCCESS", "blow_up", "integrator_failed", "run_metrics", "finish_result"]
@@ -165,6 +165,20 @@ class JointFriction:
         v = np.asarray(dtheta, float)
         return b * v + tc * np.tanh(v / self.coulomb_velocity)
 
+    def apply(self, arm):
+        """``arm`` with this friction in its actuators (rotor inertia and gear kept): the plant as a model,
+        e.g. the identification's replay of a recorded run."""
+        from dataclasses import replace as _replace
+
+        from ..model.links import Actuator
+
+        n = arm.n
+        b, tc = _broadcast("friction.viscous", self.viscous, n), _broadcast("friction.coulomb", self.coulomb, n)
+        old = arm.actuators or tuple(Actuator() for _ in range(n))
+        acts = tuple(_replace(a, viscous=float(b[j]), coulomb=float(tc[j]), coulomb_velocity=self.coulomb_velocity)
+                     for j, a in enumerate(old))
+        return _replace(arm, actuators=acts)
+
     def params(self, plant: ArmModel) -> np.ndarray:
         """The plant's parameter vector with this friction (:meth:`ArmModel.params_with_friction`)."""
         n = plant.n
@@ -173,10 +187,18 @@ class JointFriction:
 
 
 TESTBED_FRICTION = JointFriction(viscous=(0.005, 0.001), coulomb=(0.02, 0.004), coulomb_velocity=0.05)
-"""The testbed preset's joint friction: Coulomb about 2-3 % of the feedforward's peak torque on each joint at
-t_f = 5 s (about 0.8 N m and 0.15 N m), so that it shows only as the "small static value" of the paper's
-measured torques (Sec. 4.3: "due to the unmodeled joint frictions") and not in its tracking; viscous a
-tenth of the joint-velocity gain of the paper's controller (Kd = 0.2 N m s/rad -> 0.005 / 0.001)."""
+"""The testbed preset's joint friction: Coulomb torques a small fraction of the feedforward's peak torque on each
+joint, so that they show only as the "small static value" of the paper's measured torques (Sec. 4.3: "due to the
+unmodeled joint frictions") and not in its tracking; viscous terms far below the paper's velocity gains
+(Kd = 0.2 N m s/rad)."""
+
+IDEAL: dict = {"loop": "ideal", "velocity": "exact", "velocity_filter_hz": None, "encoder_counts": None,
+               "delay_samples": 0, "friction": None}
+"""The ``ideal`` loop (:meth:`SimulationOptions.ideal`): the paper's simulations (Sec. 4.2), the exact joint
+velocity, no encoder rounding, no delay, no friction (gauges, when declared, are kept)."""
+
+LOOPS: dict = {}
+"""The declared loops by name (``ideal``, ``testbed``): the keys of :class:`SimulationOptions` each sets."""
 
 TESTBED: dict = {
     "loop": "testbed", "sample_period": 0.002, "velocity": "difference", "velocity_filter_hz": 50.0,
@@ -190,6 +212,8 @@ first-order filter ("basic numerical differentiation and filtering"); strain gau
 period); :data:`TESTBED_FRICTION` in the joints.  The period is 2 ms, not the testbed's 5 ms: at 5 ms the
 paper's velocity gains are outside joint 2's sampled-loop bound in this model (see
 :func:`zoh_velocity_gain_limit`)."""
+LOOPS.update(ideal=IDEAL, testbed=TESTBED)
+
 
 
 @dataclass(frozen=True)
@@ -302,7 +326,7 @@ class SimulationOptions:
     def ideal(cls, **overrides) -> "SimulationOptions":
         """The paper's simulation loop (Sec. 4.2): 2 ms hold, exact joint velocity, no delay, no gauges,
         no friction; ``overrides`` replace any field."""
-        return cls(**{"loop": "ideal", **overrides})
+        return cls(**{**IDEAL, **overrides})
 
     @classmethod
     def testbed(cls, **overrides) -> "SimulationOptions":

@@ -52,7 +52,7 @@ __all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "i
 _PACKAGE = Path(__file__).resolve().parents[1]
 
 if not os.environ.get("NUMBA_THREADING_LAYER"):
-    numba.config.THREADING_LAYER = "forksafe"  # see the module docstring
+    numba.config.THREADING_LAYER = "forksafe"  # type: ignore[attr-defined]  # (numba.config is filled at run time)
 
 
 def cache_root() -> Path:

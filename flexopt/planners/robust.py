@@ -795,8 +795,7 @@ def design_law(model: ArmModel, desired_source, ensemble: Ensemble, options: Sim
     for law, label in zip(cands, labels):
         loop = ClosedLoop(desired_source, law, options)
         res, err, rho, ok = [], [], 0.0, True
-        for p in ensemble.plants:
-            run = loop.summary(model, p)
+        for run in loop.summaries(model, list(ensemble.plants)):
             r = run.metrics.sampled_spectral_radius
             rho = max(rho, np.inf if r is None else float(r))
             ok = ok and run.status == "success"

@@ -357,16 +357,16 @@ def main() -> None:
            np.empty((8, N)))
     rhs_cost(plant.kernels.held_rhs, np.full(2 * N, 0.01), wsp, 10)
     m = 200_000
-    _, w, _ = timed(lambda: rhs_cost(plant.kernels.held_rhs, np.full(2 * N, 0.01), wsp, m))
-    rhs_us = 1e6 * w / m
+    _, _, c_rhs = timed(lambda: rhs_cost(plant.kernels.held_rhs, np.full(2 * N, 0.01), wsp, m))
+    rhs_us = 1e6 * c_rhs / m  # CPU time: the machine may be shared
     loop_ms = 1e3 * float(np.mean(loop_cpu))
     rhs_per_run = float(np.mean([r.stats.n_rhs for r in single]))
     samples = float(np.mean([r.stats.n_samples for r in single]))
-    _, w_io, _ = timed(lambda: summary_table(single).to_csv(io.StringIO()))
+    _, _, c_io = timed(lambda: summary_table(single).to_csv(io.StringIO()))
     cpu_run_ms = speed["ideal_single"]["cpu_ms_per_run"]
     breakdown = {"rhs_us": rhs_us, "rhs_ms": rhs_per_run * rhs_us * 1e-3,
                  "integrator_ms": loop_ms - rhs_per_run * rhs_us * 1e-3, "loop_ms": loop_ms,
-                 "python_ms": cpu_run_ms - loop_ms, "io_ms": 1e3 * w_io / len(single), "cpu_ms": cpu_run_ms}
+                 "python_ms": cpu_run_ms - loop_ms, "io_ms": 1e3 * c_io / len(single), "cpu_ms": cpu_run_ms}
     print(f"one run: {cpu_run_ms:.1f} ms CPU = compiled loop {loop_ms:.1f} ms ({rhs_per_run:.0f} RHS x "
           f"{rhs_us:.3f} us = {breakdown['rhs_ms']:.1f} ms, integrator {breakdown['integrator_ms']:.1f} ms) + "
           f"Python {breakdown['python_ms']:.1f} ms; summary row to CSV {breakdown['io_ms']:.2f} ms")
@@ -375,6 +375,7 @@ def main() -> None:
     tb_rhs = {}
     for name, o in (("ideal", SimulationOptions()), ("testbed", SimulationOptions.testbed()),
                     ("testbed_without_friction", SimulationOptions.testbed(friction=None)),
+                    ("testbed_without_friction_delay", SimulationOptions.testbed(friction=None, delay_samples=0)),
                     ("testbed_without_friction_delay_gauges",
                      SimulationOptions.testbed(friction=None, delay_samples=0, gauges=None))):
         runs = ClosedLoop(plans[5.0], gain, o).summaries(model, mc_perturbations(8, 555))

@@ -86,11 +86,11 @@ def render(r: dict) -> str:
     lines += [
         "",
         f"The testbed loop's runs cost more evaluations: {rl['testbed']} right-hand sides per run against "
-        f"{rl['ideal']} on the ideal loop; {rl['testbed_without_friction']} without its joint friction, "
-        f"{rl['testbed_without_friction_delay_gauges']} without friction, delay and gauges (encoders and the "
-        "filtered difference only). The friction's tanh(theta' / v_c) near rest and the quantised, noisy torque "
-        "make the step control take more than one step in many samples: the scheme is the same, the "
-        "problem is harder.",
+        f"{rl['ideal']} on the ideal loop. Without its joint friction {rl['testbed_without_friction']}, without "
+        f"friction and delay {rl['testbed_without_friction_delay']}, without friction, delay and gauges "
+        f"{rl['testbed_without_friction_delay_gauges']} (encoders and the filtered difference only): the "
+        "computation delay and the friction (tanh(theta' / v_c), steep near rest) make the step control take "
+        "more than one step in many samples. The scheme is the same; the problem is harder.",
     ]
     lines += [
         "",
@@ -128,10 +128,10 @@ def render(r: dict) -> str:
     fewest = min((row["rhs_per_run"], name) for rows in r["schemes"].values() for name, row in rows.items())[1]
     lines += [
         "",
-        f"Fewest evaluations: {SCHEME_NAMES.get(fewest, fewest)}. At this tolerance the lower-order pairs need "
-        "about two steps per 2 ms sample (the error is that of the joint-2 velocity and the link-2 modes, "
-        "whose fastest dynamics are not much slower than the sample), so one DOP853 step per sample, already "
-        "far more accurate than asked, is the cheapest: the loop keeps it.",
+        f"Fewest evaluations: {SCHEME_NAMES.get(fewest, fewest)}. At this tolerance the error estimates of the "
+        "lower-order pairs over a whole 2 ms sample exceed the tolerance in most samples, so they take more "
+        "than one step there and more evaluations in all; one DOP853 step per sample, already far more "
+        "accurate than asked (the state error above), is the cheapest scheme tried: the loop keeps it.",
         "",
         "## Compile once",
         "",

@@ -569,22 +569,34 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
           "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
           "--file-format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
           "--rate 10000 --file-format json --output /tmp/ref.json\n\n"
-          "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
-          "the [limits], continuity; nothing written).")
+          "  flexopt export reports/paper --run optimal-tf005.0000-nominal-paper --file-format rosbag2 --no-effort\n\n"
+          "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, its "
+          "valid flag, the [limits], continuity; nothing written; --allow-invalid writes a run flagged not valid "
+          "or outside the limits, flagged in its metadata).")
 def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
            run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
                                             "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
            rate: Annotated[Optional[float], typer.Option("--rate", help=_RATE_HELP)] = None,
            file_format: Annotated[Optional[str], typer.Option("--file-format", metavar="FORMAT",
-                                                              help="csv, json or ros2 (trajectory_msgs/"
-                                                                   "JointTrajectory YAML); default csv; was "
-                                                                   "--format/-f.", show_default=False)] = None,
+                                                              help="csv (units in the column names, "
+                                                                   "metadata in <file>.meta.json), json, ros2 "
+                                                                   "(trajectory_msgs/JointTrajectory YAML), "
+                                                                   "follow_joint_trajectory (the action goal), "
+                                                                   "jtc_config (joint_trajectory_controller "
+                                                                   "parameters), rosbag2, rosbag2_mcap; default "
+                                                                   "csv; was --format/-f.",
+                                                              show_default=False)] = None,
            output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Output file (default: "
                                                           "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>); was --out.",
                                                           dir_okay=False)] = None,
            recompute: Annotated[bool, typer.Option("--recompute", help="Recompute the backward recursion and the "
                                                    "gains from the stored trajectory instead of using the stored "
                                                    "reference.")] = False,
+           effort: Annotated[bool, typer.Option("--effort/--no-effort", help="Write the Eq. (10) feedforward as the "
+                                                "points' effort (joint_trajectory_controller accepts it only on an "
+                                                "effort command interface).")] = True,
+           allow_invalid: Annotated[bool, typer.Option("--allow-invalid", help="Write a run flagged not valid or "
+                                                       "outside [limits] (flagged in its metadata).")] = False,
            quiet: Quiet = False,
            format_old: Annotated[Optional[str], typer.Option("--format", "-f", hidden=True,
                                                              help="Deprecated spelling of --file-format.")] = None,
@@ -599,7 +611,7 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     try:
         with _interruptible():  # Ctrl-C: exit 130, nothing written (the file is written atomically)
             res = export_run(results_dir, run, rate=rate, fmt=(file_format or "csv").strip().lower(), out=output,
-                             recompute=recompute)
+                             recompute=recompute, effort=effort, allow_invalid=allow_invalid)
     except ExportError as exc:
         _err.print(f"error: {exc.summary}", markup=False)
         for line in exc.details:
@@ -608,9 +620,15 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     if not quiet:
         ref = res.reference
         m = ref.metadata
+        c = m["checks"]
+        passed = ("checks passed: status, validity, limits "
+                  f"[{', '.join(c['limits']) or 'none declared'}], continuity" if not c["allowed_invalid"] else
+                  f"NOT VALID ({', '.join(c['invalid_codes'])}), written with --allow-invalid; continuity passed")
         _out.print(f"export: {res.path}  ({res.format}, run {m['run']}, {ref.n_samples} samples at {ref.rate:g} Hz, "
-                   f"t_f = {m['tf_s']:g} s, {m['source']} reference; checks passed: status, "
-                   f"limits [{', '.join(m['checks']['limits']) or 'none declared'}], continuity)", markup=False)
+                   f"t_f = {m['tf_s']:g} s, {m['source']} reference, effort {'on' if m['effort'] else 'off'}; "
+                   f"{passed}; reference sha256 {m['reference_sha256'][:12]})", markup=False)
+        for extra in (f for f in res.files if f != res.path):
+            _out.print(f"  also: {extra}", markup=False)
         for note in res.notes:
             _err.print(f"note: {note}", markup=False)
 

@@ -1,10 +1,10 @@
 """Take a stored plan to a real arm: its reference and feedforward sampled at the controller's rate.
 
-``flexopt export RESULTS_DIR --run SELECTOR --rate HZ --format csv|json|ros2`` calls
+``flexopt export RESULTS_DIR --run SELECTOR --rate HZ --file-format FORMAT`` calls
 :func:`export_run`: select one closed-loop run of a results directory, sample
 it at t_k = t0 + k / rate (k = 0..K, K = ceil((t_f - t0) rate); a last sample
-after t_f is the rest state), check the samples, and write one file
-(:mod:`~flexopt.studies.export_formats`) atomically, or nothing.
+after t_f is the rest state), check the samples, and write one file (or a bag
+directory; :mod:`~flexopt.studies.exports`) atomically, or nothing.
 
 What is sampled
 ---------------
@@ -34,6 +34,8 @@ Checks, before anything is written (:class:`ExportCheckError`)
 1. the stored closed loop of the run succeeded (not unstable, not failed),
    and its stored reference is accurate to :data:`REFERENCE_ACCEPT` (1e-4) of
    each channel's peak (its measured error; else use ``recompute``);
+   the run is flagged valid (``valid`` of summary.csv: the small-deflection
+   model holds, the run reached t_f + t_after) -- check "validity";
 2. the limits of the study's ``[limits]`` (torque on u_ff, velocity,
    acceleration, jerk), sample by sample
    (:func:`~flexopt.control.limits.first_limit_violation`);
@@ -44,6 +46,16 @@ Checks, before anything is written (:class:`ExportCheckError`)
    ``[export] continuity_margin``, 0.05).
 
 The error names the first sample that fails: time, joint, value, limit.
+With ``allow_invalid`` (``--allow-invalid``) a run flagged not valid or outside
+the limits is written anyway and its metadata says so: ``checks.valid`` /
+``checks.within_limits`` False, ``checks.allowed_invalid`` True, and the codes
+(``checks.invalid_codes``: the run's warning codes, ``limits.<kind>``).
+
+Metadata every file carries (besides the run's identity): ``reference_sha256``
+(:func:`~flexopt.studies.exports.reference_sha256`, what a recorded run names),
+``effort`` (False with ``--no-effort``) and ``tolerances``
+(:func:`plan_tolerances`: the path and goal tolerances of the ROS 2 goal and
+controller configuration).
 """
 
 from __future__ import annotations
@@ -60,7 +72,7 @@ from .. import __version__
 from ..control.limits import LIMIT_UNITS, first_jump, first_limit_violation
 from ..control.reference import ReferenceFit, fit_reference
 from .errors import did_you_mean
-from .export_formats import EXPORT_FORMATS, ExportedReference
+from .exports import EXPORT_FORMATS, ExportedReference, FormatError, reference_sha256, write_export
 from .records import RunRecord, to_jsonable
 from .results import METADATA, STUDY_COPY, SUMMARY, ResultStore, RunInfo, atomic_write_text
 from .schema import LoadedStudy, StudyError, parse_study
@@ -68,9 +80,16 @@ from .controllers import gain_from_data, gain_rates
 from .tasks import trajectory_from_data
 
 __all__ = ["export_run", "sample_run", "check_reference", "select_run", "ExportError", "ExportCheckError",
-           "ExportResult", "SELECTOR_KEYS", "EXPORT_VERSION", "MAX_SAMPLES", "REFERENCE_ACCEPT", "sample_times"]
+           "ExportResult", "SELECTOR_KEYS", "EXPORT_VERSION", "MAX_SAMPLES", "REFERENCE_ACCEPT", "sample_times",
+           "plan_tolerances", "TOLERANCE_FACTOR", "TOLERANCE_FLOOR_RAD"]
 
-EXPORT_VERSION = 1
+EXPORT_VERSION = 2
+TOLERANCE_FACTOR = 3.0
+"""The ROS 2 path / goal tolerances are this multiple of the stored closed loop's own errors."""
+TOLERANCE_FLOOR_RAD = 1e-3
+"""Smallest path / goal position tolerance (rad): an encoder's few counts."""
+STOPPED_VELOCITY_RAD_S = 0.01
+"""joint_trajectory_controller's ``stopped_velocity_tolerance`` written (rad/s; the controller's default)."""
 MAX_SAMPLES = 2_000_000
 REFERENCE_ACCEPT = 1e-4
 """Largest measured relative error of a stored ReferenceFit that the export accepts (the fit aims at 1e-6)."""
@@ -111,12 +130,14 @@ class ExportCheckError(ExportError):
 
 @dataclass(frozen=True)
 class ExportResult:
-    """What :func:`export_run` wrote: ``path``, ``format``, the samples (``reference``) and any ``notes``."""
+    """What :func:`export_run` wrote: ``path``, ``format``, the samples (``reference``), any ``notes`` and every
+    path written (``files``: the file and its sidecars)."""
 
     path: Path
     format: str
     reference: ExportedReference
     notes: tuple[str, ...] = ()
+    files: tuple[Path, ...] = ()
 
 
 # ----------------------------------------------------------------------------- selection
@@ -173,7 +194,7 @@ def select_run(summary: pd.DataFrame, selector: str) -> pd.Series:
 # ----------------------------------------------------------------------------- loading
 #: the summary columns a run's export reads (an older summary.csv may lack the optional ones: None)
 _ROW_COLUMNS = ("run", "planner", "kind", "role", "scenario", "controller", "controller_kind", "sample_period_s",
-                "point_key", "residual_peak_m")
+                "point_key", "residual_peak_m", "valid")
 
 
 def _row(row: pd.Series) -> dict:
@@ -259,6 +280,34 @@ def _recomputed(loaded: LoadedStudy, row: pd.Series, traj, t: np.ndarray):
     return u, w, du, dw, gain, 0.0
 
 
+def plan_tolerances(point: RunRecord, n: int, tf: float, t_after: float) -> dict:
+    """The ROS 2 path and goal tolerances of a run, from its stored closed loop (its own errors).
+
+    ``path_position_rad`` (n): :data:`TOLERANCE_FACTOR` x the largest |Theta - Theta_d| over
+    [t0, t_f] of the stored series; ``goal_position_rad`` (n): the same factor x the final joint
+    errors (``final_error_joint<i>_rad``); both at least :data:`TOLERANCE_FLOOR_RAD`.
+    ``goal_time_tolerance_s``: the residual window ``t_after``; ``stopped_velocity_rad_s``:
+    :data:`STOPPED_VELOCITY_RAD_S`.  Without a stored series the path tolerance is the floor
+    (``source``: "floor").
+    """
+    path = np.full(n, TOLERANCE_FLOOR_RAD)
+    source = "floor"
+    series = point.series
+    if series is not None and all(k in series for k in ("t", "theta", "theta_d")):
+        t = np.asarray(series["t"], float)
+        err = np.abs(np.asarray(series["theta"], float) - np.asarray(series["theta_d"], float)).reshape(t.size, -1)
+        during = t <= tf + 1e-9
+        if np.any(during) and err.shape[1] == n:
+            path = np.maximum(TOLERANCE_FACTOR * np.nanmax(err[during], axis=0), TOLERANCE_FLOOR_RAD)
+            source = "stored closed loop"
+    final = np.array([float(point.metrics[f"final_error_joint{i + 1}_rad"])
+                      if f"final_error_joint{i + 1}_rad" in point.metrics else np.nan for i in range(n)])
+    goal = np.where(np.isfinite(final), np.maximum(TOLERANCE_FACTOR * final, TOLERANCE_FLOOR_RAD), TOLERANCE_FLOOR_RAD)
+    return {"path_position_rad": path.tolist(), "goal_position_rad": goal.tolist(),
+            "goal_time_tolerance_s": float(t_after), "stopped_velocity_rad_s": STOPPED_VELOCITY_RAD_S,
+            "factor": TOLERANCE_FACTOR, "floor_rad": TOLERANCE_FLOOR_RAD, "source": source}
+
+
 def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: bool = False
                ) -> tuple[ExportedReference, dict]:
     """The samples of one stored run at ``rate`` (Hz; default ``[export] rate``), unchecked.
@@ -336,28 +385,69 @@ def sample_run(results_dir, run: str, rate: float | None = None, *, recompute: b
                   "effort": "N m (Eq. 10 feedforward)", "tip_deflection": "m", "Kp": "N m/rad", "Kd": "N m s/rad"},
         "limits": {k: getattr(lim, k) for k in LIMIT_UNITS}, "continuity_margin": study.export.continuity_margin,
         "stored_residual_peak_m": row["residual_peak_m"],
-        "point": str(point_path.relative_to(root)),
+        "point": str(point_path.relative_to(root)), "effort": True,
+        "valid": _flag(row["valid"] if row["valid"] is not None else _metric(point, "valid")),
+        "warning_codes": _codes(_metric(point, "warning_codes")),
+        "tolerances": plan_tolerances(point, n, traj.tf, study.simulation.t_after),
     })
     ref = ExportedReference(md, names, t, s.theta, s.dtheta, s.ddtheta, np.asarray(u, float), np.asarray(w, float),
-                            Kp, Kd, rates={"jerk": traj.jerk(t), "effort": du, "tip_deflection": dw, "Kp": dKp,
-                                           "Kd": dKd})
+                            Kp, Kd,
+                            rates={"jerk": traj.jerk(t), "effort": du, "tip_deflection": dw, "Kp": dKp, "Kd": dKd})
+    ref = replace(ref, metadata={**md, "reference_sha256": reference_sha256(ref)})
     return ref, {"row": row, "point": point, "study": loaded, "notes": tuple(notes)}
+
+
+def _flag(v) -> bool | None:
+    """A summary's valid flag (bool, "True"/"False" text, NaN) as a bool or None."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return None
+    if isinstance(v, str):
+        return v.strip().lower() == "true"
+    return bool(v)
+
+
+def _metric(point: RunRecord, name: str):
+    return point.metrics[name] if name in point.metrics else None
+
+
+def _codes(v) -> list[str]:
+    """The warning codes of a metrics cell (space separated, :func:`~flexopt.diagnostics.join_codes`)."""
+    return v.split() if isinstance(v, str) else []
 
 
 # ----------------------------------------------------------------------------- checks
 def check_reference(ref: ExportedReference, limits, margin: float) -> None:
     """Checks 2 and 3 of the module docstring; raise :class:`ExportCheckError` naming the first bad sample."""
-    rates = {**dict.fromkeys(("jerk", "effort", "tip_deflection", "Kp", "Kd")), **(ref.rates or {})}
-    names = ref.joint_names
+    check_limits(ref, limits)
+    check_continuity(ref, margin)
+
+
+def _rates(ref: ExportedReference) -> dict:
+    return {**dict.fromkeys(("jerk", "effort", "tip_deflection", "Kp", "Kd")), **(ref.rates or {})}
+
+
+def check_limits(ref: ExportedReference, limits) -> None:
+    """Check 2: every sample inside ``[limits]``; :class:`ExportCheckError` ("limits") naming the first that is not.
+
+    The torque limit applies to the Eq. (10) u_ff (checked before ``--no-effort`` leaves it out).
+    """
+    rates = _rates(ref)
     run = ref.metadata["run"] if "run" in ref.metadata else None
     v = first_limit_violation(ref.t, {"torque": ref.effort, "velocity": ref.velocities,
                                       "acceleration": ref.accelerations, "jerk": rates["jerk"]}, limits)
     if v is not None:
         raise ExportCheckError("limits", f"run {run!r} at {ref.rate:g} Hz violates limits.{v.kind} "
-                               "(nothing written)",
-                               [f"  first violating sample: {v.text(names)}",
+                               "(nothing written; --allow-invalid writes it flagged)",
+                               [f"  first violating sample: {v.text(ref.joint_names)}",
                                 f"  {v.n_samples} of {v.total} samples violate a limit; declared: limits.{v.kind} = "
                                 f"{_fmt_limit(getattr(limits, v.kind))} {v.unit}"], v)
+
+
+def check_continuity(ref: ExportedReference, margin: float) -> None:
+    """Check 3: no channel jumps between two samples; :class:`ExportCheckError` ("continuity") otherwise."""
+    rates = _rates(ref)
+    names = ref.joint_names
+    run = ref.metadata["run"] if "run" in ref.metadata else None
     channels = {"position": (ref.positions, ref.velocities, "velocity", "rad", "rad/s"),
                 "velocity": (ref.velocities, ref.accelerations, "acceleration", "rad/s", "rad/s^2"),
                 "acceleration": (ref.accelerations, rates["jerk"], "jerk", "rad/s^2", "rad/s^3"),
@@ -381,7 +471,7 @@ def _fmt_limit(v) -> str:
 
 # ----------------------------------------------------------------------------- entry point
 def export_run(results_dir, run: str, *, rate: float | None = None, fmt: str = "csv", out=None,
-               recompute: bool = False) -> ExportResult:
+               recompute: bool = False, effort: bool = True, allow_invalid: bool = False) -> ExportResult:
     """Sample, check and write one run's reference (the ``flexopt export`` command).
 
     Parameters
@@ -393,11 +483,15 @@ def export_run(results_dir, run: str, *, rate: float | None = None, fmt: str = "
     rate : float, optional
         Controller rate (Hz); default the study's ``[export] rate`` (1000).
     fmt : str
-        A name of :data:`~flexopt.studies.export_formats.EXPORT_FORMATS` (csv, json, ros2).
+        A name of :data:`~flexopt.studies.exports.EXPORT_FORMATS`.
     out : path, optional
         Output file (default ``RESULTS_DIR/exports/<run>-<rate>hz<suffix>``).
     recompute : bool
         Recompute the backward recursion and the gains instead of using the stored reference.
+    effort : bool
+        Write the Eq. (10) feedforward as the points' effort (``--no-effort``: leave it out).
+    allow_invalid : bool
+        Write a run flagged not valid or outside ``[limits]`` (flagged in the metadata's ``checks``).
 
     Returns
     -------
@@ -411,17 +505,45 @@ def export_run(results_dir, run: str, *, rate: float | None = None, fmt: str = "
     """
     if fmt not in EXPORT_FORMATS:
         hint = did_you_mean(fmt, EXPORT_FORMATS)
-        raise ExportError(f"--format {fmt!r}: no such format" + (f"; did you mean {hint!r}?" if hint else ""),
+        raise ExportError(f"--file-format {fmt!r}: no such format" + (f"; did you mean {hint!r}?" if hint else ""),
                           [f"  expected one of: {', '.join(EXPORT_FORMATS)}"])
     form = EXPORT_FORMATS[fmt]
     root = Path(results_dir)
     ref, ctx = sample_run(root, run, rate, recompute=recompute)
     study = ctx["study"].study
-    check_reference(ref, study.limits.build(), study.export.continuity_margin)
+    limits = study.limits.build()
+    invalid: list[str] = []
+    if ref.metadata["valid"] is False:
+        codes = ref.metadata["warning_codes"]
+        if not allow_invalid:
+            raise ExportCheckError("validity", f"run {ref.metadata['run']!r} is flagged not valid "
+                                   f"({', '.join(codes) or 'valid = False'}); nothing written",
+                                   ["  the small-deflection model does not hold along it, or it did not reach "
+                                    "t_f + t_after (summary.csv: valid, warning_codes)",
+                                    "  --allow-invalid writes it, flagged in its metadata (checks.valid = false)"])
+        invalid += codes or ["not_valid"]
+    try:
+        check_limits(ref, limits)
+    except ExportCheckError as exc:
+        if not allow_invalid:
+            raise
+        invalid.append(f"limits.{exc.violation.kind}")
+    check_continuity(ref, study.export.continuity_margin)
     path = Path(out) if out is not None else root / "exports" / f"{ref.metadata['run']}-{ref.rate:g}hz{form.suffix}"
-    if path.exists() and path.is_dir():
-        raise ExportError(f"--out {path}: is a directory")
-    ref = replace(ref, metadata={**ref.metadata, "checks": {"status": "success", "limits": list(
-        study.limits.build().kinds), "continuity": True}})
-    atomic_write_text(path, form.write(ref))
-    return ExportResult(path, fmt, ref, ctx["notes"])
+    if path.exists() and path.is_dir() and form.layout != "directory":
+        raise ExportError(f"--output {path}: is a directory")
+    if not effort:
+        ref = replace(ref, effort=None)
+    checks = {"status": "success", "limits": list(limits.kinds), "continuity": True,
+              "valid": ref.metadata["valid"] is not False, "within_limits": not any(c.startswith("limits.")
+                                                                                    for c in invalid),
+              "allowed_invalid": bool(invalid), "invalid_codes": invalid}
+    ref = replace(ref, metadata={**ref.metadata, "effort": bool(effort), "checks": checks})
+    ref = replace(ref, metadata={**ref.metadata, "reference_sha256": reference_sha256(ref)})
+    try:
+        files = write_export(fmt, ref, path)
+    except FormatError as exc:
+        raise ExportError(f"--file-format {fmt}: {exc}") from None
+    notes = ctx["notes"] + ((f"run flagged {', '.join(invalid)}: written because of --allow-invalid "
+                             "(metadata checks.allowed_invalid)",) if invalid else ())
+    return ExportResult(path, fmt, ref, notes, files)

@@ -100,9 +100,11 @@ def test_formats_carry_the_metadata_and_read_back_exactly(results_copy, tmp_path
     meta = json.loads((results_copy / "metadata.json").read_text())
     run = "method-tf005.0000-nominal-paper"
     refs = {}
-    for fmt in EXPORT_FORMATS:
+    for fmt, form in EXPORT_FORMATS.items():
         res = export_run(results_copy, run, rate=300.0, fmt=fmt)
         assert res.path.parent == results_copy / "exports" and res.path.name.startswith(f"{run}-300hz")
+        if form.read is None:  # a controller configuration: no samples to read back
+            continue
         refs[fmt] = (res.reference, read_export(res.path))
         back = refs[fmt][1].metadata
         assert back["study_sha256"] == meta["study"]["sha256"]
@@ -112,13 +114,14 @@ def test_formats_carry_the_metadata_and_read_back_exactly(results_copy, tmp_path
     written, _ = refs["csv"]
     assert written.n_samples == 1501 and written.t[-1] == pytest.approx(5.0)
     for fmt, (_, back) in refs.items():
-        if fmt == "ros2":  # integer nanoseconds
+        assert back.sha256 == back.metadata["reference_sha256"] == written.metadata["reference_sha256"], fmt
+        if fmt not in ("csv", "json"):  # the ROS files: integer nanoseconds
             np.testing.assert_allclose(back.t, written.t, rtol=0, atol=1e-9)
         else:
             np.testing.assert_array_equal(back.t, written.t)
         for f in ("positions", "velocities", "accelerations", "effort"):
             np.testing.assert_array_equal(getattr(back, f), getattr(written, f), err_msg=f"{fmt} {f}")
-        if fmt != "ros2":
+        if fmt in ("csv", "json"):  # the ROS messages have no field for them
             for f in ("tip_deflection", "Kp", "Kd"):
                 np.testing.assert_array_equal(getattr(back, f), getattr(written, f), err_msg=f"{fmt} {f}")
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)

@@ -21,7 +21,9 @@ The unknowns (:class:`IdentificationProblem`, in this order):
 
 1. the scales: ``m_tip_scale[k]`` and ``EI_scale[k]`` per link (or one of each for all
    links, ``per_link=False``), optionally ``damping`` (one modal damping ratio for every
-   mode of the plant, Remark 2), in the order of :data:`IDENTIFIABLE`;
+   mode of the plant, Remark 2), optionally the joint friction ``viscous[j]`` (N m s/rad) and
+   ``coulomb[j]`` (N m) of each joint's :class:`~flexopt.model.links.Actuator` (absolute values,
+   the plant only: tau_f = b theta' + tau_c tanh(theta' / v_c)), in the order of :data:`IDENTIFIABLE`;
 2. per record, the plant's initial state at rest: Theta(t0) (n) and Q(t0) (ne, in the
    trial model's own modal basis) -- nuisance parameters (the initial errors of the
    paper's disturbed plant are unknown to the controller).
@@ -44,17 +46,23 @@ import scipy.optimize as so
 
 from ..diagnostics import OptionError
 from ..model.dynamics import ArmModel
-from ..model.links import Arm
+from ..model.links import Actuator, Arm
 from .loop import SimulationResult, sample_loop
 from .perturbation import perturbed_model
 from .parameters import identifiable
 
-__all__ = ["IDENTIFIABLE", "SensorModel", "RunRecord", "record_run", "ParameterSpec", "parameter_specs",
+__all__ = ["IDENTIFIABLE", "FRICTION_KINDS", "SensorModel", "RunRecord", "record_run", "ParameterSpec", "parameter_specs",
            "apply_parameters", "true_parameters", "IdentificationProblem", "IdentificationResult", "identify"]
 
-IDENTIFIABLE = tuple(identifiable())
-"""What can be identified (the plant parameters with an ``identify`` name, :mod:`~flexopt.simulation.parameters`):
-the tip-mass scales, the EI scales, the plant's modal damping ratio."""
+FRICTION_KINDS = ("viscous", "coulomb")
+"""The joint friction of the plant's actuators (:class:`~flexopt.model.links.Actuator`): identified as absolute
+values per joint (N m s/rad, N m), not scales (a nominal model usually has none)."""
+IDENTIFIABLE = tuple(identifiable()) + FRICTION_KINDS
+"""What can be identified: the plant parameters with an ``identify`` name (:mod:`~flexopt.simulation.parameters`:
+the tip-mass scales, the EI scales, the plant's modal damping ratio), then the joint friction."""
+_BOUNDS = {"damping": (0.0, 0.99), "viscous": (0.0, 10.0), "coulomb": (0.0, 10.0)}
+"""Search bounds per kind (the scales: 0.05 .. 20)."""
+_SCALE_BOUNDS = (0.05, 20.0)
 
 _Z95 = 1.959963984540054
 
@@ -220,6 +228,12 @@ def parameter_specs(arm: Arm, kinds: Sequence[str] = ("m_tip", "EI"), per_link: 
             out.append(ParameterSpec("damping", "damping", tuple(range(arm.n)),
                                      float(arm.links[0].damping_ratio), 1e-7, 1e-2))
             continue
+        if kind in FRICTION_KINDS:
+            joints = [(j,) for j in range(arm.n)] if per_link else [tuple(range(arm.n))]
+            for g in joints:
+                nominal = float(getattr(arm.actuators[g[0]], kind)) if arm.actuators else 0.0
+                out.append(ParameterSpec(kind + (f"[{g[0] + 1}]" if per_link else ""), kind, g, nominal, 1e-6, 1e-2))
+            continue
         links = [i for i in range(arm.n) if kind != "m_tip" or arm.links[i].m_tip > 0]
         if not links:
             continue
@@ -233,7 +247,14 @@ def parameter_specs(arm: Arm, kinds: Sequence[str] = ("m_tip", "EI"), per_link: 
 def apply_parameters(arm: Arm, specs: Sequence[ParameterSpec], values) -> Arm:
     """``arm`` with the identified values applied (scales multiply the links' m_tip and EI; damping is set)."""
     links = list(arm.links)
+    acts = list(arm.actuators) if arm.actuators else [Actuator() for _ in arm.links]
+    friction = False
     for spec, v in zip(specs, np.asarray(values, float)):
+        if spec.kind in FRICTION_KINDS:
+            friction = True
+            for j in spec.links:
+                acts[j] = replace(acts[j], **{spec.kind: max(float(v), 0.0)})
+            continue
         if spec.kind == "damping":
             z = float(v)
             if not (0.0 <= z < 1.0):
@@ -243,7 +264,8 @@ def apply_parameters(arm: Arm, specs: Sequence[ParameterSpec], values) -> Arm:
         for i in spec.links:
             l = links[i]
             links[i] = replace(l, m_tip=l.m_tip * float(v)) if spec.kind == "m_tip" else replace(l, EI=l.EI * float(v))
-    return replace(arm, links=tuple(links))
+    out = replace(arm, links=tuple(links))
+    return replace(out, actuators=tuple(acts)) if friction or arm.actuators else out
 
 
 def true_parameters(nominal: Arm, plant: Arm, specs: Sequence[ParameterSpec]) -> np.ndarray:
@@ -255,6 +277,10 @@ def true_parameters(nominal: Arm, plant: Arm, specs: Sequence[ParameterSpec]) ->
     for s in specs:
         if s.kind == "damping":
             out.append(float(plant.links[0].damping_ratio))
+            continue
+        if s.kind in FRICTION_KINDS:
+            out.append(float(np.mean([getattr(plant.actuators[j], s.kind) if plant.actuators else 0.0
+                                      for j in s.links])))
             continue
         attr = "m_tip" if s.kind == "m_tip" else "EI"
         out.append(float(np.mean([getattr(plant.links[i], attr) / getattr(nominal.links[i], attr) for i in s.links])))
@@ -524,8 +550,7 @@ class IdentificationProblem:
         lower = np.full(x0.size, -np.inf)
         upper = np.full(x0.size, np.inf)
         for i, s in enumerate(self.specs):
-            lower[i] = 0.0 if s.kind == "damping" else 0.05
-            upper[i] = 0.99 if s.kind == "damping" else 20.0
+            lower[i], upper[i] = _BOUNDS[s.kind] if s.kind in _BOUNDS else _SCALE_BOUNDS
         x0[:self.p] = np.clip(x0[:self.p], lower[:self.p] + 1e-9, upper[:self.p] - 1e-9)
         n_eval = {"n": 0}
 

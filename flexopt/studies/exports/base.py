@@ -181,7 +181,7 @@ def read_export(path, fmt: str | None = None) -> ExportedReference:
     """Read an export back (format from ``fmt``, else the file's metadata or suffix)."""
     p = Path(path)
     if fmt is None:
-        found = [f for f in EXPORT_FORMATS.values() if f.read is not None and p.name.endswith(f.suffix)
+        found = [f for f in EXPORT_FORMATS.values() if p.name.endswith(f.suffix)
                  and (f.layout == "directory") == p.is_dir()]
         if not found:
             raise FormatError(f"{p}: unknown suffix; give the format (one of "

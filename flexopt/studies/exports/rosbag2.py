@@ -96,13 +96,13 @@ def _trajectory_message(ref: ExportedReference):
     return T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=list(ref.joint_names), points=points)
 
 
-def _write(ref: ExportedReference, path: Path, storage: str) -> None:
+def _write(ref: ExportedReference, path: Path, storage: str, fmt: str) -> None:
     ts = typestore()
     msgtype = "trajectory_msgs/msg/JointTrajectory"
     w = open_writer(path, storage)
     try:
         conn = w.add_connection(TRAJECTORY_TOPIC, msgtype, typestore=ts)
-        w.set_custom_data(METADATA_KEY, json.dumps({**ref.metadata, "file_format": f"rosbag2/{storage}"},
+        w.set_custom_data(METADATA_KEY, json.dumps({**ref.metadata, "file_format": fmt, "storage": storage},
                                                    sort_keys=True, allow_nan=False))
         w.write(conn, 0, ts.serialize_cdr(_trajectory_message(ref), msgtype))
     finally:
@@ -138,10 +138,10 @@ def read_rosbag2(path: Path) -> ExportedReference:
 @register_format("rosbag2", ".bag", read=read_rosbag2, layout="directory")
 def write_rosbag2(ref: ExportedReference, path: Path) -> None:
     """rosbag2 (sqlite3): one trajectory_msgs/JointTrajectory on the controller's topic, metadata in custom_data."""
-    _write(ref, path, "sqlite3")
+    _write(ref, path, "sqlite3", "rosbag2")
 
 
 @register_format("rosbag2_mcap", ".mcap.bag", read=read_rosbag2, layout="directory")
 def write_rosbag2_mcap(ref: ExportedReference, path: Path) -> None:
     """rosbag2 (mcap): the same content as ``rosbag2`` in the mcap storage."""
-    _write(ref, path, "mcap")
+    _write(ref, path, "mcap", "rosbag2_mcap")

@@ -27,14 +27,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
 
 import numpy as np
-from pydantic import Field, field_validator
 
-from ..simulation.identification import IDENTIFIABLE, RunRecord, SensorModel
+from ..simulation.identification import RunRecord
 from .exports import ExportedReference, FormatError, read_export
-from .specs import NonNeg, Section
+from .specs import RecordSpec
 
 __all__ = ["RecordSpec", "RecordError", "RecordedRun", "read_record", "read_bag", "read_record_csv",
            "DEGREE_RATIO"]
@@ -52,56 +50,6 @@ class RecordError(Exception):
         super().__init__(summary)
         self.summary = summary
         self.details = tuple(details)
-
-
-class RecordSpec(Section):
-    """``[record]``: where a recorded run's signals are, how much of it may be wrong, and what to identify."""
-
-    joint_states: str = "/joint_states"
-    """rosbag2 topic of the ``sensor_msgs/msg/JointState`` messages."""
-    strain: str = "/strain_gauges"
-    """rosbag2 topic of the strain gauges' ``std_msgs/msg/Float64MultiArray`` (tip deflections, m)."""
-    strain_field: str = "data"
-    """The field of the strain message holding the tip deflections."""
-    reference_topic: str = "/flexopt/reference_sha256"
-    """rosbag2 topic of the ``std_msgs/msg/String`` naming the reference sent (its time: the motion's start)."""
-    reference_sha256: str | None = None
-    """The reference's hash when the record does not carry it (a CSV)."""
-    csv_time: str = "t_s"
-    csv_theta: list[str] | None = None
-    """CSV columns of the joint angles (rad); default ``theta_<i>_rad``."""
-    csv_effort: list[str] | None = None
-    """CSV columns of the commanded torques (N m); default ``u_<i>_Nm``."""
-    csv_tip: list[str] | None = None
-    """CSV columns of the strain-gauge tip deflections (m); default ``w_tip_<i>_m``."""
-    max_jitter: Annotated[float, Field(gt=0, lt=0.5)] = 0.3
-    """Largest |stamp - grid time| accepted, in sample periods."""
-    max_dropped: Annotated[float, Field(ge=0, lt=1)] = 0.01
-    """Largest fraction of grid samples a signal may miss (interpolated)."""
-    t_after: NonNeg | None = None
-    """Residual window the record must cover after t_f (s); default ``[simulation] t_after``."""
-    theta_noise: NonNeg = 1.6e-5
-    """Half-width (rad) of the angle noise (the identification's weights)."""
-    tip_noise: NonNeg = 1e-4
-    """Half-width (m) of the strain gauges' noise."""
-    identify: list[str] = Field(default_factory=lambda: ["m_tip", "EI", "viscous"], min_length=1)
-    """What to identify, of m_tip, EI, damping, viscous, coulomb."""
-    per_link: bool = False
-    """One scale per link (and one friction per joint) instead of one per kind."""
-    max_nfev: Annotated[int, Field(ge=1, le=500)] = 30
-    """Cost evaluations per horizon of the least-squares fit."""
-
-    @field_validator("identify")
-    @classmethod
-    def _identifiable(cls, v):
-        bad = [k for k in v if k not in IDENTIFIABLE]
-        if bad:
-            raise ValueError(f"{bad} cannot be identified; expected some of {', '.join(IDENTIFIABLE)}")
-        return v
-
-    def sensors(self) -> SensorModel:
-        """The declared noise of the record (the fit's weights)."""
-        return SensorModel(theta_noise=self.theta_noise, tip_noise=self.tip_noise)
 
 
 @dataclass(frozen=True, eq=False)

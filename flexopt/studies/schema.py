@@ -88,7 +88,7 @@ from .robustness_spec import RobustnessSpec, check_robustness
 from .controllers import (DEFAULT_KIND, ConstantController, ControllerEntry, ControllerSpec, ScheduledController,
                           controller_class, controller_kinds)
 from .specs import (AdaptSpec, TF_DIGITS, TF_MIN, ArmSpec, LimitsSpec,
-                    LinkSpec, MotionSpec, Pos, RunSelector, ScenarioSpec, Section,
+                    LinkSpec, MotionSpec, Pos, RecordSpec, RunSelector, ScenarioSpec, Section,
                     SimulationSpec, check_name)
 
 __all__ = [
@@ -241,6 +241,8 @@ class Study(Section):
     """``[export]``: joint names, default rate, ROS frame of ``flexopt export``."""
     adapt: AdaptSpec | None = None
     """``[adapt]``: run-to-run identification and re-planning."""
+    record: RecordSpec | None = None
+    """``[record]``: a recorded run's topics / columns and what ``flexopt identify`` identifies from it."""
 
     @field_validator("name")
     @classmethod
@@ -725,10 +727,13 @@ def _check_selectors(study: Study, c, at: str, planners: dict, scenarios: dict) 
 _TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
-def parse_study(text: str, file: str = "<study>", sha256: str | None = None) -> LoadedStudy:
+def parse_study(text: str, file: str = "<study>", sha256: str | None = None, base_dir=None) -> LoadedStudy:
     """Parse and validate study TOML text; raise :class:`StudyError` on any problem.
 
     A leading UTF-8 byte-order mark is ignored; ``sha256`` (default: of the text) identifies the study.
+    ``[arm] from = "FILE"`` (a fragment such as ``flexopt identify`` writes) is resolved against
+    ``base_dir`` (the study file's directory) and inlined: the LoadedStudy's text (the results' study
+    copy) and its sha256 are those of the resolved study (:func:`include_arm`).
     """
     text = text[1:] if text.startswith("\ufeff") else text
     try:
@@ -745,7 +750,76 @@ def parse_study(text: str, file: str = "<study>", sha256: str | None = None) -> 
         src = lines[line - 1] if line is not None and 0 < line <= len(lines) else None
         raise StudyError(file, (Issue("<toml>", clean, line=line, column=col, source=src),),
                          kind="TOML syntax error") from None
+    arm = data["arm"] if isinstance(data.get("arm"), dict) else {}
+    if "from" in arm:
+        text = include_arm(text, arm, file, base_dir)
+        data = tomllib.loads(text)
+        sha256 = None  # the resolved study's own hash (a changed fragment changes the study)
     return study_from_data(data, file, text, sha256)
+
+
+_ARM_HEADER = re.compile(r"^\s*\[\s*arm\s*\]\s*(#.*)?$")
+_FROM_LINE = re.compile(r"""^\s*from\s*=\s*(?:"[^"]*"|'[^']*')\s*(#.*)?$""")
+_TABLE_HEADER = re.compile(r"^\s*\[")
+
+
+def toml_value(v) -> str:
+    """TOML text of a scalar, a list or an inline table of them (the values a fragment's ``[arm]`` holds)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v) if isinstance(v, int) or math.isfinite(v) else ("nan" if math.isnan(v) else
+                                                                        ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML text for {type(v).__name__}")
+
+
+def include_arm(text: str, arm: dict, file: str, base_dir) -> str:
+    """The study text with ``[arm] from = "FILE"`` replaced by FILE's ``[arm]`` keys (StudyError otherwise).
+
+    The fragment's keys must not be given in the study's ``[arm]`` too; the line ``from = ...`` must sit
+    in a ``[arm]`` table of its own (not an inline or dotted key).
+    """
+    ref = arm["from"]
+    if not isinstance(ref, str) or not ref.strip():
+        raise StudyError(file, (Issue("arm.from", "expected the path of a TOML file with an [arm] table", ref),))
+    if base_dir is None:
+        raise StudyError(file, (Issue("arm.from", "is resolved only for a study read from a file "
+                                      "(flexopt run STUDY.toml)", ref),))
+    path = Path(base_dir) / ref
+    try:
+        frag = tomllib.loads(path.read_text("utf-8"))
+    except OSError as exc:
+        raise StudyError(file, (Issue("arm.from", f"cannot read {path} ({exc.strerror or exc})", ref),)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(file, (Issue("arm.from", f"{path} is not valid TOML ({exc})", ref),)) from None
+    body = frag.get("arm")
+    if not isinstance(body, dict) or not body:
+        raise StudyError(file, (Issue("arm.from", f"{path} has no [arm] table", ref),))
+    if "from" in body:
+        raise StudyError(file, (Issue("arm.from", f"{path} includes another file (arm.from): one level only", ref),))
+    both = sorted(set(body) & (set(arm) - {"from"}))
+    if both:
+        raise StudyError(file, tuple(Issue(f"arm.{k}", f"given both in the study and in {ref}", arm[k]) for k in both))
+    lines = text.splitlines()
+    in_arm, hit = False, None
+    for i, line in enumerate(lines):
+        if _TABLE_HEADER.match(line):
+            in_arm = bool(_ARM_HEADER.match(line))
+        elif in_arm and _FROM_LINE.match(line):
+            hit = i
+            break
+    if hit is None:
+        raise StudyError(file, (Issue("arm.from", 'write it as a line `from = "FILE"` in an [arm] table', ref),))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    inlined = [f"# from {ref} (sha256 {digest}), inlined by flexopt"]
+    inlined += [f"{k} = {toml_value(v)}" for k, v in body.items()]
+    return "\n".join(lines[:hit] + inlined + lines[hit + 1:]) + "\n"
 
 
 def study_from_data(data: dict, file: str = "<study>", text: str = "", sha256: str | None = None) -> LoadedStudy:
@@ -813,7 +887,7 @@ def load_study(path: str | Path) -> LoadedStudy:
     except UnicodeDecodeError as exc:
         raise StudyError(str(p), (Issue("<file>", f"not UTF-8 text ({exc.reason} at byte {exc.start})"),),
                          kind="cannot read study") from None
-    return parse_study(text, str(p), hashlib.sha256(raw).hexdigest())
+    return parse_study(text, str(p), hashlib.sha256(raw).hexdigest(), base_dir=p.parent)
 
 
 def parse_tf_grid(text: str) -> TfGrid:

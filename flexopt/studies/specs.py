@@ -49,7 +49,7 @@ __all__ = [
     "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
     "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
-    "TF_MIN", "TF_DIGITS", "AdaptSpec",
+    "TF_MIN", "TF_DIGITS", "AdaptSpec", "RecordSpec",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+\-]{0,47}$")
@@ -281,6 +281,10 @@ class ArmSpec(Section):
     boundary_loads: Literal["own", "distal"] = "own"
     name: str | None = None
     actuators: list[ActuatorSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
+    m_tip_scale: PosBound = None
+    """Factor on the tip masses (one number, or one per link): an identified plant (``flexopt identify``)."""
+    EI_scale: PosBound = None
+    """Factor on the flexural rigidities (one number, or one per link): an identified plant."""
 
     @field_validator("preset")
     @classmethod
@@ -324,8 +328,23 @@ class ArmSpec(Section):
         if self.actuators is not None:
             acts = [a.build() for a in self.actuators]
             arm = arm.with_actuators(acts[0] if len(acts) == 1 else tuple(acts))
+        arm = self._scaled(arm)
         gravity = arm.gravity if self.gravity is None else float(self.gravity)
         return replace(arm, gravity=gravity, boundary_loads=self.boundary_loads, name=self.name or arm.name)
+
+    def _scaled(self, arm):
+        """``arm`` with ``m_tip_scale`` and ``EI_scale`` applied (OptionError for a list of the wrong length)."""
+        links = list(arm.links)
+        for key, attr in (("m_tip_scale", "m_tip"), ("EI_scale", "EI")):
+            v = getattr(self, key)
+            if v is None:
+                continue
+            vals = list(v) if isinstance(v, list) else [float(v)] * len(links)
+            if len(vals) != len(links):
+                raise OptionError(key, f"arm.{key} has {len(vals)} values for {len(links)} links",
+                                  f"one number, or {len(links)}")
+            links = [replace(l, **{attr: getattr(l, attr) * float(f)}) for l, f in zip(links, vals)]
+        return replace(arm, links=tuple(links))
 
     def model(self):
         """The :class:`~flexopt.model.dynamics.ArmModel` of :meth:`build`."""
@@ -592,3 +611,56 @@ class AdaptSpec(Section):
     strain_gauge_noise: NonNeg = 1e-4
     """Half-width (m) of the strain gauges' uniform noise (paper Sec. 4.1 testbed)."""
 
+
+# ----------------------------------------------------------------------------- [record]
+class RecordSpec(Section):
+    """``[record]``: where a recorded run's signals are, how much of it may be wrong, and what to identify
+    (``flexopt identify``, :mod:`flexopt.studies.recorded`)."""
+
+    joint_states: str = "/joint_states"
+    """rosbag2 topic of the ``sensor_msgs/msg/JointState`` messages."""
+    strain: str = "/strain_gauges"
+    """rosbag2 topic of the strain gauges' ``std_msgs/msg/Float64MultiArray`` (tip deflections, m)."""
+    strain_field: str = "data"
+    """The field of the strain message holding the tip deflections."""
+    reference_topic: str = "/flexopt/reference_sha256"
+    """rosbag2 topic of the ``std_msgs/msg/String`` naming the reference sent (its time: the motion's start)."""
+    reference_sha256: str | None = None
+    """The reference's hash when the record does not carry it (a CSV)."""
+    csv_time: str = "t_s"
+    csv_theta: list[str] | None = None
+    """CSV columns of the joint angles (rad); default ``theta_<i>_rad``."""
+    csv_effort: list[str] | None = None
+    """CSV columns of the commanded torques (N m); default ``u_<i>_Nm``."""
+    csv_tip: list[str] | None = None
+    """CSV columns of the strain-gauge tip deflections (m); default ``w_tip_<i>_m``."""
+    max_jitter: Annotated[float, Field(gt=0, lt=0.5)] = 0.3
+    """Largest |stamp - grid time| accepted, in sample periods."""
+    max_dropped: Annotated[float, Field(ge=0, lt=1)] = 0.01
+    """Largest fraction of grid samples a signal may miss (interpolated)."""
+    t_after: NonNeg | None = None
+    """Residual window the record must cover after t_f (s); default ``[simulation] t_after``."""
+    theta_noise: NonNeg = 1.6e-5
+    """Half-width (rad) of the angle noise (the identification's weights)."""
+    tip_noise: NonNeg = 1e-4
+    """Half-width (m) of the strain gauges' noise."""
+    identify: list[str] = Field(default_factory=lambda: ["m_tip", "EI", "viscous"], min_length=1)
+    """What to identify, of m_tip, EI, damping, viscous, coulomb."""
+    per_link: bool = False
+    """One scale per link (and one friction per joint) instead of one per kind."""
+    max_nfev: Annotated[int, Field(ge=1, le=500)] = 30
+    """Cost evaluations per horizon of the least-squares fit."""
+
+    @field_validator("identify")
+    @classmethod
+    def _identifiable(cls, v):
+        bad = [k for k in v if k not in IDENTIFIABLE]
+        if bad:
+            raise ValueError(f"{bad} cannot be identified; expected some of {', '.join(IDENTIFIABLE)}")
+        return v
+
+    def sensors(self):
+        """The declared noise of the record (the fit's weights): a :class:`~flexopt.simulation.identification.SensorModel`."""
+        from ..simulation.identification import SensorModel
+
+        return SensorModel(theta_noise=self.theta_noise, tip_noise=self.tip_noise)

@@ -633,6 +633,74 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
             _err.print(f"note: {note}", markup=False)
 
 
+@_command("Examples:\n\n  flexopt identify studies/lab.toml lab/run1.bag --reference reports/lab/exports/plan.bag\n\n"
+          "  flexopt identify studies/lab.toml run1.csv --reference plan.csv --reference-sha256 SHA "
+          "--identify m_tip,EI,viscous\n\n"
+          "Writes the fragment (default STUDY_DIR/identified.toml) and its report page (the same name, .html); "
+          "a study includes it with [arm] from = \"identified.toml\" and `flexopt run` re-plans on it.\n\n"
+          "Exit codes: 0 written; 1 the fit failed (nothing written); 2 bad input: the study, the record (a "
+          "missing topic or column, stamps, dropped samples, NaNs, degrees, a short record) or a reference "
+          "that does not match (nothing written).")
+def identify(study: Annotated[Path, typer.Argument(help="Study file (TOML) whose [arm] is the nominal plant.")],
+             record: Annotated[Path, typer.Argument(help="The recorded run: a rosbag2 directory (sqlite3 or mcap) "
+                                                    "or a CSV file.")],
+             reference: Annotated[Path, typer.Option("--reference", "-R", help="The export that was sent (any "
+                                                     "format flexopt export writes, with samples).")],
+             output: Annotated[Optional[Path], typer.Option("--output", "-o", dir_okay=False,
+                                                            help="The TOML fragment (default: "
+                                                                 "STUDY_DIR/identified.toml).")] = None,
+             joint_states: Annotated[Optional[str], typer.Option("--joint-states", help="JointState topic "
+                                                                 "(default [record] joint_states).")] = None,
+             strain: Annotated[Optional[str], typer.Option("--strain", help="Strain-gauge topic (default "
+                                                           "[record] strain).")] = None,
+             reference_sha256: Annotated[Optional[str], typer.Option("--reference-sha256", help="The reference's "
+                                                                     "sha256 when the record does not carry it "
+                                                                     "(a CSV).")] = None,
+             what: Annotated[Optional[str], typer.Option("--identify", help="Comma-separated: m_tip, EI, damping, "
+                                                         "viscous, coulomb (default [record] identify).")] = None,
+             quiet: Quiet = False) -> None:
+    """Identify the plant (tip masses, EI, damping, joint friction) from a recorded run, with 95 % intervals and
+    the reduced chi-square, as a TOML fragment a study includes, and a report page."""
+    from pydantic import ValidationError
+
+    from .reports.identification import write_identification_page
+    from .studies.identify import identify_recorded, write_fragment
+    from .studies.recorded import RecordError
+    from .studies.specs import RecordSpec
+
+    loaded = _load(study)
+    base = loaded.study.record.model_dump() if loaded.study.record is not None else {}
+    over = {k: v for k, v in (("joint_states", joint_states), ("strain", strain),
+                              ("reference_sha256", reference_sha256)) if v is not None}
+    if what is not None:
+        over["identify"] = [w.strip() for w in what.split(",") if w.strip()]
+    try:
+        spec = RecordSpec.model_validate({**base, **over})
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise _bad_input(f"record.{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+    out = output if output is not None else Path(study).parent / "identified.toml"
+    try:
+        with _interruptible():
+            run_ = identify_recorded(loaded, record, reference, spec)
+    except RecordError as exc:
+        raise _bad_input(exc.summary, exc.details) from None
+    res = run_.result
+    if res.status == "failed":
+        _err.print(f"error: the fit failed ({res.message}); nothing written", markup=False)
+        raise typer.Exit(EXIT_FAILURES)
+    write_fragment(run_, out)
+    page = write_identification_page(run_, out.with_suffix(".html"), out.name)
+    if not quiet:
+        _out.print(f"identify: {out}  (fit {res.status}, reduced chi2 {res.reduced_chi2:.3g}, "
+                   f"{run_.recorded.record.n_samples} samples; page {page})", markup=False)
+        for e in run_.estimates:
+            _out.print(f"  {e.name} = {e.value:.6g} +- {e.ci95:.3g} (95 %){' ' + e.unit if e.unit else ''}",
+                       markup=False)
+        if res.status != "converged":
+            _err.print(f"warning: the fit stopped at {res.status} ({res.message})", markup=False)
+
+
 @_command("Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")
 def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TOML).")],
              quiet: Quiet = False, workers: Workers = 2, max_samples: MaxSamples = None,

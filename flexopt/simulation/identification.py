@@ -51,8 +51,9 @@ from .loop import SimulationResult, sample_loop
 from .perturbation import perturbed_model
 from .parameters import identifiable
 
-__all__ = ["IDENTIFIABLE", "FRICTION_KINDS", "SensorModel", "RunRecord", "record_run", "ParameterSpec", "parameter_specs",
-           "apply_parameters", "true_parameters", "IdentificationProblem", "IdentificationResult", "identify"]
+__all__ = ["IDENTIFIABLE", "FRICTION_KINDS", "SensorModel", "RunRecord", "record_run", "ParameterSpec",
+           "parameter_specs", "apply_parameters", "true_parameters", "IdentificationProblem", "IdentificationResult",
+           "identify"]
 
 FRICTION_KINDS = ("viscous", "coulomb")
 """The joint friction of the plant's actuators (:class:`~flexopt.model.links.Actuator`): identified as absolute

@@ -67,8 +67,8 @@ def write_recorded_bag(path, run: SimulationResult, ref: ExportedReference, nois
     rng = np.random.default_rng(int(noise.seed))
     Ts = 1.0 / ref.rate
     k = run.t.size
-    t = epoch + np.arange(k) * Ts
-    stamps = t + rng.uniform(-1.0, 1.0, k) * noise.jitter * Ts
+    t_ns = int(round(epoch * 1e9)) + np.rint(np.arange(k) * Ts * 1e9).astype(np.int64)  # integer ns: exact
+    stamps = t_ns + np.rint(rng.uniform(-1.0, 1.0, k) * noise.jitter * Ts * 1e9).astype(np.int64)
     theta = run.theta_meas if run.theta_meas is not None else run.theta
     dtheta = run.dtheta_meas if run.dtheta_meas is not None else run.dtheta
     tip = run.tip + rng.uniform(-1.0, 1.0, run.tip.shape) * noise.tip_noise
@@ -77,12 +77,12 @@ def write_recorded_bag(path, run: SimulationResult, ref: ExportedReference, nois
         c_ref = w.add_connection(spec.reference_topic, "std_msgs/msg/String", typestore=ts)
         c_js = w.add_connection(spec.joint_states, "sensor_msgs/msg/JointState", typestore=ts)
         c_sg = w.add_connection(spec.strain, "std_msgs/msg/Float64MultiArray", typestore=ts)
-        w.write(c_ref, int(round(epoch * 1e9)), ts.serialize_cdr(T["std_msgs/msg/String"](data=ref.sha256),
+        w.write(c_ref, int(t_ns[0]), ts.serialize_cdr(T["std_msgs/msg/String"](data=ref.sha256),
                                                                  "std_msgs/msg/String"))
         layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
         drop = set(int(i) for i in noise.drop)
         for i in range(k):
-            ns = int(round(stamps[i] * 1e9))
+            ns = int(stamps[i])
             if i not in drop:
                 head = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9,
                                                                                        nanosec=ns % 10**9),
@@ -92,7 +92,7 @@ def write_recorded_bag(path, run: SimulationResult, ref: ExportedReference, nois
                                                      velocity=np.asarray(dtheta[i], float),
                                                      effort=np.asarray(run.u[i], float))
                 w.write(c_js, ns, ts.serialize_cdr(js, "sensor_msgs/msg/JointState"))
-            arrival = int(round((t[i] + noise.latency) * 1e9))
+            arrival = int(t_ns[i] + round(noise.latency * 1e9))
             sg = T["std_msgs/msg/Float64MultiArray"](layout=layout, data=np.asarray(tip[i], float))
             w.write(c_sg, arrival, ts.serialize_cdr(sg, "std_msgs/msg/Float64MultiArray"))
     finally:

@@ -198,11 +198,11 @@ def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> 
         for name, topic in (("record.joint_states", spec.joint_states), ("record.strain", spec.strain)):
             if topic not in topics:
                 raise RecordError(f"{p}: no topic {topic!r} ({name})", [f"  topics: {', '.join(sorted(topics))}"])
-        sha, t_start = None, None
+        sha, ns_start = None, None
         if spec.reference_topic in topics:
             msgs = _messages(reader, ts, [topics[spec.reference_topic]])
             if msgs:
-                t_start, sha = msgs[0][0] * 1e-9, str(msgs[0][1].data)
+                ns_start, sha = int(msgs[0][0]), str(msgs[0][1].data)
         sha = sha if sha is not None else spec.reference_sha256
         _check_reference(p, ref, sha)
         js = _messages(reader, ts, [c for c in reader.connections if c.topic == spec.joint_states])
@@ -217,7 +217,9 @@ def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> 
     except ValueError:
         raise RecordError(f"{p}: {spec.joint_states}: joints {names} do not include the reference's "
                           f"{list(ref.joint_names)}") from None
-    t_js = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in js])
+    ns_js = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in js], np.int64)
+    ns0 = ns_start if ns_start is not None else int(ns_js[0])  # times relative to the start, from integer ns
+    t_js = (ns_js - ns0) * 1e-9
     pos = np.array([np.asarray(m.position, float)[order] for _, m in js])
     eff = np.array([np.asarray(m.effort, float)[order] if len(m.effort) == len(names) else np.full(len(order), np.nan)
                     for _, m in js])
@@ -225,9 +227,9 @@ def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> 
         raise RecordError(f"{p}: topic {spec.strain!r} has no messages")
     if not hasattr(sg[0][1], spec.strain_field):
         raise RecordError(f"{p}: {spec.strain}: no field {spec.strain_field!r} (record.strain_field)")
-    t_sg = np.array([t for t, _ in sg]) * 1e-9
+    t_sg = (np.array([t for t, _ in sg], np.int64) - ns0) * 1e-9
     tip = np.array([np.asarray(getattr(m, spec.strain_field), float) for _, m in sg])
-    t0 = t_start if t_start is not None else float(t_js[0])
+    t0 = 0.0
     streams = {"position": (t_js, pos, False), "effort": (t_js, eff, True), "strain": (t_sg, tip, False)}
     return _assemble(p, spec, ref, t_after, t0, streams, time.perf_counter() - start)
 

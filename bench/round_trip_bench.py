@@ -10,8 +10,9 @@ least squares, the paper's gains Kp = (13, 10), Kd = (0.2, 0.2) at 2 ms, t_after
    +-0.1 Ts header jitter and one dropped message, strain gauges +-0.1 mm, the reference's sha256);
 3. ``flexopt identify`` (studies.identify.identify_recorded): tip-mass and EI scales and the viscous friction
    from the recorded bag;
-4. re-plan: ``flexopt run`` on the study with ``[arm] from = "identified.toml"``; export (``--allow-invalid``
-   when the re-planned plan is flagged: reported as ``replanned_valid``); run it on the lab plant again.
+4. re-plan: ``flexopt run`` on the study with ``[arm] from = "identified.toml"``; export; run it on the lab
+   plant again.  Both exports use ``--allow-invalid`` (the nominal 3 s plan is flagged not valid, as in the
+   paper; the re-planned plans may be): the flags are reported as ``planned_valid`` and ``replanned_valid``.
 
 Compared with ``[adapt]`` (flexopt.planners.adaptive.adapt, one re-plan) on the same plant in simulation, its
 model knowing the friction (it identifies only m_tip and EI): ``adapt_residual_mm``.
@@ -66,7 +67,8 @@ def _round_trip(work: Path, text: str, tf: float) -> dict:
     study = loaded.study
     assert run_study(loaded, d / "r0", backend=SerialBackend(), parts=("runs",)).ok
     sel = f"planner=optimal,tf={tf:g}"
-    ref0 = read_export(export_run(d / "r0", sel, fmt="rosbag2", out=d / "plan0.bag").path)
+    res0 = export_run(d / "r0", sel, fmt="rosbag2", out=d / "plan0.bag", allow_invalid=True)
+    ref0 = read_export(res0.path)
     model = study.arm.model()
     plant = ArmModel(model.arm.with_actuators(Actuator(viscous=VISCOUS)))
     Ts = 1.0 / ref0.rate
@@ -101,6 +103,7 @@ def _round_trip(work: Path, text: str, tf: float) -> dict:
            "adapt_mm": ad.final.residual_mm, "adapt_first_mm": ad.iterations[0].residual_mm,
            "rel": rel, "estimates": {k: [e.value, e.ci95] for k, e in est.items()},
            "chi2": float(ident.result.reduced_chi2), "fit": ident.result.status,
+           "planned_valid": bool(res0.reference.metadata["checks"]["valid"]),
            "replanned_valid": bool(res1.reference.metadata["checks"]["valid"]),
            "identify_s": id_s, "round_trip_s": rt_s, "adapt_s": ad_s}
     print(f"t_f = {tf:g} s: residual {out['before_mm']:.3f} mm -> {after:.3f} mm after one round trip; [adapt] "
@@ -108,7 +111,7 @@ def _round_trip(work: Path, text: str, tf: float) -> dict:
           f"identified m_tip {est['m_tip_scale'].value:.5f} +- {est['m_tip_scale'].ci95:.2g}, EI "
           f"{est['EI_scale'].value:.5f} +- {est['EI_scale'].ci95:.2g}, viscous {est['viscous'].value:.5f} +- "
           f"{est['viscous'].ci95:.2g} (rel. errors {', '.join(f'{k} {v:.2e}' for k, v in rel.items())}); chi2 "
-          f"{out['chi2']:.3f}; re-planned plan valid: {out['replanned_valid']}; identify {id_s:.1f} s, "
+          f"{out['chi2']:.3f}; plan valid: {out['planned_valid']}, re-planned: {out['replanned_valid']}; identify {id_s:.1f} s, "
           f"round trip {rt_s:.1f} s, adapt {ad_s:.1f} s")
     return out
 
@@ -167,6 +170,7 @@ def main() -> None:
         "adapt_residual_mm": {key[r["tf"]]: r["adapt_mm"] for r in rows},
         "round_trip_over_adapt": {key[r["tf"]]: r["after_mm"] / r["adapt_mm"] for r in rows},
         "residual_before_mm": {key[r["tf"]]: r["before_mm"] for r in rows},
+        "planned_valid": {key[r["tf"]]: r["planned_valid"] for r in rows},
         "replanned_valid": {key[r["tf"]]: r["replanned_valid"] for r in rows},
         "reduced_chi2": {key[r["tf"]]: r["chi2"] for r in rows},
         "read_s": read_s, "read_baseline_s": base_s, "read_ratio": read_s / base_s,

@@ -309,3 +309,35 @@ def test_round_trip_on_a_simulated_lab(tmp_path):
     assert ad.iterations[0].residual_mm == pytest.approx(before, rel=1e-2)
     assert after <= 1.2 * ad.final.residual_mm, (before, after, ad.final.residual_mm)
     assert after < 0.5 * before
+
+
+def test_batch_cdr_decoding_equals_rosbags_and_falls_back_on_mixed_layouts():
+    from flexopt.studies import cdr
+    from flexopt.studies.exports.rosbag2 import typestore
+
+    ts = typestore()
+    T = ts.types
+    rng = np.random.default_rng(0)
+
+    def js(names, k):
+        head = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1000 + k, nanosec=7 * k),
+                                        frame_id="base")
+        return ts.serialize_cdr(T["sensor_msgs/msg/JointState"](
+            header=head, name=names, position=rng.normal(size=len(names)), velocity=rng.normal(size=len(names)),
+            effort=np.zeros(0)), "sensor_msgs/msg/JointState")
+
+    raws = [bytes(js(["a", "bb", "ccc"], k)) for k in range(50)]
+    batch = cdr.joint_states(raws)
+    for k, raw in enumerate(raws):
+        m = ts.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+        assert batch.stamp_ns[k] == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        np.testing.assert_array_equal(batch.position[k], m.position)
+        np.testing.assert_array_equal(batch.velocity[k], m.velocity)
+    assert batch.names == ("a", "bb", "ccc") and np.all(np.isnan(batch.effort))  # no effort: NaN
+    assert cdr.joint_states(raws[:10] + [bytes(js(["a", "bx", "ccc"], 3))]) is None  # another name: not uniform
+    layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    arr = [bytes(ts.serialize_cdr(T["std_msgs/msg/Float64MultiArray"](layout=layout, data=rng.normal(size=2)),
+                                  "std_msgs/msg/Float64MultiArray")) for _ in range(20)]
+    got = cdr.float64_arrays(arr)
+    for k, raw in enumerate(arr):
+        np.testing.assert_array_equal(got[k], ts.deserialize_cdr(raw, "std_msgs/msg/Float64MultiArray").data)

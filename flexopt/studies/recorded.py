@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..simulation.identification import RunRecord
+from . import cdr
 from .exports import ExportedReference, FormatError, read_export
 from .specs import RecordSpec
 
@@ -173,6 +174,44 @@ def _messages(reader, ts, conns) -> list:
     return [(t_ns, ts.deserialize_cdr(raw, c.msgtype)) for c, t_ns, raw in reader.messages(connections=conns)]
 
 
+def _joint_states(ts, js: list) -> tuple:
+    """(names, stamps ns, position, velocity, effort) of the JointState messages: decoded at once
+    (:mod:`~flexopt.studies.cdr`, checked against ``rosbags`` on the first message), else one by one."""
+    msgtype = "sensor_msgs/msg/JointState"
+    batch = cdr.joint_states([raw for _, raw in js])
+    first = ts.deserialize_cdr(js[0][1], msgtype)
+    if batch is not None and batch.names == tuple(first.name) and np.array_equal(
+            batch.position[0], np.asarray(first.position, float)):
+        return batch.names, batch.stamp_ns, batch.position, batch.velocity, batch.effort
+    msgs = [ts.deserialize_cdr(raw, msgtype) for _, raw in js]
+    names = tuple(msgs[0].name)
+    n = len(names)
+
+    def arr(m, f):
+        a = np.asarray(getattr(m, f), float)
+        return a if a.size == n else np.full(n, np.nan)
+
+    ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs], np.int64)
+    return (names, ns, np.array([arr(m, "position") for m in msgs]), np.array([arr(m, "velocity") for m in msgs]),
+            np.array([arr(m, "effort") for m in msgs]))
+
+
+def _strain(path: str, ts, sg: list, msgtype: str, topic: str, field: str) -> np.ndarray:
+    """The strain messages' ``field`` as (m, links): decoded at once for a Float64MultiArray ``data``, else
+    one by one."""
+    first = ts.deserialize_cdr(sg[0][1], msgtype)
+    if not hasattr(first, field):
+        raise RecordError(f"{path}: {topic}: no field {field!r} (record.strain_field)")
+    if msgtype == "std_msgs/msg/Float64MultiArray" and field == "data":
+        batch = cdr.float64_arrays([raw for _, raw in sg])
+        if batch is not None and np.array_equal(batch[0], np.asarray(first.data, float)):
+            return batch
+    rows = [np.asarray(getattr(ts.deserialize_cdr(raw, msgtype), field), float) for _, raw in sg]
+    if len({r.size for r in rows}) != 1:
+        raise RecordError(f"{path}: {topic}: messages with different numbers of values")
+    return np.array(rows)
+
+
 def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> RecordedRun:
     """A rosbag2 record (sqlite3 or mcap) on the reference's grid (module docstring)."""
     import time
@@ -205,30 +244,31 @@ def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> 
                 ns_start, sha = int(msgs[0][0]), str(msgs[0][1].data)
         sha = sha if sha is not None else spec.reference_sha256
         _check_reference(p, ref, sha)
-        js = _messages(reader, ts, [c for c in reader.connections if c.topic == spec.joint_states])
-        sg = _messages(reader, ts, [c for c in reader.connections if c.topic == spec.strain])
+        js_conns = [c for c in reader.connections if c.topic == spec.joint_states]
+        sg_conns = [c for c in reader.connections if c.topic == spec.strain]
+        for name, conns, want in (("record.joint_states", js_conns, "sensor_msgs/msg/JointState"),
+                                  ("record.strain", sg_conns, None)):
+            if want is not None and conns[0].msgtype != want:
+                raise RecordError(f"{p}: topic {conns[0].topic!r} ({name}) carries {conns[0].msgtype}, not {want}")
+        js = [(t, bytes(raw)) for _, t, raw in reader.messages(connections=js_conns)]
+        sg = [(t, bytes(raw)) for _, t, raw in reader.messages(connections=sg_conns)]
     finally:
         reader.close()
     if not js:
         raise RecordError(f"{p}: topic {spec.joint_states!r} has no messages")
-    names = list(js[0][1].name)
+    if not sg:
+        raise RecordError(f"{p}: topic {spec.strain!r} has no messages")
+    names, ns_js, pos, vel, eff = _joint_states(ts, js)
     try:
         order = [names.index(nm) for nm in ref.joint_names]
     except ValueError:
-        raise RecordError(f"{p}: {spec.joint_states}: joints {names} do not include the reference's "
+        raise RecordError(f"{p}: {spec.joint_states}: joints {list(names)} do not include the reference's "
                           f"{list(ref.joint_names)}") from None
-    ns_js = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in js], np.int64)
+    pos, eff = pos[:, order], eff[:, order]
     ns0 = ns_start if ns_start is not None else int(ns_js[0])  # times relative to the start, from integer ns
     t_js = (ns_js - ns0) * 1e-9
-    pos = np.array([np.asarray(m.position, float)[order] for _, m in js])
-    eff = np.array([np.asarray(m.effort, float)[order] if len(m.effort) == len(names) else np.full(len(order), np.nan)
-                    for _, m in js])
-    if not sg:
-        raise RecordError(f"{p}: topic {spec.strain!r} has no messages")
-    if not hasattr(sg[0][1], spec.strain_field):
-        raise RecordError(f"{p}: {spec.strain}: no field {spec.strain_field!r} (record.strain_field)")
+    tip = _strain(p, ts, sg, sg_conns[0].msgtype, spec.strain, spec.strain_field)
     t_sg = (np.array([t for t, _ in sg], np.int64) - ns0) * 1e-9
-    tip = np.array([np.asarray(getattr(m, spec.strain_field), float) for _, m in sg])
     t0 = 0.0
     streams = {"position": (t_js, pos, False), "effort": (t_js, eff, True), "strain": (t_sg, tip, False)}
     return _assemble(p, spec, ref, t_after, t0, streams, time.perf_counter() - start)

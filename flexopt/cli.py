@@ -595,8 +595,8 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
            effort: Annotated[bool, typer.Option("--effort/--no-effort", help="Write the Eq. (10) feedforward as the "
                                                 "points' effort (joint_trajectory_controller accepts it only on an "
                                                 "effort command interface).")] = True,
-           allow_invalid: Annotated[bool, typer.Option("--allow-invalid", help="Write a run flagged not valid or "
-                                                       "outside [limits] (flagged in its metadata).")] = False,
+           allow_invalid: Annotated[bool, typer.Option("--allow-invalid", help=escape(
+               "Write a run flagged not valid or outside [limits] (flagged in its metadata)."))] = False,
            quiet: Quiet = False,
            format_old: Annotated[Optional[str], typer.Option("--format", "-f", hidden=True,
                                                              help="Deprecated spelling of --file-format.")] = None,
@@ -641,7 +641,7 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
           "Exit codes: 0 written; 1 the fit failed (nothing written); 2 bad input: the study, the record (a "
           "missing topic or column, stamps, dropped samples, NaNs, degrees, a short record) or a reference "
           "that does not match (nothing written).")
-def identify(study: Annotated[Path, typer.Argument(help="Study file (TOML) whose [arm] is the nominal plant.")],
+def identify(study: Annotated[Path, typer.Argument(help=escape("Study file (TOML) whose [arm] is the nominal plant."))],
              record: Annotated[Path, typer.Argument(help="The recorded run: a rosbag2 directory (sqlite3 or mcap) "
                                                     "or a CSV file.")],
              reference: Annotated[Path, typer.Option("--reference", "-R", help="The export that was sent (any "
@@ -649,15 +649,15 @@ def identify(study: Annotated[Path, typer.Argument(help="Study file (TOML) whose
              output: Annotated[Optional[Path], typer.Option("--output", "-o", dir_okay=False,
                                                             help="The TOML fragment (default: "
                                                                  "STUDY_DIR/identified.toml).")] = None,
-             joint_states: Annotated[Optional[str], typer.Option("--joint-states", help="JointState topic "
-                                                                 "(default [record] joint_states).")] = None,
-             strain: Annotated[Optional[str], typer.Option("--strain", help="Strain-gauge topic (default "
-                                                           "[record] strain).")] = None,
+             joint_states: Annotated[Optional[str], typer.Option("--joint-states", help=escape("JointState topic "
+                                                                 "(default [record] joint_states)."))] = None,
+             strain: Annotated[Optional[str], typer.Option("--strain", help=escape("Strain-gauge topic (default "
+                                                           "[record] strain)."))] = None,
              reference_sha256: Annotated[Optional[str], typer.Option("--reference-sha256", help="The reference's "
                                                                      "sha256 when the record does not carry it "
                                                                      "(a CSV).")] = None,
-             what: Annotated[Optional[str], typer.Option("--identify", help="Comma-separated: m_tip, EI, damping, "
-                                                         "viscous, coulomb (default [record] identify).")] = None,
+             what: Annotated[Optional[str], typer.Option("--identify", help=escape(
+                 "Comma-separated: m_tip, EI, damping, viscous, coulomb (default [record] identify)."))] = None,
              quiet: Quiet = False) -> None:
     """Identify the plant (tip masses, EI, damping, joint friction) from a recorded run, with 95 % intervals and
     the reduced chi-square, as a TOML fragment a study includes, and a report page."""

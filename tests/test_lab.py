@@ -177,7 +177,7 @@ def test_a_bag_record_with_jitter_and_a_dropped_message_reads_onto_the_grid(lab_
     keep = np.arange(run.t.size) != 777
     np.testing.assert_array_equal(rec.record.theta[keep], run.theta_meas[keep])
     np.testing.assert_array_equal(rec.record.u[keep], run.u[keep])
-    assert np.all(rec.record.u[777] == run.u[776])  # a commanded torque is held
+    np.testing.assert_array_equal(rec.record.u[777], 0.5 * (run.u[776] + run.u[778]))  # interpolated
     assert np.max(np.abs(rec.record.tip - run.tip)) <= 1e-4  # the strain gauges' noise half-width
 
 
@@ -287,6 +287,11 @@ def test_round_trip_on_a_simulated_lab(tmp_path):
     assert abs(est["m_tip_scale"]["value"] - 1.1) <= 0.02 * 1.1 and abs(est["EI_scale"]["value"] - 0.8) <= 0.02 * 0.8
     assert abs(est["viscous"]["value"] - VISCOUS) <= 0.1 * VISCOUS
     assert ident["identified"]["dropped"]["position"] == 1
+    # the declared noise explains the residuals (a dropped message interpolated, the stamps' jitter removed), and
+    # each scale's 95 % interval holds the truth
+    assert 0.8 < ident["identified"]["reduced_chi2"] < 1.2
+    for name, truth in (("m_tip_scale", 1.1), ("EI_scale", 0.8), ("viscous", VISCOUS)):
+        assert abs(est[name]["value"] - truth) <= est[name]["ci95"], (name, est[name], truth)
     assert 'id="estimates"' in (tmp_path / "identified.html").read_text()
     # re-plan: the study with [arm] from = "identified.toml"
     (tmp_path / "lab2.toml").write_text(text.replace('[arm]\npreset = "table1"\nmodes = 1\n',

@@ -17,7 +17,7 @@ its ``reference_sha256`` must match the record's.  Sample k of the record is the
 nearest t0 + k Ts (Ts = 1 / the export's rate).  :class:`RecordError` (exit code 2) names the file, the
 topic or column and what is wrong for: a missing topic or column; stamps that go back
 (non-monotonic) or jump off the grid by more than ``max_jitter`` Ts; more dropped samples than
-``max_dropped`` (a fraction; the dropped ones are interpolated); NaNs; joint angles whose motion is
+``max_dropped`` (a fraction; the dropped ones are interpolated linearly); NaNs; joint angles whose motion is
 180/pi times the reference's (degrees where radians are expected); a record that does not cover the motion
 and the residual window (t_f + ``t_after``); a reference hash that does not match.
 """
@@ -94,9 +94,11 @@ def _grid_index(path: str, what: str, t: np.ndarray, t0: float, Ts: float, max_j
     return k
 
 
-def _on_grid(path: str, what: str, k: np.ndarray, values: np.ndarray, K: int, max_dropped: float,
-             hold: bool) -> tuple[np.ndarray, np.ndarray]:
-    """values (m, c) at grid indices k -> (K, c) on 0..K-1, dropped samples filled; (array, dropped indices)."""
+def _on_grid(path: str, what: str, k: np.ndarray, values: np.ndarray, K: int, max_dropped: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """values (m, c) at grid indices k -> (K, c) on 0..K-1, dropped samples interpolated linearly between their
+    neighbours (a commanded torque too: held, it leaves a misfit the identification's reduced chi^2 shows);
+    (array, dropped indices)."""
     keep = (k >= 0) & (k < K)
     k, values = k[keep], values[keep]
     out = np.full((K, values.shape[1]), np.nan)
@@ -109,11 +111,7 @@ def _on_grid(path: str, what: str, k: np.ndarray, values: np.ndarray, K: int, ma
         if k.size < 2:
             raise RecordError(f"{path}: {what}: fewer than two samples on the grid")
         for c in range(values.shape[1]):
-            if hold:  # a commanded torque is held until the next one
-                idx = np.searchsorted(k, missing, side="right") - 1
-                out[missing, c] = values[np.maximum(idx, 0), c]
-            else:
-                out[missing, c] = np.interp(missing, k, values[:, c])
+            out[missing, c] = np.interp(missing, k, values[:, c])
     return out, missing
 
 
@@ -126,12 +124,12 @@ def _check_finite(path: str, what: str, a: np.ndarray, t0: float, Ts: float) -> 
 
 
 def _assemble(path: str, spec: RecordSpec, ref: ExportedReference, t_after: float, t0: float,
-              streams: dict[str, tuple[np.ndarray, np.ndarray, bool]], seconds: float) -> RecordedRun:
-    """Streams (stamps (m,), values (m, c), hold) -> the RecordedRun on the reference's grid."""
+              streams: dict[str, tuple[np.ndarray, np.ndarray]], seconds: float) -> RecordedRun:
+    """Streams (stamps (m,), values (m, c)) -> the RecordedRun on the reference's grid."""
     Ts = 1.0 / ref.rate
     K = int(math.ceil((ref.tf - ref.t0 + t_after) / Ts - 1e-9)) + 1
     arrays, dropped, jitter = {}, {}, 0.0
-    for what, (t, v, hold) in streams.items():
+    for what, (t, v) in streams.items():
         _check_finite(path, what, v, t[0] if t.size else t0, Ts)
         k = _grid_index(path, what, t, t0, Ts, spec.max_jitter)
         if k[-1] < K - 1:
@@ -142,7 +140,7 @@ def _assemble(path: str, spec: RecordSpec, ref: ExportedReference, t_after: floa
             raise RecordError(f"{path}: {what}: the first message is {k[0] * Ts:.4f} s after the motion's start "
                               "(the record must cover the whole motion)")
         jitter = max(jitter, float(np.max(np.abs((t - t0) / Ts - k))))
-        arrays[what], dropped[what] = _on_grid(path, what, k, v, K, spec.max_dropped, hold)
+        arrays[what], dropped[what] = _on_grid(path, what, k, v, K, spec.max_dropped)
     theta, u, tip = arrays["position"], arrays["effort"], arrays["strain"]
     if theta.shape[1] != ref.n or u.shape[1] != ref.n or tip.shape[1] != ref.n:
         raise RecordError(f"{path}: the record has {theta.shape[1]} joint angles, {u.shape[1]} torques and "
@@ -270,7 +268,7 @@ def read_bag(path, spec: RecordSpec, ref: ExportedReference, t_after: float) -> 
     tip = _strain(p, ts, sg, sg_conns[0].msgtype, spec.strain, spec.strain_field)
     t_sg = (np.array([t for t, _ in sg], np.int64) - ns0) * 1e-9
     t0 = 0.0
-    streams = {"position": (t_js, pos, False), "effort": (t_js, eff, True), "strain": (t_sg, tip, False)}
+    streams = {"position": (t_js, pos), "effort": (t_js, eff), "strain": (t_sg, tip)}
     return _assemble(p, spec, ref, t_after, t0, streams, time.perf_counter() - start)
 
 
@@ -299,7 +297,7 @@ def read_record_csv(path, spec: RecordSpec, ref: ExportedReference, t_after: flo
     t = df[spec.csv_time].to_numpy(float)
     if not np.all(np.isfinite(t)):
         raise RecordError(f"{p}: column {spec.csv_time!r}: NaN time stamps")
-    streams = {k: (t, df[v].to_numpy(float), k == "effort") for k, v in cols.items()}
+    streams = {k: (t, df[v].to_numpy(float)) for k, v in cols.items()}
     return _assemble(p, spec, ref, t_after, float(t[0]), streams, time.perf_counter() - start)
 
 

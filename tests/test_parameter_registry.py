@@ -14,7 +14,7 @@ from flexopt.diagnostics import OptionError
 from flexopt.model.links import table1
 from flexopt.planners.robust import Ensemble
 from flexopt.simulation import Perturbation
-from flexopt.simulation.identification import IDENTIFIABLE
+from flexopt.simulation.identification import FRICTION_KINDS, IDENTIFIABLE
 from flexopt.simulation.parameters import (PARAMETER_KINDS, ParameterKind, ensemble_parameters, identifiable,
                                            register_parameter)
 from flexopt.simulation.robustness import Distribution, draw_plants, plant_parameter
@@ -36,7 +36,10 @@ def tip_scale():
 
 def test_the_registry_is_what_each_use_reads():
     assert set(ensemble_parameters()) == {"m_tip_scale", "EI_scale", "plant_damping"}
-    assert IDENTIFIABLE == tuple(identifiable()) == ("m_tip", "EI", "damping")
+    # the plant parameters with an identify name, then the joint friction of the actuators (absolute values of
+    # the arm's Actuator, not a Perturbation field: flexopt.simulation.identification.FRICTION_KINDS)
+    assert tuple(identifiable()) == ("m_tip", "EI", "damping")
+    assert IDENTIFIABLE == tuple(identifiable()) + FRICTION_KINDS == ("m_tip", "EI", "damping", "viscous", "coulomb")
     with pytest.raises(ValueError, match="already registered"):
         register_parameter(replace(PARAMETER_KINDS["EI_scale"], label="another"))
 

@@ -346,3 +346,16 @@ def test_batch_cdr_decoding_equals_rosbags_and_falls_back_on_mixed_layouts():
     got = cdr.float64_arrays(arr)
     for k, raw in enumerate(arr):
         np.testing.assert_array_equal(got[k], ts.deserialize_cdr(raw, "std_msgs/msg/Float64MultiArray").data)
+
+
+def test_a_csv_of_the_earlier_export_still_reads(results_copy, tmp_path):
+    """A csv written before the sidecar (``#`` metadata lines, columns without units) reads back the same."""
+    res = export_run(results_copy, RUN, rate=100.0, fmt="json")
+    ref = read_export(res.path)
+    lines = [f"# {k}: {json.dumps(v)}" for k, v in ref.metadata.items()]
+    names = ["t"] + [f"{c}_{j}" for c in ("position", "velocity", "acceleration", "effort") for j in ref.joint_names]
+    rows = np.column_stack([ref.t, ref.positions, ref.velocities, ref.accelerations, ref.effort])
+    path = tmp_path / "old.csv"
+    path.write_text("\n".join(lines + [",".join(names)] + [",".join(map(repr, r)) for r in rows.tolist()]) + "\n")
+    back = read_export(path)
+    assert back.sha256 == ref.sha256 and back.metadata["run"] == RUN

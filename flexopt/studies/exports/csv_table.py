@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import FIELDS, ExportedReference, FormatError, number_text, register_format
+from .base import FIELDS, ExportedReference, FormatError, number_text, parse_meta_lines, register_format
 
 __all__ = ["write_csv", "read_csv", "COLUMN_STEMS", "SIDECAR"]
 
@@ -44,15 +44,41 @@ def column_name(field: str, i: int) -> str:
     return f"{stem}_{i}_{unit}"
 
 
+_OLD_COLUMNS = {"positions": "position", "velocities": "velocity", "accelerations": "acceleration",
+                "effort": "effort", "Kp": "Kp", "Kd": "Kd"}
+"""The columns of the first csv export (``# key: JSON`` lines, then ``t``, ``position_<joint>``, ...)."""
+
+
+def _read_old(path: Path, text: str) -> ExportedReference:
+    """A csv written by flexopt export before the sidecar (metadata as ``#`` lines, no units in the names)."""
+    lines = text.splitlines()
+    k = 0
+    while k < len(lines) and lines[k].startswith("#"):
+        k += 1
+    meta = parse_meta_lines(lines[:k])
+    names = lines[k].split(",")
+    data = np.loadtxt(io.StringIO("\n".join(lines[k + 1:])), delimiter=",", ndmin=2)
+    col = {name: data[:, i] for i, name in enumerate(names)}
+    joints = tuple(meta.get("joint_names") or ())
+    arrays = {}
+    for f in FIELDS:
+        cols = [f"tip_deflection_link{j + 1}" if f == "tip_deflection" else f"{_OLD_COLUMNS[f]}_{nm}"
+                for j, nm in enumerate(joints)]
+        arrays[f] = np.column_stack([col[c] for c in cols]) if all(c in col for c in cols) else None
+    return ExportedReference(meta, joints, col["t"].copy(), **arrays)
+
+
 def read_csv(path: Path) -> ExportedReference:
-    """The reference of a ``csv`` export and its sidecar."""
+    """The reference of a ``csv`` export and its sidecar (or of an older export with ``#`` metadata lines)."""
     side = Path(f"{path}{SIDECAR}")
+    text = Path(path).read_text("utf-8")
+    if text.startswith("#") and not side.exists():
+        return _read_old(Path(path), text)
     try:
         meta = json.loads(side.read_text("utf-8"))
     except OSError:
         raise FormatError(f"{path}: its metadata sidecar {side.name} is missing (written beside it by "
                           "flexopt export)") from None
-    text = Path(path).read_text("utf-8")
     header, _, body = text.partition("\n")
     names = header.split(",")
     data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)  # float(): exact

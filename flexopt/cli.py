@@ -569,22 +569,34 @@ def report(results_dir: Annotated[Path, typer.Argument(help="Results directory w
           "  flexopt export reports/paper --run planner=optimal,tf=3,scenario=nominal,controller=paper "
           "--file-format ros2\n\n  flexopt export reports/quick --run method-tf005.0000-nominal-scheduled "
           "--rate 10000 --file-format json --output /tmp/ref.json\n\n"
-          "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, "
-          "the [limits], continuity; nothing written).")
+          "  flexopt export reports/paper --run optimal-tf005.0000-nominal-paper --file-format rosbag2 --no-effort\n\n"
+          "Exit codes: 0 written; 2 bad input (nothing written); 3 a check failed (the run's closed loop, its "
+          "valid flag, the [limits], continuity; nothing written; --allow-invalid writes a run flagged not valid "
+          "or outside the limits, flagged in its metadata).")
 def export(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/compare.")],
            run: Annotated[str, typer.Option("--run", "-r", help="A run name of summary.csv, or key=value pairs: "
                                             "planner, tf, scenario, controller, kind (e.g. planner=optimal,tf=3).")],
            rate: Annotated[Optional[float], typer.Option("--rate", help=_RATE_HELP)] = None,
            file_format: Annotated[Optional[str], typer.Option("--file-format", metavar="FORMAT",
-                                                              help="csv, json or ros2 (trajectory_msgs/"
-                                                                   "JointTrajectory YAML); default csv; was "
-                                                                   "--format/-f.", show_default=False)] = None,
+                                                              help="csv (units in the column names, "
+                                                                   "metadata in <file>.meta.json), json, ros2 "
+                                                                   "(trajectory_msgs/JointTrajectory YAML), "
+                                                                   "follow_joint_trajectory (the action goal), "
+                                                                   "jtc_config (joint_trajectory_controller "
+                                                                   "parameters), rosbag2, rosbag2_mcap; default "
+                                                                   "csv; was --format/-f.",
+                                                              show_default=False)] = None,
            output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Output file (default: "
                                                           "RESULTS_DIR/exports/<run>-<rate>hz.<suffix>); was --out.",
                                                           dir_okay=False)] = None,
            recompute: Annotated[bool, typer.Option("--recompute", help="Recompute the backward recursion and the "
                                                    "gains from the stored trajectory instead of using the stored "
                                                    "reference.")] = False,
+           effort: Annotated[bool, typer.Option("--effort/--no-effort", help="Write the Eq. (10) feedforward as the "
+                                                "points' effort (joint_trajectory_controller accepts it only on an "
+                                                "effort command interface).")] = True,
+           allow_invalid: Annotated[bool, typer.Option("--allow-invalid", help=escape(
+               "Write a run flagged not valid or outside [limits] (flagged in its metadata)."))] = False,
            quiet: Quiet = False,
            format_old: Annotated[Optional[str], typer.Option("--format", "-f", hidden=True,
                                                              help="Deprecated spelling of --file-format.")] = None,
@@ -599,7 +611,7 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     try:
         with _interruptible():  # Ctrl-C: exit 130, nothing written (the file is written atomically)
             res = export_run(results_dir, run, rate=rate, fmt=(file_format or "csv").strip().lower(), out=output,
-                             recompute=recompute)
+                             recompute=recompute, effort=effort, allow_invalid=allow_invalid)
     except ExportError as exc:
         _err.print(f"error: {exc.summary}", markup=False)
         for line in exc.details:
@@ -608,11 +620,85 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
     if not quiet:
         ref = res.reference
         m = ref.metadata
+        c = m["checks"]
+        passed = ("checks passed: status, validity, limits "
+                  f"[{', '.join(c['limits']) or 'none declared'}], continuity" if not c["allowed_invalid"] else
+                  f"NOT VALID ({', '.join(c['invalid_codes'])}), written with --allow-invalid; continuity passed")
         _out.print(f"export: {res.path}  ({res.format}, run {m['run']}, {ref.n_samples} samples at {ref.rate:g} Hz, "
-                   f"t_f = {m['tf_s']:g} s, {m['source']} reference; checks passed: status, "
-                   f"limits [{', '.join(m['checks']['limits']) or 'none declared'}], continuity)", markup=False)
+                   f"t_f = {m['tf_s']:g} s, {m['source']} reference, effort {'on' if m['effort'] else 'off'}; "
+                   f"{passed}; reference sha256 {m['reference_sha256'][:12]})", markup=False)
+        for extra in (f for f in res.files if f != res.path):
+            _out.print(f"  also: {extra}", markup=False)
         for note in res.notes:
             _err.print(f"note: {note}", markup=False)
+
+
+@_command("Examples:\n\n  flexopt identify studies/lab.toml lab/run1.bag --reference reports/lab/exports/plan.bag\n\n"
+          "  flexopt identify studies/lab.toml run1.csv --reference plan.csv --reference-sha256 SHA "
+          "--identify m_tip,EI,viscous\n\n"
+          "Writes the fragment (default STUDY_DIR/identified.toml) and its report page (the same name, .html); "
+          "a study includes it with [arm] from = \"identified.toml\" and `flexopt run` re-plans on it.\n\n"
+          "Exit codes: 0 written; 1 the fit failed (nothing written); 2 bad input: the study, the record (a "
+          "missing topic or column, stamps, dropped samples, NaNs, degrees, a short record) or a reference "
+          "that does not match (nothing written).")
+def identify(study: Annotated[Path, typer.Argument(help=escape("Study file (TOML) whose [arm] is the nominal plant."))],
+             record: Annotated[Path, typer.Argument(help="The recorded run: a rosbag2 directory (sqlite3 or mcap) "
+                                                    "or a CSV file.")],
+             reference: Annotated[Path, typer.Option("--reference", "-R", help="The export that was sent (any "
+                                                     "format flexopt export writes, with samples).")],
+             output: Annotated[Optional[Path], typer.Option("--output", "-o", dir_okay=False,
+                                                            help="The TOML fragment (default: "
+                                                                 "STUDY_DIR/identified.toml).")] = None,
+             joint_states: Annotated[Optional[str], typer.Option("--joint-states", help=escape("JointState topic "
+                                                                 "(default [record] joint_states)."))] = None,
+             strain: Annotated[Optional[str], typer.Option("--strain", help=escape("Strain-gauge topic (default "
+                                                           "[record] strain)."))] = None,
+             reference_sha256: Annotated[Optional[str], typer.Option("--reference-sha256", help="The reference's "
+                                                                     "sha256 when the record does not carry it "
+                                                                     "(a CSV).")] = None,
+             what: Annotated[Optional[str], typer.Option("--identify", help=escape(
+                 "Comma-separated: m_tip, EI, damping, viscous, coulomb (default [record] identify)."))] = None,
+             quiet: Quiet = False) -> None:
+    """Identify the plant (tip masses, EI, damping, joint friction) from a recorded run, with 95 % intervals and
+    the reduced chi-square, as a TOML fragment a study includes, and a report page."""
+    from pydantic import ValidationError
+
+    from .reports.identification import write_identification_page
+    from .studies.identify import identify_recorded, write_fragment
+    from .studies.recorded import RecordError
+    from .studies.specs import RecordSpec
+
+    loaded = _load(study)
+    base = loaded.study.record.model_dump() if loaded.study.record is not None else {}
+    over = {k: v for k, v in (("joint_states", joint_states), ("strain", strain),
+                              ("reference_sha256", reference_sha256)) if v is not None}
+    if what is not None:
+        over["identify"] = [w.strip() for w in what.split(",") if w.strip()]
+    try:
+        spec = RecordSpec.model_validate({**base, **over})
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise _bad_input(f"record.{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+    out = output if output is not None else Path(study).parent / "identified.toml"
+    try:
+        with _interruptible():
+            run_ = identify_recorded(loaded, record, reference, spec)
+    except RecordError as exc:
+        raise _bad_input(exc.summary, exc.details) from None
+    res = run_.result
+    if res.status == "failed":
+        _err.print(f"error: the fit failed ({res.message}); nothing written", markup=False)
+        raise typer.Exit(EXIT_FAILURES)
+    write_fragment(run_, out)
+    page = write_identification_page(run_, out.with_suffix(".html"), out.name)
+    if not quiet:
+        _out.print(f"identify: {out}  (fit {res.status}, reduced chi2 {res.reduced_chi2:.3g}, "
+                   f"{run_.recorded.record.n_samples} samples; page {page})", markup=False)
+        for e in run_.estimates:
+            _out.print(f"  {e.name} = {e.value:.6g} +- {e.ci95:.3g} (95 %){' ' + e.unit if e.unit else ''}",
+                       markup=False)
+        if res.status != "converged":
+            _err.print(f"warning: the fit stopped at {res.status} ({res.message})", markup=False)
 
 
 @_command("Examples:\n\n  flexopt validate studies/paper.toml\n\n  flexopt validate studies/*.toml")

@@ -25,16 +25,17 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..studies.results import StudyResults
+from .style import PALETTE as STYLE_PALETTE
 
 __all__ = ["ReportFigure", "FigureFn", "FIGURES", "SECTIONS", "report_figure", "new_figure", "figure_png",
            "line_colors", "format_value", "DisplayTable", "STYLE", "PALETTE", "TableFn", "TableEntry",
-           "DISPLAY_TABLES", "TABLE_SECTIONS", "register_display_table", "unregister_display_table"]
+           "DISPLAY_TABLES", "TABLE_SECTIONS", "register_display_table", "unregister_display_table",
+           "outside_legend"]
 
 #: matplotlib rc settings the figures are drawn with
 STYLE = {"font.size": 9}
-#: the line colours, in the order lines are first named
-PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-           "#17becf"]
+#: the line colours, in the order lines are first named (the planners' colours: :mod:`~flexopt.reports.style`)
+PALETTE = STYLE_PALETTE
 
 
 @dataclass(frozen=True)
@@ -84,8 +85,21 @@ def figure_png(fig: Figure, dpi: int = 110) -> bytes:
 
 
 def line_colors(names) -> dict:
-    """One :data:`PALETTE` colour per distinct name, in the order the names first appear (cycling)."""
+    """One :data:`PALETTE` colour per distinct name, in the order the names first appear (cycling); for lines
+    that are no planner's (a planner's colour is :meth:`~flexopt.reports.style.StudyStyle.color`)."""
     return {name: PALETTE[i % len(PALETTE)] for i, name in enumerate(dict.fromkeys(names))}
+
+
+def outside_legend(fig: Figure, axes, fontsize: float = 7) -> None:
+    """One legend for the whole figure, outside the data (right of the panels): every labelled artist once."""
+    handles, labels = [], []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(handles, labels, loc="outside right upper", fontsize=fontsize, frameon=False)
 
 
 # ----------------------------------------------------------------------------- the registry
@@ -141,12 +155,15 @@ class DisplayTable:
     ``text_columns``: the indices of the left-aligned (text) columns (default: the first); ``pdf_note``: a
     shorter note for the PDF page (default: ``note``); ``section``: the report section it is drawn in, set by
     :func:`~flexopt.reports.tables.build_tables` from :func:`register_display_table`; ``label``: the name in
-    the HTML's contents list (default: the title; the registered title for a table registered alone).
+    the HTML's contents list (default: the title; the registered title for a table registered alone);
+    ``row_css``: one CSS class per row ("" for none: "method", "baseline", "invalid", "group").
     """
 
     def __init__(self, key: str, title: str, headers: list[str], rows: list[list[str]], note: str = "",
-                 text_columns: Iterable[int] | None = None, pdf_note: str | None = None, section: str = ""):
+                 text_columns: Iterable[int] | None = None, pdf_note: str | None = None, section: str = "",
+                 row_css: list[str] | None = None):
         self.key, self.title, self.headers, self.rows, self.note = key, title, headers, rows, note
+        self.row_css = list(row_css) if row_css is not None else [""] * len(rows)
         self.text_columns = frozenset((0,) if text_columns is None else text_columns)
         self.pdf_note = note if pdf_note is None else pdf_note
         self.section = section
@@ -156,7 +173,7 @@ class DisplayTable:
 # ----------------------------------------------------------------------------- the display-table registry
 TableFn = Callable[[StudyResults], "list[DisplayTable] | DisplayTable | None"]
 #: the report sections a display table can be registered in: where each renderer draws them
-TABLE_SECTIONS = ("checks", "limits", "adapt", "remedies", "robustness")
+TABLE_SECTIONS = ("headline", "checks", "limits", "adapt", "remedies", "robustness")
 
 
 @dataclass(frozen=True)
@@ -177,7 +194,8 @@ DISPLAY_TABLES: list[TableEntry] = []
 def register_display_table(key: str, title: str, section: str, order: float) -> Callable[[TableFn], TableFn]:
     """Decorator: register ``fn(results) -> DisplayTable | list[DisplayTable] | None`` as a display table.
 
-    ``section`` (one of :data:`TABLE_SECTIONS`) places it in the report: "checks" after the summary
+    ``section`` (one of :data:`TABLE_SECTIONS`) places it in the report: "headline" first (the key result),
+    "checks" after the summary
     (cross-checks 10), "limits" (minimum time 20), "adapt" (run-to-run adaptation 30, HTML and CLI only),
     "remedies" (40) and "robustness" (the robustness tables 50); ``order`` sorts the tables;
     ``title`` names the table in listings.  Re-registering a key replaces it.

@@ -32,7 +32,8 @@ from ..diagnostics import DEFLECTION_DESIRED, DEFLECTION_SIMULATED, WARNING_CODE
 from ..studies.results import StudyResults
 from . import remedies, robustness  # noqa: F401  (importing them registers the remedies figure and the robustness figures)
 from .base import (FIGURES, PALETTE, SECTIONS, STYLE, ReportFigure, figure_png, format_value, line_colors,
-                   new_figure, report_figure)
+                   new_figure, outside_legend, report_figure)
+from .style import MM, StudyStyle, study_style
 
 __all__ = ["ReportFigure", "build_figures", "report_figure", "FIGURES", "joint_motion_figure", "tip_deflection_figure",
            "torque_figure", "gain_figure", "e2_figure", "sweep_comparison_figure", "plans_figure", "crosscheck_figure",
@@ -69,41 +70,57 @@ def _case(tf: float, scenario: str) -> str:
     return f"t_f = {tf:g} s, {scenario} plant"
 
 
+def _line_style(style: StudyStyle, gl: pd.DataFrame) -> dict:
+    """A run's colour (its planner's) and line style (its controller's)."""
+    ctrl = gl["controller"].iloc[0] if "controller" in gl.columns else None
+    return style.line(gl["planner"].iloc[0], ctrl)
+
+
 def _joint_panels(g: pd.DataFrame, tf: float, scenario: str, name: str, ylabel: str, draw, limit=None,
-                  ncol: int = 3):
-    """One panel per joint, every run's line in it: ``draw(ax, rows, joint, line, color)`` for each line,
-    then ``limit(ax, joint_index)`` (declared limits), the t_f marker, ``ylabel.format(i=joint)``, the grid;
-    the legend on the first panel, "t [s]" on the last and the title "``name``, case"."""
+                  style: StudyStyle | None = None, residual=None):
+    """One panel per joint, every run's line in it: ``draw(ax, rows, joint, line, style)`` for each line
+    (``style``: the run's ``color`` and ``ls``), then ``limit(ax, joint_index)`` (declared limits), the t_f
+    marker, ``ylabel.format(i=joint)``, the grid; one legend outside the panels, "t [s]" on the last row and
+    the title "``name``, case".  ``residual(ax, rows, joint, line, style)``: a second column drawing each line
+    over the residual window on its own scale."""
     n = _n_joints(g)
-    fig, axes = new_figure(n)
+    style = style or StudyStyle()
+    ncols = 2 if residual is not None else 1
+    fig, axes = new_figure(n, ncols, width=10.5 if ncols == 2 else 9.0, sharex=False)
     g = _lined(g)
-    colors = line_colors(g["line"])
     for i in range(n):
         ax = axes[i, 0]
         for line, gl in g.groupby("line", sort=False):
-            draw(ax, gl, i + 1, line, colors[line])
+            kw = _line_style(style, gl)
+            draw(ax, gl, i + 1, line, kw)
+            if residual is not None:
+                residual(axes[i, 1], gl, i + 1, line, kw)
         if limit is not None:
             limit(ax, i)
         _tf_line(ax, tf)
         ax.set_ylabel(ylabel.format(i=i + 1))
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=ncol, loc="best")
-    axes[-1, 0].set_xlabel("t [s]")
+        if residual is not None:
+            axes[i, 1].grid(alpha=0.3, which="both")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    outside_legend(fig, axes)
     fig.suptitle(f"{name}, {_case(tf, scenario)}")
     return fig
 
 
-def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str) -> ReportFigure:
+def joint_motion_figure(g: pd.DataFrame, tf: float, scenario: str, style: StudyStyle | None = None) -> ReportFigure:
     """Desired (continuous) and actual (dashed) joint motion of every planner (Figs. 5-6, 19-20)."""
-    def draw(ax, gp, i, planner, color):
+    def draw(ax, gp, i, planner, kw):
         d = _series(gp, "theta_d", i)
         a = _series(gp, "theta", i)
-        ax.plot(d["t"], d["value"], color=color, lw=1.2, label=f"{planner} desired")
-        ax.plot(a["t"], a["value"], color=color, lw=1.2, ls="--", label=f"{planner} actual")
+        ax.plot(d["t"], d["value"], color=kw["color"], lw=0.8, ls=":", label=f"{planner} desired")
+        ax.plot(a["t"], a["value"], lw=1.2, label=f"{planner} actual", **kw)
 
-    fig = _joint_panels(g, tf, scenario, "Joint motion", "θ{i} [rad]", draw, ncol=2)
+    fig = _joint_panels(g, tf, scenario, "Joint motion", "θ{i} [rad]", draw, style=style)
     return ReportFigure(f"joints-tf{tf:g}-{scenario}", f"Joint motion ({_case(tf, scenario)})",
-                        "Desired (continuous) and actual (dashed) joint angles; the dotted line marks t_f.", fig)
+                        "Actual joint angles (the planner's colour, the controller's line style) and the desired "
+                        "ones (dotted); the grey dotted line marks t_f.", fig)
 
 
 def _limit_lines(ax, bound, scale: float = 1.0, label: str = "limit") -> None:
@@ -119,42 +136,63 @@ def _limit(limits: dict | None, key: str, i: int):
     return None if v is None or i >= len(v) else v[i]
 
 
-def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None) -> ReportFigure:
-    """Simulated (continuous) and desired (dotted) tip deflection w_i(L_i) of every link (Figs. 7-8, 21-22).
+def residual_envelope(t: np.ndarray, w: np.ndarray, tf: float) -> tuple[np.ndarray, np.ndarray]:
+    """The residual's envelope after t_f: max |w| over [t, end] for t >= t_f (at t_f: the peak residual)."""
+    t, w = np.asarray(t, float), np.abs(np.asarray(w, float))
+    keep = t >= tf - 1e-12
+    env = np.maximum.accumulate(w[keep][::-1])[::-1] if keep.any() else w[keep]
+    return t[keep], env
+
+
+def tip_deflection_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None,
+                          style: StudyStyle | None = None) -> ReportFigure:
+    """Simulated (continuous) and desired (dotted) tip deflection w_i(L_i) of every link (Figs. 7-8, 21-22); on
+    the right the residual after t_f on its own (log) scale: max |w_i| over [t, t_f + t_after].
 
     ``limits`` (the results' ``metadata["limits"]``): ``tip_deflection_m`` per link drawn as +-lines.
     """
-    def draw(ax, gp, i, planner, color):
+    def draw(ax, gp, i, planner, kw):
         a = _series(gp, "tip", i)
-        ax.plot(a["t"], 1e3 * a["value"], color=color, lw=1.1, label=planner)
+        ax.plot(a["t"], MM * a["value"], lw=1.1, label=planner, **kw)
         d = _series(gp, "tip_d", i)
         if not d.empty and np.any(np.abs(d["value"].to_numpy()) > 0):
-            ax.plot(d["t"], 1e3 * d["value"], color=color, lw=0.9, ls=":")
+            ax.plot(d["t"], MM * d["value"], color=kw["color"], lw=0.8, ls=":", label="_desired")
+
+    def residual(ax, gp, i, planner, kw):
+        a = _series(gp, "tip", i)
+        t, env = residual_envelope(a["t"].to_numpy(), MM * a["value"].to_numpy(), tf)
+        env = np.where(env > 0, env, np.nan)
+        ax.semilogy(t, env, lw=1.3, label=planner, **kw)
+        ax.set_ylabel(f"residual max |w{i}| [mm]")
 
     def limit(ax, i):
         delta = (limits or {}).get("deflection_ratio")
         _limit_lines(ax, _limit(limits, "tip_deflection_m", i), 1e3,
                      f"±{100 * delta:g} % L (validity limit)" if delta else "limit")
 
-    fig = _joint_panels(g, tf, scenario, "Tip deflection", "w{i}(L{i}) [mm]", draw, limit)
+    fig = _joint_panels(g, tf, scenario, "Tip deflection", "w{i}(L{i}) [mm]", draw, limit, style=style,
+                        residual=residual)
     return ReportFigure(f"tips-tf{tf:g}-{scenario}", f"Tip deflection ({_case(tf, scenario)})",
-                        "Simulated tip deflection of each link (continuous) and the desired one from the backward "
-                        "recursion (dotted); after t_f the residual vibration."
+                        "Left: simulated tip deflection of each link (the planner's colour, the controller's line "
+                        "style) and the desired one from the backward recursion (dotted), in mm. Right: the residual "
+                        "vibration after t_f on its own log scale, max |w_i| over [t, t_f + t_after] (at t_f: the "
+                        "residual tip of the tables)."
                         + (" Dash-dotted: the declared deflection limit ±δ L_i."
                            if _limit(limits, "tip_deflection_m", 0)
                            is not None else ""), fig)
 
 
-def torque_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None) -> ReportFigure:
+def torque_figure(g: pd.DataFrame, tf: float, scenario: str, limits: dict | None = None,
+                  style: StudyStyle | None = None) -> ReportFigure:
     """Applied closed-loop joint torques (Figs. 9-10, 23-24); ``limits["torque_Nm"]`` drawn as +-lines."""
-    def draw(ax, gp, i, planner, color):
+    def draw(ax, gp, i, planner, kw):
         a = _series(gp, "u", i)
-        ax.plot(a["t"], a["value"], color=color, lw=1.1, label=planner)
+        ax.plot(a["t"], a["value"], lw=1.1, label=planner, **kw)
 
     def limit(ax, i):
         _limit_lines(ax, _limit(limits, "torque_Nm", i), 1.0, "[limits] torque")
 
-    fig = _joint_panels(g, tf, scenario, "Closed-loop torques", "u{i} [N m]", draw, limit)
+    fig = _joint_panels(g, tf, scenario, "Closed-loop torques", "u{i} [N m]", draw, limit, style=style)
     return ReportFigure(f"torques-tf{tf:g}-{scenario}", f"Closed-loop torques ({_case(tf, scenario)})",
                         "u = u_ff + K(t) e (Eq. 13), sampled with zero-order hold."
                         + (" Dash-dotted: the declared torque limit ([limits] torque, the planners' bound on u_ff)."
@@ -170,7 +208,8 @@ def _scheduled_runs(ts: pd.DataFrame, summary: pd.DataFrame | None) -> set:
     return set(spread[spread > 1e-12].index)
 
 
-def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None) -> ReportFigure | None:
+def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None,
+                style: StudyStyle | None = None) -> ReportFigure | None:
     """Eq. (13) feedback gains: the scheduled k(t) of each run that uses it (Figs. 4, 25), constant gains as levels.
 
     Top: position gain K_θ(t) (for K = k(t)[I, ratio I] every joint has k(t)); bottom: velocity gain K_θ'(t).
@@ -183,14 +222,13 @@ def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None) -> Report
     sched = _scheduled_runs(g, summary)
     fig, axes = new_figure(2, height=2.4)
     varying = g[g["run"].isin(sched) & (g["index"] == 1)]
-    labels = [f"{p}, t_f = {tf:g} s ({sc})" for p, tf, sc in zip(varying["planner"], varying["tf_s"],
-                                                                  varying["scenario"])]
-    colors = line_colors(labels)
+    style = style or StudyStyle()
     for (run, planner, tf, sc), gr in varying.groupby(["run", "planner", "tf_s", "scenario"], sort=False):
         lab = f"{planner}, t_f = {tf:g} s ({sc})"
         for ax, var in ((axes[0, 0], "Kp"), (axes[1, 0], "Kd")):
             d = gr[gr["variable"] == var].sort_values("t")
-            ax.plot(d["t"], d["value"], color=colors[lab], lw=1.3, label=f"k(t): {lab}" if var == "Kp" else None)
+            ax.plot(d["t"], d["value"], color=style.color(planner), lw=1.3,
+                    label=f"k(t): {lab}" if var == "Kp" else None)
             _tf_line(ax, float(tf))
     const = g[~g["run"].isin(sched)]
     by = "controller" if "controller" in const.columns else "variable"
@@ -210,8 +248,7 @@ def gain_figure(ts: pd.DataFrame, summary: pd.DataFrame | None = None) -> Report
     axes[1, 0].set_xlabel("t [s]")
     for ax in axes[:, 0]:
         ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, ncol=2, loc="best")
+    outside_legend(fig, axes)
     fig.suptitle("Feedback gains of Eq. (13)" + (": K = k(t)[I, ratio·I]" if sched else ""))
     caption = ("Time-scheduled gain k(t) (Figs. 4, 25) of every run that uses it, computed along that run's desired "
                "motion so that the frozen sampled loop is stable at each time (dotted: its t_f); "
@@ -245,7 +282,7 @@ def e2_figure(sweep: pd.DataFrame, meta: dict) -> ReportFigure | None:
     ax.set_xlabel("t_f [s]")
     ax.set_ylabel("|e|²")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    outside_legend(fig, axes)
     fig.suptitle("Initial elastic error of the backward recursion against t_f")
     crit_txt = f" The criterion puts the critical t_f at {crit:g} s." if crit is not None else ""
     return ReportFigure("e2", "|e|² against t_f (Fig. 3)",
@@ -253,28 +290,29 @@ def e2_figure(sweep: pd.DataFrame, meta: dict) -> ReportFigure | None:
                         "the backward recursion (Eq. 11-12)." + crit_txt, fig)
 
 
-def sweep_comparison_figure(sweep: pd.DataFrame) -> ReportFigure | None:
+def sweep_comparison_figure(sweep: pd.DataFrame, style: StudyStyle | None = None) -> ReportFigure | None:
     """Residual vibration and final joint error of the sweep planners across t_f."""
     s = sweep[sweep["series"] != "e2"] if "series" in sweep else pd.DataFrame()
     if s.empty or "residual_peak_m" not in s:
         return None
-    fig, axes = new_figure(2, height=2.6)
-    colors = line_colors(s["series"])
+    style = style or StudyStyle()
+    fig, axes = new_figure(2, height=2.6, width=9.0)
     for series, g in s.groupby("series", sort=False):
         g = g.sort_values("tf_s")
         good = g["status"] == "success"
-        for ax, col, scale in ((axes[0, 0], "residual_peak_m", 1e3), (axes[1, 0], "final_error_rad", 1.0)):
+        color = style.color(series)
+        for ax, col, scale in ((axes[0, 0], "residual_peak_m", MM), (axes[1, 0], "final_error_rad", 1.0)):
             y = pd.to_numeric(g[col], errors="coerce") * scale
-            ax.semilogy(g["tf_s"][good], y[good], "o-", ms=3, lw=1.0, color=colors[series], label=series)
+            ax.semilogy(g["tf_s"][good], y[good], "o-", ms=3, lw=1.0, color=color, label=series)
             bad = ~good & y.notna()
             if bad.any():
-                ax.semilogy(g["tf_s"][bad], y[bad], "x", ms=5, color=colors[series])
-    axes[0, 0].set_ylabel("residual peak tip [mm]")
+                ax.semilogy(g["tf_s"][bad], y[bad], "x", ms=5, color=color, label="_failed")
+    axes[0, 0].set_ylabel("residual tip [mm]")
     axes[1, 0].set_ylabel("|Θ(t_f) − Θ_f| [rad]")
     axes[1, 0].set_xlabel("t_f [s]")
     for ax in axes[:, 0]:
         ax.grid(alpha=0.3, which="both")
-    axes[0, 0].legend(fontsize=7, ncol=3)
+    outside_legend(fig, axes)
     where = []
     for col, what in (("scenario", "plant"), ("controller", "controller")):
         if col in s.columns and s[col].notna().any():
@@ -297,7 +335,7 @@ def _plan_label(planner, m, J) -> str:
     return lab + (f", J = {J:.2e}" if J == J and J is not None else "")
 
 
-def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
+def plans_figure(plans: pd.DataFrame, style: StudyStyle | None = None) -> ReportFigure | None:
     """The method planners' joint trajectories at the t_f with the most of them: Eq. (15) plans for several m
     against the quintic (Fig. 18).  Closed-form plans (no m) are dashed."""
     meth = _method_plans(plans)
@@ -310,17 +348,21 @@ def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
     g = meth[meth["tf_s"] == tf]
     n = int(g["joint"].max())
     fig, axes = new_figure(n)
-    curves = [(_plan_label(planner, m, gp["J"].iloc[0]), m, gp)
+    curves = [(_plan_label(planner, m, gp["J"].iloc[0]), planner, m, gp)
               for (planner, m), gp in g.groupby(["planner", "m"], sort=False, dropna=False)]
-    colors = line_colors([c[0] for c in curves])
+    style = style or StudyStyle()
+    # a planner's own plan in its colour; the variants of other m (Fig. 18) in colours of their own
+    variant = {lab: bool(gp["variant"].iloc[0]) if "variant" in gp.columns else False for lab, _, _, gp in curves}
+    extra = line_colors([lab for lab, *_ in curves if variant[lab]])
     for i in range(n):
         ax = axes[i, 0]
-        for lab, m, gp in curves:
+        for lab, planner, m, gp in curves:
             d = gp[gp["joint"] == i + 1].sort_values("t")
-            ax.plot(d["t"], d["theta"], lw=1.1, color=colors[lab], label=lab, ls="-" if m == m else "--")
+            ax.plot(d["t"], d["theta"], lw=1.1, color=extra.get(lab, style.color(planner)), label=lab,
+                    ls="-" if m == m else "--")
         ax.set_ylabel(f"θ{i + 1} [rad]")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
+    outside_legend(fig, axes)
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"Planned joint trajectories (Eq. 15-16), t_f = {tf:g} s")
     return ReportFigure("plans", f"Planned trajectories for several m (t_f = {tf:g} s)",
@@ -329,7 +371,7 @@ def plans_figure(plans: pd.DataFrame) -> ReportFigure | None:
                         "closed-form plans such as the quintic are dashed.", fig)
 
 
-def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
+def crosscheck_figure(plans: pd.DataFrame, row: dict, style: StudyStyle | None = None) -> ReportFigure | None:
     """Both plans of a cross-check (``crosschecks.csv`` row) on one figure, and their difference."""
     tf = float(row["tf_s"])
     sel = plans[(plans["tf_s"] == tf) & (plans["variant"] == False)] if not plans.empty else plans  # noqa: E712
@@ -338,7 +380,8 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
         return None
     n = int(a["joint"].max())
     fig, axes = new_figure(n + 1, height=2.0)
-    colors = line_colors([row["partner"], row["planner"]])
+    style = style or StudyStyle()
+    colors = {name: style.color(name) for name in (row["partner"], row["planner"])}
     for i in range(n):
         ax = axes[i, 0]
         for name, g, ls in ((row["partner"], b, "-"), (row["planner"], a, "--")):
@@ -350,13 +393,12 @@ def crosscheck_figure(plans: pd.DataFrame, row: dict) -> ReportFigure | None:
     for i in range(n):
         da = a[a["joint"] == i + 1].sort_values("t")
         db = b[b["joint"] == i + 1].sort_values("t")
-        ax.plot(da["t"], da["theta"].to_numpy() - db["theta"].to_numpy(), lw=1.0, color=PALETTE[2 + i],
-                label=f"joint {i + 1}")
+        ax.plot(da["t"], da["theta"].to_numpy() - db["theta"].to_numpy(), lw=1.0, color=("0.2", "0.55")[i % 2],
+                ls=("-", "--")[i % 2], label=f"Δθ joint {i + 1}")
     ax.set_ylabel("Δθ [rad]")
     ax.set_xlabel("t [s]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    axes[0, 0].legend(fontsize=7)
+    outside_legend(fig, axes)
     fig.suptitle(f"Cross-check at t_f = {tf:g} s: {row['planner']} against {row['partner']}")
     txt = (f"J~ = {format_value(row.get('J_tilde'))} ({row['planner']}) against "
            f"{format_value(row.get('partner_J_tilde'))} ({row['partner']}), relative difference "
@@ -377,21 +419,22 @@ def _run_figures(res: StudyResults) -> list[ReportFigure]:
     ts = ts.assign(line=line_labels(ts))
     out = []
     limits = res.metadata.get("limits")
+    style = study_style(res.metadata)
     for (tf, scenario), g in ts.groupby(["tf_s", "scenario"], sort=False):
-        out += [joint_motion_figure(g, float(tf), str(scenario)),
-                tip_deflection_figure(g, float(tf), str(scenario), limits),
-                torque_figure(g, float(tf), str(scenario), limits)]
+        out += [tip_deflection_figure(g, float(tf), str(scenario), limits, style),
+                joint_motion_figure(g, float(tf), str(scenario), style),
+                torque_figure(g, float(tf), str(scenario), limits, style)]
     return out
 
 
 @report_figure(20, "gains")
 def _gains(res: StudyResults) -> ReportFigure | None:
-    return None if res.timeseries.empty else gain_figure(res.timeseries, res.summary)
+    return None if res.timeseries.empty else gain_figure(res.timeseries, res.summary, study_style(res.metadata))
 
 
 @report_figure(30, "plans")
 def _plans(res: StudyResults) -> ReportFigure | None:
-    return plans_figure(res.plans)
+    return plans_figure(res.plans, study_style(res.metadata))
 
 
 @report_figure(35, "crosschecks")
@@ -399,7 +442,8 @@ def _crosschecks(res: StudyResults) -> list[ReportFigure]:
     xc = res.crosschecks
     if xc.empty:
         return []
-    return [f for f in (crosscheck_figure(res.plans, row) for row in xc.to_dict("records")) if f is not None]
+    style = study_style(res.metadata)
+    return [f for f in (crosscheck_figure(res.plans, row, style) for row in xc.to_dict("records")) if f is not None]
 
 
 @report_figure(40, "e2")
@@ -409,7 +453,7 @@ def _e2(res: StudyResults) -> ReportFigure | None:
 
 @report_figure(50, "sweep")
 def _sweep(res: StudyResults) -> ReportFigure | None:
-    return sweep_comparison_figure(res.sweep)
+    return sweep_comparison_figure(res.sweep, study_style(res.metadata))
 
 
 def build_figures(res: StudyResults) -> list[ReportFigure]:
@@ -431,7 +475,7 @@ def summary_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
             ("tf_s", "t_f [s]"), ("status", "status")]
     n = 1
     while f"residual_peak_tip{n}_m" in df.columns:
-        cols.append((f"residual_peak_tip{n}_m", f"residual tip {n} [m]"))
+        cols.append((f"residual_peak_tip{n}_m", f"residual tip {n} [mm]"))
         n += 1
     cols += [("final_error_rad", "|Θ(t_f)−Θ_f| [rad]")]
     k = 1
@@ -492,6 +536,10 @@ def crosscheck_columns(df: pd.DataFrame) -> list[tuple[str, str]]:
     return [(c, h) for c, h in cols if c in df.columns]
 
 
+#: summary columns stored in m and shown in mm (with the per-link ``residual_*_tip{i}_m`` columns)
+MM_COLUMNS = frozenset({"residual_peak_m"})
+
+
 def run_label(rec: dict) -> str:
     """Readable name of a summary row: planner, scenario, controller (when present) and t_f."""
     bits = [str(rec.get("planner")), f"{rec.get('scenario')} plant"]
@@ -503,6 +551,9 @@ def run_label(rec: dict) -> str:
 
 def cell_text(rec: dict, column: str) -> str:
     """Summary-table cell of ``column`` for a row; the controller is shown with its period ("paper, 2 ms")."""
+    if column in MM_COLUMNS or column.startswith(("residual_peak_tip", "residual_rms_tip")):
+        v = rec.get(column)
+        return format_value(MM * float(v)) if isinstance(v, (int, float)) else format_value(v)
     if column == "controller":
         name = format_value(rec.get("controller"))
         ts = rec.get("sample_period_s")

@@ -19,9 +19,12 @@ import pandas as pd
 
 from ..numerics.values import as_float
 from ..studies.results import StudyResults
-from .base import DisplayTable, ReportFigure, format_value, new_figure, register_display_table, report_figure
+from .base import (DisplayTable, ReportFigure, format_value, new_figure, outside_legend, register_display_table,
+                   report_figure)
+from .style import PLANT_COLORS, reason_text
 
-__all__ = ["remedies_display", "remedies_table", "REMEDIES_TITLE", "remedies_figure", "remedy_labels", "REMEDIES_NOTE"]
+__all__ = ["remedies_display", "remedies_table", "asked_for", "REMEDIES_TITLE", "remedies_figure", "remedy_labels",
+           "REMEDIES_NOTE"]
 
 REMEDIES_NOTE = (
     "Peak residual tip deflection over [t_f, t_f + t_after] (largest link, mm). Planner rows: the study's plan "
@@ -31,10 +34,11 @@ REMEDIES_NOTE = (
     "runs, then run on the disturbed plant (run k + 1 of the adaptation), on the nominal plant and on the same "
     "Monte Carlo plants. peak |u|: the largest peak torque on the nominal plant; × method: the largest per-joint "
     "ratio of the peak torques to the method's (same t_f, controller). missing: why a value is '-' "
-    "(remedies.csv, flexopt.studies.tables.REMEDY_REASONS).")
+    "(the reason codes of remedies.csv's missing column, flexopt.studies.tables.REMEDY_REASONS).")
 
-_BARS = (("nominal_residual_mm", "nominal plant", "#1f77b4"), ("disturbed_residual_mm", "disturbed plant", "#d62728"),
-         ("mc_p90_mm", "Monte Carlo p90", "#7f7f7f"))
+_BARS = (("nominal_residual_mm", "nominal plant", PLANT_COLORS["nominal"]),
+         ("disturbed_residual_mm", "disturbed plant", PLANT_COLORS["disturbed"]),
+         ("mc_p90_mm", "Monte Carlo p90", PLANT_COLORS["monte_carlo"]))
 
 
 
@@ -70,14 +74,22 @@ def remedies_display(df: pd.DataFrame | None) -> DisplayTable | None:
                      _text(as_float(r.get("nominal_residual_mm"))), _text(as_float(r.get("disturbed_residual_mm"))),
                      _text(as_float(r.get("mc_p90_mm"))), mc_n, _text(as_float(r.get("peak_u_Nm"))),
                      _text(as_float(r.get("peak_u_ratio"))),
-                     f"{_text(r.get('nominal_status'))}/{_text(r.get('disturbed_status'))}", _text(r.get("missing"))])
-    return DisplayTable("remedies", REMEDIES_TITLE, headers, rows, REMEDIES_NOTE)
+                     f"{_text(r.get('nominal_status'))}/{_text(r.get('disturbed_status'))}",
+                     reason_text(r.get("missing"))])
+    return DisplayTable("remedies", REMEDIES_TITLE, headers, rows, REMEDIES_NOTE, text_columns=(0, 2, 9, 10))
+
+
+def asked_for(df: pd.DataFrame | None) -> bool:
+    """Whether the study asked for a remedy: the table holds an adapted plan (``[adapt]``); without one it
+    would repeat the headline and the Monte Carlo table, and the report leaves it out."""
+    return df is not None and not df.empty and "source" in df.columns and bool((df["source"] == "adapt").any())
 
 
 @register_display_table("remedies", REMEDIES_TITLE, section="remedies", order=40)
 def remedies_table(res: StudyResults) -> DisplayTable | None:
-    """The remedies table of the saved results (:func:`remedies_display` of ``remedies.csv``)."""
-    return remedies_display(res.remedies)
+    """The remedies table of the saved results (:func:`remedies_display` of ``remedies.csv``), when the study
+    asked for a remedy (:func:`asked_for`)."""
+    return remedies_display(res.remedies) if asked_for(res.remedies) else None
 
 
 def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:
@@ -97,9 +109,9 @@ def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:
             y = pd.to_numeric(g[col], errors="coerce").to_numpy(float) if col in g.columns else np.full(len(g), np.nan)
             ok = np.isfinite(y) & (y > 0)
             ax.bar(x[ok] + (j - 1) * width, y[ok], width, color=color, label=lab if k == 0 else None)
-            for xi in x[~ok]:  # a missing value is marked, not silently left out
-                ax.text(xi + (j - 1) * width, 0.03, "n/a", rotation=90, ha="center", va="bottom", fontsize=6,
-                        color=color, transform=ax.get_xaxis_transform())
+            if (~ok).any():  # a missing value is marked, not silently left out
+                ax.plot(x[~ok] + (j - 1) * width, np.full((~ok).sum(), 0.03), ls="none", marker="x", ms=4,
+                        color=color, transform=ax.get_xaxis_transform(), label="_missing")
         ax.set_yscale("log")
         vals = pd.to_numeric(pd.concat([g[c] for c, _, _ in _BARS if c in g.columns]), errors="coerce").to_numpy(float)
         vals = vals[np.isfinite(vals) & (vals > 0)]
@@ -110,14 +122,14 @@ def remedies_figure(df: pd.DataFrame) -> ReportFigure | None:
         ax.set_ylabel("residual tip [mm]")
         ax.set_title(f"t_f = {tf:g} s", fontsize=9)
         ax.grid(alpha=0.3, axis="y", which="both")
-    axes[0, 0].legend(fontsize=7, loc="upper left", ncol=3)
+    outside_legend(fig, axes)
     fig.suptitle("Remedies: residual tip per plan")
     return ReportFigure("remedies-bars", "Remedies: residual tip per plan",
                         "Peak residual tip deflection (log scale, mm) of every remedy on the nominal plant, the "
-                        "disturbed plant and the p90 over the Monte Carlo plants (table 'Remedies'); 'n/a': a "
-                        "value that is missing (the table's 'missing' column says why).", fig)
+                        "disturbed plant and the p90 over the Monte Carlo plants (table 'Remedies'); a cross at "
+                        "the bottom: a value that is missing (the table's 'missing' column says why).", fig)
 
 
 @report_figure(58, "remedies", section="robustness")
 def _remedies(res: StudyResults) -> ReportFigure | None:
-    return remedies_figure(res.remedies)
+    return remedies_figure(res.remedies) if asked_for(res.remedies) else None

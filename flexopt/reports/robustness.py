@@ -27,8 +27,9 @@ import pandas as pd
 
 from ..numerics.values import finite_or_none
 from ..studies.results import StudyResults
-from .base import (DisplayTable, ReportFigure, format_value, line_colors, new_figure, register_display_table,
+from .base import (DisplayTable, ReportFigure, format_value, new_figure, outside_legend, register_display_table,
                    report_figure)
+from .style import MM, StudyStyle, study_style
 
 __all__ = ["sensitivity_figure", "map_figure", "monte_carlo_figure", "robustness_tables", "robustness_display",
            "DisplayTable"]
@@ -38,7 +39,7 @@ _TOL_COLOR = "0.35"
 
 
 def _mm(v) -> np.ndarray:
-    return 1e3 * np.asarray(v, float)
+    return MM * np.asarray(v, float)
 
 
 def _tol(df: pd.DataFrame, column: str) -> float | None:
@@ -73,14 +74,14 @@ def _tolerance_band(ax, tol: float | None, curves: list) -> None:
     ax.set_ylim(lo, hi)
 
 
-def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
+def sensitivity_figure(df: pd.DataFrame, parameter: str, style: StudyStyle | None = None) -> ReportFigure | None:
     """The residual against one parameter: every planner, one column per t_f, absolute and relative tolerances."""
     g = df[df["parameter"] == parameter]
     if g.empty:
         return None
     tfs = sorted(g["tf_s"].unique(), reverse=True)
-    fig, axes = new_figure(2, len(tfs), height=2.4, width=max(7.5, 3.9 * len(tfs)), sharex=False)
-    colors = line_colors(g["planner"])
+    fig, axes = new_figure(2, len(tfs), height=2.4, width=max(7.5, 3.9 * len(tfs) + 1.5), sharex=False)
+    style = style or StudyStyle()
     tol_pct, tol_mm = _tol(g, "tolerance_pct"), _tol(g, "tolerance_mm")
     for k, tf in enumerate(tfs):
         top, bottom = axes[0, k], axes[1, k]
@@ -89,9 +90,9 @@ def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
         for planner, gp in gt.groupby("planner", sort=False):
             gp = gp.sort_values("value")
             x = gp["value"].to_numpy(float)
-            style = {"color": colors[planner], "lw": 1.3, "ls": "--" if bool(gp["is_reference"].iloc[0]) else "-"}
+            kw = {"color": style.color(planner), "lw": 1.3, "ls": "--" if bool(gp["is_reference"].iloc[0]) else "-"}
             for ax, y in ((top, _positive(_mm(gp["residual_peak_m"]))), (bottom, _positive(gp["pct_peak"]))):
-                ax.plot(x, y, label=planner, **style)
+                ax.plot(x, y, label=planner, **kw)
                 seen[ax].append(y)
         nominal = float(gt["nominal"].iloc[0])
         for ax, tol in ((top, tol_mm), (bottom, tol_pct)):
@@ -102,11 +103,12 @@ def sensitivity_figure(df: pd.DataFrame, parameter: str) -> ReportFigure | None:
         top.set_title(f"t_f = {tf:g} s", fontsize=9)
         top.set_ylabel("residual tip [mm]")
         bottom.set_ylabel(f"% of {_ref_name(gt)}")
-        bottom.set_xlabel(parameter)
-        top.legend(fontsize=7, loc="best")  # per t_f: a planner may run at one t_f only
+        bottom.set_xlabel(f"{parameter} [–]")
+    outside_legend(fig, axes)
     fig.suptitle(f"Sensitivity to {parameter}")
-    tol_txt = (f"the shaded bands are the tolerances ({format_value(tol_mm)} mm absolute, "
-               f"{format_value(tol_pct)} % of the reference)")
+    tols = ([f"{format_value(tol_mm)} mm absolute"] if tol_mm is not None else []) + (
+        [f"{format_value(tol_pct)} % of the reference"] if tol_pct is not None else [])
+    tol_txt = f"the shaded bands are the tolerances ({', '.join(tols)})" if tols else "no tolerance declared"
     return ReportFigure(f"sensitivity-{parameter}", f"Sensitivity to {parameter}",
                         f"Peak residual tip deflection over [t_f, t_f + t_after] (top, mm) and as a percentage of the "
                         f"{_ref_name(g)} run on the same plant (bottom), against {parameter}, other parameters at "
@@ -167,14 +169,15 @@ def _ecdf(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return fin, np.arange(1, fin.size + 1) / max(n, 1)
 
 
-def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
+def monte_carlo_figure(df: pd.DataFrame, tf: float, style: StudyStyle | None = None) -> ReportFigure | None:
     """ECDF and histogram of the peak residual of every planner over the Monte Carlo plants at one t_f."""
     g = df[df["tf_s"] == tf]
     if g.empty:
         return None
-    fig, axes = new_figure(1, 2, height=3.0, width=10.0, sharex=False)
+    fig, axes = new_figure(1, 2, height=3.0, width=11.0, sharex=False)
     ecdf, hist = axes[0, 0], axes[0, 1]
-    colors = line_colors(g["planner"])
+    style = style or StudyStyle()
+    colors = {p: style.color(p) for p in dict.fromkeys(g["planner"])}
     tol_mm = _tol(g, "tolerance_mm")
     allv = _mm(g["residual_peak_m"])
     allv = allv[np.isfinite(allv) & (allv > 0)]
@@ -190,7 +193,7 @@ def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
         ls = "--" if bool(gp["is_reference"].iloc[0]) else "-"
         ecdf.step(x, y, where="post", color=colors[planner], lw=1.3, ls=ls, label=lab)
         hist.hist(v[np.isfinite(v) & (v > 0)], bins=bins, histtype="step", color=colors[planner], lw=1.2, ls=ls,
-                  label=planner)
+                  label="_" + lab)
     for ax in (ecdf, hist):
         ax.set_xscale("log")
         ax.set_xlabel("peak residual tip [mm]")
@@ -202,7 +205,7 @@ def monte_carlo_figure(df: pd.DataFrame, tf: float) -> ReportFigure | None:
     ecdf.set_ylabel("fraction of plants ≤ x")
     ecdf.set_ylim(0, 1.02)
     hist.set_ylabel("plants")
-    ecdf.legend(fontsize=7, loc="lower right")
+    outside_legend(fig, axes)
     fig.suptitle(f"Monte Carlo over {n_plants} plants, t_f = {tf:g} s")
     tol = f"; grey line: the tolerance {format_value(tol_mm)} mm" if tol_mm is not None else ""
     return ReportFigure(f"monte-carlo-tf{tf:g}", f"Monte Carlo (t_f = {tf:g} s)",
@@ -218,7 +221,8 @@ def _sensitivity(res: StudyResults) -> list[ReportFigure]:
     df = res.sensitivity
     if df.empty:
         return []
-    return [f for f in (sensitivity_figure(df, p) for p in dict.fromkeys(df["parameter"])) if f is not None]
+    style = study_style(res.metadata)
+    return [f for f in (sensitivity_figure(df, p, style) for p in dict.fromkeys(df["parameter"])) if f is not None]
 
 
 @report_figure(62, "sensitivity_map", section="robustness")
@@ -234,7 +238,8 @@ def _monte_carlo(res: StudyResults) -> list[ReportFigure]:
     df = res.monte_carlo
     if df.empty:
         return []
-    return [f for f in (monte_carlo_figure(df, tf) for tf in sorted(df["tf_s"].unique(), reverse=True))
+    style = study_style(res.metadata)
+    return [f for f in (monte_carlo_figure(df, tf, style) for tf in sorted(df["tf_s"].unique(), reverse=True))
             if f is not None]
 
 
@@ -243,8 +248,10 @@ def _width(rec: dict, tag: str) -> str:
     w = rec.get(f"width_{tag}")
     if w is None or (isinstance(w, float) and not math.isfinite(w)):
         return "-"
+    if float(w) == 0.0:
+        return "0 (out at nominal)"
     txt = f"{float(w):.3g}"
-    return ("≥ " + txt) if bool(rec.get(f"clipped_{tag}")) and float(w) > 0 else txt
+    return ("≥ " + txt) if bool(rec.get(f"clipped_{tag}")) else txt
 
 
 
@@ -259,11 +266,11 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
         params = list(dict.fromkeys(r["parameter"] for r in sens))
         tol_pct = finite_or_none(sens[0].get("tolerance_pct"))
         tol_mm = finite_or_none(sens[0].get("tolerance_mm"))
-        headers = ["planner", "t_f [s]", "residual at nominal [mm]", "% of reference"]
+        headers = ["planner", "t_f [s]", "residual at nominal [mm]", "of reference [%]"]
         for p in params:
-            headers.append(f"{p}: width (≤ {format_value(tol_pct)} %)")
+            headers.append(f"{p}: width (≤ {format_value(tol_pct)} %) [–]")
             if tol_mm is not None:
-                headers.append(f"{p}: width (≤ {format_value(tol_mm)} mm)")
+                headers.append(f"{p}: width (≤ {format_value(tol_mm)} mm) [–]")
         rows = []
         for (planner, tf), grp in _groups(sens):
             first = grp[0]
@@ -292,8 +299,8 @@ def robustness_tables(df: pd.DataFrame) -> list[DisplayTable]:
         tol_pct = finite_or_none(mc[0].get("tolerance_pct"))
         headers = ["planner", "t_f [s]", "plants", "failed", "median [mm]", "p90 [mm]", "p99 [mm]", "max [mm]"]
         if tol_mm is not None:
-            headers.append(f"> {format_value(tol_mm)} mm")
-        headers += ["median [%]", "p90 [%]", f"> {format_value(tol_pct)} %"]
+            headers.append(f"plants > {format_value(tol_mm)} mm [–]")
+        headers += ["median [%]", "p90 [%]", f"plants > {format_value(tol_pct)} % [–]"]
         rows = []
         for r in mc:
             row = [str(r["planner"]), format_value(r["tf_s"]), format_value(int(r["n_plants"])),

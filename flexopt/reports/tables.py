@@ -17,7 +17,7 @@ from collections.abc import Iterable
 import pandas as pd
 
 from ..studies.results import StudyResults
-from . import remedies, robustness  # noqa: F401  (importing them registers the remedies table and the robustness tables)
+from . import headline, remedies, robustness  # noqa: F401  (importing them registers the headline, the remedies and the robustness tables)
 from .base import DISPLAY_TABLES, DisplayTable, register_display_table
 from .figures import cell_text, crosscheck_columns, min_time_columns
 

@@ -14,6 +14,7 @@ from dataclasses import replace
 from ..simulation import Perturbation
 
 from .jobs import Job, Labels, key, tf_label
+from .planners import study_planner
 from .records import AdaptTask, PlanTask, RunRecord, RunTask, Setup, SpecRef, SweepTask
 from .robustness_spec import monte_carlo_plants, monte_carlo_tfs
 from .schema import Study, TfGrid
@@ -192,9 +193,9 @@ def remedies_setup(study: Study) -> RemediesSetup | None:
     ``remedies.csv``; it does when it declares ``[adapt]`` or ``[robustness.monte_carlo]``).
 
     ``nominal``: the first scenario without any error; ``disturbed``: the ``[adapt]`` scenario, else the
-    first scenario that changes the plant's parameters; ``method``: the ``[adapt]`` planner, else the first
-    ``optimal`` planner, else the first planner of role "method"; ``controllers``: per planner, the
-    controllers that run it on the nominal or the disturbed plant."""
+    first scenario that changes the plant's parameters; ``method``: the ``[adapt]`` planner, else the study's
+    method (the entry with ``study_role = "method"``, else the first planner of role "method");
+    ``controllers``: per planner, the controllers that run it on the nominal or the disturbed plant."""
     rb_mc = study.robustness is not None and study.robustness.monte_carlo is not None
     if study.adapt is None and not rb_mc:
         return None
@@ -205,8 +206,7 @@ def remedies_setup(study: Study) -> RemediesSetup | None:
     else:
         disturbed = next((sc.name for sc in study.scenarios if sc.build(seed).changes_parameters), None)
     method = (study.adapt.planner if study.adapt is not None and study.adapt.planner is not None else
-              next((p.label for p in study.planners if p.kind == "optimal"),
-                   next((p.label for p in study.planners if p.role == "method"), None)))
+              study_planner(study.planners, "method"))
     scen = [s for s in (nominal, disturbed) if s is not None]
     controllers = {}
     tfs = {}

@@ -126,6 +126,13 @@ def _ipopt() -> dict:
         return {"working": False, "solver": None, "version": None, "message": f"{type(exc).__name__}: {exc}"}
 
 
+def _planners_meta(planners) -> list[dict]:
+    """The metadata's planner list, in the study's order: name, kind, role and the declared ``study_role``
+    (the report resolves the study's method and baseline from it with
+    :func:`~flexopt.studies.planners.study_planner`)."""
+    return [{"name": p.label, "kind": p.kind, "role": p.role, "study_role": p.study_role} for p in planners]
+
+
 def _limits_meta(study: Study) -> dict:
     """The limits the report draws as lines: ``[limits]`` torque per joint (N m) and the smallest tip-deflection
     bound delta L_i (m) of the planners that plan within limits (None when not declared)."""
@@ -223,7 +230,7 @@ class _Run:
                        "formats": list(study.report.formats)},
             "versions": _versions(),
             "code_hash": code_hash(),
-            "planners": [{"name": p.label, "kind": p.kind, "role": p.role} for p in study.planners],
+            "planners": _planners_meta(study.planners),
             "limits": _limits_meta(study),
             "ipopt_version": ipopt["version"] if ipopt["working"] else None,
             "ipopt": ipopt,

@@ -83,7 +83,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 from ..diagnostics import OptionError
 from .errors import MISSING, Issue, StudyError, did_you_mean, format_path
 from .planners import (CollocationPlanner, OptimalPlanner, PlannerEntry, PlannerSpec, QuinticPlanner, RigidPlanner,
-                       ShapedPlanner, planner_class)
+                       ShapedPlanner, planner_class, study_role_issues)
 from .robustness_spec import RobustnessSpec, check_robustness
 from .controllers import (DEFAULT_KIND, ConstantController, ControllerEntry, ControllerSpec, ScheduledController,
                           controller_class, controller_kinds)
@@ -525,6 +525,7 @@ def check_study(study: Study) -> list[Issue]:
             issues.append(Issue(f"planners[{i}].name", f"duplicate planner name (also planners[{seen[p.label]}])",
                                 p.label, "a unique name per planner"))
         seen.setdefault(p.label, i)
+    issues += study_role_issues(study.planners)
     for i, p in enumerate(study.planners):
         issues += [_at(f"planners[{i}]", x) for x in p.check(study, n, ne)]
     issues += _domain_issue_at("limits", study.limits, lambda: study.limits.check_sizes(n))

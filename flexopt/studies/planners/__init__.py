@@ -17,8 +17,8 @@ A new kind is one module with one :func:`register_planner` class, imported here
 (or anywhere before the study is read).
 """
 
-from .base import (ROLES, PlannerEntry, PlannerSpec, PlanNotApplicable, PlanProblem, planner_class,
-                   planner_from_data, planner_kinds, register_planner)
+from .base import (ROLES, STUDY_ROLES, PlannerEntry, PlannerSpec, PlanNotApplicable, PlanProblem, planner_class,
+                   planner_from_data, planner_kinds, register_planner, study_planner, study_role_issues)
 from . import quintic, optimal, collocation, robust, robust_collocation, rigid, shaped, min_time  # noqa: E402,F401  (registration order = docs order)
 from .collocation import CollocationPlanner
 from .limits import LimitsKeys
@@ -31,7 +31,7 @@ from .robust_collocation import RobustCollocationPlanner
 from .shaped import ShapedPlan, ShapedPlanner
 
 __all__ = [
-    "ROLES", "PlannerEntry", "PlannerSpec", "PlanNotApplicable", "PlanProblem", "planner_class", "planner_from_data",
+    "ROLES", "STUDY_ROLES", "study_planner", "study_role_issues", "PlannerEntry", "PlannerSpec", "PlanNotApplicable", "PlanProblem", "planner_class", "planner_from_data",
     "planner_kinds", "register_planner", "QuinticPlanner", "OptimalPlanner", "CollocationPlanner", "RigidPlanner",
     "ShapedPlanner", "ShapedPlan", "MinTimePlanner", "LimitsKeys", "RobustPlanner", "RobustCollocationPlanner",
 ]

@@ -25,13 +25,19 @@ Roles (:data:`ROLES`, from :data:`flexopt.simulation.baselines.DESIRED_SOURCES`)
 (Eq. 11-12) and the feedforward of Eq. (10); ``"baseline"`` -- it is followed
 with the rigid computed torque (Q_d = 0).  A baseline with another desired
 source overrides :meth:`PlannerSpec.desired_source`.
+
+The study's own roles (:data:`STUDY_ROLES`): an entry may say ``study_role = "method"`` (the plan the study
+is about: the one the remedies compare torques with and the report's headline marks) or ``study_role =
+"baseline"`` (the reference of the headline's ratios), at most one entry each (:func:`study_role_issues`, the
+schema's rule).  Without one, the method is the first entry of role "method" and the baseline the first of
+role "baseline", in the study's order (never guessed from a name).  Bookkeeping: it changes no plan.
 """
 
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Annotated, Any, Callable, ClassVar
+from typing import Annotated, Any, Callable, ClassVar, Literal
 
 import numpy as np
 from pydantic import SerializeAsAny, WrapValidator
@@ -44,7 +50,11 @@ from ..registry import kind_dispatcher, registered_kind
 from ..specs import Named, TfList
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
-           "planner_kinds", "planner_class", "planner_from_data"]
+           "planner_kinds", "planner_class", "planner_from_data", "STUDY_ROLES", "study_role_issues",
+           "study_planner"]
+
+#: the values of a ``[[planners]]`` entry's ``study_role``: the study's method, the headline's baseline
+STUDY_ROLES = ("method", "baseline")
 
 
 @dataclass(frozen=True)
@@ -78,11 +88,15 @@ class PlannerSpec(Named):
     """
 
     role: ClassVar[str] = ""
-    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "tf"})
+    bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "tf", "study_role"})
     """Keys that do not change the plan (left out of :meth:`physics`, the task data and the cache key)."""
 
     tf: TfList = None
     """Travelling times for this planner (default: motion.tf)."""
+
+    study_role: Literal["method", "baseline"] | None = None
+    """This entry is the study's method (``"method"``) or the headline's baseline (``"baseline"``); at most one
+    entry each (see :data:`STUDY_ROLES`)."""
 
     def plan(self, problem: PlanProblem) -> PlannerResult:
         """Plan the joint motion of ``problem``: a :class:`~flexopt.planners.result.PlannerResult`.
@@ -98,7 +112,7 @@ class PlannerSpec(Named):
 
     def physics(self) -> dict:
         """The plain data that determines the plan (``kind`` included, :attr:`bookkeeping` left out)."""
-        return self.model_dump(mode="json", exclude=set(self.bookkeeping))
+        return self.model_dump(mode="json", exclude=set(self.bookkeeping) | {"study_role"})
 
     def cost_hint(self, n: int, ne: int) -> float:
         """Rough cost of one plan, in backward recursions, for ``n`` joints and ``ne`` modes (orders tasks, longest first).
@@ -138,6 +152,34 @@ class PlannerSpec(Named):
     def desired_source(self, model: ArmModel, trajectory, rtol: float, atol: float):
         """The desired source the closed loop follows: the rule of the planner's role."""
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
+
+
+def study_planner(planners, study_role: str) -> str | None:
+    """The label of the study's ``study_role`` planner (:data:`STUDY_ROLES`): the entry that declares it, else the
+    first entry whose kind has that role, else None.  ``planners``: the study's entries in its order, or any
+    records with ``label``, ``role`` and ``study_role`` (the report's, from the results' metadata)."""
+    if study_role not in STUDY_ROLES:
+        raise ValueError(f"study_role must be one of {STUDY_ROLES}, got {study_role!r}")
+    planners = list(planners)
+    declared = [p for p in planners if p.study_role == study_role]
+    if declared:
+        return declared[0].label
+    return next((p.label for p in planners if p.role == study_role), None)
+
+
+def study_role_issues(planners) -> list[Issue]:
+    """The schema's rule on ``study_role``: at most one ``[[planners]]`` entry per value (issues at the later ones)."""
+    issues: list[Issue] = []
+    first: dict[str, int] = {}
+    for i, p in enumerate(planners):
+        if p.study_role is None:
+            continue
+        if p.study_role in first:
+            issues.append(Issue(f"planners[{i}].study_role", f"a second planner with study_role = {p.study_role!r} "
+                                f"(also planners[{first[p.study_role]}])", p.study_role,
+                                f"at most one {p.study_role!r} entry"))
+        first.setdefault(p.study_role, i)
+    return issues
 
 
 _REGISTRY: dict[str, type[PlannerSpec]] = {}

@@ -250,13 +250,45 @@ def _summary_table(df, title: str = "summary") -> Table:
     return t
 
 
+class _ReportProgress:
+    """rich progress bars for the report's steps (figures, HTML, the PDF's images, the PDF print)."""
+
+    LABELS = {"figures": "report: figures", "html": "report: HTML", "images": "report: PDF images",
+              "pdf": "report: PDF (chromium)"}
+
+    def __init__(self, enabled: bool):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.bar = Progress(SpinnerColumn(), TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), console=_err, disable=not enabled, transient=False)
+        self.tasks: dict[str, int] = {}
+
+    def __enter__(self):
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.stop()
+
+    def __call__(self, step: str, done: int, total: int) -> None:
+        if step not in self.tasks:
+            self.tasks[step] = self.bar.add_task(self.LABELS.get(step, f"report: {step}"), total=total)
+        self.bar.update(self.tasks[step], completed=done, total=total)
+
+
 def _render(out_dir: Path, formats: list[str], quiet: bool, code: int = EXIT_FAILURES) -> list[Path]:
-    from .reports import render_report
+    from .reports import ReportError, render_report
 
     try:
-        files = render_report(out_dir, formats=formats)
+        with _ReportProgress(not quiet) as progress:
+            files = render_report(out_dir, formats=formats, progress=progress)
     except OSError as exc:
         _err.print(f"error: cannot write the report in {out_dir}: {exc.strerror or exc}", markup=False)
+        raise typer.Exit(code) from None
+    except ReportError as exc:
+        _err.print(f"error: {out_dir}: {exc} [{exc.code}]", markup=False)
+        if "html" in formats and "pdf" in formats and (Path(out_dir) / "index.html").is_file():
+            _err.print(f"  the HTML was written: {Path(out_dir) / 'index.html'}", markup=False)
         raise typer.Exit(code) from None
     if not quiet:
         for f in files.paths:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..studies.results import StudyResults, atomic_write_text, load_results
-from .figures import ReportFigure, build_figures, figure_png
+from .figures import FIGURES, ReportFigure, build_figures, figure_png
 from .html import html_text, render_html
 from .pdf import PDF_DPI, ReportError, render_pdf
 
@@ -77,22 +77,69 @@ def render_report(results: str | Path | StudyResults, formats=FORMATS, progress:
     say = progress or (lambda step, done, total: None)
     res = results if isinstance(results, StudyResults) else load_results(results)
     _probe_writable(Path(res.root))  # before the figures: an unwritable directory fails at once
-    say("figures", 0, 1)
-    figures = build_figures(res)
-    say("figures", 1, 1)
+    figures = build_figures(res, progress=lambda done, total: say("figures", done, total))
+    say("figures", len(FIGURES), len(FIGURES))
     html = pdf = None
-    if "html" in formats:
-        say("html", 0, 1)
-        html = res.root / "index.html"
-        atomic_write_text(html, html_text(res, figures))
-        say("html", 1, 1)
-    if "pdf" in formats:
-        pngs = {}
-        for i, f in enumerate(figures):
-            say("images", i, len(figures))
-            pngs[f.key] = figure_png(f.figure, dpi=PDF_DPI)
-        say("images", len(figures), len(figures))
-        say("pdf", 0, 1)
-        pdf = render_pdf(res, figures=figures, pngs=pngs)
-        say("pdf", 1, 1)
+    with _ImageDrawer(figures if "pdf" in formats else [], PDF_DPI) as images:
+        if "html" in formats:  # while the images for the PDF are drawn in the background
+            say("html", 0, 1)
+            html = res.root / "index.html"
+            atomic_write_text(html, html_text(res, figures))
+            say("html", 1, 1)
+        if "pdf" in formats:
+            pngs = images.collect(lambda done: say("images", done, len(figures)))
+            say("pdf", 0, 1)
+            pdf = render_pdf(res, figures=figures, pngs=pngs)
+            say("pdf", 1, 1)
     return ReportFiles(html=html, pdf=pdf, n_figures=len(figures))
+
+
+_DRAWING: list[ReportFigure] = []  # the figures a forked drawing process inherits
+
+
+def _draw(args: tuple[int, int]) -> bytes:
+    index, dpi = args
+    return figure_png(_DRAWING[index].figure, dpi=dpi)
+
+
+class _ImageDrawer:
+    """PNG images of the figures, drawn by :data:`IMAGE_WORKERS` forked processes while the caller goes on (the
+    figures are inherited, not pickled); serially where fork is not available or with one worker."""
+
+    def __init__(self, figures: list[ReportFigure], dpi: int):
+        self.figures, self.dpi = figures, dpi
+        self.pool = None
+        self.futures: list = []
+
+    def __enter__(self) -> "_ImageDrawer":
+        import multiprocessing as mp
+        import os
+
+        workers = min(IMAGE_WORKERS, os.cpu_count() or 1, len(self.figures))
+        if workers >= 2 and "fork" in mp.get_all_start_methods():
+            from concurrent.futures import ProcessPoolExecutor
+
+            _DRAWING[:] = self.figures
+            self.pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
+            order = sorted(range(len(self.figures)), key=lambda i: -len(self.figures[i].figure.axes))
+            futures = {i: self.pool.submit(_draw, (i, self.dpi)) for i in order}  # the biggest first
+            self.futures = [futures[i] for i in range(len(self.figures))]
+        return self
+
+    def collect(self, progress: Callable[[int], None]) -> dict[str, bytes]:
+        """Figure key -> PNG bytes, every figure (``progress(done)`` as they come)."""
+        out: dict[str, bytes] = {}
+        for i, f in enumerate(self.figures):
+            progress(i)
+            out[f.key] = self.futures[i].result() if self.futures else figure_png(f.figure, dpi=self.dpi)
+        progress(len(self.figures))
+        return out
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        _DRAWING.clear()
+
+
+#: processes drawing the PDF's images (at most the CPUs)
+IMAGE_WORKERS = 2

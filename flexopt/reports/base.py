@@ -78,9 +78,9 @@ def new_figure(nrows: int = 1, ncols: int = 1, height: float = 2.3, width: float
 
 
 def figure_png(fig: Figure, dpi: int = 110) -> bytes:
-    """PNG bytes of a figure."""
+    """PNG bytes of a figure (fast zlib level: the PDF re-compresses them)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
     return buf.getvalue()
 
 

@@ -456,16 +456,31 @@ def _sweep(res: StudyResults) -> ReportFigure | None:
     return sweep_comparison_figure(res.sweep, study_style(res.metadata))
 
 
-def build_figures(res: StudyResults) -> list[ReportFigure]:
-    """All figures the saved results allow: every :func:`report_figure` in order."""
+def _light_log_ticks(fig) -> None:
+    """Minor ticks of the log axes at 2 and 5 of each decade only (readable, and 4x fewer ticks to lay out)."""
+    from matplotlib.ticker import LogLocator
+
+    for ax in fig.axes:
+        for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+            if scale == "log":
+                axis.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0)))
+
+
+def build_figures(res: StudyResults, progress=None) -> list[ReportFigure]:
+    """All figures the saved results allow: every :func:`report_figure` in order (``progress(done, total)``
+    after each registered function)."""
     import matplotlib
 
     out: list[ReportFigure] = []
     with matplotlib.rc_context(STYLE):
-        for _, name, fn in FIGURES:
+        for k, (_, name, fn) in enumerate(list(FIGURES)):
+            if progress is not None:
+                progress(k, len(FIGURES))
             f = fn(res)
             out += [replace(x, group=x.group or name, section=x.section or SECTIONS.get(name, ""))
                     for x in (f if isinstance(f, list) else [f]) if x is not None]
+    for x in out:
+        _light_log_ticks(x.figure)
     return out
 
 

@@ -167,8 +167,15 @@ def report_sections(res: StudyResults, figures: list[dict], tables: list[Display
     order = ["headline", "summary"] + [t.key for s in _HEAD_SECTIONS for t in tables if t.section == s] + \
         ([t.key for t in remedies] if not rb_figs else []) + ["sweep", "runs", "plans", "robustness"] + \
         ([t.key for t in rb_tables] if not rb_figs else []) + ["figures"]
-    out = [sections[k] for k in dict.fromkeys(order) if k in sections]
-    return [s for s in out if s.items or s.paragraphs or s.id == "summary"]
+    out = [s for s in (sections[k] for k in dict.fromkeys(order) if k in sections)
+           if s.items or s.paragraphs or s.id == "summary"]
+    number = 0
+    for s in out:  # figures numbered in the order the reader meets them
+        for kind, it in s.items:
+            if kind == "figure":
+                number += 1
+                it["number"] = number
+    return out
 
 
 def html_text(res: StudyResults, figures: list[ReportFigure] | None = None, dpi: int = 100, static: bool = False,

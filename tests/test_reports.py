@@ -20,6 +20,7 @@ from flexopt.studies import load_results
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 PDFTOPPM = shutil.which("pdftoppm")
+PDFTOTEXT = shutil.which("pdftotext")
 
 
 @pytest.fixture(scope="module")
@@ -132,49 +133,139 @@ def test_summary_table_names_the_controller_and_its_period(results, rendered):
     assert html.count(">scheduled, 0.1 ms</td>") == 1 and html.count(">paper, 1 ms</td>") == 8
 
 
+def _specs(html: str) -> dict[str, dict]:
+    """Figure key -> its Plotly figure (the JSON the page draws)."""
+    import json
+
+    out = {}
+    for target, text in re.findall(r'<script type="application/json" class="plot-spec" data-target="plot-([^"]+)">'
+                                   r"(.*?)</script>", html, re.S):
+        out[target] = json.loads(text)
+    return out
+
+
 def test_html_is_one_self_contained_file(results, rendered):
+    """Every figure interactive (one Plotly spec each), plotly.js embedded once, nothing fetched from elsewhere."""
     html = rendered.html.read_text("utf-8")
     assert rendered.html == results / "index.html"
-    srcs = re.findall(r'<img[^>]*src="([^"]+)"', html)
-    assert len(srcs) == rendered.n_figures > 0
-    assert all(s.startswith("data:image/png;base64,") for s in srcs)
-    png = base64.b64decode(srcs[0].split(",", 1)[1])
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not re.search(r'(src|href)="(https?:|//|file:)', html)  # no external resources
+    specs = _specs(html)
+    assert len(specs) == rendered.n_figures > 0
+    assert len(re.findall(r'<figure id="[^"]+" class="report-figure">', html)) == rendered.n_figures
+    assert html.count("<script>/**\n* plotly.js") + html.count("<script>/**\n * plotly.js") == 1  # embedded once
+    assert all(spec["data"] and "layout" in spec for spec in specs.values())
+    assert not re.findall(r"<img", html)  # no static image in the interactive page
+    markup = re.sub(r"<script\b[^>]*>.*?</script>", "", html, flags=re.S)  # the page, without the scripts
+    assert not re.search(r'(src|href)="(https?:|//|file:)', markup)  # no external resources
     res = load_results(results)
     for planner in set(res.summary["planner"]):  # the summary table lists every run
         assert f">{planner}<" in html
-    assert html.count("<tr class=") == len(res.summary)
+    summary = html[html.index('<table class="summary">'):]
+    summary = summary[:summary.index("</table>")]
+    assert summary.count("<tr class=") == len(res.summary)
     assert "critical t_f" in html.lower()
+    assert 'content="interactive"' in html
 
 
 def _chromium(args, tmp_path) -> subprocess.CompletedProcess:
+    """Headless chromium with the network disabled (every host unresolvable, a dead proxy)."""
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
            f"--user-data-dir={tmp_path / 'chromium-profile'}", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
 
 
-def test_html_renders_in_headless_chromium_with_every_image(rendered, tmp_path):
+_PROBE = """<script>
+window.addEventListener("load", function () {
+  setTimeout(function () {
+    var t = document.querySelector("table.headline").getBoundingClientRect();
+    var plots = Array.prototype.slice.call(document.querySelectorAll("div.plot"));
+    var drawn = plots.filter(function (d) { return d._fullLayout && d.data && d.data.length; })
+                     .map(function (d) { return d.getAttribute("data-figure"); });
+    var p = document.createElement("pre"); p.id = "probe";
+    p.textContent = JSON.stringify({top: t.top, bottom: t.bottom, right: t.right, width: window.innerWidth,
+                                    height: window.innerHeight, scroll: window.scrollY, drawn: drawn,
+                                    plotly: typeof Plotly});
+    document.body.appendChild(p);
+  }, 3000);
+});
+</script>"""
+
+
+def test_html_in_headless_chromium_headline_first_every_figure_interactive(rendered, tmp_path):
+    """In a real browser, offline, 1400 x 900: the headline table within the first screen, every figure drawn by
+    plotly.js (its JavaScript object, the plot's data and layout, exists)."""
+    import json
+
     if CHROMIUM is None:
         pytest.skip("chromium not installed")
-    url = rendered.html.resolve().as_uri()
-    r = _chromium(["--virtual-time-budget=10000", "--dump-dom", url], tmp_path)
+    page = tmp_path / "probe.html"  # a copy of the report with the test's probe appended
+    page.write_text(rendered.html.read_text("utf-8").replace("</body>", _PROBE + "</body>"), "utf-8")
+    r = _chromium(["--window-size=1400,900", "--virtual-time-budget=30000", "--dump-dom", page.as_uri()], tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
-    m = re.search(r'id="image-check"[^>]*data-images-total="(\d+)"[^>]*data-images-loaded="(\d+)"', r.stdout)
-    assert m, "the page's load script did not run"
-    total, loaded = map(int, m.groups())
-    assert total == rendered.n_figures and loaded == total
-    shot = tmp_path / "shot.png"
-    r = _chromium(["--virtual-time-budget=5000", "--window-size=1200,1600", f"--screenshot={shot}", url], tmp_path)
-    assert r.returncode == 0 and shot.stat().st_size > 10_000
+    m = re.search(r'<pre id="probe">(.*?)</pre>', r.stdout, re.S)
+    assert m, "the probe did not run"
+    probe = json.loads(m.group(1).replace("&quot;", '"'))
+    assert probe["plotly"] == "object" and probe["scroll"] == 0
+    assert probe["width"] == 1400  # laid out 1400 px wide: the table ends above 900 px
+    assert 0 <= probe["top"] < probe["bottom"] <= 900 and probe["right"] <= probe["width"]
+    keys = re.findall(r'<figure id="([^"]+)" class="report-figure">', rendered.html.read_text("utf-8"))
+    assert sorted(probe["drawn"]) == sorted(keys) and len(keys) == rendered.n_figures
+    ready = re.search(r'data-plots-total="(\d+)" data-plots-ready="(\d+)"', r.stdout)
+    assert ready and ready.group(1) == ready.group(2) == str(rendered.n_figures)
 
 
-def test_pdf_is_paginated_and_not_blank(rendered, tmp_path):
+def _pdf_pages(pdf: Path) -> list[str]:
+    text = subprocess.run([PDFTOTEXT, "-layout", str(pdf), "-"], check=True, capture_output=True, text=True,
+                          timeout=60).stdout
+    return text.split("\f")[:-1]
+
+
+def _outline(pdf: Path) -> list[tuple[int, str]]:
+    """(page, title) of every bookmark of the PDF's outline (poppler's pdftohtml -xml)."""
+    import html as html_lib
+
+    xml = subprocess.run([shutil.which("pdftohtml"), "-xml", "-i", "-stdout", str(pdf)], check=True,
+                         capture_output=True, text=True, timeout=60).stdout
+    return [(int(p), html_lib.unescape(t)) for p, t in re.findall(r'<item page="(\d+)">(.*?)</item>', xml)]
+
+
+@pytest.mark.skipif(PDFTOTEXT is None or shutil.which("pdftohtml") is None, reason="poppler-utils not installed")
+def test_pdf_has_contents_bookmarks_page_numbers_and_captions(rendered, results):
+    """The PDF read back: the headline on page 1, a contents page listing every section, a bookmark per section
+    (its page holds the section's title), "page k of n" on every page, a numbered caption under every figure."""
+    from flexopt.reports.html import html_text
+
+    pages = _pdf_pages(rendered.pdf)
+    n = len(pages)
+    assert n >= 3
+    for k, page in enumerate(pages, start=1):
+        assert re.search(rf"page {k} of {n}\b", page), f"page {k} has no page number"
+    assert "Headline: residual vibration after t_f" in pages[0]
+    res = load_results(results)
+    figures = build_figures(res)
+    html = html_text(res, figures=figures, static=True, pngs={f.key: b"" for f in figures})
+    sections = [t for t in re.findall(r'<li><a href="#[^"]+">([^<]+)</a>', html.split('<nav id="contents">')[1]
+                                      .split("</nav>")[0])]
+    (contents,) = [p for p in pages if re.search(r"^\s*Contents\s*$", p, re.M)]
+    outline = _outline(rendered.pdf)
+    titles = [t for _, t in outline]
+    h2 = re.findall(r'<h2 id="[^"]+">([^<]+)</h2>', html)
+    assert len(h2) >= 6
+    for title in h2:  # every section: in the contents page and bookmarked, its bookmark on a page showing it
+        assert title in titles, title
+        page = dict((t, p) for p, t in outline)[title]
+        assert title.split(":")[0] in pages[page - 1]
+    assert all(t.split(":")[0] in contents for t in sections if not t.startswith("Figure"))
+    text = "\n".join(pages)
+    for k in range(1, rendered.n_figures + 1):
+        assert re.search(rf"Figure {k}\. ", text), f"no caption for figure {k}"
+    assert "[...]" not in text
+
+
+def test_pdf_pages_are_not_blank(rendered, tmp_path):
     pdf = rendered.pdf.read_bytes()
     assert pdf[:5] == b"%PDF-"
-    pages = len(re.findall(rb"/Type\s*/Page[^s]", pdf))
-    assert pages >= 2 + rendered.n_figures  # title page, summary table page(s), one page per figure
     if PDFTOPPM is None:
         pytest.skip("pdftoppm not installed")
     from matplotlib.image import imread
@@ -187,6 +278,98 @@ def test_pdf_is_paginated_and_not_blank(rendered, tmp_path):
         img = imread(png)
         gray = img[..., :3].mean(axis=-1)
         assert gray.std() > 0.02 and (gray < 0.5).mean() > 0.002, f"page {page} looks blank"
+
+
+def _planner_of(name: str, planners: set[str]) -> str | None:
+    """The planner a trace belongs to by its legend name ("quintic", "quintic · paper", "rigid actual", ...)."""
+    for p in sorted(planners, key=len, reverse=True):
+        if name == p or name.startswith((f"{p} ·", f"{p} desired", f"{p} actual", f"{p} (")):
+            return p
+    return None
+
+
+def test_each_planner_has_one_colour_across_all_figures(rendered, results):
+    res = load_results(results)
+    planners = set(res.summary["planner"])
+    colours: dict[str, set] = {}
+    for key, spec in _specs(rendered.html.read_text("utf-8")).items():
+        for trace in spec["data"]:
+            p = _planner_of(trace.get("name", ""), planners)
+            if p is not None:
+                colours.setdefault(p, set()).add((trace.get("line") or trace.get("marker") or {}).get("color"))
+    assert set(colours) == planners  # every planner is drawn somewhere
+    assert all(len(c) == 1 for c in colours.values()), colours
+    assert len({next(iter(c)) for c in colours.values()}) == len(planners)  # and no two share one
+
+
+def test_tip_figure_draws_the_residual_on_its_own_scale(results):
+    """The residual window: max |w_i| over [t, t_f + t_after] on a log axis; at t_f it is the summary's residual."""
+    res = load_results(results)
+    fig = next(f for f in build_figures(res) if f.key.startswith("tips-"))
+    tf = float(fig.key.split("-tf")[1].split("-")[0])
+    scenario = fig.key.split("-", 2)[2]
+    right = [ax for ax in fig.figure.axes if ax.get_yscale() == "log"]
+    assert len(right) == 2  # one residual panel per link
+    s = res.summary[(res.summary["tf_s"] == tf) & (res.summary["scenario"] == scenario)
+                    & (res.summary["controller"] == "paper")]
+    for i, ax in enumerate(right, start=1):
+        lines = {l.get_label(): l for l in ax.get_lines()}
+        for rec in s.to_dict("records"):
+            line = lines[rec["planner"] if len(set(res.summary["controller"])) == 1
+                         else f"{rec['planner']} · paper"]
+            x, y = line.get_xdata(), line.get_ydata()
+            assert x[0] >= tf - 1e-9 and np.all(np.diff(y[np.isfinite(y)]) <= 1e-12)  # an envelope, decreasing
+            ts = res.timeseries
+            w = ts[(ts["run"] == rec["run"]) & (ts["variable"] == "tip") & (ts["index"] == i) & (ts["t"] >= tf)]
+            assert y[0] == 1e3 * np.abs(w["value"]).max()  # at t_f: the stored samples' peak over the window,
+            # which the summary's peak (on the integrator's finer grid) bounds from above
+            assert y[0] <= 1e3 * rec[f"residual_peak_tip{i}_m"] * (1 + 1e-12)
+
+
+def test_summary_and_headline_give_tip_deflections_in_mm(results, rendered):
+    html = rendered.html.read_text("utf-8")
+    headers = re.findall(r"<th[^>]*>([^<]*)</th>", html)
+    assert not [h for h in headers if "residual" in h and "[m]" in h]
+    assert [h for h in headers if "residual tip" in h and "[mm]" in h]
+    for h in headers:  # SI units in brackets on every numeric column of the headline and the summary
+        if any(w in h for w in ("residual", "peak", "t_f")):
+            assert re.search(r"\[[^\]]+\]", h), h
+
+
+def test_headline_table_per_tf_with_the_ratio_to_the_baseline(results):
+    from flexopt.reports.headline import headline_rows
+
+    res = load_results(results)
+    headers, rows, css, roles = headline_rows(res)
+    assert roles == {"method": "method", "baseline": "rigid"}  # no study_role: the first of each role
+    s = res.summary
+    assert len(rows) == len(s[["tf_s", "planner", "controller"]].drop_duplicates())
+    col = headers.index("residual tip, nominal plant [mm]")
+    base = 1e3 * s[(s["planner"] == "rigid") & (s["scenario"] == "nominal")]["residual_peak_m"].item()
+    for row in rows:
+        planner = row[1].split(" (")[0]
+        rec = s[(s["planner"] == planner) & (s["controller"] == row[2]) & (s["scenario"] == "nominal")]
+        if rec.empty:
+            continue
+        mm = 1e3 * rec["residual_peak_m"].item()
+        assert float(row[col]) == pytest.approx(mm, rel=5e-3)  # 3 significant digits
+        assert float(row[col + 1]) == pytest.approx(mm / base, rel=5e-3)
+    assert [r[1] for r in rows if "(method)" in r[1]] == ["method (method)"] * 2
+    # the study names its method: the headline follows it (not a planner's name, not the first of the role)
+    meta = {**res.metadata, "planners": [{**p, "study_role": "method" if p["name"] == "optimal" else None}
+                                         for p in res.metadata["planners"]]}
+    _, rows2, css2, roles2 = headline_rows(replace(res, metadata=meta))
+    assert roles2["method"] == "optimal" and any(r[1] == "optimal (method)" for r in rows2)
+    assert [c for r, c in zip(rows2, css2) if r[1] == "optimal (method)"][0].split().count("method") == 1
+
+
+def test_sections_only_with_content(results, rendered):
+    """The quick study asks for no remedy and no robustness: neither section appears, nor an empty heading."""
+    html = rendered.html.read_text("utf-8")
+    assert 'id="remedies"' not in html and 'id="robustness"' not in html
+    for block in re.split(r"<section ", html)[1:]:
+        body = re.sub(r"<h[23][^>]*>.*?</h[23]>", "", block.split("</section>")[0], flags=re.S)
+        assert re.search(r"<(table|figure|p)\b", body), block[:200]
 
 
 def test_report_formats_are_validated(results):
@@ -215,8 +398,6 @@ def test_a_registered_figure_reaches_the_report(results):
         FIGURES[:] = [f for f in FIGURES if f[1] != "toy-residuals"]
     assert "toy-residuals" not in [f.key for f in figures.build_figures(load_results(results))]
 
-
-PDFTOTEXT = shutil.which("pdftotext")
 
 
 def _report_texts(res, tmp_path: Path) -> tuple[str, str]:
@@ -268,4 +449,5 @@ def test_display_tables_are_registered_in_a_known_section():
     with pytest.raises(ValueError, match="section"):
         register_display_table("toy", "Toy", section="nowhere", order=1)
     assert {e.section for e in DISPLAY_TABLES} <= set(TABLE_SECTIONS)
-    assert [e.key for e in DISPLAY_TABLES] == ["crosschecks", "mintime", "adapt", "remedies", "robustness"]
+    assert [e.key for e in DISPLAY_TABLES] == ["headline", "crosschecks", "mintime", "adapt", "remedies",
+                                               "robustness"]

@@ -48,6 +48,8 @@ class Section:
     items: list = field(default_factory=list)
     paragraphs: list[str] = field(default_factory=list)
     level: int = 2
+    label: str = ""
+    """The name in the contents list (default: the title)."""
 
 
 def _env() -> jinja2.Environment:
@@ -136,11 +138,13 @@ def report_sections(res: StudyResults, figures: list[dict], tables: list[Display
     sec("summary", "Summary: every planner × controller × plant run")
     for t in (t for s in _HEAD_SECTIONS for t in tables if t.section == s):
         sec(t.key, t.title).items.append(("table", t))
+        sections[t.key].label = t.label
     rb_figs = [f for f in figures if f["section"] == "robustness"]
     remedies = [t for t in tables if t.section == "remedies"]
     if not rb_figs:
         for t in remedies:
             sec(t.key, t.title).items.append(("table", t))
+            sections[t.key].label = t.label
     sweep = res.metadata.get("sweep") or {}
     n_points = int((res.sweep["series"] == "e2").sum()) if not res.sweep.empty and "series" in res.sweep else 0
     if n_points:
@@ -164,6 +168,7 @@ def report_sections(res: StudyResults, figures: list[dict], tables: list[Display
     else:
         for t in rb_tables:
             sec(t.key, t.title).items.append(("table", t))
+            sections[t.key].label = t.label
     order = ["headline", "summary"] + [t.key for s in _HEAD_SECTIONS for t in tables if t.section == s] + \
         ([t.key for t in remedies] if not rb_figs else []) + ["sweep", "runs", "plans", "robustness"] + \
         ([t.key for t in rb_tables] if not rb_figs else []) + ["figures"]

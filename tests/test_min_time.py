@@ -274,8 +274,8 @@ def test_study_min_time_within_the_limits_section(tmp_path):
               if line.get_linestyle() == "-."}
     assert levels == {25.0}
     tips = next(f for k, f in figs.items() if k.startswith("tips-"))
-    levels = {round(abs(line.get_ydata()[0]), 6) for line in tips.figure.axes[1].get_lines()
-              if line.get_linestyle() == "-."}
+    link2 = next(ax for ax in tips.figure.axes if ax.get_ylabel() == "w2(L2) [mm]")  # (the residual panels beside)
+    levels = {round(abs(line.get_ydata()[0]), 6) for line in link2.get_lines() if line.get_linestyle() == "-."}
     assert levels == {52.0}  # mm: 10 % of L_2 = 0.52 m
     html = html_text(res, figures=list(figs.values()))
     assert "t_f,min within the limits" in html

@@ -153,4 +153,4 @@ def test_html_table_next_to_the_sensitivity_curves(two_steps):
     assert 'id="robustness"' not in html_runs_only
     a, r = html_runs_only.index('id="adapt"'), html_runs_only.index('id="remedies"')
     assert a < r < html_runs_only.index('id="run-info"')
-    assert "no_robustness" in html_runs_only[r:]
+    assert "no robustness part" in html_runs_only[r:] and "no_robustness" not in html_runs_only[r:]  # no raw code

@@ -5,7 +5,7 @@ Every figure of a study (HTML and PDF, static and interactive) takes its colours
 * a **planner** keeps one colour of :data:`PALETTE` in every figure, assigned in the study's order
   (``metadata["planners"]``), so that a planner missing from one figure does not shift the others;
 * a **controller** keeps one line style of :data:`CONTROLLER_DASHES` (the study's first controller solid, the
-  second dashed, ...);
+  second dashed, then again);
 * a **plant** (:data:`PLANT_COLORS`: nominal, disturbed, Monte Carlo) keeps one colour where plants are compared.
 
 Units: tip deflections and residuals are drawn and tabled in mm (:data:`MM`); every column header carries
@@ -23,8 +23,9 @@ __all__ = ["PALETTE", "CONTROLLER_DASHES", "PLANT_COLORS", "MM", "StudyStyle", "
 #: planner colours (colour-blind safe first: Okabe-Ito, then tab10 extras), in the study's planner order
 PALETTE = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#8c564b", "#000000", "#7f7f7f",
            "#bcbd22", "#17becf", "#9467bd"]
-#: matplotlib line styles per controller, in the study's controller order
-CONTROLLER_DASHES = ["-", "--", "-.", ":"]
+#: matplotlib line styles per controller, in the study's controller order (dotted is the desired motion's and
+#: dash-dotted the declared limits': neither is a controller's)
+CONTROLLER_DASHES = ["-", "--"]
 #: the same line styles by their Plotly names
 DASH_NAMES = {"-": "solid", "--": "dash", "-.": "dashdot", ":": "dot"}
 #: one colour per plant kind where plants are compared (the remedies' bars, the plant columns)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import re
 from dataclasses import replace
 import shutil
@@ -361,6 +360,27 @@ def test_headline_table_per_tf_with_the_ratio_to_the_baseline(results):
     _, rows2, css2, roles2 = headline_rows(replace(res, metadata=meta))
     assert roles2["method"] == "optimal" and any(r[1] == "optimal (method)" for r in rows2)
     assert [c for r, c in zip(rows2, css2) if r[1] == "optimal (method)"][0].split().count("method") == 1
+
+
+def test_study_role_names_the_method_once_and_changes_no_plan():
+    """``study_role`` on a planner entry: at most one "method" (the schema says where), bookkeeping only."""
+    from conftest import study_toml
+    from flexopt.studies import StudyError, parse_study
+    from flexopt.studies.planners import study_planner
+
+    quintic, optimal, rigid = ({"name": "a", "kind": "quintic"}, {"name": "b", "kind": "optimal", "m": 1},
+                               {"name": "c", "kind": "rigid"})
+    with pytest.raises(StudyError) as info:
+        parse_study(study_toml(planners=[{**quintic, "study_role": "method"}, {**optimal, "study_role": "method"}]),
+                    "dup.toml")
+    (issue,) = info.value.issues
+    assert issue.path == "planners[1].study_role" and "planners[0]" in issue.message
+    plain = parse_study(study_toml(planners=[quintic, optimal, rigid]), "plain.toml").study.planners
+    assert study_planner(plain, "method") == "a" and study_planner(plain, "baseline") == "c"  # the first of each role
+    named = parse_study(study_toml(planners=[quintic, {**optimal, "study_role": "method"}, rigid]),
+                        "named.toml").study.planners
+    assert study_planner(named, "method") == "b"  # declared: not the first of its role, whatever its name
+    assert named[1].physics() == plain[1].physics()  # no plan (and no cache key) changes
 
 
 def test_sections_only_with_content(results, rendered):

@@ -112,5 +112,5 @@ def test_three_link_report_from_the_tables(three_results):
     files = render_report(three_results, formats=("html",))
     html = files.html.read_text()
     assert "three links" in html and "Cross-checks" in html
-    assert "residual tip 3 [m]" in html and "peak |u3| [N m]" in html  # a column per link and joint
+    assert "residual tip 3 [mm]" in html and "peak |u3| [N m]" in html  # a column per link and joint
     assert np.isfinite(load_results(three_results).summary["residual_peak_m"]).all()

@@ -20,7 +20,7 @@ from ..studies.results import StudyResults, atomic_write_text
 from .base import DisplayTable
 from .figures import (ReportFigure, build_figures, cell_text, figure_png, format_value, run_label, summary_columns,
                       warning_flag)
-from .interactive import PLOTLY_MISSING, plotly_js, plotly_json
+from .interactive import PLOTLY_MISSING, plot_height, plotly_js, plotly_json
 from .tables import build_tables
 
 __all__ = ["render_html", "html_text", "Section", "report_sections", "FIGURE_SECTIONS"]
@@ -47,7 +47,6 @@ class Section:
     title: str
     items: list = field(default_factory=list)
     paragraphs: list[str] = field(default_factory=list)
-    level: int = 2
     label: str = ""
     """The name in the contents list (default: the title)."""
 
@@ -117,6 +116,7 @@ def embed_figure(fig: ReportFigure, number: int, interactive: bool, dpi: int = 1
            "height": int(round(h * dpi))}
     if interactive:
         out["spec"] = plotly_json(fig.figure)
+        out["height"] = plot_height(fig.figure)
     else:
         png = png if png is not None else figure_png(fig.figure, dpi=dpi)
         out["png"] = base64.b64encode(png).decode("ascii")
@@ -129,8 +129,8 @@ def report_sections(res: StudyResults, figures: list[dict], tables: list[Display
     other figures.  ``figures``: :func:`embed_figure` records; ``tables``: :func:`build_tables`."""
     sections: dict[str, Section] = {}
 
-    def sec(sid: str, title: str, level: int = 2) -> Section:
-        return sections.setdefault(sid, Section(sid, title, level=level))
+    def sec(sid: str, title: str) -> Section:
+        return sections.setdefault(sid, Section(sid, title))
 
     head = sec("headline", next((t.title for t in tables if t.section == "headline"), "Headline"))
     head.items += [("table", t) for t in tables if t.section == "headline"]

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 
 from .style import DASH_NAMES
 
-__all__ = ["plotly_figure", "plotly_json", "plotly_js", "PLOTLY_MISSING"]
+__all__ = ["plotly_figure", "plotly_json", "plotly_js", "plot_height", "PLOTLY_MISSING"]
 
 #: why the HTML falls back to static images (a status value, shown by the report and the CLI)
 PLOTLY_MISSING = "plotly_missing"
@@ -266,14 +266,18 @@ class _Builder:
             self.data.append(trace)
 
 
+def plot_height(fig: Figure) -> int:
+    """The interactive figure's height in CSS pixels (the matplotlib figure's height at 96 px per inch)."""
+    return int(max(300, fig.get_size_inches()[1] * _PX_PER_INCH))
+
+
 def plotly_figure(fig: Figure) -> dict:
     """The Plotly figure (``{"data", "layout"}``) of a drawn matplotlib report figure (see the module docstring)."""
     b = _Builder(fig)
     for i, ax in enumerate([a for a in fig.axes if _is_main(a)], start=1):
         b.axes(ax, i)
-    w, h = fig.get_size_inches()
     sup = fig.get_suptitle() if hasattr(fig, "get_suptitle") else ""
-    b.layout.update(height=int(max(300, h * _PX_PER_INCH)), autosize=True, shapes=b.shapes,
+    b.layout.update(height=plot_height(fig), autosize=True, shapes=b.shapes,
                     annotations=b.annotations, hovermode="closest", template=None, plot_bgcolor="white",
                     margin={"l": 60, "r": 20, "t": 50 if sup else 25, "b": 45},
                     legend={"x": 1.01, "xanchor": "left", "y": 1, "yanchor": "top", "font": {"size": 10}},

@@ -61,9 +61,11 @@ def run_report(code_root: Path, results: Path, tmp: Path, formats: str | None = 
     env = dict(os.environ, PYTHONPATH=str(code_root), FLEXOPT_CACHE=str(tmp / "cache"))
     for name in ("index.html", "report.pdf"):
         (results / name).unlink(missing_ok=True)
-    cmd = [sys.executable, "-c", _APP, "report", str(results), "--quiet"] + (["--format", formats] if formats else [])
+    cmd = [sys.executable, "-P", "-c", _APP, "report", str(results.resolve()), "--quiet"] + (["--format", formats] if formats else [])
     cpu0, t0 = _children_cpu(), time.perf_counter()
-    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    # run outside the repository: with ``-c`` the working directory comes first on sys.path, and the baseline
+    # must import its own flexopt (PYTHONPATH), not this tree's
+    r = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
     wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
     if r.returncode != 0:
         raise SystemExit(f"flexopt report failed ({code_root}):\n{r.stderr[-3000:]}")

@@ -578,7 +578,8 @@ def _comparison_table(df, name: str) -> Table:
 @_command("Examples:\n\n  flexopt report reports/paper\n\n  flexopt report reports/quick --format pdf")
 def report(results_dir: Annotated[Path, typer.Argument(help="Results directory written by run/sweep/compare.")],
            format: Formats = None, quiet: Quiet = False) -> None:
-    """Render index.html / report.pdf from saved results (never recomputes anything)."""
+    """Render index.html (interactive figures) / report.pdf (printed by headless chromium) from saved results,
+    never recomputing anything; the progress goes to stderr."""
     from .studies import ResultsError, load_results
 
     try:

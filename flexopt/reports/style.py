@@ -78,7 +78,7 @@ def planner_records(metadata: dict) -> list[PlannerRecord]:
 
 def study_roles(metadata: dict) -> dict[str, str | None]:
     """The study's method and baseline planner (``{"method": ..., "baseline": ...}``), by the study layer's rule."""
-    from ..studies.planners import STUDY_ROLES, study_planner
+    from ..studies.roles import STUDY_ROLES, study_planner
 
     records = planner_records(metadata)
     return {r: study_planner(records, r) for r in STUDY_ROLES}

@@ -47,14 +47,14 @@ from ...planners.result import PlannerResult
 from ...simulation.baselines import ROLES, desired_source
 from ..errors import Issue, did_you_mean
 from ..registry import kind_dispatcher, registered_kind
+from ..roles import STUDY_ROLES, study_planner
 from ..specs import Named, TfList
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
            "planner_kinds", "planner_class", "planner_from_data", "STUDY_ROLES", "study_role_issues",
            "study_planner"]
 
-#: the values of a ``[[planners]]`` entry's ``study_role``: the study's method, the headline's baseline
-STUDY_ROLES = ("method", "baseline")
+
 
 
 @dataclass(frozen=True)
@@ -152,19 +152,6 @@ class PlannerSpec(Named):
     def desired_source(self, model: ArmModel, trajectory, rtol: float, atol: float):
         """The desired source the closed loop follows: the rule of the planner's role."""
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
-
-
-def study_planner(planners, study_role: str) -> str | None:
-    """The label of the study's ``study_role`` planner (:data:`STUDY_ROLES`): the entry that declares it, else the
-    first entry whose kind has that role, else None.  ``planners``: the study's entries in its order, or any
-    records with ``label``, ``role`` and ``study_role`` (the report's, from the results' metadata)."""
-    if study_role not in STUDY_ROLES:
-        raise ValueError(f"study_role must be one of {STUDY_ROLES}, got {study_role!r}")
-    planners = list(planners)
-    declared = [p for p in planners if p.study_role == study_role]
-    if declared:
-        return declared[0].label
-    return next((p.label for p in planners if p.role == study_role), None)
 
 
 def study_role_issues(planners) -> list[Issue]:

@@ -99,6 +99,7 @@ def main():
     ap.add_argument("--baseline", default=None, help="git ref of the code to compare against")
     ap.add_argument("--no-baseline", action="store_true", help="compare with this code's HTML-only render")
     ap.add_argument("--runs", type=int, default=1, help="timed runs of each (the median is reported)")
+    ap.add_argument("--save", action="store_true", help="also write the JSON line to bench/results/report_bench.json")
     args = ap.parse_args()
     if not (args.results / "summary.csv").is_file():
         raise SystemExit(f"{args.results}: no results of the paper study; write them once with "
@@ -124,12 +125,15 @@ def main():
     print(f"target: <= {TARGET_S:g} s wall ({'met' if new_r['report_s'] <= TARGET_S else 'NOT met'}), HTML <= "
           f"{TARGET_HTML_MB:g} MB ({'met' if (new_r['html_mb'] or 0) <= TARGET_HTML_MB else 'NOT met'}); "
           f"baseline / new wall: {ratio:.2f}; load average {os.getloadavg()[0]:.2f}")
-    print(json.dumps({**{k: (round(v, 3) if isinstance(v, float) else v) for k, v in new_r.items()},
+    out = json.dumps({**{k: (round(v, 3) if isinstance(v, float) else v) for k, v in new_r.items()},
                       "target_s": TARGET_S, "target_html_mb": TARGET_HTML_MB,
                       "baseline": {"ref": ref if base_formats is None else None, "formats": base_formats or "study",
                                    **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in base_r.items()}},
                       "baseline_over_new": round(ratio, 3), "runs": max(1, args.runs),
-                      "load_average": round(os.getloadavg()[0], 2)}))
+                      "load_average": round(os.getloadavg()[0], 2)})
+    if args.save:
+        (ROOT / "bench" / "results" / "report_bench.json").write_text(out + "\n")
+    print(out)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from .figures import ReportFigure, build_figures, figure_png
 __all__ = ["render_pdf", "ReportError", "find_chromium", "print_to_pdf", "PDF_DPI", "CHROMIUM_TIMEOUT_S"]
 
 #: resolution of the figures printed in the PDF
-PDF_DPI = 130
+PDF_DPI = 110
 #: the longest a chromium print may take
 CHROMIUM_TIMEOUT_S = 180.0
 _NAMES = ("chromium", "chromium-browser", "google-chrome")

@@ -60,7 +60,8 @@ def print_to_pdf(html_path: Path, pdf_path: Path, profile: Path) -> None:
            f"--user-data-dir={profile}", "--no-pdf-header-footer", "--generate-pdf-document-outline",
            f"--print-to-pdf={pdf_path}", html_path.resolve().as_uri()]
     try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=CHROMIUM_TIMEOUT_S)
+        env = dict(os.environ, DBUS_SESSION_BUS_ADDRESS="disabled:", DBUS_SYSTEM_BUS_ADDRESS="disabled:")  # no bus
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=CHROMIUM_TIMEOUT_S, env=env)
     except subprocess.TimeoutExpired:
         raise ReportError("chromium_failed", f"chromium did not print the PDF within {CHROMIUM_TIMEOUT_S:g} s") \
             from None

@@ -165,6 +165,19 @@ def test_html_is_one_self_contained_file(results, rendered):
     assert 'content="interactive"' in html
 
 
+def test_html_without_plotly_shows_the_static_images(results, monkeypatch):
+    """Without the plotly package the page says so (a status value) and embeds every figure as a PNG."""
+    from flexopt.reports import html as html_mod
+
+    monkeypatch.setattr(html_mod, "plotly_js", lambda: None)
+    res = load_results(results)
+    figures = build_figures(res)[:2]
+    html = html_mod.html_text(res, figures=figures)
+    assert '<meta name="flexopt-figures" content="plotly_missing">' in html
+    srcs = re.findall(r'<img[^>]*src="(data:image/png;base64,[^"]+)"', html)
+    assert len(srcs) == len(figures) and not _specs(html)
+
+
 def _chromium(args, tmp_path) -> subprocess.CompletedProcess:
     """Headless chromium with the network disabled (every host unresolvable, a dead proxy)."""
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -652,6 +652,15 @@ def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TO
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
+@_command("Examples:\n\n  flexopt schema\n\n  flexopt schema > study-file.md")
+def schema() -> None:
+    """Print the study-file reference, generated from the schema: every key with its type, unit, default,
+    range, description and an example from the shipped studies (Markdown)."""
+    from .studies.reference import study_reference
+
+    typer.echo(study_reference(), nl=False)
+
+
 @_command("Examples:\n\n  flexopt doctor\n\n  flexopt doctor --json")
 def doctor(as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
     """Report versions, the Ipopt solver (with a real test solve), chromium and pdftoppm."""

@@ -8,7 +8,7 @@
 #
 # Idempotent: every step is skipped quickly when already done (stamps / real checks).
 # Steps: Debian packages -> .venv -> `ipopt` AMPL executable (built from Debian's
-# coinor-ipopt source against the packaged libipopt) -> pip install -e '.[dev,ipopt,dask]'
+# coinor-ipopt source against the packaged libipopt) -> pip install -e '.[dev,ipopt,dask,docs]'
 # -> Pyomo PyNumero (ASL) extension -> requested job.
 # Environment: FLEXOPT_SKIP_APT=1 skips the apt step; PYTHON=/path/python3 picks the
 # interpreter used to create the venv; FLEXOPT_FORCE=1 redoes every step.
@@ -186,7 +186,7 @@ step_ipopt_exe() {
 
 # ---------------------------------------------------------------------------- 4. pip
 step_pip() {
-  say "pip install -e '.[dev,ipopt,dask]'"
+  say "pip install -e '.[dev,ipopt,dask,docs]'"
   local stamp="$VENV/.flexopt-pip-stamp" want nocy have=""
   want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
   # a fallback install (no cyipopt) is redone once its build prerequisites change
@@ -200,12 +200,12 @@ step_pip() {
     info "up to date without cyipopt (its prerequisites unchanged; see ${CACHE#"$ROOT"/}/pip-install.log)"; return
   fi
   local log="$CACHE/pip-install.log"; mkdir -p "$CACHE"
-  if "$PY" -m pip install -q -e '.[dev,ipopt,dask]' >"$log" 2>&1; then
+  if "$PY" -m pip install -q -e '.[dev,ipopt,dask,docs]' >"$log" 2>&1; then
     info "installed with cyipopt"
   else
-    warn "pip install -e '.[dev,ipopt,dask]' failed (most likely cyipopt did not build; see ${log#"$ROOT"/})."
+    warn "pip install -e '.[dev,ipopt,dask,docs]' failed (most likely cyipopt did not build; see ${log#"$ROOT"/})."
     warn "continuing without cyipopt: the ipopt executable is the primary solver."
-    "$PY" -m pip install -q -e '.[dev,dask]' || die "pip install -e '.[dev,dask]' failed"
+    "$PY" -m pip install -q -e '.[dev,dask,docs]' || die "pip install -e '.[dev,dask,docs]' failed"
     want="$nocy"
   fi
   printf '%s' "$want" > "$stamp"

@@ -45,7 +45,7 @@ from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_
 from .errors import did_you_mean
 
 __all__ = [
-    "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
+    "Unit", "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
     "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
     "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
@@ -66,10 +66,22 @@ Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 
 
-class Section(BaseModel):
-    """A study section: unknown keys are errors, values are strict and frozen, no NaN/inf."""
+class Unit(str):
+    """The unit of a study key, declared once on its field: ``t_after: Annotated[NonNeg, Unit("s")]``.
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+    Pydantic keeps it in the field's metadata (it validates nothing); the study-file reference
+    (:mod:`flexopt.studies.reference`, ``flexopt schema``) prints it.
+    """
+
+    __slots__ = ()
+
+
+class Section(BaseModel):
+    """A study section: unknown keys are errors, values are strict and frozen, no NaN/inf; the attribute
+    docstrings of its fields are their descriptions (the study-file reference prints them)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False,
+                              use_attribute_docstrings=True)
 
 
 # ----------------------------------------------------------------------------- value helpers
@@ -240,10 +252,19 @@ class _LinkEntry(DomainSection):
         return Link(**self.model_dump())
 
 
+LINK_UNITS = {"length": "m", "rho": "kg/m", "EI": "N m^2", "m_tip": "kg", "J_tip": "kg m^2", "J_hub": "kg m^2"}
+"""The unit of each ``[[arm.links]]`` key (:data:`~flexopt.model.links.LINK_KEYS`)."""
+LINK_DESCRIPTIONS = {"length": "Beam length L_i (> 0).", "rho": "Mass per unit length (> 0).",
+                     "EI": "Flexural rigidity (> 0).", "m_tip": "Tip-load mass (>= 0).",
+                     "J_tip": "Tip-load rotary inertia about the tip (>= 0).",
+                     "J_hub": "Hub (rotor) inertia at the joint driving this link (>= 0)."}
+"""What each ``[[arm.links]]`` key is (the rules are :class:`~flexopt.model.links.Link`'s)."""
+
 LinkSpec = create_model(
     "LinkSpec", __base__=_LinkEntry, __module__=__name__,
-    **{f.name: (float, ... if f.default is MISSING_FIELD else f.default) for f in dataclass_fields(Link)
-       if f.name in LINK_KEYS})
+    **{f.name: (Annotated[float, Unit(LINK_UNITS[f.name])],
+                Field(... if f.default is MISSING_FIELD else f.default, description=LINK_DESCRIPTIONS[f.name]))
+       for f in dataclass_fields(Link) if f.name in LINK_KEYS})
 LinkSpec.__doc__ = """One ``[[arm.links]]`` entry (Table 1 columns, SI units): the keys and the rules are
 :class:`~flexopt.model.links.Link`'s (:data:`~flexopt.model.links.LINK_KEYS`), declared there once."""
 
@@ -255,11 +276,16 @@ class ActuatorSpec(Section):
     planning model and the plant); the friction acts in the plant only.
     """
 
-    rotor_inertia: NonNeg = 0.0
+    rotor_inertia: Annotated[NonNeg, Unit("kg m^2")] = 0.0
+    """Motor rotor inertia J_m, on the motor side of the gear."""
     gear_ratio: Pos = 1.0
-    viscous: NonNeg = 0.0
-    coulomb: NonNeg = 0.0
-    coulomb_velocity: Pos = 0.01
+    """Reduction N (motor turns per joint turn)."""
+    viscous: Annotated[NonNeg, Unit("N m s/rad")] = 0.0
+    """Viscous joint friction b: torque -b theta'."""
+    coulomb: Annotated[NonNeg, Unit("N m")] = 0.0
+    """Coulomb joint friction tau_c: torque -tau_c tanh(theta'/v_c)."""
+    coulomb_velocity: Annotated[Pos, Unit("rad/s")] = 0.01
+    """Smoothing velocity v_c of the Coulomb term."""
 
     def build(self):
         """The :class:`~flexopt.model.links.Actuator`."""
@@ -274,13 +300,21 @@ class ArmSpec(Section):
     or one per joint)."""
 
     preset: str | None = None
+    """An arm preset (``flexopt arm PRESET`` prints one): table1, three_link, table1_vertical."""
     links: list[LinkSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
+    """``[[arm.links]]``: the links from the hub outwards (instead of a preset)."""
     modes: Modes = 2
+    """Clamped assumed modes per link: one integer for every link, or one per link (1 to 6)."""
     damping: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    gravity: NonNeg | None = None
+    """Modal damping ratio of every mode (Remark 2); 0 is undamped."""
+    gravity: Annotated[NonNeg | None, Unit("m/s^2")] = None
+    """Gravity along -y of the plane (default: the preset's, 0 for explicit links)."""
     boundary_loads: Literal["own", "distal"] = "own"
+    """Which tip loads the clamped modes of a link carry: its own tip load, or everything distal to it."""
     name: str | None = None
+    """The arm's name in the tables (default: the preset's, "custom" for explicit links)."""
     actuators: list[ActuatorSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
+    """``[[arm.actuators]]``: one for every joint, or one per joint."""
 
     @field_validator("preset")
     @classmethod
@@ -338,9 +372,12 @@ class ArmSpec(Section):
 class MotionSpec(Section):
     """``[motion]``: Eq. (6) end positions (rad) and the travelling time(s) t_f (s)."""
 
-    theta0: list[float] = Field(min_length=1)
-    thetaf: list[float] = Field(min_length=1)
-    tf: TfList
+    theta0: Annotated[list[float], Unit("rad")] = Field(min_length=1)
+    """Joint angles at the start, one per joint (radians, not degrees)."""
+    thetaf: Annotated[list[float], Unit("rad")] = Field(min_length=1)
+    """Joint angles at the end, one per joint (radians, not degrees)."""
+    tf: Annotated[TfList, Unit("s")]
+    """The travelling time t_f, or a list of them (one run each)."""
 
     @property
     def tf_list(self) -> list[float]:
@@ -427,20 +464,28 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 class SimulationSpec(DomainSection):
     """``[simulation]``: digital controller period (or "continuous"), residual window, tolerances."""
 
-    sample_period: SamplePeriod = 0.002
-    t_after: NonNeg = 2.0
+    sample_period: Annotated[SamplePeriod, Unit("s")] = 0.002
+    """Period of the zero-order-hold digital controller, or "continuous"."""
+    t_after: Annotated[NonNeg, Unit("s")] = 2.0
+    """Residual window simulated after t_f (the residual vibration is measured there)."""
     rtol: Annotated[float, Field(gt=0, lt=1)] = 1e-8
+    """Relative tolerance of the ODE integration (and of the backward recursion)."""
     atol: Pos = 1e-10
+    """Absolute tolerance of the ODE integration (and of the backward recursion)."""
     seed: Annotated[int, Field(ge=0)] = 0
-    output_period: Pos | None = None
+    """Seed of the random parts (measurement noise, Monte Carlo draws)."""
+    output_period: Annotated[Pos | None, Unit("s")] = None
+    """Spacing of the stored time series (default 0.01 s; the metrics use every sample)."""
     validity_threshold: Pos = 0.10
+    """Largest tip deflection over link length for which a run counts as valid (small deflections)."""
     velocity: Literal[VELOCITY_ESTIMATES] = "exact"
     """Joint velocity fed back: the plant's, or the testbed's filtered backward difference (Sec. 4.1)."""
-    velocity_filter_hz: Pos | None = None
+    velocity_filter_hz: Annotated[Pos | None, Unit("Hz")] = None
+    """Cut-off of the filtered backward-difference velocity (``velocity = "difference"``)."""
     encoder_counts: Any = None
     """Encoder counts per revolution (one, or one per joint), e.g. the testbed's [14400, 2000] (the rule is
     :class:`~flexopt.simulation.SimulationOptions`': positive integers, a sampled controller)."""
-    u_limit: PosBound = None
+    u_limit: Annotated[PosBound, Unit("N m")] = None
     """Torque saturation |u_i| <= u_limit_i (N m): one number or one per joint."""
 
     def build(self, sample_period: float | str | None = None):
@@ -476,13 +521,13 @@ class LimitsSpec(DomainSection):
     respect limits read the same section.
     """
 
-    torque: PosBound = None
+    torque: Annotated[PosBound, Unit("N m")] = None
     """|u_ff,i| <= torque_i (N m): the Eq. (10) feedforward torque (the exported effort)."""
-    velocity: PosBound = None
+    velocity: Annotated[PosBound, Unit("rad/s")] = None
     """|theta_d,i'| <= velocity_i (rad/s)."""
-    acceleration: PosBound = None
+    acceleration: Annotated[PosBound, Unit("rad/s^2")] = None
     """|theta_d,i''| <= acceleration_i (rad/s^2)."""
-    jerk: PosBound = None
+    jerk: Annotated[PosBound, Unit("rad/s^3")] = None
     """|theta_d,i'''| <= jerk_i (rad/s^3)."""
 
     def build(self):
@@ -520,14 +565,18 @@ class ScenarioSpec(DomainSection):
     """Factor on the tip rotary inertias: one number, or one per link."""
     payload_scale: NonNeg | None = None
     """Factor on the payload (the last link's tip mass and inertia)."""
-    payload_mass: NonNeg | None = None
+    payload_mass: Annotated[NonNeg | None, Unit("kg")] = None
     """Mass added at the last link's tip (kg)."""
-    payload_inertia: NonNeg | None = None
+    payload_inertia: Annotated[NonNeg | None, Unit("kg m^2")] = None
     """Rotary inertia added at the last link's tip (kg m^2)."""
-    dtheta0: Numbers = None
+    dtheta0: Annotated[Numbers, Unit("rad")] = None
+    """Initial joint-angle error: one number for every joint, or one per joint."""
     dq0: NumberList = None
+    """Initial elastic coordinates, one per mode of the arm."""
     dq0_first_mode: float | None = None
-    noise: NonNeg | None = None
+    """Initial value of every link's first elastic coordinate."""
+    noise: Annotated[NonNeg | None, Unit("rad")] = None
+    """Standard deviation of the joint-angle measurement noise (a sampled controller)."""
     plant_damping: float | None = None
     """Modal damping ratio of the plant (its domain: Perturbation's, :data:`~flexopt.simulation.perturbation.DAMPING_RANGE`)."""
     seed: Annotated[int, Field(ge=0)] | None = None

@@ -30,6 +30,12 @@ plugins:
           paths: ["."]
           options:
             docstring_style: numpy
+            # the numpydoc sections as lists (a "tf, t_after : float" entry documents two names at once)
+            docstring_section_style: list
+            extensions: [docs/griffe_names.py]
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
             show_source: false
             show_root_heading: true
             members_order: source

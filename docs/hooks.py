@@ -24,11 +24,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "quick.toml"
 DEFAULT_RESULTS = ROOT / ".cache" / "docs-results" / "quick"
-MACRO = re.compile(r"\{\{\s*(result|result_table|study_reference)\((.*?)\)\s*\}\}", re.S)
+MACRO = re.compile(r"\{\{\s*(result|result_table|study_reference|results_columns)\((.*?)\)\s*\}\}", re.S)
 
 _tables: dict = {}
-quoted: list[tuple[str, str, dict, float]] = []
-"""(page, column, filters, value) of every number quoted by the last build (read by the docs test)."""
 
 
 class MacroError(Exception):
@@ -87,8 +85,6 @@ def result(table: str, column: str, *, scale: float = 1.0, digits: int | None = 
     if len(df) != 1:
         raise MacroError(f"{table}.csv: {len(df)} rows match {filters} (a quoted number needs exactly one)")
     value = df[column].iloc[0]
-    if not isinstance(value, str):
-        quoted.append((page, column, dict(filters, table=table), float(value)))
     return _format(value, digits, scale)
 
 
@@ -111,7 +107,6 @@ def result_table(table: str, columns: list[str], *, scale: dict | None = None, d
                 cells.append("" if not isinstance(v, str) else v)
             else:
                 cells.append(_format(v, digits, scale.get(c, 1.0)))
-                quoted.append((page, c, dict(filters, table=table, row=int(_)), float(v) * 1.0))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -123,6 +118,33 @@ def study_reference() -> str:
     return reference()
 
 
+def results_columns() -> str:
+    """Every column of the quick study's result files, with its unit and meaning
+    (:mod:`flexopt.studies.columns`); an undocumented column stops the build."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from flexopt.studies.columns import column_doc, column_unit
+
+    root = results_dir()
+    files = sorted(root.glob("*.csv")) + sorted(root.glob("*.parquet"))
+    lines: list[str] = []
+    missing = []
+    for path in files:
+        cols = pq.read_schema(path).names if path.suffix == ".parquet" else list(pd.read_csv(path, nrows=0).columns)
+        cols = [c for c in cols if not c.startswith("__")]
+        lines += ["", f"### `{path.name}`", "", "| column | unit | meaning |", "|---|---|---|"]
+        for c in cols:
+            doc = column_doc(c)
+            if doc is None:
+                missing.append(f"{path.name}:{c}")
+                continue
+            lines.append(f"| `{c}` | {column_unit(c)} | {doc.description.replace('|', chr(92) + '|')} |")
+    if missing:
+        raise MacroError(f"columns without an entry in flexopt.studies.columns.COLUMN_DOCS: {', '.join(missing)}")
+    return "\n".join(lines).strip()
+
+
 def _call(name: str, args_text: str, page: str) -> str:
     call = ast.parse(f"f({args_text})", mode="eval").body
     assert isinstance(call, ast.Call)
@@ -130,6 +152,8 @@ def _call(name: str, args_text: str, page: str) -> str:
     kwargs = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
     if name == "study_reference":
         return study_reference()
+    if name == "results_columns":
+        return results_columns()
     fn = result if name == "result" else result_table
     return fn(*args, page=page, **kwargs)
 

@@ -18,7 +18,7 @@ DOCS = ROOT / "docs"
 def _build(project: Path, results: Path, site: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, FLEXOPT_DOCS_RESULTS=str(results), NO_MKDOCS_2_WARNING="1",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-f", str(project / "mkdocs.yml"),
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(project / "mkdocs.yml"),
                            "-d", str(site)], cwd=project, env=env, capture_output=True, text=True, timeout=600)
 
 

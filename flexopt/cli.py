@@ -661,6 +661,34 @@ def schema() -> None:
     typer.echo(study_reference(), nl=False)
 
 
+@_command("Examples:\n\n  flexopt init --arm table1 --out my_study.toml\n\n"
+          "  flexopt init --arm three_link --out three.toml --force")
+def init(arm_preset: Annotated[str, typer.Option("--arm", help="Arm preset whose links the study spells out.")],
+         output: Annotated[Path, typer.Option("--out", "--output", help="Study file to write (TOML).")],
+         force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False) -> None:
+    """Write a commented study of an arm preset, its links spelled out to edit (your own arm)."""
+    from .studies.template import study_template
+
+    if output.exists() and not force:
+        raise _bad_input(f"{output}: exists already (--force overwrites it)")
+    name = output.stem if output.stem.replace("_", "").replace("-", "").isalnum() else "my_study"
+    try:
+        text = study_template(arm_preset, name=name)
+    except KeyError as exc:
+        raise _bad_input(str(exc.args[0])) from None
+    except ValueError as exc:
+        raise _bad_input(str(exc)) from None
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        tmp = output.with_name(output.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(output)
+    except OSError as exc:
+        raise _bad_input(f"{output}: cannot write it ({exc.strerror or exc})") from None
+    _out.print(f"wrote {output}: the {arm_preset} arm as [[arm.links]], 3 planners, 2 scenarios; next: "
+               f"flexopt validate {output}", markup=False)
+
+
 @_command("Examples:\n\n  flexopt doctor\n\n  flexopt doctor --json")
 def doctor(as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
     """Report versions, the Ipopt solver (with a real test solve), chromium and pdftoppm."""
@@ -686,35 +714,56 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
+def _study_arm(path: Path, modes: str | None):
+    """The Arm of a study file (its [arm] section; ``--modes`` overrides its modes)."""
+    spec = _load(path).study.arm
+    if modes is not None:
+        spec = spec.model_copy(update={"modes": list(_modes(modes, spec.n_links))})
+    return spec.build()
+
+
+def _modes(text: str, n: int) -> tuple[int, ...]:
+    try:
+        m = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise _bad_input(f"--modes {text!r}: expected an integer or comma-separated integers") from None
+    if len(m) == 1:
+        m = m * n
+    if len(m) != n or any(not 1 <= v <= 6 for v in m):
+        raise _bad_input(f"--modes {text!r}: expected 1 or {n} integers between 1 and 6")
+    return tuple(m)
+
+
 @_command("Examples:\n\n  flexopt arm table1\n\n  flexopt arm table1 --theta 0,1.5708 --modes 3\n\n"
-          "  flexopt arm table1 --modes 2,1 --json")
-def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET", help="Arm preset name, e.g. table1.")],
+          "  flexopt arm studies/custom_arm.toml\n\n  flexopt arm table1 --modes 2,1 --json")
+def arm(preset_name: Annotated[str, typer.Argument(metavar="PRESET_OR_STUDY",
+                                                   help="Arm preset name (e.g. table1) or a study file (TOML).")],
         theta: Annotated[Optional[str], typer.Option("--theta", help="Joint angles (rad) for the locked "
                                                                      "frequencies, comma separated.")] = None,
-        modes: Annotated[str, typer.Option("--modes", help="Modes per link: one integer or one per link.")] = "2",
+        modes: Annotated[Optional[str], typer.Option("--modes", help="Modes per link: one integer or one per link "
+                                                                     "(default: 2, or the study's).")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False) -> None:
-    """Link data, clamped-mode roots and tip values, and the locked natural frequencies at a configuration."""
+    """Link data, clamped-mode roots and tip values, and the locked natural frequencies at a configuration, of
+    a preset or of a study's arm."""
     from .model.dynamics import ArmModel
     from .model.links import PRESETS, preset
     from .studies.errors import did_you_mean
 
-    if preset_name not in PRESETS:
-        hint = did_you_mean(preset_name, PRESETS)
-        raise _bad_input(f"unknown arm preset {preset_name!r}" + (f"; did you mean {hint!r}?" if hint else ""),
-                         [f"  known presets: {', '.join(sorted(PRESETS))}"])
-    try:
-        m = [int(v) for v in modes.split(",") if v.strip()]
-    except ValueError:
-        raise _bad_input(f"--modes {modes!r}: expected an integer or comma-separated integers") from None
-    n = preset(preset_name).n
-    if len(m) == 1:
-        m = m * n
-    if len(m) != n or any(not 1 <= v <= 6 for v in m):
-        raise _bad_input(f"--modes {modes!r}: expected 1 or {n} integers between 1 and 6")
+    if preset_name.endswith(".toml") or Path(preset_name).is_file():
+        built = _study_arm(Path(preset_name), modes)
+        label = preset_name
+    else:
+        if preset_name not in PRESETS:
+            hint = did_you_mean(preset_name, PRESETS)
+            raise _bad_input(f"unknown arm preset {preset_name!r}" + (f"; did you mean {hint!r}?" if hint else ""),
+                             [f"  known presets: {', '.join(sorted(PRESETS))}", "  or give a study file (*.toml)"])
+        built = preset(preset_name, _modes(modes or "2", preset(preset_name).n))
+        label = preset_name
+    n = built.n
     th = [0.0] * n if theta is None else _floats(theta, "--theta")
     if len(th) != n:
-        raise _bad_input(f"--theta {theta!r}: has {len(th)} angles but {preset_name} has {n} joints")
-    model = ArmModel(preset(preset_name, tuple(m)))
+        raise _bad_input(f"--theta {theta!r}: has {len(th)} angles but {label} has {n} joints")
+    model = ArmModel(built)
     info = model.describe()
     omega = [float(w) for w in model.locked_frequencies(th)]
     data = {**info, "theta": th, "locked_frequencies_rad_s": omega,

@@ -202,6 +202,11 @@ def _walk(model: type[BaseModel], prefix: list[str], section: str, kind: str | N
                 head = f"{section} > {head}"
             nested.append((subs[0], path, head, kind))
             continue
+        if name == "link_overrides":  # written links.<i>.<key> under a preset (specs.ArmSpec)
+            desc = " ".join((field.description or "").split())
+            out.append(KeyDoc(f"{dotted}", section, "links.<i>.<key>", "number", "the key's (see [[arm.links]])",
+                              "(none)", "", desc, "links.2.m_tip = 0.8"))
+            continue
         meta = _metadata(field.annotation, list(field.metadata))
         unit = next((str(m) for m in meta if isinstance(m, Unit)), "")
         ex = next((v for v in (_find(d, path, kind) for d in examples) if v is not None), None)
@@ -239,6 +244,7 @@ def study_reference() -> str:
             section = k.section
             lines += ["", f"### `{section}`", "", "| key | type | unit | default | range | description | example |",
                       "|---|---|---|---|---|---|---|"]
-        cells = [f"`{k.key}`", k.type, k.unit, k.default, k.range, k.description, f"`{k.example}`" if k.example else ""]
+        cells = [f"`{k.key}`", k.type, k.unit, k.default, k.range, k.description,
+                 f"`{k.example}`" if k.example else ""]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(lines).strip() + "\n"

@@ -46,7 +46,7 @@ from .errors import did_you_mean
 
 __all__ = [
     "Unit", "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
-    "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
+    "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "LinkOverride", "LINK_UNITS", "LINK_DESCRIPTIONS", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
     "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
     "TF_MIN", "TF_DIGITS", "AdaptSpec",
@@ -268,6 +268,38 @@ LinkSpec = create_model(
 LinkSpec.__doc__ = """One ``[[arm.links]]`` entry (Table 1 columns, SI units): the keys and the rules are
 :class:`~flexopt.model.links.Link`'s (:data:`~flexopt.model.links.LINK_KEYS`), declared there once."""
 
+LinkOverride = create_model(
+    "LinkOverride", __base__=Section, __module__=__name__,
+    **{name: (Annotated[float | None, Unit(LINK_UNITS[name])], Field(None, description=LINK_DESCRIPTIONS[name]))
+       for name in LINK_KEYS})
+LinkOverride.__doc__ = """Keys of a preset's link to change, ``links.<i>.<key> = value`` under ``[arm] preset`` (the
+rules are :class:`~flexopt.model.links.Link`'s, checked when the arm is built)."""
+
+
+def _link_overrides(table: Any) -> dict[int, Any]:
+    """``links.<i>.<key>`` tables under a preset, validated: {link number: LinkOverride}."""
+    from pydantic import ValidationError
+
+    out: dict[int, Any] = {}
+    for k, v in table.items():
+        if not (isinstance(k, str) and k.isdigit() and int(k) >= 1):
+            raise ValueError(f"arm.links.{k}: under a preset, links.<i>.<key> needs a link number i >= 1 "
+                             "(e.g. links.2.m_tip = 0.8)")
+        if not isinstance(v, dict):
+            raise ValueError(f"arm.links.{k}: expected a table of link keys (e.g. links.{k}.m_tip = 0.8)")
+        unknown = sorted(set(v) - set(LINK_KEYS))
+        if unknown:
+            hint = did_you_mean(unknown[0], LINK_KEYS)
+            raise ValueError(f"arm.links.{k}: unknown key {unknown[0]!r}" + (f"; did you mean {hint!r}?" if hint else "")
+                             + f"; link keys: {', '.join(LINK_KEYS)}")
+        try:
+            out[int(k)] = LinkOverride.model_validate(v)
+        except ValidationError as exc:
+            e = exc.errors()[0]
+            where = ".".join(str(x) for x in e["loc"])
+            raise ValueError(f"arm.links.{k}.{where}: {e['msg']} (got {e.get('input')!r})") from None
+    return out
+
 
 class ActuatorSpec(Section):
     """One ``[[arm.actuators]]`` entry: a joint's geared motor and friction (:class:`~flexopt.model.Actuator`).
@@ -315,6 +347,22 @@ class ArmSpec(Section):
     """The arm's name in the tables (default: the preset's, "custom" for explicit links)."""
     actuators: list[ActuatorSpec] | None = Field(default=None, min_length=1, max_length=MAX_LINKS)
     """``[[arm.actuators]]``: one for every joint, or one per joint."""
+    link_overrides: dict[int, LinkOverride] | None = None
+    """A preset's links changed key by key: written ``links.<i>.<key> = value`` under ``preset`` (i = 1 is the
+    link at the hub), e.g. ``links.2.m_tip = 0.8``."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset_links_table(cls, data):
+        """``links`` as a table (``links.2.m_tip = 0.8``) under a preset: per-key overrides of its links."""
+        if isinstance(data, dict) and isinstance(data.get("links"), dict):
+            if data.get("preset") is None:
+                raise ValueError("arm.links.<i>.<key> = value changes a preset's links: give arm.preset too, or "
+                                 "write the links of your own arm as [[arm.links]] entries")
+            table = data["links"]
+            data = {k: v for k, v in data.items() if k != "links"}
+            data["link_overrides"] = _link_overrides(table)
+        return data
 
     @field_validator("preset")
     @classmethod
@@ -329,6 +377,15 @@ class ArmSpec(Section):
     def _one_source(self):
         if (self.preset is None) == (self.links is None):
             raise ValueError('give exactly one of arm.preset (e.g. "table1") or [[arm.links]]')
+        if self.link_overrides:
+            n = self.n_links
+            bad = sorted(i for i in self.link_overrides if not 1 <= i <= n)
+            if bad:
+                raise ValueError(f"arm.links.{bad[0]}: the preset {self.preset!r} has links 1 to {n}")
+            try:
+                self.build()
+            except OptionError as exc:
+                raise ValueError(f"arm.links: {exc}") from None
         return self
 
     @property
@@ -352,6 +409,11 @@ class ArmSpec(Section):
             arm = Arm(links=tuple(l.build() for l in self.links), name=self.name or "custom")
         else:
             arm = preset(self.preset)
+            if self.link_overrides:
+                links = list(arm.links)
+                for i, ov in self.link_overrides.items():
+                    links[i - 1] = replace(links[i - 1], **ov.model_dump(exclude_none=True))
+                arm = replace(arm, links=tuple(links))
         arm = arm.with_modes(self.modes_tuple())
         if self.damping:
             arm = arm.with_damping(self.damping)

@@ -619,10 +619,12 @@ def export(results_dir: Annotated[Path, typer.Argument(help="Results directory w
 def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TOML).")],
              quiet: Quiet = False, workers: Workers = 2, max_samples: MaxSamples = None,
              max_memory: MaxMemory = None, max_generation: MaxGeneration = None) -> None:
-    """Check study files without running anything: the schema and the resource estimates (exit code 2 if any
-    is invalid or beyond the limits)."""
+    """Check study files without running anything: the schema, the resource estimates (exit code 2 if any is
+    invalid or beyond the limits) and sanity warnings (degrees for radians, a t_f below the first-mode period, an
+    expensive optimizer, ...: printed, exit code 0)."""
     from .studies import StudyError, load_study
     from .studies.bounds import estimate
+    from .studies.sanity import study_warnings
 
     limits = _limits(max_samples, max_memory, max_generation)
     bad = 0
@@ -648,6 +650,8 @@ def validate(studies: Annotated[list[Path], typer.Argument(help="Study files (TO
                        f"{len(s.controller_specs)} controller(s), {len(s.closed_loop_runs())} closed-loop run(s), "
                        f"t_f {', '.join(f'{v:g}' for v in s.motion.tf_list)} s"
                        + (f", sweep of {n_sweep} points" if n_sweep else "") + f"; {est.describe()})", markup=False)
+        for w in study_warnings(ld.study):
+            _err.print(f"warning: {path}: {w.key}: {w.warning.text} [{w.code}]", markup=False)
     if bad:
         raise typer.Exit(EXIT_BAD_INPUT)
 

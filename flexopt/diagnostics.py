@@ -29,6 +29,7 @@ __all__ = [
     "DEFLECTION_DESIRED", "DEFLECTION_SIMULATED", "STOPPED_BEFORE_TF", "STOPPED_BEFORE_END", "TORQUE_SATURATED",
     "SAMPLED_LOOP_UNSTABLE", "ZOH_GAIN_BOUND", "BLOW_UP", "INTEGRATOR_FAILED", "SOURCE_FAILED", "NOT_CONVERGED",
     "RECURSION_DIVERGED", "RECURSION_FAILED", "LIMITS_VIOLATED", "NOT_REST_TO_REST", "TF_AT_BOUND",
+    "ANGLES_IN_DEGREES", "EXPENSIVE_OPTIMIZER", "TF_BELOW_FIRST_PERIOD", "RESIDUAL_WINDOW_SHORT",
 ]
 
 
@@ -83,6 +84,16 @@ NOT_REST_TO_REST = _declare("not_rest_to_rest", "J > tol", "the re-run of the pl
                             "J (Eq. 14) by backward recursion", "J tolerance")
 TF_AT_BOUND = _declare("tf_at_bound", "t_f bound", "the minimum t_f lies on a bound of its search range",
                        "t_f (s)", "bound (s)")
+# study-file sanity checks (``flexopt validate``: warnings, the study still runs)
+ANGLES_IN_DEGREES = _declare("angles_in_degrees", "degrees?", "joint angles beyond a full turn: degrees where radians "
+                             "are expected", "largest |angle| (rad)", "2 pi (rad)")
+EXPENSIVE_OPTIMIZER = _declare("expensive_optimizer", "slow plan", "a Nelder-Mead plan expected to need many "
+                               "recursions; least squares minimises the same J far cheaper",
+                               "estimated recursions", "recursions")
+TF_BELOW_FIRST_PERIOD = _declare("tf_below_first_period", "t_f < T1", "t_f is shorter than the arm's first "
+                                 "clamped-mode period", "t_f (s)", "first period (s)")
+RESIDUAL_WINDOW_SHORT = _declare("residual_window_short", "window", "the residual window after t_f is shorter than "
+                                 "the arm's first clamped-mode period", "t_after (s)", "first period (s)")
 
 
 @dataclass(frozen=True)

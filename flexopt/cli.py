@@ -363,11 +363,32 @@ def _interruptible(out_dir: Path | None = None):
         raise _interrupted(exc, out_dir) from None
 
 
+def _study_or_example(study: Path | None, example: str | None) -> Path:
+    """The study file: the argument, or the shipped study ``--example`` names (``list``: print the names, exit 0)."""
+    from .studies.examples import example_names, example_path
+
+    if (study is None) == (example is None):
+        raise _bad_input("give a study file or --example NAME (not both)",
+                         [f"  shipped studies: {', '.join(example_names())}"])
+    if example is None:
+        return study
+    if example == "list":
+        typer.echo("\n".join(example_names()))
+        raise typer.Exit(0)
+    try:
+        return example_path(example)
+    except KeyError as exc:
+        raise _bad_input(str(exc.args[0])) from None
+
+
 # ----------------------------------------------------------------------------- commands
 @_command("Examples:\n\n  flexopt run studies/paper.toml\n\n"
           "  flexopt run studies/quick.toml --out-dir /tmp/quick --format html -j 1\n\n"
+          "  flexopt run --example paper\n\n"
           "Re-running recomputes only the points whose configuration changed or whose files are missing.")
-def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
+def run(study: Annotated[Optional[Path], typer.Argument(help="Study file (TOML).")] = None,
+        example: Annotated[Optional[str], typer.Option(
+            "--example", help="Run a shipped study by name (paper, quick, ...); '--example list' lists them.")] = None,
         out: OutDir = None, workers: Workers = 2, backend: BackendName = None, scheduler: Scheduler = None,
         format: Formats = None, no_report: NoReport = False, quiet: Quiet = False, verbose: Verbose = False,
         max_samples: MaxSamples = None, max_memory: MaxMemory = None, max_generation: MaxGeneration = None,
@@ -375,7 +396,7 @@ def run(study: Annotated[Path, typer.Argument(help="Study file (TOML).")],
     """Run everything in a study (planners x t_f x scenarios, the t_f sweep, the robustness analysis) and write
     the report."""
     out = _renamed("--out", "--out-dir", out_old, out)
-    loaded = _load(study)
+    loaded = _load(_study_or_example(study, example))
     fmts = _formats(format, loaded.study.report.formats)
     limits = _limits(max_samples, max_memory, max_generation)
     out_dir = _out_dir(out, loaded.name)

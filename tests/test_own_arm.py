@@ -127,3 +127,20 @@ def test_a_custom_arm_study_written_from_the_reference_runs(tmp_path):
     assert set(summary["status"]) == {"success"}
     # the method leaves less residual vibration than the rigid computed torque on its own model
     assert summary.loc["method", "residual_peak_m"] < summary.loc["rigid", "residual_peak_m"]
+
+
+def test_the_shipped_studies_are_in_the_wheel_and_run_by_name(tmp_path):
+    import subprocess
+    import sys
+    import zipfile
+
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w",
+                          str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    (wheel,) = tmp_path.glob("flexopt-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    shipped = {p.name for p in (ROOT / "studies").glob("*.toml")}
+    assert {f"flexopt/examples/{n}" for n in shipped} <= names
+    listed = runner.invoke(app, ["run", "--example", "list"])
+    assert listed.exit_code == 0 and set(listed.output.split()) == {Path(n).stem for n in shipped}
+    assert runner.invoke(app, ["run", "--example", "no_such_study"]).exit_code == 2

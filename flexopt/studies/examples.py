@@ -16,9 +16,10 @@ def examples_dir() -> Path:
     source = Path(__file__).resolve().parents[2] / "studies"
     if source.is_dir() and any(source.glob("*.toml")):
         return source
-    from importlib.resources import files
+    from importlib.util import find_spec
 
-    return Path(str(files("flexopt.examples")))
+    spec = find_spec("flexopt.examples")  # a namespace package of data files: its one folder
+    return Path(next(iter(spec.submodule_search_locations))) if spec is not None else source
 
 
 def example_names() -> list[str]:

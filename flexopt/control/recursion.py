@@ -159,6 +159,10 @@ class RecursionResult:
     Q_restf: np.ndarray | None = None
     _ff_data: tuple | None = field(default=None, init=False, repr=False)
 
+    def __repr__(self) -> str:
+        return (f"RecursionResult(status={self.status!r}, t0={self.t0:g}, tf={self.tf:g}, e2={self.e2:.4g}, "
+                f"t_stop={self.t_stop:g})")
+
     def __post_init__(self) -> None:
         ne = self.Q0.shape[0]
         for name in ("Q_rest0", "Q_restf"):

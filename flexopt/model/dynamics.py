@@ -106,6 +106,10 @@ class ArmModel:
         round-off.
     """
 
+    def __repr__(self) -> str:
+        return (f"ArmModel(arm={self.arm.name!r}, n={self.n}, modes={self.modes}, N={self.N}, "
+                f"gravity={self.arm.gravity:g}, backend={self.backend!r})")
+
     def __init__(self, arm: Arm, backend: str = "auto"):
         self.arm = arm
         self.n = arm.n

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["as_float", "finite_or_none"]
+__all__ = ["as_float", "finite_or_none", "short_numbers"]
 
 
 def as_float(v) -> float:
@@ -19,3 +19,10 @@ def finite_or_none(v) -> float | None:
     """``float(v)`` when it is a finite number, else None (a JSON null)."""
     x = as_float(v)
     return x if math.isfinite(x) else None
+
+
+def short_numbers(values, digits: int = 4) -> str:
+    """A vector as ``[0, 1.571]`` (``digits`` significant digits): for the reprs of the public objects."""
+    import numpy as np
+
+    return "[" + ", ".join(f"{float(x):.{digits}g}" for x in np.ravel(np.asarray(values, float))) + "]"

@@ -77,6 +77,7 @@ from dataclasses import KW_ONLY, dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from ..numerics.values import short_numbers
 
 if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
     import pyomo.environ as pyo
@@ -582,6 +583,11 @@ class CollocationPlanProblem:
         See :func:`collocation_options`: nfe, ncp, scheme, solver, tol,
         max_iter, ipopt_options, retry, rtol, tee.
     """
+
+    def __repr__(self) -> str:
+        f = self.family
+        return (f"{type(self).__name__}(arm={self.model.arm.name!r}, theta0={short_numbers(f.theta0)}, "
+                f"thetaf={short_numbers(f.thetaf)}, tf={f.tf:g}, m={f.m}, torque_weight={self.torque_weight:g})")
 
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
                  torque_weight: float = 0.0, u_max=None, constraints: PathConstraints | None = None, **options):

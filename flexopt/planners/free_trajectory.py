@@ -54,6 +54,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from ..numerics.values import short_numbers
 
 if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
     import pyomo.environ as pyo
@@ -283,6 +284,10 @@ class FreeTrajectoryProblem:
     constraints : PathConstraints or None
         Hard path constraints in the transcription, checked on a fine grid after the solve.
     """
+
+    def __repr__(self) -> str:
+        return (f"FreeTrajectoryProblem(arm={self.model.arm.name!r}, theta0={short_numbers(self.theta0)}, "
+                f"thetaf={short_numbers(self.thetaf)}, tf={self.tf:g}, torque_weight={self.torque_weight:g})")
 
     def __init__(self, model, theta0, thetaf, tf: float, K1=None, K2=None, torque_weight: float = 0.0,
                  u_max=None, u_bound=None, jerk_weight: float = 1e-4, constraints: PathConstraints | None = None,

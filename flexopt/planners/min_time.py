@@ -92,6 +92,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from ..numerics.values import short_numbers
 
 if TYPE_CHECKING:  # Pyomo is imported by the functions that build models
     import pyomo.environ as pyo
@@ -297,6 +298,11 @@ class MinTimeProblem:
         :func:`~flexopt.planners.collocation_options` (nfe, ncp, scheme, solver, tol, max_iter,
         ipopt_options, retry, rtol, tee).
     """
+
+    def __repr__(self) -> str:
+        lo, hi = self.tf_bounds
+        return (f"MinTimeProblem(arm={self.model.arm.name!r}, theta0={short_numbers(self.theta0)}, "
+                f"thetaf={short_numbers(self.thetaf)}, tf_bounds=({lo:g}, {hi:g}), tf_guess={self.tf_guess:g})")
 
     def __init__(self, model, theta0, thetaf, constraints: PathConstraints | None = None,
                  tf_bounds=(0.5, 20.0), tf_guess: float | None = None, smoothness_weight: float = 1e-4,

@@ -79,6 +79,18 @@ class PlannerResult:
     iterations: int | None
     seconds: float
 
+    def __init_subclass__(cls, **kwargs) -> None:
+        """Every result kind keeps the short repr (a dataclass decorator does not replace a __repr__ the class
+        already has)."""
+        super().__init_subclass__(**kwargs)
+        if "__repr__" not in cls.__dict__:
+            cls.__repr__ = PlannerResult.__repr__
+
+    def __repr__(self) -> str:
+        iters = "" if self.iterations is None else f", iterations={self.iterations}"
+        return (f"{type(self).__name__}(status={self.status!r}, J={self.J:.4g}, J_tilde={self.J_tilde:.4g}, "
+                f"tf={self.trajectory.tf:g}{iters}, seconds={self.seconds:.3g})")
+
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
             raise ValueError(f"planner status must be one of {PLAN_STATUSES}, got {self.status!r}")

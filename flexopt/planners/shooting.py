@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
+from ..numerics.values import short_numbers
 import scipy.optimize as so
 
 from ..control.recursion import backward_recursion
@@ -176,6 +177,11 @@ class OptimalPlanProblem:
     n_penalty_points : int
         Uniform sample times of the penalty (>= 3).
     """
+
+    def __repr__(self) -> str:
+        f = self.family
+        return (f"{type(self).__name__}(arm={self.model.arm.name!r}, theta0={short_numbers(f.theta0)}, "
+                f"thetaf={short_numbers(f.thetaf)}, tf={f.tf:g}, m={f.m}, torque_weight={self.torque_weight:g})")
 
     def __init__(self, model, theta0, thetaf, tf: float, m: int, K1=None, K2=None,
                  torque_weight: float = 0.0, u_max=None, rtol: float = 1e-8, atol: float | None = None,

@@ -274,6 +274,12 @@ class SimulationResult:
     message: str = ""
     blowup_time: float | None = None
 
+    def __repr__(self) -> str:
+        m = self.metrics
+        plant = f", plant={self.plant_name!r}" if self.plant_name else ""
+        return (f"SimulationResult(status={self.status!r}, tf={self.tf:g}, samples={self.t.size}{plant}, "
+                f"residual_peak={m.residual_peak:.4g} m, final_joint_error={m.final_joint_error:.4g} rad)")
+
     @property
     def ok(self) -> bool:
         """True when the run reached t_f + t_after without failure."""

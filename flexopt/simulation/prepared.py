@@ -99,6 +99,12 @@ class ClosedLoop:
     their samples.
     """
 
+    def __repr__(self) -> str:
+        o = self.options
+        state = f", skipped={self.skip_reason!r}" if self.skip_reason else ""
+        return (f"ClosedLoop(t0={self.t0:g}, tf={self.tf:g}, t_after={o.t_after:g}, "
+                f"sample_period={self.sample_period:g}, velocity={o.velocity!r}{state})")
+
     def __init__(self, desired_source, gain, options: SimulationOptions = SimulationOptions()):
         if not isinstance(options, SimulationOptions):
             raise TypeError(f"options must be SimulationOptions, got {type(options).__name__}")

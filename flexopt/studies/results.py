@@ -462,6 +462,13 @@ class StudyResults:
     missing: tuple[str, ...] = ()
     """The points of an incomplete run that are not on disk (``"group name"``)."""
 
+    def __repr__(self) -> str:
+        tables = ", ".join(f"{name}={len(df)}" for name, df in (
+            ("summary", self.summary), ("plans", self.plans), ("sweep", self.sweep), ("timeseries", self.timeseries),
+            ("crosschecks", self.crosschecks), ("robustness", self.robustness)) if len(df))
+        return (f"StudyResults(root={str(self.root)!r}, study={self.info.study_name!r}, state={self.state!r}, "
+                f"rows: {tables})")
+
     @property
     def info(self) -> RunInfo:
         """The typed view of :attr:`metadata`."""

@@ -90,3 +90,23 @@ def test_readme_keeps_the_two_commands():
     text = (ROOT / "README.md").read_text()
     assert "bash scripts/bootstrap.sh paper" in text and "bash scripts/bootstrap.sh test" in text
     assert "bash scripts/bootstrap.sh test" in (ROOT / ".ci" / "run").read_text()
+
+
+def test_the_example_notebook_runs_on_a_study_s_results(quick_results, monkeypatch):
+    import nbclient
+    import nbformat
+
+    monkeypatch.setenv("FLEXOPT_RESULTS", str(quick_results))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    nb = nbformat.read(ROOT / "examples" / "results.ipynb", as_version=4)
+    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+                            resources={"metadata": {"path": str(ROOT / "examples")}}).execute()
+    outputs = {i: c.outputs for i, c in enumerate(nb.cells) if c.cell_type == "code"}
+    assert all(not any(o.get("output_type") == "error" for o in outs) for outs in outputs.values())
+    texts = [o["data"]["text/plain"] for outs in outputs.values() for o in outs if "data" in o]
+    import pandas as pd
+
+    summary = pd.read_csv(quick_results / "summary.csv")
+    assert any(t.startswith("StudyResults(") for t in texts)
+    assert "2" in texts  # both runs drawn
+    assert any(summary["run"].iloc[0] in t for t in texts)

@@ -35,6 +35,13 @@ def test_the_reference_lists_every_section_and_every_link_key_with_its_unit():
     for name in Study.model_fields:
         if name not in ("name", "description", "controller", "planners", "controllers"):
             assert any(f"[{name}" in s for s in sections), name
+    from flexopt.studies.controllers import controller_kinds
+    from flexopt.studies.planners import planner_kinds
+
+    for kind in planner_kinds():
+        assert f'[[planners]] kind = "{kind}"' in sections, kind
+    for kind in controller_kinds():
+        assert f'[[controllers]] kind = "{kind}"' in sections, kind
     links = {k.key: k for k in keys if k.section == "[[arm.links]]"}
     assert set(links) == set(LINK_KEYS)
     assert all(k.unit and k.description for k in links.values())

@@ -1,7 +1,7 @@
 """The study-file reference, generated from the schema: every key with its type, unit, default, range and an
 example (``flexopt schema`` prints it; the docs site includes it).
 
-The descriptions are the fields' attribute docstrings (or ``Field(description=...)``), the units their
+The descriptions are the fields' ``Field(description=...)`` or their attribute docstrings (read from the source), the units their
 :class:`~flexopt.studies.specs.Unit` metadata, the ranges their ``ge``/``gt``/``le``/``lt`` and length bounds,
 the examples the values the shipped studies (:mod:`flexopt.studies.examples`) give the key.  A ``[[planners]]``
 or ``[[controllers]]`` entry is listed once per registered kind.
@@ -150,6 +150,29 @@ def _is_list(ann) -> bool:
     return typing.get_origin(ann) in (list, tuple)
 
 
+def _attribute_docs(model: type[BaseModel]) -> dict[str, str]:
+    """The attribute docstrings of a model's fields (the string right under ``name: type = default``), through
+    its bases; a class whose source cannot be read gives none."""
+    import ast
+    import inspect
+    import textwrap
+
+    docs: dict[str, str] = {}
+    for klass in reversed(model.__mro__):
+        if not (isinstance(klass, type) and issubclass(klass, BaseModel)) or klass is BaseModel:
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError, SyntaxError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for stmt, nxt in zip(body, body[1:]):
+            if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name) and isinstance(nxt, ast.Expr)
+                    and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+                docs[stmt.target.id] = inspect.cleandoc(nxt.value.value)
+    return docs
+
+
 def _examples() -> list[dict]:
     out = []
     for path in sorted(examples_dir().glob("*.toml")):
@@ -183,12 +206,14 @@ def _kinded() -> dict[str, tuple[str, dict[str, type[BaseModel]]]]:
 def _walk(model: type[BaseModel], prefix: list[str], section: str, kind: str | None, examples: list[dict],
           out: list[KeyDoc]) -> None:
     kinded = _kinded()
+    docs = _attribute_docs(model)
     nested = []
     for name, field in model.model_fields.items():
         path = prefix + [name]
         dotted = ".".join(path)
         if not prefix and name == "controller":
             continue  # the single [controller] table takes the keys of one [[controllers]] entry
+        if not prefix and name in kinded:
             table, classes = kinded[name]
             for k, cls in classes.items():
                 head = f'[[{table}]] kind = "{k}"'
@@ -202,8 +227,8 @@ def _walk(model: type[BaseModel], prefix: list[str], section: str, kind: str | N
                 head = f"{section} > {head}"
             nested.append((subs[0], path, head, kind))
             continue
+        desc = " ".join((field.description or docs.get(name, "")).split())
         if name == "link_overrides":  # written links.<i>.<key> under a preset (specs.ArmSpec)
-            desc = " ".join((field.description or "").split())
             out.append(KeyDoc(f"{dotted}", section, "links.<i>.<key>", "number", "the key's (see [[arm.links]])",
                               "(none)", "", desc, "links.2.m_tip = 0.8"))
             continue
@@ -212,7 +237,6 @@ def _walk(model: type[BaseModel], prefix: list[str], section: str, kind: str | N
         ex = next((v for v in (_find(d, path, kind) for d in examples) if v is not None), None)
         if name == "kind" and kind is not None:
             ex = kind
-        desc = " ".join((field.description or "").split())
         key_path = dotted if kind is None else f"{prefix[0]}[{kind}]." + ".".join(path[1:])
         out.append(KeyDoc(key_path, section, name, _type_text(field.annotation), unit, _default_text(field),
                           _range_text(meta), desc, "" if ex is None else _value_text(ex)))

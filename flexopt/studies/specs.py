@@ -77,11 +77,12 @@ class Unit(str):
 
 
 class Section(BaseModel):
-    """A study section: unknown keys are errors, values are strict and frozen, no NaN/inf; the attribute
-    docstrings of its fields are their descriptions (the study-file reference prints them)."""
+    """A study section: unknown keys are errors, values are strict and frozen, no NaN/inf.  The attribute
+    docstring under a field is its description (the study-file reference, :mod:`flexopt.studies.reference`,
+    reads it from the source; pydantic's ``use_attribute_docstrings`` would parse every class's source at
+    import, which ``flexopt validate`` would pay)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False,
-                              use_attribute_docstrings=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 # ----------------------------------------------------------------------------- value helpers

@@ -41,7 +41,7 @@ from ...planners.result import PlannerResult
 from ...simulation.baselines import ROLES, desired_source
 from ..errors import Issue, did_you_mean
 from ..registry import kind_dispatcher, registered_kind
-from ..specs import Named, TfList
+from ..specs import Named, TfList, Unit
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
            "planner_kinds", "planner_class", "planner_from_data"]
@@ -81,7 +81,7 @@ class PlannerSpec(Named):
     bookkeeping: ClassVar[frozenset[str]] = frozenset({"name", "tf"})
     """Keys that do not change the plan (left out of :meth:`physics`, the task data and the cache key)."""
 
-    tf: TfList = None
+    tf: Annotated[TfList, Unit("s")] = None
     """Travelling times for this planner (default: motion.tf)."""
 
     def plan(self, problem: PlanProblem) -> PlannerResult:

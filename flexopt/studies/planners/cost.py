@@ -9,7 +9,7 @@ from pydantic import BeforeValidator
 
 from ...planners.cost import elastic_weights, torque_scale
 from ..errors import MISSING, Issue
-from ..specs import NonNeg, PosList, Section, float_list
+from ..specs import NonNeg, PosList, Section, Unit, float_list
 
 __all__ = ["CostSpec"]
 
@@ -32,7 +32,7 @@ class CostSpec(Section):
     K1: Weight = "identity"
     K2: Weight = "identity"
     torque_weight: NonNeg = 0.0
-    u_max: PosList = None
+    u_max: Annotated[PosList, Unit("N m")] = None
 
     def cost_options(self) -> dict:
         """Keywords of the planning problems: ``K1``, ``K2`` (None: identity), ``torque_weight``, ``u_max``."""

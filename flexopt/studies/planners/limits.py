@@ -13,13 +13,13 @@ checked by the export only, not by the planners.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 
 from ...planners.constraints import PathConstraints
 from ...simulation.metrics import VALIDITY_THRESHOLD
 from ..errors import Issue
-from ..specs import Numbers, Pos, PosBound, Section
+from ..specs import Numbers, Pos, PosBound, Section, Unit
 
 __all__ = ["LimitsKeys"]
 
@@ -34,11 +34,11 @@ class LimitsKeys(Section):
     """``true``: plan within the study's ``[limits]`` (torque, velocity) and the keys below."""
     deflection_ratio: Pos | None = VALIDITY_THRESHOLD
     """|w_i(L_i)| <= deflection_ratio L_i along the desired motion (the small-deflection validity limit)."""
-    torque_rate: PosBound = None
+    torque_rate: Annotated[PosBound, Unit("N m/s")] = None
     """|u_i'| <= torque_rate_i (N m/s), one value or one per joint."""
-    theta_min: Numbers = None
+    theta_min: Annotated[Numbers, Unit("rad")] = None
     """Lower joint-angle bound(s) (rad)."""
-    theta_max: Numbers = None
+    theta_max: Annotated[Numbers, Unit("rad")] = None
     """Upper joint-angle bound(s) (rad)."""
 
     @property

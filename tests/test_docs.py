@@ -110,3 +110,14 @@ def test_the_example_notebook_runs_on_a_study_s_results(quick_results, monkeypat
     assert any(t.startswith("StudyResults(") for t in texts)
     assert "2" in texts  # both runs drawn
     assert any(summary["run"].iloc[0] in t for t in texts)
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/getting-started.md"])
+def test_the_python_snippets_of_the_front_pages_run(page):
+    import re
+
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / page).read_text(), re.S)
+    assert blocks
+    namespace: dict = {}
+    for block in blocks:  # one namespace per page: a later snippet uses the names of an earlier one
+        exec(compile(block, f"{page} snippet", "exec"), namespace)

@@ -63,6 +63,13 @@ class Link:
         for name in ("m_tip", "J_tip", "J_hub", "damping_ratio"):
             v = getattr(self, name)
             _require(np.isfinite(v) and v >= 0, f"Link.{name} must be >= 0, got {v!r}", name)
+        with np.errstate(over="ignore", under="ignore"):
+            L, rho, EI = np.float64(self.length), np.float64(self.rho), np.float64(self.EI)
+            scales = (rho * L, rho * L**3, EI / (rho * L**4))
+        _require(all(np.isfinite(x) and x > 0 for x in scales),
+                 f"Link values out of range (length={self.length!r} m, rho={self.rho!r} kg/m, EI={self.EI!r} N m^2): "
+                 "the beam's mass rho L, inertia rho L^3 and frequency scale EI / (rho L^4) must be finite and > 0",
+                 "length")
         _require(
             isinstance(self.n_modes, (int, np.integer)) and self.n_modes >= 1,
             f"Link.n_modes must be an integer >= 1, got {self.n_modes!r}",

@@ -100,4 +100,9 @@ def _periods(study, period: float) -> list[StudyWarning]:
 def study_warnings(study) -> list[StudyWarning]:
     """The sanity warnings of a valid :class:`~flexopt.studies.schema.Study`, in key order."""
     arm = study.arm.build()
-    return _angles(study) + _periods(study, first_mode_period(arm)) + _optimizers(study, arm.n, arm.n_elastic)
+    try:
+        period = first_mode_period(arm)
+    except (ValueError, ArithmeticError):  # modes of extreme (valid) numbers: no period to compare with
+        period = math.nan
+    periods = _periods(study, period) if math.isfinite(period) else []
+    return _angles(study) + periods + _optimizers(study, arm.n, arm.n_elastic)

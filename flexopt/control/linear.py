@@ -20,6 +20,7 @@ gives the closed loop: the Eq. (13) gain, the linear part and the friction feedf
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -363,7 +364,7 @@ class ControlLaw:
     It is itself a gain (``n``, ``at``, ``sample`` are the joint gain's), so code that only needs Eq. (13)'s
     gains uses it as it is."""
 
-    gain: object
+    gain: Any
     linear: LinearFeedback | LinearSchedule | None = None
     friction_feedforward: bool = False
     name: str = ""
@@ -371,25 +372,25 @@ class ControlLaw:
     @property
     def n(self) -> int:
         """Number of joints."""
-        return int(self.gain.n)  # type: ignore[attr-defined]
+        return int(self.gain.n)
 
     @property
     def Kp(self):
         """The joint gain's Kp (a constant gain's)."""
-        return self.gain.Kp  # type: ignore[attr-defined]
+        return self.gain.Kp
 
     @property
     def Kd(self):
         """The joint gain's Kd (a constant gain's)."""
-        return self.gain.Kd  # type: ignore[attr-defined]
+        return self.gain.Kd
 
     def at(self, t: float):
         """The joint gain's ``(Kp, Kd)`` at ``t``."""
-        return self.gain.at(t)  # type: ignore[attr-defined]
+        return self.gain.at(t)
 
     def sample(self, t_grid):
         """The joint gain's samples."""
-        return self.gain.sample(t_grid)  # type: ignore[attr-defined]
+        return self.gain.sample(t_grid)
 
     def __repr__(self) -> str:
         parts = [repr(self.gain)]

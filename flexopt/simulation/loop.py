@@ -633,9 +633,9 @@ class FeedbackChain:
         laws = getattr(linear, "laws", (linear,))
         seg = (np.asarray(linear.index(t), dtype=np.int64) if hasattr(linear, "laws")
                else np.zeros(t.size, dtype=np.int64))
-        st = [np.ascontiguousarray(np.stack([getattr(lw, k) for lw in laws])) for k in ("A", "B", "C", "D")]
+        A, B, C, D = (np.ascontiguousarray(np.stack([getattr(lw, k) for lw in laws])) for k in ("A", "B", "C", "D"))
         return cls(int(delay), np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(s_d, dtype=float),
-                   np.ascontiguousarray(noise, dtype=float), np.ascontiguousarray(bias, dtype=float), *st,
+                   np.ascontiguousarray(noise, dtype=float), np.ascontiguousarray(bias, dtype=float), A, B, C, D,
                    np.ascontiguousarray(laws[0].Z0), seg)
 
     def args(self) -> tuple:

@@ -253,8 +253,8 @@ def _recursion_matrices(plant: ArmModel, theta: np.ndarray, Kp: np.ndarray, Kd: 
     Cg = None
     if gauge_rows is not None:  # rows on q -> rows on x
         Cg = np.hstack([np.asarray(gauge_rows, float), np.zeros((np.shape(gauge_rows)[0], N))])
-    lin = None if linear is None or linear.is_zero else linear
-    return np.array([_recursion_matrix(Phi[i], Gamma[i], n, N, Kp[i], Kd[i], velocity, alpha, Ts, delay, Cg, lin)
+    law = None if linear is None or linear.is_zero else linear
+    return np.array([_recursion_matrix(Phi[i], Gamma[i], n, N, Kp[i], Kd[i], velocity, alpha, Ts, delay, Cg, law)
                      for i in range(theta.shape[0])])
 
 

@@ -480,9 +480,12 @@ def test_version():
     assert version("flexopt") == flexopt.__version__  # pyproject.toml and the package agree
 
 
-def test_shell_completion():
+def test_shell_completion(monkeypatch):
+    # with shellingham installed typer detects the shell from the process tree (a test worker may have none)
+    shellingham = pytest.importorskip("shellingham")
+    monkeypatch.setattr(shellingham, "detect_shell", lambda *a, **k: ("bash", "/bin/bash"))
     r = runner.invoke(app, ["--show-completion", "bash"], prog_name="flexopt")
-    assert r.exit_code == 0 and "_FLEXOPT_COMPLETE" in r.output and "complete " in r.output
+    assert r.exit_code == 0 and "_FLEXOPT_COMPLETE" in r.output and "complete " in r.output, (r.output, r.exception)
     env = {"_FLEXOPT_COMPLETE": "complete_bash", "COMP_WORDS": "flexopt val", "COMP_CWORD": "1"}
     r = runner.invoke(app, [], prog_name="flexopt", env=env)
     assert r.exit_code == 0 and r.output.split() == ["validate"]

@@ -274,3 +274,17 @@ def test_robust_entry_shapes_the_plan_for_a_strain_rate_law_on_the_testbed_loop(
     assert prob.law_design is not None
     issues = RobustPlanner(kind="robust", name="r", gains="strain_rate").check(None, 2, 4)
     assert [i.path for i in issues] == ["loop"]
+
+
+def test_the_testbed_page_quotes_the_bench_result_file():
+    # docs/testbed.md's tables are the rendering of bench/results/testbed_bench.json (scripts/bench_tables.py)
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, str(root / "scripts" / "bench_tables.py"), "--check"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    page = (root / "docs" / "testbed.md").read_text()
+    assert "| testbed loop, disturbed plant (mm) |" in page and "| 5 s | strain-rate, designed |" in page

@@ -288,3 +288,15 @@ def test_the_testbed_page_quotes_the_bench_result_file():
     assert r.returncode == 0, r.stderr
     page = (root / "docs" / "testbed.md").read_text()
     assert "| testbed loop, disturbed plant (mm) |" in page and "| 5 s | strain-rate, designed |" in page
+
+
+def test_the_report_says_which_loop_the_runs_were_simulated_on():
+    import pandas as pd
+
+    from flexopt.reports.headline import loops_line
+
+    one = pd.DataFrame({"controller": ["paper", "paper"], "loop": ["ideal", "ideal"]})
+    assert loops_line(one) == "Simulated on the ideal loop."
+    two = pd.DataFrame({"controller": ["paper-ideal", "lqg", "lqg"], "loop": ["ideal", "testbed", "testbed"]})
+    assert loops_line(two) == "Simulated on: paper-ideal, the ideal loop; lqg, the testbed loop."
+    assert loops_line(pd.DataFrame({"controller": ["paper"]})) == ""

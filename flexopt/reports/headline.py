@@ -19,7 +19,7 @@ from .base import DisplayTable, format_value, register_display_table
 from .figures import warning_flag
 from .style import MM, study_roles
 
-__all__ = ["headline_table", "HEADLINE_TITLE"]
+__all__ = ["headline_table", "HEADLINE_TITLE", "loops_line"]
 
 HEADLINE_TITLE = "Headline: residual vibration after t_f"
 
@@ -40,6 +40,18 @@ def _peak_u(rec: dict) -> str:
 
 def _residual_mm(rec: dict | None) -> float:
     return MM * as_float(rec.get("residual_peak_m")) if rec is not None else math.nan
+
+
+def loops_line(df: pd.DataFrame) -> str:
+    """The one line that says which loop the runs were simulated on (the ``loop`` column of summary.csv): one
+    loop for every run, or the loop of each controller's runs."""
+    if "loop" not in df.columns or df.empty:
+        return ""
+    per = {str(c): str(v) for c, v in df[["controller", "loop"]].drop_duplicates().itertuples(index=False)}
+    loops = sorted(set(per.values()))
+    if len(loops) == 1:
+        return f"Simulated on the {loops[0]} loop."
+    return "Simulated on: " + "; ".join(f"{c}, the {v} loop" for c, v in per.items()) + "."
 
 
 def headline_rows(res: StudyResults) -> tuple[list[str], list[list[str]], list[str], dict]:
@@ -107,6 +119,7 @@ def headline_table(res: StudyResults) -> DisplayTable | None:
             + (f"Ratio: to the baseline {roles['baseline']} at the same t_f on the same plant (same controller "
                "when it runs one). " if roles["baseline"] else "")
             + (f"The study's method: {roles['method']}. " if roles["method"] else "")
-            + "valid: every run within the model's validity (⚠ flags: see the summary's warnings).")
+            + "valid: every run within the model's validity (⚠ flags: see the summary's warnings). "
+            + loops_line(df))
     return DisplayTable("headline", HEADLINE_TITLE, headers, rows, note,
                         text_columns=(1, 2, len(headers) - 2), row_css=css)

@@ -21,7 +21,7 @@ from ..model.kernels import held_rhs  # specialise
 from ..numerics.jitcache import njit, static
 from ..numerics.ode import dop853_hold
 
-__all__ = ["measure_angle", "filtered_difference", "zoh_loop", "zoh_batch"]
+__all__ = ["measure_angle", "filtered_difference", "affine_row", "zoh_loop", "zoh_batch"]
 
 _HELD_RHS = static(held_rhs)
 
@@ -39,6 +39,17 @@ def measure_angle(theta, noise, step):
 def filtered_difference(theta_meas, theta_prev, v_prev, alpha, Ts):
     """One step of the testbed estimate: v_k = alpha v_{k-1} + (1 - alpha) (theta_k - theta_{k-1}) / Ts."""
     return alpha * v_prev + (1.0 - alpha) * (theta_meas - theta_prev) / Ts
+
+
+@njit(inline="always")
+def affine_row(P, x, Q, w, i):
+    """Row i of P x + Q w (a linear law's output or next state), summed in that order."""
+    acc = 0.0
+    for c in range(x.shape[0]):
+        acc += P[i, c] * x[c]
+    for c in range(w.shape[0]):
+        acc += Q[i, c] * w[c]
+    return acc
 
 
 @njit
@@ -102,36 +113,16 @@ def zoh_loop(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, differe
                 s_m += G[i, c] * y[c]
             SM[k, i] = s_m
             e[n + i] = sd[k, i] - s_m
-        if nz > 0:
-            g = seg[k]
-            if k == 0:
-                for r in range(nz):
-                    acc = 0.0
-                    for c in range(ny):
-                        acc += LZ0[r, c] * e[c]
-                    z[r] = acc
-            for j in range(n):
-                acc = 0.0
-                for r in range(nz):
-                    acc += LC[g, j, r] * z[r]
-                for c in range(ny):
-                    acc += LD[g, j, c] * e[c]
-                fb[j] += acc
+        g = seg[k]
+        if k == 0:  # the law's initial state from the first errors (no states: nothing)
             for r in range(nz):
-                acc = 0.0
-                for c in range(nz):
-                    acc += LA[g, r, c] * z[c]
-                for c in range(ny):
-                    acc += LB[g, r, c] * e[c]
-                z_new[r] = acc
-            for r in range(nz):
-                z[r] = z_new[r]
-        else:
-            for j in range(n):
-                acc = 0.0
-                for c in range(ny):
-                    acc += LD[seg[k], j, c] * e[c]
-                fb[j] += acc
+                z[r] = affine_row(LZ0, e, LZ0, e[:0], r)
+        for j in range(n):
+            fb[j] += affine_row(LC[g], z, LD[g], e, j)
+        for r in range(nz):
+            z_new[r] = affine_row(LA[g], z, LB[g], e, r)
+        for r in range(nz):
+            z[r] = z_new[r]
         slot = k % delay if delay > 0 else 0
         for j in range(n):
             if delay > 0:

@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # pandas is imported by the functions that build tables
 
 from ..diagnostics import (BLOW_UP, INTEGRATOR_FAILED, SAMPLED_LOOP_UNSTABLE, SOURCE_FAILED, TORQUE_SATURATED,
                            ZOH_GAIN_BOUND, OptionError, WarningRecord)
+from ..control.linear import LinearFeedback, LinearSchedule
 from ..model.dynamics import ArmModel
 from ..numerics.jitcache import njit
 from ..trajectories.base import JointTrajectory
@@ -628,15 +629,21 @@ class FeedbackChain:
                    np.zeros(n_samples, dtype=np.int64))
 
     @classmethod
-    def of(cls, linear, t: np.ndarray, delay: int, G, s_d, noise, bias) -> "FeedbackChain":
-        """The chain of a linear law (LinearFeedback or LinearSchedule) on the sample times ``t``."""
-        laws = getattr(linear, "laws", (linear,))
-        seg = (np.asarray(linear.index(t), dtype=np.int64) if hasattr(linear, "laws")
+    def of(cls, linear: LinearFeedback | LinearSchedule, t: np.ndarray, delay: int, n_s: int,
+           N: int) -> "FeedbackChain":
+        """The chain of a linear law on the sample times ``t``, without gauge readings yet (:meth:`reading`):
+        the law's matrices stacked once per plan, not per run."""
+        laws = linear.laws if isinstance(linear, LinearSchedule) else (linear,)
+        seg = (np.asarray(linear.index(t), dtype=np.int64) if isinstance(linear, LinearSchedule)
                else np.zeros(t.size, dtype=np.int64))
         A, B, C, D = (np.ascontiguousarray(np.stack([getattr(lw, k) for lw in laws])) for k in ("A", "B", "C", "D"))
-        return cls(int(delay), np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(s_d, dtype=float),
-                   np.ascontiguousarray(noise, dtype=float), np.ascontiguousarray(bias, dtype=float), A, B, C, D,
-                   np.ascontiguousarray(laws[0].Z0), seg)
+        return cls(int(delay), np.zeros((n_s, N)), np.zeros((t.size, n_s)), np.zeros((t.size, n_s)), np.zeros(n_s),
+                   A, B, C, D, np.ascontiguousarray(laws[0].Z0), seg)
+
+    def reading(self, G, s_d, noise, bias) -> "FeedbackChain":
+        """The same chain with one plant's gauge rows, the desired signals, the noise draw and the bias."""
+        return replace(self, G=np.ascontiguousarray(G, dtype=float), s_d=np.ascontiguousarray(s_d, dtype=float),
+                       noise=np.ascontiguousarray(noise, dtype=float), bias=np.ascontiguousarray(bias, dtype=float))
 
     def args(self) -> tuple:
         """The loop's trailing arguments, in order."""

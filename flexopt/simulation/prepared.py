@@ -162,8 +162,10 @@ class ClosedLoop:
             elif isinstance(model, ArmModel):
                 self.u_ff += np.array([model.joint_friction(v) for v in self.dtheta_d])
         self._Q_d_all = np.ascontiguousarray(Q_d)
-        self._gauge_plan = (model.gauge_matrix(self.options.gauges.signal)
-                            if self.options.gauges is not None and isinstance(model, ArmModel) else None)
+        # the desired gauge signals with the planning model's modes (else per plant, with the plant's)
+        self._s_d = (Q_d @ model.gauge_matrix(self.options.gauges.signal).T
+                     if self.options.gauges is not None and isinstance(model, ArmModel) else None)
+        self._law_chain = FeedbackChain.of(self.linear, t, self.options.delay_samples, self.n_s, n + Q_d.shape[1])
         self._tip_d: np.ndarray | None  # the desired tip deflection, or (no planning model) the desired Q
         self._Q_d: np.ndarray | None
         if isinstance(model, ArmModel):
@@ -181,7 +183,10 @@ class ClosedLoop:
         self._check_Kp = np.array([k[0] for k in g])
         self._check_Kd = np.array([k[1] for k in g])
         lin = self.linear
-        self._check_linear = [lin.at(tk) if isinstance(lin, LinearSchedule) else lin for tk in tc]
+        at = [lin.at(tk) if isinstance(lin, LinearSchedule) else lin for tk in tc]
+        # the check points grouped by the law in force there: one batched check per law
+        self._check_groups = [(law, np.array([i for i, a in enumerate(at) if a is law]))
+                              for law in dict.fromkeys(at)]
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict:
@@ -234,10 +239,10 @@ class ClosedLoop:
         if stability:
             tried = True
             try:
-                rho = float(np.max([sampled_loop_radii(plant, self._check_theta[i:i + 1], self._check_Kp[i:i + 1],
-                                                       self._check_Kd[i:i + 1], self.options, law,
-                                                       self.gauge_rows(plant))
-                                    for i, law in enumerate(self._check_linear)]))
+                G = self.gauge_rows(plant)
+                rho = float(max(np.max(sampled_loop_radii(plant, self._check_theta[idx], self._check_Kp[idx],
+                                                          self._check_Kd[idx], self.options, law, G))
+                                for law, idx in self._check_groups))
             except (FloatingPointError, np.linalg.LinAlgError):
                 rho = None
         with self._checks_lock:
@@ -359,24 +364,19 @@ class ClosedLoop:
     def chain(self, plant_p: ArmModel, pert: Perturbation) -> FeedbackChain:
         """The loop's delay, gauges (their desired signals from Q_d, noise drawn from the perturbation's seed,
         bias) and linear law for one (perturbed) plant."""
-        opts = self.options
-        ns = self.t.size
-        n = plant_p.n
         if self.n_s == 0:
-            base = FeedbackChain.none(n, plant_p.N, ns)
-            return FeedbackChain.of(self.linear, self.t, opts.delay_samples, base.G, base.s_d, base.noise, base.bias)
-        gauges = opts.gauges
+            return self._law_chain
+        gauges = self.options.gauges
         assert gauges is not None
-        Gp = self._gauge_plan if self._gauge_plan is not None else plant_p.gauge_matrix(gauges.signal)
-        s_d = self._Q_d_all @ Gp.T
+        ns, n = self.t.size, plant_p.n
+        s_d = self._s_d if self._s_d is not None else self._Q_d_all @ plant_p.gauge_matrix(gauges.signal).T
         level = gauges.noise_levels(n)
         if np.any(level > 0):
             rng = np.random.default_rng([int(pert.seed), 22])  # its own stream: the joints' noise is unchanged
             noise = rng.uniform(-1.0, 1.0, size=(ns, n)) * level
         else:
             noise = np.zeros((ns, n))
-        return FeedbackChain.of(self.linear, self.t, opts.delay_samples, self.gauge_rows(plant_p), s_d, noise,
-                                gauges.biases(n))
+        return self._law_chain.reading(self.gauge_rows(plant_p), s_d, noise, gauges.biases(n))
 
     def _tip_desired(self, plant_p: ArmModel, m: int | None = None) -> np.ndarray:
         if self._tip_d is not None:

@@ -47,7 +47,7 @@ from .errors import did_you_mean
 __all__ = [
     "Unit", "Section", "DomainSection", "Named", "Numbers", "NumberList", "NonNegList", "PosList", "PosBound", "TfList",
     "SamplePeriod", "OptionalSamplePeriod", "LinkSpec", "LinkOverride", "LINK_UNITS", "LINK_DESCRIPTIONS", "ActuatorSpec", "ArmSpec", "MotionSpec", "RunSelector", "EnsembleKeys",
-    "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value",
+    "GainDesignKeys", "SimulationSpec", "ScenarioSpec", "LimitsSpec", "sample_period_value", "loop_values",
     "option_error", "OUTPUT_PERIOD", "float_list", "tf_values", "check_name",
     "TF_MIN", "TF_DIGITS", "AdaptSpec", "RecordSpec",
 ]
@@ -543,6 +543,21 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 
 
 # ----------------------------------------------------------------------------- [simulation]
+def loop_values(loop: str) -> dict:
+    """The keys a declared loop (:data:`~flexopt.simulation.loop.LOOPS`) sets, as ``[simulation]`` data
+    (records as tables, tuples as lists; ``loop`` itself left out)."""
+    from dataclasses import asdict
+
+    from ..simulation.loop import LOOPS
+
+    def plain(v):
+        if hasattr(v, "__dataclass_fields__"):
+            return {k: plain(x) for k, x in asdict(v).items()}
+        return list(v) if isinstance(v, tuple) else v
+
+    return {k: plain(v) for k, v in LOOPS[loop].items() if k != "loop"}
+
+
 class GaugesSpec(Section):
     """``[simulation.gauges]``: one strain-gauge signal per link (:class:`~flexopt.simulation.StrainGauges`:
     the rules are declared there)."""
@@ -625,32 +640,13 @@ class SimulationSpec(DomainSection):
     def _loop_defaults(cls, data):
         """``loop = "ideal"`` / ``"testbed"``: the preset's values for every key the section does not give."""
         if isinstance(data, dict) and data.get("loop") in ("ideal", "testbed"):
-            from dataclasses import asdict
-
-            from ..simulation.loop import LOOPS
-
-            def lists(v):
-                if hasattr(v, "__dataclass_fields__"):
-                    return {k: lists(x) for k, x in asdict(v).items()}
-                return list(v) if isinstance(v, tuple) else v
-
-            plain = {k: lists(v) for k, v in LOOPS[data["loop"]].items() if k != "loop"}
-            data = {**plain, **data}
+            data = {**loop_values(data["loop"]), **data}
         return data
 
     def on_loop(self, loop: str) -> "SimulationSpec":
         """The section with the declared loop ``loop``'s values in place of its own loop keys (a controller's
         ``loop``: the same runs on another loop)."""
-        from dataclasses import asdict
-
-        from ..simulation.loop import LOOPS
-
-        data = self.model_dump(mode="json")
-        for k, v in LOOPS[loop].items():
-            if hasattr(v, "__dataclass_fields__"):
-                v = {a: list(b) if isinstance(b, tuple) else b for a, b in asdict(v).items()}
-            data[k] = list(v) if isinstance(v, tuple) else v
-        return SimulationSpec.model_validate(data)
+        return SimulationSpec.model_validate({**self.model_dump(mode="json"), **loop_values(loop), "loop": loop})
 
     def build(self, sample_period: float | str | None = None):
         """The :class:`~flexopt.simulation.SimulationOptions`; ``sample_period`` overrides this section's.

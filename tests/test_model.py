@@ -364,6 +364,55 @@ def test_backends_agree_and_kernel_modules_are_per_structure():
         assert np.allclose(g.rhs(0.0, x, uu), u.rhs(0.0, x, uu), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("size", [0, 1, 2, 4, 6, 7])
+def test_unrolled_cholesky_solve_is_spd_solve_bit_for_bit(size):
+    """spd_solve_source(n): the loops of spd_solve unrolled for one size -- the same bits, A only read, and
+    False on a matrix that is not positive definite."""
+    from numba import njit  # not cached: exec'd source has no file
+
+    from flexopt.numerics.linalg import spd_solve, spd_solve_source
+
+    ns: dict = {"njit": njit, "sqrt": math.sqrt}
+    exec(spd_solve_source(size, "solve"), ns)
+    solve = ns["solve"]
+    rng = np.random.default_rng(size)
+    for _ in range(20):
+        a = rng.normal(size=(size, size))
+        A = a @ a.T + 0.1 * np.eye(size)
+        b = rng.normal(size=size)
+        x_loop, x_unrolled = np.empty(size), np.empty(size)
+        A_before = A.copy()
+        assert spd_solve(A.copy(), b, x_loop) and solve(A, b, x_unrolled)
+        assert np.array_equal(x_loop, x_unrolled) and np.array_equal(A, A_before)
+        if size:
+            assert np.allclose(A_before @ x_unrolled, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+            A[size - 1, size - 1] = -1.0  # not positive definite
+            assert not solve(A, b, x_unrolled) and not spd_solve(A.copy(), b, x_loop)
+
+
+def test_linearisation_jacobian_is_central_differences_of_the_dynamics(arm2):
+    """linearise's compiled Jacobian (model.kernels.dynamics_jacobian) is the central difference of the forward
+    dynamics column by column, bit for bit, and B = [0; M^-1 W]."""
+    from flexopt.control.feedback import linearise
+
+    model = arm2
+    N = model.N
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x = rng.normal(size=2 * N) * 0.1
+        u = rng.normal(size=model.n)
+        lin = linearise(model, x, u)
+        for j in range(2 * N):
+            h = 1e-6 * max(1.0, abs(x[j]))
+            xp, xm = x.copy(), x.copy()
+            xp[j] += h
+            xm[j] -= h
+            col = (model.rhs(0.0, xp, u)[N:] - model.rhs(0.0, xm, u)[N:]) / (2 * h)
+            assert np.array_equal(lin.A[N:, j], col)
+        assert np.array_equal(lin.A[:N, N:], np.eye(N)) and not lin.A[:N, :N].any()
+        assert np.allclose(lin.B[N:], np.linalg.solve(model.mass_matrix(x[:N]), model.W))
+
+
 def test_traced_program_folds_structural_zeros_and_grows_polynomially():
     """The tracer shares and folds: the program for M and h grows like n N^2, not exponentially."""
     sizes = []

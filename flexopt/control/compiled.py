@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.kernels import terms_both, terms_elastic  # specialise
+from ..model.kernels import elastic_solve, terms_both, terms_elastic  # specialise
 from ..numerics.jitcache import njit, static
-from ..numerics.linalg import spd_solve
 from ..numerics.ode import dense_eval, dop853_solve
 from ..trajectories.base import eval_ppoly
 
@@ -56,7 +55,7 @@ def solve_elastic(q, qd, ddth, Q, dQ, p, K_ee, D_ee, M, h, w, A, r, ddQ):
             acc -= K_ee[a, b] * Q[b] + D_ee[a, b] * dQ[b]
             A[a, b] = M[n + a, n + b]
         r[a] = acc
-    return spd_solve(A, r, ddQ)
+    return elastic_solve(A, r, ddQ)
 
 
 @njit(inline="always")

@@ -173,25 +173,12 @@ def linearise(model, x, u, rel_step: float = 1e-6) -> Linearisation:
     ``rel_step * max(1, |x_j|)``); B exactly from M(q).
     """
     N, n = model.N, model.n
-    x = np.asarray(x, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
     u = np.ascontiguousarray(u, dtype=float)
-    fd = model.kernels.forward_dynamics
-    p, K, D = model.params, model.K, model.D
-    out_p = np.empty(N)
-    out_m = np.empty(N)
     A = np.zeros((2 * N, 2 * N))
     A[:N, N:] = np.eye(N)
-    for j in range(2 * N):
-        h = rel_step * max(1.0, abs(x[j]))
-        xp = x.copy()
-        xm = x.copy()
-        xp[j] += h
-        xm[j] -= h
-        ok = fd(xp[:N].copy(), xp[N:].copy(), u, p, K, D, out_p)
-        ok &= fd(xm[:N].copy(), xm[N:].copy(), u, p, K, D, out_m)
-        if not ok:
-            raise FloatingPointError("mass matrix not positive definite near the linearisation point")
-        A[N:, j] = (out_p - out_m) / (2 * h)
+    if not model.kernels.dynamics_jacobian(x, u, model.params, model.K, model.D, float(rel_step), A):
+        raise FloatingPointError("mass matrix not positive definite near the linearisation point")
     M = model.mass_matrix(x[:N])
     B = np.zeros((2 * N, n))
     B[N:] = np.linalg.solve(M, model.W)

@@ -17,6 +17,7 @@ Kernels (``q``, ``qd``: (N,); ``p``: parameter vector; results written in ``out`
 ``tip_positions(q, p, out)``               out[n, 2] tip positions in the base frame
 ``joint_friction(qd, p, out)``             out[n] friction torques (plant only)
 ``forward_dynamics(q, qd, u, p, K, D, out)``  q'' = M^-1 (W u - h - D q' - K q - W tau_f); False if M not SPD
+``dynamics_jacobian(x, u, p, K, D, rel_step, A)``  rows N: of d(q', q'')/dx by central differences
 ``plant_rhs(t, y, (u, p, K, D), out)``     first-order plant x' = (q', q'')
 ``held_rhs(t, y, (u, p, K, D) + held_workspace(N), out)``  the same on a workspace (sample loops)
 """
@@ -28,16 +29,16 @@ import math
 import numpy as np
 
 from ..numerics.jitcache import njit
-from ..numerics.linalg import spd_solve
 from .layout import LINK_COULOMB, LINK_COULOMB_VELOCITY, LINK_VISCOUS
 from .terms import forward_kinematics
-from .terms import terms_both, terms_elastic  # specialise
+from .terms import elastic_solve, mass_solve, terms_both, terms_elastic  # specialise
 
 #: identifies the compiled structure (``"generic"`` here; a per-structure copy carries its structure key)
 key = "generic"
 
 __all__ = ["mass_matrix", "bias", "elastic_rows", "gravity_potential", "tip_positions", "joint_friction",
-           "terms_both", "terms_elastic", "forward_dynamics", "plant_rhs", "held_rhs", "held_workspace"]
+           "terms_both", "terms_elastic", "mass_solve", "elastic_solve", "forward_dynamics", "dynamics_jacobian",
+           "plant_rhs", "held_rhs", "held_workspace"]
 
 
 @njit
@@ -116,7 +117,7 @@ def _accelerations(q, qd, u, p, K, D, M, w, out):
         c = p[o + LINK_COULOMB]
         if c != 0.0:
             r[j] -= c * math.tanh(qd[j] / p[o + LINK_COULOMB_VELOCITY])
-    return spd_solve(M, r, out)
+    return mass_solve(M, r, out)
 
 
 @njit
@@ -124,6 +125,35 @@ def forward_dynamics(q, qd, u, p, K, D, out):
     """q'' = M^-1 (W (u - tau_f) - h - D q' - K q); returns False if M is not positive definite."""
     N = q.shape[0]
     return _accelerations(q, qd, u, p, K, D, np.empty((N, N)), np.empty((8, N)), out)
+
+
+@njit
+def dynamics_jacobian(x, u, p, K, D, rel_step, A):
+    """A[N + i, j] = d q''_i / d x_j at x = (q, q') by central differences, step rel_step max(1, |x_j|).
+
+    Writes rows N: of A (2N, 2N) only; False if M is not positive definite at a perturbed point.
+    """
+    N = x.shape[0] // 2
+    out_p = np.empty(N)
+    out_m = np.empty(N)
+    xp = np.empty(2 * N)
+    xm = np.empty(2 * N)
+    M = np.empty((N, N))
+    w = np.empty((8, N))
+    for j in range(2 * N):
+        h = rel_step * max(1.0, abs(x[j]))
+        for i in range(2 * N):
+            xp[i] = x[i]
+            xm[i] = x[i]
+        xp[j] += h
+        xm[j] -= h
+        if not _accelerations(xp[:N], xp[N:], u, p, K, D, M, w, out_p):
+            return False
+        if not _accelerations(xm[:N], xm[N:], u, p, K, D, M, w, out_m):
+            return False
+        for i in range(N):
+            A[N + i, j] = (out_p[i] - out_m[i]) / (2 * h)
+    return True
 
 
 @njit

@@ -97,16 +97,30 @@ def _characteristic_scalar(lam: float, mu: float, nu: float) -> float:
 
 
 @lru_cache(maxsize=None)
-def _bracket_grid(start: float, upper: float) -> np.ndarray:
-    """The bracketing grid from ``start`` to ``upper``: geometric below 1, 2e-3 apart above (built once)."""
+def _bracket_grid(start: float, upper: float) -> tuple[np.ndarray, ...]:
+    """The bracketing grid from ``start`` to ``upper`` (geometric below 1, 2e-3 apart above) and the pieces of
+    :func:`characteristic` that do not depend on (mu, nu) on it, built once: (grid, sech + cos, lam, cos tanh -
+    sin, lam^3, sin + cos tanh, lam^4, sech - cos).  :func:`_characteristic_on_grid` combines them in
+    :func:`characteristic`'s order (the same bits)."""
     if start == 0.0:
         grid = np.geomspace(1e-6, 1.0, 2001)
     else:
         grid = np.arange(start, upper + 1e-12, 2e-3)
         if grid[-1] < upper:
             grid = np.append(grid, upper)
-    grid.setflags(write=False)
-    return grid
+    c, s = np.cos(grid), np.sin(grid)
+    t = np.tanh(grid)
+    sech = 1.0 / np.cosh(np.minimum(grid, 700.0))
+    parts = (grid, sech + c, grid, c * t - s, grid**3, s + c * t, grid**4, sech - c)
+    for a in parts:
+        a.setflags(write=False)
+    return parts
+
+
+def _characteristic_on_grid(parts: tuple[np.ndarray, ...], mu: float, nu: float) -> np.ndarray:
+    """:func:`characteristic` on a :func:`_bracket_grid` grid (its (mu, nu)-free pieces precomputed)."""
+    _, sech_c, lam, cts, lam3, sct, lam4, sech_mc = parts
+    return sech_c + mu * lam * cts - nu * lam3 * sct + mu * nu * lam4 * sech_mc
 
 
 def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
@@ -116,10 +130,11 @@ def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
     # towards 0 like (mu or nu)^(-1/4): use a geometric grid there.
     upper = (n + 1.0) * np.pi
     start = 1.0
-    grid = _bracket_grid(0.0, 1.0)
+    parts = _bracket_grid(0.0, 1.0)
     roots: list[float] = []
     while True:
-        vals = characteristic(grid, mu, nu)
+        grid = parts[0]
+        vals = _characteristic_on_grid(parts, mu, nu)
         sgn = np.sign(vals)
         for i in np.nonzero(sgn[:-1] * sgn[1:] <= 0)[0]:
             a, b = grid[i], grid[i + 1]
@@ -133,7 +148,7 @@ def _find_roots(n: int, mu: float, nu: float) -> np.ndarray:
                 roots.append(r)
         if len(roots) >= n:
             return np.array(roots[:n])
-        grid = _bracket_grid(start, upper)
+        parts = _bracket_grid(start, upper)
         start, upper = upper, upper + (n + 1.0) * np.pi
 
 
@@ -197,9 +212,18 @@ class ModeShapes:
 
 
 def _eval(x, lam, beta, pq, k) -> np.ndarray:
-    out = np.empty((x.shape[0], lam.shape[0]))
-    for j in range(lam.shape[0]):
-        u1, u2 = _scaled_basis(beta[j] * x, lam[j], k)
+    return _combine(_basis(x, lam, beta, k), beta, pq, k)
+
+
+def _basis(x, lam, beta, k) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The scaled basis (u1, u2) of each mode at the points x, k-th derivative (what the shapes combine)."""
+    return [_scaled_basis(beta[j] * x, lam[j], k) for j in range(lam.shape[0])]
+
+
+def _combine(basis, beta, pq, k) -> np.ndarray:
+    """d^k phi_j / dx^k from the modes' basis values (:func:`_basis`), shape ``(len(x), m)``."""
+    out = np.empty((basis[0][0].shape[0], len(basis)))
+    for j, (u1, u2) in enumerate(basis):
         out[:, j] = beta[j] ** k * (pq[j, 0] * u1 + pq[j, 1] * u2)
     return out
 
@@ -227,15 +251,16 @@ def clamped_modes(length: float, rho: float, EI: float, m_tip: float = 0.0,
     xq, wq = 0.5 * L * (xg + 1.0), 0.5 * L * wg
     xL = np.array([L])
 
-    phi = _eval(xq, lam, beta, pq, 0)
-    tip, slope = _eval(xL, lam, beta, pq, 0)[0], _eval(xL, lam, beta, pq, 1)[0]
+    bq0, bL0, bL1 = _basis(xq, lam, beta, 0), _basis(xL, lam, beta, 0), _basis(xL, lam, beta, 1)
+    phi = _combine(bq0, beta, pq, 0)
+    tip, slope = _combine(bL0, beta, pq, 0)[0], _combine(bL1, beta, pq, 1)[0]
     gmass = rho * np.einsum("q,qj,qj->j", wq, phi, phi) + Mt * tip**2 + Jt * slope**2
     sign = np.where(np.abs(tip) > 1e-14 * np.abs(slope) * L, np.sign(tip), np.sign(slope))
     pq = pq * (sign / np.sqrt(gmass))[:, None]
 
-    phi = _eval(xq, lam, beta, pq, 0)
+    phi = _combine(bq0, beta, pq, 0)
     d2 = _eval(xq, lam, beta, pq, 2)
-    tip, slope = _eval(xL, lam, beta, pq, 0)[0], _eval(xL, lam, beta, pq, 1)[0]
+    tip, slope = _combine(bL0, beta, pq, 0)[0], _combine(bL1, beta, pq, 1)[0]
     el = np.exp(-lam)
     coef = np.column_stack([pq[:, 1] + pq[:, 0] * el, -pq[:, 1] + pq[:, 0] * el])
 

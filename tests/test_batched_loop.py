@@ -1,7 +1,8 @@
 """Many plants per compiled call (issue 26): ``ClosedLoop.summaries`` integrates blocks of plants through
-:func:`flexopt.simulation.compiled.zoh_batch` (parallel over the plants), which runs the one-plant loop
-:func:`~flexopt.simulation.compiled.zoh_loop` on each: the same samples, statuses and work counters as one
-call per plant, for every measurement option, with runs that blow up mixed into a block.
+:func:`flexopt.simulation.compiled.zoh_batch`, groups of plants in parallel, each group advanced in lockstep by
+:func:`~flexopt.simulation.compiled.zoh_block` (of which the one-plant loop
+:func:`~flexopt.simulation.compiled.zoh_loop` is the case of one plant): the same samples, bit for bit, statuses
+and work counters as one call per plant, for every measurement option, with runs that blow up mixed into a block.
 """
 
 from __future__ import annotations
@@ -65,6 +66,8 @@ def test_a_block_gives_the_one_plant_loop_samples(model, plan, options):
     batched = loop._integrate_many(plants, perts)
     single = [loop._integrate(pl, p) for pl, p in zip(plants, perts)]
     _same_samples(batched, single, options)
+    for b, one in zip(batched, single):  # a plant's arithmetic does not depend on its neighbours in the lockstep
+        assert all(np.array_equal(x, y) for x, y in zip(b[:4], one[:4]))
     if options.u_limit is not None:
         assert any(r[6].n_saturated > 0 for r in single)  # the saturation path is exercised
 

@@ -17,7 +17,9 @@ from flexopt.numerics import (
     dense_eval,
     dop853_advance,
     dop853_hold,
+    dop853_hold_many,
     dop853_solve,
+    hold_many_workspace,
     hold_workspace,
     integrate,
 )
@@ -55,6 +57,11 @@ def lin_rhs(t, y, args, out):
 
 @njit(cache=True)
 def square_rhs(t, y, args, out):
+    out[0] = y[0] * y[0]
+
+
+@njit(cache=True)
+def square_rhs_of(t, y, b, bundle, out):
     out[0] = y[0] * y[0]
 
 
@@ -379,3 +386,97 @@ def test_hold_reports_non_finite_state():
     y = np.array([1.0])  # y' = y^2 blows up at t = 1
     st, h, nr, ns = dop853_hold(square_rhs, 0.0, 2.0, y, (), 1e-8, 1e-10, 0.0, hold_workspace(1))
     assert st in (1, 3) and np.isfinite(y[0]) and y[0] > 1e3
+
+
+@njit(cache=True)
+def osc_rhs_of(t, y, b, bundle, out):
+    """osc_rhs for state b of a bundle (W (B, m), U (B, m)): the lockstep integrator's form."""
+    W, U = bundle
+    m = W.shape[1]
+    for i in range(m):
+        out[i] = y[m + i]
+        out[m + i] = -W[b, i] * W[b, i] * y[i] + U[b, i]
+
+
+@njit(cache=True)
+def _many_against_one(Y0s, W, u_seqs, t0, dt, rtol, atol, live0):
+    """dop853_hold_many on B oscillator banks against dop853_hold on each: (states many, states one, counters
+    many, counters one), per period; a state not live at the start is never touched."""
+    B, n = Y0s.shape
+    n_per = u_seqs.shape[1]
+    Ym = np.zeros((n_per + 1, B, n))
+    Yo = np.zeros((n_per + 1, B, n))
+    cm = np.zeros((B, 3), np.int64)  # rhs, steps, worst status
+    co = np.zeros((B, 3), np.int64)
+    ym = Y0s.copy()
+    yo = Y0s.copy()
+    U = np.zeros((B, W.shape[1]))
+    H = np.zeros(B)
+    ho = np.zeros(B)
+    live = live0.copy()
+    st = np.zeros(B, np.int64)
+    nr = np.zeros(B, np.int64)
+    nst = np.zeros(B, np.int64)
+    work = hold_many_workspace(B, n)
+    one = (np.empty((12, n)), np.empty(n), np.empty(n))  # hold_workspace(n)
+    Ym[0] = ym
+    Yo[0] = yo
+    for k in range(n_per):
+        for b in range(B):
+            for i in range(W.shape[1]):
+                U[b, i] = u_seqs[b, k, i]
+        dop853_hold_many(osc_rhs_of, (W, U), t0 + k * dt, t0 + (k + 1) * dt, ym, rtol, atol, H, work, live, st,
+                         nr, nst)
+        for b in range(B):
+            if not live0[b]:
+                continue
+            s1, ho[b], r1, n1 = dop853_hold(osc_rhs, t0 + k * dt, t0 + (k + 1) * dt, yo[b], (W[b], U[b].copy()),
+                                            rtol, atol, ho[b], one)
+            cm[b, 0] += nr[b]
+            cm[b, 1] += nst[b]
+            cm[b, 2] = max(cm[b, 2], st[b])
+            co[b, 0] += r1
+            co[b, 1] += n1
+            co[b, 2] = max(co[b, 2], s1)
+        Ym[k + 1] = ym
+        Yo[k + 1] = yo
+    return Ym, Yo, cm, co, H, ho
+
+
+@pytest.mark.parametrize("dt, rtol", [(0.002, 1e-8), (0.05, 1e-10), (-0.03, 1e-9)])
+def test_hold_many_is_hold_on_each_state_bit_for_bit(dt, rtol):
+    """dop853_hold_many (the lockstep closed loops' integrator) on banks of oscillators with different
+    frequencies: every state, step count, evaluation count and next step size equal dop853_hold's on that
+    state alone, bit for bit -- with the first-step selection, rejections (stiff banks at the long period),
+    several steps per interval, backward time and a state left out (``live`` False)."""
+    rng = np.random.default_rng(11)
+    B, n_per = 5, 40
+    W = OMEGA[None, :] * rng.uniform(0.5, 3.0, size=(B, 1))
+    u_seqs = rng.normal(size=(B, n_per, 4)) * W[:, None, :] ** 2 * 0.01
+    Y0s = Y0[None, :] * rng.uniform(0.5, 1.5, size=(B, 1))
+    live = np.array([True, True, False, True, True])
+    t0 = 0.0 if dt > 0 else 2.0
+    Ym, Yo, cm, co, H, ho = _many_against_one(Y0s, W, u_seqs, t0, dt, rtol, rtol * 1e-2, live)
+    np.testing.assert_array_equal(Ym[:, live], Yo[:, live])
+    np.testing.assert_array_equal(cm[live], co[live])
+    np.testing.assert_array_equal(H[live], ho[live])
+    np.testing.assert_array_equal(Ym[:, 2], np.repeat(Y0s[None, 2], n_per + 1, 0))  # untouched
+    assert np.all(co[live, 2] == 0)
+    if dt == 0.05:
+        assert np.all(co[live, 1] > 2 * n_per)  # several steps per interval
+        assert np.any(co[live, 0] > 11 * co[live, 1] + n_per)  # and rejected attempts among them
+
+
+def test_hold_many_reports_each_states_failure():
+    """A state that blows up (y' = y^2 past t = 1) stops with dop853_hold's status; its neighbour runs on."""
+    Y = np.array([[1.0], [0.1]])
+    H = np.zeros(2)
+    st = np.zeros(2, np.int64)
+    nr = np.zeros(2, np.int64)
+    ns = np.zeros(2, np.int64)
+    dop853_hold_many(square_rhs_of, (), 0.0, 2.0, Y, 1e-8, 1e-10, H, hold_many_workspace(2, 1),
+                     np.ones(2, np.bool_), st, nr, ns)
+    y1 = np.array([1.0])
+    s1, _, _, _ = dop853_hold(square_rhs, 0.0, 2.0, y1, (), 1e-8, 1e-10, 0.0, hold_workspace(1))
+    assert st[0] == s1 and st[0] in (1, 3) and Y[0, 0] == y1[0]
+    assert st[1] == 0 and abs(Y[1, 0] - 0.1 / (1 - 0.2)) < 1e-8  # y = y0 / (1 - y0 t)

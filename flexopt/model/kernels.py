@@ -20,6 +20,7 @@ Kernels (``q``, ``qd``: (N,); ``p``: parameter vector; results written in ``out`
 ``dynamics_jacobian(x, u, p, K, D, rel_step, A)``  rows N: of d(q', q'')/dx by central differences
 ``plant_rhs(t, y, (u, p, K, D), out)``     first-order plant x' = (q', q'')
 ``held_rhs(t, y, (u, p, K, D) + held_workspace(N), out)``  the same on a workspace (sample loops)
+``held_rhs_of(t, y, b, bundle, out)``     held_rhs for plant b of a bundle of B plants' arrays
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ key = "generic"
 
 __all__ = ["mass_matrix", "bias", "elastic_rows", "gravity_potential", "tip_positions", "joint_friction",
            "terms_both", "terms_elastic", "mass_solve", "elastic_solve", "forward_dynamics", "dynamics_jacobian",
-           "plant_rhs", "held_rhs", "held_workspace"]
+           "plant_rhs", "held_rhs", "held_workspace", "held_rhs_of"]
 
 
 @njit
@@ -187,5 +188,21 @@ def held_rhs(t, y, args, out):
         qd[i] = y[N + i]
         out[i] = y[N + i]
     if not _accelerations(q, qd, u, p, K, D, M, w, out[N:]):
+        for i in range(N, 2 * N):
+            out[i] = np.nan
+
+
+@njit
+def held_rhs_of(t, y, b, bundle, out):
+    """:func:`held_rhs` for plant b of a bundle of B plants (the lockstep loop's):
+    ``bundle = (U (B, n), P (B, len(p)), K (B, N, N), D (B, N, N)) + held_workspace(N)`` (one workspace for
+    all: the plants are evaluated one after the other).  The same arithmetic, bit for bit."""
+    u, p, K, D, q, qd, M, w = bundle
+    N = y.shape[0] // 2
+    for i in range(N):
+        q[i] = y[i]
+        qd[i] = y[N + i]
+        out[i] = y[N + i]
+    if not _accelerations(q, qd, u[b], p[b], K[b], D[b], M, w, out[N:]):
         for i in range(N, 2 * N):
             out[i] = np.nan

@@ -15,7 +15,9 @@ from flexopt.numerics.ode import (
     dense_eval_many,
     dop853_advance,
     dop853_hold,
+    dop853_hold_many,
     dop853_solve,
+    hold_many_workspace,
     hold_workspace,
     integrate,
 )
@@ -32,7 +34,9 @@ __all__ = [
     "dense_eval_many",
     "dop853_advance",
     "dop853_hold",
+    "dop853_hold_many",
     "dop853_solve",
+    "hold_many_workspace",
     "hold_workspace",
     "integrate",
 ]

@@ -29,6 +29,10 @@ Compiled API (call from other jitted code):
   in place in ``y``, on a preallocated workspace (:func:`hold_workspace`), without
   the first-same-as-last evaluation at ``t_end`` that a held (zero-order-hold)
   input makes useless: 12 RHS evaluations per single-step interval instead of 13.
+* ``dop853_hold_many(rhs_of, bundle, t, t_end, Y, rtol, atol, H, work, live, status, n_rhs, n_steps)``:
+  ``dop853_hold`` on B states at once, in lockstep (one stage of every state, then the
+  next stage): each state's arithmetic is ``dop853_hold``'s, bit for bit, and the
+  independent evaluations overlap in the processor instead of waiting on each other.
 
 Status codes: 0 success, 1 max_steps exceeded, 2 blow-up (``max|y| > max_norm``),
 3 step-size underflow or non-finite values.
@@ -70,6 +74,8 @@ __all__ = [
     "dop853_advance",
     "dop853_hold",
     "hold_workspace",
+    "dop853_hold_many",
+    "hold_many_workspace",
     "dense_eval",
     "dense_eval_many",
 ]
@@ -297,9 +303,10 @@ def _rms_norm_scaled(x, scale):
     return np.sqrt(s / x.shape[0])
 
 
-@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
-def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, ytmp, ftmp):
-    """Initial |h| as scipy's select_initial_step (1 RHS evaluation)."""
+@njit
+def _initial_step_probe(t0, y0, f0, t_bound, direction, rtol, atol, ytmp):
+    """First half of scipy's select_initial_step: h0 (0 on an empty interval), and the probe state
+    ytmp = y0 + h0 f0 at which the caller evaluates f."""
     n = y0.shape[0]
     interval = abs(t_bound - t0)
     if interval == 0.0:
@@ -319,11 +326,21 @@ def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, 
     h0 = min(h0, interval)
     for i in range(n):
         ytmp[i] = y0[i] + h0 * direction * f0[i]
-    rhs(t0 + h0 * direction, ytmp, args, ftmp)
+    return h0
+
+
+@njit
+def _initial_step_from_probe(t0, y0, f0, ftmp, h0, t_bound, rtol, atol):
+    """Second half of scipy's select_initial_step, from f at the probe state (``ftmp``)."""
+    n = y0.shape[0]
+    interval = abs(t_bound - t0)
+    d1 = 0.0
     d2 = 0.0
     for i in range(n):
         sc = atol + abs(y0[i]) * rtol
+        d1 += (f0[i] / sc) ** 2
         d2 += ((ftmp[i] - f0[i]) / sc) ** 2
+    d1 = np.sqrt(d1 / n)
     d2 = np.sqrt(d2 / n) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -332,26 +349,47 @@ def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, 
     return min(100.0 * h0, h1, interval)
 
 
-@njit
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
+def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, ytmp, ftmp):
+    """Initial |h| as scipy's select_initial_step (1 RHS evaluation)."""
+    h0 = _initial_step_probe(t0, y0, f0, t_bound, direction, rtol, atol, ytmp)
+    if h0 == 0.0:
+        return 0.0
+    rhs(t0 + h0 * direction, ytmp, args, ftmp)
+    return _initial_step_from_probe(t0, y0, f0, ftmp, h0, t_bound, rtol, atol)
+
+
+@njit(inline="always")
 def _stage_input(y, h, K, s, ytmp):
-    """ytmp = y + h * sum_{j<s} A[s, j] K[j]  (rhs-independent, cached)."""
+    """ytmp = y + h * sum_{j<s} A[s, j] K[j]  (rhs-independent, cached).
+
+    Summed over j in order for each component, with the components innermost (contiguous: the compiler
+    vectorises across them; every component's sum is the same as component by component)."""
     n = y.shape[0]
     for i in range(n):
-        acc = 0.0
-        for j in range(s):
-            acc += _A[s, j] * K[j, i]
-        ytmp[i] = y[i] + h * acc
+        ytmp[i] = 0.0
+    for j in range(s):
+        a = _A[s, j]
+        Kj = K[j]
+        for i in range(n):
+            ytmp[i] += a * Kj[i]
+    for i in range(n):
+        ytmp[i] = y[i] + h * ytmp[i]
 
 
-@njit
+@njit(inline="always")
 def _solution_update(y, h, K, y_new):
-    """y_new = y + h * sum_j B[j] K[j]."""
+    """y_new = y + h * sum_j B[j] K[j] (summed as :func:`_stage_input`)."""
     n = y.shape[0]
     for i in range(n):
-        acc = 0.0
-        for j in range(_N_STAGES):
-            acc += _B[j] * K[j, i]
-        y_new[i] = y[i] + h * acc
+        y_new[i] = 0.0
+    for j in range(_N_STAGES):
+        b = _B[j]
+        Kj = K[j]
+        for i in range(n):
+            y_new[i] += b * Kj[i]
+    for i in range(n):
+        y_new[i] = y[i] + h * y_new[i]
 
 
 @njit
@@ -420,7 +458,7 @@ def _dense_coeffs_step(rhs, t, y, y_new, h, args, K, ytmp, out):
     _dense_from_stages(y, y_new, h, K, out)
 
 
-@njit
+@njit(inline="always")
 def _step_control(err, h_abs, h_prop, rejected, clipped):
     """The step-size controller shared by every DOP853 loop: (next |h|, accepted) after an attempt of error ``err``.
 
@@ -443,7 +481,7 @@ def _step_control(err, h_abs, h_prop, rejected, clipped):
     return h_abs * _MIN_FACTOR, False
 
 
-@njit
+@njit(inline="always")
 def _all_finite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -741,23 +779,36 @@ def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
     return status, yc, h_abs, n_rhs, n_steps
 
 
-@njit
-def _error_norm_stages(y, y_new, h, K, rtol, atol):
-    """:func:`_error_norm` from K[0:12] only (the E3/E5 weights of K[12] are zero): no FSAL stage needed."""
+@njit(inline="always")
+def _weighted_stages(W, K, m, out):
+    """out = sum_{j<m} W[j] K[j], summed over j in order for each component (components innermost)."""
+    n = out.shape[0]
+    for i in range(n):
+        out[i] = 0.0
+    for j in range(m):
+        w = W[j]
+        Kj = K[j]
+        for i in range(n):
+            out[i] += w * Kj[i]
+
+
+@njit(inline="always")
+def _error_norm_stages(y, y_new, h, K, rtol, atol, e):
+    """:func:`_error_norm` from K[0:12] only (the E3/E5 weights of K[12] are zero): no FSAL stage needed.
+    ``e`` (n,): scratch (the stages' input, free once they are made)."""
     n = y.shape[0]
+    _weighted_stages(_E5, K, _N_STAGES, e)
     e5s = 0.0
+    for i in range(n):
+        sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+        v = e[i] / sc
+        e5s += v * v
+    _weighted_stages(_E3, K, _N_STAGES, e)
     e3s = 0.0
     for i in range(n):
-        e5 = 0.0
-        e3 = 0.0
-        for j in range(_N_STAGES):
-            e5 += _E5[j] * K[j, i]
-            e3 += _E3[j] * K[j, i]
         sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
-        e5 /= sc
-        e3 /= sc
-        e5s += e5 * e5
-        e3s += e3 * e3
+        v = e[i] / sc
+        e3s += v * v
     if e5s == 0.0 and e3s == 0.0:
         return 0.0
     return abs(h) * e5s / np.sqrt((e5s + 0.01 * e3s) * n)
@@ -770,7 +821,7 @@ def _rk_stages(rhs, t, y, h, args, K, ytmp, y_new, rtol, atol):
         _stage_input(y, h, K, s, ytmp)
         rhs(t + _C[s] * h, ytmp, args, K[s])
     _solution_update(y, h, K, y_new)
-    return _error_norm_stages(y, y_new, h, K, rtol, atol)
+    return _error_norm_stages(y, y_new, h, K, rtol, atol, ytmp)
 
 
 def hold_workspace(n: int) -> tuple:
@@ -834,6 +885,132 @@ def dop853_hold(rhs, t, t_end, y, args, rtol, atol, h_guess, work):
                 status = STATUS_STEP_UNDERFLOW
                 break
     return status, h_abs, n_rhs, n_steps
+
+
+@njit
+def hold_many_workspace(B, n):
+    """Scratch of :func:`dop853_hold_many` for B states of size n: stages (B, 12, n), y_stage and y_new (B, n),
+    and the per-state step bookkeeping; compiled, so that a compiled loop makes it too."""
+    return (np.empty((B, _N_STAGES, n)), np.empty((B, n)), np.empty((B, n)), np.empty((B, 7)),
+            np.zeros(B, np.int64), np.zeros(B, np.int64), np.zeros(B, np.bool_))
+
+
+@_numba_njit  # not cached: it takes rhs (see module docstring); cached through its callers
+def dop853_hold_many(rhs_of, bundle, t, t_end, Y, rtol, atol, H, work, live, status, n_rhs, n_steps):
+    """:func:`dop853_hold` on every state b with ``live[b]`` (``Y[b]`` in place, ``H[b]`` its h_guess in and its
+    h_next out; ``status``, ``n_rhs``, ``n_steps`` (B,) written), in lockstep.
+
+    Each round makes one attempt for every state still short of t_end: its stages one after the other, each
+    stage for all the states before the next (``rhs_of(t, y, b, bundle, out)``: state b's right-hand side).  A
+    state's attempts, step sizes, rejections and arithmetic are :func:`dop853_hold`'s (the same kernels in
+    the same order: the same bits); only the evaluations of different states are interleaved, so that they
+    overlap in the processor instead of each waiting on its own previous stage.
+    """
+    K, ytmp, y_new, real, n_att, phase, rejected = work  # phase: 0 done, 1 attempting
+    B, n = Y.shape
+    direction = 1.0 if t_end >= t else -1.0
+    # real[b]: t, h_abs, min_step, h (signed) of the attempt, t_new, h_prop, clipped (0 or 1)
+    for b in range(B):
+        status[b] = STATUS_SUCCESS
+        n_rhs[b] = 0
+        n_steps[b] = 0
+        phase[b] = 0
+        real[b, 1] = H[b]
+        if not live[b] or t_end == t:
+            continue
+        yb = Y[b]
+        rhs_of(t, yb, b, bundle, K[b, 0])
+        n_rhs[b] += 1
+        if not _all_finite(K[b, 0]):
+            status[b] = STATUS_STEP_UNDERFLOW
+            continue
+        if H[b] > 0.0:
+            h_abs = H[b]
+        else:
+            h0 = _initial_step_probe(t, yb, K[b, 0], t_end, direction, rtol, atol, ytmp[b])  # _select_initial_step
+            rhs_of(t + h0 * direction, ytmp[b], b, bundle, K[b, 1])
+            h_abs = _initial_step_from_probe(t, yb, K[b, 0], K[b, 1], h0, t_end, rtol, atol)
+            n_rhs[b] += 1
+        real[b, 0] = t
+        min_step = 10.0 * abs(np.nextafter(t, direction * np.inf) - t)  # _attempt_steps' start
+        real[b, 1] = h_abs if h_abs >= min_step else min_step
+        real[b, 2] = min_step
+        rejected[b] = False
+        n_att[b] = 0
+        phase[b] = 1
+    while True:
+        attempting = 0
+        for b in range(B):  # each state's next attempt, as _attempt_steps sizes it
+            if phase[b] != 1:
+                continue
+            if n_att[b] >= 100000:
+                status[b] = STATUS_MAX_STEPS
+                phase[b] = 0
+                continue
+            h_abs = real[b, 1]
+            if not (h_abs >= real[b, 2]):  # also catches NaN
+                status[b] = STATUS_STEP_UNDERFLOW
+                phase[b] = 0
+                continue
+            tb = real[b, 0]
+            real[b, 5] = h_abs
+            t_new = tb + h_abs * direction
+            real[b, 6] = 0.0
+            if direction * (t_new - t_end) > 0.0:
+                t_new = t_end
+                real[b, 6] = 1.0
+            real[b, 3] = t_new - tb
+            real[b, 4] = t_new
+            attempting += 1
+        if attempting == 0:
+            break
+        for s in range(1, _N_STAGES):  # _rk_stages, one stage for all the attempting states at a time
+            for b in range(B):
+                if phase[b] == 1:
+                    h = real[b, 3]
+                    _stage_input(Y[b], h, K[b], s, ytmp[b])
+                    rhs_of(real[b, 0] + _C[s] * h, ytmp[b], b, bundle, K[b, s])
+        for b in range(B):
+            if phase[b] != 1:
+                continue
+            h = real[b, 3]
+            _solution_update(Y[b], h, K[b], y_new[b])
+            err = _error_norm_stages(Y[b], y_new[b], h, K[b], rtol, atol, ytmp[b])
+            n_rhs[b] += _N_STAGES - 1
+            n_att[b] += 1
+            t_new = real[b, 4]
+            h_abs, accepted = _step_control(err, abs(h), real[b, 5], rejected[b], real[b, 6] == 1.0)
+            real[b, 1] = h_abs
+            if not accepted:
+                rejected[b] = True
+                continue
+            n_steps[b] += 1
+            real[b, 0] = t_new
+            yb = Y[b]
+            for i in range(n):
+                yb[i] = y_new[b, i]
+            if not _all_finite(yb):
+                status[b] = STATUS_STEP_UNDERFLOW
+                phase[b] = 0
+                continue
+            if direction * (t_new - t_end) < 0.0:  # another step in this interval: FSAL, a new _attempt_steps
+                rhs_of(t_new, yb, b, bundle, K[b, 0])
+                n_rhs[b] += 1
+                if not _all_finite(K[b, 0]):
+                    status[b] = STATUS_STEP_UNDERFLOW
+                    phase[b] = 0
+                    continue
+                min_step = 10.0 * abs(np.nextafter(t_new, direction * np.inf) - t_new)
+                if real[b, 1] < min_step:
+                    real[b, 1] = min_step
+                real[b, 2] = min_step
+                rejected[b] = False
+            else:
+                phase[b] = 0
+    for b in range(B):
+        if live[b]:
+            H[b] = real[b, 1]
+    return 0
 
 
 # ---------------------------------------------------------------------------

@@ -661,8 +661,10 @@ def sample_loop(model: ArmModel):
     Per sample k: measure (angles with noise and encoder rounding; velocity
     exact or the filtered difference, plus velocity noise), form u_k of
     Eq. (13), saturate, hold it over [t_k, t_{k+1}] (DOP853,
-    :func:`~flexopt.numerics.ode.dop853_hold`: one 12-evaluation step per
-    sample at 2 ms on the Table-1 arm; no allocation inside the loop).
+    :func:`~flexopt.numerics.ode.dop853_hold_many` on one plant: one
+    12-evaluation step per sample at 2 ms on the Table-1 arm; no allocation
+    inside the loop).  It is :func:`~flexopt.simulation.compiled.zoh_block`,
+    the lockstep loop of :func:`batch_loop`'s blocks, on one plant.
     """
     mod = model.specialised(compiled)
     if mod.__name__ not in _WARM:

@@ -8,8 +8,12 @@ seed each: a new plant for every run, so that no per-plant memo helps).  Measure
 * single: the current one-plant loop, ``ClosedLoop.summary`` plant after plant (``compiled.zoh_loop`` per call);
 * batched: ``ClosedLoop.summaries`` on the same number of plants: blocks of ``BATCH_PLANTS`` plants through
   ``compiled.zoh_batch`` (``zoh_loop`` on each plant, in parallel over the plants: numba ``prange``);
-* for the ideal loop (``SimulationOptions()``) and the testbed loop (``SimulationOptions.testbed()``: encoders,
-  filtered difference, delay, strain gauges, friction).  Per-core figures are runs per CPU second of the whole
+* for the ideal loop (``SimulationOptions()``, the paper's gains) and the testbed loop
+  (``SimulationOptions.testbed()``: encoders, filtered difference, delay, strain gauges, friction) with the
+  controller the testbed studies run there, the strain-rate law designed by ``bench/testbed_bench.py`` (its
+  gains read from ``bench/results/testbed_bench.json``); and, for the record, the paper's gains on the testbed
+  loop (``testbed_paper_gains``), which the loop's delay destabilises: that run chatters, and its steps shrink
+  to follow the chatter (more evaluations per run, not a slower loop).  Per-core figures are runs per CPU second of the whole
   process (``time.process_time``: every thread); ``speedup_vs_single`` is the ratio of wall times;
 * accuracy: the residuals (peak and RMS tip deflection after t_f, per link) of the batched loop against the
   one-plant loop on the 16 perturbed plants of the sensitivity table (EI x 0.8, 0.9, 1.1, 1.2 x tip masses x 1.1,
@@ -25,8 +29,10 @@ seed each: a new plant for every run, so that no per-plant memo helps).  Measure
 * a fresh process's first closed loop with a warm kernel cache against its second (a subprocess, twice: the
   first call fills the cache if needed).
 
-The main job (``bash scripts/bootstrap.sh paper`` after setup) is not run here: ``main_job_s`` is null and the
-command is printed.  The result is written to ``bench/results/closed_loop_speed_bench.json`` (``--out``) and is
+``--main-job``: the main job on a fresh checkout, as a new user runs it: this repository cloned into a
+temporary folder, ``bash scripts/bootstrap.sh setup`` there (untimed: the venv, the solver, the kernels of the
+shipped studies), then ``bash scripts/bootstrap.sh paper`` timed (``main_job_s``).  Without it ``main_job_s``
+is null and the command is printed.  The result is written to ``bench/results/closed_loop_speed_bench.json`` (``--out``) and is
 the last line printed; ``python bench/performance_doc.py`` writes ``docs/performance.md`` from it.
 """
 
@@ -288,6 +294,43 @@ def fresh_process() -> tuple[float, float]:
     return first, warm
 
 
+TESTBED_GAINS_NOTE: dict = {}
+
+
+def designed_strain_rate(model, plan):
+    """The strain-rate law the testbed studies run, with the gains bench/testbed_bench.py designed for the
+    method's 5 s plan (its result file), on the testbed loop."""
+    from flexopt.studies.controllers.strain_rate import StrainRateController
+
+    gains = json.loads((ROOT / "bench" / "results" / "testbed_bench.json").read_text())["remedy_gains"]["5"]
+    TESTBED_GAINS_NOTE.update(gains)
+    spec = StrainRateController(kind="strain_rate", name="strain-rate", design=False, Kp=gains["Kp"],
+                                Kd=gains["Kd"], Ks=gains["Ks"])
+    return spec.build_law(model, plan, SimulationOptions.testbed())
+
+
+def main_job() -> float:
+    """Seconds of ``bash scripts/bootstrap.sh paper`` in a fresh clone of this repository, after its setup."""
+    import shutil
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="flexopt-main-job-"))
+    try:
+        clone = tmp / "flexopt"
+        subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+        env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "FLEXOPT_CACHE")}
+        env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
+        env["FLEXOPT_CACHE"] = str(tmp / "cache")
+        subprocess.run(["bash", "scripts/bootstrap.sh", "setup"], cwd=clone, env=env, check=True,
+                       stdout=subprocess.DEVNULL)
+        start = time.perf_counter()
+        subprocess.run(["bash", "scripts/bootstrap.sh", "paper"], cwd=clone, env=env, check=True,
+                       stdout=subprocess.DEVNULL)
+        return time.perf_counter() - start
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 # ---------------------------------------------------------------------------- main
 def per_run(loop, model, sets, method) -> dict:
     """Runs on each plant set by ``method`` ("single" or "batched"): runs, wall and CPU seconds, the runs."""
@@ -308,13 +351,16 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3, help="plant sets of BATCH_PLANTS per loop and method")
     ap.add_argument("--mc", type=int, default=1000, help="Monte Carlo plants through run_plants")
     ap.add_argument("--out", type=Path, default=OUT, help="result file (JSON)")
+    ap.add_argument("--main-job", action="store_true", help="also time the main job on a fresh clone")
     args = ap.parse_args()
 
     model = ArmModel(table1())
     gain = ConstantGain.paper()
     plans = {tf: backward_recursion(model, quintic(THETA0, THETAF, tf)) for tf in (5.0, 3.0)}
+    testbed_law = designed_strain_rate(model, plans[5.0])
     loops = {"ideal": ClosedLoop(plans[5.0], gain, SimulationOptions()),
-             "testbed": ClosedLoop(plans[5.0], gain, SimulationOptions.testbed())}
+             "testbed": ClosedLoop(plans[5.0], testbed_law, SimulationOptions.testbed()),
+             "testbed_paper_gains": ClosedLoop(plans[5.0], gain, SimulationOptions.testbed())}
     t = time.perf_counter()
     for lp in loops.values():  # compile (or load) both loops and the many-plant loop
         lp.summaries(model, mc_perturbations(2, 1))
@@ -362,6 +408,7 @@ def main() -> None:
     loop_ms = 1e3 * float(np.mean(loop_cpu))
     rhs_per_run = float(np.mean([r.stats.n_rhs for r in single]))
     samples = float(np.mean([r.stats.n_samples for r in single]))
+    summary_table(single[:1]).to_csv(io.StringIO())  # pandas imported (a first table pays its import)
     _, _, c_io = timed(lambda: summary_table(single).to_csv(io.StringIO()))
     cpu_run_ms = speed["ideal_single"]["cpu_ms_per_run"]
     breakdown = {"rhs_us": rhs_us, "rhs_ms": rhs_per_run * rhs_us * 1e-3,
@@ -412,13 +459,20 @@ def main() -> None:
 
     first, warm = fresh_process()
     print(f"fresh process, warm cache: first closed loop {first:.3f} s, second {warm:.3f} s")
-    print(f"main job: not run here; measure with: {MAIN_JOB_COMMAND}")
+    main_job_s = main_job() if args.main_job else None
+    if main_job_s is None:
+        print(f"main job: not run here; measure with: {MAIN_JOB_COMMAND} (or --main-job)")
+    else:
+        print(f"main job on a fresh clone (after setup): {main_job_s:.1f} s wall")
 
     result = {
         "runs_per_s_per_core_ideal": round(speed["ideal_batched"]["runs_per_s_per_core"], 1),
         "runs_per_s_per_core_testbed": round(speed["testbed_batched"]["runs_per_s_per_core"], 1),
         "runs_per_s_per_core_ideal_single": round(speed["ideal_single"]["runs_per_s_per_core"], 1),
         "runs_per_s_per_core_testbed_single": round(speed["testbed_single"]["runs_per_s_per_core"], 1),
+        "runs_per_s_per_core_testbed_paper_gains": round(speed["testbed_paper_gains_batched"]["runs_per_s_per_core"],
+                                                         1),
+        "testbed_controller": {"kind": "strain_rate", **TESTBED_GAINS_NOTE},
         "speedup_vs_single": round(speed["ideal_single"]["wall_ms_per_run"] / speed["ideal_batched"]["wall_ms_per_run"],
                                    2),
         "speedup_vs_single_testbed": round(speed["testbed_single"]["wall_ms_per_run"]
@@ -432,7 +486,7 @@ def main() -> None:
         "schemes": schemes,
         "first_run_fresh_s": round(first, 3), "warm_run_s": round(warm, 3),
         "first_minus_warm_s": round(first - warm, 3),
-        "main_job_s": None, "main_job_command": MAIN_JOB_COMMAND,
+        "main_job_s": main_job_s, "main_job_command": MAIN_JOB_COMMAND,
         "cores": numba.get_num_threads(), "batch_plants": BATCH_PLANTS, "reps": args.reps,
         "load_average": [round(v, 2) for v in os.getloadavg()],
         "speed": {k: {kk: round(vv, 2) if isinstance(vv, float) else vv for kk, vv in v.items()}

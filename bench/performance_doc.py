@@ -56,7 +56,7 @@ def render(r: dict) -> str:
         f"| right-hand-side evaluations: {r['rhs_per_run']} x {_g(b['rhs_us'])} µs "
         f"({_g(r['rhs_per_sample'])} per sample) | {_g(b['rhs_ms'])} |",
         f"| the integrator's own arithmetic (stages, error norm, step control) | {_g(b['integrator_ms'])} |",
-        f"| **the compiled loop** (`compiled.zoh_loop`) | **{_g(b['loop_ms'])}** |",
+        f"| **the compiled loop** (`compiled.zoh_loop`: `zoh_block` on one plant) | **{_g(b['loop_ms'])}** |",
         f"| Python around it: perturbed plant (mode shapes), noise, stability check, metrics | {_g(b['python_ms'])} |",
         f"| **one run** (`ClosedLoop.summary`) | **{_g(b['cpu_ms'])}** |",
         f"| I/O: its row of a summary table written as CSV | {_g(b['io_ms'])} |",
@@ -69,23 +69,38 @@ def render(r: dict) -> str:
         "",
         "`ClosedLoop.summaries` (and so `run_plants`, the robustness part, `design_gains` and the robust planner, "
         "through `summaries` and `tracking_errors`) integrates its plants in blocks of "
-        f"{r['batch_plants']} through one compiled call, `compiled.zoh_batch`, which runs `zoh_loop` on each "
-        "plant in parallel over the cores (numba `prange`).",
+        f"{r['batch_plants']} through one compiled call, `compiled.zoh_batch`: groups of plants in parallel over "
+        "the cores (numba `prange`), each group advanced through the held samples in lockstep by `zoh_block` "
+        "(`numerics.ode.dop853_hold_many`: one stage of every plant of the group, then the next, so that "
+        "independent evaluations overlap in the processor instead of each waiting on its own previous stage). A "
+        "plant's steps and arithmetic are its own one-plant loop's, bit for bit. While a block integrates (the "
+        "compiled call releases the GIL), Python builds the next block's plants and the last block's metrics.",
         "",
         "| loop | one plant per call: runs/s per core | blocks: runs/s per core | target | wall time per run, "
         "one plant / blocks | speedup (wall) |",
         "|---|---|---|---|---|---|",
     ]
+    tc = r.get("testbed_controller", {})
+    names = {"ideal": "ideal, the paper's gains",
+             "testbed": (f"testbed, the strain-rate law of the testbed studies (Kp {tc.get('Kp')}, Kd "
+                         f"{tc.get('Kd')}, Ks {tc.get('Ks')})"),
+             "testbed_paper_gains": "testbed, the paper's gains (unstable there: the run chatters)"}
     for kind, target_key, speedup_key in (("ideal", "runs_per_s_per_core_ideal", "speedup_vs_single"),
-                                          ("testbed", "runs_per_s_per_core_testbed", "speedup_vs_single_testbed")):
+                                          ("testbed", "runs_per_s_per_core_testbed", "speedup_vs_single_testbed"),
+                                          ("testbed_paper_gains", None, None)):
+        if f"{kind}_single" not in sp:
+            continue
         s1, sb = sp[f"{kind}_single"], sp[f"{kind}_batched"]
-        lines.append(f"| {kind} | {_g(s1['runs_per_s_per_core'])} | {_g(sb['runs_per_s_per_core'])} | "
-                     f"{_g(t[target_key])} ({_met(r[target_key], t[target_key], True)}) | "
-                     f"{_g(s1['wall_ms_per_run'])} / {_g(sb['wall_ms_per_run'])} ms | {_g(r[speedup_key])} |")
+        target = "-" if target_key is None else f"{_g(t[target_key])} ({_met(r[target_key], t[target_key], True)})"
+        speedup = s1["wall_ms_per_run"] / sb["wall_ms_per_run"] if speedup_key is None else r[speedup_key]
+        lines.append(f"| {names[kind]} | {_g(s1['runs_per_s_per_core'])} | {_g(sb['runs_per_s_per_core'])} | "
+                     f"{target} | {_g(s1['wall_ms_per_run'])} / {_g(sb['wall_ms_per_run'])} ms | {_g(speedup)} |")
     rl = r["rhs_per_run_by_loop"]
     lines += [
         "",
-        f"The testbed loop's runs cost more evaluations: {rl['testbed']} right-hand sides per run against "
+        "With the paper's gains the testbed loop's runs cost more evaluations: one sample of delay makes those "
+        "gains unstable there (docs/testbed.md), and the run chatters. "
+        f"{rl['testbed']} right-hand sides per run against "
         f"{rl['ideal']} on the ideal loop. Without its joint friction {rl['testbed_without_friction']}, without "
         f"friction and delay {rl['testbed_without_friction_delay']}, without friction, delay and gauges "
         f"{rl['testbed_without_friction_delay_gauges']} (encoders and the filtered difference only): the "
@@ -94,10 +109,10 @@ def render(r: dict) -> str:
     ]
     lines += [
         "",
-        "A block does not make a run cheaper in CPU (each plant still runs the one-plant loop; the Python around "
-        "each run is unchanged): it spreads the compiled loops over the cores of one process, without a process "
-        "pool, its pickling and its start-up. On a shared machine the wall-time gain shrinks with the load (the "
-        "threads wait for cores). The parallel kernels run on numba's fork-safe threading layer "
+        "A block spreads the compiled loops over the cores of one process, without a process pool, its pickling "
+        "and its start-up; the lockstep makes each plant's evaluations a little cheaper in CPU. On a shared "
+        "machine the wall-time gain shrinks with the load (the threads wait for cores). The parallel kernels run "
+        "on numba's fork-safe threading layer "
         "(`numerics.jitcache`): the study backends fork their workers after warming the kernels, and a child of "
         "a process that started GNU OpenMP is killed on its first parallel call.",
         "",

@@ -10,7 +10,7 @@ angles, Sec. 4.1), computes
 
 optionally saturates it, and holds it while the plant ``M q'' + h + D q' + K q = W u``
 (Eq. 2) is integrated over [t_k, t_{k+1}] with the compiled DOP853
-(:func:`flexopt.numerics.ode.dop853_hold`).  The whole sample loop runs in
+(:func:`flexopt.numerics.ode.dop853_hold_many`, the steps of `dop853_hold`).  The whole sample loop runs in
 numba (:mod:`flexopt.simulation.compiled`, compiled once and cached on disk).  With
 ``sample_period=None`` the control is continuous in time and the
 plant is integrated by :func:`scipy.integrate.solve_ivp` with a Python

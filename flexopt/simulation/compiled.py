@@ -211,13 +211,14 @@ def _one(a):
     return c.reshape((1,) + c.shape)
 
 
-@njit(parallel=True)
+@njit(parallel=True, nogil=True)
 def zoh_batch(t0, Ts, y0, thd, dthd, uff, Kp, Kd, nth, ndth, ulim, qstep, difference, alpha,
               p, K, D, rtol, atol, max_norm, delay, G, sd, snoise, sbias, LA, LB, LC, LD, LZ0, seg):
     """:func:`zoh_block` on B plants, in groups of :data:`LOCKSTEP_PLANTS` plants run in parallel (``prange``).
 
     The arguments and results of :func:`zoh_block`; each plant's samples are those of its own
-    :func:`zoh_loop` call (bit for bit: a plant's arithmetic does not depend on its neighbours).
+    :func:`zoh_loop` call (bit for bit: a plant's arithmetic does not depend on its neighbours).  Releases the
+    GIL: a Python thread can prepare the next block meanwhile (:meth:`ClosedLoop.summaries`).
     """
     B = y0.shape[0]
     ns, n = thd.shape

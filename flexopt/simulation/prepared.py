@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 import weakref
 from functools import lru_cache
 from typing import TYPE_CHECKING, Callable, Iterable, NamedTuple, Sequence
@@ -486,21 +487,47 @@ class ClosedLoop:
 
         The plants are integrated in blocks of :data:`BATCH_PLANTS`, one compiled call per block
         (:func:`~flexopt.simulation.compiled.zoh_batch`, parallel over the plants): the same samples as one
-        :meth:`summary` per plant.
+        :meth:`summary` per plant.  With several blocks the compiled calls run in a helper thread (they release
+        the GIL), so that this thread builds the next block's plants and the last block's metrics and checks
+        meanwhile: one compiled call at a time, the results in order.
         """
         perts = list(perturbations)
+        self.theta_f(plant.n)
+        starts = list(range(0, len(perts), BATCH_PLANTS))
+
+        def given_of(s: int) -> list[Perturbation | None]:
+            return perts[s:s + BATCH_PLANTS]
+
+        def prepare(s: int) -> tuple[list[Perturbation], list[ArmModel]]:
+            block = [p if p is not None else Perturbation() for p in given_of(s)]
+            return block, [p.plant(plant) for p in block]
+
         out: list[RunSummary] = []
-        for s in range(0, len(perts), BATCH_PLANTS):
-            block = [p if p is not None else Perturbation() for p in perts[s:s + BATCH_PLANTS]]
-            plants = [p.plant(plant) for p in block]
-            self.theta_f(plant.n)
-            runs = self._integrate_many(plants, block) if self.ok else [None] * len(block)
-            for given, plant_p, run in zip(perts[s:s + BATCH_PLANTS], plants, runs):
+
+        def finish(s: int, plants: list[ArmModel], runs: list) -> None:
+            for given, plant_p, run in zip(given_of(s), plants, runs):
                 one = self._skipped(plant_p, given) if run is None else self._summary_of(plant_p, given, run,
                                                                                           stability)
                 out.append(one)
                 if progress is not None:
                     progress(len(out) - 1, one)
+
+        if not self.ok or len(starts) < 2:
+            for s in starts:
+                block, plants = prepare(s)
+                finish(s, plants, self._integrate_many(plants, block) if self.ok else [None] * len(block))
+            return out
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexopt-loop") as pool:
+            block, plants = prepare(starts[0])
+            pending = pool.submit(self._integrate_many, plants, block)
+            for i, s in enumerate(starts):
+                nxt = prepare(starts[i + 1]) if i + 1 < len(starts) else None
+                runs = pending.result()
+                if nxt is not None:
+                    pending = pool.submit(self._integrate_many, nxt[1], nxt[0])
+                finish(s, plants, runs)
+                if nxt is not None:
+                    block, plants = nxt
         return out
 
 

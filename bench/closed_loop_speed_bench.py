@@ -427,6 +427,8 @@ def main() -> None:
                      SimulationOptions.testbed(friction=None, delay_samples=0, gauges=None))):
         runs = ClosedLoop(plans[5.0], gain, o).summaries(model, mc_perturbations(8, 555))
         tb_rhs[name] = round(float(np.mean([r.stats.n_rhs for r in runs])))
+    runs = loops["testbed"].summaries(model, mc_perturbations(8, 555))
+    tb_rhs["testbed_strain_rate"] = round(float(np.mean([r.stats.n_rhs for r in runs])))
     print("RHS evaluations per run: " + ", ".join(f"{k} {v}" for k, v in tb_rhs.items()))
 
     # -- the 16 perturbed plants of the sensitivity table: batched against one plant per call

@@ -105,7 +105,9 @@ def render(r: dict) -> str:
         f"friction and delay {rl['testbed_without_friction_delay']}, without friction, delay and gauges "
         f"{rl['testbed_without_friction_delay_gauges']} (encoders and the filtered difference only): the "
         "computation delay and the friction (tanh(theta' / v_c), steep near rest) make the step control take "
-        "more than one step in many samples. The scheme is the same; the problem is harder.",
+        "more than one step in many samples. The scheme is the same; the problem is harder. With the "
+        f"strain-rate law the testbed studies run, the loop is stable and a run takes "
+        f"{rl.get('testbed_strain_rate', 'n/a')} evaluations.",
     ]
     lines += [
         "",

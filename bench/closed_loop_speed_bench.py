@@ -295,6 +295,23 @@ def fresh_process() -> tuple[float, float]:
 
 
 TESTBED_GAINS_NOTE: dict = {}
+#: the issue's yardstick of a machine's speed: the backward recursion took 7.0 ms of CPU on its fresh 2-core
+#: machine (and 2.4 ms where the earlier target was set)
+ISSUE_RECURSION_MS = 7.0
+
+
+def machine_yardstick(model) -> float:
+    """CPU ms of the backward recursion of the 5 s quintic (the median of 7, after one untimed): the issue's
+    measure of how fast a machine is, printed next to the figures so that runs on machines of other speeds
+    (or on a shared machine at another moment) can be compared."""
+    traj = quintic(THETA0, THETAF, 5.0)
+    backward_recursion(model, traj)
+    times = []
+    for _ in range(7):
+        c = time.process_time()
+        backward_recursion(model, traj)
+        times.append(time.process_time() - c)
+    return 1e3 * float(np.median(times))
 
 
 def designed_strain_rate(model, plan):
@@ -365,6 +382,9 @@ def main() -> None:
     for lp in loops.values():  # compile (or load) both loops and the many-plant loop
         lp.summaries(model, mc_perturbations(2, 1))
         lp.summary(model, Perturbation())
+    recursion_ms = machine_yardstick(model)
+    print(f"machine yardstick: the backward recursion of the 5 s quintic takes {recursion_ms:.2f} ms CPU here "
+          f"(the issue's fresh machine: {ISSUE_RECURSION_MS} ms)")
     print(f"kernels loaded/compiled: {time.perf_counter() - t:.1f} s; {numba.get_num_threads()} numba threads "
           f"({numba.threading_layer()}), BATCH_PLANTS = {BATCH_PLANTS}")
 
@@ -491,6 +511,7 @@ def main() -> None:
         "main_job_s": main_job_s, "main_job_command": MAIN_JOB_COMMAND,
         "cores": numba.get_num_threads(), "batch_plants": BATCH_PLANTS, "reps": args.reps,
         "load_average": [round(v, 2) for v in os.getloadavg()],
+        "recursion_ms": round(recursion_ms, 3), "issue_recursion_ms": ISSUE_RECURSION_MS,
         "speed": {k: {kk: round(vv, 2) if isinstance(vv, float) else vv for kk, vv in v.items()}
                   for k, v in speed.items()},
         "targets": TARGETS,

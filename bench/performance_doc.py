@@ -47,7 +47,10 @@ def render(r: dict) -> str:
         f"recursion, t_f = 5 s and 2 s after it at the 2 ms hold ({r['samples_per_run']} samples), the paper's "
         f"gains, each run on a new Monte Carlo plant. Measured on {r['cores']} cores (load average "
         f"{', '.join(_g(v) for v in r['load_average'])} while the bench ran: the machine is shared, so CPU "
-        "figures are per core and wall figures depend on the load).",
+        "figures are per core and wall figures depend on the load)."
+        + (f" The machine's speed at the time, by the issue's yardstick: the backward recursion of the 5 s plan "
+           f"took {_g(r['recursion_ms'])} ms of CPU (the issue's fresh machine: {_g(r['issue_recursion_ms'])} "
+           "ms)." if "recursion_ms" in r else ""),
         "",
         "## One run",
         "",

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
+import types
 from typing import Any, Callable
 
 __version__ = "0.1.0"
@@ -30,8 +32,23 @@ def lazy_exports(package: str, exports: dict[str, tuple[str, ...]]) -> tuple[Cal
     (__getattr__, __dir__)
         ``__getattr__`` imports the submodule that defines a name, caches the name in the package and
         returns it; a submodule's own name imports that submodule; anything else raises AttributeError.
+
+    Notes
+    -----
+    A public name may be the name of the submodule that defines it (``flexopt.control.feedforward``, the
+    function of :mod:`flexopt.control.feedforward`). The import system binds every submodule it loads to its
+    package's attribute of that name; the package (its class is set here) keeps the public object there
+    instead, whichever is imported first, as an eager ``from .feedforward import feedforward`` did.
     """
     where = {name: module for module, names in exports.items() for name in names}
+
+    class LazyPackage(types.ModuleType):
+        def __setattr__(self, name: str, value: Any) -> None:
+            if isinstance(value, types.ModuleType) and where.get(name) == "." + name:
+                value = getattr(value, name)  # the submodule has run: its public object of the same name
+            super().__setattr__(name, value)
+
+    sys.modules[package].__class__ = LazyPackage
 
     def __getattr__(name: str) -> Any:
         pkg = importlib.import_module(package)

@@ -153,6 +153,8 @@ def load_numeric(n: int, modes: tuple[int, ...], gravity: bool) -> SimpleNamespa
     """The generated functions compiled by numba (one compile per structure, cached on disk)."""
     import numba
 
+    from ..numerics import jitcache  # noqa: F401  (installs the cache locator before these kernels are defined)
+
     path = source_path(n, modes, gravity)
     key = path.stem
     with _LOCK:

@@ -47,23 +47,14 @@ from numba import types
 from numba.core.imputils import lower_constant
 from numba.extending import models, register_model, typeof_impl
 
+from .paths import cache_root, numba_cache_dir
+
 __all__ = ["njit", "static", "cache_root", "numba_cache_dir", "module_stamp", "import_closure", "LOCATOR_INSTALLED"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
 if not os.environ.get("NUMBA_THREADING_LAYER"):
     numba.config.THREADING_LAYER = "forksafe"  # type: ignore[attr-defined]  # (numba.config is filled at run time)
-
-
-def cache_root() -> Path:
-    """flexopt's per-user cache directory: ``$FLEXOPT_CACHE`` or ``~/.cache/flexopt``."""
-    root = os.environ.get("FLEXOPT_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "flexopt")
-    return Path(root)
-
-
-def numba_cache_dir() -> Path:
-    """Directory of the compiled kernels (under :func:`cache_root`)."""
-    return cache_root() / "numba"
 
 
 def _module_file(name: str, package: Path = _PACKAGE) -> Path | None:

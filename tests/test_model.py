@@ -493,3 +493,19 @@ def test_vertical_preset_sags_as_the_closed_form_cantilever():
     assert abs(w[0] - w1_no_moment) > 10 * abs(w[0] - w1)
     doc = " ".join(table1_vertical.__doc__.split())
     assert f"{100 * w[0] / l1.length:.2f} % and {100 * w[1] / l2.length:.2f} %" in doc  # the docstring quotes the model
+
+
+def test_arm_structure_describes_the_arm_model():
+    """``model.structure.arm_structure`` (what ``flexopt validate`` estimates the compile time from, without
+    numba) is the ArmModel's backend, structure key and traced size, for straight-line and generic arms."""
+    from flexopt.model import layout, unrolled
+    from flexopt.model.structure import arm_mode_shapes, arm_structure
+
+    arms = (table1(), table1_vertical(), three_link(1), three_link(2), three_link(3))
+    for arm in arms:
+        model = ArmModel(arm)
+        st = arm_structure(arm)
+        assert (st.backend, st.key) == (model.backend, model.structure_key)
+        assert st.operations == (unrolled.program_size(model.params) if model.backend == "unrolled" else 0)
+        np.testing.assert_array_equal(layout.parameter_vector(arm, arm_mode_shapes(arm)), model.params)
+    assert {arm_structure(a).backend for a in arms} == {"unrolled", "generic"}  # both kinds covered

@@ -15,7 +15,6 @@ arm's actuators (plant only).
 from __future__ import annotations
 
 import copy
-import threading
 from dataclasses import dataclass, replace
 from functools import cached_property
 from types import ModuleType
@@ -27,7 +26,8 @@ from ..numerics import specialise
 from . import kernels as generic_kernels
 from . import layout, tape, unrolled
 from .links import Arm
-from .modes import ModeShapes, modes_for_link
+from .modes import ModeShapes
+from .structure import arm_mode_shapes, backend_for, structure_key
 
 
 @dataclass(frozen=True)
@@ -62,34 +62,6 @@ class Energy:
         return self.kinetic + self.elastic + self.gravity
 
 
-_BACKEND_LOCK = threading.Lock()
-_BACKEND: dict[tuple, str] = {}
-
-
-def _backend_for(p: np.ndarray, backend: str, budget: int) -> str:
-    """unrolled.choose_backend, memoised per structure (a perturbed plant must not re-trace)."""
-    n, modes = layout.structure(p)
-    key = (n, modes, bool(p[1] != 0.0), backend, budget)
-    with _BACKEND_LOCK:
-        if key not in _BACKEND:
-            _BACKEND[key] = unrolled.choose_backend(p, backend, budget)
-        return _BACKEND[key]
-
-
-def _boundary_loads(arm: Arm, i: int) -> tuple[float, float]:
-    """Tip mass and rotary inertia entering link i's clamped-mass boundary conditions."""
-    link = arm.links[i]
-    if arm.boundary_loads == "own":
-        return link.m_tip, link.J_tip
-    m, J, d = link.m_tip, link.J_tip, 0.0
-    for other in arm.links[i + 1:]:
-        L = other.length
-        m += other.mass + other.m_tip
-        J += other.J_hub + other.rho * ((d + L) ** 3 - d**3) / 3 + other.m_tip * (d + L) ** 2 + other.J_tip
-        d += L
-    return m, J
-
-
 class ArmModel:
     """Numeric model of an arm: modes, parameters, K, D and compiled equations (Eq. 2).
 
@@ -116,18 +88,14 @@ class ArmModel:
         self.modes = arm.modes
         self.ne = arm.n_elastic
         self.N = self.n + self.ne
-        shapes = []
-        for i, link in enumerate(arm.links):
-            m_bc, J_bc = _boundary_loads(arm, i)
-            shapes.append(modes_for_link(link, m_tip=m_bc, J_tip=J_bc))
-        self.mode_shapes: tuple[ModeShapes, ...] = tuple(shapes)
+        self.mode_shapes: tuple[ModeShapes, ...] = arm_mode_shapes(arm)
         self.elastic_slices = []
         start = self.n
         for m in self.modes:
             self.elastic_slices.append(slice(start, start + m))
             start += m
         self.params = layout.parameter_vector(arm, self.mode_shapes)
-        self.backend = _backend_for(self.params, backend, unrolled.DEFAULT_BUDGET)
+        self.backend = backend_for(self.params, backend, unrolled.DEFAULT_BUDGET)
         self.K, self.D = self._stiffness_damping()
         self.W = np.vstack([np.eye(self.n), np.zeros((self.ne, self.n))])
         self._equilibria: dict[tuple, np.ndarray] = {}
@@ -181,7 +149,7 @@ class ArmModel:
     @property
     def structure_key(self) -> str:
         """What the compiled kernels depend on: ``"generic"``, or the structure of the straight-line terms."""
-        return "generic" if self.backend == "generic" else unrolled.structure_key(self.params)
+        return structure_key(self.params, self.backend)
 
     # -- compiled kernels -------------------------------------------------
     def specialised(self, module: ModuleType) -> ModuleType:

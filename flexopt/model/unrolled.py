@@ -24,7 +24,6 @@ from types import ModuleType
 
 import numpy as np
 
-from ..numerics import specialise
 from . import layout, recursive, tape
 
 __all__ = ["structure_key", "provider", "program_size", "choose_backend", "BACKENDS", "DEFAULT_BUDGET"]
@@ -79,6 +78,8 @@ def choose_backend(p, backend: str = "auto", budget: int = DEFAULT_BUDGET) -> st
 
 def provider(p) -> ModuleType:
     """The straight-line terms module for the structure of ``p`` (generated and imported on first use)."""
+    from ..numerics import specialise  # here: choosing a backend and its key loads no numba (``flexopt validate``)
+
     key = structure_key(p)
     n, modes = layout.structure(p)
 

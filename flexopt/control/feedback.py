@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
 
 __all__ = ["GainAt", "GainSamples", "ConstantGain", "ScheduledGain", "schedule_gain",
            "closed_loop_matrix", "spectral_abscissa", "linearise", "Linearisation", "zoh_discretise"]
@@ -215,6 +214,8 @@ def spectral_abscissa(a: np.ndarray) -> float:
 
 def zoh_discretise(lin: Linearisation, sample_period: float) -> Linearisation:
     """Zero-order-hold discretisation: x_{k+1} = Phi x_k + Gamma u_k (returned as A = Phi, B = Gamma)."""
+    import scipy.linalg  # here, not at import: the gain records load without scipy (``flexopt validate``)
+
     twoN, n = lin.B.shape
     aug = np.zeros((twoN + n, twoN + n))
     aug[:twoN, :twoN] = lin.A

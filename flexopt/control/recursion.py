@@ -39,6 +39,7 @@ from ..numerics import ode
 from ..numerics.ode import OdeSolution, OdeStats
 from ..trajectories.base import JointTrajectory
 from . import compiled
+from .defaults import RECURSION_MAX_STEPS
 from .feedforward import elastic_acceleration, joint_torque
 
 __all__ = ["DesiredMotion", "RecursionResult", "backward_recursion"]
@@ -281,7 +282,7 @@ def _classify(sol: OdeSolution, max_norm: float, damped: bool) -> tuple[str, str
 
 
 def backward_recursion(model, trajectory: JointTrajectory, rtol: float = 1e-8, atol: float = 1e-10,
-                       max_norm: float = 1e6, max_steps: int = 100_000,
+                       max_norm: float = 1e6, max_steps: int = RECURSION_MAX_STEPS,
                        max_deflection_ratio: float = 10.0) -> RecursionResult:
     """Eq. (11)-(12): integrate the elastic dynamics backward from rest at tf along Theta_d(t).
 

@@ -36,6 +36,7 @@ from scipy.optimize import fsolve
 from ..numerics.bands import Band, tolerance_band
 
 from .base import JointTrajectory
+from .kinds import SHAPER_KINDS
 from .polynomial import quintic
 
 __all__ = ["Shaper", "SHAPERS", "zv_shaper", "zvd_shaper", "ei_shaper", "design_shaper", "insensitivity_band",
@@ -200,8 +201,9 @@ def ei_shaper(omega: float, zeta: float = 0.0, v_tol: float = 0.05) -> Shaper:
     return Shaper(A, tau * Td, name="EI", omega=omega, zeta=zeta)
 
 
-#: the shaper kinds: name -> factory ``(omega, zeta=0.0, **options) -> Shaper`` (options: EI's ``v_tol``)
-SHAPERS: dict[str, Callable[..., Shaper]] = {"zv": zv_shaper, "zvd": zvd_shaper, "ei": ei_shaper}
+#: the shaper kinds: name -> factory ``(omega, zeta=0.0, **options) -> Shaper`` (options: EI's ``v_tol``), in the
+#: order of :data:`~flexopt.trajectories.kinds.SHAPER_KINDS`
+SHAPERS: dict[str, Callable[..., Shaper]] = dict(zip(SHAPER_KINDS, (zv_shaper, zvd_shaper, ei_shaper), strict=True))
 _SHAPER_OPTIONS = {"zv": (), "zvd": (), "ei": ("v_tol",)}
 
 

@@ -36,6 +36,7 @@ from ..control.recursion import DesiredMotion, RecursionResult, backward_recursi
 from ..model.dynamics import ArmModel
 from ..trajectories import JointTrajectory, quintic, shaped_quintic
 from ..trajectories.shaping import SHAPERS, Shaper, design_shaper
+from .roles import ROLES
 
 __all__ = [
     "RigidDesired",
@@ -138,11 +139,9 @@ def _baseline_desired(model: ArmModel, trajectory: JointTrajectory, rtol: float 
     return rigid_desired(model, trajectory)
 
 
-DESIRED_SOURCES = {"method": method_desired, "baseline": _baseline_desired}
-"""``role -> builder(model, trajectory, rtol, atol)``: how a planned joint trajectory becomes a desired source."""
-
-ROLES = tuple(DESIRED_SOURCES)
-"""The planner roles: ``"method"`` (backward recursion + Eq. 10) and ``"baseline"`` (rigid computed torque)."""
+DESIRED_SOURCES = dict(zip(ROLES, (method_desired, _baseline_desired), strict=True))
+"""``role -> builder(model, trajectory, rtol, atol)``: how a planned joint trajectory becomes a desired source
+(one builder per role of :data:`~flexopt.simulation.roles.ROLES`, in its order)."""
 
 
 def desired_source(role: str, model: ArmModel, trajectory: JointTrajectory, rtol: float = 1e-8,

@@ -49,18 +49,12 @@ from ..model.dynamics import ArmModel
 from ..model.links import Actuator, Arm
 from .loop import FeedbackChain, SimulationResult, sample_loop
 from .perturbation import perturbed_model
-from .parameters import identifiable
+from .parameters import FRICTION_KINDS, IDENTIFIABLE
 
 __all__ = ["IDENTIFIABLE", "FRICTION_KINDS", "SensorModel", "RunRecord", "record_run", "ParameterSpec",
            "parameter_specs", "apply_parameters", "true_parameters", "IdentificationProblem", "IdentificationResult",
            "identify"]
 
-FRICTION_KINDS = ("viscous", "coulomb")
-"""The joint friction of the plant's actuators (:class:`~flexopt.model.links.Actuator`): identified as absolute
-values per joint (N m s/rad, N m), not scales (a nominal model usually has none)."""
-IDENTIFIABLE = tuple(identifiable()) + FRICTION_KINDS
-"""What can be identified: the plant parameters with an ``identify`` name (:mod:`~flexopt.simulation.parameters`:
-the tip-mass scales, the EI scales, the plant's modal damping ratio), then the joint friction."""
 _BOUNDS = {"damping": (0.0, 0.99), "viscous": (0.0, 10.0), "coulomb": (0.0, 10.0)}
 """Search bounds per kind (the scales: 0.05 .. 20)."""
 _SCALE_BOUNDS = (0.05, 20.0)

@@ -37,6 +37,7 @@ from ..model.links import Arm
 from .perturbation import DAMPING_RANGE, Perturbation, per_link
 
 __all__ = ["ParameterKind", "PlantParameter", "PARAMETER_KINDS", "plant_parameter", "register_parameter",
+           "FRICTION_KINDS", "IDENTIFIABLE",
            "ensemble_parameters", "identifiable", "DEFAULT_RANGE"]
 
 #: default range of a scale factor's sensitivity curve
@@ -256,6 +257,14 @@ def ensemble_parameters() -> tuple[str, ...]:
 def identifiable() -> dict[str, ParameterKind]:
     """Identification name -> parameter kind (``identify`` set), in registration order."""
     return {k.identify: k for k in PARAMETER_KINDS.values() if k.identify is not None}
+
+
+FRICTION_KINDS = ("viscous", "coulomb")
+"""The joint friction of the plant's actuators (:class:`~flexopt.model.links.Actuator`): identified as absolute
+values per joint (N m s/rad, N m), not scales (a nominal model usually has none)."""
+IDENTIFIABLE = tuple(identifiable()) + FRICTION_KINDS
+"""What can be identified (:mod:`~flexopt.simulation.identification`): the plant parameters with an ``identify``
+name (the tip-mass scales, the EI scales, the plant's modal damping ratio), then the joint friction."""
 
 _NAME = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 

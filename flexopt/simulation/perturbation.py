@@ -30,13 +30,15 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..diagnostics import OptionError
-from ..model.dynamics import ArmModel
 from ..model.links import Arm
+
+if TYPE_CHECKING:  # the model is built by perturbed_model: the records themselves load no kernel
+    from ..model.dynamics import ArmModel
 
 __all__ = ["Perturbation", "InitialError", "MeasurementNoise", "PRESETS", "MAX_INITIAL_ERROR", "perturbed_model",
            "DAMPING_RANGE", "per_link"]
@@ -72,6 +74,8 @@ def perturbed_model(model: ArmModel, arm: Arm) -> ArmModel:
     computation); otherwise the mode shapes of the arm with the base EI and
     damping are built once and the rigidity applied to them.
     """
+    from ..model.dynamics import ArmModel
+
     if arm == model.arm:
         return model
     hit = _recall(arm)

@@ -51,20 +51,20 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Callable, ClassVar, Literal, Mapping, Sequence
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
-if TYPE_CHECKING:  # pandas is imported by the functions that build tables
+if TYPE_CHECKING:  # pandas is imported by the functions that build tables; the closed loop by the runs
     import pandas as pd
 
+    from ..model.dynamics import ArmModel
+    from .closed_loop import RunSummary
+    from .prepared import ClosedLoop
+
 from ..diagnostics import OptionError, join_codes
-from ..model.dynamics import ArmModel
 from ..model.links import Arm
 from ..numerics.bands import Band, sampled_band
 from ..numerics.values import as_float
-from .closed_loop import RunSummary
 from .parameters import DEFAULT_RANGE, PARAMETER_KINDS, ParameterKind, PlantParameter, plant_parameter
 from .perturbation import Perturbation
-from .prepared import ClosedLoop, run_plants
 
 __all__ = [
     "ParameterKind", "PlantParameter", "PARAMETER_KINDS", "plant_parameter", "sensitivity_grid", "DEFAULT_RANGE",
@@ -172,6 +172,8 @@ class Distribution:
         lo, hi = self.bounds(kind)
         if not lo < hi:
             raise OptionError("low", f"the truncation [{lo:g}, {hi:g}] of {kind.name} is empty")
+        from scipy.special import ndtr
+
         mean, std = self._value("mean"), self._value("std")
         a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
         if not b - a > 1e-9:
@@ -184,6 +186,8 @@ class Distribution:
             return np.full(shape, self._value("value"))
         if self.kind == "uniform":
             return rng.uniform(self._value("low"), self._value("high"), size=shape)
+        from scipy.special import ndtr, ndtri
+
         lo, hi = self.bounds(kind)
         mean, std = self._value("mean"), self._value("std")
         a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
@@ -609,6 +613,8 @@ class MonteCarloResult(RobustnessResult):
 # ============================================================================= running
 def _run(loop: ClosedLoop, plant: ArmModel, perts: list[Perturbation], mapper, chunk_size: int,
          stability: bool) -> PlantRuns:
+    from .prepared import run_plants
+
     if mapper is None:
         return PlantRuns.from_summaries(loop.summaries(plant, perts, stability))
     return PlantRuns.from_summaries(run_plants(loop, plant.arm, perts, mapper=mapper, chunk_size=chunk_size,

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..control.feedback import linearise
 from ..model.dynamics import ArmModel
+from .options import filter_coefficient
 
 __all__ = ["SampledLoop", "SampledLoopCheck", "sampled_closed_loop", "sampled_loop_spectral_radius",
            "sampled_loop_radii", "check_sampled_loop", "check_points", "gains_at", "filter_coefficient"]
@@ -152,13 +153,6 @@ def _zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarra
     aug[..., :m, m:] = B * Ts
     E = _expm(aug)
     return E[..., :m, :m], E[..., :m, m:]
-
-
-def filter_coefficient(sample_period: float, cutoff_hz: float | None) -> float:
-    """alpha = exp(-2 pi f_c Ts) of the first-order low-pass on the velocity difference (0: no filter)."""
-    if cutoff_hz is None:
-        return 0.0
-    return float(np.exp(-2.0 * np.pi * float(cutoff_hz) * float(sample_period)))
 
 
 def _recursion_matrix(Phi, Gam, n: int, N: int, Kp, Kd, velocity: str, alpha: float, Ts: float,

@@ -89,17 +89,12 @@ from ..trajectories import PolynomialFamily
 from .constraints import ConstraintReport, PathConstraints, PointExpressions, add_path_constraints, \
     check_constraints, constraint_multipliers
 from .cost import elastic_weights, initial_elastic_cost, torque_cost, torque_scale
+from .options import NCP_RANGE, NFE_MIN, SCHEMES
 from .result import PlannerResult
 from .shooting import search_basis
 
 __all__ = ["TranscriptionResult", "CollocationResult", "CollocationPlanProblem", "collocation_options", "SCHEMES",
            "NFE_MIN", "NCP_RANGE"]
-
-SCHEMES = ("LAGRANGE-RADAU", "LAGRANGE-LEGENDRE")
-NFE_MIN = 2
-"""The fewest finite elements of a transcription (the rule of ``nfe``, declared once)."""
-NCP_RANGE = (1, 10)
-"""The collocation points per element a transcription accepts, [low, high] (the rule of ``ncp``)."""
 
 
 def _nfe(v) -> int:

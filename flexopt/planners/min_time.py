@@ -137,6 +137,7 @@ from .free_trajectory import (
     joint_point,
     joint_values,
 )
+from .options import DEFAULT_STARTS
 from .result import PlannerResult
 from .shooting import GN_ATOL, GN_RTOL, OptimalPlanProblem, PlanResult
 from .warm import load_snapshot, matching_snapshot, same_model, solution_snapshot
@@ -529,12 +530,6 @@ class StartOutcome:
     verified: bool
     mesh: str
     seconds: float
-
-
-DEFAULT_STARTS = ("fixed-tf", "eq15", "fixed-tf-short")
-"""The starts of :func:`multistart_min_time`: the fixed-t_f free-trajectory optimum at ``tf_guess`` (the single
-solve's start), the Eq. (15) plan of least |B| with J = 0 at ``tf_guess`` (minimum-norm Gauss-Newton, m = 5),
-and the fixed-t_f optimum at 0.8 ``tf_guess`` (moved up x ``guess_growth`` while infeasible)."""
 
 
 def start_plan(problem: MinTimeProblem, label: str):

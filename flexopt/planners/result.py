@@ -25,9 +25,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from ..diagnostics import NOT_CONVERGED, WarningRecord
-from ..trajectories import JointTrajectory
+
+if TYPE_CHECKING:  # annotations only: the result contract loads no trajectory code (the study schema subclasses it)
+    from ..trajectories import JointTrajectory
 
 __all__ = ["PLAN_STATUSES", "SUCCESS_STATUSES", "USABLE_STATUSES", "FAILED_STATUSES", "PlannerResult"]
 

@@ -120,14 +120,13 @@ from .collocation import (add_elastic_dynamics, add_elastic_states,
                           add_terminal_rest, add_torque_vars, collocation_options, discretize, fix_unused_derivatives,
                           generated_rows, initialise_elastic, ipopt_options, plan_status)
 from .cost import initial_elastic_cost
+from .options import COLLOCATED_STATISTICS
 from .result import PlannerResult
 from .robust import STATISTICS, Ensemble, RobustPlanProblem
 from .shooting import search_basis
 
 __all__ = ["RobustCollocationProblem", "RobustCollocationResult", "COLLOCATED_STATISTICS", "quadrature_weights"]
 
-#: the statistics this transcription solves reliably ("worst": see the module docstring)
-COLLOCATED_STATISTICS = ("mean",)
 
 MM2 = 1e6  # (1 mm)^-2 in m^-2
 

@@ -56,13 +56,13 @@ import scipy.optimize as so
 from ..control.recursion import backward_recursion
 from ..trajectories import JointTrajectory, PolynomialFamily
 from .constraints import ConstraintReport, PathConstraints, check_constraints, constraint_violations
+from .options import METHODS
 from .result import PlannerResult
 from .cost import elastic_weights, initial_elastic_cost, torque_quadrature, torque_scale
 
 __all__ = ["METHODS", "GN_RTOL", "GN_ATOL", "IterationInfo", "PlanResult", "OptimalPlanProblem", "plan_optimal",
            "compare_m", "search_basis"]
 
-METHODS = ("nelder-mead", "l-bfgs-b", "slsqp", "least-squares", "gauss-newton")
 
 GN_RTOL, GN_ATOL = 1e-11, 1e-13
 """Recursion tolerances for a minimum-norm Gauss-Newton plan that does not depend on the machine: at them its

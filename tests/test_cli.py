@@ -374,31 +374,43 @@ def test_help_and_version_load_no_heavy_module(args):
     assert json.loads(out.strip().splitlines()[-1]) == [0, []]
 
 
-@pytest.mark.parametrize("study", ["quick.toml", "paper.toml"])
-def test_validate_loads_no_pyomo_and_compiles_no_kernel(study, tmp_path):
-    """validate checks the schema and the estimates only: no Pyomo, no numba kernel compiled, nothing cached."""
+@pytest.mark.parametrize("study", [p.name for p in STUDIES])
+def test_validate_loads_no_numba_no_pyomo_and_caches_nothing(study, tmp_path):
+    """validate checks the schema, the sanity warnings and the estimates only (issue 25: at most 1 s): its import
+    closure has neither numba (so no kernel is even defined, let alone compiled) nor Pyomo, and nothing is
+    cached. A deterministic check of what the time depends on (``bench/cli_bench.py`` times it)."""
     cache = tmp_path / "cache"
     code = ("import os, sys, json\n"
             f"os.environ['FLEXOPT_CACHE'] = {str(cache)!r}\n"
             "from flexopt.cli import app\n"
             f"try:\n    app(['validate', 'studies/{study}'])\nexcept SystemExit as e:\n    code = e.code\n"
-            "from numba.core.dispatcher import Dispatcher\n"
-            "kernels = [v for m, mod in list(sys.modules.items()) if m.startswith('flexopt')\n"
-            "           for v in vars(mod).values() if isinstance(v, Dispatcher)]\n"
-            "print(json.dumps([code, 'pyomo' in sys.modules, len(kernels), sum(bool(k.signatures) for k in kernels)]))")
-    code, pyomo, n_kernels, compiled = json.loads(_fresh_python(code).strip().splitlines()[-1])
-    assert code == 0 and not pyomo
-    assert n_kernels > 0 and compiled == 0  # the kernels are defined, none is compiled
+            "print(json.dumps([code, [m for m in ('numba', 'pyomo', 'flexopt.numerics.jitcache', "
+            "'flexopt.model.dynamics') if m in sys.modules]]))")
+    code, loaded = json.loads(_fresh_python(code).strip().splitlines()[-1])
+    assert code == 0 and loaded == []
     assert not cache.exists() or not [p for p in cache.rglob("*") if p.is_file()]
+
+
+def test_validate_import_check_sees_numba():
+    """The check above finds what it looks for: the same probe after a kernel module's import reports numba."""
+    out = _fresh_python("import sys, json\nimport flexopt.model.dynamics\n"
+                        "print(json.dumps([m for m in ('numba', 'flexopt.numerics.jitcache') if m in sys.modules]))")
+    assert json.loads(out) == ["numba", "flexopt.numerics.jitcache"]
 
 
 def test_lazy_package_exports_resolve_every_public_name():
     """The PEP 562 packages: every name of ``__all__`` resolves (and is listed by dir()); importing one
     submodule does not import the others; an unknown name is an AttributeError."""
+    import flexopt.control
+    import flexopt.model
+    import flexopt.numerics
     import flexopt.planners
+    import flexopt.simulation
     import flexopt.studies
+    import flexopt.trajectories
 
-    for pkg in (flexopt.planners, flexopt.studies):
+    for pkg in (flexopt.planners, flexopt.studies, flexopt.model, flexopt.numerics, flexopt.trajectories,
+                flexopt.control, flexopt.simulation):
         tree = ast.parse(Path(pkg.__file__).read_text())
         typing_only = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.If)
                        and getattr(node.test, "id", "") == "TYPE_CHECKING" for imp in node.body
@@ -419,6 +431,11 @@ def test_lazy_package_exports_resolve_every_public_name():
                         "print(json.dumps(['pyomo' in sys.modules, 'flexopt.studies.runner' in sys.modules, "
                         "'dask' in BACKENDS]))")
     assert json.loads(out) == [False, False, True]
+    # a public name that is also its submodule's name stays the public object, whichever is imported first
+    out = _fresh_python("import sys, json, types\nimport flexopt.control.feedforward\nimport flexopt.control as c\n"
+                        "print(json.dumps([isinstance(c.feedforward, types.FunctionType), "
+                        "c.feedforward is sys.modules['flexopt.control.feedforward'].feedforward]))")
+    assert json.loads(out) == [True, True]
 
 
 def _typing_only(tree) -> set[str]:

@@ -173,17 +173,17 @@ _STRUCTURES: dict[tuple, tuple[str, str, int]] = {}
 def _structure(arm) -> tuple[str, str, int]:
     """(backend, structure key, traced operations) of the model of ``arm``, memoised per structure.
 
-    Builds the :class:`~flexopt.model.dynamics.ArmModel` (mode shapes and the backend's choice, a trace
-    of the structure for small arms), never its compiled kernels."""
+    Describes the :class:`~flexopt.model.dynamics.ArmModel` (:func:`flexopt.model.structure.arm_structure`:
+    mode shapes and the backend's choice, a trace of the structure for small arms), never builds its compiled
+    kernels nor imports them."""
     key = (arm.n, tuple(arm.modes), arm.gravity != 0)
     if key not in _STRUCTURES:
         from ..model import unrolled
-        from ..model.dynamics import ArmModel
+        from ..model.structure import arm_structure
 
         try:
-            model = ArmModel(arm)
-            ops = unrolled.program_size(model.params) if model.backend == "unrolled" else 0
-            _STRUCTURES[key] = (model.backend, model.structure_key, ops)
+            st = arm_structure(arm)
+            _STRUCTURES[key] = (st.backend, st.key, st.operations)
         except Exception:  # noqa: BLE001 - an estimate: the run reports the model's own error
             small = arm.n + sum(arm.modes) <= 12
             return ("unrolled", "", unrolled.DEFAULT_BUDGET) if small else ("generic", "generic", 0)
@@ -193,8 +193,8 @@ def _structure(arm) -> tuple[str, str, int]:
 def generation_seconds(arm, cached: bool | None = None) -> float:
     """Estimated seconds before a process can compute with ``arm``: tracing and compiling its kernels (the
     model's, the backward recursion's, the sample loop's) from an empty cache; 0 when they are cached
-    (``cached=None``: look in the per-user cache, :mod:`flexopt.numerics.jitcache`)."""
-    from ..numerics.jitcache import cache_root, numba_cache_dir
+    (``cached=None``: look in the per-user cache, :mod:`flexopt.numerics.paths`)."""
+    from ..numerics.paths import cache_root, numba_cache_dir
 
     backend, key, ops = _structure(arm)
     if cached is None:
@@ -291,14 +291,11 @@ def _fastest_mode_hz(links: tuple) -> float:
     return max(float(max(modes_for_link(l).omega)) for l in links) / (2 * math.pi)
 
 
-@lru_cache(maxsize=1)
 def _recursion_step_cap() -> int:
     """The backward recursion's own step limit (its ``max_steps`` default): a recursion never takes more."""
-    import inspect
+    from ..control.defaults import RECURSION_MAX_STEPS
 
-    from ..control.recursion import backward_recursion
-
-    return int(inspect.signature(backward_recursion).parameters["max_steps"].default)
+    return int(RECURSION_MAX_STEPS)
 
 
 class _Context:

@@ -302,7 +302,7 @@ def check_robustness(study, n: int, ne: int) -> list[Issue]:
 
 def base_plant(study):
     """The base plant (Perturbation) of the robustness runs."""
-    from ..simulation import Perturbation
+    from ..simulation.perturbation import Perturbation
 
     rb = study.robustness
     if rb is None or rb.scenario is None:

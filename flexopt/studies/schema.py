@@ -643,7 +643,7 @@ def _domain_issue_at(section: str, spec, check) -> list[Issue]:
 
 
 def _check_setup(options, perturbation) -> None:
-    from ..simulation.closed_loop import check_setup
+    from ..simulation.options import check_setup
 
     check_setup(options, perturbation)
 

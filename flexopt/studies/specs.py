@@ -38,10 +38,10 @@ from pydantic_core import PydanticCustomError
 from ..diagnostics import OptionError
 from ..model.links import LINK_KEYS, Link
 from ..model.links import PRESETS as ARM_PRESETS
-from ..simulation.closed_loop import VELOCITY_ESTIMATES
-from ..simulation.identification import IDENTIFIABLE
+from ..simulation.options import VELOCITY_ESTIMATES
+from ..simulation.parameters import IDENTIFIABLE
 from ..simulation.perturbation import PRESETS as PERTURBATION_PRESETS
-from ..planners.robust import (DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_SCALES, ENSEMBLE_RULES)
+from ..planners.options import DESIGN_JOINT_TOL, DESIGN_KD_FRACTIONS, DESIGN_KP_SCALES, ENSEMBLE_RULES
 from .errors import did_you_mean
 
 __all__ = [
@@ -498,7 +498,7 @@ class EnsembleKeys(Section):
 
     def ensemble(self):
         """The declared ensemble (:meth:`~flexopt.planners.robust.Ensemble.from_ranges`)."""
-        from ..planners.robust import Ensemble
+        from ..planners.ensemble import Ensemble
 
         return Ensemble.from_ranges(self.ranges, self.rule, self.order)
 
@@ -544,11 +544,11 @@ class GainDesignKeys(Section):  # used with EnsembleKeys (ranges, rule, order)
 
 # ----------------------------------------------------------------------------- [simulation]
 def loop_values(loop: str) -> dict:
-    """The keys a declared loop (:data:`~flexopt.simulation.loop.LOOPS`) sets, as ``[simulation]`` data
+    """The keys a declared loop (:data:`~flexopt.simulation.options.LOOPS`) sets, as ``[simulation]`` data
     (records as tables, tuples as lists; ``loop`` itself left out)."""
     from dataclasses import asdict
 
-    from ..simulation.loop import LOOPS
+    from ..simulation.options import LOOPS
 
     def plain(v):
         if hasattr(v, "__dataclass_fields__"):
@@ -573,7 +573,7 @@ class GaugesSpec(Section):
 
     def build(self):
         """The :class:`~flexopt.simulation.StrainGauges`."""
-        from ..simulation.loop import StrainGauges
+        from ..simulation.options import StrainGauges
 
         tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
         return StrainGauges(self.signal, tup(self.noise), tup(self.bias), self.filter_hz)
@@ -592,7 +592,7 @@ class FrictionSpec(Section):
 
     def build(self):
         """The :class:`~flexopt.simulation.JointFriction`."""
-        from ..simulation.loop import JointFriction
+        from ..simulation.options import JointFriction
 
         tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
         return JointFriction(tup(self.viscous), tup(self.coulomb), float(self.coulomb_velocity))
@@ -654,7 +654,7 @@ class SimulationSpec(DomainSection):
         The stored time series are spaced by ``output_period`` (default 10 ms),
         rounded to a whole number of sample periods.
         """
-        from ..simulation import SimulationOptions
+        from ..simulation.options import SimulationOptions
 
         sp = self.sample_period if sample_period is None else sample_period
         Ts = None if sp == "continuous" else float(sp)

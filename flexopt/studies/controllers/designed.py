@@ -9,8 +9,7 @@ from pydantic import model_validator
 
 from ...control import ConstantGain
 from ...diagnostics import OptionError
-from ...planners.robust import design_gains
-from ...simulation.closed_loop import SimulationOptions
+from ...simulation.options import SimulationOptions
 from ..specs import EnsembleKeys, GainDesignKeys, Pos, PosList, option_error
 from .base import ControllerSpec, register_controller
 
@@ -53,6 +52,8 @@ class DesignedController(ControllerSpec, EnsembleKeys, GainDesignKeys):
 
     def build(self, model, source, sample_period: float | None):
         """The designed :class:`~flexopt.control.ConstantGain` for this plan (needs a sampled controller)."""
+        from ...planners.robust import design_gains
+
         if sample_period is None:
             raise OptionError("sample_period", "a designed controller bounds Kd by the sampled loop: "
                               "set simulation.sample_period or the controller's sample_period")

@@ -17,7 +17,7 @@ from pydantic import Field
 from ...control import ConstantGain
 from ...control.linear import ControlLaw, LQGWeights, lqg_schedule
 from ...diagnostics import OptionError
-from ...simulation.closed_loop import SimulationOptions
+from ...simulation.options import SimulationOptions
 from ..errors import Issue
 from ..specs import NonNegList, Pos
 from . import law

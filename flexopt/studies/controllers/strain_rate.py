@@ -10,7 +10,7 @@ from pydantic import Field
 from ...control import ConstantGain
 from ...control.linear import ControlLaw, LinearFeedback, strain_rate_feedback
 from ...diagnostics import OptionError
-from ...simulation.closed_loop import SimulationOptions
+from ...simulation.options import SimulationOptions
 from ..errors import MISSING, Issue
 from ..specs import EnsembleKeys, NonNegList, NumberList, Pos
 from . import law

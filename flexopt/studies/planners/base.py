@@ -20,7 +20,7 @@ you mean", the task that plans, the closed-loop task (through
 :meth:`PlannerSpec.desired_source`), the tables (``kind`` and ``role``
 columns) and the report figures all come from this registry.
 
-Roles (:data:`ROLES`, from :data:`flexopt.simulation.baselines.DESIRED_SOURCES`):
+Roles (:data:`ROLES`, :data:`flexopt.simulation.roles.ROLES`; their rules :data:`flexopt.simulation.baselines.DESIRED_SOURCES`):
 ``"method"`` -- the planned trajectory goes through the backward recursion
 (Eq. 11-12) and the feedforward of Eq. (10); ``"baseline"`` -- it is followed
 with the rigid computed torque (Q_d = 0).  A baseline with another desired
@@ -37,18 +37,21 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Annotated, Any, Callable, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Callable, ClassVar, Literal
 
-import numpy as np
 from pydantic import SerializeAsAny, WrapValidator
 
-from ...model.dynamics import ArmModel
-from ...planners.result import PlannerResult
-from ...simulation.baselines import ROLES, desired_source
+from ...simulation.roles import ROLES
 from ..errors import Issue, did_you_mean
 from ..registry import kind_dispatcher, registered_kind
 from ..roles import STUDY_ROLES, study_planner
 from ..specs import Named, TfList, Unit
+
+if TYPE_CHECKING:  # annotations only: the registry is read without loading the physics (``flexopt validate``)
+    import numpy as np
+
+    from ...model.dynamics import ArmModel
+    from ...planners.result import PlannerResult
 
 __all__ = ["PlannerSpec", "PlanProblem", "PlanNotApplicable", "PlannerEntry", "ROLES", "register_planner",
            "planner_kinds", "planner_class", "planner_from_data", "STUDY_ROLES", "study_role_issues",
@@ -151,6 +154,8 @@ class PlannerSpec(Named):
 
     def desired_source(self, model: ArmModel, trajectory, rtol: float, atol: float):
         """The desired source the closed loop follows: the rule of the planner's role."""
+        from ...simulation.baselines import desired_source
+
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
 
 

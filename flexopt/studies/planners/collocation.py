@@ -26,28 +26,30 @@ recomputed next time.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
-from ...planners.collocation import NCP_RANGE, NFE_MIN, SCHEMES
+from ...planners.options import NCP_RANGE, NFE_MIN, SCHEMES
 from ...solvers import DEFAULT_SOLVERS, IPOPT_OPTIONS, check_ipopt_option
-from ...planners.result import PlannerResult
 from ..errors import Issue, did_you_mean
 from ..specs import Pos, PosBound
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
 from .limits import LimitsKeys
 
+if TYPE_CHECKING:
+    from ...planners.result import PlannerResult
+
 __all__ = ["CollocationPlanner", "Nfe", "Ncp", "MAX_NFE", "ipopt_solver_options"]
 
 MAX_NFE = 400
 """The most finite elements a study entry asks for (a bound of the study's size; the domain's rule is ``NFE_MIN``)."""
 Nfe = Annotated[int, Field(ge=NFE_MIN, le=MAX_NFE)]
-"""Finite elements of a transcription (:data:`flexopt.planners.collocation.NFE_MIN` up to :data:`MAX_NFE`)."""
+"""Finite elements of a transcription (:data:`flexopt.planners.options.NFE_MIN` up to :data:`MAX_NFE`)."""
 Ncp = Annotated[int, Field(ge=NCP_RANGE[0], le=NCP_RANGE[1])]
-"""Collocation points per element (:data:`flexopt.planners.collocation.NCP_RANGE`)."""
+"""Collocation points per element (:data:`flexopt.planners.options.NCP_RANGE`)."""
 
 
 def ipopt_solver_options(v):

@@ -15,17 +15,18 @@ study's ``[limits]`` torque and velocity, plus the entry's
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
-from ...planners.collocation import NFE_MIN, SCHEMES
-from ...planners.min_time import DEFAULT_STARTS
-from ...planners.result import PlannerResult
+from ...planners.options import DEFAULT_STARTS, NFE_MIN, SCHEMES
 from ..specs import Pos
 from .base import PlannerSpec, PlanProblem, register_planner
 from .collocation import MAX_NFE, Ncp, Nfe
 from .limits import LimitsKeys
+
+if TYPE_CHECKING:
+    from ...planners.result import PlannerResult
 
 __all__ = ["MinTimePlanner"]
 

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
-from ...planners.shooting import METHODS, OptimalPlanProblem, PlanResult
+from ...planners.options import METHODS
 from .base import PlannerSpec, PlanProblem, register_planner
 from .cost import CostSpec
 from .limits import LimitsKeys
+
+if TYPE_CHECKING:
+    from ...planners.shooting import OptimalPlanProblem, PlanResult
 
 __all__ = ["OptimalPlanner"]
 
@@ -38,6 +41,8 @@ class OptimalPlanner(PlannerSpec, CostSpec, LimitsKeys):
 
     def problem(self, p: PlanProblem) -> OptimalPlanProblem:
         """The :class:`~flexopt.planners.OptimalPlanProblem` of this entry at the study's tolerances."""
+        from ...planners.shooting import OptimalPlanProblem
+
         pc = self.path_constraints(p.limits)
         extra = {} if pc is None else {"constraints": pc, "penalty_weight": float(self.penalty_weight)}
         return OptimalPlanProblem(p.model, p.theta0, p.thetaf, p.tf, m=self.m, rtol=p.rtol, atol=p.atol,

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from ...control.recursion import backward_recursion
-from ...planners.cost import initial_elastic_cost
-from ...planners.result import PlannerResult
-from ...trajectories import quintic
 from .base import PlannerSpec, PlanProblem, register_planner
+
+if TYPE_CHECKING:
+    from ...planners.result import PlannerResult
 
 __all__ = ["QuinticPlanner"]
 
@@ -23,6 +22,11 @@ class QuinticPlanner(PlannerSpec):
 
     def plan(self, problem: PlanProblem) -> PlannerResult:
         """The quintic Theta0 -> Theta_f in t_f, with its J (Eq. 14, identity weights) from the backward recursion."""
+        from ...control.recursion import backward_recursion
+        from ...planners.cost import initial_elastic_cost
+        from ...planners.result import PlannerResult
+        from ...trajectories.polynomial import quintic
+
         start = time.perf_counter()
         traj = quintic(problem.theta0, problem.thetaf, problem.tf)
         rec = backward_recursion(problem.model, traj, rtol=problem.rtol, atol=problem.atol)

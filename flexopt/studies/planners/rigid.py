@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import time
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from ...planners.result import PlannerResult
-from ...trajectories import quintic
 from .base import PlannerSpec, PlanProblem, register_planner
+
+if TYPE_CHECKING:
+    from ...planners.result import PlannerResult
 
 __all__ = ["RigidPlanner"]
 
@@ -20,6 +21,9 @@ class RigidPlanner(PlannerSpec):
 
     def plan(self, problem: PlanProblem) -> PlannerResult:
         """The quintic Theta0 -> Theta_f in t_f (its desired source is the baseline role's rigid computed torque)."""
+        from ...planners.result import PlannerResult
+        from ...trajectories.polynomial import quintic
+
         start = time.perf_counter()
         traj = quintic(problem.theta0, problem.thetaf, problem.tf)
         return PlannerResult.planned(traj, seconds=time.perf_counter() - start)

@@ -11,18 +11,19 @@ the entry's key).
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 from pydantic import Field
 
-from ...control.feedback import ConstantGain
-from ...planners.robust import PROX_WEIGHT, STATISTICS, RobustPlanProblem, RobustPlanResult
-from ...simulation.baselines import desired_source
-from ...simulation.closed_loop import SimulationOptions
+from ...planners.options import PROX_WEIGHT, STATISTICS
 from ..errors import Issue
 from ..specs import EnsembleKeys, GainDesignKeys, NonNeg, NonNegList, Pos, PosList
 from .base import PlannerSpec, PlanProblem, register_planner
+
+if TYPE_CHECKING:
+    from ...control.feedback import ConstantGain
+    from ...planners.robust import RobustPlanProblem, RobustPlanResult
 
 __all__ = ["RobustKeys", "RobustPlanner", "ROBUST_PROBLEM_KEYS"]
 
@@ -52,12 +53,16 @@ class RobustKeys(PlannerSpec, EnsembleKeys):
 
     def gain(self) -> ConstantGain:
         """The closed loop's constant gains."""
+        from ...control.feedback import ConstantGain
+
         paper = ConstantGain.paper()
         return ConstantGain(np.asarray(paper.Kp if self.Kp is None else self.Kp, float),
                             np.asarray(paper.Kd if self.Kd is None else self.Kd, float))
 
     def desired_source(self, model, trajectory, rtol: float, atol: float):
         """The recursion and feedforward on the planning model (the ensemble's mean plant for feedforward = "mean")."""
+        from ...simulation.baselines import desired_source
+
         if self.feedforward == "mean":
             model = self.ensemble().mean_plant().plant(model)
         return desired_source(self.role, model, trajectory, rtol=rtol, atol=atol)
@@ -110,10 +115,11 @@ class RobustPlanner(RobustKeys, GainDesignKeys):
 
     def problem(self, p: PlanProblem) -> RobustPlanProblem:
         """The :class:`~flexopt.planners.robust.RobustPlanProblem` of this entry."""
+        from ...planners.robust import RobustPlanProblem
+        from ...simulation.options import LOOPS, SimulationOptions
+
         opts = SimulationOptions(sample_period=self.sample_period, t_after=self.window, rtol=p.rtol, atol=p.atol)
         if self.loop is not None:
-            from ...simulation.loop import LOOPS
-
             opts = SimulationOptions(**{**LOOPS[self.loop], "sample_period": self.sample_period,
                                         "t_after": self.window, "rtol": p.rtol, "atol": p.atol})
         law_design = None

@@ -21,16 +21,18 @@ partner's) and flies the plan like any method::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import field_validator
 
-from ...planners.collocation import SCHEMES
-from ...planners.robust_collocation import COLLOCATED_STATISTICS, RobustCollocationProblem, RobustCollocationResult
+from ...planners.options import COLLOCATED_STATISTICS, SCHEMES
 from ..errors import Issue
 from .base import PlanProblem, register_planner
 from .collocation import Ncp, Nfe, ipopt_solver_options
 from .robust import ROBUST_PROBLEM_KEYS, RobustKeys, RobustPlanner
+
+if TYPE_CHECKING:
+    from ...planners.robust_collocation import RobustCollocationProblem, RobustCollocationResult
 
 __all__ = ["RobustCollocationPlanner"]
 
@@ -60,6 +62,8 @@ class RobustCollocationPlanner(RobustKeys):
 
     def problem(self, p: PlanProblem) -> RobustCollocationProblem:
         """The :class:`~flexopt.planners.robust_collocation.RobustCollocationProblem` of this entry."""
+        from ...planners.robust_collocation import RobustCollocationProblem
+
         opts: dict[str, Any] = {"nfe": int(self.nfe), "ncp": int(self.ncp), "rtol": p.rtol, "atol": p.atol}
         if self.scheme:
             opts["scheme"] = self.scheme

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from ...planners.result import PlannerResult
-from ...simulation.baselines import SHAPERS, shaped_desired
+from ...trajectories.kinds import SHAPER_KINDS
 from .base import PlannerSpec, PlanNotApplicable, PlanProblem, register_planner
 
 __all__ = ["ShapedPlanner", "ShapedPlan"]
@@ -32,7 +32,7 @@ class ShapedPlanner(PlannerSpec):
     """
 
     kind: Literal["shaped"]
-    shaper: Literal[tuple(SHAPERS)] = "zvd"
+    shaper: Literal[SHAPER_KINDS] = "zvd"
     v_tol: Annotated[float, Field(gt=0, lt=1)] | None = None
     """EI shaper only: the residual vibration accepted at the design frequency (fraction, default 0.05)."""
 
@@ -45,6 +45,8 @@ class ShapedPlanner(PlannerSpec):
 
     def plan(self, problem: PlanProblem) -> ShapedPlan:
         """The shaped quintic ending at t_f; not applicable when the shaper is longer than the motion."""
+        from ...simulation.baselines import shaped_desired
+
         start = time.perf_counter()
         options = {"v_tol": float(self.v_tol)} if self.v_tol is not None else {}
         try:

@@ -69,7 +69,6 @@ J alone has a manifold of J = 0 optima (m n > 2 n_e); with the term the optimum 
 near the method's (measured at t_f = 3 s on the Table-1 arm: the closed loop's peak torque 1.24x the method's with
 it, 2.0x from the J = 0 plan closest to the quintic)."""
 
-
 ROBUST_DIFF_STEP = 1e-4
 """Forward-difference step of the robust Jacobian in units of accel_scale.  The closed loops run at
 rtol 1e-8: a 1e-6 step left a ~1 % error in the Jacobian from the integrator alone, enough to move the
@@ -530,7 +529,6 @@ class RobustPlanProblem:
 
 
 # ----------------------------------------------------------------------------- robustness-aware PD design
-
 GAIN_DESIGN_STATUSES = ("designed", "no_feasible_gain")
 """Outcomes of :func:`design_gains`: a candidate met the joint tolerance, or none did (the base gain is kept)."""
 

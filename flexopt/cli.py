@@ -19,8 +19,8 @@ compare), ``--output`` a file (export), ``--format`` report formats (run, sweep,
 still work and print a deprecation warning on stderr; the exit code is the same.
 
 The module imports only typer, rich and the standard library at load; each command imports the layers it
-uses when it runs (``flexopt --help``, ``--version`` and ``validate`` never load Pyomo; ``tests/test_cli.py``
-checks it, ``bench/cli_bench.py`` times it).
+uses when it runs (``flexopt --help`` and ``--version`` load neither numpy nor Pyomo, ``validate`` neither numba
+nor Pyomo; ``tests/test_cli.py`` checks it, ``bench/cli_bench.py`` times it).
 """
 
 from __future__ import annotations

@@ -377,15 +377,16 @@ def test_help_and_version_load_no_heavy_module(args):
 @pytest.mark.parametrize("study", [p.name for p in STUDIES])
 def test_validate_loads_no_numba_no_pyomo_and_caches_nothing(study, tmp_path):
     """validate checks the schema, the sanity warnings and the estimates only (issue 25: at most 1 s): its import
-    closure has neither numba (so no kernel is even defined, let alone compiled) nor Pyomo, and nothing is
-    cached. A deterministic check of what the time depends on (``bench/cli_bench.py`` times it)."""
+    closure has neither numba (so no kernel is even defined, let alone compiled) nor Pyomo nor scipy's optimize
+    and special packages (the mode shapes' roots by numerics.roots), and nothing is cached. A deterministic
+    check of what the time depends on (``bench/cli_bench.py`` times it)."""
     cache = tmp_path / "cache"
     code = ("import os, sys, json\n"
             f"os.environ['FLEXOPT_CACHE'] = {str(cache)!r}\n"
             "from flexopt.cli import app\n"
             f"try:\n    app(['validate', 'studies/{study}'])\nexcept SystemExit as e:\n    code = e.code\n"
             "print(json.dumps([code, [m for m in ('numba', 'pyomo', 'flexopt.numerics.jitcache', "
-            "'flexopt.model.dynamics') if m in sys.modules]]))")
+            "'flexopt.model.dynamics', 'scipy.optimize', 'scipy.special') if m in sys.modules]]))")
     code, loaded = json.loads(_fresh_python(code).strip().splitlines()[-1])
     assert code == 0 and loaded == []
     assert not cache.exists() or not [p for p in cache.rglob("*") if p.is_file()]

@@ -259,3 +259,37 @@ def test_input_validation():
         clamped_modes(1.0, 1.0, 1.0, m_tip=-1.0)
     with pytest.raises(ValueError):
         clamped_modes(1.0, 1.0, 1.0, n_modes=0)
+
+
+def test_brentq_is_scipys_iteration_bit_for_bit():
+    """numerics.roots.brentq (the mode shapes' root polish, without importing scipy.optimize) is scipy's
+    brentq step for step: the same root, to the last bit, on brackets of the characteristic function and of
+    functions with multiple roots; the same failures."""
+    import math
+
+    from scipy.optimize import brentq as scipy_brentq
+
+    from flexopt.model.modes import characteristic
+    from flexopt.numerics.roots import brentq
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for k in range(300):
+        mu, nu = rng.uniform(0, 5) * (k % 3 > 0), rng.uniform(0, 0.5) * (k % 2)
+        grid = np.linspace(0.5, 12.0, 200)
+        v = characteristic(grid, mu, nu)
+        for i in np.nonzero(np.sign(v[:-1]) * np.sign(v[1:]) < 0)[0][:3]:
+            a, b = (grid[i], grid[i + 1]) if k % 4 else (grid[i + 1], grid[i])
+            f = lambda x: characteristic(x, mu, nu)  # noqa: E731
+            kw = dict(xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
+            assert brentq(f, a, b, **kw) == scipy_brentq(f, a, b, **kw)
+            checked += 1
+    for p in (1, 3, 5):
+        c = 0.3 * p
+        f = lambda x: (x - c) ** p * (1 + 0.1 * math.sin(5 * x))  # noqa: E731
+        assert brentq(f, c - 1.3, c + 0.7, maxiter=500) == scipy_brentq(f, c - 1.3, c + 0.7, maxiter=500)
+    assert checked > 300
+    with pytest.raises(ValueError, match="different signs"):
+        brentq(lambda x: x * x + 1, -1.0, 1.0)
+    with pytest.raises(ValueError, match="did not converge"):
+        brentq(lambda x: x ** 5, -1.0, 3.0, maxiter=3)

@@ -52,7 +52,8 @@ from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import brentq
+
+from ..numerics.roots import brentq
 
 if TYPE_CHECKING:  # pragma: no cover
     from flexopt.model.links import Link

@@ -18,7 +18,7 @@ Rules (the same for both):
   V_tol) keeps its band;
 * the scan goes outward from ``center`` through the given points; at the first
   point above the tolerance the edge is the crossing between it and the last
-  point within (:func:`scipy.optimize.brentq`); at a point where ``f`` is not
+  point within (:func:`~flexopt.numerics.roots.brentq`, scipy's iteration); at a point where ``f`` is not
   finite (a failed run) the edge is the last point within;
 * a band that reaches the last scan point is *clipped* there (its width is a
   lower bound: ``low_clipped``/``high_clipped``);
@@ -32,7 +32,8 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 import numpy as np
-from scipy.optimize import brentq
+
+from .roots import brentq
 
 __all__ = ["Band", "tolerance_band", "sampled_band", "REL_SLACK"]
 

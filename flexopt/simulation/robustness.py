@@ -46,6 +46,7 @@ Carlo plant has its own noise seed.
 
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Callable, ClassVar, Literal, Mapping, Sequence
@@ -172,10 +173,8 @@ class Distribution:
         lo, hi = self.bounds(kind)
         if not lo < hi:
             raise OptionError("low", f"the truncation [{lo:g}, {hi:g}] of {kind.name} is empty")
-        from scipy.special import ndtr
-
         mean, std = self._value("mean"), self._value("std")
-        a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
+        a, b = (0.5 * math.erfc(-(v - mean) / (std * math.sqrt(2.0))) for v in (lo, hi))  # the normal's CDF
         if not b - a > 1e-9:
             raise OptionError("mean", f"the normal({self.mean:g}, {self.std:g}) has no mass inside "
                               f"[{lo:g}, {hi:g}] (the domain of {kind.name})")

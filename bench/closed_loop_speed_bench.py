@@ -31,7 +31,8 @@ seed each: a new plant for every run, so that no per-plant memo helps).  Measure
 
 ``--main-job``: the main job on a fresh checkout, as a new user runs it: this repository cloned into a
 temporary folder, ``bash scripts/bootstrap.sh setup`` there (untimed: the venv, the solver, the kernels of the
-shipped studies), then ``bash scripts/bootstrap.sh paper`` timed (``main_job_s``).  Without it ``main_job_s``
+shipped studies), then ``bash scripts/bootstrap.sh paper`` timed (``main_job_s``). ``--main-job-in DIR
+--main-job-home HOME``: the same in a fresh clone already set up (a CI run's), only the main job timed.  Without it ``main_job_s``
 is null and the command is printed.  The result is written to ``bench/results/closed_loop_speed_bench.json`` (``--out``) and is
 the last line printed; ``python bench/performance_doc.py`` writes ``docs/performance.md`` from it.
 """
@@ -326,22 +327,28 @@ def designed_strain_rate(model, plan):
     return spec.build_law(model, plan, SimulationOptions.testbed())
 
 
-def main_job() -> float:
-    """Seconds of ``bash scripts/bootstrap.sh paper`` in a fresh clone of this repository, after its setup."""
+def main_job(checkout: Path | None = None, home: Path | None = None) -> float:
+    """Seconds of ``bash scripts/bootstrap.sh paper`` in a fresh clone of this repository, after its setup.
+
+    ``checkout``: a clone whose setup has already run (e.g. the fresh clone a CI run just set up, with the
+    ``home`` it ran under, where its kernel cache is): only the main job is run and timed there."""
     import shutil
     import tempfile
 
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "FLEXOPT_CACHE")}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
+    if home is not None:
+        env["HOME"] = str(home)
     tmp = Path(tempfile.mkdtemp(prefix="flexopt-main-job-"))
     try:
-        clone = tmp / "flexopt"
-        subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
-        env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "FLEXOPT_CACHE")}
-        env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
-        env["FLEXOPT_CACHE"] = str(tmp / "cache")
-        subprocess.run(["bash", "scripts/bootstrap.sh", "setup"], cwd=clone, env=env, check=True,
-                       stdout=subprocess.DEVNULL)
+        if checkout is None:
+            checkout = tmp / "flexopt"
+            subprocess.run(["git", "clone", "-q", str(ROOT), str(checkout)], check=True)
+            env["FLEXOPT_CACHE"] = str(tmp / "cache")
+            subprocess.run(["bash", "scripts/bootstrap.sh", "setup"], cwd=checkout, env=env, check=True,
+                           stdout=subprocess.DEVNULL)
         start = time.perf_counter()
-        subprocess.run(["bash", "scripts/bootstrap.sh", "paper"], cwd=clone, env=env, check=True,
+        subprocess.run(["bash", "scripts/bootstrap.sh", "paper"], cwd=checkout, env=env, check=True,
                        stdout=subprocess.DEVNULL)
         return time.perf_counter() - start
     finally:
@@ -369,6 +376,9 @@ def main() -> None:
     ap.add_argument("--mc", type=int, default=1000, help="Monte Carlo plants through run_plants")
     ap.add_argument("--out", type=Path, default=OUT, help="result file (JSON)")
     ap.add_argument("--main-job", action="store_true", help="also time the main job on a fresh clone")
+    ap.add_argument("--main-job-in", type=Path, default=None,
+                    help="time the main job in this already set-up fresh clone instead (implies --main-job)")
+    ap.add_argument("--main-job-home", type=Path, default=None, help="the HOME that clone was set up under")
     args = ap.parse_args()
 
     model = ArmModel(table1())
@@ -481,7 +491,8 @@ def main() -> None:
 
     first, warm = fresh_process()
     print(f"fresh process, warm cache: first closed loop {first:.3f} s, second {warm:.3f} s")
-    main_job_s = main_job() if args.main_job else None
+    main_job_s = (main_job(args.main_job_in, args.main_job_home) if args.main_job or args.main_job_in is not None
+                  else None)
     if main_job_s is None:
         print(f"main job: not run here; measure with: {MAIN_JOB_COMMAND} (or --main-job)")
     else:

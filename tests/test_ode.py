@@ -398,7 +398,7 @@ def osc_rhs_of(t, y, b, bundle, out):
         out[m + i] = -W[b, i] * W[b, i] * y[i] + U[b, i]
 
 
-@njit(cache=True)
+@njit  # not cached: it passes osc_rhs_of to dop853_hold_many (a function argument, see numerics.ode)
 def _many_against_one(Y0s, W, u_seqs, t0, dt, rtol, atol, live0):
     """dop853_hold_many on B oscillator banks against dop853_hold on each: (states many, states one, counters
     many, counters one), per period; a state not live at the start is never touched."""

@@ -63,6 +63,7 @@ from flexopt.simulation.prepared import BATCH_PLANTS
 from flexopt.trajectories import quintic
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # compile_bench (the baseline's checkout)
 OUT = ROOT / "bench" / "results" / "closed_loop_speed_bench.json"
 THETA0, THETAF = [0.0, 0.0], [math.pi / 2, math.pi / 2]
 TARGETS = {"runs_per_s_per_core_ideal": 60.0, "runs_per_s_per_core_testbed": 40.0, "mc_1000_s": 10.0,
@@ -285,6 +286,53 @@ FRESH = textwrap.dedent("""
 """)
 
 
+BASELINE_CHILD = textwrap.dedent("""
+    import json, math, sys, time
+    import numpy as np
+    from flexopt.control import ConstantGain, backward_recursion
+    from flexopt.model.dynamics import ArmModel
+    from flexopt.model.links import table1
+    from flexopt.simulation import ClosedLoop, Perturbation, SimulationOptions
+    from flexopt.trajectories import quintic
+    perts = []
+    for seed in json.loads(sys.argv[1]):
+        rng = np.random.default_rng(seed)
+        perts.append([Perturbation(m_tip_scale=float(rng.uniform(0.9, 1.1)), EI_scale=float(rng.uniform(0.8, 1.2)),
+                                   dtheta0=tuple(float(v) for v in rng.uniform(-0.01, 0.01, 2)), dq0=1e-3,
+                                   noise_theta=1.6e-5, noise_dtheta=1.6e-5, seed=seed * 10_000 + i)
+                      for i in range(int(sys.argv[2]))])
+    model = ArmModel(table1())
+    plan = backward_recursion(model, quintic([0.0, 0.0], [math.pi / 2, math.pi / 2], 5.0))
+    loop = ClosedLoop(plan, ConstantGain.paper(), SimulationOptions())
+    loop.summaries(model, perts[0][:2])
+    cpu = []
+    for block in perts:
+        c = time.process_time()
+        loop.summaries(model, block)
+        cpu.append((time.process_time() - c) / len(block))
+    print(json.dumps(cpu))
+""")
+
+
+def baseline_cpu_ms(ref: str, seeds: list[int], plants: int) -> list[float] | None:
+    """CPU ms per run of ``ClosedLoop.summaries`` (ideal loop, the paper's gains) on the code of commit ``ref``,
+    in a child process with that commit's ``flexopt/`` (the kernel cache of this run), one figure per seed."""
+    import tempfile
+
+    from compile_bench import checkout_source
+
+    with tempfile.TemporaryDirectory(prefix="flexopt-baseline-") as tmp:
+        if not checkout_source(ref, Path(tmp)):
+            return None
+        env = dict(os.environ, PYTHONPATH=tmp)
+        out = subprocess.run([sys.executable, "-c", BASELINE_CHILD, json.dumps(seeds), str(plants)], env=env,
+                             capture_output=True, text=True, cwd=tmp)
+        if out.returncode != 0:
+            print(out.stderr[-2000:])
+            return None
+        return [1e3 * v for v in json.loads(out.stdout.strip().splitlines()[-1])]
+
+
 def fresh_process() -> tuple[float, float]:
     """(first closed loop, second) in a new process whose kernels are in the cache (s)."""
     env = dict(os.environ)
@@ -376,6 +424,7 @@ def main() -> None:
     ap.add_argument("--mc", type=int, default=1000, help="Monte Carlo plants through run_plants")
     ap.add_argument("--out", type=Path, default=OUT, help="result file (JSON)")
     ap.add_argument("--main-job", action="store_true", help="also time the main job on a fresh clone")
+    ap.add_argument("--baseline", default=None, help="also time the code of this commit (a child process)")
     ap.add_argument("--main-job-in", type=Path, default=None,
                     help="time the main job in this already set-up fresh clone instead (implies --main-job)")
     ap.add_argument("--main-job-home", type=Path, default=None, help="the HOME that clone was set up under")
@@ -417,6 +466,26 @@ def main() -> None:
                                      "wall_ms_per_run": 1e3 * a["wall"] / n, "runs_per_s_per_core": n / a["cpu"]}
         print(f"{kind:8s} {method:8s}: {n} runs, {1e3 * a['cpu'] / n:6.1f} ms CPU/run "
               f"({n / a['cpu']:5.1f} runs/s per core), {1e3 * a['wall'] / n:6.1f} ms wall/run")
+
+    # -- against the code before the change (--baseline REF), interleaved with this code at the same moment
+    base = None
+    if args.baseline:
+        seeds = [700 + i for i in range(args.reps)]
+        old, new = [], []
+        for sd in seeds:  # alternate: the baseline child on one plant set, then this code on the same set
+            o = baseline_cpu_ms(args.baseline, [sd], BATCH_PLANTS)
+            if o is None:
+                break
+            old += o
+            _, _, c = timed(lambda: loops["ideal"].summaries(model, mc_perturbations(BATCH_PLANTS, sd)))
+            new.append(1e3 * c / BATCH_PLANTS)
+        if old:
+            base = {"ref": args.baseline, "cpu_ms_per_run": round(float(np.median(old)), 2),
+                    "new_cpu_ms_per_run": round(float(np.median(new)), 2),
+                    "speedup": round(float(np.median(old)) / float(np.median(new)), 2)}
+            print(f"against {args.baseline} (ideal, blocks, median of {len(old)} plant sets): "
+                  f"{base['cpu_ms_per_run']:.1f} -> {base['new_cpu_ms_per_run']:.1f} ms CPU per run, "
+                  f"x{base['speedup']:.2f}")
 
     # -- where a run's time goes (ideal loop, one plant per call): the compiled loop's CPU on its own
     single = acc[("ideal", "single")]["runs"]
@@ -519,7 +588,7 @@ def main() -> None:
         "schemes": schemes,
         "first_run_fresh_s": round(first, 3), "warm_run_s": round(warm, 3),
         "first_minus_warm_s": round(first - warm, 3),
-        "main_job_s": main_job_s, "main_job_command": MAIN_JOB_COMMAND,
+        "main_job_s": main_job_s, "main_job_command": MAIN_JOB_COMMAND, "baseline": base,
         "cores": numba.get_num_threads(), "batch_plants": BATCH_PLANTS, "reps": args.reps,
         "load_average": [round(v, 2) for v in os.getloadavg()],
         "recursion_ms": round(recursion_ms, 3), "issue_recursion_ms": ISSUE_RECURSION_MS,

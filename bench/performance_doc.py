@@ -130,6 +130,10 @@ def render(r: dict) -> str:
         f"masses x 1.1, 1.2, t_f = 5 and 3 s) the residuals of the blocks differ from the one-plant loop's by at "
         f"most {_g(r['max_rel_diff'])} (relative; target {_g(t['max_rel_diff'])}).",
         "",
+        *([f"**Against the code before the change** ({r['baseline']['ref']}, in a child process, interleaved "
+           f"with this code on the same plant sets): {_g(r['baseline']['cpu_ms_per_run'])} -> "
+           f"{_g(r['baseline']['new_cpu_ms_per_run'])} ms of CPU per run on the ideal loop in blocks, "
+           f"x{_g(r['baseline']['speedup'])}.", ""] if r.get("baseline") else []),
         "## Evaluations per run: the scheme within a held sample",
         "",
         "Over a sample the torque is constant, so every sample starts a new initial-value problem with one "

@@ -182,6 +182,12 @@ def held_rhs(t, y, args, out):
     :func:`forward_dynamics`, bit for bit.
     """
     u, p, K, D, q, qd, M, w = args
+    _held(y, u, p, K, D, q, qd, M, w, out)
+
+
+@njit(inline="always")
+def _held(y, u, p, K, D, q, qd, M, w, out):
+    """x' = (q', q'') into ``out`` from the state y on the workspace (q, qd, M, w); NaN if M is not SPD."""
     N = y.shape[0] // 2
     for i in range(N):
         q[i] = y[i]
@@ -198,11 +204,4 @@ def held_rhs_of(t, y, b, bundle, out):
     ``bundle = (U (B, n), P (B, len(p)), K (B, N, N), D (B, N, N)) + held_workspace(N)`` (one workspace for
     all: the plants are evaluated one after the other).  The same arithmetic, bit for bit."""
     u, p, K, D, q, qd, M, w = bundle
-    N = y.shape[0] // 2
-    for i in range(N):
-        q[i] = y[i]
-        qd[i] = y[N + i]
-        out[i] = y[N + i]
-    if not _accelerations(q, qd, u[b], p[b], K[b], D[b], M, w, out[N:]):
-        for i in range(N, 2 * N):
-            out[i] = np.nan
+    _held(y, u[b], p[b], K[b], D[b], q, qd, M, w, out)

@@ -360,35 +360,32 @@ def _select_initial_step(rhs, t0, y0, f0, args, t_bound, direction, rtol, atol, 
 
 
 @njit(inline="always")
-def _stage_input(y, h, K, s, ytmp):
-    """ytmp = y + h * sum_{j<s} A[s, j] K[j]  (rhs-independent, cached).
-
-    Summed over j in order for each component, with the components innermost (contiguous: the compiler
-    vectorises across them; every component's sum is the same as component by component)."""
-    n = y.shape[0]
+def _weighted_stages(W, K, m, out):
+    """out = sum_{j<m} W[j] K[j], summed over j in order for each component, the components innermost
+    (contiguous: the compiler vectorises across them; each component's sum is the same as one by one)."""
+    n = out.shape[0]
     for i in range(n):
-        ytmp[i] = 0.0
-    for j in range(s):
-        a = _A[s, j]
+        out[i] = 0.0
+    for j in range(m):
+        w = W[j]
         Kj = K[j]
         for i in range(n):
-            ytmp[i] += a * Kj[i]
-    for i in range(n):
+            out[i] += w * Kj[i]
+
+
+@njit(inline="always")
+def _stage_input(y, h, K, s, ytmp):
+    """ytmp = y + h * sum_{j<s} A[s, j] K[j]  (rhs-independent, cached; the sum as :func:`_weighted_stages`)."""
+    _weighted_stages(_A[s], K, s, ytmp)
+    for i in range(y.shape[0]):
         ytmp[i] = y[i] + h * ytmp[i]
 
 
 @njit(inline="always")
 def _solution_update(y, h, K, y_new):
-    """y_new = y + h * sum_j B[j] K[j] (summed as :func:`_stage_input`)."""
-    n = y.shape[0]
-    for i in range(n):
-        y_new[i] = 0.0
-    for j in range(_N_STAGES):
-        b = _B[j]
-        Kj = K[j]
-        for i in range(n):
-            y_new[i] += b * Kj[i]
-    for i in range(n):
+    """y_new = y + h * sum_j B[j] K[j] (the sum as :func:`_weighted_stages`)."""
+    _weighted_stages(_B, K, _N_STAGES, y_new)
+    for i in range(y.shape[0]):
         y_new[i] = y[i] + h * y_new[i]
 
 
@@ -777,19 +774,6 @@ def dop853_advance(rhs, t, t_end, y, args, rtol, atol, h_guess):
             status = STATUS_STEP_UNDERFLOW
             break
     return status, yc, h_abs, n_rhs, n_steps
-
-
-@njit(inline="always")
-def _weighted_stages(W, K, m, out):
-    """out = sum_{j<m} W[j] K[j], summed over j in order for each component (components innermost)."""
-    n = out.shape[0]
-    for i in range(n):
-        out[i] = 0.0
-    for j in range(m):
-        w = W[j]
-        Kj = K[j]
-        for i in range(n):
-            out[i] += w * Kj[i]
 
 
 @njit(inline="always")
